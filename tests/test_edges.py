@@ -1,0 +1,96 @@
+"""Edge cases give finite, documented results."""
+
+import numpy as np
+
+import uavopt
+from uavopt import State, policies
+
+
+def _state(sc, uav, mt):
+    uav, mt = np.asarray(uav, float), np.asarray(mt, float)
+    return State(
+        uav_pos=uav,
+        mt_pos=mt,
+        mt_vel=np.full(len(mt), 2.0),
+        mt_heading=np.zeros(len(mt)),
+        mt_heading_mean=np.zeros(len(mt)),
+        task_bits=np.full(len(mt), 4e6),
+        battery=np.full(len(uav), sc.e_batt),
+        t=np.array(0),
+    )
+
+
+def test_mt_right_below_a_uav():
+    """d = z: elevation 90°, P_LoS close to 1, finite gain, SINR, δ and latency."""
+    sc = uavopt.load_scenario(n_uav=1, n_mt=1)
+    state = _state(sc, [[500, 500, 60]], [[500, 500, 0]])
+    ch = uavopt.channel_state(sc, state.uav_pos, state.mt_pos)
+    assert ch.d_mt[0, 0] == 60.0
+    np.testing.assert_allclose(uavopt.channel.elevation_deg(60.0, ch.d_mt[0, 0]), 90.0, rtol=1e-15)
+    assert 0.99 < ch.plos[0, 0] < 1
+    m = uavopt.evaluate_slot(sc, state, policies.greedy(sc, state))
+    assert np.isfinite(m.latency).all() and np.isfinite(m.cost)
+    assert 0 < m.similarity <= sc.abg_g1
+
+
+def test_no_mt_covered():
+    """Nobody in range: greedy keeps every task local, δ(t) = 0, semantic penalty."""
+    sc = uavopt.load_scenario(n_uav=2, n_mt=3, r_u2m=50.0)
+    state = _state(sc, [[100, 100, 60], [150, 100, 60]], [[900, 900, 0]] * 3)
+    dec = policies.greedy(sc, state)
+    assert (dec.offload == -1).all()
+    m = uavopt.evaluate_slot(sc, state, dec)
+    assert m.similarity == 0 and m.violations["semantic"] == 1
+    assert np.isfinite(m.cost) and m.penalty == sc.pen_semantic
+
+
+def test_all_tasks_local():
+    """L = u C_com / f_m, E = κ f_m² u C_com, no computing energy on the UAVs."""
+    sc = uavopt.load_scenario()
+    state = uavopt.reset(sc, np.random.default_rng(0))
+    m = uavopt.evaluate_slot(sc, state, policies.all_local(sc, state))
+    np.testing.assert_allclose(m.latency, state.task_bits * 1000 / 1e9)
+    np.testing.assert_allclose(m.mt_energy, 1e-28 * 1e18 * 1000 * state.task_bits)
+    assert (m.comp_energy == 0).all()
+    np.testing.assert_allclose(m.fly_energy, 79.86 + 88.63)
+
+
+def test_uav_at_the_box_edge():
+    """On the wall and hovering: no violation. Pushing outwards: clipped back onto the
+    wall and counted once as a boundary violation (ϑ2 in the penalty)."""
+    sc = uavopt.load_scenario(n_uav=2, n_mt=2)
+    state = _state(sc, [[0, 1000, 120], [500, 500, 60]], [[10, 990, 0], [500, 520, 0]])
+    dec = policies.greedy(sc, state)
+    m = uavopt.evaluate_slot(sc, state, dec)
+    assert m.violations["boundary"] == 0
+    push = dec.replace(speed=np.array([10.0, 0.0]), heading=np.array([-np.pi, 0.0]))
+    m = uavopt.evaluate_slot(sc, state, push)
+    assert m.violations["boundary"] == 1
+    np.testing.assert_array_equal(m.uav_pos_next[0], [0, 1000, 120])
+    climb = dec.replace(speed=np.array([10.0, 0.0]), pitch=np.array([np.pi / 2, 0.0]))
+    assert uavopt.evaluate_slot(sc, state, climb).violations["boundary"] == 1
+
+
+def test_zero_share_gives_infinite_latency_not_negative():
+    sc = uavopt.load_scenario(n_uav=1, n_mt=2)
+    state = _state(sc, [[500, 500, 60]], [[500, 510, 0], [510, 500, 0]])
+    dec = policies.greedy(sc, state)
+    m = uavopt.evaluate_slot(sc, state, dec.replace(bw=np.array([0.0, 20e6])))
+    assert m.latency[0] == np.inf and np.isfinite(m.latency[1])
+    assert m.violations["bw_positive"] == 1
+
+
+def test_mt_reflects_off_the_wall():
+    """An MT heading straight into the x = 0 wall comes back in, heading mirrored."""
+    sc = uavopt.load_scenario(n_uav=1, n_mt=1, mt_heading_std=0.0, mt_speed_std=0.0)
+    pos, _vel, head, mean = uavopt.mobility.move_mts(
+        sc,
+        np.array([[1.0, 500.0, 0.0]]),
+        np.array([3.0]),
+        np.array([np.pi]),
+        np.array([np.pi]),
+        np.random.default_rng(0),
+    )
+    np.testing.assert_allclose(pos[0], [2.0, 500.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(head, [0.0], atol=1e-12)
+    np.testing.assert_allclose(mean, [0.0], atol=1e-12)

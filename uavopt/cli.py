@@ -1,0 +1,211 @@
+"""The ``uavopt`` command. Subcommands are thin wrappers over library functions.
+
+uavopt simulate --scenario calibrated-v1 --policy greedy --seeds 0-4 --out results/
+uavopt scenario show calibrated-v1
+uavopt scenario dump calibrated-v1 > my.toml
+"""
+
+import argparse
+import hashlib
+import json
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any, NoReturn
+
+from .io import atomic_write_text, format_table, parse_seeds, read_json, write_csv
+from .policies import POLICIES
+from .scenario import (
+    DEFAULT_SCENARIO,
+    FIELDS,
+    PRESETS,
+    Scenario,
+    ScenarioError,
+    dump_scenario,
+    load_scenario,
+    parameter_table,
+)
+
+__all__ = ["main"]
+
+SCREEN_COLUMNS = ["seed", "latency", "energy", "similarity", "sem_ok", "violations", "return"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a bad flag in one line, without the usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _fail(message: str) -> NoReturn:
+    sys.stderr.write(f"uavopt: error: {message}\n")
+    raise SystemExit(2)
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    """``["n_mt=14", "eta_unit=db"]`` -> overrides, values read as TOML (bare words
+    as strings)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            _fail(f"--set takes KEY=VALUE, got {item!r}")
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw  # a bare word such as db or coverage
+        out[key.strip()] = value
+    return out
+
+
+def _scenario(args: argparse.Namespace) -> Scenario:
+    try:
+        return load_scenario(args.scenario, **_parse_set(args.set or []))
+    except ScenarioError as exc:
+        _fail(str(exc))
+
+
+def _cmd_scenario(args: argparse.Namespace) -> None:
+    if args.action == "table":
+        sys.stdout.write(parameter_table())
+        return
+    sc = _scenario(args)
+    if args.action == "dump":
+        sys.stdout.write(dump_scenario(sc))
+        return
+    rows = [
+        {
+            "parameter": f.name,
+            "value": getattr(sc, f.name),
+            "unit": f.metadata["unit"],
+            "meaning": f.metadata["doc"],
+        }
+        for f in FIELDS.values()
+    ]
+    print(format_table(rows, floatfmt=".6g"))
+
+
+def _plot_paths(path: Path, sc: Scenario, uav, mt, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 6.0))
+    for m in range(mt.shape[1]):
+        ax.plot(mt[:, m, 0], mt[:, m, 1], color="0.6", lw=0.8)
+        ax.plot(mt[-1, m, 0], mt[-1, m, 1], "o", color="0.4", ms=3)
+    for n in range(uav.shape[1]):
+        (line,) = ax.plot(uav[:, n, 0], uav[:, n, 1], lw=1.8, label=f"UAV {n}")
+        ax.plot(uav[0, n, 0], uav[0, n, 1], "s", color=line.get_color())
+        ax.plot(uav[-1, n, 0], uav[-1, n, 1], "^", color=line.get_color())
+    ax.set(xlim=(0, sc.area_side), ylim=(0, sc.area_side), xlabel="x [m]", ylabel="y [m]")
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="upper right", fontsize=8, title="■ start ▲ end; grey: MTs", title_fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from .rollout import run_episode
+
+    sc = _scenario(args)
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        _fail(str(exc))
+    if args.horizon is not None and args.horizon < 1:
+        _fail(f"--horizon must be >= 1, got {args.horizon}")
+    horizon = sc.horizon if args.horizon is None else args.horizon
+    policy = POLICIES[args.policy]
+    out = Path(args.out)
+    tag = f"{sc.name}_{args.policy}"
+    # Finished episodes are kept (atomically) and reused when the same run is asked
+    # again: the key covers every scenario parameter, the policy and the horizon.
+    key = hashlib.sha256(
+        json.dumps([sc.to_dict(), args.policy, horizon], sort_keys=True).encode()
+    ).hexdigest()[:16]
+    ep_dir = out / "episodes" / f"{tag}_{key}"
+    atomic_write_text(out / f"{tag}_scenario.toml", dump_scenario(sc))
+    rows = []
+    todo = [s for s in seeds if not (ep_dir / f"seed_{s}.json").exists()]
+    bar = tqdm(
+        total=len(todo) * horizon,
+        desc=f"simulate {args.policy}",
+        unit="slot",
+        disable=args.quiet or not todo,
+        leave=False,
+    )
+    for seed in seeds:
+        cached = ep_dir / f"seed_{seed}.json"
+        want_plot = args.plot and seed == seeds[0]
+        if cached.exists() and not want_plot:
+            rows.append(read_json(cached))
+            continue
+        ep = run_episode(sc, policy, seed, horizon, record=want_plot, progress=bar.update)
+        row = {"seed": seed, "scenario": sc.name, "policy": args.policy, **ep.summary}
+        atomic_write_text(cached, json.dumps(row))
+        rows.append(row)
+        if want_plot:
+            png = out / f"{tag}_seed{seed}_paths.png"
+            title = f"{sc.name}, policy {args.policy}, seed {seed}, {horizon} slots"
+            _plot_paths(png, sc, ep.uav_path, ep.mt_path, title)
+            print(f"wrote {png}")
+    bar.close()
+    csv_path = out / f"{tag}.csv"
+    write_csv(csv_path, rows)
+    if not args.quiet:
+        print(f"scenario {sc.name}, policy {args.policy}, {horizon} slots per episode")
+        print(format_table([{c: r[c] for c in SCREEN_COLUMNS} for r in rows]))
+    print(f"wrote {csv_path}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="uavopt", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def scenario_flags(q: argparse.ArgumentParser) -> None:
+        q.add_argument(
+            "--scenario",
+            default=DEFAULT_SCENARIO,
+            help=f"preset ({', '.join(PRESETS)}) or a TOML file (default {DEFAULT_SCENARIO})",
+        )
+        q.add_argument(
+            "--set",
+            action="append",
+            metavar="KEY=VALUE",
+            help="override a scenario parameter (repeatable), e.g. --set n_mt=14",
+        )
+
+    s = sub.add_parser("simulate", help="roll heuristic policies out over episodes")
+    scenario_flags(s)
+    s.add_argument("--policy", choices=sorted(POLICIES), default="greedy")
+    s.add_argument("--seeds", default="0-4", help="N, A-B or a comma list (default 0-4)")
+    s.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
+    s.add_argument("--out", default="results", help="output folder (default results/)")
+    s.add_argument("--plot", action="store_true", help="PNG of UAV paths and MT tracks")
+    s.add_argument("--quiet", action="store_true", help="no table, no progress bar")
+    s.set_defaults(func=_cmd_simulate)
+
+    c = sub.add_parser("scenario", help="show or dump a scenario, or the parameter table")
+    c.add_argument("action", choices=["show", "dump", "table"])
+    c.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
+    c.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    c.set_defaults(func=_cmd_scenario)
+    return p
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``uavopt`` console script."""
+    args = build_parser().parse_args(argv)
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main()

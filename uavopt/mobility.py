@@ -1,0 +1,159 @@
+"""UAV kinematics, Gauss-Markov MT mobility and initial placement (SPEC section 2)."""
+
+import numpy as np
+
+from .scenario import Scenario
+
+__all__ = [
+    "box_violation",
+    "clip_to_box",
+    "fly",
+    "initial_mts",
+    "initial_uav_positions",
+    "move_mts",
+    "reflect",
+]
+
+#: Tolerance [m] of the box check, so that a move planned to end exactly on a wall
+#: (say, at z_min) is not flagged for a rounding error of the kinematics.
+POSITION_TOL = 1e-6
+
+#: Attempts of the rejection sampler for UAV positions before giving up.
+MAX_PLACEMENT_ATTEMPTS = 10_000
+
+
+def fly(
+    sc: Scenario,
+    uav_pos: np.ndarray,
+    speed: np.ndarray,
+    heading: np.ndarray,
+    pitch: np.ndarray,
+) -> np.ndarray:
+    """Commanded next positions q(t+1) = q + v dt (cosθV cosθH, cosθV sinθH, sinθV).
+
+    ``uav_pos (..., N, 3)`` [m]; ``speed, heading, pitch (..., N)`` [m/s, rad, rad].
+    Returns ``(..., N, 3)`` before any clipping.
+    """
+    step = np.asarray(speed, float) * sc.dt
+    horiz = step * np.cos(pitch)
+    delta = np.stack(
+        [horiz * np.cos(heading), horiz * np.sin(heading), step * np.sin(pitch)], axis=-1
+    )
+    return np.asarray(uav_pos, float) + delta
+
+
+def _box(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.array([0.0, 0.0, sc.z_min])
+    hi = np.array([sc.area_side, sc.area_side, sc.z_max])
+    return lo, hi
+
+
+def box_violation(sc: Scenario, pos: np.ndarray) -> np.ndarray:
+    """``(..., N)`` bool: the position lies outside [0, L]² × [z_min, z_max]
+    by more than :data:`POSITION_TOL`."""
+    lo, hi = _box(sc)
+    return np.any((pos < lo - POSITION_TOL) | (pos > hi + POSITION_TOL), axis=-1)
+
+
+def clip_to_box(sc: Scenario, pos: np.ndarray) -> np.ndarray:
+    """Positions clipped back into the box (**[decision]** SPEC §2: the simulator
+    clips after the move and counts the commanded move as a boundary violation)."""
+    lo, hi = _box(sc)
+    return np.clip(pos, lo, hi)
+
+
+def reflect(x: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fold coordinates into [0, side] by mirror reflection at the walls.
+
+    Returns the folded coordinates and a bool array, true where an odd number of
+    reflections happened (so the direction along that axis is reversed).
+    """
+    if x.size == 0 or (x.min() >= 0.0 and x.max() <= side):
+        return x, np.zeros(x.shape, bool)  # the common case: nobody at a wall
+    k = np.floor(x / side)
+    odd = (k.astype(np.int64) & 1) == 1
+    folded = np.where(odd, (k + 1) * side - x, x - k * side)
+    # x == side exactly gives k = 1 (odd) and folds to side: no real reflection.
+    return folded, odd & (folded != side)
+
+
+def move_mts(
+    sc: Scenario,
+    mt_pos: np.ndarray,
+    mt_vel: np.ndarray,
+    mt_heading: np.ndarray,
+    mt_heading_mean: np.ndarray,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One Gauss-Markov step of every MT (SPEC §2).
+
+    q(t+1) = q + v(t) dt (cos θ(t), sin θ(t), 0);
+    v(t+1) = max(0, α v + (1-α) v̄ + sqrt(1-α²) σ_v w);
+    θ(t+1) = α θ + (1-α) θ̄ + sqrt(1-α²) σ_θ w'.
+    An MT that would leave the area is reflected back in: a reflection at an x wall
+    maps θ -> π - θ, at a y wall θ -> -θ; θ̄ is mirrored alike when
+    ``reflect_mean_heading`` (**[decision]**).
+
+    Shapes ``(..., M, 3)``, ``(..., M)``; draws ``w`` then ``w'`` from ``rng``,
+    each of shape ``(..., M)``. Returns new (pos, vel, heading, heading_mean).
+    """
+    a = sc.gm_alpha
+    s = np.sqrt(1.0 - a * a)
+    w_v = rng.standard_normal(np.shape(mt_vel))
+    w_h = rng.standard_normal(np.shape(mt_heading))
+    step = mt_vel * sc.dt
+    x, flip_x = reflect(mt_pos[..., 0] + step * np.cos(mt_heading), sc.area_side)
+    y, flip_y = reflect(mt_pos[..., 1] + step * np.sin(mt_heading), sc.area_side)
+    vel = np.maximum(0.0, a * mt_vel + (1 - a) * sc.mt_speed_mean + s * sc.mt_speed_std * w_v)
+    heading = a * mt_heading + (1 - a) * mt_heading_mean + s * sc.mt_heading_std * w_h
+    heading = np.where(flip_x, np.pi - heading, heading)
+    heading = np.where(flip_y, -heading, heading)
+    mean = mt_heading_mean
+    if sc.reflect_mean_heading:
+        mean = np.where(flip_x, np.pi - mean, mean)
+        mean = np.where(flip_y, -mean, mean)
+    pos = np.stack([x, y, np.zeros_like(x)], axis=-1)
+    return pos, vel, heading, mean
+
+
+def initial_uav_positions(
+    sc: Scenario, rng: np.random.Generator, batch: tuple[int, ...] = ()
+) -> np.ndarray:
+    """UAVs uniform in the area at a uniform altitude in [z_min, z_max], resampled
+    (whole batch entries at a time) until every pairwise distance is ≥ d_min.
+
+    Returns ``(*batch, N, 3)`` [m].
+    """
+    shape = (*batch, sc.n_uav)
+    lo = np.array([0.0, 0.0, sc.z_min])
+    span = np.array([sc.area_side, sc.area_side, sc.z_max - sc.z_min])
+    pos = lo + span * rng.random((*shape, 3))
+    far = ~np.eye(sc.n_uav, dtype=bool)
+    for _ in range(MAX_PLACEMENT_ATTEMPTS):
+        diff = pos[..., :, None, :] - pos[..., None, :, :]
+        d = np.sqrt(np.sum(diff * diff, axis=-1))
+        bad = np.any((d < sc.d_min) & far, axis=(-1, -2))
+        if not bad.any():
+            return pos
+        pos[bad] = lo + span * rng.random((int(bad.sum()), sc.n_uav, 3))
+    raise RuntimeError(
+        f"could not place {sc.n_uav} UAVs at pairwise distance >= d_min={sc.d_min} m "
+        f"in {MAX_PLACEMENT_ATTEMPTS} attempts; lower d_min or n_uav"
+    )
+
+
+def initial_mts(
+    sc: Scenario, rng: np.random.Generator, batch: tuple[int, ...] = ()
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """MTs uniform in the area (z = 0), θ̄_m ~ U[-π, π), and speed and heading drawn
+    from the Gauss-Markov stationary law: v = max(0, v̄ + σ_v w), θ = θ̄ + σ_θ w'.
+
+    Returns (pos ``(*batch, M, 3)``, vel, heading, heading_mean ``(*batch, M)``).
+    """
+    shape = (*batch, sc.n_mt)
+    xy = sc.area_side * rng.random((*shape, 2))
+    pos = np.concatenate([xy, np.zeros((*shape, 1))], axis=-1)
+    mean = rng.uniform(-np.pi, np.pi, shape)
+    vel = np.maximum(0.0, sc.mt_speed_mean + sc.mt_speed_std * rng.standard_normal(shape))
+    heading = mean + sc.mt_heading_std * rng.standard_normal(shape)
+    return pos, vel, heading, mean

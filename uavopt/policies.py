@@ -1,0 +1,145 @@
+"""Heuristic policies: ``all_local``, ``greedy`` and ``kmeans_hover``.
+
+A policy is a function ``policy(sc, state) -> Decision`` over any batch shape; each
+returns decisions that pass :func:`uavopt.check_decision`. They are the baselines
+every solver and learner is compared against.
+"""
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .channel import channel_state
+from .scenario import Scenario
+from .types import Decision, State
+
+__all__ = [
+    "POLICIES",
+    "all_local",
+    "best_sinr_offload",
+    "equal_shares",
+    "fly_towards",
+    "greedy",
+    "hover",
+    "kmeans_centroids",
+    "kmeans_hover",
+]
+
+Policy = Callable[[Scenario, State], Decision]
+
+
+def hover(sc: Scenario, state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flight that stays in place: speed, heading, pitch all 0, ``(..., N)`` each."""
+    z = np.zeros(np.shape(state.uav_pos)[:-1])
+    return z, z.copy(), z.copy()
+
+
+def equal_shares(
+    sc: Scenario, offload: np.ndarray, migrate: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Equal bandwidth and CPU shares for a given offloading/migration pattern.
+
+    Each UAV splits W_n equally among the tasks it serves, W^A_n among the tasks it
+    migrates and f_n among the tasks it executes. Unused entries are 0.
+    Returns ``bw, bw_mig, cpu``, each ``(..., M)`` [Hz, Hz, cycles/s].
+    """
+    offload = np.asarray(offload)
+    migrate = np.asarray(migrate)
+    off = offload >= 0
+    mig = off & (migrate >= 0)
+    exe = np.where(mig, migrate, offload)
+    n = sc.n_uav
+
+    def share(owner: np.ndarray, used: np.ndarray, pool: float) -> np.ndarray:
+        onehot = (owner[..., None, :] == np.arange(n)[:, None]) & used[..., None, :]
+        counts = onehot.sum(axis=-1)  # (..., N)
+        per_task = np.take_along_axis(counts, np.where(used, owner, 0), axis=-1)
+        return np.where(used, pool / np.maximum(per_task, 1), 0.0)
+
+    return share(offload, off, sc.bw_uav), share(offload, mig, sc.bw_a2a), share(exe, off, sc.f_uav)
+
+
+def best_sinr_offload(sc: Scenario, state: State) -> np.ndarray:
+    """Each MT to its best-SINR covering UAV, -1 where no UAV covers it. ``(..., M)``."""
+    ch = channel_state(sc, state.uav_pos, state.mt_pos)
+    sinr = np.where(ch.cover, ch.sinr, -np.inf)
+    best = np.argmax(sinr, axis=-2)
+    return np.where(ch.cover.any(axis=-2), best, -1).astype(np.int64)
+
+
+def _decision(
+    sc: Scenario, offload: np.ndarray, flight: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> Decision:
+    migrate = np.full_like(offload, -1)
+    bw, bw_mig, cpu = equal_shares(sc, offload, migrate)
+    speed, heading, pitch = flight
+    return Decision(offload, migrate, bw, bw_mig, cpu, speed, heading, pitch)
+
+
+def all_local(sc: Scenario, state: State) -> Decision:
+    """Every task computed on its MT; UAVs hover."""
+    offload = np.full(np.shape(state.task_bits), -1, dtype=np.int64)
+    return _decision(sc, offload, hover(sc, state))
+
+
+def greedy(sc: Scenario, state: State) -> Decision:
+    """Each MT to its best-SINR covering UAV (local if none), equal shares, no
+    migration; UAVs hover where they are."""
+    return _decision(sc, best_sinr_offload(sc, state), hover(sc, state))
+
+
+def kmeans_centroids(mt_xy: np.ndarray, init_xy: np.ndarray, iters: int = 20) -> np.ndarray:
+    """Lloyd's k-means of MT positions, vectorised over the batch.
+
+    ``mt_xy (..., M, 2)``, ``init_xy (..., K, 2)`` -> centroids ``(..., K, 2)``.
+    Initialised at ``init_xy`` (deterministic); an empty cluster keeps its centroid.
+    """
+    cent = np.array(init_xy, float)
+    k = cent.shape[-2]
+    for _ in range(iters):
+        d2 = np.sum((mt_xy[..., :, None, :] - cent[..., None, :, :]) ** 2, axis=-1)
+        onehot = np.argmin(d2, axis=-1)[..., None] == np.arange(k)  # (..., M, K)
+        counts = onehot.sum(axis=-2)[..., None]  # (..., K, 1)
+        sums = np.einsum("...mk,...mc->...kc", onehot, mt_xy)
+        cent = np.where(counts > 0, sums / np.maximum(counts, 1), cent)
+    return cent
+
+
+def fly_towards(
+    sc: Scenario, uav_pos: np.ndarray, target: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speed, heading and pitch ``(..., N)`` that move each UAV straight towards
+    ``target (..., N, 3)``, at most v_max, stopping on it."""
+    delta = np.asarray(target, float) - uav_pos
+    horiz = np.hypot(delta[..., 0], delta[..., 1])
+    dist = np.hypot(horiz, delta[..., 2])
+    speed = np.minimum(sc.v_max, dist / sc.dt)
+    heading = np.arctan2(delta[..., 1], delta[..., 0])
+    heading = np.where(heading >= np.pi, -np.pi, heading)  # the range is [-π, π)
+    pitch = np.arctan2(delta[..., 2], horiz)
+    return speed, heading, pitch
+
+
+def kmeans_hover(sc: Scenario, state: State, altitude: float | None = None) -> Decision:
+    """UAVs fly to and hover over the k-means centroids of the MTs; greedy offloading.
+
+    Centroids come from Lloyd's k-means of the current MT positions initialised at
+    the UAVs' own (x, y), so centroid n belongs to UAV n and the policy needs no
+    memory; as MTs move slowly the centroids barely drift and the UAVs hover.
+    ``altitude`` defaults to ``z_min`` (the shortest links).
+    """
+    z = sc.z_min if altitude is None else altitude
+    if not sc.z_min <= z <= sc.z_max:
+        raise ValueError(f"altitude must lie in [z_min, z_max] = [{sc.z_min}, {sc.z_max}]")
+    cent = kmeans_centroids(state.mt_pos[..., :2], state.uav_pos[..., :2])
+    target = np.concatenate([cent, np.full((*cent.shape[:-1], 1), z)], axis=-1)
+    flight = fly_towards(sc, state.uav_pos, target)
+    return _decision(sc, best_sinr_offload(sc, state), flight)
+
+
+#: Heuristic policies by name (the CLI's ``--policy``).
+POLICIES: dict[str, Policy] = {
+    "all-local": all_local,
+    "greedy": greedy,
+    "kmeans": kmeans_hover,
+}

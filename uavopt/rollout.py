@@ -1,0 +1,113 @@
+"""Episode roll-outs of a policy and their per-episode summary.
+
+The summary columns are shared by every command that runs episodes (``simulate``
+now, the solvers' and learners' evaluations later), so that results compare
+directly.
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .scenario import Scenario
+from .slot import reset, step
+from .types import VIOLATION_NAMES, Decision, SlotMetrics, State
+
+__all__ = ["EPISODE_COLUMNS", "Episode", "run_episode", "summarize"]
+
+#: Per-episode summary columns with their meaning (units in brackets).
+EPISODE_COLUMNS: dict[str, str] = {
+    "latency": "mean latency per task over all slots and MTs [s]",
+    "energy": "mean total energy E_total per slot [J]",
+    "similarity": "mean δ(t) over the slots",
+    "sem_ok": "share of slots with δ(t) ≥ δ_th",
+    "cost": "Σ_t C(t)",
+    "penalty": "Σ_t penalty(t)",
+    "return": "Σ_t r(t) (undiscounted)",
+    "violations": "total count of every broken constraint over the episode",
+}
+
+
+@dataclass
+class Episode:
+    """One episode: its summary and, when recorded, the trajectory.
+
+    Attributes:
+        summary: the :data:`EPISODE_COLUMNS` values plus ``v_<name>`` counts.
+        uav_path: ``(T+1, N, 3)`` [m] UAV positions (when recorded).
+        mt_path: ``(T+1, M, 3)`` [m] MT positions (when recorded).
+        slots: per-slot rows (slot, cost, reward, similarity, latency, energy).
+    """
+
+    summary: dict[str, float]
+    uav_path: np.ndarray | None = None
+    mt_path: np.ndarray | None = None
+    slots: list[dict[str, float]] = field(default_factory=list)
+
+
+def summarize(sc: Scenario, metrics: list[SlotMetrics]) -> dict[str, float]:
+    """Per-episode summary (:data:`EPISODE_COLUMNS`) of unbatched slot metrics."""
+    lat = np.array([m.latency for m in metrics])
+    sim = np.array([m.similarity for m in metrics])
+    out = {
+        "latency": float(lat.mean()),
+        "energy": float(np.mean([m.energy_total for m in metrics])),
+        "similarity": float(sim.mean()),
+        "sem_ok": float(np.mean(sim >= sc.delta_th)),
+        "cost": float(np.sum([m.cost for m in metrics])),
+        "penalty": float(np.sum([m.penalty for m in metrics])),
+        "return": float(np.sum([m.reward for m in metrics])),
+    }
+    counts = {f"v_{k}": int(np.sum([m.violations[k] for m in metrics])) for k in VIOLATION_NAMES}
+    out["violations"] = int(sum(counts.values()))
+    out.update(counts)
+    return out
+
+
+def run_episode(
+    sc: Scenario,
+    policy: Callable[[Scenario, State], Decision],
+    seed: int,
+    horizon: int | None = None,
+    record: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> Episode:
+    """Roll ``policy`` out for one episode from ``reset(sc, default_rng(seed))``.
+
+    Args:
+        sc: the scenario (unbatched episode).
+        policy: ``policy(sc, state) -> Decision``.
+        seed: the episode's seed; the same seed gives the same numbers.
+        horizon: number of slots, default ``sc.horizon``.
+        record: keep the UAV and MT paths and the per-slot rows.
+        progress: called with 1 after every slot (a progress bar's update).
+    """
+    rng = np.random.default_rng(seed)
+    state = reset(sc, rng)
+    horizon = sc.horizon if horizon is None else int(horizon)
+    metrics: list[SlotMetrics] = []
+    uav, mt, slots = [state.uav_pos], [state.mt_pos], []
+    for t in range(horizon):
+        decision = policy(sc, state)
+        state, m = step(sc, state, decision, rng)
+        metrics.append(m)
+        if record:
+            uav.append(state.uav_pos)
+            mt.append(state.mt_pos)
+            slots.append(
+                {
+                    "slot": t,
+                    "cost": float(m.cost),
+                    "reward": float(m.reward),
+                    "similarity": float(m.similarity),
+                    "latency": float(m.latency_total),
+                    "energy": float(m.energy_total),
+                }
+            )
+        if progress is not None:
+            progress(1)
+    ep = Episode(summarize(sc, metrics), slots=slots)
+    if record:
+        ep.uav_path, ep.mt_path = np.array(uav), np.array(mt)
+    return ep
