@@ -47,7 +47,7 @@ def _compare_slot(sc, state, dec, metrics):
         assert int(metrics.violations[name]) == count, name
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     preset=st.sampled_from(PRESETS),
@@ -63,7 +63,7 @@ def test_evaluate_slot_equals_reference(seed, preset, variant):
         _compare_slot(sc, state.index(b), dec.index(b), metrics.index(b))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), preset=st.sampled_from(PRESETS))
 def test_channel_equals_reference(seed, preset):
     sc = uavopt.load_scenario(preset, n_uav=4, n_mt=7, r_u2m=400.0, r_u2u=450.0)
@@ -100,7 +100,7 @@ def test_served_links_fast_path_equals_full_channel(preset):
     np.testing.assert_allclose(got[3], ch.sinr_a2a[b, serv, exe], rtol=1e-12)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), preset=st.sampled_from(PRESETS))
 def test_step_equals_reference(seed, preset):
     """step = evaluate at q(t) + UAV move + Gauss-Markov MTs + new tasks, with the

@@ -1,0 +1,77 @@
+"""Slots per second of ``uavopt.step`` against the loop-per-entity reference.
+
+    python benchmarks/model_throughput.py [--scenario calibrated-v1] [--seconds 2]
+
+Paper scale (N = 3, M = 10 in both presets). The vectorised ``step`` runs at batch
+1, 64, 1024 and 4096 on decisions of the k-means hover policy with a third of the
+offloaded tasks migrated to another UAV (so the migration path is exercised); the
+reference (tests/reference.py: plain Python loops over UAVs and MTs) runs the same
+slot one entry at a time, in the same process. Each figure is the best of 3
+repeats; the ratio column divides by the reference's slots/s.
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import uavopt  # noqa: E402
+from tests import reference as ref  # noqa: E402
+from uavopt import policies  # noqa: E402
+
+
+def _decision(sc, state, rng):
+    dec = policies.kmeans_hover(sc, state)
+    off = dec.offload >= 0
+    other = (dec.offload + rng.integers(1, sc.n_uav, dec.offload.shape)) % sc.n_uav
+    migrate = np.where(off & (rng.random(off.shape) < 1 / 3), other, -1)
+    bw, bw_mig, cpu = policies.equal_shares(sc, dec.offload, migrate)
+    return dec.replace(migrate=migrate, bw=bw, bw_mig=bw_mig, cpu=cpu)
+
+
+def _best_rate(fn, slots_per_call, seconds):
+    best = 0.0
+    for _ in range(3):
+        calls, start = 0, time.perf_counter()
+        while (elapsed := time.perf_counter() - start) < seconds / 3:
+            fn()
+            calls += 1
+        best = max(best, calls * slots_per_call / elapsed)
+    return best
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="calibrated-v1")
+    p.add_argument("--seconds", type=float, default=2.0, help="time per measurement")
+    args = p.parse_args()
+    sc = uavopt.load_scenario(args.scenario)
+    rng = np.random.default_rng(0)
+
+    state1 = uavopt.reset(sc, rng)
+    dec1 = _decision(sc, state1, rng)
+
+    def ref_step():
+        ref.evaluate(sc, state1, dec1)
+        w_v, w_h = rng.standard_normal(sc.n_mt), rng.standard_normal(sc.n_mt)
+        ref.move_mts(sc, state1, w_v, w_h)
+        rng.uniform(sc.task_bits_min, sc.task_bits_max, sc.n_mt)
+
+    ref_rate = _best_rate(ref_step, 1, args.seconds)
+    print(f"scenario {sc.name}: N = {sc.n_uav}, M = {sc.n_mt}")
+    print(f"{'batch':>6} {'slots/s':>12} {'x reference':>12}")
+    print(f"{'ref':>6} {ref_rate:12,.0f} {1.0:12.1f}")
+    for batch in [1, 64, 1024, 4096]:
+        state = uavopt.reset(sc, rng, (batch,))
+        dec = _decision(sc, state, rng)
+        rate = _best_rate(lambda s=state, d=dec: uavopt.step(sc, s, d, rng), batch, args.seconds)
+        print(f"{batch:>6} {rate:12,.0f} {rate / ref_rate:12.1f}")
+
+
+if __name__ == "__main__":
+    main()

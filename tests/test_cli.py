@@ -1,0 +1,86 @@
+"""Tiny end-to-end runs of the ``uavopt`` command."""
+
+import csv
+import subprocess
+import sys
+
+import pytest
+
+import uavopt
+from uavopt.cli import main
+from uavopt.io import parse_seeds
+
+
+def test_simulate_writes_table_csv_and_plot(tmp_path, capsys):
+    main(["simulate", "--policy", "greedy", "--seeds", "0-1", "--horizon", "5",
+          "--out", str(tmp_path), "--plot"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert "latency" in out and "return" in out
+    rows = list(csv.DictReader(open(tmp_path / "calibrated-v1_greedy.csv")))
+    assert [r["seed"] for r in rows] == ["0", "1"]
+    for col in ["latency", "energy", "similarity", "sem_ok", "return", "v_semantic"]:
+        assert col in rows[0]
+    assert (tmp_path / "calibrated-v1_greedy_seed0_paths.png").stat().st_size > 1000
+    # the scenario written beside the results loads back to the one that ran
+    sc = uavopt.load_scenario(tmp_path / "calibrated-v1_greedy_scenario.toml")
+    assert sc == uavopt.load_scenario("calibrated-v1")
+
+
+def test_simulate_is_reproducible_and_resumes(tmp_path):
+    args = ["simulate", "--policy", "kmeans", "--seeds", "3", "--horizon", "4", "--quiet"]
+    main([*args, "--out", str(tmp_path / "a")])
+    main([*args, "--out", str(tmp_path / "b")])
+    a = (tmp_path / "a" / "calibrated-v1_kmeans.csv").read_text()
+    assert a == (tmp_path / "b" / "calibrated-v1_kmeans.csv").read_text()
+    # a finished episode is reused: tamper with its cache and see it come back
+    cache = next((tmp_path / "a" / "episodes").rglob("seed_3.json"))
+    cache.write_text(cache.read_text().replace('"seed": 3', '"seed": 3, "marker": 1'))
+    main([*args, "--out", str(tmp_path / "a")])
+    assert "marker" in (tmp_path / "a" / "calibrated-v1_kmeans.csv").read_text()
+
+
+def test_episode_matches_library_rollout(tmp_path):
+    from uavopt.rollout import run_episode
+
+    main(["simulate", "--seeds", "2", "--horizon", "3", "--quiet", "--out", str(tmp_path)])
+    row = next(csv.DictReader(open(tmp_path / "calibrated-v1_greedy.csv")))
+    sc = uavopt.load_scenario()
+    ep = run_episode(sc, uavopt.policies.greedy, seed=2, horizon=3)
+    assert float(row["return"]) == pytest.approx(ep.summary["return"], rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "argv,match",
+    [
+        (["simulate", "--seeds", "4-1"], "bad seed list '4-1'"),
+        (["simulate", "--policy", "best"], "invalid choice: 'best'"),
+        (["simulate", "--set", "n_mt=0"], "'n_mt' must be an integer in"),
+        (["simulate", "--scenario", "paper-v9"], "unknown scenario 'paper-v9'"),
+        (["simulate", "--horizon", "0"], "--horizon must be >= 1"),
+    ],
+)
+def test_bad_flags_get_one_line_errors(argv, match):
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavopt.cli", *argv], capture_output=True, text=True
+    )
+    assert proc.returncode == 2
+    assert match in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_scenario_show_and_dump(tmp_path, capsys):
+    main(["scenario", "show", "paper-v1"])
+    assert "interference" in capsys.readouterr().out
+    main(["scenario", "dump", "paper-v1", "--set", "n_mt=14"])
+    path = tmp_path / "my.toml"
+    path.write_text(capsys.readouterr().out)
+    assert uavopt.load_scenario(path) == uavopt.load_scenario("paper-v1", n_mt=14)
+
+
+def test_parse_seeds():
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("0,2,5") == [0, 2, 5]
+    assert parse_seeds("0-1,7") == [0, 1, 7]
+    for bad in ["", "a", "3-1", "-2", "1,1"]:
+        with pytest.raises(ValueError):
+            parse_seeds(bad)

@@ -1,0 +1,73 @@
+"""Heuristic policies do what their docs say."""
+
+import numpy as np
+
+import uavopt
+from tests.helpers import random_state
+from uavopt import policies
+
+
+def test_greedy_picks_the_best_covering_uav():
+    sc = uavopt.load_scenario("paper-v1", r_u2m=400.0)
+    state = random_state(sc, np.random.default_rng(1), (16,))
+    dec = policies.greedy(sc, state)
+    ch = uavopt.channel_state(sc, state.uav_pos, state.mt_pos)
+    for b in range(16):
+        for m in range(sc.n_mt):
+            cov = [n for n in range(sc.n_uav) if ch.cover[b, n, m]]
+            want = max(cov, key=lambda n: ch.sinr[b, n, m]) if cov else -1
+            assert dec.offload[b, m] == want
+    assert (dec.migrate == -1).all() and (dec.speed == 0).all()
+
+
+def test_equal_shares_split_each_pool_evenly():
+    sc = uavopt.load_scenario()
+    offload = np.array([0, 0, 1, -1, 0, 2, 2, 1, 1, 1])
+    migrate = np.array([1, -1, -1, 2, -1, 0, -1, -1, -1, -1])  # MT 3 is local: ignored
+    bw, bw_mig, cpu = policies.equal_shares(sc, offload, migrate)
+    np.testing.assert_allclose(bw[[0, 1, 4]], sc.bw_uav / 3)
+    np.testing.assert_allclose(bw[[2, 7, 8, 9]], sc.bw_uav / 4)
+    assert bw[3] == 0 and cpu[3] == 0 and bw_mig[3] == 0
+    np.testing.assert_allclose(bw_mig[[0, 5]], sc.bw_a2a)  # one migration per source
+    # executing UAVs: 0 <- {1, 4, 5}, 1 <- {0, 2, 7, 8, 9}, 2 <- {6}
+    np.testing.assert_allclose(cpu[[1, 4, 5]], sc.f_uav / 3)
+    np.testing.assert_allclose(cpu[[0, 2, 7, 8, 9]], sc.f_uav / 5)
+    np.testing.assert_allclose(cpu[6], sc.f_uav)
+
+
+def test_kmeans_hover_settles_over_the_centroids():
+    sc = uavopt.load_scenario()
+    rng = np.random.default_rng(4)
+    state = uavopt.reset(sc, rng)
+    for _ in range(60):
+        state, _m = uavopt.step(sc, state, policies.kmeans_hover(sc, state), rng)
+    cent = policies.kmeans_centroids(state.mt_pos[:, :2], state.uav_pos[:, :2])
+    gap = np.linalg.norm(state.uav_pos[:, :2] - cent, axis=-1)
+    assert gap.max() < 3 * sc.mt_speed_mean * sc.dt + 1.0  # tracking slowly drifting MTs
+    np.testing.assert_allclose(state.uav_pos[:, 2], sc.z_min)
+
+
+def test_kmeans_hover_beats_greedy_on_similarity():
+    """Hovering over the MTs' centroids is what makes δ ≥ δ_th reachable (SPEC §11)."""
+    from uavopt.rollout import run_episode
+
+    sc = uavopt.load_scenario()
+    sims = {
+        name: np.mean(
+            [run_episode(sc, policies.POLICIES[name], s, horizon=30).summary["sem_ok"]
+             for s in range(4)]
+        )
+        for name in ["greedy", "kmeans"]
+    }  # fmt: skip
+    assert sims["kmeans"] > sims["greedy"]
+
+
+def test_state_where_and_index():
+    sc = uavopt.load_scenario()
+    a = uavopt.reset(sc, np.random.default_rng(0), (4,))
+    b = uavopt.reset(sc, np.random.default_rng(1), (4,))
+    mask = np.array([True, False, True, False])
+    c = a.where(mask, b)
+    np.testing.assert_array_equal(c.uav_pos[0], b.uav_pos[0])
+    np.testing.assert_array_equal(c.uav_pos[1], a.uav_pos[1])
+    assert c.index(2).batch_shape == ()
