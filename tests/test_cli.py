@@ -84,3 +84,12 @@ def test_parse_seeds():
     for bad in ["", "a", "3-1", "-2", "1,1"]:
         with pytest.raises(ValueError):
             parse_seeds(bad)
+
+
+def test_readme_python_example_runs():
+    """The library example of the README runs as written."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = text.split("```python\n", 1)[1].split("```", 1)[0]
+    exec(compile(block, "README.md", "exec"), {})
