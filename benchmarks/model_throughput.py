@@ -6,8 +6,10 @@ Paper scale (N = 3, M = 10 in both presets). The vectorised ``step`` runs at bat
 1, 64, 1024 and 4096 on decisions of the k-means hover policy with a third of the
 offloaded tasks migrated to another UAV (so the migration path is exercised); the
 reference (tests/reference.py: plain Python loops over UAVs and MTs) runs the same
-slot one entry at a time, in the same process. Each figure is the best of 3
-repeats; the ratio column divides by the reference's slots/s.
+slot one entry at a time, in the same process. ``numpy`` is the default backend;
+``torch-cpu`` is the same code on float64 tensors (``--device cuda`` adds a GPU
+column when one is there). Each figure is the best of 3 repeats; the ratio columns
+divide by the reference's slots/s.
 """
 
 import argparse
@@ -49,6 +51,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="calibrated-v1")
     p.add_argument("--seconds", type=float, default=2.0, help="time per measurement")
+    p.add_argument("--device", action="append", default=[], help="extra torch device")
     args = p.parse_args()
     sc = uavopt.load_scenario(args.scenario)
     rng = np.random.default_rng(0)
@@ -63,14 +66,26 @@ def main() -> None:
         rng.uniform(sc.task_bits_min, sc.task_bits_max, sc.n_mt)
 
     ref_rate = _best_rate(ref_step, 1, args.seconds)
-    print(f"scenario {sc.name}: N = {sc.n_uav}, M = {sc.n_mt}")
-    print(f"{'batch':>6} {'slots/s':>12} {'x reference':>12}")
-    print(f"{'ref':>6} {ref_rate:12,.0f} {1.0:12.1f}")
+    backends: list[str | None] = [None]
+    try:
+        import torch  # noqa: F401
+
+        backends += ["cpu", *args.device]
+    except ImportError:
+        pass
+    names = ["numpy" if b is None else f"torch-{b}" for b in backends]
+    print(f"scenario {sc.name}: N = {sc.n_uav}, M = {sc.n_mt}; reference {ref_rate:,.0f} slots/s")
+    head = "".join(f"{n + ' slots/s':>20}{'x ref':>8}" for n in names)
+    print(f"{'batch':>6}{head}")
     for batch in [1, 64, 1024, 4096]:
         state = uavopt.reset(sc, rng, (batch,))
         dec = _decision(sc, state, rng)
-        rate = _best_rate(lambda s=state, d=dec: uavopt.step(sc, s, d, rng), batch, args.seconds)
-        print(f"{batch:>6} {rate:12,.0f} {rate / ref_rate:12.1f}")
+        cells = ""
+        for b in backends:
+            s_b, d_b = state.to(b), dec.to(b)
+            rate = _best_rate(lambda s=s_b, d=d_b: uavopt.step(sc, s, d, rng), batch, args.seconds)
+            cells += f"{rate:20,.0f}{rate / ref_rate:8.1f}"
+        print(f"{batch:>6}{cells}")
 
 
 if __name__ == "__main__":

@@ -1,13 +1,16 @@
-"""Coverage, channel gains, noise and SINR (SPEC sections 3-4), vectorised numpy.
+"""Coverage, channel gains, noise and SINR (SPEC sections 3-4), vectorised.
 
-All functions take any leading batch shape ``...``; ``N`` UAVs, ``M`` MTs.
-SINR depends on positions only, never on offloading or allocation (SPEC §4).
+All functions take any leading batch shape ``...``; ``N`` UAVs, ``M`` MTs; numpy
+arrays or torch tensors (:mod:`uavopt.backend`), float64. SINR depends on positions
+only, never on offloading or allocation (SPEC §4).
 """
 
 from typing import NamedTuple
 
 import numpy as np
 
+from . import backend as bk
+from .backend import namespace
 from .scenario import Scenario
 
 __all__ = [
@@ -37,19 +40,19 @@ SPEED_OF_LIGHT = 3e8
 
 def dbm_to_watt(x_dbm: np.ndarray | float) -> np.ndarray | float:
     """x dBm -> W: 10^((x - 30)/10) (SPEC §11)."""
-    return 10.0 ** ((np.asarray(x_dbm, float) - 30.0) / 10.0)
+    return 10.0 ** ((bk.asfloat(x_dbm) - 30.0) / 10.0)
 
 
 def db_to_linear(x_db: np.ndarray | float) -> np.ndarray | float:
     """x dB -> linear ratio 10^(x/10) (SPEC §11)."""
-    return 10.0 ** (np.asarray(x_db, float) / 10.0)
+    return 10.0 ** (bk.asfloat(x_db) / 10.0)
 
 
 def _pair_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """‖a - b‖ over the last axis (length 3), broadcasting the others."""
     d = a - b
-    d *= d
-    return np.sqrt(d[..., 0] + d[..., 1] + d[..., 2])
+    d = d * d
+    return namespace(d).sqrt(d[..., 0] + d[..., 1] + d[..., 2])
 
 
 def mt_distances(uav_pos: np.ndarray, mt_pos: np.ndarray) -> np.ndarray:
@@ -60,7 +63,8 @@ def mt_distances(uav_pos: np.ndarray, mt_pos: np.ndarray) -> np.ndarray:
 def uav_distances(uav_pos: np.ndarray) -> np.ndarray:
     """UAV-UAV distances d_{n,n'}: ``(..., N, 3) -> (..., N, N)`` [m]."""
     diff = uav_pos[..., :, None, :] - uav_pos[..., None, :, :]
-    return np.sqrt(np.einsum("...k,...k->...", diff, diff))
+    xp = namespace(diff)
+    return xp.sqrt(xp.einsum("...k,...k->...", diff, diff))
 
 
 def coverage(sc: Scenario, d_mt: np.ndarray) -> np.ndarray:
@@ -71,7 +75,7 @@ def coverage(sc: Scenario, d_mt: np.ndarray) -> np.ndarray:
 def uav_links(sc: Scenario, d_uav: np.ndarray) -> np.ndarray:
     """``(..., N, N)`` bool: n' ∈ N_n, i.e. n' ≠ n and d_{n,n'} ≤ R_U2U (SPEC §3)."""
     n = d_uav.shape[-1]
-    return (d_uav <= sc.r_u2u) & ~np.eye(n, dtype=bool)
+    return (d_uav <= sc.r_u2u) & ~bk.eye(n, d_uav)
 
 
 def elevation_deg(uav_z: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -80,18 +84,19 @@ def elevation_deg(uav_z: np.ndarray, d: np.ndarray) -> np.ndarray:
     ``uav_z`` [m] and ``d`` [m] broadcast together. An MT right below its UAV has
     d = z and θ = 90°; the ratio is capped at 1 against rounding.
     """
-    ratio = np.minimum(np.asarray(uav_z) / d, 1.0)
-    return np.degrees(np.arcsin(ratio))
+    ratio = bk.asfloat(uav_z, d) / d
+    xp = namespace(ratio)
+    return xp.arcsin(xp.clip(ratio, -1.0, 1.0)) * (180.0 / np.pi)
 
 
 def los_probability(sc: Scenario, elev_deg: np.ndarray) -> np.ndarray:
     """P_LoS = 1 / (1 + κ0 exp(-κ1 (θ - κ0))), θ in degrees (Al-Hourani 2014)."""
-    return 1.0 / (1.0 + sc.los_a * np.exp(-sc.los_b * (elev_deg - sc.los_a)))
+    return 1.0 / (1.0 + sc.los_a * namespace(elev_deg).exp(-sc.los_b * (elev_deg - sc.los_a)))
 
 
 def free_space_loss(sc: Scenario, d: np.ndarray) -> np.ndarray:
     """FS = (4π f_c d / c)^λ (linear, ≥ 0) for distances ``d`` [m]."""
-    return (4.0 * np.pi * sc.carrier_freq * np.asarray(d) / SPEED_OF_LIGHT) ** sc.path_loss_exp
+    return (4.0 * np.pi * sc.carrier_freq * bk.asfloat(d) / SPEED_OF_LIGHT) ** sc.path_loss_exp
 
 
 def _eta(sc: Scenario) -> tuple[float, float]:
@@ -114,9 +119,9 @@ def a2a_gain(sc: Scenario, d_uav: np.ndarray) -> np.ndarray:
     counts); the result is then ``inf``, never NaN.
     """
     n = d_uav.shape[-1]
-    with np.errstate(divide="ignore"):
+    with bk.errstate(divide="ignore"):
         h = 1.0 / free_space_loss(sc, d_uav)
-    return np.where(np.eye(n, dtype=bool), 0.0, h)
+    return namespace(h).where(bk.eye(n, d_uav), 0.0, h)
 
 
 def noise_power(sc: Scenario, link: str) -> float:
@@ -144,10 +149,10 @@ def a2g_sinr(sc: Scenario, gain: np.ndarray, cover: np.ndarray) -> np.ndarray:
     if sc.interference == "orthogonal":
         return signal / noise
     m = gain.shape[-1]
-    covered = np.where(cover, signal, 0.0)
+    covered = namespace(signal).where(cover, signal, 0.0)
     # sum over k ≠ m as a product with (1 - I): the same positive terms as a loop,
     # without the cancellation of "total minus own".
-    interf = covered @ (1.0 - np.eye(m))
+    interf = covered @ (1.0 - bk.asfloat(bk.eye(m, gain), gain))
     return signal / (interf + noise)
 
 
@@ -163,10 +168,11 @@ def a2a_sinr(sc: Scenario, gain: np.ndarray, links: np.ndarray) -> np.ndarray:
     if sc.interference == "orthogonal":
         return signal / noise
     # gain has a zero diagonal, so k = n' drops out; links has one, so k = n does.
-    interf = np.where(links, 1.0, 0.0) @ signal
-    with np.errstate(invalid="ignore"):
+    xp = namespace(signal)
+    interf = bk.asfloat(links, signal) @ signal
+    with bk.errstate(invalid="ignore"):
         out = signal / (interf + noise)
-    return np.where(np.isnan(out), np.inf, out)
+    return xp.where(xp.isnan(out), np.inf, out)
 
 
 class Channel(NamedTuple):
@@ -197,8 +203,8 @@ class Channel(NamedTuple):
 
 def channel_state(sc: Scenario, uav_pos: np.ndarray, mt_pos: np.ndarray) -> Channel:
     """All link quantities at positions ``uav_pos (..., N, 3)``, ``mt_pos (..., M, 3)``."""
-    uav_pos = np.asarray(uav_pos, float)
-    mt_pos = np.asarray(mt_pos, float)
+    uav_pos = bk.asfloat(uav_pos)
+    mt_pos = bk.asfloat(mt_pos, uav_pos)
     d_mt = mt_distances(uav_pos, mt_pos)
     d_uav = uav_distances(uav_pos)
     cover = coverage(sc, d_mt)
@@ -211,12 +217,18 @@ def channel_state(sc: Scenario, uav_pos: np.ndarray, mt_pos: np.ndarray) -> Chan
     return Channel(d_mt, d_uav, cover, links, plos, gain, gain_a2a, sinr, sinr_a2a)
 
 
+def _row_offsets(batch: tuple[int, ...], n: int, like: object) -> object:
+    """``(*batch, 1)`` offsets b·n of each batch entry's first row, on ``like``'s backend."""
+    rows = int(np.prod(batch, dtype=np.int64))
+    return bk.arange(rows, like).reshape(*batch, 1) * n
+
+
 def _gather_rows(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """``x (..., N, K)``, ``idx (..., M)`` -> ``x[..., idx, :]`` as ``(..., M, K)``."""
-    batch, n = x.shape[:-2], x.shape[-2]
+    batch, n = tuple(x.shape[:-2]), x.shape[-2]
     rows = int(np.prod(batch, dtype=np.int64))
-    flat = (np.arange(rows) * n).reshape(*batch, 1) + idx
-    return np.take(x.reshape(rows * n, x.shape[-1]), flat, axis=0)
+    flat = _row_offsets(batch, n, idx) + idx
+    return bk.take_rows(x.reshape(rows * n, x.shape[-1]), flat)
 
 
 def served_links(
@@ -242,8 +254,6 @@ def served_links(
     :func:`channel_state`, on gathered positions); with ``"coverage"`` the full
     channel is needed for the interference sums and is gathered from.
     """
-    serv = np.asarray(serv)
-    exe = np.asarray(exe)
     if sc.interference == "coverage":
         ch = channel_state(sc, uav_pos, mt_pos)
         s_idx = serv[..., None, :]
@@ -251,14 +261,14 @@ def served_links(
         flat = serv * n + exe
         batch = serv.shape[:-1]
         return (
-            np.take_along_axis(ch.cover, s_idx, axis=-2)[..., 0, :],
-            np.take_along_axis(ch.sinr, s_idx, axis=-2)[..., 0, :],
-            np.take_along_axis(ch.links.reshape(*batch, n * n), flat, axis=-1),
-            np.take_along_axis(ch.sinr_a2a.reshape(*batch, n * n), flat, axis=-1),
+            bk.take_along(ch.cover, s_idx, axis=-2)[..., 0, :],
+            bk.take_along(ch.sinr, s_idx, axis=-2)[..., 0, :],
+            bk.take_along(ch.links.reshape(*batch, n * n), flat, axis=-1),
+            bk.take_along(ch.sinr_a2a.reshape(*batch, n * n), flat, axis=-1),
         )
-    uav_pos = np.asarray(uav_pos, float)
+    uav_pos = bk.asfloat(uav_pos)
     src = _gather_rows(uav_pos, serv)  # (..., M, 3)
-    d = _pair_distance(src, np.asarray(mt_pos, float))
+    d = _pair_distance(src, bk.asfloat(mt_pos, uav_pos))
     plos = los_probability(sc, elevation_deg(src[..., 2], d))
     sinr = a2g_gain(sc, plos, d) * (sc.p_mt / noise_power(sc, "a2g"))
     # A2A: the N² UAV pairs are fewer than the M tasks; compute them all, then gather.
@@ -267,6 +277,8 @@ def served_links(
     sinr_nn = a2a_gain(sc, d_uav) * (sc.p_uav / noise_power(sc, "a2a"))
     n = d_uav.shape[-1]
     pair = serv * n + exe
-    flat = np.stack([links.astype(float), sinr_nn], axis=-1).reshape(*serv.shape[:-1], n * n, 2)
+    xp = namespace(sinr_nn)
+    flat = xp.stack([bk.asfloat(links, sinr_nn), sinr_nn], axis=-1)
+    flat = flat.reshape(*serv.shape[:-1], n * n, 2)
     both = _gather_rows(flat, pair)
     return d <= sc.r_u2m, sinr, both[..., 0] > 0, both[..., 1]

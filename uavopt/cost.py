@@ -8,6 +8,7 @@ negative one.
 
 import numpy as np
 
+from . import backend as bk
 from .scenario import Scenario
 
 __all__ = [
@@ -30,12 +31,12 @@ __all__ = [
 
 def feature_bits(sc: Scenario, u: np.ndarray) -> np.ndarray:
     """Semantic feature bits b̂ = ρ_sem · u [bit] (**[decision]** ρ_sem = 0.2)."""
-    return sc.rho_sem * np.asarray(u, float)
+    return sc.rho_sem * bk.asfloat(u)
 
 
 def recon_bits(sc: Scenario, u: np.ndarray) -> np.ndarray:
     """Reconstructed task size û = recon_ratio · u [bit] (**[decision]** û = u)."""
-    return sc.recon_ratio * np.asarray(u, float)
+    return sc.recon_ratio * bk.asfloat(u)
 
 
 def exec_cycles(sc: Scenario, u: np.ndarray) -> np.ndarray:
@@ -45,25 +46,27 @@ def exec_cycles(sc: Scenario, u: np.ndarray) -> np.ndarray:
 
 def rate(bw: np.ndarray, sinr: np.ndarray) -> np.ndarray:
     """Shannon rate W log2(1 + r) [bit/s] for bandwidth ``bw`` [Hz], linear SINR."""
-    return np.asarray(bw, float) * np.log2(1.0 + np.asarray(sinr, float))
+    bw = bk.asfloat(bw)
+    return bw * bk.namespace(bw).log2(1.0 + bk.asfloat(sinr, bw))
 
 
 def _over(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     """num / den with den ≤ 0 -> inf (a starved task never finishes)."""
-    den = np.asarray(den, float)
+    den = bk.asfloat(den)
+    xp = bk.namespace(den)
     pos = den > 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(pos, num / np.where(pos, den, 1.0), np.inf)
+    with bk.errstate(divide="ignore", invalid="ignore"):
+        return xp.where(pos, num / xp.where(pos, den, 1.0), np.inf)
 
 
 def local_latency(sc: Scenario, u: np.ndarray) -> np.ndarray:
     """L_loc = u C_com / f_m [s]."""
-    return np.asarray(u, float) * (sc.c_com / sc.f_mt)
+    return bk.asfloat(u) * (sc.c_com / sc.f_mt)
 
 
 def encode_latency(sc: Scenario, u: np.ndarray) -> np.ndarray:
     """Semantic encoding on the MT, u C_enc / f_m [s]."""
-    return np.asarray(u, float) * (sc.c_enc / sc.f_mt)
+    return bk.asfloat(u) * (sc.c_enc / sc.f_mt)
 
 
 def uplink_latency(sc: Scenario, u: np.ndarray, bw: np.ndarray, sinr: np.ndarray) -> np.ndarray:
@@ -85,17 +88,18 @@ def migration_latency(
 
 def local_energy(sc: Scenario, u: np.ndarray) -> np.ndarray:
     """E_loc = κ f_m² u C_com [J]."""
-    return sc.kappa * sc.f_mt**2 * sc.c_com * np.asarray(u, float)
+    return sc.kappa * sc.f_mt**2 * sc.c_com * bk.asfloat(u)
 
 
 def encode_energy(sc: Scenario, u: np.ndarray) -> np.ndarray:
     """E_enc = κ f_m² u C_enc [J]."""
-    return sc.kappa * sc.f_mt**2 * sc.c_enc * np.asarray(u, float)
+    return sc.kappa * sc.f_mt**2 * sc.c_enc * bk.asfloat(u)
 
 
 def compute_energy(sc: Scenario, u: np.ndarray, cpu: np.ndarray) -> np.ndarray:
     """Energy of one task at its executing UAV, κ f_{e,m}² (b̂ C_dec + û C_com) [J]."""
-    return sc.kappa * np.square(np.asarray(cpu, float)) * exec_cycles(sc, u)
+    cpu = bk.asfloat(cpu)
+    return sc.kappa * (cpu * cpu) * exec_cycles(sc, u)
 
 
 def propulsion_power(sc: Scenario, v: np.ndarray) -> np.ndarray:
@@ -104,12 +108,13 @@ def propulsion_power(sc: Scenario, v: np.ndarray) -> np.ndarray:
     P(v) = P0 (1 + 3v²/U_tip²) + P1 (sqrt(1 + v⁴/(4 v0⁴)) - v²/(2 v0²))^½
     + ½ d0 ρ s A v³; P(0) = P0 + P1.
     """
-    v = np.asarray(v, float)
+    v = bk.asfloat(v)
+    xp = bk.namespace(v)
     v2 = v * v
     blade = sc.p0 * (1.0 + 3.0 * v2 / sc.u_tip**2)
     q = v2 / (2.0 * sc.v0**2)
     # sqrt(1 + q²) - q, written as 1 / (sqrt(1 + q²) + q) to stay exact at high speed
-    induced = sc.p1 * np.sqrt(1.0 / (np.sqrt(1.0 + q * q) + q))
+    induced = sc.p1 * xp.sqrt(1.0 / (xp.sqrt(1.0 + q * q) + q))
     parasite = 0.5 * sc.d0 * sc.air_density * sc.rotor_solidity * sc.rotor_area * v2 * v
     return blade + induced + parasite
 
@@ -122,7 +127,7 @@ def slot_cost(
 ) -> np.ndarray:
     """C(t) = ω_L L_total / (T dt) + ω_E E_total / E_batt - ω_δ δ(t) (SPEC §9)."""
     return (
-        sc.w_latency * np.asarray(latency_total) / (sc.horizon * sc.dt)
-        + sc.w_energy * np.asarray(energy_total) / sc.e_batt
-        - sc.w_similarity * np.asarray(similarity)
+        sc.w_latency * bk.asfloat(latency_total) / (sc.horizon * sc.dt)
+        + sc.w_energy * bk.asfloat(energy_total) / sc.e_batt
+        - sc.w_similarity * bk.asfloat(similarity)
     )

@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from . import backend as bk
 from .scenario import Scenario
 
 __all__ = [
@@ -34,32 +35,35 @@ def fly(
     ``uav_pos (..., N, 3)`` [m]; ``speed, heading, pitch (..., N)`` [m/s, rad, rad].
     Returns ``(..., N, 3)`` before any clipping.
     """
-    step = np.asarray(speed, float) * sc.dt
-    horiz = step * np.cos(pitch)
-    delta = np.stack(
-        [horiz * np.cos(heading), horiz * np.sin(heading), step * np.sin(pitch)], axis=-1
+    uav_pos = bk.asfloat(uav_pos)
+    xp = bk.namespace(uav_pos)
+    step = bk.asfloat(speed, uav_pos) * sc.dt
+    pitch, heading = bk.asfloat(pitch, uav_pos), bk.asfloat(heading, uav_pos)
+    horiz = step * xp.cos(pitch)
+    delta = xp.stack(
+        [horiz * xp.cos(heading), horiz * xp.sin(heading), step * xp.sin(pitch)], axis=-1
     )
-    return np.asarray(uav_pos, float) + delta
+    return uav_pos + delta
 
 
-def _box(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    lo = np.array([0.0, 0.0, sc.z_min])
-    hi = np.array([sc.area_side, sc.area_side, sc.z_max])
+def _box(sc: Scenario, like: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    lo = bk.asfloat([0.0, 0.0, sc.z_min], like)
+    hi = bk.asfloat([sc.area_side, sc.area_side, sc.z_max], like)
     return lo, hi
 
 
 def box_violation(sc: Scenario, pos: np.ndarray) -> np.ndarray:
     """``(..., N)`` bool: the position lies outside [0, L]² × [z_min, z_max]
     by more than :data:`POSITION_TOL`."""
-    lo, hi = _box(sc)
-    return np.any((pos < lo - POSITION_TOL) | (pos > hi + POSITION_TOL), axis=-1)
+    lo, hi = _box(sc, pos)
+    return ((pos < lo - POSITION_TOL) | (pos > hi + POSITION_TOL)).any(axis=-1)
 
 
 def clip_to_box(sc: Scenario, pos: np.ndarray) -> np.ndarray:
     """Positions clipped back into the box (**[decision]** SPEC §2: the simulator
     clips after the move and counts the commanded move as a boundary violation)."""
-    lo, hi = _box(sc)
-    return np.clip(pos, lo, hi)
+    lo, hi = _box(sc, pos)
+    return bk.namespace(pos).clip(pos, lo, hi)
 
 
 def reflect(x: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:
@@ -68,11 +72,12 @@ def reflect(x: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:
     Returns the folded coordinates and a bool array, true where an odd number of
     reflections happened (so the direction along that axis is reversed).
     """
-    if x.size == 0 or (x.min() >= 0.0 and x.max() <= side):
-        return x, np.zeros(x.shape, bool)  # the common case: nobody at a wall
-    k = np.floor(x / side)
-    odd = (k.astype(np.int64) & 1) == 1
-    folded = np.where(odd, (k + 1) * side - x, x - k * side)
+    xp = bk.namespace(x)
+    if x.min() >= 0.0 and x.max() <= side:
+        return x, x < 0  # the common case: nobody at a wall (all false)
+    k = xp.floor(x / side)
+    odd = (k - 2.0 * xp.floor(0.5 * k)) == 1.0  # k odd (exact for these integers)
+    folded = xp.where(odd, (k + 1) * side - x, x - k * side)
     # x == side exactly gives k = 1 (odd) and folds to side: no real reflection.
     return folded, odd & (folded != side)
 
@@ -99,20 +104,24 @@ def move_mts(
     """
     a = sc.gm_alpha
     s = np.sqrt(1.0 - a * a)
-    w_v = rng.standard_normal(np.shape(mt_vel))
-    w_h = rng.standard_normal(np.shape(mt_heading))
+    xp = bk.namespace(mt_vel)
+    shape = tuple(mt_vel.shape)
+    w_v = bk.asfloat(rng.standard_normal(shape), mt_vel)
+    w_h = bk.asfloat(rng.standard_normal(shape), mt_vel)
     step = mt_vel * sc.dt
-    x, flip_x = reflect(mt_pos[..., 0] + step * np.cos(mt_heading), sc.area_side)
-    y, flip_y = reflect(mt_pos[..., 1] + step * np.sin(mt_heading), sc.area_side)
-    vel = np.maximum(0.0, a * mt_vel + (1 - a) * sc.mt_speed_mean + s * sc.mt_speed_std * w_v)
+    x, flip_x = reflect(mt_pos[..., 0] + step * xp.cos(mt_heading), sc.area_side)
+    y, flip_y = reflect(mt_pos[..., 1] + step * xp.sin(mt_heading), sc.area_side)
+    vel = a * mt_vel + (1 - a) * sc.mt_speed_mean + s * sc.mt_speed_std * w_v
+    vel = bk.clip_min(vel, 0.0)
     heading = a * mt_heading + (1 - a) * mt_heading_mean + s * sc.mt_heading_std * w_h
-    heading = np.where(flip_x, np.pi - heading, heading)
-    heading = np.where(flip_y, -heading, heading)
     mean = mt_heading_mean
-    if sc.reflect_mean_heading:
-        mean = np.where(flip_x, np.pi - mean, mean)
-        mean = np.where(flip_y, -mean, mean)
-    pos = np.stack([x, y, np.zeros_like(x)], axis=-1)
+    if flip_x.any() or flip_y.any():
+        heading = xp.where(flip_x, np.pi - heading, heading)
+        heading = xp.where(flip_y, -heading, heading)
+        if sc.reflect_mean_heading:
+            mean = xp.where(flip_x, np.pi - mean, mean)
+            mean = xp.where(flip_y, -mean, mean)
+    pos = xp.stack([x, y, xp.zeros_like(x)], axis=-1)
     return pos, vel, heading, mean
 
 

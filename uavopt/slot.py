@@ -5,8 +5,11 @@ latency, energy and similarity at q(t) -> UAVs fly (flight energy of slot t) ->
 MTs move -> new tasks for t+1.
 """
 
+from typing import Any
+
 import numpy as np
 
+from . import backend as bk
 from . import cost as C
 from .channel import served_links, uav_distances
 from .mobility import box_violation, clip_to_box, fly, initial_mts, initial_uav_positions, move_mts
@@ -39,7 +42,7 @@ class DecisionError(ValueError):
 
 
 def _check_state(sc: Scenario, state: State) -> tuple[int, ...]:
-    batch = np.shape(state.uav_pos)[:-2]
+    batch = tuple(state.uav_pos.shape[:-2])
     want = {
         "uav_pos": (*batch, sc.n_uav, 3),
         "mt_pos": (*batch, sc.n_mt, 3),
@@ -50,13 +53,13 @@ def _check_state(sc: Scenario, state: State) -> tuple[int, ...]:
         "battery": (*batch, sc.n_uav),
     }
     for name, shape in want.items():
-        arr = np.asarray(getattr(state, name))
-        if arr.shape != shape:
+        arr = getattr(state, name)
+        if tuple(arr.shape) != shape:
             raise ValueError(
-                f"State.{name} has shape {arr.shape}, expected {shape} "
+                f"State.{name} has shape {tuple(arr.shape)}, expected {shape} "
                 f"(batch {batch}, n_uav={sc.n_uav}, n_mt={sc.n_mt})"
             )
-        if not np.all(np.isfinite(arr)):
+        if not bk.all_finite(arr):
             raise ValueError(f"State.{name} holds non-finite values")
     return batch
 
@@ -74,24 +77,26 @@ def _check_structure(sc: Scenario, decision: Decision, batch: tuple[int, ...]) -
         ("heading", n),
         ("pitch", n),
     ]:
-        arr = np.asarray(getattr(decision, name))
-        if arr.shape != (*batch, k):
+        arr = getattr(decision, name)
+        if not hasattr(arr, "shape"):
+            arr = np.asarray(arr)
+        if tuple(arr.shape) != (*batch, k):
             raise DecisionError(
-                f"Decision.{name} has shape {arr.shape}, expected {(*batch, k)} "
+                f"Decision.{name} has shape {tuple(arr.shape)}, expected {(*batch, k)} "
                 f"(batch {batch}, {'n_mt' if k == m else 'n_uav'}={k})"
             )
         if name in ("offload", "migrate"):
-            if not np.issubdtype(arr.dtype, np.integer):
+            if not bk.is_integer(arr):
                 raise DecisionError(
                     f"Decision.{name} must hold integers (-1 or a UAV index), got dtype {arr.dtype}"
                 )
-            if arr.size and (arr.min() < -1 or arr.max() > n - 1):
+            if arr.min() < -1 or arr.max() > n - 1:
                 raise DecisionError(
                     f"Decision.{name} must lie in [-1, {n - 1}] (-1 = "
                     f"{'local' if name == 'offload' else 'no migration'}), got values "
                     f"from {arr.min()} to {arr.max()}"
                 )
-        elif not np.all(np.isfinite(arr)):
+        elif not bk.all_finite(arr):
             raise DecisionError(f"Decision.{name} holds non-finite values")
 
 
@@ -104,7 +109,7 @@ def check_decision(sc: Scenario, state: State, decision: Decision) -> None:
     """
     metrics = evaluate_slot(sc, state, decision)
     outcome = {"boundary", "collision", "battery", "semantic"}
-    broken = {k: int(np.sum(v)) for k, v in metrics.violations.items() if k not in outcome}
+    broken = {k: int(v.sum()) for k, v in metrics.violations.items() if k not in outcome}
     broken = {k: v for k, v in broken.items() if v}
     if broken:
         lines = "; ".join(f"{k}: {v} ({VIOLATION_NAMES[k]})" for k, v in broken.items())
@@ -123,15 +128,12 @@ def _per_uav_sums(owner: np.ndarray, n: int, *values: np.ndarray) -> list[np.nda
     ``(..., N)`` array per value. One ``bincount`` over (batch entry, owner) bins:
     a scatter-add without a loop, and far faster than a one-hot product.
     """
-    batch = owner.shape[:-1]
+    batch = tuple(owner.shape[:-1])
     rows = int(np.prod(batch, dtype=np.int64))
-    bins = (np.arange(rows) * (n + 1)).reshape(*batch, 1) + (owner + 1)  # bin 0: nobody
-    bins = bins.ravel()
+    first = (bk.arange(rows, owner) * (n + 1)).reshape(*batch, 1)
+    bins = (first + (owner + 1)).reshape(-1)  # bin 0 of each entry: nobody
     size = rows * (n + 1)
-    return [
-        np.bincount(bins, weights=v.ravel(), minlength=size).reshape(*batch, n + 1)[..., 1:]
-        for v in values
-    ]
+    return [bk.bincount(bins, v.reshape(-1), size).reshape(*batch, n + 1)[..., 1:] for v in values]
 
 
 def evaluate_slot(sc: Scenario, state: State, decision: Decision) -> SlotMetrics:
@@ -156,18 +158,20 @@ def evaluate_slot(sc: Scenario, state: State, decision: Decision) -> SlotMetrics
     batch = _check_state(sc, state)
     _check_structure(sc, decision, batch)
     n = sc.n_uav
-    u = np.asarray(state.task_bits, float)
-    serv = np.asarray(decision.offload)
-    mig = np.asarray(decision.migrate)
-    bw = np.asarray(decision.bw, float)
-    bw_mig = np.asarray(decision.bw_mig, float)
-    cpu = np.asarray(decision.cpu, float)
+    like = state.uav_pos  # the backend (numpy or torch, and device) of the slot
+    xp = bk.namespace(like)
+    u = bk.asfloat(state.task_bits, like)
+    serv = bk.asarray(decision.offload, like)
+    mig = bk.asarray(decision.migrate, like)
+    bw = bk.asfloat(decision.bw, like)
+    bw_mig = bk.asfloat(decision.bw_mig, like)
+    cpu = bk.asfloat(decision.cpu, like)
 
     # Masks enter as 0/1 factors rather than np.where (several times faster here);
     # every blended term is finite, so 0 * term is exactly 0.
     off = serv >= 0
     migrated = off & (mig >= 0)
-    f_off, f_loc, f_mig = off.astype(float), (~off).astype(float), migrated.astype(float)
+    f_off, f_loc, f_mig = bk.asfloat(off), bk.asfloat(~off), bk.asfloat(migrated)
     exe = serv + migrated * (mig - serv)  # executing UAV e(m), -1 local
     covered, sinr_up, link_ok, sinr_mig = served_links(
         sc, state.uav_pos, state.mt_pos, serv * off, exe * off
@@ -185,7 +189,7 @@ def evaluate_slot(sc: Scenario, state: State, decision: Decision) -> SlotMetrics
     latency = lat_loc + f_off * (lat_off - lat_loc)  # inf stays inf when offloaded
     if migrated.any():
         lat_mig = C.migration_latency(sc, u, bw_mig, sinr_mig)
-        latency = latency + np.where(migrated, lat_mig, 0.0)
+        latency = latency + xp.where(migrated, lat_mig, 0.0)
 
     # ---- similarity (SPEC §5): a migrated task keeps its A2G hop's δ --------------
     task_sim = abg_similarity(sc, sinr_up) * f_off
@@ -197,7 +201,7 @@ def evaluate_slot(sc: Scenario, state: State, decision: Decision) -> SlotMetrics
     task_comp = C.compute_energy(sc, u, cpu) * f_off
     bw_sum, bw_mig_sum = _per_uav_sums(serv, n, bw * f_off, bw_mig * f_mig)
     cpu_sum, comp_energy = _per_uav_sums(exe, n, cpu * f_off, task_comp)
-    speed = np.asarray(decision.speed, float)
+    speed = bk.asfloat(decision.speed, like)
     fly_energy = sc.dt * C.propulsion_power(sc, speed)
     uav_energy = fly_energy + comp_energy
     latency_total = latency.sum(axis=-1)
@@ -208,12 +212,12 @@ def evaluate_slot(sc: Scenario, state: State, decision: Decision) -> SlotMetrics
     commanded = fly(sc, state.uav_pos, speed, decision.heading, decision.pitch)
     pos_next = clip_to_box(sc, commanded)
     d_next = uav_distances(pos_next)
-    close = (d_next < sc.d_min) & ~np.eye(n, dtype=bool)
-    battery_next = np.asarray(state.battery, float) - uav_energy
+    close = (d_next < sc.d_min) & ~bk.eye(n, like)
+    battery_next = bk.asfloat(state.battery, like) - uav_energy
 
     tol = 1.0 + BUDGET_RTOL
-    heading = np.asarray(decision.heading, float)
-    pitch = np.asarray(decision.pitch, float)
+    heading = bk.asfloat(decision.heading, like)
+    pitch = bk.asfloat(decision.pitch, like)
     # Conditions per task and per UAV, stacked so that one reduction counts them all.
     per_task = {
         "offload_coverage": off & ~covered,
@@ -229,16 +233,17 @@ def evaluate_slot(sc: Scenario, state: State, decision: Decision) -> SlotMetrics
         "cpu_budget": cpu_sum > sc.f_uav * tol,
         "speed": (speed < 0) | (speed > sc.v_max),
         "heading": (heading < -np.pi) | (heading >= np.pi),
-        "pitch": np.abs(pitch) > np.pi / 2,
+        "pitch": xp.abs(pitch) > np.pi / 2,
         "boundary": box_violation(sc, commanded),
         "collision": close.sum(axis=-1),
         "battery": battery_next < 0,
     }
     violations: dict[str, np.ndarray] = {}
     for group in (per_task, per_uav):
-        counts = np.stack(list(group.values()), axis=-1).sum(axis=-2, dtype=np.int64)
-        violations.update(zip(group, np.moveaxis(counts, -1, 0), strict=True))
-    violations["semantic"] = (similarity < sc.delta_th).astype(np.int64)
+        stacked = xp.stack([bk.as_int64(v) for v in group.values()], axis=-1)
+        counts = stacked.sum(axis=-2)
+        violations.update(zip(group, xp.moveaxis(counts, -1, 0), strict=True))
+    violations["semantic"] = bk.as_int64(similarity < sc.delta_th)
     violations = {k: violations[k] for k in VIOLATION_NAMES}
     penalty = (
         sc.pen_collision * violations["collision"]
@@ -270,12 +275,19 @@ def _draw_tasks(sc: Scenario, rng: np.random.Generator, shape: tuple[int, ...]) 
     return rng.uniform(sc.task_bits_min, sc.task_bits_max, shape)
 
 
-def reset(sc: Scenario, rng: np.random.Generator, batch: tuple[int, ...] = ()) -> State:
+def reset(
+    sc: Scenario,
+    rng: np.random.Generator,
+    batch: tuple[int, ...] = (),
+    device: Any = None,
+) -> State:
     """Initial state of an episode (SPEC §2) for a batch of independent scenarios.
 
     Draws, in this order: UAV positions (rejection-sampled to d_min), MT positions,
     mean headings, speeds and headings, then the first tasks. ``batch`` is the
-    leading batch shape of every returned array.
+    leading batch shape of every returned array. ``device=None`` returns numpy
+    arrays; a torch device (``"cpu"``, ``"cuda"``) returns float64 tensors there,
+    with the same numbers (the draws are numpy's either way).
     """
     if not isinstance(rng, np.random.Generator):
         raise TypeError(
@@ -285,7 +297,7 @@ def reset(sc: Scenario, rng: np.random.Generator, batch: tuple[int, ...] = ()) -
     batch = tuple(int(b) for b in batch)
     uav_pos = initial_uav_positions(sc, rng, batch)
     mt_pos, mt_vel, mt_heading, mt_mean = initial_mts(sc, rng, batch)
-    return State(
+    state = State(
         uav_pos=uav_pos,
         mt_pos=mt_pos,
         mt_vel=mt_vel,
@@ -295,6 +307,7 @@ def reset(sc: Scenario, rng: np.random.Generator, batch: tuple[int, ...] = ()) -
         battery=np.full((*batch, sc.n_uav), sc.e_batt),
         t=np.zeros(batch, dtype=np.int64),
     )
+    return state if device is None else state.to(device)
 
 
 def step(
@@ -315,8 +328,8 @@ def step(
         mt_vel=mt_vel,
         mt_heading=mt_heading,
         mt_heading_mean=mt_mean,
-        task_bits=_draw_tasks(sc, rng, np.shape(state.task_bits)),
+        task_bits=bk.asfloat(_draw_tasks(sc, rng, tuple(state.task_bits.shape)), mt_vel),
         battery=metrics.battery_next,
-        t=np.asarray(state.t) + 1,
+        t=bk.asarray(state.t, mt_vel) + 1,
     )
     return nxt, metrics

@@ -10,6 +10,8 @@ from typing import Any, Self
 
 import numpy as np
 
+from .backend import asarray, is_torch, namespace, to_backend
+
 __all__ = ["VIOLATION_NAMES", "Decision", "SlotMetrics", "State"]
 
 
@@ -24,9 +26,13 @@ class _Arrays:
         """The entries ``idx`` of the leading batch shape (numpy indexing)."""
         return type(self)(**{k: _index(v, idx) for k, v in self._items()})
 
+    def to(self, device: Any = None) -> Self:
+        """Every array on a backend: ``None`` numpy, else a torch device such as
+        ``"cpu"`` or ``"cuda"`` (floats as float64, integers kept)."""
+        return type(self)(**{k: _map(v, lambda x: to_backend(x, device)) for k, v in self._items()})
+
     def where(self, mask: np.ndarray, other: Self) -> Self:
         """Entries of ``other`` where ``mask`` (shape ``batch_shape``) is true."""
-        mask = np.asarray(mask, bool)
         out = {}
         for (k, a), (_, b) in zip(self._items(), other._items(), strict=True):
             if isinstance(a, dict):
@@ -39,16 +45,20 @@ class _Arrays:
         return [(f.name, getattr(self, f.name)) for f in dataclasses.fields(self)]
 
 
-def _index(v: Any, idx: Any) -> Any:
+def _map(v: Any, fn: Any) -> Any:
     if isinstance(v, dict):
-        return {k: np.asarray(x)[idx] for k, x in v.items()}
-    return np.asarray(v)[idx]
+        return {k: fn(x) for k, x in v.items()}
+    return fn(v)
 
 
-def _where(mask: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    a, b = np.asarray(a), np.asarray(b)
-    m = mask.reshape(mask.shape + (1,) * (a.ndim - mask.ndim))
-    return np.where(m, a, b)
+def _index(v: Any, idx: Any) -> Any:
+    return _map(v, lambda x: x[idx] if is_torch(x) else np.asarray(x)[idx])
+
+
+def _where(mask: Any, a: Any, b: Any) -> Any:
+    mask = asarray(mask, a)
+    m = mask.reshape(tuple(mask.shape) + (1,) * (a.ndim - mask.ndim))
+    return namespace(a).where(m, a, b)
 
 
 @dataclass(frozen=True)
@@ -77,7 +87,7 @@ class State(_Arrays):
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
-        return np.shape(self.uav_pos)[:-2]
+        return tuple(self.uav_pos.shape[:-2])
 
 
 @dataclass(frozen=True)
@@ -111,7 +121,7 @@ class Decision(_Arrays):
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
-        return np.shape(self.speed)[:-1]
+        return tuple(np.shape(self.speed) if not is_torch(self.speed) else self.speed.shape)[:-1]
 
 
 #: The constraints of SPEC sections 2, 6 and 9 that ``evaluate_slot`` counts, with
