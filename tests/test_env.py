@@ -1,0 +1,226 @@
+"""Environments, action encoding, observations and the heterogeneous graph."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pettingzoo.test import parallel_seed_test
+
+import uavopt
+from uavopt.env import (
+    ActionError,
+    BatchedEnv,
+    UavSemComEnv,
+    action_dim,
+    build_graph,
+    decode_actions,
+    make,
+    obs_dim,
+    relaxed_actions,
+)
+from uavopt.testing import check_env
+
+torch = pytest.importorskip("torch")
+PRESETS = ["calibrated-v1", "paper-v1"]
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_check_env_parallel(preset):
+    check_env(UavSemComEnv(preset, horizon=25), steps=40)
+    parallel_seed_test(lambda: UavSemComEnv(preset, horizon=25), num_cycles=30)
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("device", [None, "cpu"])
+def test_check_env_batched(preset, device):
+    check_env(BatchedEnv(preset, num_envs=3, horizon=15, device=device), steps=35)
+
+
+def test_check_env_catches_faults(monkeypatch):
+    env = BatchedEnv(num_envs=2, horizon=10)
+    real = BatchedEnv._output
+
+    def nan_obs(self):
+        out = real(self)
+        obs = out.obs.copy()
+        obs[..., 0] = np.nan
+        return out.__class__(obs, out.state, out.graph, out.t)
+
+    monkeypatch.setattr(BatchedEnv, "_output", nan_obs)
+    with pytest.raises(AssertionError, match="obs holds non-finite"):
+        check_env(env, steps=3)
+    monkeypatch.setattr(BatchedEnv, "_output", real)
+    real_reset = BatchedEnv.reset
+    monkeypatch.setattr(BatchedEnv, "reset", lambda self, seed=None: real_reset(self, None))
+    with pytest.raises(AssertionError, match="differ"):
+        check_env(BatchedEnv(num_envs=2, horizon=10), steps=3)
+
+
+def test_registry_and_versioned_names():
+    env = make("uavopt/SemComMEC-v1", horizon=5)
+    assert isinstance(env, UavSemComEnv) and env.metadata["name"].endswith("_v1")
+    assert isinstance(make("uavopt/SemComMEC-batched-v1", num_envs=2), BatchedEnv)
+    with pytest.raises(KeyError, match="registered"):
+        make("uavopt/SemComMEC-v0")
+
+
+def test_auto_reset_at_the_horizon():
+    env = BatchedEnv(num_envs=2, seed=1, horizon=3)
+    env.reset()
+    zeros = np.zeros((2, 3, env.layout.dim))
+    for t in range(3):
+        out, reward, term, trunc, info = env.step(zeros)
+        assert not term.any() and trunc.all() == (t == 2)
+    assert "final" in info and (out.t == 0).all() and (info["final"].t == 3).all()
+    assert reward.shape == (2, 3)
+    np.testing.assert_array_equal(reward[:, 0], info["metrics"].reward)
+
+
+def test_torch_outputs_on_the_chosen_device_equal_numpy():
+    a, b = BatchedEnv(num_envs=4, seed=3), BatchedEnv(num_envs=4, seed=3, device="cpu")
+    oa, ob = a.reset(), b.reset()
+    assert isinstance(ob.obs, torch.Tensor) and ob.obs.dtype == torch.float64
+    raw = np.random.default_rng(0).uniform(-1, 1, (4, 3, a.layout.dim))
+    for _ in range(3):
+        oa, ra, *_ = a.step(raw)
+        ob, rb, *_ = b.step(torch.as_tensor(raw))
+    np.testing.assert_allclose(ob.obs.numpy(), oa.obs, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(rb.numpy(), ra, rtol=1e-11)
+    for x, y in zip(ob.graph, oa.graph, strict=True):
+        np.testing.assert_allclose(x.numpy(), y, rtol=1e-11, atol=1e-12)
+
+
+# --- actions -------------------------------------------------------------------------
+
+
+def _setup(preset, seed, batch=(16,), **over):
+    sc = uavopt.load_scenario(preset, **over)
+    rng = np.random.default_rng(seed)
+    state = uavopt.reset(sc, rng, batch)
+    ch = uavopt.channel_state(sc, state.uav_pos, state.mt_pos)
+    raw = rng.uniform(-1, 1, (*batch, sc.n_uav, action_dim(sc)))
+    # exact edges of the box too
+    raw[rng.random(raw.shape) < 0.05] = 1.0
+    raw[rng.random(raw.shape) < 0.05] = -1.0
+    return sc, state, ch, raw
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    preset=st.sampled_from(PRESETS),
+    n_uav=st.integers(1, 5),
+    n_mt=st.integers(1, 14),
+    r=st.sampled_from([150.0, 500.0, 2000.0]),
+)
+def test_executed_decisions_meet_every_constraint(seed, preset, n_uav, n_mt, r):
+    sc, state, ch, raw = _setup(preset, seed, n_uav=n_uav, n_mt=n_mt, r_u2m=r, r_u2u=r)
+    dec = decode_actions(sc, state, raw, ch)
+    uavopt.check_decision(sc, state, dec)  # coverage, links, shares, budgets, flight
+    m = uavopt.evaluate_slot(sc, state, dec)
+    commanded = uavopt.mobility.fly(sc, state.uav_pos, dec.speed, dec.heading, dec.pitch)
+    z = commanded[..., 2]
+    assert np.all((z >= sc.z_min - 1e-6) & (z <= sc.z_max + 1e-6))  # altitude kept
+    assert np.isfinite(m.latency).all()
+
+
+def test_decoding_follows_the_documented_rules():
+    sc, state, ch, raw = _setup("calibrated-v1", 0, batch=(64,))
+    dec = decode_actions(sc, state, raw, ch)
+    lay = uavopt.env.ActionLayout(sc.n_uav, sc.n_mt)
+    sl = lay.slices
+    np.testing.assert_allclose(dec.speed, sc.v_max * (raw[..., 0] + 1) / 2)
+    score = np.where(ch.cover, raw[..., sl["offload"]], -np.inf)
+    for b in range(64):
+        for m in range(sc.n_mt):
+            best = int(np.argmax(score[b, :, m]))
+            want = best if score[b, best, m] > lay.local_score else -1
+            assert dec.offload[b, m] == want
+            if want >= 0:  # uplink share: softmax over the server's served MTs
+                served = dec.offload[b] == want
+                logit = lay.share_scale * raw[b, want, sl["bw"]]
+                w = np.exp(logit[served] - logit[served].max())
+                share = dict(zip(np.flatnonzero(served), w / w.sum() * sc.bw_uav, strict=True))
+                np.testing.assert_allclose(dec.bw[b, m], share[m], rtol=1e-12)
+
+
+def test_bad_actions_name_the_problem():
+    sc, state, ch, raw = _setup("calibrated-v1", 0, batch=(2,))
+    raw[1, 2, 5] = 1.5
+    with pytest.raises(ActionError, match=r"uav_2, component 5 of 'offload'"):
+        decode_actions(sc, state, raw, ch)
+    with pytest.raises(ActionError, match="expected"):
+        decode_actions(sc, state, raw[..., :-1], ch)
+    env = UavSemComEnv(horizon=3)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="no action for agent"):
+        env.step({"uav_0": np.zeros(action_dim(env.scenario))})
+
+
+def test_relaxed_gradients_reach_every_action_component():
+    # large radii: every MT is covered by every UAV and every pair is linked
+    sc, state, _ch, raw = _setup("calibrated-v1", 4, batch=(8,), r_u2m=5000.0, r_u2u=5000.0)
+    st_t = state.to("cpu")
+    ch_t = uavopt.channel_state(sc, st_t.uav_pos, st_t.mt_pos)
+    a = torch.tensor(raw * 0.9, requires_grad=True)  # inside the box: no flat clip
+    gen = torch.Generator().manual_seed(0)
+    relaxed = relaxed_actions(sc, st_t, a, ch_t, tau=0.7, generator=gen)
+    weights = torch.Generator().manual_seed(1)
+    loss = sum((x * torch.rand(x.shape, generator=weights, dtype=x.dtype)).sum() for x in relaxed)
+    loss.backward()
+    assert torch.isfinite(a.grad).all()
+    dead = (a.grad == 0).nonzero().tolist()
+    assert not dead, f"components without gradient: {dead[:10]}"
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_noise_free_relaxation_argmax_is_the_executed_decision(preset):
+    sc, state, ch, raw = _setup(preset, 2, batch=(32,))
+    dec = decode_actions(sc, state, raw, ch)
+    st_t = state.to("cpu")
+    ch_t = uavopt.channel_state(sc, st_t.uav_pos, st_t.mt_pos)
+    rel = relaxed_actions(sc, st_t, torch.as_tensor(raw), ch_t, tau=1.0)
+    np.testing.assert_array_equal(rel.offload.argmax(-1).numpy() - 1, dec.offload)
+    targets = uavopt.env.migration_targets(sc.n_uav)
+    serv = np.where(dec.offload >= 0, dec.offload, 0)
+    opt = np.take_along_axis(rel.migrate.numpy(), serv[:, None, :, None], axis=1)[:, 0].argmax(-1)
+    want = np.where((dec.offload >= 0) & (opt > 0), targets[serv, opt], -1)
+    np.testing.assert_array_equal(want, dec.migrate)
+    np.testing.assert_allclose(rel.speed.numpy(), dec.speed, rtol=1e-12)
+
+
+# --- observations and graph ------------------------------------------------------------
+
+
+def test_observation_layout_and_masks():
+    sc = uavopt.load_scenario(r_u2m=300.0, r_u2u=400.0)
+    env = BatchedEnv(sc, num_envs=32, seed=5)
+    out = env.reset()
+    assert out.obs.shape == (32, 3, obs_dim(sc))
+    ch = uavopt.channel_state(sc, env.state.uav_pos, env.state.mt_pos)
+    mts = out.obs[..., 8 + 4 * 2 :].reshape(32, 3, sc.n_mt, 7)
+    np.testing.assert_array_equal(mts[..., 0], ch.cover)
+    assert np.all(mts[~ch.cover] == 0)  # out of range: all zero
+    rel = (env.state.mt_pos[:, None] - env.state.uav_pos[:, :, None]) / sc.r_u2m
+    np.testing.assert_allclose(mts[..., 1:4][ch.cover], rel[ch.cover])
+    np.testing.assert_allclose(mts[..., 6][ch.cover], ch.plos[ch.cover])
+    nb = out.obs[..., 8 : 8 + 8].reshape(32, 3, 2, 4)
+    np.testing.assert_array_equal(nb[:, 0, :, 0], ch.links[:, 0, 1:])  # uav_0's others: 1, 2
+    np.testing.assert_allclose(out.obs[..., 6], 1.0)  # full battery
+
+
+@pytest.mark.parametrize("n_mt", [6, 10, 14])
+def test_graph_pads_to_m_max(n_mt):
+    sc = uavopt.load_scenario(n_mt=n_mt)
+    env = BatchedEnv(sc, num_envs=4, seed=0, m_max=14)
+    g = env.reset().graph
+    assert g.mt_x.shape == (4, 14, 3) and g.adj_mu.shape == (4, 3, 14)
+    assert g.edge_mu.shape == (4, 3, 14, 5) and g.edge_uu.shape == (4, 3, 3, 5)
+    assert g.mt_mask[:, :n_mt].all() and not g.mt_mask[:, n_mt:].any()
+    assert not g.adj_mu[..., n_mt:].any() and np.all(g.edge_mu[..., n_mt:, :] == 0)
+    assert not g.adj_uu[:, np.arange(3), np.arange(3)].any()  # no self loops
+    ch = uavopt.channel_state(sc, env.state.uav_pos, env.state.mt_pos)
+    np.testing.assert_array_equal(g.adj_mu[..., :n_mt], ch.cover)
+    np.testing.assert_allclose(g.edge_mu[..., :n_mt, 3][ch.cover], ch.plos[ch.cover])
+    with pytest.raises(ValueError, match="m_max=4 is smaller"):
+        build_graph(sc, env.state, ch, np.zeros((4, 3, 3)), m_max=4)

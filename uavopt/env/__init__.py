@@ -1,0 +1,35 @@
+"""Multi-agent environments on top of :func:`uavopt.step` (no physics here)."""
+
+from .actions import (
+    ActionError,
+    ActionLayout,
+    RelaxedDecision,
+    action_dim,
+    decode_actions,
+    migration_targets,
+    relaxed_actions,
+)
+from .batched import BatchedEnv, EnvOutput
+from .observe import HeteroGraph, build_graph, global_state, obs_dim, observe, state_dim
+from .parallel import ENVIRONMENTS, UavSemComEnv, make
+
+__all__ = [
+    "ENVIRONMENTS",
+    "ActionError",
+    "ActionLayout",
+    "BatchedEnv",
+    "EnvOutput",
+    "HeteroGraph",
+    "RelaxedDecision",
+    "UavSemComEnv",
+    "action_dim",
+    "build_graph",
+    "decode_actions",
+    "global_state",
+    "make",
+    "migration_targets",
+    "obs_dim",
+    "observe",
+    "relaxed_actions",
+    "state_dim",
+]

@@ -1,0 +1,349 @@
+"""The action encoding of a UAV agent, executed (argmax) and relaxed (torch).
+
+Each UAV agent ``n`` emits one flat vector ``a_n`` of :func:`action_dim` entries in
+[-1, 1] (a tanh actor's output). Its layout (:class:`ActionLayout`), with ``M`` MT
+slots in MT index order and ``N`` UAVs:
+
+============  ==========  ==============================================================
+slice         size        meaning
+============  ==========  ==============================================================
+flight        3           speed, heading, pitch (see below)
+offload       M           score of this UAV for serving each MT
+migrate       M · N       per MT, logits over {keep, the other N-1 UAVs in index order}
+bw            M           uplink-share logits of the MTs this UAV serves
+bw_mig        M           A2A-share logits of the tasks this UAV migrates out
+cpu           M           CPU-share logits of the tasks this UAV executes
+============  ==========  ==============================================================
+
+Decoding (:func:`decode_actions`) can only produce decisions that meet every
+constraint of SPEC §2 and §6:
+
+- speed = v_max (a + 1)/2 ∈ [0, v_max]; heading = π a (π itself maps to -π);
+  sin(pitch) = a scaled into the range that keeps the altitude in [z_min, z_max]
+  after the move (a = 0 level, ±1 the steepest climb or descent allowed).
+- each MT goes to the covering UAV with the highest score, or stays local when no
+  covering UAV's score beats :attr:`ActionLayout.local_score` (0);
+- a served task follows its serving UAV's migration logits, over keep and the linked
+  neighbours only;
+- shares are softmaxes (logits times :attr:`ActionLayout.share_scale`) over the tasks
+  a UAV serves (uplink), migrates (A2A) and executes (CPU), times the pool.
+
+The relaxed path (:func:`relaxed_actions`, torch) replaces every argmax by a
+gumbel-softmax with temperature ``tau`` and every share by its expectation under
+those probabilities, so gradients reach every action component; the learners train
+through it and execute the argmax path.
+"""
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .. import backend as bk
+from ..channel import Channel
+from ..scenario import Scenario
+from ..types import Decision, State
+
+__all__ = [
+    "ActionError",
+    "ActionLayout",
+    "RelaxedDecision",
+    "action_dim",
+    "decode_actions",
+    "migration_targets",
+    "relaxed_actions",
+]
+
+
+class ActionError(ValueError):
+    """Raw actions of the wrong shape or outside [-1, 1]."""
+
+
+@dataclass(frozen=True)
+class ActionLayout:
+    """Slices of one agent's action vector and the decoding constants.
+
+    Attributes:
+        n_uav, n_mt: N and M of the scenario.
+        local_score: the score an MT's local option has; a UAV must beat it.
+        share_scale: logits are multiplied by this before a softmax (a tanh output
+            in [-1, 1] then spans share ratios up to e^(2·scale)).
+        offload_scale: scores are multiplied by this in the relaxed softmax.
+    """
+
+    n_uav: int
+    n_mt: int
+    local_score: float = 0.0
+    share_scale: float = 4.0
+    offload_scale: float = 4.0
+
+    @property
+    def dim(self) -> int:
+        return 3 + self.n_mt * (4 + self.n_uav)
+
+    @property
+    def slices(self) -> dict[str, slice]:
+        m, n = self.n_mt, self.n_uav
+        edges = {"flight": 3, "offload": m, "migrate": m * n, "bw": m, "bw_mig": m, "cpu": m}
+        out, start = {}, 0
+        for name, size in edges.items():
+            out[name] = slice(start, start + size)
+            start += size
+        return out
+
+
+def action_dim(sc: Scenario) -> int:
+    """Length of one agent's action vector: 3 + M (4 + N)."""
+    return ActionLayout(sc.n_uav, sc.n_mt).dim
+
+
+def migration_targets(n_uav: int) -> np.ndarray:
+    """``(N, N)`` int: the UAV that option ``j`` of source ``n`` sends a task to
+    (option 0 = keep = ``n`` itself, then the other UAVs in index order)."""
+    j = np.arange(n_uav)
+    n = np.arange(n_uav)[:, None]
+    return np.where(j == 0, n, np.where(j - 1 < n, j - 1, j))
+
+
+def _split(layout: ActionLayout, a: Any) -> dict[str, Any]:
+    m, n = layout.n_mt, layout.n_uav
+    parts = {k: a[..., s] for k, s in layout.slices.items()}
+    parts["migrate"] = parts["migrate"].reshape(*a.shape[:-1], m, n)
+    return parts
+
+
+def _check(layout: ActionLayout, actions: Any, batch: tuple[int, ...]) -> None:
+    want = (*batch, layout.n_uav, layout.dim)
+    if tuple(actions.shape) != want:
+        raise ActionError(
+            f"actions have shape {tuple(actions.shape)}, expected {want} "
+            f"(batch, n_uav, action_dim = 3 + M·(4 + N))"
+        )
+    if not bk.all_finite(actions):
+        raise ActionError("actions hold non-finite values")
+    lo, hi = float(actions.min()), float(actions.max())
+    if lo < -1.0 or hi > 1.0:
+        where = np.argwhere(np.abs(bk.to_numpy(actions)) > 1.0)[0]
+        agent, comp = int(where[-2]), int(where[-1])
+        name = next(k for k, s in layout.slices.items() if s.start <= comp < s.stop)
+        raise ActionError(
+            f"actions must lie in [-1, 1], got values in [{lo:.4g}, {hi:.4g}] "
+            f"(first at batch entry {tuple(int(i) for i in where[:-2])}, agent uav_{agent}, "
+            f"component {comp} of '{name}')"
+        )
+
+
+def _flight(sc: Scenario, uav_z: Any, raw: Any) -> tuple[Any, Any, Any]:
+    """Speed, heading, pitch from raw flight actions ``(..., N, 3)`` in [-1, 1].
+
+    sin(pitch) = a · hi for a ≥ 0 and a · |lo| for a < 0, where [lo, hi] ⊆ [-1, 1] is
+    the range of sin θV that keeps the altitude in [z_min, z_max] at this speed: a = 0
+    is level flight, ±1 the steepest climb or descent allowed (and the map has a
+    gradient everywhere inside).
+    """
+    xp = bk.namespace(raw)
+    speed = sc.v_max * 0.5 * (raw[..., 0] + 1.0)
+    heading = np.pi * raw[..., 1]
+    heading = xp.where(heading >= np.pi, -np.pi, heading)
+    step = speed * sc.dt
+    safe = xp.where(step > 0, step, 1.0)
+    down = xp.where(step > 0, xp.clip((uav_z - sc.z_min) / safe, 0.0, 1.0), 1.0)
+    up = xp.where(step > 0, xp.clip((sc.z_max - uav_z) / safe, 0.0, 1.0), 1.0)
+    a = raw[..., 2]
+    pitch = xp.arcsin(xp.where(a >= 0, a * up, a * down))
+    return speed, heading, pitch
+
+
+def _masked_softmax(logits: Any, mask: Any, axis: int = -1) -> Any:
+    """Softmax of ``logits`` over the entries where ``mask``; 0 elsewhere and on rows
+    without any entry."""
+    xp = bk.namespace(logits)
+    neg = xp.where(mask, logits, -np.inf)
+    top = (
+        neg.max(axis=axis, keepdims=True)
+        if not bk.is_torch(neg)
+        else neg.amax(dim=axis, keepdim=True)
+    )
+    top = xp.where(xp.isfinite(top), top, 0.0)
+    e = xp.where(mask, xp.exp(logits - top), 0.0)
+    total = e.sum(axis=axis, keepdims=True) if not bk.is_torch(e) else e.sum(dim=axis, keepdim=True)
+    return e / xp.where(total > 0, total, 1.0)
+
+
+def decode_actions(
+    sc: Scenario,
+    state: State,
+    actions: Any,
+    channel: Channel,
+    layout: ActionLayout | None = None,
+) -> Decision:
+    """The executed (argmax) decision of raw actions ``(..., N, A)`` in [-1, 1].
+
+    Args:
+        sc: the scenario.
+        state: the slot's state (batch shape ``(...)``), numpy or torch.
+        actions: raw actions, same backend; ``A`` = :func:`action_dim`.
+        channel: the slot's :func:`uavopt.channel_state` (coverage and links).
+        layout: decoding constants (default :class:`ActionLayout`).
+
+    Returns:
+        A :class:`uavopt.Decision` meeting every constraint of SPEC §2 and §6.
+
+    Raises:
+        ActionError: wrong shape, non-finite values or values outside [-1, 1].
+    """
+    layout = layout or ActionLayout(sc.n_uav, sc.n_mt)
+    like = state.uav_pos
+    actions = bk.asfloat(actions, like)
+    batch = tuple(like.shape[:-2])
+    _check(layout, actions, batch)
+    xp = bk.namespace(like)
+    n, m = sc.n_uav, sc.n_mt
+    p = _split(layout, actions)
+    speed, heading, pitch = _flight(sc, like[..., 2], p["flight"])
+
+    # offloading: the covering UAV with the best score, if it beats the local option
+    score = xp.where(channel.cover, p["offload"], -np.inf)  # (..., N, M)
+    best = xp.argmax(score, axis=-2)  # (..., M)
+    best_score = bk.take_along(score, best[..., None, :], axis=-2)[..., 0, :]
+    offload = xp.where(best_score > layout.local_score, best, -1)
+    off = offload >= 0
+    serv = xp.where(off, offload, 0)
+
+    # migration: the serving UAV's logits over keep and its linked neighbours
+    targets = bk.asarray(migration_targets(n), serv)  # (N, N): option j of n -> UAV
+    allowed = channel.links[..., bk.arange(n, serv)[:, None], targets]  # (..., N, N)
+    allowed = allowed | (bk.arange(n, serv) == 0)  # keep is always allowed
+    idx = xp.broadcast_to(serv[..., None, :, None], (*batch, 1, m, n))
+    mine = bk.take_along(p["migrate"], idx, axis=-3)[..., 0, :, :]  # (..., M, N_opt)
+    ok = bk.take_along(allowed, xp.broadcast_to(serv[..., :, None], (*batch, m, n)), axis=-2)
+    choice = xp.argmax(xp.where(ok, mine, -np.inf), axis=-1)  # (..., M)
+    target = targets[serv, choice]
+    migrate = xp.where(off & (choice > 0), target, -1)
+    migrated = migrate >= 0
+    exe = xp.where(migrated, migrate, offload)
+
+    # shares: softmaxes over each UAV's served / migrated / executed tasks
+    uav = bk.arange(n, serv)[:, None]
+    served_by = (offload[..., None, :] == uav) & off[..., None, :]  # (..., N, M)
+    mig_by = served_by & migrated[..., None, :]
+    exe_by = (exe[..., None, :] == uav) & off[..., None, :]
+    s = layout.share_scale
+
+    def share(logit: Any, mask: Any, pool: float) -> Any:
+        w = _masked_softmax(s * logit, mask, axis=-1) * pool  # (..., N, M)
+        return w.sum(axis=-2) if not bk.is_torch(w) else w.sum(dim=-2)
+
+    bw = share(p["bw"], served_by, sc.bw_uav)
+    bw_mig = share(p["bw_mig"], mig_by, sc.bw_a2a)
+    cpu = share(p["cpu"], exe_by, sc.f_uav)
+    as_int = bk.as_int64
+    return Decision(as_int(offload), as_int(migrate), bw, bw_mig, cpu, speed, heading, pitch)
+
+
+class RelaxedDecision(NamedTuple):
+    """The differentiable relaxation of a decision (torch tensors).
+
+    Attributes:
+        offload: ``(..., M, N+1)`` probabilities of {local, UAV 0, ..., UAV N-1}.
+        migrate: ``(..., N, M, N)`` per source UAV and MT, probabilities of the
+            options {keep, other UAVs in index order} (:func:`migration_targets`).
+        execute: ``(..., N, M)`` probability that UAV k executes task m.
+        bw, bw_mig, cpu: ``(..., N, M)`` expected shares [Hz, Hz, cycles/s] of UAV n
+            for task m (uplink at the server, A2A at the source, CPU at the executor).
+        speed, heading, pitch: ``(..., N)`` flight [m/s, rad, rad].
+    """
+
+    offload: Any
+    migrate: Any
+    execute: Any
+    bw: Any
+    bw_mig: Any
+    cpu: Any
+    speed: Any
+    heading: Any
+    pitch: Any
+
+
+def _gumbel_softmax(logits: Any, mask: Any, tau: float, generator: Any) -> Any:
+    import torch
+
+    if generator is not None:
+        u = torch.rand(logits.shape, generator=generator, dtype=logits.dtype)
+        u = u.to(logits.device).clamp(1e-12, 1.0 - 1e-12)
+        logits = logits - torch.log(-torch.log(u))
+    return _masked_softmax(logits / tau, mask, axis=-1)
+
+
+def relaxed_actions(
+    sc: Scenario,
+    state: State,
+    actions: Any,
+    channel: Channel,
+    tau: float = 1.0,
+    generator: Any = None,
+    layout: ActionLayout | None = None,
+) -> RelaxedDecision:
+    """Differentiable relaxation of :func:`decode_actions` (torch).
+
+    Args:
+        actions: ``(..., N, A)`` torch tensor (may require grad).
+        channel: coverage and links of the slot (tensors on ``actions``' device).
+        tau: gumbel-softmax temperature (> 0); small is close to the argmax.
+        generator: a ``torch.Generator`` for the gumbel noise; ``None`` gives the
+            noise-free softmax (its argmax equals the executed decision).
+
+    Returns:
+        :class:`RelaxedDecision`.
+    """
+    import torch
+
+    if tau <= 0:
+        raise ValueError(f"tau must be > 0, got {tau}")
+    layout = layout or ActionLayout(sc.n_uav, sc.n_mt)
+    n, _m = sc.n_uav, sc.n_mt
+    dev = actions.device
+    actions = actions.to(torch.float64)
+    uav_z = torch.as_tensor(state.uav_pos[..., 2], dtype=torch.float64, device=dev)
+    cover = torch.as_tensor(channel.cover, device=dev)
+    links = torch.as_tensor(channel.links, device=dev)
+    p = _split(layout, actions)
+    # keep sin(pitch) off ±1, where arcsin has an infinite derivative
+    flight = torch.cat([p["flight"][..., :2], p["flight"][..., 2:].clamp(-1 + 1e-6, 1 - 1e-6)], -1)
+    speed, heading, pitch = _flight(sc, uav_z, flight)
+
+    # offloading over {local, UAV 0..N-1}
+    local = torch.full_like(p["offload"][..., :1, :], layout.local_score)
+    scores = torch.cat([local, p["offload"]], dim=-2) * layout.offload_scale  # (..., N+1, M)
+    opts = torch.cat([torch.ones_like(cover[..., :1, :]), cover], dim=-2)
+    p_off = _gumbel_softmax(scores.transpose(-1, -2), opts.transpose(-1, -2), tau, generator)
+
+    # migration options per source UAV, masked by its links
+    targets = torch.as_tensor(migration_targets(n), device=dev)
+    allowed = links[..., torch.arange(n, device=dev)[:, None], targets]
+    allowed = allowed | (torch.arange(n, device=dev) == 0)
+    p_mig = _gumbel_softmax(
+        p["migrate"], allowed[..., :, None, :].expand(p["migrate"].shape), tau, generator
+    )  # (..., N_src, M, N_opt)
+    onehot = torch.nn.functional.one_hot(targets, n).to(torch.float64)  # (N_src, N_opt, N_k)
+    serve = p_off[..., 1:].transpose(-1, -2)  # (..., N, M)
+    execute = torch.einsum("...nm,...nmj,njk->...km", serve, p_mig, onehot)
+    migrating = serve * (1.0 - p_mig[..., 0])
+
+    s = layout.share_scale
+
+    def soft_share(logit: Any, weight: Any, pool: float) -> Any:
+        e = weight * torch.exp(s * logit - (s * logit).amax(dim=-1, keepdim=True))
+        return pool * e / e.sum(dim=-1, keepdim=True).clamp_min(1e-300)
+
+    return RelaxedDecision(
+        offload=p_off,
+        migrate=p_mig,
+        execute=execute,
+        bw=soft_share(p["bw"], serve, sc.bw_uav),
+        bw_mig=soft_share(p["bw_mig"], migrating, sc.bw_a2a),
+        cpu=soft_share(p["cpu"], execute, sc.f_uav),
+        speed=speed,
+        heading=heading,
+        pitch=pitch,
+    )
