@@ -86,10 +86,13 @@ def test_parse_seeds():
             parse_seeds(bad)
 
 
-def test_readme_python_example_runs():
-    """The library example of the README runs as written."""
+@pytest.mark.parametrize("doc", ["README.md", "docs/env.md"])
+def test_python_examples_in_docs_run(doc):
+    """Every python example of the docs runs as written."""
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    block = text.split("```python\n", 1)[1].split("```", 1)[0]
-    exec(compile(block, "README.md", "exec"), {})
+    text = (Path(__file__).resolve().parents[1] / doc).read_text()
+    blocks = [b.split("```", 1)[0] for b in text.split("```python\n")[1:]]
+    assert blocks
+    for block in blocks:
+        exec(compile(block, doc, "exec"), {})

@@ -37,7 +37,10 @@ __all__ = [
 
 def is_torch(x: Any) -> bool:
     """True for a ``torch.Tensor`` (without importing torch)."""
-    return type(x).__module__.startswith("torch")
+    if type(x) is np.ndarray:  # the hot case, decided without a module lookup
+        return False
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(x, torch.Tensor)
 
 
 def namespace(x: Any) -> Any:
@@ -50,6 +53,8 @@ def namespace(x: Any) -> Any:
 def asfloat(x: Any, like: Any = None) -> Any:
     """``x`` as a float64 array of the backend of ``like`` (or of ``x`` itself)."""
     ref = x if like is None else like
+    if type(ref) is np.ndarray or not is_torch(ref):
+        return np.asarray(x, dtype=float)
     if is_torch(ref):
         torch = sys.modules["torch"]
         return torch.as_tensor(x, dtype=torch.float64, device=ref.device)
