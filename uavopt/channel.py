@@ -49,10 +49,16 @@ def db_to_linear(x_db: np.ndarray | float) -> np.ndarray | float:
 
 
 def _pair_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """‖a - b‖ over the last axis (length 3), broadcasting the others."""
-    d = a - b
-    d = d * d
-    return namespace(d).sqrt(d[..., 0] + d[..., 1] + d[..., 2])
+    """‖a - b‖ over the last axis (length 3), broadcasting the others.
+
+    Summed coordinate by coordinate: three strided slices are much faster in numpy
+    than a reduction over a trailing axis of length 3.
+    """
+    total = None
+    for k in range(3):
+        d = a[..., k] - b[..., k]
+        total = d * d if total is None else total + d * d
+    return namespace(total).sqrt(total)
 
 
 def mt_distances(uav_pos: np.ndarray, mt_pos: np.ndarray) -> np.ndarray:
@@ -62,9 +68,7 @@ def mt_distances(uav_pos: np.ndarray, mt_pos: np.ndarray) -> np.ndarray:
 
 def uav_distances(uav_pos: np.ndarray) -> np.ndarray:
     """UAV-UAV distances d_{n,n'}: ``(..., N, 3) -> (..., N, N)`` [m]."""
-    diff = uav_pos[..., :, None, :] - uav_pos[..., None, :, :]
-    xp = namespace(diff)
-    return xp.sqrt(xp.einsum("...k,...k->...", diff, diff))
+    return _pair_distance(uav_pos[..., :, None, :], uav_pos[..., None, :, :])
 
 
 def coverage(sc: Scenario, d_mt: np.ndarray) -> np.ndarray:

@@ -53,10 +53,12 @@ def rate(bw: np.ndarray, sinr: np.ndarray) -> np.ndarray:
 def _over(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     """num / den with den ≤ 0 -> inf (a starved task never finishes)."""
     den = bk.asfloat(den)
-    xp = bk.namespace(den)
-    pos = den > 0
     with bk.errstate(divide="ignore", invalid="ignore"):
-        return xp.where(pos, num / xp.where(pos, den, 1.0), np.inf)
+        out = num / den
+    bad = den <= 0
+    if bad.any():  # rare: patch the few starved entries instead of a full where
+        out[bad] = np.inf
+    return out
 
 
 def local_latency(sc: Scenario, u: np.ndarray) -> np.ndarray:

@@ -70,16 +70,22 @@ def reflect(x: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:
     """Fold coordinates into [0, side] by mirror reflection at the walls.
 
     Returns the folded coordinates and a bool array, true where an odd number of
-    reflections happened (so the direction along that axis is reversed).
+    reflections happened (so the direction along that axis is reversed). Only the
+    entries outside the interval are touched.
     """
     xp = bk.namespace(x)
-    if x.min() >= 0.0 and x.max() <= side:
-        return x, x < 0  # the common case: nobody at a wall (all false)
-    k = xp.floor(x / side)
+    out = (x < 0.0) | (x > side)
+    if not out.any():
+        return x, out  # the common case: nobody crosses a wall
+    v = x[out]
+    k = xp.floor(v / side)
     odd = (k - 2.0 * xp.floor(0.5 * k)) == 1.0  # k odd (exact for these integers)
-    folded = xp.where(odd, (k + 1) * side - x, x - k * side)
-    # x == side exactly gives k = 1 (odd) and folds to side: no real reflection.
-    return folded, odd & (folded != side)
+    v = xp.where(odd, (k + 1) * side - v, v - k * side)
+    folded = x.clone() if bk.is_torch(x) else x.copy()
+    folded[out] = v
+    flip = out.clone() if bk.is_torch(out) else out.copy()
+    flip[out] = odd & (v != side)  # landing exactly on the far wall is no reflection
+    return folded, flip
 
 
 def move_mts(
@@ -116,11 +122,11 @@ def move_mts(
     heading = a * mt_heading + (1 - a) * mt_heading_mean + s * sc.mt_heading_std * w_h
     mean = mt_heading_mean
     if flip_x.any() or flip_y.any():
-        heading = xp.where(flip_x, np.pi - heading, heading)
-        heading = xp.where(flip_y, -heading, heading)
-        if sc.reflect_mean_heading:
-            mean = xp.where(flip_x, np.pi - mean, mean)
-            mean = xp.where(flip_y, -mean, mean)
+        mean = mean.clone() if bk.is_torch(mean) else mean.copy()
+        for flip, mirror in ((flip_x, lambda a: np.pi - a), (flip_y, lambda a: -a)):
+            heading[flip] = mirror(heading[flip])
+            if sc.reflect_mean_heading:
+                mean[flip] = mirror(mean[flip])
     pos = xp.stack([x, y, xp.zeros_like(x)], axis=-1)
     return pos, vel, heading, mean
 

@@ -235,14 +235,13 @@ def evaluate_slot(sc: Scenario, state: State, decision: Decision) -> SlotMetrics
         "heading": (heading < -np.pi) | (heading >= np.pi),
         "pitch": xp.abs(pitch) > np.pi / 2,
         "boundary": box_violation(sc, commanded),
-        "collision": close.sum(axis=-1),
         "battery": battery_next < 0,
     }
     violations: dict[str, np.ndarray] = {}
     for group in (per_task, per_uav):
-        stacked = xp.stack([bk.as_int64(v) for v in group.values()], axis=-1)
-        counts = stacked.sum(axis=-2)
+        counts = bk.as_int64(xp.stack(list(group.values()), axis=-1).sum(axis=-2))
         violations.update(zip(group, xp.moveaxis(counts, -1, 0), strict=True))
+    violations["collision"] = bk.as_int64(close.sum(axis=(-1, -2)))
     violations["semantic"] = bk.as_int64(similarity < sc.delta_th)
     violations = {k: violations[k] for k in VIOLATION_NAMES}
     penalty = (
