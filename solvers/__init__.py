@@ -1,3 +1,11 @@
-"""Model-based solvers on top of :mod:`uavopt` (per-slot allocation, exact slot
-solver, NSGA-II, CasADi planner, MPC). Nothing is exported yet: the solvers land
-with their own issues; this package only reserves the import name."""
+"""Model-based solvers on top of :mod:`uavopt`.
+
+- :func:`allocate`: optimal bandwidth and CPU shares of a fixed offloading/migration
+  pattern (exact KKT, vectorised; or a cvxpy DPP problem solved by Clarabel).
+
+The exact slot solver, NSGA-II, the CasADi planner and MPC land with their issues.
+"""
+
+from .allocation import Allocation, allocate, allocation_coefficients
+
+__all__ = ["Allocation", "allocate", "allocation_coefficients"]

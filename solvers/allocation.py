@@ -1,0 +1,375 @@
+"""Optimal bandwidth and CPU shares for a fixed offloading/migration pattern.
+
+With positions fixed, SINR and δ are constants (SPEC §10), so for a given pattern the
+slot cost C(t) depends on the shares only through
+
+    Σ_m a_m / W_m  +  Σ_m b_m / W^A_m  +  Σ_m (c_m / f_m + e_m f_m²)  + const,
+
+one separate problem per UAV pool (uplink pool of the serving UAV, A2A pool of the
+source UAV, CPU of the executing UAV), each under its budget. The coefficients come
+from the model's own latency and energy terms (:func:`allocation_coefficients`):
+
+    a_m = ω_L/(T dt) · uplink_latency(u_m, W = 1 Hz, r_{n,m})
+    b_m = ω_L/(T dt) · migration_latency(u_m, W^A = 1 Hz, r_{n,e(m)})
+    c_m = ω_L/(T dt) · compute_latency(u_m, f = 1 cycle/s)
+    e_m = ω_E/E_batt · compute_energy(u_m, f = 1 cycle/s)
+
+Two exact methods:
+
+- ``"kkt"``: the optimality conditions. Bandwidth in closed form,
+  W_m = W_n √a_m / Σ √a_j; CPU by a 1-D safeguarded Newton search on the budget
+  multiplier μ, each f_m solving 2 e_m f³ + μ f² = c_m. Vectorised over any batch.
+- ``"clarabel"``: the same convex program as a parameterised cvxpy problem (DPP),
+  built once per (N, M) and re-solved by Clarabel with new parameters.
+
+The returned cost is C(t) evaluated by :func:`uavopt.evaluate_slot` at the resulting
+decision; no physics is re-typed here.
+"""
+
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+import uavopt
+from uavopt import Decision, DecisionError, Scenario, State
+from uavopt import cost as C
+from uavopt.channel import served_links
+
+__all__ = [
+    "Allocation",
+    "allocate",
+    "allocation_coefficients",
+    "allocation_objective",
+    "cpu_kkt",
+    "inverse_share_kkt",
+]
+
+#: Iteration caps of the KKT searches (they stop earlier at machine precision).
+NEWTON_ITERS = 60
+#: Clarabel's gap and feasibility tolerances, tried in turn until one reports optimal.
+CLARABEL_TOLERANCES = (1e-10, 1e-9, 1e-8)
+
+
+@dataclass(frozen=True)
+class Allocation:
+    """Optimal shares of one pattern (batch shape ``(...)``).
+
+    Attributes:
+        bw, bw_mig, cpu: ``(..., M)`` [Hz, Hz, cycles/s] (0 where unused).
+        cost: ``(...)`` C(t) of the slot at these shares (and the given flight).
+        decision: the complete :class:`uavopt.Decision`.
+        multiplier: ``(..., N)`` the CPU budget multiplier μ of each UAV (in the
+            normalised units of :func:`cpu_kkt`; 0 where the budget is slack).
+    """
+
+    bw: np.ndarray
+    bw_mig: np.ndarray
+    cpu: np.ndarray
+    cost: np.ndarray
+    decision: Decision
+    multiplier: np.ndarray
+
+
+def _pattern(sc: Scenario, offload: Any, migrate: Any) -> tuple[np.ndarray, ...]:
+    offload = np.asarray(offload)
+    migrate = np.asarray(migrate)
+    if offload.shape != migrate.shape or offload.shape[-1:] != (sc.n_mt,):
+        raise DecisionError(
+            f"offload and migrate must both have shape (..., n_mt={sc.n_mt}), got "
+            f"{offload.shape} and {migrate.shape}"
+        )
+    for name, arr in (("offload", offload), ("migrate", migrate)):
+        if not np.issubdtype(arr.dtype, np.integer):
+            raise DecisionError(f"{name} must hold integers, got dtype {arr.dtype}")
+        if arr.size and (arr.min() < -1 or arr.max() >= sc.n_uav):
+            raise DecisionError(f"{name} must lie in [-1, {sc.n_uav - 1}]")
+    off = offload >= 0
+    migrated = off & (migrate >= 0)
+    exe = np.where(migrated, migrate, offload)
+    return offload, migrate, off, migrated, exe
+
+
+def allocation_coefficients(
+    sc: Scenario, state: State, offload: Any, migrate: Any
+) -> dict[str, np.ndarray]:
+    """The coefficients a, b, c, e ``(..., M)`` of the allocation problem (module doc)
+    and the owners of each task in the three pools, from the model's own terms.
+
+    Returns a dict with ``a, b, c, e`` (0 where a task does not use the pool) and
+    ``serv, src, exe`` (owner UAV of each task in the uplink, A2A and CPU pools,
+    -1 where unused).
+    """
+    offload, _migrate, off, migrated, exe = _pattern(sc, offload, migrate)
+    s_idx = np.where(off, offload, 0)
+    _cov, sinr, _link, sinr_a2a = served_links(
+        sc, state.uav_pos, state.mt_pos, s_idx, np.where(off, exe, 0)
+    )
+    u = np.asarray(state.task_bits, float)
+    w_lat = sc.w_latency / (sc.horizon * sc.dt)
+    w_en = sc.w_energy / sc.e_batt
+    one = np.ones_like(u)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        b = w_lat * C.migration_latency(sc, u, one, np.where(migrated, sinr_a2a, 1.0))
+    return {
+        "a": np.where(off, w_lat * C.uplink_latency(sc, u, one, sinr), 0.0),
+        "b": np.where(migrated, b, 0.0),
+        "c": np.where(off, w_lat * C.compute_latency(sc, u, one), 0.0),
+        "e": np.where(off, w_en * C.compute_energy(sc, u, one), 0.0),
+        "serv": np.where(off, offload, -1),
+        "src": np.where(migrated, offload, -1),
+        "exe": np.where(off, exe, -1),
+    }
+
+
+def allocation_objective(
+    coef: dict[str, np.ndarray], bw: np.ndarray, bw_mig: np.ndarray, cpu: np.ndarray
+) -> np.ndarray:
+    """Σ a/W + Σ b/W^A + Σ (c/f + e f²) over the tasks using each pool, ``(...)``:
+    the part of C(t) that the shares change."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = (
+            np.where(coef["serv"] >= 0, coef["a"] / bw, 0.0)
+            + np.where(coef["src"] >= 0, coef["b"] / bw_mig, 0.0)
+            + np.where(coef["exe"] >= 0, coef["c"] / cpu + coef["e"] * cpu**2, 0.0)
+        )
+    return terms.sum(axis=-1)
+
+
+def _groups(owner: np.ndarray, n: int) -> np.ndarray:
+    """``(..., N, M)`` bool membership of each task in each UAV's pool."""
+    return owner[..., None, :] == np.arange(n)[:, None]
+
+
+def inverse_share_kkt(coef: np.ndarray, owner: np.ndarray, n: int, pool: float) -> np.ndarray:
+    """argmin Σ_m coef_m / x_m s.t. Σ_{m in pool k} x_m ≤ pool, for every pool k.
+
+    KKT: x_m = pool √coef_m / Σ_j √coef_j within each pool. ``(..., M) -> (..., M)``.
+    """
+    root = np.sqrt(coef)
+    g = _groups(owner, n)
+    total = np.einsum("...nm,...m->...n", g, root)
+    per_task = np.einsum("...nm,...n->...m", g, total)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.where((owner >= 0) & (per_task > 0), pool * root / per_task, 0.0)
+    return x
+
+
+def _cubic_root(c: np.ndarray, e: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """The positive root φ of 2 e φ³ + μ φ² - c = 0 (c > 0, e ≥ 0, μ ≥ 0, not both 0).
+
+    Newton from an upper bound, min(√(c/μ), (c/2e)^(1/3)): the cubic is convex and
+    increasing for φ > 0, so the iterates decrease monotonically to the root.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        phi = np.minimum(np.sqrt(c / mu), np.cbrt(c / (2.0 * e)))
+    for _ in range(NEWTON_ITERS):
+        p = (2.0 * e * phi + mu) * phi * phi - c
+        dp = (6.0 * e * phi + 2.0 * mu) * phi
+        step = np.where(dp > 0, p / np.where(dp > 0, dp, 1.0), 0.0)
+        phi = phi - step
+        if np.all(np.abs(step) <= 4e-16 * phi):
+            break
+    return phi
+
+
+def cpu_kkt(c: np.ndarray, e: np.ndarray, owner: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
+    """argmin Σ (c_m/φ_m + e_m φ_m²) s.t. Σ_{m in pool k} φ_m ≤ 1 (CPU as a fraction).
+
+    Stationarity: c/φ² - 2eφ = μ_k ≥ 0 for every task of pool k, with μ_k = 0 unless
+    the budget binds. μ_k is found by a safeguarded Newton search bracketed by 0 and
+    the latency-only multiplier (Σ√c)², vectorised over the batch and the pools.
+
+    Returns (φ ``(..., M)``, μ ``(..., N)``).
+    """
+    g = _groups(owner, n)  # (..., N, M)
+    used = owner >= 0
+    c_t = np.where(used, c, 1.0)  # unused tasks: any positive numbers, masked below
+    e_t = np.where(used, e, 0.0)
+
+    def task_mu(mu_k: np.ndarray) -> np.ndarray:
+        # unused tasks get μ = 1: any finite root, masked out afterwards
+        return np.einsum("...nm,...n->...m", g, mu_k) + ~used
+
+    def total(phi: np.ndarray) -> np.ndarray:
+        return np.einsum("...nm,...m->...n", g, np.where(used, phi, 0.0))
+
+    with np.errstate(divide="ignore"):
+        free = np.where(e_t > 0, np.cbrt(c_t / (2.0 * np.where(e_t > 0, e_t, 1.0))), np.inf)
+    binds = total(free) > 1.0  # (..., N): the unconstrained optimum breaks the budget
+    hi = np.einsum("...nm,...m->...n", g, np.where(used, np.sqrt(c_t), 0.0)) ** 2
+    lo = np.zeros_like(hi)
+    mu = hi.copy()
+    for _ in range(NEWTON_ITERS):
+        mt = task_mu(np.where(binds, mu, 1.0))
+        phi = _cubic_root(c_t, e_t, mt)
+        s = total(phi) - 1.0
+        ds = -np.einsum("...nm,...m->...n", g, np.where(used, phi / (6 * e_t * phi + 2 * mt), 0))
+        lo = np.where(s > 0, mu, lo)
+        hi = np.where(s <= 0, mu, hi)
+        newton = mu - s / np.where(ds < 0, ds, -1.0)
+        inside = (newton > lo) & (newton < hi)
+        nxt = np.where(inside, newton, 0.5 * (lo + hi))
+        done = np.abs(nxt - mu) <= 1e-15 * mu
+        mu = nxt
+        if np.all(done | ~binds):
+            break
+    binds_task = np.einsum("...nm,...n->...m", g, binds) > 0
+    phi_bound = _cubic_root(c_t, e_t, task_mu(np.where(binds, mu, 1.0)))
+    phi = np.where(used, np.where(binds_task, phi_bound, free), 0.0)
+    return phi, np.where(binds, mu, 0.0)
+
+
+@lru_cache(maxsize=16)
+def _clarabel_problem(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    """The DPP problem for N UAVs and M tasks, built once and re-solved.
+
+    Variables are shares as fractions of each pool; a task outside a pool joins a
+    dummy pool (row N) with unit coefficient, which keeps every variable positive
+    without touching the real pools.
+    """
+    import cvxpy as cp
+
+    v = {k: cp.Variable(m, pos=True, name=k) for k in ("up", "mig", "cpu")}
+    p = {
+        "A_up": cp.Parameter((n + 1, m), nonneg=True),
+        "A_mig": cp.Parameter((n + 1, m), nonneg=True),
+        "A_cpu": cp.Parameter((n + 1, m), nonneg=True),
+        "a": cp.Parameter(m, nonneg=True),
+        "b": cp.Parameter(m, nonneg=True),
+        "c": cp.Parameter(m, nonneg=True),
+        "e": cp.Parameter(m, nonneg=True),
+    }
+    objective = (
+        cp.sum(cp.multiply(p["a"], cp.inv_pos(v["up"])))
+        + cp.sum(cp.multiply(p["b"], cp.inv_pos(v["mig"])))
+        + cp.sum(cp.multiply(p["c"], cp.inv_pos(v["cpu"])))
+        + cp.sum(cp.multiply(p["e"], cp.square(v["cpu"])))
+    )
+    cons = [
+        p["A_up"] @ v["up"] <= 1,
+        p["A_mig"] @ v["mig"] <= 1,
+        p["A_cpu"] @ v["cpu"] <= 1,
+    ]
+    prob = cp.Problem(cp.Minimize(objective), cons)
+    assert prob.is_dpp()
+    return prob, v, p
+
+
+def _solve_clarabel(
+    sc: Scenario, coef: dict[str, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One unbatched instance through the cached DPP problem."""
+    n, m = sc.n_uav, sc.n_mt
+    prob, v, p = _clarabel_problem(n, m)
+
+    def member(owner: np.ndarray) -> np.ndarray:
+        a = np.zeros((n + 1, m))
+        a[np.where(owner >= 0, owner, n), np.arange(m)] = 1.0
+        return a
+
+    pools = {"a": sc.bw_uav, "b": sc.bw_a2a, "c": sc.f_uav}
+    owners = {"a": coef["serv"], "b": coef["src"], "c": coef["exe"]}
+    # normalised units: x = pool · ξ, so a/x = (a/pool)/ξ and e f² = e pool² φ²
+    vals = {k: coef[k] / pools[k] for k in "abc"}
+    vals["e"] = coef["e"] * sc.f_uav**2
+    # Each pool is a separate problem, so scaling a pool's coefficients by a positive
+    # constant keeps its argmin; scale every pool to O(1) for the conic solver.
+    for k in "abc":
+        own = owners[k]
+        ref = vals[k] + (vals["e"] if k == "c" else 0.0)
+        for pool in range(n):
+            sel = own == pool
+            if sel.any():
+                scale = float(ref[sel].max())
+                vals[k][sel] /= scale
+                if k == "c":
+                    vals["e"][sel] /= scale
+        vals[k] = np.where(own >= 0, vals[k], 1.0)  # the dummy pool: unit coefficients
+    vals["e"] = np.where(owners["c"] >= 0, vals["e"], 0.0)
+    for k in "abce":
+        p[k].value = vals[k]
+    p["A_up"].value = member(coef["serv"])
+    p["A_mig"].value = member(coef["src"])
+    p["A_cpu"].value = member(coef["exe"])
+    # Tight tolerances first; Clarabel may call them unreachable ("inaccurate") on
+    # badly scaled instances, then the next, looser set is tried.
+    for tol in CLARABEL_TOLERANCES:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the status is checked below
+            prob.solve(
+                solver="CLARABEL",
+                tol_gap_abs=tol,
+                tol_gap_rel=tol,
+                tol_feas=tol,
+                max_iter=200,
+            )
+        if prob.status == "optimal":
+            break
+    if prob.status not in ("optimal", "optimal_inaccurate"):
+        raise RuntimeError(f"Clarabel returned status {prob.status!r}")
+    if prob.status == "optimal_inaccurate":
+        warnings.warn("Clarabel: solution may be inaccurate", RuntimeWarning, stacklevel=3)
+    bw = np.where(coef["serv"] >= 0, sc.bw_uav * v["up"].value, 0.0)
+    bw_mig = np.where(coef["src"] >= 0, sc.bw_a2a * v["mig"].value, 0.0)
+    cpu = np.where(coef["exe"] >= 0, sc.f_uav * v["cpu"].value, 0.0)
+    return bw, bw_mig, cpu
+
+
+def allocate(
+    sc: Scenario,
+    state: State,
+    offload: Any,
+    migrate: Any,
+    method: str = "kkt",
+    flight: tuple[Any, Any, Any] | None = None,
+) -> Allocation:
+    """Optimal ``bw``, ``bw_mig``, ``cpu`` and the slot cost C(t) of a pattern.
+
+    Args:
+        sc: the scenario.
+        state: the slot's state (numpy, any batch shape for ``"kkt"``).
+        offload, migrate: ``(..., M)`` int patterns (-1 local / no migration).
+        method: ``"kkt"`` (exact, vectorised) or ``"clarabel"`` (cvxpy DPP, loops
+            over batch entries).
+        flight: (speed, heading, pitch) ``(..., N)``; default hover. It only enters
+            the reported cost (flight energy), not the shares.
+
+    Raises:
+        DecisionError: a malformed pattern, or one that breaks coverage or links.
+    """
+    if method not in ("kkt", "clarabel"):
+        raise ValueError(f"method must be 'kkt' or 'clarabel', got {method!r}")
+    offload, migrate, _off, _mig, _exe = _pattern(sc, offload, migrate)
+    coef = allocation_coefficients(sc, state, offload, migrate)
+    n = sc.n_uav
+    if method == "kkt":
+        bw = inverse_share_kkt(coef["a"], coef["serv"], n, sc.bw_uav)
+        bw_mig = inverse_share_kkt(coef["b"], coef["src"], n, sc.bw_a2a)
+        c_n = coef["c"] / sc.f_uav
+        e_n = coef["e"] * sc.f_uav**2
+        phi, mu = cpu_kkt(c_n, e_n, coef["exe"], n)
+        cpu = sc.f_uav * phi
+    else:
+        batch = offload.shape[:-1]
+        out = np.zeros((3, *batch, sc.n_mt))
+        for idx in np.ndindex(*batch):
+            one = {k: v[idx] for k, v in coef.items()}
+            out[(slice(None), *idx)] = _solve_clarabel(sc, one)
+        bw, bw_mig, cpu = out
+        mu = np.full((*batch, n), np.nan)
+    if flight is None:
+        flight = uavopt.policies.hover(sc, state)
+    speed, heading, pitch = (np.asarray(f, float) for f in flight)
+    decision = Decision(offload, migrate, bw, bw_mig, cpu, speed, heading, pitch)
+    metrics = uavopt.evaluate_slot(sc, state, decision)
+    broken = {
+        k: int(metrics.violations[k].sum())
+        for k in ("offload_coverage", "migrate_local", "migrate_link")
+        if metrics.violations[k].sum()
+    }
+    if broken:
+        raise DecisionError(f"the pattern breaks constraints: {broken}")
+    return Allocation(bw, bw_mig, cpu, metrics.cost, decision, mu)

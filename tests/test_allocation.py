@@ -1,0 +1,148 @@
+"""Per-slot resource allocation: KKT (exact, vectorised) against Clarabel (cvxpy DPP)."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import uavopt
+from solvers import allocate, allocation_coefficients
+from solvers.allocation import _clarabel_problem, allocation_objective
+from uavopt import policies
+
+PRESETS = ["calibrated-v1", "paper-v1"]
+
+
+def random_pattern(sc, state, rng, p_local=0.2, p_mig=0.4):
+    """A valid random pattern: each MT to a random covering UAV (or local), and a
+    random share of the served tasks migrated along existing links."""
+    ch = uavopt.channel_state(sc, state.uav_pos, state.mt_pos)
+    score = np.where(ch.cover, rng.random(ch.cover.shape), -1.0)
+    best = score.argmax(axis=-2)
+    has = ch.cover.any(axis=-2) & (rng.random(best.shape) > p_local)
+    offload = np.where(has, best, -1)
+    serv = np.where(offload >= 0, offload, 0)
+    links = np.take_along_axis(ch.links, serv[..., :, None], axis=-2)  # (..., M, N)
+    pick = np.where(links, rng.random(links.shape), -1.0)
+    target = pick.argmax(axis=-1)
+    ok = (offload >= 0) & links.any(axis=-1) & (rng.random(target.shape) < p_mig)
+    return offload.astype(np.int64), np.where(ok, target, -1).astype(np.int64)
+
+
+def _instance(preset, seed, batch=(), **over):
+    sc = uavopt.load_scenario(preset, **over)
+    rng = np.random.default_rng(seed)
+    state = uavopt.reset(sc, rng, batch)
+    offload, migrate = random_pattern(sc, state, rng)
+    return sc, state, offload, migrate
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), preset=st.sampled_from(PRESETS))
+def test_kkt_equals_clarabel(seed, preset):
+    sc, state, offload, migrate = _instance(preset, seed, (3,), n_mt=8)
+    kkt = allocate(sc, state, offload, migrate, "kkt")
+    cla = allocate(sc, state, offload, migrate, "clarabel")
+    coef = allocation_coefficients(sc, state, offload, migrate)
+    f_k = allocation_objective(coef, kkt.bw, kkt.bw_mig, kkt.cpu)
+    f_c = allocation_objective(coef, cla.bw, cla.bw_mig, cla.cpu)
+    np.testing.assert_allclose(f_k, f_c, rtol=1e-6)
+    assert np.all(f_k <= f_c * (1 + 1e-9))  # the exact optimum is never worse
+    np.testing.assert_allclose(kkt.cost, cla.cost, rtol=1e-6, atol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), preset=st.sampled_from(PRESETS))
+def test_budgets_hold_and_equal_shares_never_win(seed, preset):
+    sc, state, offload, migrate = _instance(preset, seed, (16,))
+    res = allocate(sc, state, offload, migrate)
+    m = uavopt.evaluate_slot(sc, state, res.decision)
+    for k in ["bw_budget", "bw_mig_budget", "cpu_budget", "bw_positive",
+              "bw_mig_positive", "cpu_positive", "offload_coverage", "migrate_link"]:  # fmt: skip
+        assert m.violations[k].sum() == 0, k
+    eq = policies.equal_shares(sc, offload, migrate)
+    m_eq = uavopt.evaluate_slot(sc, state, res.decision.replace(bw=eq[0], bw_mig=eq[1], cpu=eq[2]))
+    assert np.all(res.cost <= m_eq.cost + 1e-15)
+    np.testing.assert_array_equal(res.cost, m.cost)  # the cost is the model's C(t)
+
+
+def test_kkt_conditions_hold():
+    sc, state, offload, migrate = _instance("calibrated-v1", 3, (32,))
+    res = allocate(sc, state, offload, migrate)
+    coef = allocation_coefficients(sc, state, offload, migrate)
+    for key, owner, x, pool in [
+        ("a", "serv", res.bw, sc.bw_uav),
+        ("b", "src", res.bw_mig, sc.bw_a2a),
+    ]:
+        own = coef[owner]
+        for b in range(32):
+            for n in range(sc.n_uav):
+                sel = own[b] == n
+                if sel.any():
+                    lam = coef[key][b, sel] / x[b, sel] ** 2  # equal marginal gain
+                    np.testing.assert_allclose(lam, lam[0], rtol=1e-10)
+                    np.testing.assert_allclose(x[b, sel].sum(), pool, rtol=1e-12)
+    f = res.cpu
+    for b in range(32):
+        for n in range(sc.n_uav):
+            sel = coef["exe"][b] == n
+            if not sel.any():
+                continue
+            grad = coef["c"][b, sel] / f[b, sel] ** 2 - 2 * coef["e"][b, sel] * f[b, sel]
+            total = f[b, sel].sum()
+            if total < sc.f_uav * (1 - 1e-12):  # slack budget: stationary point, μ = 0
+                np.testing.assert_allclose(grad, 0.0, atol=1e-12 * np.abs(coef["c"][b, sel]).max())
+            else:  # binding budget: one multiplier μ ≥ 0 for every task of the pool
+                assert np.all(grad > 0)
+                np.testing.assert_allclose(grad, grad[0], rtol=1e-9)
+
+
+def test_slack_cpu_budget_gives_the_unconstrained_optimum():
+    """With a huge CPU pool the budget is slack: f = (c / 2e)^(1/3) exactly."""
+    sc, state, offload, migrate = _instance("calibrated-v1", 5, (4,), f_uav=1e13)
+    res = allocate(sc, state, offload, migrate)
+    coef = allocation_coefficients(sc, state, offload, migrate)
+    used = coef["exe"] >= 0
+    free = np.cbrt(coef["c"][used] / (2 * coef["e"][used]))
+    np.testing.assert_allclose(res.cpu[used], free, rtol=1e-12)
+    assert np.all(res.multiplier == 0)
+
+
+@pytest.mark.parametrize("batch", [(), (2,), (3, 2)])
+def test_batch_shapes(batch):
+    sc, state, offload, migrate = _instance("paper-v1", 7, batch)
+    res = allocate(sc, state, offload, migrate)
+    assert res.bw.shape == (*batch, sc.n_mt) and res.cost.shape == batch
+    if batch:
+        one = allocate(sc, state.index((0,) * len(batch)), offload[(0,) * len(batch)],
+                       migrate[(0,) * len(batch)])  # fmt: skip
+        np.testing.assert_allclose(res.cost[(0,) * len(batch)], one.cost, rtol=1e-14)
+
+
+def test_the_dpp_problem_is_built_once():
+    sc, state, offload, migrate = _instance("calibrated-v1", 1, (2,))
+    allocate(sc, state, offload, migrate, "clarabel")
+    before = _clarabel_problem.cache_info()
+    allocate(sc, state, offload, migrate, "clarabel")
+    after = _clarabel_problem.cache_info()
+    assert after.misses == before.misses and after.hits > before.hits
+
+
+def test_bad_patterns_are_refused():
+    sc, state, offload, migrate = _instance("calibrated-v1", 2, (), r_u2m=200.0)
+    far = uavopt.channel_state(sc, state.uav_pos, state.mt_pos).cover
+    m = int(np.argmin(far.any(axis=0)))  # an MT covered by nobody, if any
+    if not far[:, m].any():
+        bad = offload.copy()
+        bad[m] = 0
+        with pytest.raises(uavopt.DecisionError, match="offload_coverage"):
+            allocate(sc, state, bad, np.full_like(migrate, -1))
+    local_mig = np.full_like(migrate, -1)
+    local_mig[offload < 0] = 0
+    if (offload < 0).any():
+        with pytest.raises(uavopt.DecisionError, match="migrate_local"):
+            allocate(sc, state, offload, local_mig)
+    with pytest.raises(uavopt.DecisionError, match="must hold integers"):
+        allocate(sc, state, offload.astype(float), migrate)
+    with pytest.raises(ValueError, match="method must be"):
+        allocate(sc, state, offload, migrate, method="scip")
