@@ -49,8 +49,21 @@ __all__ = [
 
 #: Iteration caps of the KKT searches (they stop earlier at machine precision).
 NEWTON_ITERS = 60
-#: Clarabel's gap and feasibility tolerances, tried in turn until one reports optimal.
-CLARABEL_TOLERANCES = (1e-10, 1e-9, 1e-8)
+#: Objective coefficient of a task alone in a dummy pool (see ``_clarabel_problem``).
+DUMMY_COEF = 1e-3
+#: Clarabel tolerance levels, tried in turn until one ends "optimal" (the reduced
+#: tolerances are Clarabel's defaults; a last "optimal_inaccurate" is still returned).
+CLARABEL_LEVELS = tuple(
+    {
+        "tol_gap_abs": full,
+        "tol_gap_rel": full,
+        "tol_feas": full,
+        "reduced_tol_gap_abs": reduced,
+        "reduced_tol_gap_rel": reduced,
+        "reduced_tol_feas": reduced,
+    }
+    for full, reduced in ((1e-10, 5e-5), (1e-9, 5e-5), (1e-8, 5e-5))
+)
 
 
 @dataclass(frozen=True)
@@ -157,20 +170,22 @@ def inverse_share_kkt(coef: np.ndarray, owner: np.ndarray, n: int, pool: float) 
     return x
 
 
-def _cubic_root(c: np.ndarray, e: np.ndarray, mu: np.ndarray) -> np.ndarray:
-    """The positive root φ of 2 e φ³ + μ φ² - c = 0 (c > 0, e ≥ 0, μ ≥ 0, not both 0).
+def _cubic_root(c: np.ndarray, e: np.ndarray, mu: np.ndarray, start: np.ndarray | None = None):
+    """The positive root φ of 2 e φ³ + μ φ² - c = 0 (c > 0, e ≥ 0, μ > 0).
 
-    Newton from an upper bound, min(√(c/μ), (c/2e)^(1/3)): the cubic is convex and
-    increasing for φ > 0, so the iterates decrease monotonically to the root.
+    Newton from an upper bound (``start``, or min(√(c/μ), (c/2e)^(1/3))): the cubic
+    is convex and increasing for φ > 0, so the iterates decrease monotonically to the
+    root; they stop once every step is below 1e-15 of φ.
     """
     with np.errstate(divide="ignore", invalid="ignore"):
-        phi = np.minimum(np.sqrt(c / mu), np.cbrt(c / (2.0 * e)))
+        bound = np.minimum(np.sqrt(c / mu), np.cbrt(c / (2.0 * e)))
+    phi = bound if start is None else np.minimum(start, bound)
     for _ in range(NEWTON_ITERS):
         p = (2.0 * e * phi + mu) * phi * phi - c
         dp = (6.0 * e * phi + 2.0 * mu) * phi
-        step = np.where(dp > 0, p / np.where(dp > 0, dp, 1.0), 0.0)
+        step = p / dp
         phi = phi - step
-        if np.all(np.abs(step) <= 4e-16 * phi):
+        if np.all(np.abs(step) <= 1e-15 * phi):
             break
     return phi
 
@@ -179,46 +194,46 @@ def cpu_kkt(c: np.ndarray, e: np.ndarray, owner: np.ndarray, n: int) -> tuple[np
     """argmin Σ (c_m/φ_m + e_m φ_m²) s.t. Σ_{m in pool k} φ_m ≤ 1 (CPU as a fraction).
 
     Stationarity: c/φ² - 2eφ = μ_k ≥ 0 for every task of pool k, with μ_k = 0 unless
-    the budget binds. μ_k is found by a safeguarded Newton search bracketed by 0 and
-    the latency-only multiplier (Σ√c)², vectorised over the batch and the pools.
+    the budget binds. μ_k is found by a safeguarded Newton search on Σ φ(μ) = 1,
+    bracketed by 0 and the latency-only multiplier (Σ√c)², vectorised over the batch
+    and the pools; it stops when every binding budget holds to 1e-14.
 
     Returns (φ ``(..., M)``, μ ``(..., N)``).
     """
-    g = _groups(owner, n)  # (..., N, M)
+    g = _groups(owner, n).astype(float)  # (..., N, M)
     used = owner >= 0
     c_t = np.where(used, c, 1.0)  # unused tasks: any positive numbers, masked below
     e_t = np.where(used, e, 0.0)
 
-    def task_mu(mu_k: np.ndarray) -> np.ndarray:
-        # unused tasks get μ = 1: any finite root, masked out afterwards
-        return np.einsum("...nm,...n->...m", g, mu_k) + ~used
+    def per_task(x_k: np.ndarray) -> np.ndarray:
+        return np.einsum("...nm,...n->...m", g, x_k)
 
-    def total(phi: np.ndarray) -> np.ndarray:
-        return np.einsum("...nm,...m->...n", g, np.where(used, phi, 0.0))
+    def per_pool(x_m: np.ndarray) -> np.ndarray:
+        return np.einsum("...nm,...m->...n", g, x_m)
 
     with np.errstate(divide="ignore"):
         free = np.where(e_t > 0, np.cbrt(c_t / (2.0 * np.where(e_t > 0, e_t, 1.0))), np.inf)
-    binds = total(free) > 1.0  # (..., N): the unconstrained optimum breaks the budget
-    hi = np.einsum("...nm,...m->...n", g, np.where(used, np.sqrt(c_t), 0.0)) ** 2
+    binds = per_pool(np.where(used, free, 0.0)) > 1.0  # the free optimum breaks the budget
+    hi = per_pool(np.where(used, np.sqrt(c_t), 0.0)) ** 2  # Σ φ(hi) ≤ 1
     lo = np.zeros_like(hi)
-    mu = hi.copy()
+    mu = np.where(binds, hi, 1.0)
+    phi = None
     for _ in range(NEWTON_ITERS):
-        mt = task_mu(np.where(binds, mu, 1.0))
-        phi = _cubic_root(c_t, e_t, mt)
-        s = total(phi) - 1.0
-        ds = -np.einsum("...nm,...m->...n", g, np.where(used, phi / (6 * e_t * phi + 2 * mt), 0))
-        lo = np.where(s > 0, mu, lo)
-        hi = np.where(s <= 0, mu, hi)
-        newton = mu - s / np.where(ds < 0, ds, -1.0)
-        inside = (newton > lo) & (newton < hi)
-        nxt = np.where(inside, newton, 0.5 * (lo + hi))
-        done = np.abs(nxt - mu) <= 1e-15 * mu
-        mu = nxt
-        if np.all(done | ~binds):
+        mt = per_task(mu) + ~used  # unused tasks get μ = 1: a finite root, masked later
+        phi = _cubic_root(c_t, e_t, mt, phi)
+        phi_u = np.where(used, phi, 0.0)
+        s = per_pool(phi_u) - 1.0
+        active = binds & (np.abs(s) > 1e-14)  # converged pools stay where they are
+        if not active.any():
             break
-    binds_task = np.einsum("...nm,...n->...m", g, binds) > 0
-    phi_bound = _cubic_root(c_t, e_t, task_mu(np.where(binds, mu, 1.0)))
-    phi = np.where(used, np.where(binds_task, phi_bound, free), 0.0)
+        ds = -per_pool(phi_u / (6.0 * e_t * phi + 2.0 * mt))
+        lo = np.where(s > 0, mu, lo)
+        hi = np.where(s < 0, mu, hi)
+        newton = mu - s / np.where(ds < 0, ds, -1.0)
+        mu_new = np.where((newton >= lo) & (newton <= hi), newton, 0.5 * (lo + hi))
+        mu = np.where(active, mu_new, mu)  # the last φ warm-starts the next roots
+    binds_task = per_task(binds.astype(float)) > 0
+    phi = np.where(used, np.where(binds_task, phi, free), 0.0)
     return phi, np.where(binds, mu, 0.0)
 
 
@@ -226,17 +241,17 @@ def cpu_kkt(c: np.ndarray, e: np.ndarray, owner: np.ndarray, n: int) -> tuple[np
 def _clarabel_problem(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """The DPP problem for N UAVs and M tasks, built once and re-solved.
 
-    Variables are shares as fractions of each pool; a task outside a pool joins a
-    dummy pool (row N) with unit coefficient, which keeps every variable positive
-    without touching the real pools.
+    Variables are shares as fractions of each pool; a task outside a pool sits alone
+    in a dummy pool of its own (row N + m) with a small coefficient, which keeps every
+    variable positive without touching the real pools or swamping their objective.
     """
     import cvxpy as cp
 
     v = {k: cp.Variable(m, pos=True, name=k) for k in ("up", "mig", "cpu")}
     p = {
-        "A_up": cp.Parameter((n + 1, m), nonneg=True),
-        "A_mig": cp.Parameter((n + 1, m), nonneg=True),
-        "A_cpu": cp.Parameter((n + 1, m), nonneg=True),
+        "A_up": cp.Parameter((n + m, m), nonneg=True),
+        "A_mig": cp.Parameter((n + m, m), nonneg=True),
+        "A_cpu": cp.Parameter((n + m, m), nonneg=True),
         "a": cp.Parameter(m, nonneg=True),
         "b": cp.Parameter(m, nonneg=True),
         "c": cp.Parameter(m, nonneg=True),
@@ -266,8 +281,8 @@ def _solve_clarabel(
     prob, v, p = _clarabel_problem(n, m)
 
     def member(owner: np.ndarray) -> np.ndarray:
-        a = np.zeros((n + 1, m))
-        a[np.where(owner >= 0, owner, n), np.arange(m)] = 1.0
+        a = np.zeros((n + m, m))
+        a[np.where(owner >= 0, owner, n + np.arange(m)), np.arange(m)] = 1.0
         return a
 
     pools = {"a": sc.bw_uav, "b": sc.bw_a2a, "c": sc.f_uav}
@@ -287,35 +302,46 @@ def _solve_clarabel(
                 vals[k][sel] /= scale
                 if k == "c":
                     vals["e"][sel] /= scale
-        vals[k] = np.where(own >= 0, vals[k], 1.0)  # the dummy pool: unit coefficients
+        vals[k] = np.where(own >= 0, vals[k], DUMMY_COEF)  # a task alone in a dummy pool
     vals["e"] = np.where(owners["c"] >= 0, vals["e"], 0.0)
     for k in "abce":
         p[k].value = vals[k]
     p["A_up"].value = member(coef["serv"])
     p["A_mig"].value = member(coef["src"])
     p["A_cpu"].value = member(coef["exe"])
-    # Tight tolerances first; Clarabel may call them unreachable ("inaccurate") on
-    # badly scaled instances, then the next, looser set is tried.
-    for tol in CLARABEL_TOLERANCES:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the status is checked below
-            prob.solve(
-                solver="CLARABEL",
-                tol_gap_abs=tol,
-                tol_gap_rel=tol,
-                tol_feas=tol,
-                max_iter=200,
-            )
+    # Tight tolerances first; when Clarabel cannot reach them (it stops for lack of
+    # progress, cvxpy raises) the next, looser level is tried. "optimal_inaccurate"
+    # (Clarabel's AlmostSolved) means the level's reduced tolerances were met.
+    import cvxpy as cp
+
+    for level in CLARABEL_LEVELS:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # the status is checked below
+                prob.solve(solver="CLARABEL", max_iter=400, **level)
+        except cp.error.SolverError:
+            continue
         if prob.status == "optimal":
             break
     if prob.status not in ("optimal", "optimal_inaccurate"):
         raise RuntimeError(f"Clarabel returned status {prob.status!r}")
-    if prob.status == "optimal_inaccurate":
-        warnings.warn("Clarabel: solution may be inaccurate", RuntimeWarning, stacklevel=3)
-    bw = np.where(coef["serv"] >= 0, sc.bw_uav * v["up"].value, 0.0)
-    bw_mig = np.where(coef["src"] >= 0, sc.bw_a2a * v["mig"].value, 0.0)
-    cpu = np.where(coef["exe"] >= 0, sc.f_uav * v["cpu"].value, 0.0)
-    return bw, bw_mig, cpu
+
+    def feasible(frac: np.ndarray, owner: np.ndarray, pool: float) -> np.ndarray:
+        # Clarabel meets a budget to its feasibility tolerance (~1e-9 over); scale
+        # such a pool down onto its budget so the decision is feasible as returned.
+        x = np.where(owner >= 0, np.maximum(frac, 0.0), 0.0)
+        for k in range(n):
+            sel = owner == k
+            total = x[sel].sum()
+            if total > 1.0:
+                x[sel] /= total
+        return pool * x
+
+    return (
+        feasible(v["up"].value, coef["serv"], sc.bw_uav),
+        feasible(v["mig"].value, coef["src"], sc.bw_a2a),
+        feasible(v["cpu"].value, coef["exe"], sc.f_uav),
+    )
 
 
 def allocate(
