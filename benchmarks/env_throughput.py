@@ -12,26 +12,15 @@ Each figure is the best of 3 repeats.
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._timing import best_rate
 from uavopt.backend import to_backend
 from uavopt.env import BatchedEnv, UavSemComEnv
-
-
-def _best(fn, seconds):
-    best = 0.0
-    for _ in range(3):
-        calls, start = 0, time.perf_counter()
-        while (elapsed := time.perf_counter() - start) < seconds / 3:
-            fn()
-            calls += 1
-        best = max(best, calls / elapsed)
-    return best
 
 
 def main() -> None:
@@ -51,7 +40,9 @@ def main() -> None:
             pool = [to_backend(rng.uniform(-1, 1, (b, n, env.layout.dim)), device)
                     for _ in range(8)]  # fmt: skip
             counter = iter(range(10**12))
-            rate = _best(lambda e=env, pl=pool, c=counter: e.step(pl[next(c) % 8]), args.seconds)
+            rate = best_rate(
+                lambda e=env, pl=pool, c=counter: e.step(pl[next(c) % 8]), args.seconds
+            )
             name = f"batched B={b} ({'numpy' if device is None else 'torch-' + device})"
             print(f"{name:<28}{rate * b:14,.0f}{rate * b * n:16,.0f}")
     env = UavSemComEnv(args.scenario)
@@ -67,7 +58,7 @@ def main() -> None:
             env.reset()
         env.step(pool[next(it) % 8])
 
-    rate = _best(pz_step, args.seconds)
+    rate = best_rate(pz_step, args.seconds)
     n = len(env.possible_agents)
     print(f"{'PettingZoo parallel (numpy)':<28}{rate:14,.0f}{rate * n:16,.0f}")
 

@@ -14,7 +14,6 @@ divide by the reference's slots/s.
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import uavopt  # noqa: E402
+from benchmarks._timing import best_rate  # noqa: E402
 from tests import reference as ref  # noqa: E402
 from uavopt import policies  # noqa: E402
 
@@ -34,17 +34,6 @@ def _decision(sc, state, rng):
     migrate = np.where(off & (rng.random(off.shape) < 1 / 3), other, -1)
     bw, bw_mig, cpu = policies.equal_shares(sc, dec.offload, migrate)
     return dec.replace(migrate=migrate, bw=bw, bw_mig=bw_mig, cpu=cpu)
-
-
-def _best_rate(fn, slots_per_call, seconds):
-    best = 0.0
-    for _ in range(3):
-        calls, start = 0, time.perf_counter()
-        while (elapsed := time.perf_counter() - start) < seconds / 3:
-            fn()
-            calls += 1
-        best = max(best, calls * slots_per_call / elapsed)
-    return best
 
 
 def main() -> None:
@@ -65,7 +54,7 @@ def main() -> None:
         ref.move_mts(sc, state1, w_v, w_h)
         rng.uniform(sc.task_bits_min, sc.task_bits_max, sc.n_mt)
 
-    ref_rate = _best_rate(ref_step, 1, args.seconds)
+    ref_rate = best_rate(ref_step, args.seconds)
     backends: list[str | None] = [None]
     try:
         import torch  # noqa: F401
@@ -83,7 +72,7 @@ def main() -> None:
         cells = ""
         for b in backends:
             s_b, d_b = state.to(b), dec.to(b)
-            rate = _best_rate(lambda s=s_b, d=d_b: uavopt.step(sc, s, d, rng), batch, args.seconds)
+            rate = best_rate(lambda s=s_b, d=d_b: uavopt.step(sc, s, d, rng), args.seconds, batch)
             cells += f"{rate:20,.0f}{rate / ref_rate:8.1f}"
         print(f"{batch:>6}{cells}")
 

@@ -53,8 +53,6 @@ def namespace(x: Any) -> Any:
 def asfloat(x: Any, like: Any = None) -> Any:
     """``x`` as a float64 array of the backend of ``like`` (or of ``x`` itself)."""
     ref = x if like is None else like
-    if type(ref) is np.ndarray or not is_torch(ref):
-        return np.asarray(x, dtype=float)
     if is_torch(ref):
         torch = sys.modules["torch"]
         return torch.as_tensor(x, dtype=torch.float64, device=ref.device)
