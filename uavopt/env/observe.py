@@ -75,7 +75,7 @@ def state_dim(sc: Scenario) -> int:
 
 
 def _gain_feature(gain: Any) -> Any:
-    """(10 log10 h - GAIN_REF_DB) / 20, limited to [-5, 5] (gains of -200 to 0 dB):
+    """(10 log10 h - GAIN_REF_DB) / 20 with h limited to [1e-30, 1] (so in [-10, 5]):
     two UAVs clipped onto the same corner have an infinite A2A gain, and a
     feature must stay finite."""
     xp = bk.namespace(gain)

@@ -79,7 +79,7 @@ class UavSemComEnv(ParallelEnv):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
-        self._out = self.core.reset(seed=seed if seed is not None else None)
+        self._out = self.core.reset(seed=seed)
         self.agents = list(self.possible_agents)
         return self._obs(), {a: {} for a in self.agents}
 
