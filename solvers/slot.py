@@ -1,0 +1,368 @@
+"""The offloading/migration problem of one slot: its perspective relaxation (a
+certified lower bound, Clarabel) and rounding followed by the exact allocation.
+
+With positions fixed (SPEC §10) and the flight of the slot given, the slot problem is
+a mixed-integer convex program over the option of every MT — local, or served by a
+covering UAV n and executed at k (k = n, or a neighbour of n for a migration) — and
+the shares. Writing y_{m,o} ∈ {0, 1} for the options,
+
+    C = const + Σ_m Σ_o lin_{m,o} y_{m,o}
+        + Σ_{m,n} a_{m,n} I_{m,n}² / x_{m,n}            (uplink, I_{m,n} = Σ_k y_{m,n,k})
+        + Σ_{m,n} (Σ_{k≠n} √b_{m,n,k} y_{m,n,k})² / z_{m,n}  (A2A from n)
+        + Σ_{m,k} (c_m E_{m,k}² / φ_{m,k} + e_m φ_{m,k}² / E_{m,k})  (CPU at k)
+
+with Σ_o y_{m,o} = 1, pool budgets Σ_m x_{m,n} ≤ 1 (fractions of each pool),
+δ(t) = Σ δ_{n,m} I_{m,n} / M ≥ δ_th. On integer y every term equals the model's cost
+(a I²/x = a/x when I = 1, 0 when I = 0): relaxing y to [0, 1] gives a convex program
+whose optimum is a valid lower bound — the perspective relaxation. The battery
+constraint is dropped from the relaxation (which keeps the bound valid).
+
+``method="relaxed"`` returns that bound; ``method="greedy"`` rounds the relaxation
+(each MT takes its largest y, repaired towards δ_th if needed) and completes it with
+:func:`solvers.allocate`. The exact branch-and-bound solver is not built yet.
+"""
+
+import heapq
+import time
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+import uavopt
+from uavopt import Decision, Scenario, State
+from uavopt import cost as C
+from uavopt.channel import channel_state
+
+from .allocation import CLARABEL_LEVELS, allocate
+
+__all__ = ["SlotSolution", "slot_options", "solve_slot"]
+
+METHODS = ("exact", "relaxed", "greedy")
+#: A relaxed option above 1 - this counts as chosen (integral).
+INTEGRAL_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class SlotSolution:
+    """The result of :func:`solve_slot` for one slot.
+
+    Attributes:
+        decision: the slot's :class:`uavopt.Decision` (``None`` for ``"relaxed"``).
+        cost: C(t) of ``decision`` by :func:`uavopt.evaluate_slot` (nan if none).
+        bound: certified lower bound on C(t) over every feasible decision.
+        gap: (cost - bound) / |cost| (nan if no decision).
+        nodes: relaxations solved.
+        time: wall time [s].
+        status: ``"feasible"`` (δ(t) ≥ δ_th met), ``"bound"`` (relaxed only) or
+            ``"infeasible"`` (no pattern reaches δ_th; ``shortfall`` says by how much).
+        shortfall: δ_th minus the largest reachable δ(t) (0 when reachable).
+    """
+
+    decision: Decision | None
+    cost: float
+    bound: float
+    gap: float
+    nodes: int
+    time: float
+    status: str
+    shortfall: float
+
+
+def slot_options(sc: Scenario, state: State) -> dict[str, np.ndarray]:
+    """Allowed options and cost coefficients of one slot, from the model's terms.
+
+    Returns arrays for M MTs and N UAVs: ``allowed (M, N, N)`` (served by n, executed
+    at k), ``a (M, N)``, ``b (M, N, N)``, ``c (M,)``, ``e (M,)`` (shares as fractions
+    of each pool), ``lin_loc (M,)``, ``lin_off (M, N)``, ``delta (M, N)``.
+    """
+    if state.batch_shape != ():
+        raise ValueError(f"solve_slot takes one slot (batch shape ()), got {state.batch_shape}")
+    ch = channel_state(sc, state.uav_pos, state.mt_pos)
+    n, m = sc.n_uav, sc.n_mt
+    u = np.asarray(state.task_bits, float)
+    w_lat = sc.w_latency / (sc.horizon * sc.dt)
+    w_en = sc.w_energy / sc.e_batt
+    cover = ch.cover.T  # (M, N)
+    links = ch.links | np.eye(n, dtype=bool)  # k = n: no migration
+    allowed = cover[:, :, None] & links[None, :, :]
+    one = np.ones((m, n))
+    a = w_lat * C.uplink_latency(sc, u[:, None] * one, 1.0, ch.sinr.T) / sc.bw_uav
+    sinr_a2a = np.where(np.eye(n, dtype=bool), 1.0, ch.sinr_a2a)  # diagonal unused
+    b = w_lat * C.migration_latency(sc, u[:, None, None], 1.0, sinr_a2a[None]) / sc.bw_a2a
+    b = np.where(np.eye(n, dtype=bool)[None], 0.0, b)
+    c = w_lat * C.compute_latency(sc, u, 1.0) / sc.f_uav
+    e = w_en * C.compute_energy(sc, u, 1.0) * sc.f_uav**2
+    delta = uavopt.abg_similarity(sc, ch.sinr.T)
+    lin_loc = w_lat * C.local_latency(sc, u) + w_en * C.local_energy(sc, u)
+    lin_enc = w_lat * C.encode_latency(sc, u) + w_en * C.encode_energy(sc, u)
+    lin_off = lin_enc[:, None] - sc.w_similarity * delta / m
+    return dict(allowed=allowed, a=a, b=b, c=c, e=e, lin_loc=lin_loc, lin_off=lin_off, delta=delta)
+
+
+@lru_cache(maxsize=8)
+def _relaxation(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    """The perspective relaxation as a DPP problem, built once per (N, M)."""
+    import cvxpy as cp
+
+    y = cp.Variable((m, n * n), nonneg=True, name="y")  # option (n, k) at column n*N + k
+    y_loc = cp.Variable(m, nonneg=True, name="y_loc")
+    x = cp.Variable((m, n), nonneg=True, name="x")
+    z = cp.Variable((m, n), nonneg=True, name="z")
+    phi = cp.Variable((m, n), nonneg=True, name="phi")
+    p = {
+        "allowed": cp.Parameter((m, n * n), nonneg=True),
+        "allow_loc": cp.Parameter(m, nonneg=True),
+        "sqrt_a": cp.Parameter((m, n), nonneg=True),
+        "sqrt_b": cp.Parameter((m, n * n), nonneg=True),
+        "sqrt_c": cp.Parameter(m, nonneg=True),
+        "sqrt_e": cp.Parameter(m, nonneg=True),
+        "lin_loc": cp.Parameter(m),
+        "lin_off": cp.Parameter((m, n)),
+        "delta": cp.Parameter((m, n), nonneg=True),
+        "delta_th": cp.Parameter(nonneg=True),
+    }
+    serve = np.zeros((n * n, n))  # y @ serve -> I (M, N): served by n
+    execute = np.zeros((n * n, n))  # y @ execute -> E (M, N): executed at k
+    for s in range(n):
+        for k in range(n):
+            serve[s * n + k, s] = 1.0
+            execute[s * n + k, k] = 1.0
+    big_i = y @ serve
+    big_e = y @ execute
+    terms = [p["lin_loc"] @ y_loc, cp.sum(cp.multiply(p["lin_off"], big_i))]
+    for i in range(m):
+        for s in range(n):
+            terms.append(cp.quad_over_lin(p["sqrt_a"][i, s] * big_i[i, s], x[i, s]))
+            mig = [p["sqrt_b"][i, s * n + k] * y[i, s * n + k] for k in range(n) if k != s]
+            if mig:
+                terms.append(cp.quad_over_lin(cp.sum(cp.hstack(mig)), z[i, s]))
+        for k in range(n):
+            terms.append(cp.quad_over_lin(p["sqrt_c"][i] * big_e[i, k], phi[i, k]))
+            terms.append(cp.quad_over_lin(p["sqrt_e"][i] * phi[i, k], big_e[i, k]))
+    cons = [
+        y <= p["allowed"],
+        y_loc <= p["allow_loc"],
+        cp.sum(y, axis=1) + y_loc == 1,
+        cp.sum(x, axis=0) <= 1,
+        cp.sum(z, axis=0) <= 1,
+        cp.sum(phi, axis=0) <= 1,
+        x <= big_i,
+        phi <= big_e,
+        cp.sum(cp.multiply(p["delta"], big_i)) >= m * p["delta_th"],
+    ]
+    prob = cp.Problem(cp.Minimize(cp.sum(cp.hstack(terms))), cons)
+    assert prob.is_dpp()
+    return prob, {"y": y, "y_loc": y_loc}, p
+
+
+def _solve_relaxation(
+    sc: Scenario, opts: dict[str, np.ndarray], allowed: np.ndarray | None = None
+) -> tuple[str, float, Any]:
+    """The relaxation with the options ``allowed (M, 1 + N²)`` (column 0 local, then
+    (s, k) at 1 + s N + k); returns (status, value, y (M, 1 + N²))."""
+    import cvxpy as cp
+
+    n, m = sc.n_uav, sc.n_mt
+    prob, v, p = _relaxation(n, m)
+    if allowed is None:
+        allowed = _all_options(opts)
+    p["allowed"].value = allowed[:, 1:].astype(float)
+    p["allow_loc"].value = allowed[:, 0].astype(float)
+    p["sqrt_a"].value = np.sqrt(opts["a"])
+    p["sqrt_b"].value = np.sqrt(opts["b"]).reshape(m, n * n)
+    p["sqrt_c"].value = np.sqrt(opts["c"])
+    p["sqrt_e"].value = np.sqrt(opts["e"])
+    p["lin_loc"].value = opts["lin_loc"]
+    p["lin_off"].value = opts["lin_off"]
+    p["delta"].value = opts["delta"]
+    p["delta_th"].value = sc.delta_th
+    for level in CLARABEL_LEVELS:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                prob.solve(solver="CLARABEL", max_iter=400, **level)
+        except cp.error.SolverError:
+            continue
+        if prob.status in ("optimal", "infeasible"):
+            break
+    if prob.status not in ("optimal", "optimal_inaccurate", "infeasible"):
+        raise RuntimeError(f"the relaxation ended with status {prob.status!r}")
+    if prob.status == "infeasible":
+        return "infeasible", np.inf, None
+    y = np.concatenate([v["y_loc"].value[:, None], v["y"].value], axis=1)
+    return prob.status, float(prob.value), y
+
+
+def _all_options(opts: dict[str, np.ndarray]) -> np.ndarray:
+    """``(M, 1 + N²)`` bool: local, then every (serving s, executing k) allowed."""
+    m = opts["allowed"].shape[0]
+    return np.concatenate([np.ones((m, 1), bool), opts["allowed"].reshape(m, -1)], axis=1)
+
+
+def _flight_energy_term(sc: Scenario, flight: tuple[np.ndarray, ...]) -> float:
+    """ω_E Σ_n E_fly_n / E_batt: the part of C(t) the flight decision fixes."""
+    return float(sc.w_energy * np.sum(sc.dt * C.propulsion_power(sc, flight[0])) / sc.e_batt)
+
+
+def _round(sc: Scenario, opts: dict[str, np.ndarray], y: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Each MT takes its largest relaxed option; while δ(t) < δ_th, the MT whose move
+    to its best-δ option gains most similarity per unit of relaxed preference moves."""
+    n, m = sc.n_uav, sc.n_mt
+    y = np.where(np.concatenate([np.ones((m, 1), bool), opts["allowed"].reshape(m, -1)], 1),
+                 y, -np.inf)  # fmt: skip
+    pick = np.argmax(y, axis=1)  # 0 local, else 1 + s*N + k
+    serv = np.where(pick > 0, (pick - 1) // n, -1)
+    exe = np.where(pick > 0, (pick - 1) % n, -1)
+    delta = np.where(opts["allowed"].any(axis=2), opts["delta"], -np.inf)  # (M, N)
+    best = delta.argmax(axis=1)
+    for _ in range(m):
+        got = np.where(serv >= 0, opts["delta"][np.arange(m), np.maximum(serv, 0)], 0.0)
+        if got.mean() >= sc.delta_th:
+            break
+        gain = np.where(np.isfinite(delta.max(axis=1)), delta.max(axis=1), 0.0) - got
+        if gain.max() <= 0:
+            break
+        i = int(np.argmax(gain))
+        serv[i], exe[i] = best[i], best[i]
+    migrate = np.where((serv >= 0) & (exe != serv), exe, -1)
+    return serv.astype(np.int64), migrate.astype(np.int64)
+
+
+def _complete(sc, state, offload, migrate, flight) -> tuple[float, Decision, bool]:
+    """Exact shares of a pattern; (C(t), decision, meets δ_th and the battery)."""
+    res = allocate(sc, state, offload, migrate, flight=flight)
+    m = uavopt.evaluate_slot(sc, state, res.decision)
+    ok = bool(m.similarity >= sc.delta_th) and not m.violations["battery"].any()
+    return float(res.cost), res.decision, ok
+
+
+def _max_similarity_y(sc: Scenario, opts: dict[str, np.ndarray]) -> np.ndarray:
+    """Relaxed-option weights that send every MT to its best-similarity UAV."""
+    m, n = sc.n_mt, sc.n_uav
+    y = np.zeros((m, 1 + n * n))
+    delta = np.where(opts["allowed"].any(axis=2), opts["delta"], -np.inf)
+    best = delta.argmax(axis=1)
+    y[np.arange(m), 1 + best * n + best] = 1.0
+    y[~np.isfinite(delta.max(axis=1)), 0] = 2.0
+    return y
+
+
+def solve_slot(
+    sc: Scenario,
+    state: State,
+    method: str = "exact",
+    gap: float = 1e-6,
+    time_limit: float | None = None,
+    flight: tuple[Any, Any, Any] | None = None,
+) -> SlotSolution:
+    """Solve the offloading/migration/allocation problem of one slot.
+
+    Args:
+        sc: the scenario.
+        state: one slot's state (batch shape ``()``, numpy).
+        method: ``"exact"`` (branch and bound on the options, perspective-relaxation
+            bounds), ``"relaxed"`` (the root bound alone) or ``"greedy"`` (rounding of
+            the root relaxation + :func:`solvers.allocate`, no search).
+        gap: relative optimality gap at which ``"exact"`` stops.
+        time_limit: wall-time limit [s] of ``"exact"``; the best decision so far is
+            returned with status ``"feasible"`` when it is reached.
+        flight: (speed, heading, pitch) ``(N,)`` of the slot; default hover. The
+            reported cost is C(t) at this flight.
+
+    Returns:
+        :class:`SlotSolution`. Status ``"optimal"`` (gap reached), ``"feasible"``
+        (time limit), ``"bound"`` (relaxed) or ``"infeasible"``: δ_th cannot be
+        reached, ``shortfall`` says by how much and the decision of largest
+        similarity is returned, never an exception.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
+    if not gap >= 0:
+        raise ValueError(f"gap must be >= 0, got {gap}")
+    start = time.perf_counter()
+    flight = uavopt.policies.hover(sc, state) if flight is None else flight
+    flight = tuple(np.asarray(f, float) for f in flight)
+    opts = slot_options(sc, state)
+    reach = np.where(opts["allowed"].any(axis=2), opts["delta"], 0.0).max(axis=1).mean()
+    shortfall = max(0.0, sc.delta_th - float(reach))
+    const = _flight_energy_term(sc, flight)
+    root = _all_options(opts)
+    status, value, y = _solve_relaxation(sc, opts, root)
+    bound = value + const if status != "infeasible" else np.inf
+
+    def elapsed() -> float:
+        return time.perf_counter() - start
+
+    if method == "relaxed":
+        st = "bound" if status != "infeasible" else "infeasible"
+        return SlotSolution(None, np.nan, bound, np.nan, 1, elapsed(), st, shortfall)
+    if status == "infeasible":  # δ_th out of reach: the decision of largest similarity
+        cost, dec, _ok = _complete(sc, state, *_round(sc, opts, _max_similarity_y(sc, opts)),
+                                   flight)  # fmt: skip
+        return SlotSolution(dec, cost, np.inf, np.nan, 1, elapsed(), "infeasible", shortfall)
+
+    best_cost, best_dec = np.inf, None
+
+    def consider(y_node: np.ndarray) -> None:
+        nonlocal best_cost, best_dec
+        cost, dec, ok = _complete(sc, state, *_round(sc, opts, y_node), flight)
+        if ok and cost < best_cost:
+            best_cost, best_dec = cost, dec
+
+    consider(y)
+    nodes = 1
+    if method == "greedy":
+        if best_dec is None:
+            cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
+            return SlotSolution(dec, cost, bound, np.nan, 1, elapsed(), "infeasible", shortfall)
+        g = (best_cost - bound) / abs(best_cost)
+        return SlotSolution(best_dec, best_cost, bound, g, 1, elapsed(), "feasible", shortfall)
+
+    def closed(lb: float) -> bool:
+        return lb >= best_cost - gap * abs(best_cost)
+
+    heap: list[tuple[float, int, np.ndarray, np.ndarray]] = [(bound, 0, root, y)]
+    floor = np.inf  # the smallest bound of every node pruned by the gap test
+    timed_out = False
+    while heap:
+        lb, _, allowed, y_node = heapq.heappop(heap)
+        if closed(lb):  # every open node is at least lb: done
+            floor = min(floor, lb)
+            heap.clear()
+            break
+        if time_limit is not None and elapsed() > time_limit:
+            heapq.heappush(heap, (lb, -1, allowed, y_node))
+            timed_out = True
+            break
+        weight = np.where(allowed, y_node, -np.inf)
+        top = weight.max(axis=1)
+        fractional = top < 1.0 - INTEGRAL_TOL
+        if not fractional.any():
+            continue  # integral: its pattern was completed when the node was made
+        i = int(np.argmin(np.where(fractional, top, np.inf)))
+        o = int(np.argmax(weight[i]))
+        fix = allowed.copy()
+        fix[i] = False
+        fix[i, o] = True
+        drop = allowed.copy()
+        drop[i, o] = False
+        for child in (fix, drop):
+            st_c, val_c, y_c = _solve_relaxation(sc, opts, child)
+            nodes += 1
+            if st_c == "infeasible":
+                continue
+            consider(np.where(child, y_c, 0.0))
+            if closed(val_c + const):
+                floor = min(floor, val_c + const)
+            else:
+                heapq.heappush(heap, (val_c + const, nodes, child, y_c))
+    lower = min([best_cost, floor] + [h[0] for h in heap])
+    if best_dec is None:  # reachable in the relaxation, yet no pattern met δ_th
+        cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
+        return SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), "infeasible", shortfall)
+    g = max(0.0, (best_cost - lower) / abs(best_cost))
+    st = "feasible" if timed_out and g > gap else "optimal"
+    return SlotSolution(best_dec, best_cost, lower, g, nodes, elapsed(), st, shortfall)

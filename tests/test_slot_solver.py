@@ -1,0 +1,117 @@
+"""The perspective-relaxation bound and the rounding solver against exhaustive
+enumeration of every offloading/migration pattern on small instances."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+import uavopt
+from solvers import allocate
+from solvers.slot import slot_options, solve_slot
+from uavopt import policies
+
+PRESETS = ["calibrated-v1", "paper-v1"]
+
+
+def enumerate_optimum(sc, state):
+    """min C(t) over every pattern with δ(t) ≥ δ_th (exact shares by allocate)."""
+    opts = slot_options(sc, state)
+    per_mt = []
+    for m in range(sc.n_mt):
+        choices = [(-1, -1)]
+        for s, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
+            choices.append((int(s), -1 if k == s else int(k)))
+        per_mt.append(choices)
+    combos = np.array(list(itertools.product(*per_mt)))  # (P, M, 2)
+    batch = (len(combos),)
+    tiled = uavopt.State(**{
+        k: np.broadcast_to(v, (*batch, *np.shape(v))).copy() for k, v in state._items()
+    })  # fmt: skip
+    res = allocate(sc, tiled, combos[..., 0], combos[..., 1])
+    sim = uavopt.evaluate_slot(sc, tiled, res.decision).similarity
+    ok = sim >= sc.delta_th
+    return (float(res.cost[ok].min()) if ok.any() else np.inf), len(combos)
+
+
+def _instance(preset, seed, **over):
+    sc = uavopt.load_scenario(preset, **over)
+    state = uavopt.reset(sc, np.random.default_rng(seed))
+    return sc, state
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize(
+    "seed,n_uav,n_mt", [(0, 2, 4), (1, 2, 5), (2, 3, 3), (3, 3, 4), (4, 2, 6), (5, 1, 6)]
+)
+def test_exact_equals_enumeration(preset, seed, n_uav, n_mt):
+    """Equal to the best of every pattern (M <= 6, N <= 3); bound <= optimum <= every
+    feasible heuristic."""
+    delta_th = 0.3 if preset == "paper-v1" else 0.75
+    sc, state = _instance(preset, seed, n_uav=n_uav, n_mt=n_mt, area_side=350.0,
+                          delta_th=delta_th)  # fmt: skip
+    opt, _patterns = enumerate_optimum(sc, state)
+    sol = solve_slot(sc, state, method="exact", gap=1e-9)
+    if not np.isfinite(opt):
+        assert sol.status == "infeasible"
+        return
+    assert sol.status == "optimal"
+    np.testing.assert_allclose(sol.cost, opt, rtol=1e-6, atol=1e-9)
+    assert sol.bound <= sol.cost + 1e-12 and sol.gap <= 1e-9
+    m = uavopt.evaluate_slot(sc, state, sol.decision)
+    assert m.feasible and m.similarity >= sc.delta_th
+    np.testing.assert_allclose(m.cost, sol.cost, rtol=1e-12)
+    for name, pol in policies.POLICIES.items():
+        d = pol(sc, state)
+        d = d.replace(speed=np.zeros_like(d.speed))  # same (hover) flight as the solver
+        mh = uavopt.evaluate_slot(sc, state, d)
+        if mh.similarity >= sc.delta_th:
+            assert sol.cost <= mh.cost + 1e-12, name
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("seed", range(4))
+def test_bound_and_rounding_bracket_the_enumerated_optimum(preset, seed):
+    # small areas put every MT within reach, so δ_th is often reachable
+    over = dict(n_uav=2, n_mt=4, area_side=400.0, delta_th=0.3 if preset == "paper-v1" else 0.8)
+    sc, state = _instance(preset, seed, **over)
+    opt, _patterns = enumerate_optimum(sc, state)
+    sol = solve_slot(sc, state, method="greedy")
+    tol = 1e-7 * max(1.0, abs(opt)) if np.isfinite(opt) else 0.0
+    assert sol.bound <= opt + tol, (sol.bound, opt)
+    if np.isfinite(opt):
+        assert sol.cost >= opt - tol
+        if sol.status == "feasible":
+            m = uavopt.evaluate_slot(sc, state, sol.decision)
+            assert m.similarity >= sc.delta_th and m.feasible
+        # the bound is below every feasible heuristic too
+        for name, pol in policies.POLICIES.items():
+            d = pol(sc, state)
+            m = uavopt.evaluate_slot(sc, state, d)
+            if m.similarity >= sc.delta_th:
+                assert sol.bound <= m.cost + tol, name
+
+
+def test_unreachable_threshold_reports_the_shortfall():
+    sc, state = _instance("calibrated-v1", 0, n_mt=4, delta_th=0.95)  # above g1 = 0.92
+    sol = solve_slot(sc, state)
+    assert sol.status == "infeasible" and sol.shortfall >= 0.95 - 0.92 - 1e-12
+    assert sol.decision is not None and np.isfinite(sol.cost)
+    rel = solve_slot(sc, state, method="relaxed")
+    assert rel.status == "infeasible" and rel.bound == np.inf
+
+
+def test_time_limit_returns_the_best_so_far():
+    sc, state = _instance("calibrated-v1", 3, n_uav=3, n_mt=6, area_side=350.0, delta_th=0.75)
+    sol = solve_slot(sc, state, time_limit=0.0)
+    assert sol.status in ("feasible", "optimal", "infeasible")
+    if sol.status == "feasible":
+        assert sol.decision is not None and sol.bound <= sol.cost
+
+
+def test_method_names_are_checked():
+    sc, state = _instance("calibrated-v1", 0, n_mt=3)
+    with pytest.raises(ValueError, match="method must be one of"):
+        solve_slot(sc, state, method="scip")
+    with pytest.raises(ValueError, match="one slot"):
+        solve_slot(sc, uavopt.reset(sc, np.random.default_rng(0), (2,)))
