@@ -96,3 +96,26 @@ def test_python_examples_in_docs_run(doc):
     assert blocks
     for block in blocks:
         exec(compile(block, doc, "exec"), {})
+
+
+def test_solve_slot_prints_table_and_writes_json(tmp_path, capsys):
+    import json
+
+    path = tmp_path / "slot.json"
+    main(["solve-slot", "--set", "n_mt=5", "--seed", "0", "--slot", "20", "--json", str(path)])
+    out = capsys.readouterr().out
+    assert "offload" in out and "bound" in out and "gap" in out
+    res = json.loads(path.read_text())
+    assert res["status"] in ("optimal", "infeasible") and len(res["decision"]["offload"]) == 5
+    if res["status"] == "optimal":
+        assert res["bound"] <= res["cost"] + 1e-12 and res["gap"] <= 1e-6
+
+
+def test_solve_slot_bad_flags():
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavopt.cli", "solve-slot", "--method", "fast"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2 and "invalid choice: 'fast'" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1

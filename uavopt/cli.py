@@ -10,6 +10,7 @@ import hashlib
 import json
 import sys
 import tomllib
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -198,6 +199,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
     c.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
     c.set_defaults(func=_cmd_scenario)
+    # Subcommands of other packages (solvers, rl) arrive as plugins, so that uavopt
+    # itself never imports them.
+    for ep in entry_points(group="uavopt.commands"):
+        ep.load()(sub)
     return p
 
 

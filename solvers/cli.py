@@ -1,0 +1,109 @@
+"""``uavopt solve-slot``: the slot solver from the command line.
+
+Registered as a plugin of the ``uavopt`` command (entry point group
+``uavopt.commands``), so that :mod:`uavopt` never imports :mod:`solvers`.
+"""
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import uavopt
+from uavopt.io import atomic_write_text, format_table
+
+from .slot import METHODS, solve_slot
+
+__all__ = ["register"]
+
+
+def _state_at(sc: uavopt.Scenario, seed: int, slot: int) -> uavopt.State:
+    """The state of slot ``slot`` of the episode reset(seed), reached by the k-means
+    hover heuristic (slot 0 is the reset state)."""
+    rng = np.random.default_rng(seed)
+    state = uavopt.reset(sc, rng)
+    for _ in range(slot):
+        state, _m = uavopt.step(sc, state, uavopt.policies.kmeans_hover(sc, state), rng)
+    return state
+
+
+def _table(sc: uavopt.Scenario, state: uavopt.State, dec: uavopt.Decision) -> list[dict]:
+    m = uavopt.evaluate_slot(sc, state, dec)
+    rows = []
+    for i in range(sc.n_mt):
+        off = int(dec.offload[i])
+        rows.append(
+            {
+                "mt": i,
+                "offload": "local" if off < 0 else f"uav_{off}",
+                "migrate": "-" if dec.migrate[i] < 0 else f"uav_{int(dec.migrate[i])}",
+                "bw [MHz]": float(dec.bw[i]) / 1e6 if off >= 0 else 0.0,
+                "bw_mig [MHz]": float(dec.bw_mig[i]) / 1e6 if dec.migrate[i] >= 0 else 0.0,
+                "cpu [GHz]": float(dec.cpu[i]) / 1e9 if off >= 0 else 0.0,
+                "latency [s]": float(m.latency[i]),
+                "delta": float(m.task_similarity[i]),
+            }
+        )
+    return rows
+
+
+def _cmd(args: argparse.Namespace) -> None:
+    from uavopt.cli import _fail, _scenario
+
+    sc = _scenario(args)
+    if args.seed < 0 or args.slot < 0:
+        _fail("--seed and --slot must be >= 0")
+    if args.slot >= sc.horizon:
+        _fail(f"--slot must be below the horizon T = {sc.horizon}, got {args.slot}")
+    if args.time_limit is not None and args.time_limit <= 0:
+        _fail(f"--time-limit must be > 0, got {args.time_limit}")
+    state = _state_at(sc, args.seed, args.slot)
+    sol = solve_slot(sc, state, method=args.method, gap=args.gap, time_limit=args.time_limit)
+    out: dict[str, Any] = {
+        "scenario": sc.name,
+        "seed": args.seed,
+        "slot": args.slot,
+        "method": args.method,
+        "status": sol.status,
+        "cost": sol.cost,
+        "bound": sol.bound,
+        "gap": sol.gap,
+        "nodes": sol.nodes,
+        "time": sol.time,
+        "shortfall": sol.shortfall,
+    }
+    if sol.decision is not None:
+        rows = _table(sc, state, sol.decision)
+        print(format_table(rows, floatfmt=".4g"))
+        out["decision"] = {
+            k: np.asarray(getattr(sol.decision, k)).tolist()
+            for k in ("offload", "migrate", "bw", "bw_mig", "cpu", "speed", "heading", "pitch")
+        }
+        out["similarity"] = float(uavopt.evaluate_slot(sc, state, sol.decision).similarity)
+    print(
+        f"status {sol.status}  cost C(t) = {sol.cost:.9g}  bound = {sol.bound:.9g}  "
+        f"gap = {sol.gap:.2e}  nodes = {sol.nodes}  time = {sol.time:.3f} s"
+    )
+    if sol.status == "infeasible":
+        print(f"δ_th = {sc.delta_th} is out of reach by {sol.shortfall:.4g}")
+    if args.json:
+        atomic_write_text(Path(args.json), json.dumps(out, indent=2) + "\n")
+        print(f"wrote {args.json}")
+
+
+def register(sub: Any) -> None:
+    """Add ``solve-slot`` to the ``uavopt`` command's subparsers."""
+    p = sub.add_parser("solve-slot", help="solve one slot exactly (or bound / round it)")
+    p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    p.add_argument(
+        "--slot", type=int, default=0, help="slot index, reached by k-means hover (default 0)"
+    )
+    p.add_argument("--method", choices=METHODS, default="exact")
+    p.add_argument("--gap", type=float, default=1e-6, help="relative gap (default 1e-6)")
+    p.add_argument("--time-limit", type=float, help="seconds (default none)")
+    p.add_argument("--json", metavar="PATH", help="write the result as JSON")
+    p.set_defaults(func=_cmd)
