@@ -9,8 +9,13 @@ to a random covering UAV or local, 40 % of the served tasks migrated along a lin
 the KKT solution, C(t) from ``uavopt.evaluate_slot``); "core only" is the KKT
 solution alone. Prints time per problem and the objective agreement (the
 share-dependent part of C(t), ``solvers.allocation.allocation_objective``), max
-relative difference. The exact slot
-solver (branch and bound) is not built yet; its rows will join this table.
+relative difference.
+
+Then the exact slot solver (``solvers.solve_slot``, branch and bound on perspective
+relaxations) at M = 6, 10, 14 (N = 3) on states reached after 30 slots of k-means hover
+from ``reset(seed)`` (so that δ_th is mostly reachable), beside SCIP (PySCIPOpt, the
+optional extra ``scip``) on the same instances and, at M = 6, exhaustive enumeration
+of every pattern. Both solvers run to a relative gap of 1e-6 (``--gap``).
 """
 
 import argparse
@@ -41,6 +46,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="calibrated-v1")
     p.add_argument("--instances", type=int, default=200)
+    p.add_argument("--seeds", type=int, default=10, help="exact-solver instances per M")
+    p.add_argument("--sizes", default="6,10,14", help="comma list of M for the exact solver")
+    p.add_argument("--gap", type=float, default=1e-6)
+    p.add_argument("--scip-time-limit", type=float, default=120.0)
+    p.add_argument("--no-scip", action="store_true")
     args = p.parse_args()
     sc = uavopt.load_scenario(args.scenario)
     rng = np.random.default_rng(0)
@@ -81,6 +91,103 @@ def main() -> None:
         print(f"{name:<34}{t * 1e6:11.1f} us{t_cla / t:12.1f}")
     print(f"objective agreement KKT vs Clarabel: max relative difference {agree:.2e}")
     print(f"largest relative excess of KKT over Clarabel: {worse:.2e} (<= 0: never worse)")
+    print()
+    exact_table(args)
+
+
+def _hover_states(sc, seeds):
+    from uavopt import policies
+
+    out = []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        state = uavopt.reset(sc, rng)
+        for _ in range(30):
+            state, _m = uavopt.step(sc, state, policies.kmeans_hover(sc, state), rng)
+        out.append(state)
+    return out
+
+
+def _enumerate(sc, state, chunk=100_000):
+    """Best C(t) over every pattern with δ(t) ≥ δ_th, in chunks of patterns."""
+    import itertools
+
+    from solvers.slot import slot_options
+
+    opts = slot_options(sc, state)
+    per_mt = []
+    for m in range(sc.n_mt):
+        choices = [(-1, -1)]
+        for s_, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
+            choices.append((int(s_), -1 if k == s_ else int(k)))
+        per_mt.append(choices)
+    best, count = np.inf, 0
+    it = itertools.product(*per_mt)
+    while True:
+        block = np.array(list(itertools.islice(it, chunk)))
+        if not len(block):
+            return best, count
+        count += len(block)
+        tiled = uavopt.State(**{
+            k: np.broadcast_to(v, (len(block), *np.shape(v))).copy() for k, v in state._items()
+        })  # fmt: skip
+        res = allocate(sc, tiled, block[..., 0], block[..., 1])
+        ok = uavopt.evaluate_slot(sc, tiled, res.decision).similarity >= sc.delta_th
+        if ok.any():
+            best = min(best, float(res.cost[ok].min()))
+
+
+def exact_table(args) -> None:
+    from solvers.slot import solve_slot
+
+    scip = None
+    if not args.no_scip:
+        try:
+            from solvers.scip import solve_slot_scip as scip
+        except ImportError:
+            print("(PySCIPOpt not installed: pip install -e '.[scip]'; SCIP columns skipped)")
+    head = (
+        f"{'M':>3} {'n':>3} {'feas':>4} {'exact median':>13} {'worst':>8} {'max gap':>8} "
+        f"{'nodes med':>9} {'SCIP median':>12} {'worst':>8} {'x SCIP':>7} {'max |diff|':>10}"
+    )
+    print(head)
+    for m in [int(v) for v in args.sizes.split(",")]:
+        sc = uavopt.load_scenario(args.scenario, n_mt=m)
+        states = _hover_states(sc, args.seeds)
+        solve_slot(sc, states[0], gap=args.gap)  # build the DPP relaxation once
+        times, gaps, nodes, s_times, diffs, feas = [], [], [], [], [], 0
+        for state in states:
+            sol = solve_slot(sc, state, gap=args.gap)
+            if sol.status == "infeasible":
+                continue
+            feas += 1
+            times.append(sol.time)
+            gaps.append(sol.gap)
+            nodes.append(sol.nodes)
+            ref = None
+            if scip is not None:
+                r = scip(sc, state, gap=args.gap, time_limit=args.scip_time_limit)
+                s_times.append(r.time)
+                ref = r.cost
+            if m <= 6:
+                ref, _count = _enumerate(sc, state)
+            if ref is not None:
+                diffs.append(abs(sol.cost - ref) / abs(ref))
+        if not times:
+            print(f"{m:>3} {len(states):>3} {0:>4}  (no instance reaches δ_th)")
+            continue
+        ratio = np.median(s_times) / np.median(times) if s_times else np.nan
+        print(
+            f"{m:>3} {len(states):>3} {feas:>4} {np.median(times) * 1e3:10.1f} ms "
+            f"{max(times):7.2f}s {max(gaps):8.1e} {np.median(nodes):9.0f} "
+            + (
+                f"{np.median(s_times) * 1e3:9.1f} ms {max(s_times):7.2f}s {ratio:7.1f} "
+                if s_times
+                else f"{'-':>12} {'-':>8} {'-':>7} "
+            )
+            + (f"{max(diffs):10.1e}" if diffs else f"{'-':>10}")
+        )
+    print("max |diff|: relative cost difference to SCIP (M > 6) or to enumeration (M = 6)")
 
 
 if __name__ == "__main__":

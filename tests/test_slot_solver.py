@@ -115,3 +115,30 @@ def test_method_names_are_checked():
         solve_slot(sc, state, method="scip")
     with pytest.raises(ValueError, match="one slot"):
         solve_slot(sc, uavopt.reset(sc, np.random.default_rng(0), (2,)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", PRESETS)
+def test_exact_equals_scip_at_paper_scale(preset):
+    """Equal objective to SCIP (PySCIPOpt, extra 'scip') on paper-scale instances
+    (M = 10, N = 3) reached by k-means hover."""
+    pytest.importorskip("pyscipopt")
+    from solvers.scip import solve_slot_scip
+
+    sc = uavopt.load_scenario(preset, delta_th=0.8 if preset == "calibrated-v1" else 0.3)
+    checked = 0
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        state = uavopt.reset(sc, rng)
+        for _ in range(30):
+            state, _m = uavopt.step(sc, state, policies.kmeans_hover(sc, state), rng)
+        ours = solve_slot(sc, state)
+        theirs = solve_slot_scip(sc, state, time_limit=300)
+        if ours.status == "infeasible":
+            assert np.isnan(theirs.cost) or theirs.status == "infeasible"
+            continue
+        assert theirs.status in ("optimal", "gaplimit")
+        np.testing.assert_allclose(ours.cost, theirs.cost, rtol=1e-6)
+        assert ours.bound <= theirs.cost + 1e-9 * abs(theirs.cost)
+        checked += 1
+    assert checked >= 2
