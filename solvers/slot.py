@@ -239,6 +239,55 @@ def _complete(sc, state, offload, migrate, flight) -> tuple[float, Decision, boo
     return float(res.cost), res.decision, ok
 
 
+def _local_search(
+    sc: Scenario,
+    state: State,
+    opts: dict[str, np.ndarray],
+    offload: np.ndarray,
+    migrate: np.ndarray,
+    flight: tuple[np.ndarray, ...],
+    rounds: int = 20,
+) -> tuple[float, Decision | None]:
+    """Best-improvement 1-opt search from a pattern: every single-MT change of option
+    is completed by one batched :func:`allocate` call per round. Returns the best
+    (C(t), decision) meeting δ_th and the battery, or (inf, None)."""
+    m, n = sc.n_mt, sc.n_uav
+    moves = [(-1, -1)] + [(s, k) for s in range(n) for k in range(n)]
+    best_cost, best_dec = np.inf, None
+    cur = (offload.copy(), migrate.copy())
+    for _ in range(rounds):
+        cand_off, cand_mig = [cur[0]], [cur[1]]
+        for i in range(m):
+            for s, k in moves:
+                if s >= 0 and not opts["allowed"][i, s, k]:
+                    continue
+                mig = -1 if (s < 0 or k == s) else k
+                if cur[0][i] == s and cur[1][i] == mig:
+                    continue
+                o, g = cur[0].copy(), cur[1].copy()
+                o[i], g[i] = s, mig
+                cand_off.append(o)
+                cand_mig.append(g)
+        offs, migs = np.array(cand_off), np.array(cand_mig)
+        batch = (len(offs),)
+        tiled = State(**{
+            key: np.broadcast_to(v, (*batch, *np.shape(v))).copy() for key, v in state._items()
+        })  # fmt: skip
+        fl = tuple(np.broadcast_to(f, (*batch, n)).copy() for f in flight)
+        res = allocate(sc, tiled, offs, migs, flight=fl)
+        met = uavopt.evaluate_slot(sc, tiled, res.decision)
+        ok = (met.similarity >= sc.delta_th) & (met.violations["battery"] == 0)
+        if not ok.any():
+            break
+        j = int(np.argmin(np.where(ok, res.cost, np.inf)))
+        if res.cost[j] >= best_cost:
+            break
+        best_cost = float(res.cost[j])
+        best_dec = res.decision.index(j)
+        cur = (offs[j], migs[j])
+    return best_cost, best_dec
+
+
 def _max_similarity_y(sc: Scenario, opts: dict[str, np.ndarray]) -> np.ndarray:
     """Relaxed-option weights that send every MT to its best-similarity UAV."""
     m, n = sc.n_mt, sc.n_uav
@@ -314,6 +363,11 @@ def solve_slot(
 
     consider(y)
     nodes = 1
+    if best_dec is not None and method == "exact":  # polish the first incumbent
+        ls_cost, ls_dec = _local_search(sc, state, opts, best_dec.offload, best_dec.migrate,
+                                        flight)  # fmt: skip
+        if ls_cost < best_cost:
+            best_cost, best_dec = ls_cost, ls_dec
     if method == "greedy":
         if best_dec is None:
             cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
@@ -324,9 +378,12 @@ def solve_slot(
     def closed(lb: float) -> bool:
         return lb >= best_cost - gap * abs(best_cost)
 
-    heap: list[tuple[float, int, np.ndarray, np.ndarray]] = [(bound, 0, root, y)]
-    floor = np.inf  # the smallest bound of every node pruned by the gap test
+    # Best-first search. A node enters the heap with its parent's bound and is solved
+    # only when it is popped, so nodes that the incumbent closes are never solved.
+    heap: list[tuple[float, int, np.ndarray, Any]] = [(bound, 0, root, y)]
+    floor = np.inf  # the smallest bound of every node closed by the gap test
     timed_out = False
+    made = 0
     while heap:
         lb, _, allowed, y_node = heapq.heappop(heap)
         if closed(lb):  # every open node is at least lb: done
@@ -337,11 +394,21 @@ def solve_slot(
             heapq.heappush(heap, (lb, -1, allowed, y_node))
             timed_out = True
             break
+        if y_node is None:  # solve the node now
+            st_c, val_c, y_node = _solve_relaxation(sc, opts, allowed)
+            nodes += 1
+            if st_c == "infeasible":
+                continue
+            lb = max(lb, val_c + const)
+            consider(np.where(allowed, y_node, 0.0))
+            if closed(lb):
+                floor = min(floor, lb)
+                continue
         weight = np.where(allowed, y_node, -np.inf)
         top = weight.max(axis=1)
         fractional = top < 1.0 - INTEGRAL_TOL
         if not fractional.any():
-            continue  # integral: its pattern was completed when the node was made
+            continue  # integral: its pattern was completed when the node was solved
         i = int(np.argmin(np.where(fractional, top, np.inf)))
         o = int(np.argmax(weight[i]))
         fix = allowed.copy()
@@ -350,15 +417,8 @@ def solve_slot(
         drop = allowed.copy()
         drop[i, o] = False
         for child in (fix, drop):
-            st_c, val_c, y_c = _solve_relaxation(sc, opts, child)
-            nodes += 1
-            if st_c == "infeasible":
-                continue
-            consider(np.where(child, y_c, 0.0))
-            if closed(val_c + const):
-                floor = min(floor, val_c + const)
-            else:
-                heapq.heappush(heap, (val_c + const, nodes, child, y_c))
+            made += 1
+            heapq.heappush(heap, (lb, made, child, None))
     lower = min([best_cost, floor] + [h[0] for h in heap])
     if best_dec is None:  # reachable in the relaxation, yet no pattern met δ_th
         cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
