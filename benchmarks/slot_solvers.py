@@ -108,37 +108,8 @@ def _hover_states(sc, seeds):
     return out
 
 
-def _enumerate(sc, state, chunk=100_000):
-    """Best C(t) over every pattern with δ(t) ≥ δ_th, in chunks of patterns."""
-    import itertools
-
-    from solvers.slot import slot_options
-
-    opts = slot_options(sc, state)
-    per_mt = []
-    for m in range(sc.n_mt):
-        choices = [(-1, -1)]
-        for s_, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
-            choices.append((int(s_), -1 if k == s_ else int(k)))
-        per_mt.append(choices)
-    best, count = np.inf, 0
-    it = itertools.product(*per_mt)
-    while True:
-        block = np.array(list(itertools.islice(it, chunk)))
-        if not len(block):
-            return best, count
-        count += len(block)
-        tiled = uavopt.State(**{
-            k: np.broadcast_to(v, (len(block), *np.shape(v))).copy() for k, v in state._items()
-        })  # fmt: skip
-        res = allocate(sc, tiled, block[..., 0], block[..., 1])
-        ok = uavopt.evaluate_slot(sc, tiled, res.decision).similarity >= sc.delta_th
-        if ok.any():
-            best = min(best, float(res.cost[ok].min()))
-
-
 def exact_table(args) -> None:
-    from solvers.slot import solve_slot
+    from solvers.slot import enumerate_slot, solve_slot
 
     scip = None
     if not args.no_scip:
@@ -170,7 +141,7 @@ def exact_table(args) -> None:
                 s_times.append(r.time)
                 ref = r.cost
             if m <= 6:
-                ref, _count = _enumerate(sc, state)
+                ref, _dec, _count = enumerate_slot(sc, state)
             if ref is not None:
                 diffs.append(abs(sol.cost - ref) / abs(ref))
         if not times:

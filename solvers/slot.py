@@ -38,7 +38,7 @@ from uavopt.channel import channel_state
 
 from .allocation import CLARABEL_LEVELS, allocate
 
-__all__ = ["SlotSolution", "slot_options", "solve_slot"]
+__all__ = ["SlotSolution", "enumerate_slot", "slot_options", "solve_slot"]
 
 METHODS = ("exact", "relaxed", "greedy")
 #: A relaxed option above 1 - this counts as chosen (integral).
@@ -270,9 +270,7 @@ def _local_search(
                 cand_mig.append(g)
         offs, migs = np.array(cand_off), np.array(cand_mig)
         batch = (len(offs),)
-        tiled = State(**{
-            key: np.broadcast_to(v, (*batch, *np.shape(v))).copy() for key, v in state._items()
-        })  # fmt: skip
+        tiled = state.tile(batch)
         fl = tuple(np.broadcast_to(f, (*batch, n)).copy() for f in flight)
         res = allocate(sc, tiled, offs, migs, flight=fl)
         met = uavopt.evaluate_slot(sc, tiled, res.decision)
@@ -426,3 +424,36 @@ def solve_slot(
     g = max(0.0, (best_cost - lower) / abs(best_cost))
     st = "feasible" if timed_out and g > gap else "optimal"
     return SlotSolution(best_dec, best_cost, lower, g, nodes, elapsed(), st, shortfall)
+
+
+def enumerate_slot(
+    sc: Scenario, state: State, chunk: int = 100_000
+) -> tuple[float, Decision | None, int]:
+    """Exhaustive search: the best C(t) (hover flight) over every offloading/migration
+    pattern meeting δ_th and the battery, each completed by :func:`allocate`, in
+    batches of ``chunk`` patterns. Returns (cost, decision, number of patterns); cost
+    is inf and decision None when no pattern meets δ_th. Exponential in M: a
+    reference for small instances."""
+    import itertools
+
+    opts = slot_options(sc, state)
+    per_mt = []
+    for m in range(sc.n_mt):
+        choices = [(-1, -1)]
+        for s, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
+            choices.append((int(s), -1 if k == s else int(k)))
+        per_mt.append(choices)
+    best, best_dec, count = np.inf, None, 0
+    patterns = itertools.product(*per_mt)
+    while block := list(itertools.islice(patterns, chunk)):
+        combos = np.array(block)  # (P, M, 2)
+        count += len(combos)
+        tiled = state.tile((len(combos),))
+        res = allocate(sc, tiled, combos[..., 0], combos[..., 1])
+        m = uavopt.evaluate_slot(sc, tiled, res.decision)
+        ok = (m.similarity >= sc.delta_th) & (m.violations["battery"] == 0)
+        if ok.any():
+            j = int(np.argmin(np.where(ok, res.cost, np.inf)))
+            if res.cost[j] < best:
+                best, best_dec = float(res.cost[j]), res.decision.index(j)
+    return best, best_dec, count

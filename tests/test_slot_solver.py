@@ -1,14 +1,11 @@
 """The perspective-relaxation bound and the rounding solver against exhaustive
 enumeration of every offloading/migration pattern on small instances."""
 
-import itertools
-
 import numpy as np
 import pytest
 
 import uavopt
-from solvers import allocate
-from solvers.slot import slot_options, solve_slot
+from solvers.slot import enumerate_slot, solve_slot
 from uavopt import policies
 
 PRESETS = ["calibrated-v1", "paper-v1"]
@@ -16,22 +13,8 @@ PRESETS = ["calibrated-v1", "paper-v1"]
 
 def enumerate_optimum(sc, state):
     """min C(t) over every pattern with δ(t) ≥ δ_th (exact shares by allocate)."""
-    opts = slot_options(sc, state)
-    per_mt = []
-    for m in range(sc.n_mt):
-        choices = [(-1, -1)]
-        for s, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
-            choices.append((int(s), -1 if k == s else int(k)))
-        per_mt.append(choices)
-    combos = np.array(list(itertools.product(*per_mt)))  # (P, M, 2)
-    batch = (len(combos),)
-    tiled = uavopt.State(**{
-        k: np.broadcast_to(v, (*batch, *np.shape(v))).copy() for k, v in state._items()
-    })  # fmt: skip
-    res = allocate(sc, tiled, combos[..., 0], combos[..., 1])
-    sim = uavopt.evaluate_slot(sc, tiled, res.decision).similarity
-    ok = sim >= sc.delta_th
-    return (float(res.cost[ok].min()) if ok.any() else np.inf), len(combos)
+    cost, _dec, count = enumerate_slot(sc, state)
+    return cost, count
 
 
 def _instance(preset, seed, **over):

@@ -31,6 +31,16 @@ class _Arrays:
         ``"cpu"`` or ``"cuda"`` (floats as float64, integers kept)."""
         return type(self)(**{k: _map(v, lambda x: to_backend(x, device)) for k, v in self._items()})
 
+    def tile(self, batch: tuple[int, ...]) -> Self:
+        """The same (numpy) entries repeated over a new leading batch shape."""
+        batch = tuple(batch)
+
+        def rep(x: Any) -> np.ndarray:
+            x = np.asarray(x)
+            return np.broadcast_to(x, (*batch, *x.shape)).copy()
+
+        return type(self)(**{k: _map(v, rep) for k, v in self._items()})
+
     def where(self, mask: np.ndarray, other: Self) -> Self:
         """Entries of ``other`` where ``mask`` (shape ``batch_shape``) is true."""
         out = {}
