@@ -94,3 +94,20 @@ def test_mt_reflects_off_the_wall():
     np.testing.assert_allclose(pos[0], [2.0, 500.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(head, [0.0], atol=1e-12)
     np.testing.assert_allclose(mean, [0.0], atol=1e-12)
+
+
+def test_reflection_matches_the_reference_at_exact_wall_multiples():
+    """Landing exactly on a wall after bounces: the same position and direction as the
+    loop reference (one mirror per crossed wall)."""
+    x = np.array([20.0, -10.0, 10.0, 0.0, 35.0, -25.0, 5.0])
+    folded, flip = uavopt.mobility.reflect(x, 10.0)
+    want, want_flip = [], []
+    for v in x:
+        f = False
+        while v < 0 or v > 10.0:
+            v = -v if v < 0 else 20.0 - v
+            f = not f
+        want.append(v)
+        want_flip.append(f)
+    np.testing.assert_array_equal(folded, want)
+    np.testing.assert_array_equal(flip, want_flip)

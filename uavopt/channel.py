@@ -165,7 +165,10 @@ def a2a_sinr(sc: Scenario, gain: np.ndarray, links: np.ndarray) -> np.ndarray:
 
     ``interference = "coverage"``: I_{n,n'} = Σ_{k∈N_n, k∉{n,n'}} h_{k,n'} p_k
     (**[decision]** the receiver n' itself is excluded); ``"orthogonal"``: I = 0.
-    The diagonal is 0 (no link of a UAV to itself).
+    As printed in SPEC and the paper, the interferers are the *transmitter's*
+    neighbours N_n, not the receiver's. The diagonal is 0 (no link of a UAV to
+    itself); two UAVs at one point have an infinite SINR (never NaN), so a migration
+    between them takes no time.
     """
     signal = gain * sc.p_uav
     noise = noise_power(sc, "a2a")

@@ -70,21 +70,27 @@ def reflect(x: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:
     """Fold coordinates into [0, side] by mirror reflection at the walls.
 
     Returns the folded coordinates and a bool array, true where an odd number of
-    reflections happened (so the direction along that axis is reversed). Only the
-    entries outside the interval are touched.
+    reflections happened (so the direction along that axis is reversed). A point
+    outside is mirrored at the wall it crossed until it lies inside (a landing
+    exactly on a wall is inside); only the entries outside are touched.
     """
     xp = bk.namespace(x)
     out = (x < 0.0) | (x > side)
     if not out.any():
         return x, out  # the common case: nobody crosses a wall
     v = x[out]
-    k = xp.floor(v / side)
-    odd = (k - 2.0 * xp.floor(0.5 * k)) == 1.0  # k odd (exact for these integers)
-    v = xp.where(odd, (k + 1) * side - v, v - k * side)
+    odd = xp.zeros_like(v) > 0
+    while True:  # one reflection per pass, for every entry still outside
+        low, high = v < 0.0, v > side
+        crossed = low | high
+        if not crossed.any():
+            break
+        v = xp.where(low, -v, xp.where(high, 2.0 * side - v, v))
+        odd = odd ^ crossed
     folded = x.clone() if bk.is_torch(x) else x.copy()
     folded[out] = v
     flip = out.clone() if bk.is_torch(out) else out.copy()
-    flip[out] = odd & (v != side)  # landing exactly on the far wall is no reflection
+    flip[out] = odd
     return folded, flip
 
 
