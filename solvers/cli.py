@@ -50,15 +50,15 @@ def _table(sc: uavopt.Scenario, state: uavopt.State, dec: uavopt.Decision) -> li
 
 
 def _cmd(args: argparse.Namespace) -> None:
-    from uavopt.cli import _fail, _scenario
+    from uavopt.cli import fail, scenario_from_args
 
-    sc = _scenario(args)
+    sc = scenario_from_args(args)
     if args.seed < 0 or args.slot < 0:
-        _fail("--seed and --slot must be >= 0")
+        fail("--seed and --slot must be >= 0")
     if args.slot >= sc.horizon:
-        _fail(f"--slot must be below the horizon T = {sc.horizon}, got {args.slot}")
+        fail(f"--slot must be below the horizon T = {sc.horizon}, got {args.slot}")
     if args.time_limit is not None and args.time_limit <= 0:
-        _fail(f"--time-limit must be > 0, got {args.time_limit}")
+        fail(f"--time-limit must be > 0, got {args.time_limit}")
     state = _state_at(sc, args.seed, args.slot)
     sol = solve_slot(sc, state, method=args.method, gap=args.gap, time_limit=args.time_limit)
     out: dict[str, Any] = {

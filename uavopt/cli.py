@@ -27,7 +27,7 @@ from .scenario import (
     parameter_table,
 )
 
-__all__ = ["main"]
+__all__ = ["fail", "main", "scenario_from_args"]
 
 SCREEN_COLUMNS = ["seed", "latency", "energy", "similarity", "sem_ok", "violations", "return"]
 
@@ -39,7 +39,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def _fail(message: str) -> NoReturn:
+def fail(message: str) -> NoReturn:
+    """Exit with status 2 and a one-line error (for plugin subcommands too)."""
     sys.stderr.write(f"uavopt: error: {message}\n")
     raise SystemExit(2)
 
@@ -51,7 +52,7 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
     for item in items:
         key, sep, raw = item.partition("=")
         if not sep or not key:
-            _fail(f"--set takes KEY=VALUE, got {item!r}")
+            fail(f"--set takes KEY=VALUE, got {item!r}")
         try:
             value = tomllib.loads(f"v = {raw}")["v"]
         except tomllib.TOMLDecodeError:
@@ -60,18 +61,19 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def _scenario(args: argparse.Namespace) -> Scenario:
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """The scenario of ``--scenario`` and ``--set``, or a one-line error."""
     try:
         return load_scenario(args.scenario, **_parse_set(args.set or []))
     except ScenarioError as exc:
-        _fail(str(exc))
+        fail(str(exc))
 
 
 def _cmd_scenario(args: argparse.Namespace) -> None:
     if args.action == "table":
         sys.stdout.write(parameter_table())
         return
-    sc = _scenario(args)
+    sc = scenario_from_args(args)
     if args.action == "dump":
         sys.stdout.write(dump_scenario(sc))
         return
@@ -116,13 +118,13 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
 
     from .rollout import run_episode
 
-    sc = _scenario(args)
+    sc = scenario_from_args(args)
     try:
         seeds = parse_seeds(args.seeds)
     except ValueError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     if args.horizon is not None and args.horizon < 1:
-        _fail(f"--horizon must be >= 1, got {args.horizon}")
+        fail(f"--horizon must be >= 1, got {args.horizon}")
     horizon = sc.horizon if args.horizon is None else args.horizon
     policy = POLICIES[args.policy]
     out = Path(args.out)
