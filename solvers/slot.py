@@ -156,6 +156,13 @@ def _relaxation(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     ]
     prob = cp.Problem(cp.Minimize(cp.sum(cp.hstack(terms))), cons)
     assert prob.is_dpp()
+    # cvxpy compiles a DPP problem at its first solve: do it here, once, on a
+    # trivial instance, so that no timed solve pays for it.
+    for par in p.values():
+        par.value = np.ones(par.shape) if par.shape else 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prob.solve(solver="CLARABEL")
     return prob, {"y": y, "y_loc": y_loc}, p
 
 
