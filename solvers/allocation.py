@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 import uavopt
-from uavopt import Decision, DecisionError, Scenario, State
+from uavopt import Decision, DecisionError, Scenario, SlotMetrics, State
 from uavopt import cost as C
 from uavopt.channel import served_links
 
@@ -76,6 +76,8 @@ class Allocation:
         decision: the complete :class:`uavopt.Decision`.
         multiplier: ``(..., N)`` the CPU budget multiplier μ of each UAV (in the
             normalised units of :func:`cpu_kkt`; 0 where the budget is slack).
+        metrics: the :class:`uavopt.SlotMetrics` of ``decision`` (``cost`` is
+            ``metrics.cost``).
     """
 
     bw: np.ndarray
@@ -84,6 +86,7 @@ class Allocation:
     cost: np.ndarray
     decision: Decision
     multiplier: np.ndarray
+    metrics: SlotMetrics
 
 
 def _pattern(sc: Scenario, offload: Any, migrate: Any) -> tuple[np.ndarray, ...]:
@@ -398,4 +401,4 @@ def allocate(
     }
     if broken:
         raise DecisionError(f"the pattern breaks constraints: {broken}")
-    return Allocation(bw, bw_mig, cpu, metrics.cost, decision, mu)
+    return Allocation(bw, bw_mig, cpu, metrics.cost, decision, mu, metrics)

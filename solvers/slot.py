@@ -215,22 +215,31 @@ def _flight_energy_term(sc: Scenario, flight: tuple[np.ndarray, ...]) -> float:
     return float(sc.w_energy * np.sum(sc.dt * C.propulsion_power(sc, flight[0])) / sc.e_batt)
 
 
+def _best_similarity(opts: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Per MT, the covering UAV of largest δ and that δ (0 where nobody covers)."""
+    delta = np.where(opts["allowed"].any(axis=2), opts["delta"], -np.inf)  # (M, N)
+    top = delta.max(axis=1)
+    return delta.argmax(axis=1), np.where(np.isfinite(top), top, 0.0)
+
+
+def _meets(sc: Scenario, metrics: uavopt.SlotMetrics) -> np.ndarray:
+    """``(...)`` bool: δ(t) ≥ δ_th and no battery runs out."""
+    return (metrics.similarity >= sc.delta_th) & (metrics.violations["battery"] == 0)
+
+
 def _round(sc: Scenario, opts: dict[str, np.ndarray], y: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Each MT takes its largest relaxed option; while δ(t) < δ_th, the MT whose move
-    to its best-δ option gains most similarity per unit of relaxed preference moves."""
+    """Each MT takes its largest relaxed option; while δ(t) < δ_th, the MT that gains
+    most similarity by moving to its best-δ UAV (without migration) moves."""
     n, m = sc.n_uav, sc.n_mt
-    y = np.where(np.concatenate([np.ones((m, 1), bool), opts["allowed"].reshape(m, -1)], 1),
-                 y, -np.inf)  # fmt: skip
-    pick = np.argmax(y, axis=1)  # 0 local, else 1 + s*N + k
+    pick = np.argmax(np.where(_all_options(opts), y, -np.inf), axis=1)  # 0 local, else 1+sN+k
     serv = np.where(pick > 0, (pick - 1) // n, -1)
     exe = np.where(pick > 0, (pick - 1) % n, -1)
-    delta = np.where(opts["allowed"].any(axis=2), opts["delta"], -np.inf)  # (M, N)
-    best = delta.argmax(axis=1)
+    best, best_delta = _best_similarity(opts)
     for _ in range(m):
         got = np.where(serv >= 0, opts["delta"][np.arange(m), np.maximum(serv, 0)], 0.0)
         if got.mean() >= sc.delta_th:
             break
-        gain = np.where(np.isfinite(delta.max(axis=1)), delta.max(axis=1), 0.0) - got
+        gain = best_delta - got
         if gain.max() <= 0:
             break
         i = int(np.argmax(gain))
@@ -242,9 +251,7 @@ def _round(sc: Scenario, opts: dict[str, np.ndarray], y: np.ndarray) -> tuple[np
 def _complete(sc, state, offload, migrate, flight) -> tuple[float, Decision, bool]:
     """Exact shares of a pattern; (C(t), decision, meets δ_th and the battery)."""
     res = allocate(sc, state, offload, migrate, flight=flight)
-    m = uavopt.evaluate_slot(sc, state, res.decision)
-    ok = bool(m.similarity >= sc.delta_th) and not m.violations["battery"].any()
-    return float(res.cost), res.decision, ok
+    return float(res.cost), res.decision, bool(_meets(sc, res.metrics))
 
 
 def _local_search(
@@ -281,8 +288,7 @@ def _local_search(
         tiled = state.tile(batch)
         fl = tuple(np.broadcast_to(f, (*batch, n)).copy() for f in flight)
         res = allocate(sc, tiled, offs, migs, flight=fl)
-        met = uavopt.evaluate_slot(sc, tiled, res.decision)
-        ok = (met.similarity >= sc.delta_th) & (met.violations["battery"] == 0)
+        ok = _meets(sc, res.metrics)
         if not ok.any():
             break
         j = int(np.argmin(np.where(ok, res.cost, np.inf)))
@@ -298,10 +304,9 @@ def _max_similarity_y(sc: Scenario, opts: dict[str, np.ndarray]) -> np.ndarray:
     """Relaxed-option weights that send every MT to its best-similarity UAV."""
     m, n = sc.n_mt, sc.n_uav
     y = np.zeros((m, 1 + n * n))
-    delta = np.where(opts["allowed"].any(axis=2), opts["delta"], -np.inf)
-    best = delta.argmax(axis=1)
+    best, _delta = _best_similarity(opts)
     y[np.arange(m), 1 + best * n + best] = 1.0
-    y[~np.isfinite(delta.max(axis=1)), 0] = 2.0
+    y[~opts["allowed"].any(axis=(1, 2)), 0] = 2.0  # covered by nobody: local
     return y
 
 
@@ -342,7 +347,7 @@ def solve_slot(
     flight = uavopt.policies.hover(sc, state) if flight is None else flight
     flight = tuple(np.asarray(f, float) for f in flight)
     opts = slot_options(sc, state)
-    reach = np.where(opts["allowed"].any(axis=2), opts["delta"], 0.0).max(axis=1).mean()
+    reach = np.maximum(_best_similarity(opts)[1], 0.0).mean()  # local gives δ = 0
     shortfall = max(0.0, sc.delta_th - float(reach))
     const = _flight_energy_term(sc, flight)
     root = _all_options(opts)
@@ -459,8 +464,7 @@ def enumerate_slot(
         count += len(combos)
         tiled = state.tile((len(combos),))
         res = allocate(sc, tiled, combos[..., 0], combos[..., 1])
-        m = uavopt.evaluate_slot(sc, tiled, res.decision)
-        ok = (m.similarity >= sc.delta_th) & (m.violations["battery"] == 0)
+        ok = _meets(sc, res.metrics)
         if ok.any():
             j = int(np.argmin(np.where(ok, res.cost, np.inf)))
             if res.cost[j] < best:

@@ -72,11 +72,8 @@ def asarray(x: Any, like: Any) -> Any:
 def is_integer(x: Any) -> bool:
     """True for an array or tensor of an integer dtype (bool excluded)."""
     if is_torch(x):
-        return (
-            not x.is_floating_point()
-            and not x.is_complex()
-            and x.dtype != x.new_ones(()).bool().dtype
-        )
+        torch = sys.modules["torch"]
+        return not x.is_floating_point() and not x.is_complex() and x.dtype != torch.bool
     return np.issubdtype(np.asarray(x).dtype, np.integer)
 
 
