@@ -155,8 +155,18 @@ def allocation_objective(
 
 
 def _groups(owner: np.ndarray, n: int) -> np.ndarray:
-    """``(..., N, M)`` bool membership of each task in each UAV's pool."""
-    return owner[..., None, :] == np.arange(n)[:, None]
+    """``(..., N, M)`` 0/1 membership of each task in each UAV's pool."""
+    return (owner[..., None, :] == np.arange(n)[:, None]).astype(float)
+
+
+def _per_pool(g: np.ndarray, x_m: np.ndarray) -> np.ndarray:
+    """Σ over each pool's tasks: ``(..., N, M), (..., M) -> (..., N)``."""
+    return np.einsum("...nm,...m->...n", g, x_m)
+
+
+def _per_task(g: np.ndarray, x_k: np.ndarray) -> np.ndarray:
+    """Each task's pool value: ``(..., N, M), (..., N) -> (..., M)`` (0 outside pools)."""
+    return np.einsum("...nm,...n->...m", g, x_k)
 
 
 def inverse_share_kkt(coef: np.ndarray, owner: np.ndarray, n: int, pool: float) -> np.ndarray:
@@ -166,8 +176,7 @@ def inverse_share_kkt(coef: np.ndarray, owner: np.ndarray, n: int, pool: float) 
     """
     root = np.sqrt(coef)
     g = _groups(owner, n)
-    total = np.einsum("...nm,...m->...n", g, root)
-    per_task = np.einsum("...nm,...n->...m", g, total)
+    per_task = _per_task(g, _per_pool(g, root))
     with np.errstate(divide="ignore", invalid="ignore"):
         x = np.where((owner >= 0) & (per_task > 0), pool * root / per_task, 0.0)
     return x
@@ -203,39 +212,33 @@ def cpu_kkt(c: np.ndarray, e: np.ndarray, owner: np.ndarray, n: int) -> tuple[np
 
     Returns (φ ``(..., M)``, μ ``(..., N)``).
     """
-    g = _groups(owner, n).astype(float)  # (..., N, M)
+    g = _groups(owner, n)  # (..., N, M)
     used = owner >= 0
     c_t = np.where(used, c, 1.0)  # unused tasks: any positive numbers, masked below
     e_t = np.where(used, e, 0.0)
 
-    def per_task(x_k: np.ndarray) -> np.ndarray:
-        return np.einsum("...nm,...n->...m", g, x_k)
-
-    def per_pool(x_m: np.ndarray) -> np.ndarray:
-        return np.einsum("...nm,...m->...n", g, x_m)
-
     with np.errstate(divide="ignore"):
         free = np.where(e_t > 0, np.cbrt(c_t / (2.0 * np.where(e_t > 0, e_t, 1.0))), np.inf)
-    binds = per_pool(np.where(used, free, 0.0)) > 1.0  # the free optimum breaks the budget
-    hi = per_pool(np.where(used, np.sqrt(c_t), 0.0)) ** 2  # Σ φ(hi) ≤ 1
+    binds = _per_pool(g, np.where(used, free, 0.0)) > 1.0  # the free optimum breaks the budget
+    hi = _per_pool(g, np.where(used, np.sqrt(c_t), 0.0)) ** 2  # Σ φ(hi) ≤ 1
     lo = np.zeros_like(hi)
     mu = np.where(binds, hi, 1.0)
     phi = None
     for _ in range(NEWTON_ITERS):
-        mt = per_task(mu) + ~used  # unused tasks get μ = 1: a finite root, masked later
+        mt = _per_task(g, mu) + ~used  # unused tasks get μ = 1: a finite root, masked later
         phi = _cubic_root(c_t, e_t, mt, phi)
         phi_u = np.where(used, phi, 0.0)
-        s = per_pool(phi_u) - 1.0
+        s = _per_pool(g, phi_u) - 1.0
         active = binds & (np.abs(s) > 1e-14)  # converged pools stay where they are
         if not active.any():
             break
-        ds = -per_pool(phi_u / (6.0 * e_t * phi + 2.0 * mt))
+        ds = -_per_pool(g, phi_u / (6.0 * e_t * phi + 2.0 * mt))
         lo = np.where(s > 0, mu, lo)
         hi = np.where(s < 0, mu, hi)
         newton = mu - s / np.where(ds < 0, ds, -1.0)
         mu_new = np.where((newton >= lo) & (newton <= hi), newton, 0.5 * (lo + hi))
         mu = np.where(active, mu_new, mu)  # the last φ warm-starts the next roots
-    binds_task = per_task(binds.astype(float)) > 0
+    binds_task = _per_task(g, binds.astype(float)) > 0
     phi = np.where(used, np.where(binds_task, phi, free), 0.0)
     return phi, np.where(binds, mu, 0.0)
 
