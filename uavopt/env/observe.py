@@ -32,12 +32,11 @@ MT-UAV (M_n) of SPEC §3, and edge features (relative position, LoS probability,
 
 from typing import Any, NamedTuple
 
-import numpy as np
-
 from .. import backend as bk
 from ..channel import Channel
 from ..scenario import Scenario
 from ..types import State
+from .actions import migration_targets
 
 __all__ = [
     "CPU_REF",
@@ -111,11 +110,6 @@ def mt_features(sc: Scenario, state: State) -> Any:
     return xp.stack([p[..., 0] / sc.area_side, p[..., 1] / sc.area_side, u], axis=-1)
 
 
-def _others(n: int) -> np.ndarray:
-    """``(N, N-1)`` indices of the other UAVs of each UAV, in index order."""
-    return np.array([[k for k in range(n) if k != i] for i in range(n)], dtype=np.int64)
-
-
 def observe(sc: Scenario, state: State, channel: Channel, velocity: Any) -> Any:
     """Per-agent observations ``(..., N, obs_dim)`` (layout in the module doc).
 
@@ -130,7 +124,8 @@ def observe(sc: Scenario, state: State, channel: Channel, velocity: Any) -> Any:
     own = uav_features(sc, state, velocity)  # (..., N, 8)
 
     # neighbours: relative positions of the other UAVs, masked by N_n
-    others = bk.asarray(_others(n), q) if n > 1 else None
+    # the other UAVs of each UAV in index order: the migration options without "keep"
+    others = bk.asarray(migration_targets(n)[:, 1:], q) if n > 1 else None
     blocks = [own]
     if n > 1:
         rel = (q[..., None, :, :] - q[..., :, None, :]) / sc.r_u2u  # (..., N, N, 3): k - n
