@@ -105,6 +105,15 @@ def migration_targets(n_uav: int) -> np.ndarray:
     return np.where(j == 0, n, np.where(j - 1 < n, j - 1, j))
 
 
+def _migration_options(links: Any) -> tuple[Any, Any]:
+    """``targets (N, N)``: the UAV of option j of source n (:func:`migration_targets`),
+    and ``allowed (..., N, N)``: option j of n is keep or a link n -> targets[n, j]."""
+    n = links.shape[-1]
+    targets = bk.asarray(migration_targets(n), links)
+    allowed = links[..., bk.arange(n, links)[:, None], targets]
+    return targets, allowed | (bk.arange(n, links) == 0)
+
+
 def _split(layout: ActionLayout, a: Any) -> dict[str, Any]:
     m, n = layout.n_mt, layout.n_uav
     parts = {k: a[..., s] for k, s in layout.slices.items()}
@@ -211,9 +220,7 @@ def decode_actions(
     serv = xp.where(off, offload, 0)
 
     # migration: the serving UAV's logits over keep and its linked neighbours
-    targets = bk.asarray(migration_targets(n), serv)  # (N, N): option j of n -> UAV
-    allowed = channel.links[..., bk.arange(n, serv)[:, None], targets]  # (..., N, N)
-    allowed = allowed | (bk.arange(n, serv) == 0)  # keep is always allowed
+    targets, allowed = _migration_options(channel.links)
     idx = xp.broadcast_to(serv[..., None, :, None], (*batch, 1, m, n))
     mine = bk.take_along(p["migrate"], idx, axis=-3)[..., 0, :, :]  # (..., M, N_opt)
     ok = bk.take_along(allowed, xp.broadcast_to(serv[..., :, None], (*batch, m, n)), axis=-2)
@@ -319,9 +326,7 @@ def relaxed_actions(
     p_off = _gumbel_softmax(scores.transpose(-1, -2), opts.transpose(-1, -2), tau, generator)
 
     # migration options per source UAV, masked by its links
-    targets = torch.as_tensor(migration_targets(n), device=dev)
-    allowed = links[..., torch.arange(n, device=dev)[:, None], targets]
-    allowed = allowed | (torch.arange(n, device=dev) == 0)
+    targets, allowed = _migration_options(links)
     p_mig = _gumbel_softmax(
         p["migrate"], allowed[..., :, None, :].expand(p["migrate"].shape), tau, generator
     )  # (..., N_src, M, N_opt)
