@@ -62,6 +62,7 @@ def _check_parallel(env: Any, steps: int, seed: int) -> None:
 
 def _check_batched(env: Any, steps: int, seed: int) -> None:
     from .env.observe import obs_dim, state_dim
+    from .env.parallel import OBS_BOUND
 
     sc = env.scenario
     twin = env.fresh()
@@ -75,8 +76,9 @@ def _check_batched(env: Any, steps: int, seed: int) -> None:
             assert tuple(out.state.shape) == (*e.batch, state_dim(sc)), "state shape"
             for name, x in [("obs", out.obs), ("state", out.state), *out.graph._asdict().items()]:
                 _finite(name, x)
-            if float(abs(out.obs).max()) > 10.0 or float(abs(out.state).max()) > 10.0:
-                raise AssertionError("observations leave the box [-10, 10]")
+            bound = OBS_BOUND  # the box of the PettingZoo observation spaces
+            if float(abs(out.obs).max()) > bound or float(abs(out.state).max()) > bound:
+                raise AssertionError(f"observations leave the box [-{bound}, {bound}]")
             raw = rng.uniform(-1.0, 1.0, (*e.batch, sc.n_uav, e.layout.dim))
             if e.device is not None:
                 raw = bk.to_backend(raw, e.device)
