@@ -31,6 +31,7 @@ import uavopt
 from solvers import allocate, allocation_coefficients
 from solvers.allocation import allocation_objective, cpu_kkt, inverse_share_kkt
 from tests.test_allocation import random_pattern
+from uavopt.rollout import state_after
 
 
 def _best_time(fn, repeats=3):
@@ -95,19 +96,6 @@ def main() -> None:
     exact_table(args)
 
 
-def _hover_states(sc, seeds):
-    from uavopt import policies
-
-    out = []
-    for seed in range(seeds):
-        rng = np.random.default_rng(seed)
-        state = uavopt.reset(sc, rng)
-        for _ in range(30):
-            state, _m = uavopt.step(sc, state, policies.kmeans_hover(sc, state), rng)
-        out.append(state)
-    return out
-
-
 def exact_table(args) -> None:
     from solvers.slot import enumerate_slot, solve_slot
 
@@ -124,7 +112,8 @@ def exact_table(args) -> None:
     print(head)
     for m in [int(v) for v in args.sizes.split(",")]:
         sc = uavopt.load_scenario(args.scenario, n_mt=m)
-        states = _hover_states(sc, args.seeds)
+        hover = uavopt.policies.kmeans_hover
+        states = [state_after(sc, hover, seed, 30) for seed in range(args.seeds)]
         solve_slot(sc, states[0], gap=args.gap)  # build the DPP relaxation once
         times, gaps, nodes, s_times, diffs, feas = [], [], [], [], [], 0
         for state in states:

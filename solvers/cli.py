@@ -13,20 +13,11 @@ import numpy as np
 
 import uavopt
 from uavopt.io import atomic_write_text, format_table
+from uavopt.rollout import state_after
 
 from .slot import METHODS, solve_slot
 
 __all__ = ["register"]
-
-
-def _state_at(sc: uavopt.Scenario, seed: int, slot: int) -> uavopt.State:
-    """The state of slot ``slot`` of the episode reset(seed), reached by the k-means
-    hover heuristic (slot 0 is the reset state)."""
-    rng = np.random.default_rng(seed)
-    state = uavopt.reset(sc, rng)
-    for _ in range(slot):
-        state, _m = uavopt.step(sc, state, uavopt.policies.kmeans_hover(sc, state), rng)
-    return state
 
 
 def _table(sc: uavopt.Scenario, state: uavopt.State, dec: uavopt.Decision) -> list[dict]:
@@ -59,7 +50,8 @@ def _cmd(args: argparse.Namespace) -> None:
         fail(f"--slot must be below the horizon T = {sc.horizon}, got {args.slot}")
     if args.time_limit is not None and args.time_limit <= 0:
         fail(f"--time-limit must be > 0, got {args.time_limit}")
-    state = _state_at(sc, args.seed, args.slot)
+    # the state reached by k-means hover (slot 0 is the reset state)
+    state = state_after(sc, uavopt.policies.kmeans_hover, args.seed, args.slot)
     sol = solve_slot(sc, state, method=args.method, gap=args.gap, time_limit=args.time_limit)
     out: dict[str, Any] = {
         "scenario": sc.name,

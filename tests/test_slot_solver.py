@@ -7,6 +7,7 @@ import pytest
 import uavopt
 from solvers.slot import enumerate_slot, solve_slot
 from uavopt import policies
+from uavopt.rollout import state_after
 
 PRESETS = ["calibrated-v1", "paper-v1"]
 
@@ -111,10 +112,7 @@ def test_exact_equals_scip_at_paper_scale(preset):
     sc = uavopt.load_scenario(preset, delta_th=0.8 if preset == "calibrated-v1" else 0.3)
     checked = 0
     for seed in range(4):
-        rng = np.random.default_rng(seed)
-        state = uavopt.reset(sc, rng)
-        for _ in range(30):
-            state, _m = uavopt.step(sc, state, policies.kmeans_hover(sc, state), rng)
+        state = state_after(sc, policies.kmeans_hover, seed, 30)
         ours = solve_slot(sc, state)
         theirs = solve_slot_scip(sc, state, time_limit=300)
         if ours.status == "infeasible":

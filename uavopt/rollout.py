@@ -14,7 +14,7 @@ from .scenario import Scenario
 from .slot import reset, step
 from .types import VIOLATION_NAMES, Decision, SlotMetrics, State
 
-__all__ = ["EPISODE_COLUMNS", "Episode", "run_episode", "summarize"]
+__all__ = ["EPISODE_COLUMNS", "Episode", "run_episode", "state_after", "summarize"]
 
 #: Per-episode summary columns with their meaning (units in brackets).
 EPISODE_COLUMNS: dict[str, str] = {
@@ -111,3 +111,15 @@ def run_episode(
     if record:
         ep.uav_path, ep.mt_path = np.array(uav), np.array(mt)
     return ep
+
+
+def state_after(
+    sc: Scenario, policy: Callable[[Scenario, State], Decision], seed: int, slots: int
+) -> State:
+    """The state of slot ``slots`` of the episode ``reset(sc, default_rng(seed))``
+    when ``policy`` decides every slot before it (slot 0 is the reset state)."""
+    rng = np.random.default_rng(seed)
+    state = reset(sc, rng)
+    for _ in range(slots):
+        state, _m = step(sc, state, policy(sc, state), rng)
+    return state
