@@ -1,9 +1,209 @@
-"""``uavopt solve``: horizon solvers from the command line (plugin of ``uavopt``)."""
+"""``uavopt solve``: whole episodes solved by a heuristic or a horizon solver.
 
+    uavopt solve --scenario calibrated-v1 --method planner --seeds 0-2 --out results/
+
+Methods: ``greedy`` and ``kmeans`` (the heuristics of :mod:`uavopt.policies`),
+``nsga2`` (per-slot NSGA-II, :mod:`solvers.nsga2`), ``planner`` (the clairvoyant
+CasADi planner) and ``mpc`` (the causal receding-horizon planner),
+:mod:`solvers.planner`. Writes, in ``--out``:
+
+- ``<scenario>_<method>.csv``: one row per episode, the columns of ``uavopt simulate``
+  (``cost`` = Σ_t C(t)) plus the method's own (planning time, relaxed cost, …);
+- ``episodes/<scenario>_<method>_<key>/seed_<s>.json`` and ``…_slots.csv``: each
+  finished episode, written atomically; a rerun of the same command (same scenario,
+  method, options and horizon: ``key``) reuses them, so an interrupted run resumes
+  without recomputing finished seeds;
+- ``<scenario>_<method>_seed<s>_paths.png``: the first seed's trajectories.
+
+Registered as a plugin of the ``uavopt`` command (entry point group ``uavopt.commands``).
+"""
+
+import argparse
+import hashlib
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
-__all__ = ["register"]
+import uavopt
+from uavopt.io import atomic_write_text, format_table, parse_seeds, read_json, write_csv
+from uavopt.rollout import run_episode
+
+__all__ = ["METHODS", "register", "solve_episode"]
+
+#: ``--method`` choices and what each is.
+METHODS = {
+    "greedy": "heuristic: best-SINR offloading, equal shares, hover",
+    "kmeans": "heuristic: hover over k-means centroids of the MTs, greedy offloading",
+    "nsga2": "per-slot NSGA-II (pymoo), the paper's baseline",
+    "planner": "CasADi/IPOPT trajectory plan over the horizon, CLAIRVOYANT (knows the "
+    "MT motion and tasks in advance), completed slot by slot with solve_slot",
+    "mpc": "causal receding-horizon CasADi planner (MTs at constant velocity, mean "
+    "tasks), completed slot by slot with solve_slot",
+}
+SCREEN = ["seed", "cost", "latency", "energy", "similarity", "sem_ok", "violations", "time"]
+
+
+def solve_episode(
+    sc: uavopt.Scenario,
+    method: str,
+    seed: int,
+    horizon: int,
+    options: dict[str, Any],
+    progress: Any = None,
+) -> tuple[dict[str, Any], list[dict[str, Any]], Any, Any, Any]:
+    """One episode of ``method``: (row, per-slot rows, UAV path, MT path, planned path).
+
+    ``options`` holds ``nsga2`` (an :class:`~solvers.nsga2.NSGA2Config`) and
+    ``planner`` (a :class:`~solvers.planner.PlannerConfig`). The row has the
+    :data:`uavopt.rollout.EPISODE_COLUMNS` and ``time`` [s], plus the planners'
+    ``relaxed_cost``, ``slack_used``, ``plan_time``, ``complete_time``,
+    ``ipopt_status`` and ``clairvoyant``.
+    """
+    start = time.perf_counter()
+    row: dict[str, Any] = {"seed": seed, "scenario": sc.name, "method": method}
+    planned = None
+    if method in ("planner", "mpc"):
+        from .planner import mpc, plan
+
+        res = (plan if method == "planner" else mpc)(
+            sc, seed, horizon, options["planner"], progress=progress
+        )
+        row.update(res.summary)
+        row.update(
+            clairvoyant=res.clairvoyant,
+            relaxed_cost=res.relaxed_cost,
+            slack_used=res.slack_used,
+            plan_time=res.plan_time,
+            complete_time=res.complete_time,
+            ipopt_status=";".join(sorted(set(res.solver_status))),
+        )
+        slots, uav, mt, planned = res.slots, res.uav_path, res.mt_path, res.planned_path
+    else:
+        if method == "nsga2":
+            from .nsga2 import nsga2_policy
+
+            policy = nsga2_policy(options["nsga2"], seed)
+        else:
+            policy = uavopt.policies.POLICIES[method]
+        ep = run_episode(sc, policy, seed, horizon, record=True, progress=progress)
+        row.update(ep.summary)
+        slots, uav, mt = ep.slots, ep.uav_path, ep.mt_path
+    row["time"] = time.perf_counter() - start
+    return row, slots, uav, mt, planned
+
+
+def _options(args: argparse.Namespace) -> dict[str, Any]:
+    from uavopt.cli import fail
+
+    from .nsga2 import NSGA2Config
+    from .planner import PlannerConfig
+
+    completion = args.completion
+    if completion == "auto":  # the reference completes exactly; MPC fast enough for 10x real time
+        completion = "exact" if args.method == "planner" else "greedy"
+    try:
+        nsga = NSGA2Config(pop_size=args.pop_size, n_gen=args.generations)
+        planner = PlannerConfig(
+            window=args.window,
+            replan_every=args.replan_every,
+            completion=completion,
+            max_iter=args.max_iter,
+        )
+    except ValueError as exc:
+        fail(str(exc))
+    return {"nsga2": nsga, "planner": planner}
+
+
+def _cmd(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from uavopt.cli import fail, plot_paths, scenario_from_args
+
+    sc = scenario_from_args(args)
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        fail(str(exc))
+    if args.horizon is not None and args.horizon < 1:
+        fail(f"--horizon must be >= 1, got {args.horizon}")
+    horizon = sc.horizon if args.horizon is None else args.horizon
+    options = _options(args)
+    relevant = {"nsga2": ["nsga2"], "planner": ["planner"], "mpc": ["planner"]}
+    used = {k: asdict(options[k]) for k in relevant.get(args.method, [])}
+    key = hashlib.sha256(
+        json.dumps([sc.to_dict(), args.method, horizon, used], sort_keys=True).encode()
+    ).hexdigest()[:16]
+    out = Path(args.out)
+    tag = f"{sc.name}_{args.method}"
+    ep_dir = out / "episodes" / f"{tag}_{key}"
+    atomic_write_text(out / f"{tag}_scenario.toml", uavopt.dump_scenario(sc))
+    if args.method == "planner" and not args.quiet:
+        print("planner: clairvoyant reference (knows MT motion and tasks in advance)")
+    todo = [s for s in seeds if not (ep_dir / f"seed_{s}.json").exists()]
+    bar = tqdm(
+        total=len(todo) * horizon,
+        desc=f"solve {args.method}",
+        unit="slot",
+        disable=args.quiet or not todo,
+        leave=False,
+    )
+    rows = []
+    for seed in seeds:
+        cached = ep_dir / f"seed_{seed}.json"
+        if cached.exists():
+            rows.append(read_json(cached))
+            continue
+        row, slots, uav, mt, planned = solve_episode(
+            sc, args.method, seed, horizon, options, progress=bar.update
+        )
+        write_csv(ep_dir / f"seed_{seed}_slots.csv", slots)
+        if seed == seeds[0]:
+            png = out / f"{tag}_seed{seed}_paths.png"
+            title = f"{sc.name}, {args.method}, seed {seed}, {horizon} slots"
+            plot_paths(png, sc, uav, mt, title, planned=planned)
+        atomic_write_text(cached, json.dumps(row))  # last: the episode is finished
+        rows.append(row)
+    bar.close()
+    csv_path = out / f"{tag}.csv"
+    write_csv(csv_path, rows)
+    if not args.quiet:
+        print(f"scenario {sc.name}, method {args.method}, {horizon} slots per episode")
+        print(format_table([{c: r[c] for c in SCREEN} for r in rows]))
+    print(f"wrote {csv_path}")
 
 
 def register(sub: Any) -> None:
     """Add ``solve`` to the ``uavopt`` command's subparsers."""
+    p = sub.add_parser(
+        "solve",
+        help="solve whole episodes: heuristics, NSGA-II, the CasADi planner or MPC",
+        description="\n".join(f"{k}: {v}" for k, v in METHODS.items()),
+    )
+    p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    p.add_argument("--method", choices=list(METHODS), default="planner")
+    p.add_argument("--seeds", default="0-2", help="N, A-B or a comma list (default 0-2)")
+    p.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
+    p.add_argument("--out", default="results", help="output folder (default results/)")
+    p.add_argument("--quiet", action="store_true", help="no table, no progress bar")
+    g = p.add_argument_group("nsga2")
+    g.add_argument("--pop-size", type=int, default=40, help="population (default 40)")
+    g.add_argument("--generations", type=int, default=30, help="generations (default 30)")
+    g = p.add_argument_group("planner and mpc")
+    g.add_argument("--window", type=int, default=10, help="MPC window H [slots] (default 10)")
+    g.add_argument(
+        "--replan-every", type=int, default=5, help="MPC re-planning period [slots] (default 5)"
+    )
+    g.add_argument(
+        "--completion",
+        choices=["auto", "exact", "greedy"],
+        default="auto",
+        help="slot completion by solve_slot: exact or greedy (default auto: exact for "
+        "planner, greedy for mpc)",
+    )
+    g.add_argument(
+        "--max-iter", type=int, default=150, help="IPOPT iterations per solve (default 150)"
+    )
+    p.set_defaults(func=_cmd)

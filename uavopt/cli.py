@@ -27,7 +27,7 @@ from .scenario import (
     parameter_table,
 )
 
-__all__ = ["fail", "main", "scenario_from_args"]
+__all__ = ["fail", "main", "plot_paths", "scenario_from_args"]
 
 SCREEN_COLUMNS = ["seed", "latency", "energy", "similarity", "sem_ok", "violations", "return"]
 
@@ -89,7 +89,16 @@ def _cmd_scenario(args: argparse.Namespace) -> None:
     print(format_table(rows, floatfmt=".6g"))
 
 
-def _plot_paths(path: Path, sc: Scenario, uav, mt, title: str) -> None:
+def plot_paths(
+    path: Path,
+    sc: Scenario,
+    uav: Any,
+    mt: Any,
+    title: str,
+    planned: Any = None,
+) -> None:
+    """PNG of UAV paths ``(T+1, N, 3)`` and MT tracks ``(T+1, M, 3)`` seen from above;
+    ``planned`` (same shape as ``uav``) adds a planner's relaxed plan, dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -103,10 +112,13 @@ def _plot_paths(path: Path, sc: Scenario, uav, mt, title: str) -> None:
         (line,) = ax.plot(uav[:, n, 0], uav[:, n, 1], lw=1.8, label=f"UAV {n}")
         ax.plot(uav[0, n, 0], uav[0, n, 1], "s", color=line.get_color())
         ax.plot(uav[-1, n, 0], uav[-1, n, 1], "^", color=line.get_color())
+        if planned is not None:
+            ax.plot(planned[:, n, 0], planned[:, n, 1], "--", lw=1.0, color=line.get_color())
     ax.set(xlim=(0, sc.area_side), ylim=(0, sc.area_side), xlabel="x [m]", ylabel="y [m]")
     ax.set_aspect("equal")
     ax.set_title(title, fontsize=9)
-    ax.legend(loc="upper right", fontsize=8, title="■ start ▲ end; grey: MTs", title_fontsize=7)
+    legend = "■ start ▲ end; grey: MTs" + ("; dashed: plan" if planned is not None else "")
+    ax.legend(loc="upper right", fontsize=8, title=legend, title_fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
@@ -158,7 +170,7 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
         if want_plot:
             png = out / f"{tag}_seed{seed}_paths.png"
             title = f"{sc.name}, policy {args.policy}, seed {seed}, {horizon} slots"
-            _plot_paths(png, sc, ep.uav_path, ep.mt_path, title)
+            plot_paths(png, sc, ep.uav_path, ep.mt_path, title)
             print(f"wrote {png}")
     bar.close()
     csv_path = out / f"{tag}.csv"

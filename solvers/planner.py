@@ -1,0 +1,684 @@
+"""Trajectory planning over the horizon (CasADi/IPOPT), completed slot by slot.
+
+Two planners share one nonlinear program (:func:`window_nlp`) over a window of H
+slots: UAV positions q(t), relaxed offloading I(t) ∈ [0, 1] and a semantic slack
+s(t) ≥ 0, with the shares in closed form (:func:`solvers.casadi_model.planner_slot_cost`).
+
+- :func:`plan` — the **clairvoyant reference**: it is given the true MT motion and
+  every task of the episode in advance (they do not depend on the UAVs' decisions,
+  see :func:`exogenous`), plans the horizon, then completes the plan. It is a
+  reference, not a causal policy. By default it plans in consecutive segments of
+  ``segment`` slots, each solved together with the next ``lookahead`` slots and
+  warm-started from the previous window (``segment=None``: one program over the
+  whole horizon, which IPOPT converges far more slowly: see
+  ``benchmarks/horizon_solvers.py``).
+- :func:`mpc` — the **causal** receding-horizon planner: every ``replan_every``
+  slots it re-plans a window of ``window`` slots from the current state, with MTs
+  predicted at constant velocity and future tasks at their mean size.
+
+Completion (:func:`complete`): each slot the UAVs fly to the planned next position
+and :func:`solvers.solve_slot` picks the integer offloading, the migration and the
+exact shares at the actual state, so the executed episode is integer-feasible and
+every number comes from :func:`uavopt.step`.
+
+The program, for slots t = 0 … H-1 (SPEC §2, §6, §9):
+
+    min  Σ_t [ C_t(q(t), q(t+1), I(t)) + ρ_s s(t) ]
+    s.t. ‖q_n(t+1) − q_n(t)‖ ≤ v_max dt,  q in the box,  ‖q_n − q_n'‖ ≥ d_min,
+         Σ_n I_{n,m}(t) ≤ 1,  I_{n,m}(t) (d_{n,m}²/R_U2M² − 1) ≤ 0   (coverage),
+         δ(t) + s(t) ≥ δ_th,  Σ_t E_n(t) ≤ remaining battery of n.
+
+(In segments, the battery row caps each window's energy by the battery the plan
+leaves; it does not reserve energy for later segments. At paper scale a 200-slot
+episode uses under 7 % of E_batt.)
+
+IPOPT runs with MUMPS (the sparse solver every CasADi wheel ships; HSL's MA27/57
+are not installed here; ``linear_solver="spral"`` also loads), an
+adaptive barrier, exact Hessians of the expanded SX graph and every constraint row
+scaled to O(1): without that scaling MUMPS' pivoting made each iteration ~15× slower.
+
+Migration is not part of the relaxed program (it would add N²M variables per slot
+for a term that the completion step optimises exactly anyway); the completion
+chooses it.
+"""
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+import uavopt
+from uavopt import Decision, Scenario, State
+from uavopt.mobility import clip_to_box, reflect
+from uavopt.policies import fly_towards, kmeans_hover
+from uavopt.rollout import summarize
+
+from . import casadi_model as cm
+from .slot import solve_slot
+
+__all__ = [
+    "Exogenous",
+    "PlanResult",
+    "PlannerConfig",
+    "complete",
+    "exogenous",
+    "mpc",
+    "plan",
+    "window_nlp",
+]
+
+COMPLETIONS = ("exact", "greedy")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Options of the planners (documented defaults).
+
+    Attributes:
+        slack_weight: cost ρ_s per unit of δ(t) shortfall per slot in the relaxed
+            program (a slot's whole C(t) is O(0.1), so 10 makes the slack a last
+            resort).
+        max_iter: IPOPT iteration limit.
+        tol: IPOPT's relative convergence tolerance (``acceptable_tol`` is 100×).
+        linear_solver: IPOPT's sparse linear solver; ``"mumps"`` ships with CasADi.
+        separation_margin: extra metres added to d_min in the program, so that the
+            completed flight keeps d_min after IPOPT's constraint tolerance.
+        speed_eps: smoothing [m/s] of v³ at hover (:func:`casadi_model.propulsion_power`).
+        completion: ``"exact"`` (:func:`solvers.solve_slot` branch and bound) or
+            ``"greedy"`` (its rounding + exact allocation, no search).
+        completion_time_limit: per-slot time limit [s] of the exact completion
+            (``None``: none); when hit, the best decision so far is used.
+        segment: the clairvoyant planner solves the horizon in consecutive segments
+            of this many slots [slots], each planned together with the next
+            ``lookahead`` slots (whose plan is then redone by the next segment);
+            ``None``: one program over the whole horizon (slow beyond ~50 slots on
+            a laptop-class CPU, see ``benchmarks/horizon_solvers.py``).
+        lookahead: slots planned beyond each segment [slots].
+        window: MPC window H [slots].
+        replan_every: MPC re-planning period k [slots].
+        horiz_eps: smoothing [m] of the elevation angle right below a UAV
+            (:func:`casadi_model.a2g_channel`): θ moves by < 1° at ρ = 0, z = 60 m.
+        position_scale: the program's position unit [m]; positions enter IPOPT as
+            q / position_scale so that they and the offloading variables are O(1).
+    """
+
+    slack_weight: float = 10.0
+    max_iter: int = 150
+    tol: float = 1e-6
+    linear_solver: str = "mumps"
+    separation_margin: float = 0.5
+    speed_eps: float = 1e-3
+    completion: str = "exact"
+    completion_time_limit: float | None = 2.0
+    window: int = 10
+    replan_every: int = 5
+    segment: int | None = 5
+    lookahead: int = 5
+    position_scale: float = 100.0
+    objective_scale: float = 1.0
+    acceptable_iter: int = 15
+    horiz_eps: float = 1.0
+
+    def __post_init__(self) -> None:
+        checks = {
+            "slack_weight": self.slack_weight > 0,
+            "max_iter": self.max_iter >= 1,
+            "tol": self.tol > 0,
+            "separation_margin": self.separation_margin >= 0,
+            "speed_eps": self.speed_eps >= 0,
+            "horiz_eps": self.horiz_eps >= 0,
+            "window": self.window >= 1,
+            "replan_every": 1 <= self.replan_every,
+            "segment": self.segment is None or self.segment >= 1,
+            "lookahead": self.lookahead >= 0,
+            "position_scale": self.position_scale > 0,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"PlannerConfig.{name} is out of range: {getattr(self, name)}")
+        if self.completion not in COMPLETIONS:
+            raise ValueError(
+                f"PlannerConfig.completion must be one of {COMPLETIONS}, got {self.completion!r}"
+            )
+        if self.completion_time_limit is not None and not self.completion_time_limit > 0:
+            raise ValueError("PlannerConfig.completion_time_limit must be > 0 or None")
+
+
+@dataclass(frozen=True)
+class Exogenous:
+    """What the UAVs do not control in one episode: the reset state and, for each
+    slot t, the MTs' positions, velocities and tasks.
+
+    Attributes:
+        state0: the reset :class:`uavopt.State` of the episode.
+        mt_pos: ``(T, M, 3)`` [m]; ``mt_vel``, ``mt_heading``: ``(T, M)``;
+        task_bits: ``(T, M)`` [bit].
+    """
+
+    state0: State
+    mt_pos: np.ndarray
+    mt_vel: np.ndarray
+    mt_heading: np.ndarray
+    task_bits: np.ndarray
+
+
+def exogenous(sc: Scenario, seed: int, horizon: int | None = None) -> Exogenous:
+    """The MT motion and tasks of episode ``seed`` (for the clairvoyant planner).
+
+    :func:`uavopt.step` draws the MT moves and the next tasks from the episode's
+    generator in a fixed order that does not depend on the decisions, so rolling the
+    episode forward with any policy gives the same MTs and tasks (tested).
+    """
+    horizon = sc.horizon if horizon is None else int(horizon)
+    rng = np.random.default_rng(seed)
+    state = uavopt.reset(sc, rng)
+    state0 = state
+    pos, vel, head, bits = [], [], [], []
+    for _ in range(horizon):
+        pos.append(state.mt_pos)
+        vel.append(state.mt_vel)
+        head.append(state.mt_heading)
+        bits.append(state.task_bits)
+        state, _ = uavopt.step(sc, state, uavopt.policies.all_local(sc, state), rng)
+    return Exogenous(state0, np.array(pos), np.array(vel), np.array(head), np.array(bits))
+
+
+def predict_mts(sc: Scenario, state: State, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Causal forecast for MPC: MT positions ``(H, M, 3)`` at constant velocity
+    (the current speed and heading, reflected at the walls like the model) and tasks
+    ``(H, M)``: the observed ones now, the mean size u_mean after."""
+    j = np.arange(window)[:, None]
+    step = state.mt_vel * sc.dt
+    xy = np.stack(
+        [
+            state.mt_pos[:, 0] + j * step * np.cos(state.mt_heading),
+            state.mt_pos[:, 1] + j * step * np.sin(state.mt_heading),
+        ],
+        axis=-1,
+    )
+    xy = reflect(xy, sc.area_side)[0]
+    pos = np.concatenate([xy, np.zeros((window, sc.n_mt, 1))], axis=-1)
+    bits = np.full((window, sc.n_mt), 0.5 * (sc.task_bits_min + sc.task_bits_max))
+    bits[0] = state.task_bits
+    return pos, bits
+
+
+# ----------------------------------------------------------------------------------
+# the nonlinear program
+# ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _NLP:
+    solver: Any
+    n_q: int
+    n_i: int
+    horizon: int
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    slot_fn: Any  # (q, q_next, I, mt, u) -> cost, similarity, uav energy (N,)
+
+
+@lru_cache(maxsize=8)
+def window_nlp(sc: Scenario, horizon: int, config: PlannerConfig) -> _NLP:
+    """The planning NLP over ``horizon`` slots, built once per (scenario, H, config).
+
+    Decision vector: q(0 … H) column-major ``(N, 3)`` per slot (q(0) fixed by its
+    bounds), I(0 … H-1) column-major ``(N, M)``, s(0 … H-1). Parameters: q(0),
+    MT positions ``(M, 3)`` and tasks ``(M,)`` per slot, a weight per slot (0 past
+    the episode's end), the remaining battery ``(N,)``.
+    """
+    n, m, h = sc.n_uav, sc.n_mt, horizon
+    q = ca.SX.sym("q", 3 * n)
+    q_next = ca.SX.sym("q_next", 3 * n)
+    serve = ca.SX.sym("I", n * m)
+    slack = ca.SX.sym("s")
+    mt = ca.SX.sym("mt", 3 * m)
+    u = ca.SX.sym("u", m)
+    w = ca.SX.sym("w")
+    Q, Qn = ca.reshape(q, n, 3), ca.reshape(q_next, n, 3)
+    S = ca.reshape(serve, n, m)
+    step = Qn - Q
+    speed2 = ca.sum2(step * step) / sc.dt**2
+    r = cm.planner_slot_cost(
+        sc,
+        Q,
+        ca.reshape(mt, m, 3),
+        u,
+        S,
+        speed2,
+        speed_eps=config.speed_eps,
+        horiz_eps=config.horiz_eps,
+    )
+    sep = []
+    for a in range(n):
+        for b in range(a + 1, n):
+            diff = Qn[a, :] - Qn[b, :]
+            sep.append(ca.dot(diff, diff))
+    d2 = r["d"] ** 2
+    sep_min = sc.d_min + config.separation_margin
+    g = ca.vertcat(
+        speed2 / sc.v_max**2,  # ≤ 1: speed ≤ v_max
+        *[s2 / sep_min**2 for s2 in sep],  # ≥ 1: separation ≥ d_min + margin
+        ca.reshape(S * (d2 / sc.r_u2m**2 - 1.0), n * m, 1),  # ≤ 0 (coverage)
+        ca.transpose(ca.sum1(S)),  # ≤ 1 (one server)
+        r["similarity"] + slack,  # ≥ δ_th
+    )
+    obj = w * (r["cost"] + config.slack_weight * slack)
+    slot = ca.Function("slot", [q, q_next, serve, slack, mt, u, w], [obj, g, r["uav_energy"]])
+    report = ca.Function(
+        "report", [q, q_next, serve, mt, u], [r["cost"], r["similarity"], r["uav_energy"]]
+    )
+    mapped = slot.map(h)
+
+    nq, ni = 3 * n * (h + 1), n * m * h
+    x = ca.SX.sym("x", nq + ni + h)
+    Qall = config.position_scale * ca.reshape(x[:nq], 3 * n, h + 1)
+    Iall = ca.reshape(x[nq : nq + ni], n * m, h)
+    Sall = ca.transpose(x[nq + ni :])
+    p_mt = ca.SX.sym("p_mt", 3 * m, h)
+    p_u = ca.SX.sym("p_u", m, h)
+    p_w = ca.SX.sym("p_w", 1, h)
+    p_batt = ca.SX.sym("p_batt", n)
+    objs, gs, energy = mapped(Qall[:, :h], Qall[:, 1:], Iall, Sall, p_mt, p_u, p_w)
+    used = ca.sum2(energy * ca.repmat(p_w, n, 1))
+    g_all = ca.vertcat(ca.reshape(gs, -1, 1), (used - p_batt) / sc.e_batt)  # ≤ 0
+    p = ca.vertcat(ca.reshape(p_mt, -1, 1), ca.reshape(p_u, -1, 1), ca.transpose(p_w), p_batt)
+    opts = {
+        "expand": True,
+        "print_time": False,
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "ipopt.linear_solver": config.linear_solver,
+        "ipopt.max_iter": config.max_iter,
+        "ipopt.tol": config.tol,
+        "ipopt.acceptable_tol": 100 * config.tol,
+        "ipopt.acceptable_iter": config.acceptable_iter,
+        "ipopt.mu_strategy": "adaptive",
+        "ipopt.obj_scaling_factor": config.objective_scale,
+    }
+    solver = ca.nlpsol("planner", "ipopt", {"x": x, "f": ca.sum2(objs), "g": g_all, "p": p}, opts)
+
+    lo = np.array([0.0, 0.0, sc.z_min]).repeat(n)
+    hi = np.array([sc.area_side, sc.area_side, sc.z_max]).repeat(n)
+    s = config.position_scale
+    lbx = np.concatenate([np.tile(lo / s, h + 1), np.zeros(ni + h)])
+    ubx = np.concatenate([np.tile(hi / s, h + 1), np.ones(ni), np.full(h, np.inf)])
+    n_sep = n * (n - 1) // 2
+    per_lo = np.concatenate(
+        [
+            np.zeros(n),
+            np.ones(n_sep),
+            np.full(n * m, -np.inf),
+            np.zeros(m),
+            [sc.delta_th],
+        ]
+    )
+    per_hi = np.concatenate(
+        [np.ones(n), np.full(n_sep, np.inf), np.zeros(n * m), np.ones(m), [np.inf]]
+    )
+    lbg = np.concatenate([np.tile(per_lo, h), np.full(n, -np.inf)])
+    ubg = np.concatenate([np.tile(per_hi, h), np.zeros(n)])
+    return _NLP(solver, nq, ni, h, lbx, ubx, lbg, ubg, report)
+
+
+@dataclass
+class _WindowPlan:
+    positions: np.ndarray  # (H+1, N, 3)
+    serve: np.ndarray  # (H, N, M)
+    slack: np.ndarray  # (H,)
+    objective: float  # relaxed Σ_t C(t) (slack excluded), over the weighted slots
+    slot_costs: np.ndarray  # (H,) relaxed C(t) of each slot
+    uav_energy: np.ndarray  # (H, N) [J] planned flight + computing energy
+    status: str
+    iterations: int
+    time: float
+
+
+def _solve_window(
+    sc: Scenario,
+    config: PlannerConfig,
+    q0: np.ndarray,
+    battery: np.ndarray,
+    mt_pos: np.ndarray,
+    task_bits: np.ndarray,
+    weights: np.ndarray,
+    guess_q: np.ndarray,
+    guess_i: np.ndarray,
+) -> _WindowPlan:
+    """Solve the window NLP from ``q0 (N, 3)``; guesses ``(H+1, N, 3)``, ``(H, N, M)``."""
+    h = mt_pos.shape[0]
+    nlp = window_nlp(sc, h, config)
+    n, m = sc.n_uav, sc.n_mt
+    lbx, ubx = nlp.lbx.copy(), nlp.ubx.copy()
+    scale = config.position_scale
+    lbx[: 3 * n] = ubx[: 3 * n] = q0.ravel(order="F") / scale
+    guess_q = np.array(guess_q, float) / scale
+    guess_q[0] = q0 / scale
+    x0 = np.concatenate(
+        [
+            np.concatenate([g.ravel(order="F") for g in guess_q]),
+            np.concatenate([g.ravel(order="F") for g in guess_i]),
+            np.zeros(h),
+        ]
+    )
+    x0 = np.clip(x0, lbx, ubx)
+    p = np.concatenate(
+        [
+            np.stack([x.ravel(order="F") for x in mt_pos], axis=1).ravel(order="F"),
+            np.asarray(task_bits, float).T.ravel(order="F"),
+            weights,
+            battery,
+        ]
+    )
+    start = time.perf_counter()
+    sol = nlp.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=nlp.lbg, ubg=nlp.ubg, p=p)
+    elapsed = time.perf_counter() - start
+    stats = nlp.solver.stats()
+    x = np.array(sol["x"]).ravel()
+    qs = x[: nlp.n_q].reshape(h + 1, 3 * n) * scale
+    positions = np.stack([row.reshape(n, 3, order="F") for row in qs])
+    ii = x[nlp.n_q : nlp.n_q + nlp.n_i].reshape(h, n * m)
+    serve = np.stack([row.reshape(n, m, order="F") for row in ii])
+    slack = x[nlp.n_q + nlp.n_i :]
+    reports = [
+        nlp.slot_fn(
+            positions[t].ravel(order="F"),
+            positions[t + 1].ravel(order="F"),
+            serve[t].ravel(order="F"),
+            mt_pos[t].ravel(order="F"),
+            task_bits[t],
+        )
+        for t in range(h)
+    ]
+    costs = np.array([float(rep[0]) for rep in reports])
+    energy = np.array([np.asarray(rep[2]).ravel() for rep in reports])
+    return _WindowPlan(
+        positions=positions,
+        serve=serve,
+        slack=slack,
+        objective=float(np.dot(weights, costs)),
+        slot_costs=costs,
+        uav_energy=energy,
+        status=str(stats["return_status"]),
+        iterations=int(stats["iter_count"]),
+        time=elapsed,
+    )
+
+
+def _kmeans_guess(
+    sc: Scenario, q0: np.ndarray, mt_pos: np.ndarray, task_bits: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Warm start: the k-means hover heuristic's path and offloading on the given MTs."""
+    h = mt_pos.shape[0]
+    qs, ii = [q0], []
+    q = q0
+    for t in range(h):
+        st = State(
+            uav_pos=q,
+            mt_pos=mt_pos[t],
+            mt_vel=np.zeros(sc.n_mt),
+            mt_heading=np.zeros(sc.n_mt),
+            mt_heading_mean=np.zeros(sc.n_mt),
+            task_bits=task_bits[t],
+            battery=np.full(sc.n_uav, sc.e_batt),
+            t=np.int64(t),
+        )
+        dec = kmeans_hover(sc, st)
+        onehot = np.zeros((sc.n_uav, sc.n_mt))
+        served = dec.offload >= 0
+        onehot[dec.offload[served], np.flatnonzero(served)] = 1.0
+        ii.append(onehot)
+        q = clip_to_box(sc, uavopt.mobility.fly(sc, q, dec.speed, dec.heading, dec.pitch))
+        qs.append(q)
+    return np.array(qs), np.array(ii)
+
+
+# ----------------------------------------------------------------------------------
+# completion and the two planners
+# ----------------------------------------------------------------------------------
+
+
+@dataclass
+class PlanResult:
+    """An executed (completed) plan of one episode.
+
+    Attributes:
+        method: ``"planner"`` (clairvoyant) or ``"mpc"`` (causal).
+        clairvoyant: whether the planner knew the MT motion and tasks in advance.
+        summary: the per-episode columns of :func:`uavopt.rollout.summarize`
+            (``cost`` = Σ_t C(t) of the executed, integer-feasible episode).
+        relaxed_cost: Σ_t C(t) of the relaxed plan (clairvoyant planner: the whole
+            horizon; MPC: sum over the executed part of each window's first slots).
+        slack_used: Σ_t s(t), the relaxed program's δ shortfall (0: δ_th planned
+            in every slot).
+        plan_time: wall time in IPOPT [s]; ``complete_time``: in the completion [s].
+        solver_status: IPOPT's return status per solve.
+        iterations: IPOPT iterations per solve.
+        slots: per-slot rows (slot, cost, reward, similarity, latency, energy,
+            completion status).
+        uav_path: ``(T+1, N, 3)`` executed UAV positions; ``mt_path`` ``(T+1, M, 3)``.
+        planned_path: ``(T+1, N, 3)`` the relaxed plan (clairvoyant planner).
+    """
+
+    method: str
+    clairvoyant: bool
+    summary: dict[str, float]
+    relaxed_cost: float
+    slack_used: float
+    plan_time: float
+    complete_time: float
+    solver_status: list[str]
+    iterations: list[int]
+    slots: list[dict[str, Any]] = field(default_factory=list)
+    uav_path: np.ndarray | None = None
+    mt_path: np.ndarray | None = None
+    planned_path: np.ndarray | None = None
+    config: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        """The result without the paths, as JSON (``cost`` is the episode's Σ C(t))."""
+        out = {
+            "method": self.method,
+            "clairvoyant": self.clairvoyant,
+            **self.summary,
+            "relaxed_cost": self.relaxed_cost,
+            "slack_used": self.slack_used,
+            "plan_time": self.plan_time,
+            "complete_time": self.complete_time,
+            "solver_status": self.solver_status,
+            "iterations": self.iterations,
+            "config": self.config,
+        }
+        return json.dumps(out)
+
+
+def _complete_slot(
+    sc: Scenario, state: State, target: np.ndarray, config: PlannerConfig
+) -> tuple[Decision, str]:
+    """The decision of one slot: fly to ``target (N, 3)``, solve the slot exactly."""
+    flight = fly_towards(sc, state.uav_pos, clip_to_box(sc, target))
+    sol = solve_slot(
+        sc, state, method=config.completion, time_limit=config.completion_time_limit, flight=flight
+    )
+    return sol.decision, sol.status
+
+
+def complete(
+    sc: Scenario,
+    seed: int,
+    targets: Callable[[int, State], np.ndarray],
+    horizon: int,
+    config: PlannerConfig,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[list[uavopt.SlotMetrics], list[dict[str, Any]], np.ndarray, np.ndarray, float]:
+    """Execute an episode: each slot the UAVs fly to ``targets(t, state)`` and
+    :func:`solvers.solve_slot` sets offloading, migration and shares at the actual
+    state; the episode is stepped by :func:`uavopt.step` from ``reset(default_rng(seed))``.
+
+    Returns the slot metrics, per-slot rows, the UAV and MT paths and the time [s]
+    spent in the slot solver.
+    """
+    rng = np.random.default_rng(seed)
+    state = uavopt.reset(sc, rng)
+    metrics, rows, uav, mt = [], [], [state.uav_pos], [state.mt_pos]
+    spent = 0.0
+    for t in range(horizon):
+        target = targets(t, state)
+        start = time.perf_counter()
+        dec, status = _complete_slot(sc, state, target, config)
+        spent += time.perf_counter() - start
+        state, met = uavopt.step(sc, state, dec, rng)
+        metrics.append(met)
+        uav.append(state.uav_pos)
+        mt.append(state.mt_pos)
+        rows.append(
+            {
+                "slot": t,
+                "cost": float(met.cost),
+                "reward": float(met.reward),
+                "similarity": float(met.similarity),
+                "latency": float(met.latency_total),
+                "energy": float(met.energy_total),
+                "violations": int(sum(int(v) for v in met.violations.values())),
+                "status": status,
+            }
+        )
+        if progress is not None:
+            progress(1)
+    return metrics, rows, np.array(uav), np.array(mt), spent
+
+
+def plan(
+    sc: Scenario,
+    seed: int,
+    horizon: int | None = None,
+    config: PlannerConfig | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> PlanResult:
+    """The clairvoyant planner: plan episode ``seed`` knowing its MTs and tasks, then
+    complete it slot by slot (:func:`complete`).
+
+    This planner sees the future (MT motion, every task): it is a reference that
+    bounds what trajectory planning can reach, not a policy that could run online.
+    """
+    config = PlannerConfig() if config is None else config
+    horizon = sc.horizon if horizon is None else int(horizon)
+    exo = exogenous(sc, seed, horizon)
+    seg = horizon if config.segment is None else min(config.segment, horizon)
+    length = seg if config.segment is None else min(seg + config.lookahead, horizon)
+    q = exo.state0.uav_pos
+    battery = np.array(exo.state0.battery, float)
+    path, relaxed, slack, status, iters, spent_plan = [q], 0.0, 0.0, [], [], 0.0
+    prev: _WindowPlan | None = None
+    for start in range(0, horizon, seg):
+        idx = np.minimum(start + np.arange(length), horizon - 1)  # pad past the end
+        weights = (start + np.arange(length) < horizon).astype(float)
+        mt_pos, bits = exo.mt_pos[idx], exo.task_bits[idx]
+        if prev is None:
+            guess_q, guess_i = _kmeans_guess(sc, q, mt_pos, bits)
+        else:  # the previous window's look-ahead, then k-means hover from its end
+            tail_q, tail_i = prev.positions[seg:], prev.serve[seg:]
+            more_q, more_i = _kmeans_guess(
+                sc, tail_q[-1], mt_pos[len(tail_i) :], bits[len(tail_i) :]
+            )
+            guess_q = np.concatenate([tail_q, more_q[1:]])
+            guess_i = np.concatenate([tail_i, more_i])
+        wp = _solve_window(sc, config, q, battery, mt_pos, bits, weights, guess_q, guess_i)
+        prev = wp
+        keep = min(seg, horizon - start)
+        path.extend(wp.positions[1 : keep + 1])
+        relaxed += float(wp.slot_costs[:keep].sum())
+        slack += float(np.maximum(wp.slack[:keep], 0.0).sum())
+        battery = battery - wp.uav_energy[:keep].sum(axis=0)
+        status.append(wp.status)
+        iters.append(wp.iterations)
+        spent_plan += wp.time
+        q = wp.positions[keep]
+    planned = np.array(path)
+    metrics, rows, uav, mt, spent = complete(
+        sc, seed, lambda t, _s: planned[t + 1], horizon, config, progress
+    )
+    return PlanResult(
+        method="planner",
+        clairvoyant=True,
+        summary=summarize(sc, metrics),
+        relaxed_cost=relaxed,
+        slack_used=slack,
+        plan_time=spent_plan,
+        complete_time=spent,
+        solver_status=status,
+        iterations=iters,
+        slots=rows,
+        uav_path=uav,
+        mt_path=mt,
+        planned_path=planned,
+        config=asdict(config),
+    )
+
+
+def mpc(
+    sc: Scenario,
+    seed: int,
+    horizon: int | None = None,
+    config: PlannerConfig | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> PlanResult:
+    """The causal receding-horizon planner (MPC) on episode ``seed``.
+
+    Every ``config.replan_every`` slots it solves the window NLP over
+    ``config.window`` slots from the current state, with MTs predicted at constant
+    velocity and future tasks at their mean size (:func:`predict_mts`); it never
+    reads the future. The previous window's solution, shifted, warm-starts the next.
+    """
+    config = PlannerConfig() if config is None else config
+    horizon = sc.horizon if horizon is None else int(horizon)
+    h = config.window
+    cache: dict[str, Any] = {"plan": None, "since": 0}
+    log: dict[str, Any] = {"status": [], "iters": [], "time": 0.0, "relaxed": 0.0, "slack": 0.0}
+
+    def targets(t: int, state: State) -> np.ndarray:
+        wp = cache["plan"]
+        k = t - cache["since"]
+        if wp is None or k >= config.replan_every:
+            mt_pos, bits = predict_mts(sc, state, h)
+            weights = (t + np.arange(h) < horizon).astype(float)
+            if wp is None:
+                guess_q, guess_i = _kmeans_guess(sc, state.uav_pos, mt_pos, bits)
+            else:  # shift the previous window by k slots, repeat its end
+                idx = np.minimum(np.arange(h + 1) + k, h)
+                guess_q = wp.positions[idx]
+                guess_i = wp.serve[np.minimum(np.arange(h) + k, h - 1)]
+            wp = _solve_window(
+                sc, config, state.uav_pos, state.battery, mt_pos, bits, weights, guess_q, guess_i
+            )
+            cache["plan"], cache["since"], k = wp, t, 0
+            log["status"].append(wp.status)
+            log["iters"].append(wp.iterations)
+            log["time"] += wp.time
+            log["slack"] += float(wp.slack[: config.replan_every].sum())
+        return wp.positions[k + 1]
+
+    metrics, rows, uav, mt, spent = complete(sc, seed, targets, horizon, config, progress)
+    return PlanResult(
+        method="mpc",
+        clairvoyant=False,
+        summary=summarize(sc, metrics),
+        relaxed_cost=float("nan"),
+        slack_used=log["slack"],
+        plan_time=log["time"],
+        complete_time=spent,
+        solver_status=log["status"],
+        iterations=log["iters"],
+        slots=rows,
+        uav_path=uav,
+        mt_path=mt,
+        config=asdict(config),
+    )

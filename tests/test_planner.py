@@ -1,0 +1,273 @@
+"""The CasADi model equals the numpy model; the planners' completed episodes are
+feasible and no worse than k-means hover; the CLI writes and resumes results."""
+
+import json
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import uavopt
+from solvers import casadi_model as cm
+from solvers.planner import PlannerConfig, exogenous, mpc, plan, predict_mts
+from uavopt.channel import channel_state
+from uavopt.cli import main
+from uavopt.rollout import run_episode
+
+PRESETS = ["calibrated-v1", "paper-v1"]
+
+
+def _dm(x):
+    return ca.DM(np.asarray(x, float))
+
+
+def _valid_decision(sc, state, rng):
+    """A random decision meeting coverage and link constraints, with migrations."""
+    n, m = sc.n_uav, sc.n_mt
+    ch = channel_state(sc, state.uav_pos, state.mt_pos)
+    off = np.where(rng.random(m) < 0.8, rng.integers(0, n, m), -1)
+    off = np.where((off >= 0) & ch.cover[np.maximum(off, 0), np.arange(m)], off, -1)
+    mig = np.where((off >= 0) & (rng.random(m) < 0.4), rng.integers(0, n, m), -1)
+    mig = np.where(mig == off, -1, mig)
+    mig = np.where((mig >= 0) & ch.links[np.maximum(off, 0), np.maximum(mig, 0)], mig, -1)
+    return uavopt.Decision(
+        offload=off,
+        migrate=mig,
+        bw=rng.uniform(1e5, 5e6, m),
+        bw_mig=rng.uniform(1e5, 3e6, m),
+        cpu=rng.uniform(1e8, 1e9, m),
+        speed=rng.uniform(0, sc.v_max, n),
+        heading=np.zeros(n),
+        pitch=np.zeros(n),
+    )
+
+
+def _onehot(sc, dec):
+    serve = np.zeros((sc.n_uav, sc.n_mt))
+    execute = np.zeros((sc.n_uav, sc.n_mt))
+    for i in range(sc.n_mt):
+        if dec.offload[i] >= 0:
+            serve[dec.offload[i], i] = 1.0
+            execute[dec.migrate[i] if dec.migrate[i] >= 0 else dec.offload[i], i] = 1.0
+    return serve, execute
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_casadi_channel_equals_numpy(preset):
+    sc = uavopt.load_scenario(preset)
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        s = uavopt.reset(sc, rng)
+        mt = s.mt_pos.copy()
+        mt[0, :2] = s.uav_pos[0, :2]  # an MT right below a UAV
+        ch = channel_state(sc, s.uav_pos, mt)
+        got = cm.a2g_channel(sc, _dm(s.uav_pos), _dm(mt))
+        for key, want in [("d", ch.d_mt), ("plos", ch.plos), ("gain", ch.gain), ("sinr", ch.sinr)]:
+            np.testing.assert_allclose(np.array(got[key]), want, rtol=1e-9, err_msg=key)
+        np.testing.assert_array_equal(np.array(got["cover"]) > 0, ch.cover)
+        a2a = cm.a2a_sinr(sc, _dm(s.uav_pos))
+        np.testing.assert_allclose(np.array(a2a["sinr"]), ch.sinr_a2a, rtol=1e-9)
+        np.testing.assert_array_equal(np.array(a2a["links"]) > 0, ch.links)
+        delta = cm.similarity(sc, _dm(ch.sinr))
+        np.testing.assert_allclose(np.array(delta), uavopt.abg_similarity(sc, ch.sinr), rtol=1e-12)
+
+
+def test_casadi_propulsion_equals_numpy_and_smoothing_is_small():
+    sc = uavopt.load_scenario("calibrated-v1")
+    v = np.linspace(0, sc.v_max, 41)
+    want = uavopt.cost.propulsion_power(sc, v)
+    np.testing.assert_allclose(np.array(cm.propulsion_power(sc, _dm(v**2))).ravel(), want, 1e-12)
+    smooth = np.array(cm.propulsion_power(sc, _dm(v**2), eps=1e-3)).ravel()
+    assert np.max(np.abs(smooth - want)) < 1e-5  # W
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_casadi_slot_terms_equal_evaluate_slot(preset):
+    sc = uavopt.load_scenario(preset)
+    rng = np.random.default_rng(5)
+    migrated = 0
+    for _ in range(20):
+        s = uavopt.reset(sc, rng)
+        dec = _valid_decision(sc, s, rng)
+        migrated += int((dec.migrate >= 0).sum())
+        met = uavopt.evaluate_slot(sc, s, dec)
+        serve, execute = _onehot(sc, dec)
+        got = cm.slot_terms(
+            sc,
+            _dm(s.uav_pos),
+            _dm(s.mt_pos),
+            _dm(s.task_bits),
+            _dm(serve),
+            _dm(execute),
+            _dm(dec.bw),
+            _dm(dec.bw_mig),
+            _dm(dec.cpu),
+            _dm(dec.speed**2),
+        )
+        np.testing.assert_allclose(np.array(got["latency"]).ravel(), met.latency, rtol=1e-9)
+        for key in ("latency_total", "energy_total", "similarity", "cost"):
+            np.testing.assert_allclose(float(got[key]), getattr(met, key), rtol=1e-9, atol=1e-15)
+    assert migrated > 0  # the migration terms were exercised
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_planner_cost_equals_evaluate_slot_at_its_shares(preset):
+    """At integer offloading the planner's closed-form cost is C(t) of the decision
+    with its proportional shares, as evaluate_slot computes it."""
+    sc = uavopt.load_scenario(preset)
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        s = uavopt.reset(sc, rng)
+        dec = _valid_decision(sc, s, rng)
+        dec = dec.replace(migrate=np.full(sc.n_mt, -1))
+        serve, _ = _onehot(sc, dec)
+        got = cm.planner_slot_cost(
+            sc, _dm(s.uav_pos), _dm(s.mt_pos), _dm(s.task_bits), _dm(serve), _dm(dec.speed**2)
+        )
+        off = dec.offload >= 0
+        bw = np.where(off, (np.array(got["bw_share"]) * serve).sum(0) * sc.bw_uav, 0.0)
+        cpu = np.where(off, (np.array(got["cpu_share"]) * serve).sum(0) * sc.f_uav, 0.0)
+        met = uavopt.evaluate_slot(sc, s, dec.replace(bw=bw, cpu=cpu))
+        assert not any(int(v) for k, v in met.violations.items() if "budget" in k)
+        np.testing.assert_allclose(float(got["cost"]), met.cost, rtol=1e-9)
+        np.testing.assert_allclose(float(got["similarity"]), met.similarity, rtol=1e-9, atol=1e-15)
+
+
+def test_exogenous_motion_does_not_depend_on_decisions():
+    sc = uavopt.load_scenario("calibrated-v1")
+    exo = exogenous(sc, seed=4, horizon=6)
+    rng = np.random.default_rng(4)
+    s = uavopt.reset(sc, rng)
+    for t in range(6):
+        np.testing.assert_array_equal(s.mt_pos, exo.mt_pos[t])
+        np.testing.assert_array_equal(s.task_bits, exo.task_bits[t])
+        s, _ = uavopt.step(sc, s, uavopt.policies.kmeans_hover(sc, s), rng)
+
+
+def test_mpc_forecast_uses_the_present_only():
+    sc = uavopt.load_scenario("calibrated-v1")
+    s = uavopt.reset(sc, np.random.default_rng(0))
+    pos, bits = predict_mts(sc, s, 4)
+    np.testing.assert_array_equal(pos[0], s.mt_pos)
+    np.testing.assert_array_equal(bits[0], s.task_bits)
+    assert np.all(bits[1:] == 0.5 * (sc.task_bits_min + sc.task_bits_max))
+    assert np.all((pos >= 0) & (pos <= sc.area_side))
+
+
+def _no_violation_but_unreachable_semantics(res):
+    """Every constraint holds, except δ(t) ≥ δ_th in slots where the slot solver
+    proved it out of reach at the UAVs' positions (the UAVs start far from the MTs)."""
+    assert res.summary["violations"] == res.summary["v_semantic"]
+    for row in res.slots:
+        assert row["violations"] == 0 or row["status"] == "infeasible"
+        if row["status"] == "infeasible":
+            assert row["violations"] == 1 and row["similarity"] < 0.8
+
+
+FAST = PlannerConfig(completion="greedy", max_iter=80)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_planner_feasible_and_no_worse_than_kmeans(seed):
+    sc = uavopt.load_scenario("calibrated-v1")
+    horizon = 8
+    res = plan(sc, seed, horizon, FAST)
+    assert res.clairvoyant
+    _no_violation_but_unreachable_semantics(res)
+    km = run_episode(sc, uavopt.policies.kmeans_hover, seed, horizon).summary
+    assert res.summary["cost"] <= km["cost"] + 1e-9
+    # the relaxed plan is close to what its completion achieves
+    assert abs(res.relaxed_cost - res.summary["cost"]) < 0.05 * abs(res.summary["cost"])
+    assert res.uav_path.shape == (horizon + 1, sc.n_uav, 3)
+
+
+def test_mpc_feasible_and_no_worse_than_kmeans():
+    sc = uavopt.load_scenario("calibrated-v1")
+    res = mpc(sc, 2, 8, PlannerConfig(completion="greedy", max_iter=80, window=6, replan_every=3))
+    assert not res.clairvoyant
+    _no_violation_but_unreachable_semantics(res)
+    assert len(res.solver_status) == 3  # re-planned at slots 0, 3, 6
+    km = run_episode(sc, uavopt.policies.kmeans_hover, 2, 8).summary
+    assert res.summary["cost"] <= km["cost"] + 1e-9
+
+
+def test_full_horizon_program_and_paper_preset():
+    sc = uavopt.load_scenario("paper-v1")
+    res = plan(sc, 0, 4, PlannerConfig(completion="exact", segment=None, max_iter=80))
+    assert res.summary["violations"] - res.summary["v_semantic"] == 0
+    assert len(res.solver_status) == 1
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="completion"):
+        PlannerConfig(completion="best")
+    with pytest.raises(ValueError, match="window"):
+        PlannerConfig(window=0)
+
+
+def test_solve_cli_writes_and_resumes(tmp_path, capsys):
+    args = ["solve", "--method", "greedy", "--seeds", "0-1", "--horizon", "3", "--out"]
+    main([*args, str(tmp_path), "--quiet"])
+    csv = (tmp_path / "calibrated-v1_greedy.csv").read_text().splitlines()
+    assert len(csv) == 3 and "cost" in csv[0].split(",")
+    (ep_dir,) = (tmp_path / "episodes").iterdir()
+    first = json.loads((ep_dir / "seed_0.json").read_text())
+    want = run_episode(uavopt.load_scenario("calibrated-v1"), uavopt.policies.greedy, 0, 3)
+    assert first["cost"] == pytest.approx(want.summary["cost"], rel=1e-12)
+    assert (tmp_path / "calibrated-v1_greedy_seed0_paths.png").exists()
+    # a finished seed is not recomputed: tamper with it and see it come back unchanged
+    first["cost"] = 123.0
+    (ep_dir / "seed_0.json").write_text(json.dumps(first))
+    main([*args, str(tmp_path)])
+    out = capsys.readouterr().out
+    assert "123" in out
+    rows = (tmp_path / "calibrated-v1_greedy.csv").read_text().splitlines()
+    assert rows[1].split(",")[rows[0].split(",").index("cost")] == "123.0"
+
+
+def test_solve_cli_nsga2_and_mpc_run(tmp_path):
+    main(
+        [
+            "solve",
+            "--method",
+            "nsga2",
+            "--seeds",
+            "0",
+            "--horizon",
+            "2",
+            "--pop-size",
+            "8",
+            "--generations",
+            "3",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+        ]
+    )
+    main(
+        [
+            "solve",
+            "--method",
+            "mpc",
+            "--seeds",
+            "0",
+            "--horizon",
+            "2",
+            "--window",
+            "3",
+            "--max-iter",
+            "40",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+        ]
+    )
+    for method in ("nsga2", "mpc"):
+        assert (tmp_path / f"calibrated-v1_{method}.csv").exists()
+
+
+def test_solve_cli_bad_flags(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["solve", "--method", "mpc", "--window", "0"])
+    assert exc.value.code == 2
+    assert "window" in capsys.readouterr().err
