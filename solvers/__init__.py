@@ -2,10 +2,43 @@
 
 - :func:`allocate`: optimal bandwidth and CPU shares of a fixed offloading/migration
   pattern (exact KKT, vectorised; or a cvxpy DPP problem solved by Clarabel).
+- :func:`solve_slot`: the exact slot solver (branch and bound on perspective
+  relaxations, certified gap), or its bound / rounding alone.
+- :func:`nsga2_slot`, :func:`nsga2_policy`: the paper's per-slot NSGA-II baseline (pymoo).
+- :func:`plan`: the clairvoyant CasADi/IPOPT trajectory planner, completed slot by
+  slot; :func:`mpc`: its causal receding-horizon counterpart.
 
-The exact slot solver, NSGA-II, the CasADi planner and MPC land with their issues.
+Heavy imports (CasADi, pymoo) happen on first use of the last three.
 """
 
-from .allocation import Allocation, allocate, allocation_coefficients
+from typing import Any
 
-__all__ = ["Allocation", "allocate", "allocation_coefficients"]
+from .allocation import Allocation, allocate, allocation_coefficients
+from .slot import SlotSolution, solve_slot
+
+__all__ = [
+    "Allocation",
+    "SlotSolution",
+    "allocate",
+    "allocation_coefficients",
+    "mpc",
+    "nsga2_policy",
+    "nsga2_slot",
+    "plan",
+    "solve_slot",
+]
+
+_LAZY = {
+    "nsga2_slot": "nsga2",
+    "nsga2_policy": "nsga2",
+    "plan": "planner",
+    "mpc": "planner",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        from importlib import import_module
+
+        return getattr(import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'solvers' has no attribute {name!r}")

@@ -114,7 +114,7 @@ class PlannerConfig:
     separation_margin: float = 0.5
     speed_eps: float = 1e-3
     completion: str = "exact"
-    completion_time_limit: float | None = 2.0
+    completion_time_limit: float | None = 0.25
     window: int = 10
     replan_every: int = 5
     segment: int | None = 5

@@ -1,0 +1,107 @@
+"""How far a policy is from optimal: per-slot certified gaps along its own trajectory,
+and the episode cost of the horizon references on the same seed.
+
+Along the policy's trajectory, the slot solver gives for every slot the optimum of
+offloading, migration and shares *at the policy's positions and flight*
+(:func:`solvers.solve_slot`, with a certified lower bound). So
+
+    policy cost − Σ_t bound(t)   ≥   what better offloading/allocation alone would gain,
+
+a certified decomposition that needs no trust in any learner. The trajectory part
+is then measured against the planners (:func:`solvers.plan`, :func:`solvers.mpc`) on
+the same seed: their episode costs are achievable (integer-feasible) references, not
+bounds.
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import uavopt
+from uavopt import Decision, Scenario, State
+
+from .slot import solve_slot
+
+__all__ = ["SlotGap", "slot_gaps"]
+
+
+@dataclass
+class SlotGap:
+    """Per-slot gaps of one episode of a policy.
+
+    Attributes:
+        policy_cost: ``(T,)`` C(t) of the policy's decisions.
+        best_cost: ``(T,)`` C(t) of the slot solver's decision at the same state and
+            flight (what the policy could have had in that slot).
+        bound: ``(T,)`` certified lower bound on C(t) at that state and flight.
+        status: the slot solver's status per slot (``"infeasible"``: δ_th out of
+            reach at those positions; its decision then maximises δ).
+        policy_semantic_ok: ``(T,)`` bool, δ(t) ≥ δ_th under the policy.
+    """
+
+    policy_cost: np.ndarray
+    best_cost: np.ndarray
+    bound: np.ndarray
+    status: list[str] = field(default_factory=list)
+    policy_semantic_ok: np.ndarray | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """Episode sums over the slots where the policy met δ(t) ≥ δ_th (elsewhere the
+        bound of the δ-constrained slot problem does not apply to it): ``policy_cost``,
+        ``best_cost``, ``bound``, ``gap`` (policy cost − Σ bound ≥ 0),
+        ``relative_gap`` (gap / |policy cost|); plus ``slots`` (counted),
+        ``slots_policy_missed_delta`` and ``slots_infeasible`` (δ_th out of reach)."""
+        ok = np.asarray(self.policy_semantic_ok, bool) & np.array(
+            [s != "infeasible" for s in self.status], bool
+        )
+        pol, best, lb = (
+            float(np.sum(x[ok])) for x in (self.policy_cost, self.best_cost, self.bound)
+        )
+        return {
+            "policy_cost": pol,
+            "best_cost": best,
+            "bound": lb,
+            "gap": pol - lb,
+            "relative_gap": (pol - lb) / abs(pol) if pol else float("nan"),
+            "slots": int(ok.sum()),
+            "slots_policy_missed_delta": int((~np.asarray(self.policy_semantic_ok, bool)).sum()),
+            "slots_infeasible": int(sum(s == "infeasible" for s in self.status)),
+        }
+
+
+def slot_gaps(
+    sc: Scenario,
+    policy: Callable[[Scenario, State], Decision],
+    seed: int,
+    horizon: int | None = None,
+    time_limit: float | None = 5.0,
+    progress: Callable[[int], None] | None = None,
+) -> SlotGap:
+    """Roll ``policy`` out on episode ``seed`` and solve every slot exactly at its state
+    and flight (:func:`solvers.solve_slot`, ``method="exact"``).
+
+    ``time_limit`` [s] per slot; where it is hit the bound stays certified and the
+    gap is wider. The episode itself follows the policy's decisions only.
+    """
+    horizon = sc.horizon if horizon is None else int(horizon)
+    rng = np.random.default_rng(seed)
+    state = uavopt.reset(sc, rng)
+    pol, best, bound, status, ok = [], [], [], [], []
+    for _ in range(horizon):
+        dec = policy(sc, state)
+        flight = (dec.speed, dec.heading, dec.pitch)
+        sol = solve_slot(sc, state, method="exact", time_limit=time_limit, flight=flight)
+        state_next, met = uavopt.step(sc, state, dec, rng)
+        pol.append(float(met.cost))
+        ok.append(bool(met.similarity >= sc.delta_th))
+        best.append(sol.cost)
+        # δ_th out of reach: no feasible decision, so the bound of the constrained
+        # problem is +inf; compare with the best-δ decision instead (status says so)
+        bound.append(sol.bound if sol.status != "infeasible" else sol.cost)
+        status.append(sol.status)
+        state = state_next
+        if progress is not None:
+            progress(1)
+    return SlotGap(np.array(pol), np.array(best), np.array(bound), status, np.array(ok))
