@@ -1,0 +1,89 @@
+# %% [markdown]
+# # How far is a learned policy from optimal?
+#
+# A paired notebook source (percent format: open it in Jupyter with jupytext, or run
+# it as a script: `python notebooks/optimality_gap.py`). With `UAVOPT_QUICK=1` it runs
+# on a tiny budget (the test suite runs it that way); without, at paper scale
+# (calibrated-v1, 200 slots, seeds 0-2, several minutes on a laptop).
+#
+# Two measurements, both from `uavopt.step` only:
+#
+# 1. **Episode cost against achievable references** on the same seeds: k-means hover,
+#    NSGA-II, causal MPC and the clairvoyant planner (which knows the future: a
+#    reference, not a competitor).
+# 2. **Certified per-slot gap** along the learned policy's own trajectory: at each
+#    slot, the exact slot solver's optimum and lower bound at the policy's positions
+#    and flight (`solvers.gap.slot_gaps`). The gap says how much of the policy's cost
+#    is offloading and allocation that a solver would have done better.
+
+# %%
+import os
+from pathlib import Path
+
+import numpy as np
+
+import uavopt
+from rl.policy import load_policy
+from solvers.gap import slot_gaps
+from solvers.horizon_cli import solve_episode
+from solvers.nsga2 import NSGA2Config
+from solvers.planner import PlannerConfig
+from uavopt.io import format_table
+from uavopt.rollout import run_episode
+
+QUICK = os.environ.get("UAVOPT_QUICK") == "1"
+POLICY = "han-matd3-calibrated-v1"  # the shipped policy (or a run folder / policy.pt)
+sc = uavopt.load_scenario("calibrated-v1")
+HORIZON = 6 if QUICK else sc.horizon
+SEEDS = [0] if QUICK else [0, 1, 2]
+OPTIONS = {
+    "nsga2": NSGA2Config(pop_size=8, n_gen=3) if QUICK else NSGA2Config(),
+    "planner": PlannerConfig(max_iter=40) if QUICK else PlannerConfig(),
+}
+
+# %% [markdown]
+# ## 1. Episode cost Σ C(t) on the same seeds
+
+# %%
+rows = []
+for method in ["kmeans", "nsga2", "mpc", "planner"]:
+    for seed in SEEDS:
+        row, *_ = solve_episode(sc, method, seed, HORIZON, OPTIONS)
+        rows.append({"method": method, **{k: row[k] for k in ("seed", "cost", "similarity")}})
+        rows[-1]["violations"] = row["violations"]
+for seed in SEEDS:
+    ep = run_episode(sc, load_policy(POLICY), seed, HORIZON)  # one policy per episode
+    rows.append({"method": POLICY, "seed": seed, **{k: ep.summary[k] for k in ("cost", "similarity")}})
+    rows[-1]["violations"] = ep.summary["violations"]
+print(format_table(rows, floatfmt=".4f"))
+means = {
+    m: float(np.mean([r["cost"] for r in rows if r["method"] == m]))
+    for m in dict.fromkeys(r["method"] for r in rows)
+}
+print({m: round(c, 4) for m, c in means.items()})
+
+# %% [markdown]
+# ## 2. Certified per-slot gap of the learned policy
+
+# %%
+gaps = []
+for seed in SEEDS:
+    g = slot_gaps(sc, load_policy(POLICY), seed, HORIZON, time_limit=0.25 if not QUICK else 0.1)
+    gaps.append({"seed": seed, **g.summary()})
+print(format_table(gaps, floatfmt=".4f"))
+
+# %%
+if not QUICK:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    ax.bar(list(means), list(means.values()), color="0.5")
+    ax.set_ylabel("episode cost Σ C(t) (lower is better)")
+    ax.set_title(f"{sc.name}, {HORIZON} slots, seeds {SEEDS}", fontsize=9)
+    fig.tight_layout()
+    out = Path(__file__).resolve().parent / "optimality_gap.png"
+    fig.savefig(out, dpi=120)
+    print(f"wrote {out}")
