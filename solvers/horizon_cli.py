@@ -9,8 +9,9 @@ CasADi planner) and ``mpc`` (the causal receding-horizon planner),
 
 - ``<scenario>_<method>.csv``: one row per episode, the columns of ``uavopt simulate``
   (``cost`` = Σ_t C(t)) plus the method's own (planning time, relaxed cost, …);
-- ``episodes/<scenario>_<method>_<key>/seed_<s>.json`` and ``…_slots.csv``: each
-  finished episode, written atomically; a rerun of the same command (same scenario,
+- ``episodes/<scenario>_<method>_<key>/seed_<s>.json`` (the episode) and
+  ``seed_<s>_slots.csv`` / ``.json`` (one row per slot: cost, reward, similarity,
+  latency, energy, …), written atomically; a rerun of the same command (same scenario,
   method, options and horizon: ``key``) reuses them, so an interrupted run resumes
   without recomputing finished seeds;
 - ``<scenario>_<method>_seed<s>_paths.png``: the first seed's trajectories.
@@ -159,6 +160,7 @@ def _cmd(args: argparse.Namespace) -> None:
             sc, args.method, seed, horizon, options, progress=bar.update
         )
         write_csv(ep_dir / f"seed_{seed}_slots.csv", slots)
+        atomic_write_text(ep_dir / f"seed_{seed}_slots.json", json.dumps(slots))
         if seed == seeds[0]:
             png = out / f"{tag}_seed{seed}_paths.png"
             title = f"{sc.name}, {args.method}, seed {seed}, {horizon} slots"

@@ -215,6 +215,11 @@ def test_solve_cli_writes_and_resumes(tmp_path, capsys):
     want = run_episode(uavopt.load_scenario("calibrated-v1"), uavopt.policies.greedy, 0, 3)
     assert first["cost"] == pytest.approx(want.summary["cost"], rel=1e-12)
     assert (tmp_path / "calibrated-v1_greedy_seed0_paths.png").exists()
+    slots = json.loads((ep_dir / "seed_1_slots.json").read_text())
+    assert [s["slot"] for s in slots] == [0, 1, 2]
+    assert sum(s["cost"] for s in slots) == pytest.approx(
+        json.loads((ep_dir / "seed_1.json").read_text())["cost"], rel=1e-12
+    )
     # a finished seed is not recomputed: tamper with it and see it come back unchanged
     first["cost"] = 123.0
     (ep_dir / "seed_0.json").write_text(json.dumps(first))
