@@ -2,16 +2,17 @@
 T = 50, 100, 200, MPC, per-slot NSGA-II and the two heuristics.
 
     python benchmarks/horizon_solvers.py [--seeds 0-2] [--horizons 50,100,200]
-        [--scenario calibrated-v1] [--full 50] [--nsga-horizon 200]
+        [--scenario calibrated-v1] [--full 50] [--compare-horizon 200]
 
 For every method and seed the episode is run through ``solvers.horizon_cli.solve_episode``
 (the code of ``uavopt solve``): ``cost`` is Σ_t C(t) of the executed, integer-feasible
 episode from ``uavopt.step``. Planner rows give IPOPT's time (``plan s``), the slot
 completion's time, the relaxed objective and the episode wall time; ``--full T``
 also times the single whole-horizon program (``segment=None``) at those horizons.
-The planner completes exactly (``solve_slot`` branch and bound), MPC greedily (the
-``uavopt solve`` defaults). Targets (issue 5): T = 200 planned in ≤ 30 s; MPC ≥ 10×
-real time (T dt / wall); planner's cost ≥ 10 % below NSGA-II's.
+The planner completes exactly (``solve_slot`` branch and bound, at most 30
+relaxations per slot), MPC greedily (the ``uavopt solve`` defaults). Targets
+(issue 5): T = 200 planned in ≤ 30 s; MPC ≥ 10× real time (T dt / wall); the
+planner's cost ≥ 10 % below NSGA-II's.
 """
 
 import argparse

@@ -49,12 +49,12 @@ rows = []
 for method in ["kmeans", "nsga2", "mpc", "planner"]:
     for seed in SEEDS:
         row, *_ = solve_episode(sc, method, seed, HORIZON, OPTIONS)
-        rows.append({"method": method, **{k: row[k] for k in ("seed", "cost", "similarity")}})
-        rows[-1]["violations"] = row["violations"]
+        keep = ("seed", "cost", "similarity", "violations")
+        rows.append({"method": method, **{k: row[k] for k in keep}})
 for seed in SEEDS:
     ep = run_episode(sc, load_policy(POLICY), seed, HORIZON)  # one policy per episode
-    rows.append({"method": POLICY, "seed": seed, **{k: ep.summary[k] for k in ("cost", "similarity")}})
-    rows[-1]["violations"] = ep.summary["violations"]
+    keep = ("cost", "similarity", "violations")
+    rows.append({"method": POLICY, "seed": seed, **{k: ep.summary[k] for k in keep}})
 print(format_table(rows, floatfmt=".4f"))
 means = {
     m: float(np.mean([r["cost"] for r in rows if r["method"] == m]))

@@ -5,7 +5,7 @@ and takes CasADi matrices (``SX``, ``MX`` or ``DM``) where the numpy one takes
 arrays: positions ``uav_pos (N, 3)``, ``mt_pos (M, 3)`` [m], per-pair quantities as
 ``(N, M)`` matrices, per-task quantities as ``(M, 1)`` columns. No batch axis: the
 planners map one slot's function over the horizon with ``Function.map``.
-``tests/test_casadi_model.py`` checks each against the numpy model at random points.
+``tests/test_planner.py`` checks each against the numpy model at random points.
 
 Non-smooth parts of SPEC are kept exact so that the equality holds everywhere:
 the clip of δ at 0 (``fmax``), the coverage sets inside the ``"coverage"``

@@ -39,6 +39,8 @@ class SlotGap:
         status: the slot solver's status per slot (``"infeasible"``: δ_th out of
             reach at those positions; its decision then maximises δ).
         policy_semantic_ok: ``(T,)`` bool, δ(t) ≥ δ_th under the policy.
+        policy_feasible: ``(T,)`` bool, the policy's decision broke no constraint
+            of SPEC §2, §6 and §9 (battery, coverage, budgets, …) in that slot.
     """
 
     policy_cost: np.ndarray
@@ -46,16 +48,20 @@ class SlotGap:
     bound: np.ndarray
     status: list[str] = field(default_factory=list)
     policy_semantic_ok: np.ndarray | None = None
+    policy_feasible: np.ndarray | None = None
 
     def summary(self) -> dict[str, Any]:
-        """Episode sums over the slots where the policy met δ(t) ≥ δ_th (elsewhere the
-        bound of the δ-constrained slot problem does not apply to it): ``policy_cost``,
+        """Episode sums over the slots where the policy met δ(t) ≥ δ_th and broke no
+        other constraint (elsewhere the bound of the constrained slot problem does
+        not apply to its decision): ``policy_cost``,
         ``best_cost``, ``bound``, ``gap`` (policy cost − Σ bound ≥ 0),
         ``relative_gap`` (gap / |policy cost|); plus ``slots`` (counted),
         ``slots_policy_missed_delta`` and ``slots_infeasible`` (δ_th out of reach)."""
         ok = np.asarray(self.policy_semantic_ok, bool) & np.array(
             [s != "infeasible" for s in self.status], bool
         )
+        if self.policy_feasible is not None:
+            ok &= np.asarray(self.policy_feasible, bool)
         pol, best, lb = (
             float(np.sum(x[ok])) for x in (self.policy_cost, self.best_cost, self.bound)
         )
@@ -88,7 +94,7 @@ def slot_gaps(
     horizon = sc.horizon if horizon is None else int(horizon)
     rng = np.random.default_rng(seed)
     state = uavopt.reset(sc, rng)
-    pol, best, bound, status, ok = [], [], [], [], []
+    pol, best, bound, status, ok, feasible = [], [], [], [], [], []
     for _ in range(horizon):
         dec = policy(sc, state)
         flight = (dec.speed, dec.heading, dec.pitch)
@@ -96,6 +102,7 @@ def slot_gaps(
         state_next, met = uavopt.step(sc, state, dec, rng)
         pol.append(float(met.cost))
         ok.append(bool(met.similarity >= sc.delta_th))
+        feasible.append(not any(int(v) for k, v in met.violations.items() if k != "semantic"))
         best.append(sol.cost)
         # δ_th out of reach: no feasible decision, so the bound of the constrained
         # problem is +inf; compare with the best-δ decision instead (status says so)
@@ -104,4 +111,6 @@ def slot_gaps(
         state = state_next
         if progress is not None:
             progress(1)
-    return SlotGap(np.array(pol), np.array(best), np.array(bound), status, np.array(ok))
+    return SlotGap(
+        np.array(pol), np.array(best), np.array(bound), status, np.array(ok), np.array(feasible)
+    )

@@ -8,7 +8,9 @@ CasADi planner) and ``mpc`` (the causal receding-horizon planner),
 :mod:`solvers.planner`. Writes, in ``--out``:
 
 - ``<scenario>_<method>.csv``: one row per episode, the columns of ``uavopt simulate``
-  (``cost`` = Σ_t C(t)) plus the method's own (planning time, relaxed cost, …);
+  (``cost`` = Σ_t C(t); ``latency`` is the mean per task, ``energy`` the mean
+  E_total per slot) plus the method's own (planning time, relaxed cost, …) and
+  ``key``, the options' hash;
 - ``episodes/<scenario>_<method>_<key>/seed_<s>.json`` (the episode) and
   ``seed_<s>_slots.csv`` / ``.json`` (one row per slot: cost, reward, similarity,
   latency, energy, …), written atomically; a rerun of the same command (same scenario,
@@ -21,6 +23,7 @@ Registered as a plugin of the ``uavopt`` command (entry point group ``uavopt.com
 
 import argparse
 import hashlib
+import importlib.metadata
 import json
 import time
 from dataclasses import asdict
@@ -133,8 +136,11 @@ def _cmd(args: argparse.Namespace) -> None:
     options = _options(args)
     relevant = {"nsga2": ["nsga2"], "planner": ["planner"], "mpc": ["planner"]}
     used = {k: asdict(options[k]) for k in relevant.get(args.method, [])}
+    # the key covers the scenario, method, horizon, the method's options and the
+    # package version (a new version recomputes rather than reuse older results)
+    version = importlib.metadata.version("uavopt")
     key = hashlib.sha256(
-        json.dumps([sc.to_dict(), args.method, horizon, used], sort_keys=True).encode()
+        json.dumps([sc.to_dict(), args.method, horizon, used, version], sort_keys=True).encode()
     ).hexdigest()[:16]
     out = Path(args.out)
     tag = f"{sc.name}_{args.method}"
@@ -159,6 +165,7 @@ def _cmd(args: argparse.Namespace) -> None:
         row, slots, uav, mt, planned = solve_episode(
             sc, args.method, seed, horizon, options, progress=bar.update
         )
+        row["key"] = key  # which options made it (episodes/<tag>_<key>/)
         write_csv(ep_dir / f"seed_{seed}_slots.csv", slots)
         atomic_write_text(ep_dir / f"seed_{seed}_slots.json", json.dumps(slots))
         if seed == seeds[0]:

@@ -73,6 +73,9 @@ __all__ = [
 ]
 
 COMPLETIONS = ("exact", "greedy")
+#: IPOPT linear solvers; only MUMPS ships with every CasADi wheel (SPRAL with some,
+#: the HSL ones need a separately installed library).
+LINEAR_SOLVERS = ("mumps", "spral", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso")
 
 
 @dataclass(frozen=True)
@@ -91,8 +94,13 @@ class PlannerConfig:
         speed_eps: smoothing [m/s] of v³ at hover (:func:`casadi_model.propulsion_power`).
         completion: ``"exact"`` (:func:`solvers.solve_slot` branch and bound) or
             ``"greedy"`` (its rounding + exact allocation, no search).
-        completion_time_limit: per-slot time limit [s] of the exact completion
-            (``None``: none); when hit, the best decision so far is used.
+        completion_time_limit: per-slot wall-time limit [s] of the exact completion
+            (``None``: none); when hit, the best decision so far is used. A time
+            limit makes results depend on the machine's load, hence the default
+            node limit instead.
+        completion_node_limit: per-slot limit on the relaxations of the exact
+            completion (deterministic; ``None``: none). The slot's status then says
+            ``"feasible"`` rather than ``"optimal"`` where it stopped the search.
         segment: the clairvoyant planner solves the horizon in consecutive segments
             of this many slots [slots], each planned together with the next
             ``lookahead`` slots (whose plan is then redone by the next segment);
@@ -105,6 +113,9 @@ class PlannerConfig:
             (:func:`casadi_model.a2g_channel`): θ moves by < 1° at ρ = 0, z = 60 m.
         position_scale: the program's position unit [m]; positions enter IPOPT as
             q / position_scale so that they and the offloading variables are O(1).
+        objective_scale: IPOPT's ``obj_scaling_factor`` (> 0).
+        acceptable_iter: IPOPT's ``acceptable_iter``: stop after this many
+            consecutive iterations within ``acceptable_tol``.
     """
 
     slack_weight: float = 10.0
@@ -114,7 +125,8 @@ class PlannerConfig:
     separation_margin: float = 0.5
     speed_eps: float = 1e-3
     completion: str = "exact"
-    completion_time_limit: float | None = 0.25
+    completion_time_limit: float | None = None
+    completion_node_limit: int | None = 30
     window: int = 10
     replan_every: int = 5
     segment: int | None = 5
@@ -137,10 +149,23 @@ class PlannerConfig:
             "segment": self.segment is None or self.segment >= 1,
             "lookahead": self.lookahead >= 0,
             "position_scale": self.position_scale > 0,
+            "objective_scale": self.objective_scale > 0,
+            "acceptable_iter": self.acceptable_iter >= 1,
+            "replan_every (must be <= window)": self.replan_every <= self.window,
+            "completion_node_limit": self.completion_node_limit is None
+            or self.completion_node_limit >= 1,
         }
         for name, ok in checks.items():
             if not ok:
-                raise ValueError(f"PlannerConfig.{name} is out of range: {getattr(self, name)}")
+                field_name = name.split(" ")[0]
+                raise ValueError(
+                    f"PlannerConfig.{name} is out of range: {getattr(self, field_name)}"
+                )
+        if self.linear_solver not in LINEAR_SOLVERS:
+            raise ValueError(
+                f"PlannerConfig.linear_solver must be one of {LINEAR_SOLVERS}, "
+                f"got {self.linear_solver!r}"
+            )
         if self.completion not in COMPLETIONS:
             raise ValueError(
                 f"PlannerConfig.completion must be one of {COMPLETIONS}, got {self.completion!r}"
@@ -271,7 +296,7 @@ def window_nlp(sc: Scenario, horizon: int, config: PlannerConfig) -> _NLP:
         ca.transpose(ca.sum1(S)),  # ≤ 1 (one server)
         r["similarity"] + slack,  # ≥ δ_th
     )
-    obj = w * (r["cost"] + config.slack_weight * slack)
+    obj = w * r["cost"] + config.slack_weight * slack  # slack costs past the end too
     slot = ca.Function("slot", [q, q_next, serve, slack, mt, u, w], [obj, g, r["uav_energy"]])
     report = ca.Function(
         "report", [q, q_next, serve, mt, u], [r["cost"], r["similarity"], r["uav_energy"]]
@@ -310,7 +335,7 @@ def window_nlp(sc: Scenario, horizon: int, config: PlannerConfig) -> _NLP:
     hi = np.array([sc.area_side, sc.area_side, sc.z_max]).repeat(n)
     s = config.position_scale
     lbx = np.concatenate([np.tile(lo / s, h + 1), np.zeros(ni + h)])
-    ubx = np.concatenate([np.tile(hi / s, h + 1), np.ones(ni), np.full(h, np.inf)])
+    ubx = np.concatenate([np.tile(hi / s, h + 1), np.ones(ni), np.full(h, sc.delta_th)])
     n_sep = n * (n - 1) // 2
     per_lo = np.concatenate(
         [
@@ -455,10 +480,14 @@ class PlanResult:
         clairvoyant: whether the planner knew the MT motion and tasks in advance.
         summary: the per-episode columns of :func:`uavopt.rollout.summarize`
             (``cost`` = Σ_t C(t) of the executed, integer-feasible episode).
-        relaxed_cost: Σ_t C(t) of the relaxed plan (clairvoyant planner: the whole
-            horizon; MPC: sum over the executed part of each window's first slots).
-        slack_used: Σ_t s(t), the relaxed program's δ shortfall (0: δ_th planned
-            in every slot).
+        relaxed_cost: Σ_t C(t) of the relaxed plan over the executed slots (each
+            slot's value in the window that planned it). It is *not* a lower bound:
+            the relaxed program leaves migration out, fixes the CPU shares by a rule
+            and IPOPT finds a local optimum (check ``solver_status`` for windows
+            stopped at ``max_iter``); it says how well the plan's model predicted
+            the completed episode.
+        slack_used: Σ_t s(t) over the executed slots, the relaxed program's δ
+            shortfall (0: δ_th planned in every slot).
         plan_time: wall time in IPOPT [s]; ``complete_time``: in the completion [s].
         solver_status: IPOPT's return status per solve.
         iterations: IPOPT iterations per solve.
@@ -502,13 +531,19 @@ class PlanResult:
 
 def _complete_slot(
     sc: Scenario, state: State, target: np.ndarray, config: PlannerConfig
-) -> tuple[Decision, str]:
-    """The decision of one slot: fly to ``target (N, 3)``, solve the slot exactly."""
+) -> tuple[Decision, str, float]:
+    """The decision of one slot: fly to ``target (N, 3)``, solve the slot; returns the
+    decision, the slot solver's status and its δ shortfall (0: δ_th reachable)."""
     flight = fly_towards(sc, state.uav_pos, clip_to_box(sc, target))
     sol = solve_slot(
-        sc, state, method=config.completion, time_limit=config.completion_time_limit, flight=flight
+        sc,
+        state,
+        method=config.completion,
+        time_limit=config.completion_time_limit,
+        flight=flight,
+        node_limit=config.completion_node_limit,
     )
-    return sol.decision, sol.status
+    return sol.decision, sol.status, sol.shortfall
 
 
 def complete(
@@ -533,7 +568,7 @@ def complete(
     for t in range(horizon):
         target = targets(t, state)
         start = time.perf_counter()
-        dec, status = _complete_slot(sc, state, target, config)
+        dec, status, shortfall = _complete_slot(sc, state, target, config)
         spent += time.perf_counter() - start
         state, met = uavopt.step(sc, state, dec, rng)
         metrics.append(met)
@@ -545,10 +580,11 @@ def complete(
                 "cost": float(met.cost),
                 "reward": float(met.reward),
                 "similarity": float(met.similarity),
-                "latency": float(met.latency_total),
-                "energy": float(met.energy_total),
+                "latency_total": float(met.latency_total),
+                "energy_total": float(met.energy_total),
                 "violations": int(sum(int(v) for v in met.violations.values())),
                 "status": status,
+                "shortfall": float(shortfall),
             }
         )
         if progress is not None:
@@ -663,7 +699,8 @@ def mpc(
             log["status"].append(wp.status)
             log["iters"].append(wp.iterations)
             log["time"] += wp.time
-            log["slack"] += float(wp.slack[: config.replan_every].sum())
+        log["slack"] += max(0.0, float(wp.slack[k]))  # the slot executed now
+        log["relaxed"] += float(wp.slot_costs[k])
         return wp.positions[k + 1]
 
     metrics, rows, uav, mt, spent = complete(sc, seed, targets, horizon, config, progress)
@@ -671,7 +708,7 @@ def mpc(
         method="mpc",
         clairvoyant=False,
         summary=summarize(sc, metrics),
-        relaxed_cost=float("nan"),
+        relaxed_cost=log["relaxed"],
         slack_used=log["slack"],
         plan_time=log["time"],
         complete_time=spent,

@@ -19,7 +19,8 @@ constraint is dropped from the relaxation (which keeps the bound valid).
 
 ``method="relaxed"`` returns that bound; ``method="greedy"`` rounds the relaxation
 (each MT takes its largest y, repaired towards δ_th if needed) and completes it with
-:func:`solvers.allocate`. The exact branch-and-bound solver is not built yet.
+:func:`solvers.allocate`; ``method="exact"`` is best-first branch and bound on the
+options with these bounds and incumbents.
 """
 
 import heapq
@@ -397,6 +398,7 @@ def solve_slot(
     gap: float = 1e-6,
     time_limit: float | None = None,
     flight: tuple[Any, Any, Any] | None = None,
+    node_limit: int | None = None,
 ) -> SlotSolution:
     """Solve the offloading/migration/allocation problem of one slot.
 
@@ -411,6 +413,9 @@ def solve_slot(
             returned with status ``"feasible"`` when it is reached.
         flight: (speed, heading, pitch) ``(N,)`` of the slot; default hover. The
             reported cost is C(t) at this flight.
+        node_limit: at most this many relaxations in ``"exact"`` (the root counts);
+            unlike ``time_limit`` the result then does not depend on the machine's
+            load. When reached, the status is ``"feasible"`` unless the gap closed.
 
     Returns:
         :class:`SlotSolution`. Status ``"optimal"`` (gap reached), ``"feasible"``
@@ -422,6 +427,8 @@ def solve_slot(
         raise ValueError(f"method must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
     if not gap >= 0:
         raise ValueError(f"gap must be >= 0, got {gap}")
+    if node_limit is not None and node_limit < 1:
+        raise ValueError(f"node_limit must be >= 1 or None, got {node_limit}")
     _relaxation(sc.n_uav, sc.n_mt)  # built once per (N, M), outside the timed solve
     start = time.perf_counter()
     flight = uavopt.policies.hover(sc, state) if flight is None else flight
@@ -482,7 +489,8 @@ def solve_slot(
             floor = min(floor, lb)
             heap.clear()
             break
-        if time_limit is not None and elapsed() > time_limit:
+        out_of_time = time_limit is not None and elapsed() > time_limit
+        if out_of_time or (node_limit is not None and nodes >= node_limit):
             heapq.heappush(heap, (lb, -1, allowed, y_node))
             timed_out = True
             break

@@ -160,7 +160,8 @@ def _no_violation_but_unreachable_semantics(res):
     assert res.summary["violations"] == res.summary["v_semantic"]
     for row in res.slots:
         assert row["violations"] == 0 or row["status"] == "infeasible"
-        if row["status"] == "infeasible":
+        if row["status"] == "infeasible":  # proved out of reach, not a failed rounding
+            assert row["shortfall"] > 0
             assert row["violations"] == 1 and row["similarity"] < 0.8
 
 
@@ -181,12 +182,19 @@ def test_planner_feasible_and_no_worse_than_kmeans(seed):
     assert res.uav_path.shape == (horizon + 1, sc.n_uav, 3)
 
 
-def test_mpc_feasible_and_no_worse_than_kmeans():
+def test_mpc_feasible_and_no_worse_than_kmeans(monkeypatch):
+    import solvers.planner
+
+    def clairvoyance(*args, **kwargs):
+        raise AssertionError("MPC read the future")
+
+    monkeypatch.setattr(solvers.planner, "exogenous", clairvoyance)
     sc = uavopt.load_scenario("calibrated-v1")
     res = mpc(sc, 2, 8, PlannerConfig(completion="greedy", max_iter=80, window=6, replan_every=3))
     assert not res.clairvoyant
     _no_violation_but_unreachable_semantics(res)
     assert len(res.solver_status) == 3  # re-planned at slots 0, 3, 6
+    assert np.isfinite(res.relaxed_cost) and res.slack_used >= 0
     km = run_episode(sc, uavopt.policies.kmeans_hover, 2, 8).summary
     assert res.summary["cost"] <= km["cost"] + 1e-9
 
@@ -203,6 +211,12 @@ def test_config_errors_name_the_field():
         PlannerConfig(completion="best")
     with pytest.raises(ValueError, match="window"):
         PlannerConfig(window=0)
+    with pytest.raises(ValueError, match="replan_every"):
+        PlannerConfig(window=3, replan_every=4)
+    with pytest.raises(ValueError, match="objective_scale"):
+        PlannerConfig(objective_scale=-1.0)
+    with pytest.raises(ValueError, match="linear_solver"):
+        PlannerConfig(linear_solver="lu")
 
 
 def test_solve_cli_writes_and_resumes(tmp_path, capsys):
@@ -257,9 +271,11 @@ def test_solve_cli_nsga2_and_mpc_run(tmp_path):
             "--seeds",
             "0",
             "--horizon",
-            "2",
+            "5",
             "--window",
             "3",
+            "--replan-every",
+            "2",
             "--max-iter",
             "40",
             "--out",
@@ -276,3 +292,6 @@ def test_solve_cli_bad_flags(capsys):
         main(["solve", "--method", "mpc", "--window", "0"])
     assert exc.value.code == 2
     assert "window" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["solve", "--method", "mpc", "--window", "3"])  # default --replan-every 5
+    assert "replan_every (must be <= window)" in capsys.readouterr().err

@@ -123,3 +123,16 @@ def test_exact_equals_scip_at_paper_scale(preset):
         assert ours.bound <= theirs.cost + 1e-9 * abs(theirs.cost)
         checked += 1
     assert checked >= 2
+
+
+def test_node_limit_is_deterministic():
+    sc = uavopt.load_scenario("calibrated-v1")
+    state = state_after(sc, uavopt.policies.kmeans_hover, 2, 30)
+    one = solve_slot(sc, state, node_limit=1)
+    assert one.nodes == 1 and one.status in ("optimal", "feasible", "infeasible")
+    a, b = solve_slot(sc, state, node_limit=3), solve_slot(sc, state, node_limit=3)
+    assert a.nodes <= 3 and a.cost == b.cost and a.bound == b.bound
+    full = solve_slot(sc, state)
+    assert full.cost <= a.cost + 1e-12 and a.bound <= full.cost + 1e-12
+    with pytest.raises(ValueError, match="node_limit"):
+        solve_slot(sc, state, node_limit=0)

@@ -32,9 +32,11 @@ def read_json(path: str | Path) -> Any:
 
 
 def write_csv(path: str | Path, rows: Sequence[dict[str, Any]]) -> None:
-    """Rows (dicts with the same keys) as a CSV file, written atomically."""
+    """Rows (dicts) as a CSV file, written atomically. The columns are every key in
+    order of first appearance; a row without a column leaves it empty."""
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    fields = list(dict.fromkeys(k for row in rows for k in row))
+    writer = csv.DictWriter(buf, fieldnames=fields, restval="")
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_text(path, buf.getvalue())

@@ -37,7 +37,8 @@ class Episode:
         summary: the :data:`EPISODE_COLUMNS` values plus ``v_<name>`` counts.
         uav_path: ``(T+1, N, 3)`` [m] UAV positions (when recorded).
         mt_path: ``(T+1, M, 3)`` [m] MT positions (when recorded).
-        slots: per-slot rows (slot, cost, reward, similarity, latency, energy).
+        slots: per-slot rows (slot, cost, reward, similarity, latency_total [s, summed
+            over the MTs], energy_total [J]).
     """
 
     summary: dict[str, float]
@@ -101,8 +102,8 @@ def run_episode(
                     "cost": float(m.cost),
                     "reward": float(m.reward),
                     "similarity": float(m.similarity),
-                    "latency": float(m.latency_total),
-                    "energy": float(m.energy_total),
+                    "latency_total": float(m.latency_total),
+                    "energy_total": float(m.energy_total),
                 }
             )
         if progress is not None:
