@@ -1,0 +1,153 @@
+"""One learner for every registered algorithm: TD3, DDPG and SAC updates.
+
+The update reads top to bottom in :meth:`Learner.update`; which parts run is set by
+the :class:`~rl.config.AlgoConfig`:
+
+- critic target ``y = r + γ (1 - terminated) Q'(s', a')`` with ``a'`` from the target
+  actor (TD3: plus clipped smoothing noise; DDPG: the relaxed sample), or for SAC from
+  the online actor with ``- α log π(a'|s')``; twin critics take the minimum
+  (clipped double-Q);
+- the critic regresses both heads on ``y``;
+- every ``policy_delay`` critic updates, the actors ascend ``Q(s, a(o))`` through the
+  relaxed (gumbel-softmax) actions of every agent at once (SAC: ``min Q - α log π``,
+  and the temperature α follows its target entropy ``-act_dim`` per agent), then the
+  targets move by Polyak averaging with rate τ.
+
+No ``.item()`` in the update: losses come back as detached tensors.
+"""
+
+import copy
+from typing import Any
+
+import torch
+
+from .config import AlgoConfig
+from .nets import GRAPH_FIELDS, Actor, Critic, Dims, squash
+
+__all__ = ["Learner"]
+
+
+class Learner:
+    """Networks, targets, optimisers and the noise generator of one algorithm.
+
+    Args:
+        cfg: the algorithm.
+        dims: scenario sizes (:class:`rl.nets.Dims`).
+        device: torch device of every tensor (``"cpu"``, ``"cuda"``).
+        seed: seeds the parameter initialisation (inside a forked global RNG, which
+            is left as it was) and the learner's own ``torch.Generator``.
+    """
+
+    def __init__(self, cfg: AlgoConfig, dims: Dims, device: Any = "cpu", seed: int = 0) -> None:
+        self.cfg, self.dims = cfg, dims
+        self.device = torch.device(device)
+        self.gen = torch.Generator(device=self.device)
+        self.gen.manual_seed(int(seed))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(seed))
+            actor, critic = Actor(cfg, dims), Critic(cfg, dims)
+        self.actor = actor.to(self.device)
+        self.critic = critic.to(self.device)
+        self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
+        self.log_alpha = torch.tensor(
+            float(torch.log(torch.tensor(cfg.init_alpha))), device=self.device
+        )
+        self.log_alpha.requires_grad_(cfg.update == "sac" and cfg.learn_alpha)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.critic_lr)
+        self.target_entropy = -float(dims.act_dim)
+        self.updates = 0
+
+    # -- inputs -------------------------------------------------------------
+    @property
+    def critic_fields(self) -> tuple[str, ...]:
+        """What the critic reads from a transition (besides the action)."""
+        return GRAPH_FIELDS if self.cfg.encoder == "han" else ("state",)
+
+    def _critic_inputs(self, b: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
+        return {k: b[prefix + k] for k in self.critic_fields}
+
+    # -- acting -------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, mode: str = "explore") -> torch.Tensor:
+        """Actions ``(..., N, act_dim)`` in [-1, 1] of observations ``(..., N, obs_dim)``
+        (``mode`` as in :func:`rl.nets.squash`)."""
+        a, _ = squash(self.cfg, self.dims, self.actor(obs), mode, self.gen)
+        return a
+
+    # -- the update ---------------------------------------------------------
+    def update(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """One gradient update on a batch of transitions (fields of the buffer)."""
+        cfg, dims, gen = self.cfg, self.dims, self.gen
+        ci, nci = self._critic_inputs(b, ""), self._critic_inputs(b, "next_")
+        alpha = self.log_alpha.detach().exp()
+        with torch.no_grad():
+            if cfg.update == "sac":
+                a2, logp2 = squash(cfg, dims, self.actor(b["next_obs"]), "train", gen)
+                q2 = self.critic_t(nci, a2).amin(-1) - alpha * logp2.sum(-1)
+            else:
+                mode = "target" if cfg.update == "td3" else "train"
+                a2, _ = squash(cfg, dims, self.actor_t(b["next_obs"]), mode, gen)
+                q2 = self.critic_t(nci, a2)
+                q2 = q2.amin(-1) if cfg.twin else q2[..., 0]
+            y = b["reward"] + cfg.gamma * (1.0 - b["terminated"]) * q2
+        q = self.critic(ci, b["action"])
+        critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        self.updates += 1
+        out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
+        if self.updates % cfg.policy_delay:
+            return out
+
+        a, logp = squash(cfg, dims, self.actor(b["obs"]), "train", gen)
+        qa = self.critic(ci, a)
+        if cfg.update == "sac":
+            actor_loss = (alpha * logp.sum(-1) - qa.amin(-1)).mean()
+        else:
+            actor_loss = -qa[..., 0].mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        out["actor_loss"] = actor_loss.detach()
+        if cfg.update == "sac" and cfg.learn_alpha:
+            alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+            self.alpha_opt.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_opt.step()
+            out["alpha"] = alpha.detach()
+        with torch.no_grad():
+            pairs = [(self.critic_t, self.critic)]
+            if cfg.update != "sac":
+                pairs.append((self.actor_t, self.actor))
+            for tgt, src in pairs:
+                torch._foreach_lerp_(list(tgt.parameters()), list(src.parameters()), cfg.tau)
+        return out
+
+    # -- checkpoints --------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_t": self.actor_t.state_dict(),
+            "critic_t": self.critic_t.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "alpha_opt": self.alpha_opt.state_dict(),
+            "updates": self.updates,
+            "gen": self.gen.get_state(),
+        }
+
+    def load_state_dict(self, s: dict[str, Any]) -> None:
+        for k in ("actor", "critic", "actor_t", "critic_t"):
+            getattr(self, k).load_state_dict(s[k])
+        for k in ("actor_opt", "critic_opt", "alpha_opt"):
+            getattr(self, k).load_state_dict(s[k])
+        with torch.no_grad():
+            self.log_alpha.copy_(s["log_alpha"])
+        self.updates = int(s["updates"])
+        self.gen.set_state(s["gen"])

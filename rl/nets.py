@@ -1,0 +1,275 @@
+"""Actors, critics and the actor's action head, shared by every algorithm.
+
+Shapes: ``...`` is any batch shape, ``N`` agents (UAVs), ``A`` the actor's action
+width (:attr:`Dims.act_dim`). Agents are a tensor axis everywhere: per-agent weights
+are stacked (``(G, in, out)``, one matmul for all agents), and the twin critics are
+one network with an ensemble axis of 2 on its head.
+
+CTDE: :class:`Actor` maps each agent's own observation to its action (agent ``i``'s
+output depends on ``obs[..., i, :]`` alone); :class:`Critic` reads the global state
+(or the slot graph) and the joint action. With one team reward for every agent
+(SPEC §9) the agents' centralised critics estimate the same value, so one (twin)
+critic serves all of them.
+"""
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from uavopt.env.observe import HeteroGraph
+
+from .config import AlgoConfig
+from .han import HANEncoder, global_neighbourhood, local_neighbourhood
+
+__all__ = ["GRAPH_FIELDS", "Actor", "Critic", "Dims", "StackedMLP", "squash"]
+
+#: The :class:`HeteroGraph` fields a HAN critic reads (stored in the replay buffer).
+GRAPH_FIELDS = HeteroGraph._fields
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+
+
+@dataclass(frozen=True)
+class Dims:
+    """Sizes of a scenario as the networks see them.
+
+    Attributes:
+        n_uav, n_mt: N and M.
+        obs_dim: 8 + 4 (N-1) + 7 M; state_dim: 8 N + 3 M + 2 N M + N².
+        allocate: the shares come from ``solvers.allocate`` (hybrid), so the actor
+            emits only flight, offloading and migration.
+    """
+
+    n_uav: int
+    n_mt: int
+    obs_dim: int
+    state_dim: int
+    allocate: bool = False
+
+    @property
+    def env_dim(self) -> int:
+        """The environment's action width 3 + M (4 + N)."""
+        return 3 + self.n_mt * (4 + self.n_uav)
+
+    @property
+    def act_dim(self) -> int:
+        """The actor's action width: the environment's, less the 3 M share logits
+        when the hybrid allocates them."""
+        return self.env_dim - (3 * self.n_mt if self.allocate else 0)
+
+    def to_env(self, action: torch.Tensor) -> torch.Tensor:
+        """Actor actions ``(..., N, act_dim)`` -> environment actions ``(..., N,
+        env_dim)`` (zeros for the share logits the hybrid does not emit)."""
+        pad = self.env_dim - self.act_dim
+        return F.pad(action, (0, pad)) if pad else action
+
+
+class StackedMLP(nn.Module):
+    """``G`` independent MLPs evaluated as one: ``(..., G, in) -> (..., G, out)``.
+
+    With ``groups = 1`` the single MLP is applied to every entry of the ``G`` axis
+    (shared parameters). Hidden layers are ReLU.
+    """
+
+    def __init__(self, groups: int, d_in: int, hidden: int, layers: int, d_out: int) -> None:
+        super().__init__()
+        sizes = [d_in] + [hidden] * layers + [d_out]
+        self.groups = groups
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+            bound = 1.0 / math.sqrt(a)  # torch.nn.Linear's default initialisation
+            self.weights.append(nn.Parameter(torch.empty(groups, a, b).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(torch.empty(groups, b).uniform_(-bound, bound)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        last = len(self.weights) - 1
+        if self.groups == 1:
+            for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+                x = torch.addmm(b[0], x.reshape(-1, x.shape[-1]), w[0]).reshape(*x.shape[:-1], -1)
+                if i < last:
+                    x = F.relu(x)
+            return x
+        # (G, B, features) through every layer: one bmm per layer, no weight copies
+        batch = x.shape[:-2]
+        h = x.reshape(-1, self.groups, x.shape[-1]).transpose(0, 1)
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = torch.baddbmm(b.unsqueeze(1), h, w)
+            if i < last:
+                h = F.relu(h)
+        return h.transpose(0, 1).reshape(*batch, self.groups, -1)
+
+
+def _flat(x: torch.Tensor, keep: int) -> tuple[torch.Tensor, tuple[int, ...]]:
+    """Flatten the batch axes in front of the last ``keep`` axes (matmuls on 2-D+)."""
+    batch = tuple(x.shape[: x.ndim - keep])
+    return x.reshape(-1, *x.shape[x.ndim - keep :]), batch
+
+
+class Actor(nn.Module):
+    """Decentralised actors: ``obs (..., N, obs_dim) -> (..., N, out)`` pre-activations.
+
+    ``out`` is ``act_dim`` (``2 act_dim`` for SAC: mean and log-std). With the HAN
+    encoder each agent's ego graph (:func:`rl.han.local_neighbourhood`) is encoded by
+    a HAN shared by all agents; the head is per agent unless ``share_params``.
+    """
+
+    def __init__(self, cfg: AlgoConfig, dims: Dims) -> None:
+        super().__init__()
+        self.cfg, self.dims = cfg, dims
+        self.enc: HANEncoder | None = None
+        feat = dims.obs_dim
+        if cfg.encoder == "han":
+            self.enc = HANEncoder(8, 1, 1, 3, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant)
+            feat = cfg.han_dim
+        out = dims.act_dim * (2 if cfg.update == "sac" else 1)
+        groups = 1 if cfg.share_params else dims.n_uav
+        feat += dims.n_uav if cfg.share_params else 0
+        self.head = StackedMLP(groups, feat, cfg.hidden, cfg.layers, out)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x, batch = _flat(obs, 2)
+        if self.enc is not None:
+            x = self.enc(local_neighbourhood(x, self.dims.n_uav, self.dims.n_mt)).squeeze(-2)
+        if self.cfg.share_params:
+            eye = torch.eye(self.dims.n_uav, dtype=x.dtype, device=x.device)
+            x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
+        y = self.head(x)
+        return y.reshape(*batch, *y.shape[1:])
+
+
+class Critic(nn.Module):
+    """Centralised critics: ``(inputs, action (..., N, act_dim)) -> (..., E)``.
+
+    ``E = 2`` (twin, one network with an ensemble head sharing the encoder) for TD3
+    and SAC, 1 for DDPG. ``inputs`` holds ``"state" (..., state_dim)`` for the MLP
+    encoder or the :data:`GRAPH_FIELDS` of the slot graph for HAN, whose N UAV
+    embeddings are concatenated with the joint action.
+    """
+
+    def __init__(self, cfg: AlgoConfig, dims: Dims) -> None:
+        super().__init__()
+        self.cfg, self.dims = cfg, dims
+        self.enc: HANEncoder | None = None
+        feat = dims.state_dim
+        if cfg.encoder == "han":
+            self.enc = HANEncoder(8, 8, 3, 5, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant)
+            feat = dims.n_uav * cfg.han_dim
+        self.ensemble = 2 if cfg.twin else 1
+        d_in = feat + dims.n_uav * dims.act_dim
+        self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1)
+
+    def forward(self, inputs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+        a, batch = _flat(action, 2)
+        if self.enc is not None:
+            g = HeteroGraph(
+                *(inputs[k].reshape(-1, *inputs[k].shape[len(batch) :]) for k in GRAPH_FIELDS)
+            )
+            x = self.enc(global_neighbourhood(g)).flatten(-2)
+        else:
+            x = inputs["state"].reshape(-1, self.dims.state_dim)
+        x = torch.cat([x, a.flatten(-2)], dim=-1)
+        q = self.head(x.unsqueeze(-2).expand(-1, self.ensemble, -1)).squeeze(-1)
+        return q.reshape(*batch, self.ensemble)
+
+
+def _uniform(like: torch.Tensor, gen: torch.Generator | None) -> torch.Tensor:
+    u = torch.rand(like.shape, generator=gen, dtype=like.dtype, device=like.device)
+    return u.clamp(1e-6, 1 - 1e-6)
+
+
+def squash(
+    cfg: AlgoConfig,
+    dims: Dims,
+    pre: torch.Tensor,
+    mode: str,
+    gen: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Actor pre-activations -> actions in [-1, 1] (and SAC's log-probability).
+
+    Args:
+        pre: ``(..., N, act_dim)`` (TD3/DDPG) or ``(..., N, 2 act_dim)`` (SAC).
+        mode: ``"exec"`` deterministic (argmax migration, noise-free offload score);
+            ``"explore"`` the behaviour policy (Gaussian noise on continuous
+            entries, a gumbel-max sample of migration, a logistic-noise offload
+            score); ``"train"`` the relaxed differentiable path (gumbel-softmax with
+            temperature ``gumbel_tau``); ``"target"`` ``"train"`` plus TD3's clipped
+            target smoothing noise.
+        gen: the generator of every noise draw.
+
+    Entries: flight and shares ``tanh``; offloading scores 2 σ(·) - 1 (a binary
+    concrete relaxation of serve-vs-local); migration 2 p - 1 with p a (relaxed)
+    one-hot over the N options. Returns ``(action, log_prob)`` where ``log_prob``
+    ``(..., N)`` is only computed for SAC in modes other than ``"exec"``.
+    """
+    if mode not in ("exec", "explore", "train", "target"):
+        raise ValueError(f"mode must be exec, explore, train or target, got {mode!r}")
+    n, m, a_dim = dims.n_uav, dims.n_mt, dims.act_dim
+    sl_off = slice(3, 3 + m)
+    sl_mig = slice(3 + m, 3 + m + m * n)
+    sac = cfg.update == "sac"
+    logp = None
+    if sac:
+        mean, log_std = pre[..., :a_dim], pre[..., a_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX)
+        if mode == "exec":
+            u = mean
+        else:
+            eps = torch.randn(mean.shape, generator=gen, dtype=mean.dtype, device=mean.device)
+            u = mean + log_std.exp() * eps
+            gauss = -0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)
+            # tanh-squashed entries (all but migration) get the change of variables
+            sq = torch.cat([u[..., : sl_mig.start], u[..., sl_mig.stop :]], dim=-1)
+            corr = torch.log(1 - torch.tanh(sq) ** 2 + 1e-6).sum(-1)
+            logp = gauss.sum(-1) - corr
+        cont = torch.tanh(u)
+        off = cont[..., sl_off]
+    else:
+        u = pre
+        cont = torch.tanh(u)
+        if mode == "explore" and cfg.explore_noise > 0:
+            noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype, device=u.device)
+            cont = (cont + cfg.explore_noise * noise).clamp(-1, 1)
+        elif mode == "target" and cfg.target_noise > 0:
+            noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype, device=u.device)
+            noise = (cfg.target_noise * noise).clamp(-cfg.noise_clip, cfg.noise_clip)
+            cont = (cont + noise).clamp(-1, 1)
+        z = u[..., sl_off]
+        if mode != "exec":
+            v = _uniform(z, gen)
+            z = (z + torch.log(v) - torch.log1p(-v)) / cfg.gumbel_tau
+        off = 2 * torch.sigmoid(z) - 1
+    logits = u[..., sl_mig].unflatten(-1, (m, n))
+    if mode == "exec":
+        p = F.one_hot(logits.argmax(-1), n).to(logits.dtype)
+    elif sac:
+        p = (
+            F.one_hot(logits.argmax(-1), n).to(logits.dtype)
+            if mode == "explore"
+            else torch.softmax(logits / cfg.gumbel_tau, dim=-1)
+        )
+    else:
+        g = -torch.log(-torch.log(_uniform(logits, gen)))
+        if mode == "explore":
+            p = F.one_hot((logits + g).argmax(-1), n).to(logits.dtype)
+        else:
+            p = torch.softmax((logits + g) / cfg.gumbel_tau, dim=-1)
+    parts = [cont[..., :3], off, (2 * p - 1).flatten(-2)]
+    if a_dim > sl_mig.stop:
+        parts.append(cont[..., sl_mig.stop :])
+    return torch.cat(parts, dim=-1), logp
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of scalar parameters."""
+    return sum(p.numel() for p in module.parameters())
+
+
+def describe(cfg: AlgoConfig, dims: Dims) -> dict[str, Any]:
+    """Parameter counts of an algorithm's actor and critic at these sizes."""
+    return {
+        "actor": count_parameters(Actor(cfg, dims)),
+        "critic": count_parameters(Critic(cfg, dims)),
+    }

@@ -1,0 +1,191 @@
+"""Learned policies as ``policy(sc, state) -> Decision`` callables, saved and loaded.
+
+A :class:`LearnedPolicy` plugs into :func:`uavopt.rollout.run_episode` exactly like
+the heuristics of :mod:`uavopt.policies`, so ``uavopt evaluate`` reports the same
+columns as ``uavopt simulate``. It executes the deterministic (argmax) path.
+
+Velocity: observations hold each UAV's displacement over the last slot / dt
+(:mod:`uavopt.env.observe`), which a state alone does not carry. The policy keeps
+the previous UAV positions it was called with and uses ``(q(t) - q(t-1)) / dt``,
+and 0 at ``state.t == 0`` (an episode start), which is what the environment
+computes as long as the calls follow one episode slot by slot (as ``run_episode``
+does); create one policy per concurrent episode.
+"""
+
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from uavopt import Decision, Scenario, State
+from uavopt.channel import channel_state
+from uavopt.env.actions import ActionLayout, decode_actions
+from uavopt.env.observe import observe
+from uavopt.rollout import run_episode
+
+from .config import AlgoConfig
+from .nets import Actor, Dims, squash
+
+__all__ = [
+    "POLICY_FORMAT",
+    "LearnedPolicy",
+    "evaluate_policy",
+    "load_policy",
+    "policy_path",
+    "save_policy",
+    "shipped_policies",
+]
+
+POLICY_FORMAT = "uavopt-rl-policy-v1"
+
+
+def allocate_shares(sc: Scenario, state: State, d: Decision) -> Decision:
+    """The hybrid's decision: ``d``'s flight, offloading and migration with the exact
+    bandwidth and CPU shares of ``solvers.allocate(method="kkt")`` (numpy state)."""
+    from solvers import allocate
+
+    return allocate(sc, state, d.offload, d.migrate, "kkt", (d.speed, d.heading, d.pitch)).decision
+
+
+class LearnedPolicy:
+    """A trained actor as a ``policy(sc, state) -> Decision`` (numpy states).
+
+    Args:
+        actor: the :class:`rl.nets.Actor`.
+        cfg, dims: its algorithm and sizes.
+        device: where the actor runs.
+        meta: free-form record of how it was trained.
+    """
+
+    def __init__(
+        self,
+        actor: Actor,
+        cfg: AlgoConfig,
+        dims: Dims,
+        device: Any = "cpu",
+        meta: dict[str, Any] | None = None,
+    ) -> None:
+        self.actor, self.cfg, self.dims = actor.eval(), cfg, dims
+        self.device = torch.device(device)
+        self.meta = dict(meta or {})
+        self.layout = ActionLayout(dims.n_uav, dims.n_mt)
+        self._prev: np.ndarray | None = None
+
+    def check(self, sc: Scenario) -> None:
+        """Raise ValueError when the scenario's N or M differ from the policy's."""
+        if (sc.n_uav, sc.n_mt) != (self.dims.n_uav, self.dims.n_mt):
+            raise ValueError(
+                f"the policy was trained for N={self.dims.n_uav}, M={self.dims.n_mt}; "
+                f"the scenario has N={sc.n_uav}, M={sc.n_mt}"
+            )
+
+    def reset(self) -> None:
+        """Forget the previous positions (the next call starts with velocity 0)."""
+        self._prev = None
+
+    @torch.no_grad()
+    def raw_actions(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic environment actions ``(..., N, env_dim)`` of observations
+        ``(..., N, obs_dim)``."""
+        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        a, _ = squash(self.cfg, self.dims, self.actor(x), "exec")
+        return self.dims.to_env(a).double().cpu().numpy()
+
+    def __call__(self, sc: Scenario, state: State) -> Decision:
+        pos = np.asarray(state.uav_pos, dtype=float)
+        start = np.asarray(state.t) == 0
+        vel = np.zeros_like(pos)
+        if self._prev is not None and self._prev.shape == pos.shape:
+            vel = np.where(start[..., None, None], 0.0, (pos - self._prev) / sc.dt)
+        self._prev = pos.copy()
+        channel = channel_state(sc, state.uav_pos, state.mt_pos)
+        obs = observe(sc, state, channel, vel)
+        d = decode_actions(sc, state, self.raw_actions(obs), channel, self.layout)
+        return allocate_shares(sc, state, d) if self.cfg.allocation == "kkt" else d
+
+
+def save_policy(path: str | Path, actor: Actor, cfg: AlgoConfig, dims: Dims, meta: dict) -> None:
+    """The actor, its config and sizes and ``meta`` as one file (atomic write)."""
+    import os
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu() for k, v in actor.state_dict().items()}
+    blob = {
+        "format": POLICY_FORMAT,
+        "config": cfg.to_dict(),
+        "dims": {
+            f: getattr(dims, f) for f in ("n_uav", "n_mt", "obs_dim", "state_dim", "allocate")
+        },
+        "actor": state,
+        "meta": json.dumps(meta),
+    }
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(blob, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def shipped_policies() -> list[str]:
+    """Names of the policies inside the package (``rl/policies/*.pt``)."""
+    root = resources.files("rl") / "policies"
+    return sorted(p.name[:-3] for p in root.iterdir() if p.name.endswith(".pt"))
+
+
+def policy_path(name_or_path: str | Path) -> Path:
+    """A shipped policy's file (by name) or an existing path (a run folder means its
+    ``policy.pt``).
+
+    Raises:
+        FileNotFoundError: neither, listing the shipped names.
+    """
+    p = Path(name_or_path)
+    if p.is_dir() and (p / "policy.pt").exists():
+        return p / "policy.pt"
+    if p.is_file():
+        return p
+    shipped = resources.files("rl") / "policies" / f"{name_or_path}.pt"
+    if shipped.is_file():
+        return Path(str(shipped))
+    raise FileNotFoundError(
+        f"no policy {str(name_or_path)!r}: not a file, not a run folder with policy.pt, "
+        f"not a shipped name ({', '.join(shipped_policies()) or 'none shipped'})"
+    )
+
+
+def load_policy(name_or_path: str | Path, device: Any = "cpu") -> LearnedPolicy:
+    """Load a policy saved by :func:`save_policy` (a path or a shipped name)."""
+    blob = torch.load(policy_path(name_or_path), map_location=device, weights_only=True)
+    if blob.get("format") != POLICY_FORMAT:
+        raise ValueError(f"not a {POLICY_FORMAT} file: {name_or_path}")
+    cfg = AlgoConfig.from_dict(blob["config"])
+    dims = Dims(**blob["dims"])
+    actor = Actor(cfg, dims)
+    actor.load_state_dict(blob["actor"])
+    return LearnedPolicy(actor.to(device), cfg, dims, device, json.loads(blob["meta"]))
+
+
+def evaluate_policy(
+    sc: Scenario,
+    policy: Any,
+    seeds: list[int],
+    horizon: int | None = None,
+    progress: Any = None,
+) -> list[dict[str, float]]:
+    """Per-episode summaries (:data:`uavopt.rollout.EPISODE_COLUMNS`) of ``policy`` on
+    ``seeds``, one :func:`uavopt.rollout.run_episode` each, with a ``seed`` key."""
+    rows = []
+    for seed in seeds:
+        if isinstance(policy, LearnedPolicy):
+            policy.reset()
+        ep = run_episode(sc, policy, seed, horizon, progress=progress)
+        rows.append({"seed": seed, **ep.summary})
+    return rows

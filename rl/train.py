@@ -1,0 +1,421 @@
+"""The training loop: batched environments, replay, updates, evaluation, checkpoints.
+
+One iteration steps the ``num_envs`` environments once (``num_envs`` transitions),
+stores them and runs ``updates_per_iter`` gradient updates once ``warmup``
+transitions of uniform random actions are in the buffer. Every ``eval_every``
+transitions the deterministic policy is evaluated on fixed episode seeds with
+:func:`uavopt.rollout.run_episode` (the numbers ``uavopt evaluate`` reports).
+
+A checkpoint holds the networks, optimisers, replay buffer, step counters, the
+environments' state and every RNG state (the environments' numpy Generator, the
+learner's torch.Generator) plus the logs, so a run resumed from its last checkpoint
+continues to exactly the numbers of an uninterrupted one. Files under the run folder:
+
+- ``checkpoint.pt`` (atomic), ``policy.pt`` (the actor, see :mod:`rl.policy`);
+- ``train.csv``: one row per finished training episode (mean over the environments);
+- ``eval.csv``: one row per evaluation (mean over the evaluation seeds);
+- ``curve.png``: the evaluation return against environment steps.
+
+TensorBoard is not installed here, so logs are CSV only (``tensorboard`` is used when
+importable and ``TrainConfig.tensorboard`` is set).
+"""
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from uavopt import Scenario, State
+from uavopt.env import BatchedEnv
+from uavopt.env.observe import obs_dim, state_dim
+from uavopt.io import write_csv
+
+from .buffer import ReplayBuffer
+from .config import AlgoConfig
+from .learner import Learner
+from .nets import GRAPH_FIELDS, Dims
+from .policy import LearnedPolicy, allocate_shares, evaluate_policy, save_policy
+
+__all__ = ["HybridEnv", "TrainConfig", "TrainResult", "dims_of", "make_env", "train"]
+
+CHECKPOINT_FORMAT = "uavopt-rl-checkpoint-v1"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How long and how a run trains (the algorithm is an :class:`AlgoConfig`).
+
+    Attributes:
+        steps: environment transitions in total (rounded up to whole iterations).
+        num_envs: environments stepped together (B).
+        warmup: transitions of uniform random actions before the first update.
+        updates_per_iter: gradient updates per iteration (per B transitions).
+        eval_every: transitions between evaluations (and one at the end).
+        eval_seeds: episode seeds of every evaluation (fixed, disjoint from training).
+        eval_horizon: slots per evaluation episode (default the scenario's T).
+        horizon: slots per training episode (default T).
+        checkpoint_every: transitions between checkpoints (and one at the end).
+        device: torch device of the learner (``"cpu"``, ``"cuda"``).
+        threads: torch CPU threads (0 leaves torch's default).
+        tensorboard: also write TensorBoard events when the package is installed.
+    """
+
+    steps: int = 200_000
+    num_envs: int = 8
+    warmup: int = 5_000
+    updates_per_iter: int = 1
+    eval_every: int = 20_000
+    eval_seeds: tuple[int, ...] = (1000, 1001, 1002)
+    eval_horizon: int | None = None
+    horizon: int | None = None
+    checkpoint_every: int = 20_000
+    device: str = "cpu"
+    threads: int = 1
+    tensorboard: bool = False
+
+    def __post_init__(self) -> None:
+        for key in ("steps", "num_envs", "updates_per_iter", "eval_every", "checkpoint_every"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+        if self.warmup < 0:
+            raise ValueError(f"warmup must be >= 0, got {self.warmup}")
+        for key in ("eval_horizon", "horizon"):
+            if getattr(self, key) is not None and getattr(self, key) < 1:
+                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+        object.__setattr__(self, "eval_seeds", tuple(int(s) for s in self.eval_seeds))
+
+
+@dataclass
+class TrainResult:
+    """Where a run wrote its files and its last evaluation (means over seeds)."""
+
+    out: Path
+    policy: Path
+    final_eval: dict[str, float]
+    env_steps: int
+    updates: int
+    wall_s: float
+
+
+class HybridEnv(BatchedEnv):
+    """:class:`BatchedEnv` whose shares come from ``solvers.allocate(method="kkt")``:
+    the raw actions set flight, offloading and migration only."""
+
+    def decode(self, actions: Any) -> Any:
+        return allocate_shares(self.scenario, self.state, super().decode(actions))
+
+
+def dims_of(sc: Scenario, cfg: AlgoConfig) -> Dims:
+    """The network sizes of a scenario for an algorithm."""
+    return Dims(sc.n_uav, sc.n_mt, obs_dim(sc), state_dim(sc), cfg.allocation is not None)
+
+
+def make_env(
+    sc: Scenario, cfg: AlgoConfig, num_envs: int, seed: int, horizon: int | None
+) -> BatchedEnv:
+    """The (numpy) training environments of an algorithm."""
+    cls = HybridEnv if cfg.allocation == "kkt" else BatchedEnv
+    return cls(sc, num_envs=num_envs, seed=seed, horizon=horizon)
+
+
+def _fields(cfg: AlgoConfig, dims: Dims, sc: Scenario) -> dict[str, tuple[tuple[int, ...], Any]]:
+    n, m = dims.n_uav, dims.n_mt
+    f32 = torch.float32
+    per: dict[str, tuple[tuple[int, ...], Any]] = {"obs": ((n, dims.obs_dim), f32)}
+    if cfg.encoder == "han":
+        shapes = {
+            "uav_x": ((n, 8), f32),
+            "mt_x": ((m, 3), f32),
+            "mt_mask": ((m,), torch.bool),
+            "adj_uu": ((n, n), torch.bool),
+            "adj_mu": ((n, m), torch.bool),
+            "edge_uu": ((n, n, 5), f32),
+            "edge_mu": ((n, m, 5), f32),
+        }
+        per.update({k: shapes[k] for k in GRAPH_FIELDS})
+    else:
+        per["state"] = ((dims.state_dim,), f32)
+    out = dict(per)
+    out.update({f"next_{k}": v for k, v in per.items()})
+    out["action"] = ((n, dims.act_dim), f32)
+    out["reward"] = ((), f32)
+    out["terminated"] = ((), f32)
+    return out
+
+
+def _tensors(o: Any, cfg: AlgoConfig, device: torch.device) -> dict[str, torch.Tensor]:
+    """The buffer's fields of one environment output (numpy) as tensors."""
+
+    def t(x: Any) -> torch.Tensor:
+        x = torch.as_tensor(np.asarray(x))
+        return x.to(device, torch.float32 if x.is_floating_point() else x.dtype)
+
+    d = {"obs": t(o.obs)}
+    if cfg.encoder == "han":
+        d.update({k: t(getattr(o.graph, k)) for k in GRAPH_FIELDS})
+    else:
+        d["state"] = t(o.state)
+    return d
+
+
+def _atomic_save(obj: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _env_state(env: BatchedEnv) -> dict[str, Any]:
+    st = env.state
+    return {
+        "state": {f.name: np.asarray(getattr(st, f.name)).copy() for f in dataclasses.fields(st)},
+        "velocity": np.asarray(env._velocity).copy(),
+        "rng": env.rng.bit_generator.state,
+    }
+
+
+def _restore_env(env: BatchedEnv, s: dict[str, Any]) -> Any:
+    env._state = State(**s["state"])
+    env._velocity = s["velocity"]
+    env.rng.bit_generator.state = s["rng"]
+    return env._output()
+
+
+def _plot_curve(path: Path, rows: list[dict[str, Any]], title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    ax.plot([r["env_steps"] for r in rows], [r["return"] for r in rows], "o-", ms=3)
+    ax.set(xlabel="environment steps (transitions)", ylabel="evaluation return Σ r(t)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _mean_rows(rows: list[dict[str, float]], keys: list[str]) -> dict[str, float]:
+    return {k: float(np.mean([r[k] for r in rows])) for k in keys}
+
+
+EVAL_KEYS = ["return", "latency", "energy", "similarity", "sem_ok", "violations"]
+
+
+def train(
+    cfg: AlgoConfig,
+    sc: Scenario,
+    seed: int,
+    tcfg: TrainConfig,
+    out: str | Path,
+    resume: bool = True,
+    progress: bool = True,
+    meta: dict[str, Any] | None = None,
+    stop_after: int | None = None,
+) -> TrainResult:
+    """Train ``cfg`` on ``sc`` with ``seed``; files go to ``out`` (the run folder).
+
+    Args:
+        resume: continue from ``out/checkpoint.pt`` when it exists (its algorithm,
+            scenario, seed and training settings other than ``steps`` must match).
+        progress: a tqdm bar with the live training and evaluation return.
+        meta: extra entries for the saved policy's record (e.g. the command).
+        stop_after: stop (after a checkpoint) once this many transitions are done,
+            as if killed there; for tests of resumption.
+
+    Returns:
+        A :class:`TrainResult`.
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if tcfg.threads:
+        torch.set_num_threads(tcfg.threads)
+    device = torch.device(tcfg.device)
+    dims = dims_of(sc, cfg)
+    env = make_env(sc, cfg, tcfg.num_envs, seed, tcfg.horizon)
+    learner = Learner(cfg, dims, device, seed)
+    buffer = ReplayBuffer(
+        min(cfg.buffer_size, max(tcfg.steps, tcfg.num_envs)), _fields(cfg, dims, sc), device
+    )
+    identity = {
+        "algo": cfg.to_dict(),
+        "scenario": sc.to_dict(),
+        "seed": int(seed),
+        "train": {
+            k: v
+            for k, v in dataclasses.asdict(tcfg).items()
+            if k not in ("steps", "device", "threads", "tensorboard")
+        },
+    }
+    b = tcfg.num_envs
+    total_iters = math.ceil(tcfg.steps / b)
+    it, wall, train_rows, eval_rows = 0, 0.0, [], []
+    ep_ret = np.zeros(b)
+    ep_sim = np.zeros(b)
+    ep_lat = np.zeros(b)
+    last_loss: dict[str, float] = {}
+    ckpt = out / "checkpoint.pt"
+    if resume and ckpt.exists():
+        s = torch.load(ckpt, map_location=device, weights_only=False)
+        if s.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{ckpt} is not a {CHECKPOINT_FORMAT} file")
+        if s["identity"] != json.loads(json.dumps(identity)):
+            raise ValueError(
+                f"{ckpt} belongs to another run (algorithm, scenario, seed or training "
+                "settings differ); use another --out or delete it"
+            )
+        learner.load_state_dict(s["learner"])
+        buffer.load_state_dict(s["buffer"])
+        obs_out = _restore_env(env, s["env"])
+        it, wall = s["iteration"], s["wall_s"]
+        ep_ret, ep_sim, ep_lat = s["episode"]
+        train_rows, eval_rows = s["train_rows"], s["eval_rows"]
+        last_loss = s["last_loss"]
+    else:
+        obs_out = env.reset()
+
+    def checkpoint() -> None:
+        _atomic_save(
+            {
+                "format": CHECKPOINT_FORMAT,
+                "identity": json.loads(json.dumps(identity)),
+                "learner": learner.state_dict(),
+                "buffer": buffer.state_dict(),
+                "env": _env_state(env),
+                "iteration": it,
+                "wall_s": wall + time.perf_counter() - t0,
+                "episode": (ep_ret, ep_sim, ep_lat),
+                "train_rows": train_rows,
+                "eval_rows": eval_rows,
+                "last_loss": last_loss,
+            },
+            ckpt,
+        )
+
+    def evaluate_now() -> None:
+        pol = LearnedPolicy(learner.actor, cfg, dims, device)
+        rows = evaluate_policy(sc, pol, list(tcfg.eval_seeds), tcfg.eval_horizon)
+        learner.actor.train()
+        eval_rows.append(
+            {
+                "iteration": it,
+                "env_steps": it * b,
+                "updates": learner.updates,
+                "wall_s": round(wall + time.perf_counter() - t0, 3),
+                **_mean_rows(rows, EVAL_KEYS),
+            }
+        )
+        write_csv(out / "eval.csv", eval_rows)
+
+    writer = None
+    if tcfg.tensorboard:
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(str(out / "tb"))
+        except ImportError:
+            writer = None
+
+    t0 = time.perf_counter()
+    bar = tqdm(
+        total=total_iters * b, initial=it * b, disable=not progress, unit="step", desc=cfg.name
+    )
+    eval_every_it = max(1, tcfg.eval_every // b)
+    ckpt_every_it = max(1, tcfg.checkpoint_every // b)
+    stop_it = total_iters if stop_after is None else min(total_iters, math.ceil(stop_after / b))
+    cur = _tensors(obs_out, cfg, device)
+    while it < stop_it:
+        if it * b < tcfg.warmup:
+            shape = (b, dims.n_uav, dims.act_dim)
+            action = torch.rand(shape, generator=learner.gen, device=device) * 2 - 1
+        else:
+            action = learner.act(cur["obs"], "explore")
+        raw = dims.to_env(action).double().cpu().numpy()
+        nxt_out, reward, terminated, truncated, info = env.step(raw)
+        final = info.get("final", nxt_out)
+        nxt = _tensors(final, cfg, device)
+        trans = {**cur, **{f"next_{k}": v for k, v in nxt.items()}}
+        trans["action"] = action
+        trans["reward"] = torch.tensor(np.array(reward)[:, 0], dtype=torch.float32, device=device)
+        trans["terminated"] = torch.as_tensor(
+            np.asarray(terminated), dtype=torch.float32, device=device
+        )
+        buffer.add(trans)
+        m = info["metrics"]
+        ep_ret += np.asarray(reward)[:, 0]
+        ep_sim += np.asarray(m.similarity)
+        ep_lat += np.asarray(m.latency).mean(-1)
+        cur = _tensors(nxt_out, cfg, device) if "final" in info else nxt
+        it += 1
+        if (it * b >= tcfg.warmup) and len(buffer) >= cfg.batch_size:
+            for _ in range(tcfg.updates_per_iter):
+                losses = learner.update(buffer.sample(cfg.batch_size, learner.gen))
+            if it % 50 == 0 or "final" in info:
+                last_loss = {k: float(v) for k, v in losses.items()}
+        if "final" in info:
+            horizon = env.horizon
+            row = {
+                "iteration": it,
+                "env_steps": it * b,
+                "updates": learner.updates,
+                "wall_s": round(wall + time.perf_counter() - t0, 3),
+                "return": float(ep_ret.mean()),
+                "similarity": float(ep_sim.mean() / horizon),
+                "latency": float(ep_lat.mean() / horizon),
+                **last_loss,
+            }
+            train_rows.append(row)
+            if writer is not None:
+                writer.add_scalar("train/return", row["return"], row["env_steps"])
+            ep_ret, ep_sim, ep_lat = np.zeros(b), np.zeros(b), np.zeros(b)
+            bar.set_postfix(
+                ret=f"{row['return']:.2f}",
+                evalret=f"{eval_rows[-1]['return']:.2f}" if eval_rows else "-",
+            )
+        if it % eval_every_it == 0 or it == total_iters:
+            evaluate_now()
+            if writer is not None:
+                writer.add_scalar("eval/return", eval_rows[-1]["return"], it * b)
+            bar.set_postfix(evalret=f"{eval_rows[-1]['return']:.2f}")
+        if it % ckpt_every_it == 0 or it == stop_it:
+            if train_rows:
+                write_csv(out / "train.csv", train_rows)
+            checkpoint()
+        bar.update(b)
+    bar.close()
+    if writer is not None:
+        writer.close()
+    wall_total = wall + time.perf_counter() - t0
+    record = {
+        "algo": cfg.name,
+        "scenario": sc.name,
+        "seed": int(seed),
+        "env_steps": it * b,
+        "updates": learner.updates,
+        "wall_s": round(wall_total, 1),
+        "train": dataclasses.asdict(tcfg),
+        **(meta or {}),
+    }
+    policy = out / "policy.pt"
+    save_policy(policy, learner.actor, cfg, dims, record)
+    if eval_rows:
+        _plot_curve(out / "curve.png", eval_rows, f"{cfg.name}, {sc.name}, seed {seed}")
+    final = {k: eval_rows[-1][k] for k in EVAL_KEYS} if eval_rows else {}
+    return TrainResult(out, policy, final, it * b, learner.updates, wall_total)
