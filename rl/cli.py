@@ -1,13 +1,226 @@
 """``uavopt train`` and ``uavopt evaluate`` (plugin of the ``uavopt`` command).
 
-Registered through the ``uavopt.commands`` entry point group; the subcommands are
-added here as the learners land.
+Registered through the ``uavopt.commands`` entry point group, so :mod:`uavopt` never
+imports :mod:`rl`::
+
+    uavopt train --algo han-matd3 --scenario calibrated-v1 --seed 0 --steps 200000 --out runs/
+    uavopt evaluate --policy han-matd3-calibrated-v1 --seeds 0-4 --out results/
+
+``evaluate`` writes the per-episode columns of ``uavopt simulate`` (same CSV layout,
+same screen table), so learned and heuristic policies compare directly; it also takes
+the heuristic names.
 """
 
+import argparse
+import shlex
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
+
+import uavopt
 
 __all__ = ["register"]
 
 
+def _git_commit() -> str:
+    try:
+        root = Path(__file__).resolve().parent.parent
+        out = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _device(flag: str) -> str:
+    from uavopt.cli import fail
+
+    if flag not in ("cpu", "cuda") and not flag.startswith("cuda:"):
+        fail(f"--device must be cpu, cuda or cuda:N, got {flag!r}")
+    if flag.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            fail(f"--device {flag}: no CUDA device is available here (use --device cpu)")
+    return flag
+
+
+def _cmd_train(args: argparse.Namespace) -> None:
+    from uavopt.cli import fail, scenario_from_args
+    from uavopt.io import parse_seeds
+
+    from .config import ConfigError, get_config
+    from .train import TrainConfig, train
+
+    sc = scenario_from_args(args)
+    device = _device(args.device)
+    for flag in ("steps", "num_envs", "eval_every", "checkpoint_every", "updates_per_iter"):
+        if getattr(args, flag) < 1:
+            fail(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")
+    if args.warmup is not None and args.warmup < 0:
+        fail(f"--warmup must be >= 0, got {args.warmup}")
+    if args.seed < 0:
+        fail(f"--seed must be >= 0, got {args.seed}")
+    overrides: dict[str, Any] = {}
+    if args.batch_size is not None:
+        overrides["batch_size"] = args.batch_size
+    if args.hidden is not None:
+        overrides["hidden"] = args.hidden
+    if args.share_params:
+        overrides["share_params"] = True
+    try:
+        cfg = get_config(args.algo, **overrides)
+    except ConfigError as exc:
+        fail(str(exc))
+    try:
+        eval_seeds = tuple(parse_seeds(args.eval_seeds))
+    except ValueError as exc:
+        fail(f"--eval-seeds: {exc}")
+    tcfg = TrainConfig(
+        steps=args.steps,
+        num_envs=args.num_envs,
+        warmup=5_000 if args.warmup is None else args.warmup,
+        updates_per_iter=args.updates_per_iter,
+        eval_every=args.eval_every,
+        eval_seeds=eval_seeds,
+        eval_horizon=args.eval_horizon,
+        checkpoint_every=args.checkpoint_every,
+        device=device,
+        threads=args.threads,
+        tensorboard=args.tensorboard,
+    )
+    run = Path(args.out) / f"{cfg.name}_{sc.name}_seed{args.seed}"
+    command = (
+        "uavopt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        if args.argv is None
+        else args.argv
+    )
+    meta = {"command": command, "git_commit": _git_commit()}
+    try:
+        res = train(
+            cfg, sc, args.seed, tcfg, run, resume=not args.fresh, progress=not args.quiet, meta=meta
+        )
+    except ValueError as exc:
+        fail(str(exc))
+    print(
+        f"{cfg.name} on {sc.name}, seed {args.seed}: {res.env_steps} transitions, "
+        f"{res.updates} updates, {res.wall_s:.1f} s"
+    )
+    if res.final_eval:
+        fin = res.final_eval
+        print(
+            f"last evaluation (seeds {','.join(map(str, eval_seeds))}): "
+            f"return {fin['return']:.4g}, "
+            f"latency {fin['latency']:.4g} s, energy {fin['energy']:.4g} J, "
+            f"similarity {fin['similarity']:.4g}, violations {fin['violations']:.4g}"
+        )
+    print(f"wrote {res.policy}")
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> None:
+    import torch
+    from tqdm import tqdm
+
+    from uavopt.cli import SCREEN_COLUMNS, fail, scenario_from_args
+    from uavopt.io import format_table, parse_seeds, write_csv
+    from uavopt.policies import POLICIES
+
+    from .policy import evaluate_policy, load_policy
+
+    sc = scenario_from_args(args)
+    device = _device(args.device)
+    if args.threads < 1:
+        fail(f"--threads must be >= 1, got {args.threads}")
+    # small per-slot forward passes: extra threads only add synchronisation
+    torch.set_num_threads(args.threads)
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        fail(f"--seeds: {exc}")
+    if args.horizon is not None and args.horizon < 1:
+        fail(f"--horizon must be >= 1, got {args.horizon}")
+    horizon = sc.horizon if args.horizon is None else args.horizon
+    if args.policy in POLICIES:
+        policy: Any = POLICIES[args.policy]
+        tag = args.policy
+    else:
+        try:
+            policy = load_policy(args.policy, device)
+            policy.check(sc)
+        except (FileNotFoundError, ValueError) as exc:
+            fail(f"--policy: {exc} (or a heuristic: {', '.join(sorted(POLICIES))})")
+        p = Path(args.policy)
+        tag = p.parent.name if p.name == "policy.pt" else (p.name if p.is_dir() else p.stem)
+    bar = tqdm(
+        total=len(seeds) * horizon,
+        desc=f"evaluate {tag}",
+        unit="slot",
+        disable=args.quiet,
+        leave=False,
+    )
+    rows = evaluate_policy(sc, policy, seeds, horizon, progress=bar.update)
+    bar.close()
+    rows = [
+        {
+            "seed": r["seed"],
+            "scenario": sc.name,
+            "policy": tag,
+            **{k: v for k, v in r.items() if k != "seed"},
+        }
+        for r in rows
+    ]
+    csv_path = Path(args.out) / f"{sc.name}_{tag}.csv"
+    write_csv(csv_path, rows)
+    if not args.quiet:
+        print(f"scenario {sc.name}, policy {tag}, {horizon} slots per episode")
+        print(format_table([{c: r[c] for c in SCREEN_COLUMNS} for r in rows]))
+    print(f"wrote {csv_path}")
+
+
 def register(sub: Any) -> None:
-    """Add the learner subcommands to the ``uavopt`` command's subparsers."""
+    """Add ``train`` and ``evaluate`` to the ``uavopt`` command's subparsers."""
+    from .config import ALGORITHMS
+
+    def scenario_flags(q: argparse.ArgumentParser) -> None:
+        q.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
+        q.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+        q.add_argument("--device", default="cpu", help="cpu (default), cuda or cuda:N")
+
+    t = sub.add_parser("train", help="train a learner (HAN-MATD3 and baselines)")
+    scenario_flags(t)
+    t.add_argument("--algo", choices=sorted(ALGORITHMS), default="han-matd3")
+    t.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
+    t.add_argument("--steps", type=int, default=200_000, help="environment transitions")
+    t.add_argument("--out", default="runs", help="parent folder of the run folder (default runs/)")
+    t.add_argument("--num-envs", type=int, default=8, help="environments stepped together")
+    t.add_argument("--warmup", type=int, help="random-action transitions first (default 5000)")
+    t.add_argument("--updates-per-iter", type=int, default=1, help="updates per env step")
+    t.add_argument("--batch-size", type=int, help="override the config's batch size")
+    t.add_argument("--hidden", type=int, help="override the config's hidden width")
+    t.add_argument("--share-params", action="store_true", help="one actor head for all agents")
+    t.add_argument("--eval-every", type=int, default=20_000, help="transitions between evals")
+    t.add_argument("--eval-seeds", default="1000-1002", help="evaluation episode seeds")
+    t.add_argument("--eval-horizon", type=int, help="slots per evaluation episode (default T)")
+    t.add_argument("--checkpoint-every", type=int, default=20_000, help="transitions")
+    t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    t.add_argument("--tensorboard", action="store_true", help="also TensorBoard (if installed)")
+    t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_train, argv=None)
+
+    e = sub.add_parser("evaluate", help="roll a learned (or heuristic) policy out over episodes")
+    scenario_flags(e)
+    e.add_argument(
+        "--policy", required=True, help="shipped name, policy.pt, run folder or heuristic"
+    )
+    e.add_argument("--seeds", default="0-4", help="N, A-B or a comma list (default 0-4)")
+    e.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
+    e.add_argument("--out", default="results", help="output folder (default results/)")
+    e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    e.add_argument("--quiet", action="store_true", help="no table, no progress bar")
+    e.set_defaults(func=_cmd_evaluate)

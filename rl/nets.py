@@ -12,6 +12,7 @@ output depends on ``obs[..., i, :]`` alone); :class:`Critic` reads the global st
 critic serves all of them.
 """
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -80,7 +81,7 @@ class StackedMLP(nn.Module):
         self.groups = groups
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+        for a, b in itertools.pairwise(sizes):
             bound = 1.0 / math.sqrt(a)  # torch.nn.Linear's default initialisation
             self.weights.append(nn.Parameter(torch.empty(groups, a, b).uniform_(-bound, bound)))
             self.biases.append(nn.Parameter(torch.empty(groups, b).uniform_(-bound, bound)))

@@ -348,7 +348,7 @@ def train(
         else:
             action = learner.act(cur["obs"], "explore")
         raw = dims.to_env(action).double().cpu().numpy()
-        nxt_out, reward, terminated, truncated, info = env.step(raw)
+        nxt_out, reward, terminated, _truncated, info = env.step(raw)
         final = info.get("final", nxt_out)
         nxt = _tensors(final, cfg, device)
         trans = {**cur, **{f"next_{k}": v for k, v in nxt.items()}}
