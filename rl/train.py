@@ -215,6 +215,9 @@ def _mean_rows(rows: list[dict[str, float]], keys: list[str]) -> dict[str, float
 
 
 EVAL_KEYS = ["return", "latency", "energy", "similarity", "sem_ok", "violations"]
+#: Loss columns of train.csv (NaN before the first update or where an algorithm has
+#: none, e.g. ``alpha`` outside SAC).
+LOSS_KEYS = ["critic_loss", "q", "actor_loss", "alpha"]
 
 
 def train(
@@ -379,7 +382,7 @@ def train(
                 "return": float(ep_ret.mean()),
                 "similarity": float(ep_sim.mean() / horizon),
                 "latency": float(ep_lat.mean() / horizon),
-                **last_loss,
+                **{k: last_loss.get(k, float("nan")) for k in LOSS_KEYS},
             }
             train_rows.append(row)
             if writer is not None:
