@@ -1,0 +1,112 @@
+"""Learning curves of every registered algorithm over several seeds, and their table.
+
+    python benchmarks/rl_curves.py run  --steps 30000 --seeds 0-2 --out runs/cmp
+    python benchmarks/rl_curves.py table --out runs/cmp [--png curves.png]
+
+``run`` trains each (algorithm, seed) pair in turn with ``python -m rl train`` (the
+same code as ``uavopt train``; finished runs are skipped, interrupted ones resume
+from their checkpoint). Every algorithm gets the same budget and the same defaults.
+``table`` prints, per algorithm, the mean ± std over seeds of the last evaluation
+(return, latency, energy, similarity, violations on the fixed evaluation seeds) as
+a Markdown table, and plots the evaluation return against transitions.
+"""
+
+import argparse
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from rl.config import ALGORITHMS  # noqa: E402
+from uavopt.io import parse_seeds  # noqa: E402
+
+COLS = ["return", "latency", "energy", "similarity", "violations"]
+
+
+def _run_dir(out: Path, algo: str, seed: int) -> Path:
+    return out / f"{algo}_calibrated-v1_seed{seed}"
+
+
+def run(args: argparse.Namespace) -> None:
+    out = Path(args.out)
+    for seed in parse_seeds(args.seeds):
+        for algo in args.algos.split(","):
+            if (_run_dir(out, algo, seed) / "policy.pt").exists():
+                continue
+            cmd = [sys.executable, "-m", "rl", "train", "--algo", algo, "--seed", str(seed)]
+            cmd += ["--steps", str(args.steps), "--eval-every", str(args.eval_every)]
+            cmd += ["--checkpoint-every", str(args.eval_every), "--out", str(out), "--quiet"]
+            print(" ".join(cmd[1:]), flush=True)
+            subprocess.run(cmd, cwd=ROOT, check=True)
+
+
+def _read(p: Path) -> list[dict[str, float]]:
+    with open(p) as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def table(args: argparse.Namespace) -> None:
+    out = Path(args.out)
+    curves: dict[str, list[list[dict[str, float]]]] = {}
+    for algo in ALGORITHMS:
+        runs = sorted(out.glob(f"{algo}_calibrated-v1_seed*"))
+        rows = [_read(r / "eval.csv") for r in runs if (r / "policy.pt").exists()]
+        if rows:
+            curves[algo] = rows
+    print("| algorithm | seeds | transitions | wall [min] | " + " | ".join(COLS) + " |")
+    print("|---" * (4 + len(COLS)) + "|")
+    for algo, rows in curves.items():
+        last = [r[-1] for r in rows]
+        cells = []
+        for c in COLS:
+            v = np.array([r[c] for r in last])
+            cells.append(f"{v.mean():.4g} ± {v.std():.2g}")
+        wall = np.mean([r["wall_s"] for r in last]) / 60
+        steps = int(last[0]["env_steps"])
+        print(f"| {algo} | {len(rows)} | {steps} | {wall:.1f} | " + " | ".join(cells) + " |")
+    if args.png:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(7.5, 4.5))
+        for algo, rows in curves.items():
+            n = min(len(r) for r in rows)
+            x = [r["env_steps"] for r in rows[0][:n]]
+            y = np.array([[r["return"] for r in run[:n]] for run in rows])
+            (line,) = ax.plot(x, y.mean(0), label=f"{algo} ({len(rows)} seeds)")
+            ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.15)
+        ax.set(xlabel="transitions", ylabel="evaluation return (mean, min-max band)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(args.png, dpi=110)
+        print(f"wrote {args.png}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run")
+    r.add_argument("--steps", type=int, default=30_000)
+    r.add_argument("--eval-every", type=int, default=5_000)
+    r.add_argument("--seeds", default="0-2")
+    r.add_argument("--algos", default=",".join(ALGORITHMS))
+    r.add_argument("--out", default="runs/cmp")
+    r.set_defaults(func=run)
+    t = sub.add_parser("table")
+    t.add_argument("--out", default="runs/cmp")
+    t.add_argument("--png")
+    t.set_defaults(func=table)
+    args = p.parse_args()
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main()
