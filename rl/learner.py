@@ -43,8 +43,10 @@ class Learner:
         self.device = torch.device(device)
         self.gen = torch.Generator(device=self.device)
         self.gen.manual_seed(int(seed))
+        # parameters are drawn on the CPU from the seed; the global generator is
+        # restored afterwards and no CUDA generator is touched
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(int(seed))
+            torch.default_generator.manual_seed(int(seed))
             actor, critic = Actor(cfg, dims), Critic(cfg, dims)
         self.actor = actor.to(self.device)
         self.critic = critic.to(self.device)
@@ -150,4 +152,4 @@ class Learner:
         with torch.no_grad():
             self.log_alpha.copy_(s["log_alpha"])
         self.updates = int(s["updates"])
-        self.gen.set_state(s["gen"])
+        self.gen.set_state(s["gen"].cpu())  # a generator's state is a CPU tensor
