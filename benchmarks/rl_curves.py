@@ -5,7 +5,9 @@
 
 ``run`` trains each (algorithm, seed) pair in turn with ``python -m rl train`` (the
 same code as ``uavopt train``; finished runs are skipped, interrupted ones resume
-from their checkpoint). Every algorithm gets the same budget and the same defaults.
+from their checkpoint, and a run folder written to in the last 5 minutes is left to
+the worker on it, so that several workers can share one ``--out``). Every
+algorithm gets the same budget and the same defaults.
 ``table`` prints, per algorithm, the mean ± std over seeds of the last evaluation
 (return, latency, energy, similarity, violations on the fixed evaluation seeds) as
 a Markdown table, and plots the evaluation return against transitions.
@@ -15,6 +17,7 @@ import argparse
 import csv
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +39,14 @@ def run(args: argparse.Namespace) -> None:
     out = Path(args.out)
     for seed in parse_seeds(args.seeds):
         for algo in args.algos.split(","):
-            if (_run_dir(out, algo, seed) / "policy.pt").exists():
+            folder = _run_dir(out, algo, seed)
+            if (folder / "policy.pt").exists():
+                continue
+            # another worker is on it (a file written in the last 5 minutes)
+            if folder.exists() and any(
+                time.time() - f.stat().st_mtime < 300 for f in folder.iterdir()
+            ):
+                print(f"skip {folder.name}: in progress elsewhere", flush=True)
                 continue
             cmd = [sys.executable, "-m", "rl", "train", "--algo", algo, "--seed", str(seed)]
             cmd += ["--steps", str(args.steps), "--eval-every", str(args.eval_every)]
