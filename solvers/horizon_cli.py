@@ -116,8 +116,21 @@ def _options(args: argparse.Namespace) -> dict[str, Any]:
             max_iter=args.max_iter,
         )
     except ValueError as exc:
-        fail(str(exc))
+        message = str(exc)
+        for field, flag in _FLAGS.items():
+            message = message.replace(field, flag)
+        fail(message)
     return {"nsga2": nsga, "planner": planner}
+
+
+#: Config fields as the flags that set them, for error messages.
+_FLAGS = {
+    "PlannerConfig.replan_every": "--replan-every",
+    "PlannerConfig.window": "--window",
+    "PlannerConfig.max_iter": "--max-iter",
+    "pop_size": "--pop-size",
+    "n_gen": "--generations",
+}
 
 
 def _cmd(args: argparse.Namespace) -> None:

@@ -294,4 +294,4 @@ def test_solve_cli_bad_flags(capsys):
     assert "window" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["solve", "--method", "mpc", "--window", "3"])  # default --replan-every 5
-    assert "replan_every (must be <= window)" in capsys.readouterr().err
+    assert "--replan-every (must be <= window)" in capsys.readouterr().err
