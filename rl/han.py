@@ -151,28 +151,27 @@ class _NodeAttention(nn.Module):
         b = proj.bias.view(h, dh)
         w_e = self.edge.weight.view(h, dh, -1)  # (H, dh, E)
         hs = h_self.unflatten(-1, (h, dh))  # (..., T, H, dh)
-        # scores laid out (..., T, H, K): the softmax runs over the last axis
         s_src = (hs * self.a_src).sum(-1)  # (..., T, H)
         wd = torch.einsum("hdf,hd->fh", w, self.a_dst)
-        s_dst = (x_nb @ wd + (b * self.a_dst).sum(-1)).transpose(-1, -2)  # (..., H, K)
-        s_edge = (e @ torch.einsum("hde,hd->eh", w_e, self.a_edge)).transpose(-1, -2)
-        s_nb = s_src.unsqueeze(-1) + s_dst.unsqueeze(-3) + s_edge  # (..., T, H, K)
+        s_dst = x_nb @ wd + (b * self.a_dst).sum(-1)  # (..., K, H)
+        s_edge = e @ torch.einsum("hde,hd->eh", w_e, self.a_edge)  # (..., T, K, H)
+        s_nb = s_src.unsqueeze(-2) + s_dst.unsqueeze(-3) + s_edge  # (..., T, K, H)
         s_self = s_src + (hs * self.a_dst).sum(-1)  # the self-loop has no edge features
-        s = torch.cat([s_nb, s_self.unsqueeze(-1)], dim=-1)
-        keep = torch.cat([mask, torch.ones_like(mask[..., :1])], dim=-1).unsqueeze(-2)
+        s = torch.cat([s_nb, s_self.unsqueeze(-2)], dim=-2)
+        keep = torch.cat([mask, torch.ones_like(mask[..., :1])], dim=-1).unsqueeze(-1)
         s = F.leaky_relu(s, 0.2).masked_fill(~keep, float("-inf"))
-        alpha = torch.softmax(s, dim=-1)  # (..., T, H, K+1)
-        a_nb, a_self = alpha[..., :-1], alpha[..., -1]
-        # weighted sums in input space (broadcast products: the matrices are tiny)
-        x_bar = (a_nb.unsqueeze(-1) * x_nb.unsqueeze(-3).unsqueeze(-4)).sum(-2)  # (..., T, H, F)
-        e_bar = (a_nb.unsqueeze(-1) * e.unsqueeze(-3)).sum(-2)  # (..., T, H, E)
+        alpha = torch.softmax(s, dim=-2)  # (..., T, K+1, H)
+        a_nb, a_self = alpha[..., :-1, :], alpha[..., -1, :]
+        # weighted sums in input space, as batched matmuls over the K neighbours
+        at = a_nb.transpose(-1, -2)  # (..., T, H, K)
+        x_bar = (at.flatten(-3, -2) @ x_nb).unflatten(-2, at.shape[-3:-1])  # (..., T, H, F)
+        e_bar = at @ e  # (..., T, H, E)
         z = (
             torch.einsum("...hf,hdf->...hd", x_bar, w)
-            + a_nb.sum(-1).unsqueeze(-1) * b
+            + a_nb.sum(-2).unsqueeze(-1) * b
             + torch.einsum("...he,hde->...hd", e_bar, w_e)
             + a_self.unsqueeze(-1) * hs
         )
-        alpha = alpha.transpose(-1, -2)
         return F.elu(z.flatten(-2)), alpha
 
 
