@@ -254,7 +254,9 @@ class HANEncoder(nn.Module):
         zs = torch.stack([z_uu, z_mu], dim=-2)  # (..., T, P, D)
         if self.variant == "full":
             w = (torch.tanh(self.sem(zs)) * self.q).sum(-1).mean(-2)  # (..., P)
-            beta = torch.softmax(w, dim=-1)
+            # written out: torch.softmax is slow on CPU for many rows of 2 entries
+            ex = (w - w.detach().amax(-1, keepdim=True)).exp()
+            beta = ex / ex.sum(-1, keepdim=True)
         else:
             beta = torch.full((*zs.shape[:-3], 2), 0.5, dtype=zs.dtype, device=zs.device)
         z = (beta.unsqueeze(-2).unsqueeze(-1) * zs).sum(-2)
