@@ -79,8 +79,11 @@ if not QUICK:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 3.2))
-    ax.bar(list(means), list(means.values()), color="0.5")
+    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    labels = [m.replace("-calibrated-v1", "\n(shipped)") for m in means]
+    ax.bar(range(len(means)), list(means.values()), color="0.5")
+    ax.set_xticks(range(len(means)), labels, fontsize=8)
+    ax.axhline(0.0, color="0.2", lw=0.6)
     ax.set_ylabel("episode cost Σ C(t) (lower is better)")
     ax.set_title(f"{sc.name}, {HORIZON} slots, seeds {SEEDS}", fontsize=9)
     fig.tight_layout()
