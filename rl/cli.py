@@ -126,8 +126,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     import torch
     from tqdm import tqdm
 
-    from uavopt.cli import SCREEN_COLUMNS, fail, scenario_from_args
-    from uavopt.io import format_table, parse_seeds, write_csv
+    from uavopt.cli import SCREEN_COLUMNS, episodes_from_args, fail, scenario_from_args
+    from uavopt.io import format_table, write_csv
     from uavopt.policies import POLICIES
 
     from .policy import evaluate_policy, load_policy
@@ -138,13 +138,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         fail(f"--threads must be >= 1, got {args.threads}")
     # small per-slot forward passes: extra threads only add synchronisation
     torch.set_num_threads(args.threads)
-    try:
-        seeds = parse_seeds(args.seeds)
-    except ValueError as exc:
-        fail(f"--seeds: {exc}")
-    if args.horizon is not None and args.horizon < 1:
-        fail(f"--horizon must be >= 1, got {args.horizon}")
-    horizon = sc.horizon if args.horizon is None else args.horizon
+    seeds, horizon = episodes_from_args(args, sc)
     if args.policy in POLICIES:
         policy: Any = POLICIES[args.policy]
         tag = args.policy

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import uavopt
-from uavopt.io import atomic_write_text, format_table, parse_seeds, read_json, write_csv
+from uavopt.io import atomic_write_text, format_table, read_json, write_csv
 from uavopt.rollout import run_episode
 
 __all__ = ["METHODS", "register", "solve_episode"]
@@ -136,16 +136,10 @@ _FLAGS = {
 def _cmd(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
-    from uavopt.cli import fail, plot_paths, scenario_from_args
+    from uavopt.cli import episodes_from_args, plot_paths, scenario_from_args
 
     sc = scenario_from_args(args)
-    try:
-        seeds = parse_seeds(args.seeds)
-    except ValueError as exc:
-        fail(str(exc))
-    if args.horizon is not None and args.horizon < 1:
-        fail(f"--horizon must be >= 1, got {args.horizon}")
-    horizon = sc.horizon if args.horizon is None else args.horizon
+    seeds, horizon = episodes_from_args(args, sc)
     options = _options(args)
     relevant = {"nsga2": ["nsga2"], "planner": ["planner"], "mpc": ["planner"]}
     used = {k: asdict(options[k]) for k in relevant.get(args.method, [])}

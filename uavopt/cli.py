@@ -27,7 +27,7 @@ from .scenario import (
     parameter_table,
 )
 
-__all__ = ["fail", "main", "plot_paths", "scenario_from_args"]
+__all__ = ["episodes_from_args", "fail", "main", "plot_paths", "scenario_from_args"]
 
 SCREEN_COLUMNS = ["seed", "latency", "energy", "similarity", "sem_ok", "violations", "return"]
 
@@ -67,6 +67,18 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         return load_scenario(args.scenario, **_parse_set(args.set or []))
     except ScenarioError as exc:
         fail(str(exc))
+
+
+def episodes_from_args(args: argparse.Namespace, sc: Scenario) -> tuple[list[int], int]:
+    """The seeds of ``--seeds`` and the slots per episode of ``--horizon`` (default
+    the scenario's T), or a one-line error naming the flag (plugin subcommands too)."""
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        fail(f"--seeds: {exc}")
+    if args.horizon is not None and args.horizon < 1:
+        fail(f"--horizon must be >= 1, got {args.horizon}")
+    return seeds, sc.horizon if args.horizon is None else args.horizon
 
 
 def _cmd_scenario(args: argparse.Namespace) -> None:
@@ -131,13 +143,7 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
     from .rollout import run_episode
 
     sc = scenario_from_args(args)
-    try:
-        seeds = parse_seeds(args.seeds)
-    except ValueError as exc:
-        fail(str(exc))
-    if args.horizon is not None and args.horizon < 1:
-        fail(f"--horizon must be >= 1, got {args.horizon}")
-    horizon = sc.horizon if args.horizon is None else args.horizon
+    seeds, horizon = episodes_from_args(args, sc)
     policy = POLICIES[args.policy]
     out = Path(args.out)
     tag = f"{sc.name}_{args.policy}"
