@@ -107,13 +107,27 @@ class LearnedPolicy:
         return allocate_shares(sc, state, d) if self.cfg.allocation == "kkt" else d
 
 
-def save_policy(path: str | Path, actor: Actor, cfg: AlgoConfig, dims: Dims, meta: dict) -> None:
-    """The actor, its config and sizes and ``meta`` as one file (atomic write)."""
+def atomic_torch_save(obj: Any, path: str | Path) -> None:
+    """``torch.save`` to a temporary file beside ``path``, then an atomic rename (the
+    parent folder is created): a reader never sees a half-written file."""
     import os
     import tempfile
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_policy(path: str | Path, actor: Actor, cfg: AlgoConfig, dims: Dims, meta: dict) -> None:
+    """The actor, its config and sizes and ``meta`` as one file (atomic write)."""
+    path = Path(path)
     state = {k: v.detach().cpu() for k, v in actor.state_dict().items()}
     blob = {
         "format": POLICY_FORMAT,
@@ -124,14 +138,7 @@ def save_policy(path: str | Path, actor: Actor, cfg: AlgoConfig, dims: Dims, met
         "actor": state,
         "meta": json.dumps(meta),
     }
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_torch_save(blob, path)
 
 
 def shipped_policies() -> list[str]:

@@ -23,8 +23,6 @@ importable and ``TrainConfig.tensorboard`` is set).
 import dataclasses
 import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +40,13 @@ from .buffer import ReplayBuffer
 from .config import AlgoConfig
 from .learner import Learner
 from .nets import GRAPH_FIELDS, Dims
-from .policy import LearnedPolicy, allocate_shares, evaluate_policy, save_policy
+from .policy import (
+    LearnedPolicy,
+    allocate_shares,
+    atomic_torch_save,
+    evaluate_policy,
+    save_policy,
+)
 
 __all__ = ["HybridEnv", "TrainConfig", "TrainResult", "dims_of", "make_env", "train"]
 
@@ -166,18 +170,6 @@ def _tensors(o: Any, cfg: AlgoConfig, device: torch.device) -> dict[str, torch.T
     return d
 
 
-def _atomic_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _env_state(env: BatchedEnv) -> dict[str, Any]:
     st = env.state
     return {
@@ -295,7 +287,7 @@ def train(
         obs_out = env.reset()
 
     def checkpoint() -> None:
-        _atomic_save(
+        atomic_torch_save(
             {
                 "format": CHECKPOINT_FORMAT,
                 "identity": json.loads(json.dumps(identity)),
