@@ -56,7 +56,7 @@ import uavopt
 from uavopt import Decision, Scenario, State
 from uavopt.mobility import clip_to_box, reflect
 from uavopt.policies import fly_towards, kmeans_hover
-from uavopt.rollout import summarize
+from uavopt.rollout import slot_row, summarize
 
 from . import casadi_model as cm
 from .slot import solve_slot
@@ -576,12 +576,7 @@ def complete(
         mt.append(state.mt_pos)
         rows.append(
             {
-                "slot": t,
-                "cost": float(met.cost),
-                "reward": float(met.reward),
-                "similarity": float(met.similarity),
-                "latency_total": float(met.latency_total),
-                "energy_total": float(met.energy_total),
+                **slot_row(t, met),
                 "violations": int(sum(int(v) for v in met.violations.values())),
                 "status": status,
                 "shortfall": float(shortfall),

@@ -14,7 +14,7 @@ from .scenario import Scenario
 from .slot import reset, step
 from .types import VIOLATION_NAMES, Decision, SlotMetrics, State
 
-__all__ = ["EPISODE_COLUMNS", "Episode", "run_episode", "state_after", "summarize"]
+__all__ = ["EPISODE_COLUMNS", "Episode", "run_episode", "slot_row", "state_after", "summarize"]
 
 #: Per-episode summary columns with their meaning (units in brackets).
 EPISODE_COLUMNS: dict[str, str] = {
@@ -45,6 +45,19 @@ class Episode:
     uav_path: np.ndarray | None = None
     mt_path: np.ndarray | None = None
     slots: list[dict[str, float]] = field(default_factory=list)
+
+
+def slot_row(t: int, m: SlotMetrics) -> dict[str, float]:
+    """One slot of unbatched metrics as a row: slot, cost, reward, similarity,
+    latency_total [s, summed over the MTs], energy_total [J]."""
+    return {
+        "slot": t,
+        "cost": float(m.cost),
+        "reward": float(m.reward),
+        "similarity": float(m.similarity),
+        "latency_total": float(m.latency_total),
+        "energy_total": float(m.energy_total),
+    }
 
 
 def summarize(sc: Scenario, metrics: list[SlotMetrics]) -> dict[str, float]:
@@ -96,16 +109,7 @@ def run_episode(
         if record:
             uav.append(state.uav_pos)
             mt.append(state.mt_pos)
-            slots.append(
-                {
-                    "slot": t,
-                    "cost": float(m.cost),
-                    "reward": float(m.reward),
-                    "similarity": float(m.similarity),
-                    "latency_total": float(m.latency_total),
-                    "energy_total": float(m.energy_total),
-                }
-            )
+            slots.append(slot_row(t, m))
         if progress is not None:
             progress(1)
     ep = Episode(summarize(sc, metrics), slots=slots)
