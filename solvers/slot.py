@@ -38,6 +38,7 @@ from uavopt import cost as C
 from uavopt.channel import channel_state
 
 from .allocation import CLARABEL_LEVELS, allocate
+from .relaxation import conic_relaxation
 
 __all__ = ["SlotSolution", "enumerate_slot", "slot_options", "solve_slot"]
 
@@ -171,7 +172,6 @@ def _relaxation(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         prob.solve(solver="CLARABEL")
-    _direct_solver(prob, {"y": y, "y_loc": y_loc})  # checked against this solve
     return prob, {"y": y, "y_loc": y_loc}, p
 
 
@@ -179,34 +179,39 @@ def _solve_relaxation(
     sc: Scenario, opts: dict[str, np.ndarray], allowed: np.ndarray | None = None
 ) -> tuple[str, float, Any]:
     """The relaxation with the options ``allowed (M, 1 + N²)`` (column 0 local, then
-    (s, k) at 1 + s N + k); returns (status, value, y (M, 1 + N²))."""
+    (s, k) at 1 + s N + k); returns (status, value, y (M, 1 + N²)).
+
+    Solved by :func:`solvers.relaxation.conic_relaxation` (Clarabel on the conic
+    program built directly, forbidden options left out); only when no tolerance
+    level ends usably there does the cvxpy statement of the same program
+    (:func:`_relaxation`) get solved instead.
+    """
+    if allowed is None:
+        allowed = _all_options(opts)
+    status, value, y = conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)
+    if status is not None:
+        return status, value, y
+    return _solve_relaxation_cvxpy(sc, opts, allowed)
+
+
+def _solve_relaxation_cvxpy(
+    sc: Scenario, opts: dict[str, np.ndarray], allowed: np.ndarray
+) -> tuple[str, float, Any]:
+    """:func:`_solve_relaxation` through cvxpy's DPP problem (the reference form)."""
     import cvxpy as cp
 
     n, m = sc.n_uav, sc.n_mt
     prob, v, p = _relaxation(n, m)
-    if allowed is None:
-        allowed = _all_options(opts)
     p["allowed"].value = allowed[:, 1:].astype(float)
     p["allow_loc"].value = allowed[:, 0].astype(float)
-    # The other parameters are those of the slot: a branch-and-bound node only
-    # changes the allowed options, so they are set once per slot (cvxpy validates
-    # every assignment, which costs more than the comparison).
-    cached = getattr(prob, "_uavopt_opts", None)  # holds opts, so its id is not reused
-    if cached is None or cached[0] is not opts or cached[1] != sc.delta_th:
-        p["sqrt_a"].value = np.sqrt(opts["a"])
-        p["sqrt_b"].value = np.sqrt(opts["b"]).reshape(m, n * n)
-        p["sqrt_c"].value = np.sqrt(opts["c"])
-        p["sqrt_e"].value = np.sqrt(opts["e"])
-        p["lin_loc"].value = opts["lin_loc"]
-        p["lin_off"].value = opts["lin_off"]
-        p["delta"].value = opts["delta"]
-        p["delta_th"].value = sc.delta_th
-        prob._uavopt_opts = (opts, sc.delta_th)
-    direct = _direct_solver(prob, v)
-    if direct is not None:
-        status, value, y = direct()
-        if status is not None:
-            return status, value, y
+    p["sqrt_a"].value = np.sqrt(opts["a"])
+    p["sqrt_b"].value = np.sqrt(opts["b"]).reshape(m, n * n)
+    p["sqrt_c"].value = np.sqrt(opts["c"])
+    p["sqrt_e"].value = np.sqrt(opts["e"])
+    p["lin_loc"].value = opts["lin_loc"]
+    p["lin_off"].value = opts["lin_off"]
+    p["delta"].value = opts["delta"]
+    p["delta_th"].value = sc.delta_th
     for level in RELAXATION_LEVELS:
         try:
             with warnings.catch_warnings():
@@ -221,68 +226,7 @@ def _solve_relaxation(
     if prob.status == "infeasible":
         return "infeasible", np.inf, None
     y = np.concatenate([v["y_loc"].value[:, None], v["y"].value], axis=1)
-    return prob.status, float(prob.value), y
-
-
-_CLARABEL_STATUS = {
-    "Solved": "optimal",
-    "AlmostSolved": "optimal_inaccurate",
-    "PrimalInfeasible": "infeasible",
-    "AlmostPrimalInfeasible": "infeasible",
-}
-
-
-def _direct_solver(prob: Any, v: dict[str, Any]) -> Any:
-    """A faster path for the relaxation: cvxpy's DPP canonicalisation at the current
-    parameter values, then Clarabel called on that conic data directly.
-
-    ``prob.solve`` spends more time unpacking Clarabel's solution into cvxpy
-    variables (about 6 ms here) than Clarabel spends solving (about 3 ms); this path
-    reads y and y_loc from the solution vector at their offsets instead. The offsets
-    come from cvxpy's inverse data, whose layout is internal to cvxpy, so the path is
-    self-checked against ``prob.solve`` once per problem (see :func:`_relaxation`)
-    and returns ``None`` (the caller then uses ``prob.solve``) when it does not match.
-    Returns a function of no argument giving (status or None, value, y).
-    """
-    cached = getattr(prob, "_uavopt_direct", "unset")
-    if cached != "unset":
-        return cached
-    import cvxpy as cp
-
-    def solve() -> tuple[str | None, float, Any]:
-        data, chain, inv = prob.get_problem_data(cp.CLARABEL)
-        solver = chain.reductions[-1]
-        offsets = {}
-        for name in ("y_loc", "y"):
-            new = inv[1][0][v[name].id]
-            offsets[name] = inv[3].var_offsets[new.id]
-        m, cols = v["y"].shape
-        for level in RELAXATION_LEVELS:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                res = solver.solve_via_data(data, False, False, {"max_iter": 400, **level})
-            status = _CLARABEL_STATUS.get(str(res.status))
-            if status in ("optimal", "infeasible"):
-                break
-        if status is None:
-            return None, np.nan, None
-        if status == "infeasible":
-            return "infeasible", np.inf, None
-        x = np.asarray(res.x)
-        y_loc = x[offsets["y_loc"] : offsets["y_loc"] + m]
-        y = x[offsets["y"] : offsets["y"] + m * cols].reshape(m, cols, order="F")
-        value = float(data[cp.settings.C] @ x)  # the objective has no constant term
-        return status, value, np.concatenate([y_loc[:, None], y], axis=1)
-
-    try:
-        status, value, y = solve()
-        ok = status == prob.status and np.isclose(value, prob.value, rtol=1e-6, atol=1e-9)
-        want = np.concatenate([v["y_loc"].value[:, None], v["y"].value], axis=1)
-        ok = ok and y is not None and np.allclose(y, want, atol=1e-5)
-    except (AttributeError, KeyError, IndexError, TypeError, ValueError):
-        ok = False
-    prob._uavopt_direct = solve if ok else None
-    return prob._uavopt_direct
+    return prob.status, float(prob.value), np.where(allowed, y, 0.0)
 
 
 def _all_options(opts: dict[str, np.ndarray]) -> np.ndarray:
@@ -429,7 +373,6 @@ def solve_slot(
         raise ValueError(f"gap must be >= 0, got {gap}")
     if node_limit is not None and node_limit < 1:
         raise ValueError(f"node_limit must be >= 1 or None, got {node_limit}")
-    _relaxation(sc.n_uav, sc.n_mt)  # built once per (N, M), outside the timed solve
     start = time.perf_counter()
     flight = uavopt.policies.hover(sc, state) if flight is None else flight
     flight = tuple(np.asarray(f, float) for f in flight)
@@ -453,10 +396,16 @@ def solve_slot(
         return SlotSolution(dec, cost, np.inf, np.nan, 1, elapsed(), "infeasible", shortfall)
 
     best_cost, best_dec = np.inf, None
+    seen: set[bytes] = set()  # rounded patterns already completed
 
     def consider(y_node: np.ndarray) -> None:
         nonlocal best_cost, best_dec
-        cost, dec, ok = _complete(sc, state, *_round(sc, opts, y_node), flight)
+        pattern = _round(sc, opts, y_node)
+        key = np.concatenate(pattern).tobytes()
+        if key in seen:  # deeper nodes often round to a pattern met before
+            return
+        seen.add(key)
+        cost, dec, ok = _complete(sc, state, *pattern, flight)
         if ok and cost < best_cost:
             best_cost, best_dec = cost, dec
 

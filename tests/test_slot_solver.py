@@ -136,3 +136,58 @@ def test_node_limit_is_deterministic():
     assert full.cost <= a.cost + 1e-12 and a.bound <= full.cost + 1e-12
     with pytest.raises(ValueError, match="node_limit"):
         solve_slot(sc, state, node_limit=0)
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("n_uav,n_mt", [(2, 5), (3, 10)])
+def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt):
+    """The relaxation built as a Clarabel cone program (forbidden options left out)
+    has the optimum of the cvxpy DPP statement (forbidden options bounded at 0), at
+    the root and at random branch-and-bound nodes, and its y is a valid relaxed
+    pattern: zero where forbidden, summing to one per MT."""
+    from solvers.relaxation import conic_relaxation
+    from solvers.slot import (
+        RELAXATION_LEVELS,
+        _all_options,
+        _solve_relaxation_cvxpy,
+        slot_options,
+    )
+
+    from solvers.slot import _best_similarity
+
+    sc = uavopt.load_scenario(preset, n_uav=n_uav, n_mt=n_mt)
+    states = [state_after(sc, policies.kmeans_hover, seed, 20) for seed in range(4)]
+    # δ_th at 80 % of the least reachable mean δ (paper-v1's own is out of reach)
+    reach = min(_best_similarity(slot_options(sc, st))[1].mean() for st in states)
+    sc = uavopt.load_scenario(preset, n_uav=n_uav, n_mt=n_mt, delta_th=0.8 * reach)
+    rng = np.random.default_rng(7)
+    compared = 0
+    for state in states:
+        opts = slot_options(sc, state)
+        root = _all_options(opts)
+        for trial in range(4):
+            allowed = root & (rng.random(root.shape) < (1.0 if trial == 0 else 0.75))
+            ref = _solve_relaxation_cvxpy(sc, opts, allowed)
+            got = conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)
+            assert got[0] is not None
+            assert (got[0] == "infeasible") == (ref[0] == "infeasible"), trial
+            if ref[0] == "infeasible":
+                continue
+            np.testing.assert_allclose(got[1], ref[1], rtol=1e-6, atol=1e-9)
+            y = got[2]
+            assert np.all(y[~allowed] == 0)
+            np.testing.assert_allclose(y.sum(axis=1), 1.0, atol=1e-6)
+            assert y.min() >= -1e-7
+            compared += 1
+    assert compared >= 8
+
+
+def test_direct_conic_relaxation_with_an_mt_left_without_options():
+    from solvers.relaxation import conic_relaxation
+    from solvers.slot import RELAXATION_LEVELS, _all_options, slot_options
+
+    sc = uavopt.load_scenario("calibrated-v1")
+    opts = slot_options(sc, state_after(sc, policies.kmeans_hover, 0, 5))
+    allowed = _all_options(opts)
+    allowed[3] = False
+    assert conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)[0] == "infeasible"

@@ -1,0 +1,188 @@
+"""The perspective relaxation of one slot as a conic program handed to Clarabel directly.
+
+The relaxation is the one :func:`solvers.slot._relaxation` states in cvxpy (the
+reference the tests compare with, and the fallback): relaxed options y ∈ [0, 1] per MT
+(local, or served by s and executed at k), the uplink, A2A and CPU shares x, z, φ, and
+every share-dependent term of C(t) in perspective form,
+
+    a I²/x,  (Σ_k √b y)²/z,  c E²/φ,  e φ²/E    with  I = Σ_k y_sk,  E = Σ_s y_sk,
+
+written as rotated second-order cones u² ≤ t v, i.e. (t + v, 2u, t − v) ∈ SOC(3).
+
+Options a branch-and-bound node forbids are not fixed at 0 by a bound, as a
+parametrised cvxpy problem must do: they are left out of the program, with every
+share and epigraph variable that only they use. A deep node is then a smaller cone
+program, and building it from index arithmetic costs far less than cvxpy's
+canonicalisation (the profile of ``solve_slot`` at M = 10 had that at a third of the
+time of a node). Clarabel is called on the matrices as built.
+"""
+
+import warnings
+
+import numpy as np
+
+__all__ = ["conic_relaxation"]
+
+_STATUS = {
+    "Solved": "optimal",
+    "AlmostSolved": "optimal_inaccurate",
+    "PrimalInfeasible": "infeasible",
+    "AlmostPrimalInfeasible": "infeasible",
+}
+
+
+def _pairs(mt: np.ndarray, uav: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unique (MT, UAV) pairs of the options and each option's pair index."""
+    key = mt * n + uav
+    uniq, inv = np.unique(key, return_inverse=True)
+    return uniq, inv
+
+
+def conic_relaxation(
+    opts: dict[str, np.ndarray],
+    allowed: np.ndarray,
+    delta_th: float,
+    levels: tuple[dict[str, float], ...],
+    max_iter: int = 400,
+) -> tuple[str | None, float, np.ndarray | None]:
+    """Solve the perspective relaxation of one slot with the options ``allowed``.
+
+    Args:
+        opts: the slot's coefficients from :func:`solvers.slot.slot_options`
+            (``a (M, N)``, ``b (M, N, N)``, ``c (M,)``, ``e (M,)``, ``lin_loc (M,)``,
+            ``lin_off (M, N)``, ``delta (M, N)``).
+        allowed: ``(M, 1 + N²)`` bool, column 0 local, then (s, k) at 1 + s N + k.
+        delta_th: the similarity threshold δ_th [-]; the program asks
+            Σ δ I ≥ M δ_th.
+        levels: Clarabel tolerance settings, tried in turn until one ends optimal
+            or infeasible.
+        max_iter: Clarabel's iteration limit per level.
+
+    Returns:
+        (status, value, y): status ``"optimal"``, ``"optimal_inaccurate"``,
+        ``"infeasible"`` or ``None`` (no level ended usably: the caller falls back);
+        value the relaxation's optimum (without the flight term); y ``(M, 1 + N²)``
+        the relaxed options (0 where not allowed), ``None`` unless solved.
+    """
+    import clarabel
+    from scipy import sparse
+
+    m, cols = allowed.shape
+    n = opts["a"].shape[1]
+    if not allowed.any(axis=1).all():  # an MT with no option left
+        return "infeasible", np.inf, None
+    mt, col = np.nonzero(allowed)  # the options, grouped by MT
+    n_w = len(mt)
+    off = col > 0
+    s = np.where(off, (col - 1) // n, 0)
+    k = np.where(off, (col - 1) % n, 0)
+    j_off = np.flatnonzero(off)
+    j_mig = np.flatnonzero(off & (s != k))
+    x_keys, x_of = _pairs(mt[j_off], s[j_off], n)  # uplink share per (MT, serving UAV)
+    p_keys, p_of = _pairs(mt[j_off], k[j_off], n)  # CPU share per (MT, executing UAV)
+    z_keys, z_of = _pairs(mt[j_mig], s[j_mig], n)  # A2A share per (MT, serving UAV)
+    nx, nz, nphi = len(x_keys), len(z_keys), len(p_keys)
+    # variable layout: w (options), x, z, φ, then the epigraphs t_a, t_b, t_c, t_e
+    v_x = n_w + np.arange(nx)
+    v_z = n_w + nx + np.arange(nz)
+    v_p = n_w + nx + nz + np.arange(nphi)
+    t0 = n_w + nx + nz + nphi
+    t_a, t_b = t0 + np.arange(nx), t0 + nx + np.arange(nz)
+    t_c, t_e = t0 + nx + nz + np.arange(nphi), t0 + nx + nz + nphi + np.arange(nphi)
+    n_var = t0 + nx + nz + 2 * nphi
+
+    q = np.zeros(n_var)
+    q[:n_w] = np.where(off, opts["lin_off"][mt, s], opts["lin_loc"][mt])
+    q[t0:] = 1.0
+
+    rows: list[np.ndarray] = []
+    cols_: list[np.ndarray] = []
+    vals: list[np.ndarray] = []
+    b: list[np.ndarray] = []
+    row = 0
+
+    def put(r: np.ndarray, c: np.ndarray, v: np.ndarray | float) -> None:
+        rows.append(np.asarray(r, np.int64))
+        cols_.append(np.asarray(c, np.int64))
+        vals.append(np.broadcast_to(np.asarray(v, float), np.shape(r)))
+
+    # zero cone: Σ_options y = 1 per MT
+    put(mt, np.arange(n_w), 1.0)
+    b.append(np.ones(m))
+    row += m
+    n_zero = m
+    # nonnegative cone, s = b - A x >= 0
+    put(row + np.arange(n_var), np.arange(n_var), -1.0)  # every variable >= 0
+    b.append(np.zeros(n_var))
+    row += n_var
+    for keys, var in ((x_keys, v_x), (z_keys, v_z), (p_keys, v_p)):  # pools: Σ share <= 1
+        put(row + keys % n, var, 1.0)
+        b.append(np.ones(n))
+        row += n
+    for var, of in ((v_x, x_of), (v_p, p_of)):  # x <= I, φ <= E
+        put(row + np.arange(len(var)), var, 1.0)
+        put(row + of, j_off, -1.0)
+        b.append(np.zeros(len(var)))
+        row += len(var)
+    put(np.full(len(j_off), row), j_off, -opts["delta"][mt[j_off], s[j_off]])  # similarity
+    b.append(np.array([-m * delta_th]))
+    row += 1
+    n_nonneg = row - n_zero
+
+    def soc(t: np.ndarray, v_var: np.ndarray, v_opt: tuple | None, u: tuple) -> None:
+        """(t + v, 2u, t − v) ∈ SOC(3) per term; v a variable, or a sum of options
+        (v_opt = (term of each option, options)); u = (term, variable, coefficient)."""
+        nonlocal row
+        base = row + 3 * np.arange(len(t))
+        put(base, t, -1.0)
+        put(base + 2, t, -1.0)
+        if v_opt is None:
+            put(base, v_var, -1.0)
+            put(base + 2, v_var, 1.0)
+        else:
+            term, var = v_opt
+            put(base[term], var, -1.0)
+            put(base[term] + 2, var, 1.0)
+        term, var, coef = u
+        put(base[term] + 1, var, -2.0 * coef)
+        b.append(np.zeros(3 * len(t)))
+        row += 3 * len(t)
+
+    sq_a = np.sqrt(opts["a"])[mt[j_off], s[j_off]]
+    sq_b = np.sqrt(opts["b"])[mt[j_mig], s[j_mig], k[j_mig]]
+    sq_c = np.sqrt(opts["c"])[mt[j_off]]
+    sq_e = np.sqrt(opts["e"])[p_keys // n]
+    soc(t_a, v_x, None, (x_of, j_off, sq_a))  # a I² / x
+    soc(t_b, v_z, None, (z_of, j_mig, sq_b))  # (Σ √b y)² / z
+    soc(t_c, v_p, None, (p_of, j_off, sq_c))  # c E² / φ
+    soc(t_e, None, (p_of, j_off), (np.arange(nphi), v_p, sq_e))  # e φ² / E
+    n_soc = nx + nz + 2 * nphi
+
+    a_mat = sparse.csc_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols_))), shape=(row, n_var)
+    )
+    p_mat = sparse.csc_matrix((n_var, n_var))
+    b_vec = np.concatenate(b)
+    cones = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
+    cones += [clarabel.SecondOrderConeT(3)] * n_soc
+    status, res = None, None
+    for level in levels:
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.max_iter = max_iter
+        for key, val in level.items():
+            setattr(settings, key, val)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = clarabel.DefaultSolver(p_mat, q, a_mat, b_vec, cones, settings).solve()
+        status = _STATUS.get(str(res.status))
+        if status in ("optimal", "infeasible"):
+            break
+    if status is None:
+        return None, np.nan, None
+    if status == "infeasible":
+        return "infeasible", np.inf, None
+    x = np.asarray(res.x)
+    y = np.zeros((m, cols))
+    y[mt, col] = x[:n_w]
+    return status, float(q @ x), y
