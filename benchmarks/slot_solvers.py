@@ -114,7 +114,7 @@ def exact_table(args) -> None:
         sc = uavopt.load_scenario(args.scenario, n_mt=m)
         hover = uavopt.policies.kmeans_hover
         states = [state_after(sc, hover, seed, 30) for seed in range(args.seeds)]
-        solve_slot(sc, states[0], gap=args.gap)  # build the DPP relaxation once
+        solve_slot(sc, states[0], gap=args.gap)  # warm-up: imports, first calls
         times, gaps, nodes, s_times, diffs, feas = [], [], [], [], [], 0
         for state in states:
             sol = solve_slot(sc, state, gap=args.gap)

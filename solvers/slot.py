@@ -64,8 +64,9 @@ class SlotSolution:
         bound: certified lower bound on C(t) over every feasible decision.
         gap: (cost - bound) / |cost| (nan if no decision).
         nodes: relaxations solved.
-        time: wall time [s] of the solve (the one-time build of the DPP relaxation
-            for this (N, M), about a second, is not included).
+        time: wall time [s] of the solve, everything included (the relaxations
+            are built per node; cvxpy's form, built once per (N, M), is used only
+            as a fallback).
         status: ``"feasible"`` (δ(t) ≥ δ_th met), ``"bound"`` (relaxed only) or
             ``"infeasible"`` (no pattern reaches δ_th; ``shortfall`` says by how much).
         shortfall: δ_th minus the largest reachable δ(t) (0 when reachable).
