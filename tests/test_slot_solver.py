@@ -149,11 +149,10 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
     from solvers.slot import (
         RELAXATION_LEVELS,
         _all_options,
+        _best_similarity,
         _solve_relaxation_cvxpy,
         slot_options,
     )
-
-    from solvers.slot import _best_similarity
 
     sc = uavopt.load_scenario(preset, n_uav=n_uav, n_mt=n_mt)
     states = [state_after(sc, policies.kmeans_hover, seed, 20) for seed in range(4)]
