@@ -16,8 +16,10 @@ continues to exactly the numbers of an uninterrupted one. Files under the run fo
 - ``eval.csv``: one row per evaluation (mean over the evaluation seeds);
 - ``curve.png``: the evaluation return against environment steps.
 
-TensorBoard is not installed here, so logs are CSV only (``tensorboard`` is used when
-importable and ``TrainConfig.tensorboard`` is set).
+With ``TrainConfig.tensorboard`` (``uavopt train --tensorboard``; the optional extra
+``tensorboard``), TensorBoard events go to ``tb/`` beside the CSV files: ``train/*``
+per finished training episode (return, similarity, latency and the losses) and
+``eval/*`` per evaluation (every column of ``eval.csv``), at the environment step.
 """
 
 import dataclasses
@@ -69,7 +71,8 @@ class TrainConfig:
         checkpoint_every: transitions between checkpoints (and one at the end).
         device: torch device of the learner (``"cpu"``, ``"cuda"``).
         threads: torch CPU threads (0 leaves torch's default).
-        tensorboard: also write TensorBoard events when the package is installed.
+        tensorboard: also write TensorBoard events to ``out/tb`` (needs the
+            ``tensorboard`` extra; without it, an error before training).
     """
 
     steps: int = 200_000
@@ -212,6 +215,18 @@ EVAL_KEYS = ["return", "latency", "energy", "similarity", "sem_ok", "violations"
 LOSS_KEYS = ["critic_loss", "q", "actor_loss", "alpha"]
 
 
+def _tensorboard_writer(out: Path) -> Any:
+    """A SummaryWriter on ``out/tb``; a clear error when TensorBoard is missing."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as exc:
+        raise ValueError(
+            "--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]' "
+            "(or leave the flag out: eval.csv and train.csv hold the same numbers)"
+        ) from exc
+    return SummaryWriter(str(out / "tb"))
+
+
 def train(
     cfg: AlgoConfig,
     sc: Scenario,
@@ -319,14 +334,7 @@ def train(
         )
         write_csv(out / "eval.csv", eval_rows)
 
-    writer = None
-    if tcfg.tensorboard:
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-
-            writer = SummaryWriter(str(out / "tb"))
-        except ImportError:
-            writer = None
+    writer = _tensorboard_writer(out) if tcfg.tensorboard else None
 
     t0 = time.perf_counter()
     bar = tqdm(
@@ -378,7 +386,8 @@ def train(
             }
             train_rows.append(row)
             if writer is not None:
-                writer.add_scalar("train/return", row["return"], row["env_steps"])
+                for key in ("return", "similarity", "latency", *LOSS_KEYS):
+                    writer.add_scalar(f"train/{key}", row[key], row["env_steps"])
             ep_ret, ep_sim, ep_lat = np.zeros(b), np.zeros(b), np.zeros(b)
             bar.set_postfix(
                 ret=f"{row['return']:.2f}",
@@ -387,7 +396,9 @@ def train(
         if it % eval_every_it == 0 or it == total_iters:
             evaluate_now()
             if writer is not None:
-                writer.add_scalar("eval/return", eval_rows[-1]["return"], it * b)
+                for key in EVAL_KEYS:
+                    writer.add_scalar(f"eval/{key}", eval_rows[-1][key], it * b)
+                writer.flush()
             bar.set_postfix(evalret=f"{eval_rows[-1]['return']:.2f}")
         if it % ckpt_every_it == 0 or it == stop_it:
             if train_rows:

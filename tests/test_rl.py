@@ -302,6 +302,41 @@ def test_every_algorithm_trains_and_evaluates(name, tmp_path):
     assert rows[0]["return"] == pytest.approx(res.final_eval["return"])
 
 
+def test_tensorboard_events_hold_the_csv_numbers(tmp_path):
+    pytest.importorskip("tensorboard")  # in the dev extra; CI has it
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tc = dataclasses.replace(TC, steps=64, eval_every=32, tensorboard=True)
+    train(tiny("matd3"), SC, 0, tc, tmp_path / "run", progress=False)
+    acc = EventAccumulator(str(tmp_path / "run" / "tb"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {f"eval/{k}" for k in ("return", "latency", "energy", "similarity")} <= tags
+    assert "train/return" in tags and "train/critic_loss" in tags
+    rows = list(csv.DictReader(open(tmp_path / "run" / "eval.csv")))
+    events = acc.Scalars("eval/return")
+    assert [e.step for e in events] == [int(r["env_steps"]) for r in rows]
+    np.testing.assert_allclose(
+        [e.value for e in events], [float(r["return"]) for r in rows], rtol=1e-6
+    )
+
+
+def test_tensorboard_flag_without_the_package_is_an_error(tmp_path, monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_tb(name, *args, **kwargs):
+        if name.startswith("torch.utils.tensorboard"):
+            raise ImportError("no tensorboard")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_tb)
+    tc = dataclasses.replace(TC, tensorboard=True)
+    with pytest.raises(ValueError, match=r"pip install -e '\.\[tensorboard\]'"):
+        train(tiny("matd3"), SC, 0, tc, tmp_path / "run", progress=False)
+
+
 def _actor_state(path):
     return torch.load(path, weights_only=True)["actor"]
 
