@@ -202,7 +202,7 @@ def register(sub: Any) -> None:
     t.add_argument("--eval-horizon", type=int, help="slots per evaluation episode (default T)")
     t.add_argument("--checkpoint-every", type=int, default=20_000, help="transitions")
     t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    t.add_argument("--tensorboard", action="store_true", help="also TensorBoard events under the run folder's tb/ (extra: tensorboard)")
+    t.add_argument("--tensorboard", action="store_true", help="also TensorBoard events in RUN/tb/")
     t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_cmd_train, argv=None)
