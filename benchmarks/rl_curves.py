@@ -10,7 +10,10 @@ the worker on it, so that several workers can share one ``--out``). Every
 algorithm gets the same budget and the same defaults.
 ``table`` prints, per algorithm, the mean ± std over seeds of the last evaluation
 (return, latency, energy, similarity, violations on the fixed evaluation seeds) as
-a Markdown table, and plots the evaluation return against transitions.
+a Markdown table with the plateau of :mod:`rl.curves` (mean over seeds of the
+transitions and wall minutes at which each run first covers 90 % of the way from its
+first evaluation to the mean of its last three, and the share of later evaluations
+that stay there), and plots the evaluation return against transitions.
 """
 
 import argparse
@@ -26,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rl.config import ALGORITHMS  # noqa: E402
+from rl.curves import plateau  # noqa: E402
 from uavopt.io import parse_seeds  # noqa: E402
 
 COLS = ["return", "latency", "energy", "similarity", "violations"]
@@ -68,14 +72,24 @@ def table(args: argparse.Namespace) -> None:
         rows = [_read(r / "eval.csv") for r in runs if (r / "policy.pt").exists()]
         if rows:
             curves[algo] = rows
-    print("| algorithm | seeds | transitions | wall [min] | " + " | ".join(COLS) + " |")
-    print("|---" * (4 + len(COLS)) + "|")
+    heads = ["plateau at", "plateau wall [min]", "stable"]
+    print("| algorithm | seeds | transitions | wall [min] | " + " | ".join(COLS + heads) + " |")
+    print("|---" * (4 + len(COLS) + len(heads)) + "|")
     for algo, rows in curves.items():
         last = [r[-1] for r in rows]
         cells = []
         for c in COLS:
             v = np.array([r[c] for r in last])
             cells.append(f"{v.mean():.4g} ± {v.std():.2g}")
+        if all(len(r) > 3 for r in rows):
+            pl = [plateau(r) for r in rows]
+            cells += [
+                f"{np.mean([p.env_steps for p in pl]):.0f}",
+                f"{np.mean([p.wall_s for p in pl]) / 60:.1f}",
+                f"{np.mean([p.stable for p in pl]):.2f}",
+            ]
+        else:
+            cells += ["-"] * len(heads)
         wall = np.mean([r["wall_s"] for r in last]) / 60
         steps = int(last[0]["env_steps"])
         print(f"| {algo} | {len(rows)} | {steps} | {wall:.1f} | " + " | ".join(cells) + " |")

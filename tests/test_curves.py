@@ -1,0 +1,39 @@
+"""The plateau rule of rl.curves on hand-made curves."""
+
+import pytest
+
+from rl.curves import plateau
+
+
+def _rows(returns, dt=60.0, every=10_000):
+    return [
+        {"env_steps": (i + 1) * every, "wall_s": (i + 1) * dt, "return": r}
+        for i, r in enumerate(returns)
+    ]
+
+
+def test_rising_curve_reaches_ninety_percent_of_its_final_level():
+    # start -600, level mean(-410, -400, -390) = -400; threshold -600 + 0.9*200 = -420
+    p = plateau(_rows([-600, -500, -430, -415, -410, -400, -390]))
+    assert p.level == pytest.approx(-400)
+    assert p.threshold == pytest.approx(-420)
+    assert (p.env_steps, p.wall_s) == (40_000, 240.0)  # -415 is the first >= -420
+    assert p.stable == 1.0 and p.improved
+
+
+def test_a_dip_after_the_plateau_lowers_stability_not_the_time():
+    p = plateau(_rows([-600, -410, -560, -405, -400, -395]))
+    assert p.env_steps == 20_000
+    assert p.stable == pytest.approx(3 / 4)
+
+
+def test_a_curve_that_never_improves_reports_its_first_evaluation():
+    p = plateau(_rows([-400, -450, -500, -480, -470]))
+    assert not p.improved and p.env_steps == 10_000
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="last=3"):
+        plateau(_rows([-1, -2, -3]))
+    with pytest.raises(ValueError, match="frac"):
+        plateau(_rows([-1, -2, -3, -4, -5]), frac=0)
