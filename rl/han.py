@@ -40,6 +40,7 @@ __all__ = [
     "VARIANTS",
     "HANEncoder",
     "Neighbourhood",
+    "PackedNeighbourhood",
     "global_neighbourhood",
     "local_neighbourhood",
 ]
@@ -115,14 +116,10 @@ def local_neighbourhood(obs: torch.Tensor, n_uav: int, n_mt: int) -> Neighbourho
 
 
 class _NodeAttention(nn.Module):
-    """Multi-head node-level attention of one meta-path (see the module doc).
-
-    The projection is linear, so scores and the weighted sum run in the neighbours'
-    input feature space: a_dst · (W x_j + b) = x_j · (W^T a_dst) + a_dst · b and
-    Σ_j α_j (W x_j + b) = W (Σ_j α_j x_j) + b Σ_j α_j, and likewise for the edge
-    term W_e e_ij. No ``(..., T, K, D)`` tensor is ever built, which keeps a batch-256
-    update cheap on a CPU; the result equals the textbook form.
-    """
+    """The parameters of one meta-path's multi-head node-level attention (see the
+    module doc): the edge projection ``W_p^e`` and the score vectors ``a_p^src``,
+    ``a_p^dst``, ``a_p^e`` (``(H, dh)`` each). :class:`HANEncoder` evaluates every
+    meta-path at once from these."""
 
     def __init__(self, edge_dim: int, dim: int, heads: int) -> None:
         super().__init__()
@@ -135,44 +132,37 @@ class _NodeAttention(nn.Module):
         self.a_dst = nn.Parameter(torch.randn(heads, self.dh) * scale)
         self.a_edge = nn.Parameter(torch.randn(heads, self.dh) * scale)
 
-    def forward(
-        self,
-        h_self: torch.Tensor,
-        x_nb: torch.Tensor,
-        proj: nn.Linear,
-        e: torch.Tensor,
-        mask: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``h_self (..., T, D)`` projected targets, ``x_nb (..., K, F)`` raw neighbour
-        features and their projection ``proj``, ``e (..., T, K, E)``, ``mask (..., T,
-        K)`` -> ``z (..., T, D)`` and ``α (..., T, K+1, H)`` (the self-loop last)."""
-        h, dh = self.heads, self.dh
-        w = proj.weight.view(h, dh, -1)  # (H, dh, F)
-        b = proj.bias.view(h, dh)
-        w_e = self.edge.weight.view(h, dh, -1)  # (H, dh, E)
-        hs = h_self.unflatten(-1, (h, dh))  # (..., T, H, dh)
-        s_src = (hs * self.a_src).sum(-1)  # (..., T, H)
-        wd = torch.einsum("hdf,hd->fh", w, self.a_dst)
-        s_dst = x_nb @ wd + (b * self.a_dst).sum(-1)  # (..., K, H)
-        s_edge = e @ torch.einsum("hde,hd->eh", w_e, self.a_edge)  # (..., T, K, H)
-        s_nb = s_src.unsqueeze(-2) + s_dst.unsqueeze(-3) + s_edge  # (..., T, K, H)
-        s_self = s_src + (hs * self.a_dst).sum(-1)  # the self-loop has no edge features
-        s = torch.cat([s_nb, s_self.unsqueeze(-2)], dim=-2)
-        keep = torch.cat([mask, torch.ones_like(mask[..., :1])], dim=-1).unsqueeze(-1)
-        s = F.leaky_relu(s, 0.2).masked_fill(~keep, float("-inf"))
-        alpha = torch.softmax(s, dim=-2)  # (..., T, K+1, H)
-        a_nb, a_self = alpha[..., :-1, :], alpha[..., -1, :]
-        # weighted sums in input space, as batched matmuls over the K neighbours
-        at = a_nb.transpose(-1, -2)  # (..., T, H, K)
-        x_bar = (at.flatten(-3, -2) @ x_nb).unflatten(-2, at.shape[-3:-1])  # (..., T, H, F)
-        e_bar = at @ e  # (..., T, H, E)
-        z = (
-            torch.einsum("...hf,hdf->...hd", x_bar, w)
-            + a_nb.sum(-2).unsqueeze(-1) * b
-            + torch.einsum("...he,hde->...hd", e_bar, w_e)
-            + a_self.unsqueeze(-1) * hs
-        )
-        return F.elu(z.flatten(-2)), alpha
+
+class PackedNeighbourhood(NamedTuple):
+    """A :class:`Neighbourhood` laid out for :meth:`HANEncoder.forward` (data only,
+    no parameters: build it once with :meth:`HANEncoder.pack` and reuse it).
+
+    Every meta-path ``p`` gets ``K = max_p K_p`` neighbour slots per target (its
+    ``K_p`` neighbours, then masked padding); the self-loop comes after them, at slot
+    ``K``. A neighbour slot is one row ``u = [x_j, e_ij, 1, 0...]`` of width ``C``, so
+    that its message ``W_p x_j + b_p + W_p^e e_ij`` is the matrix product ``u M_p``
+    and its score (less the target's ``a^src`` term) ``u s_p``.
+
+    The rows are held twice: slot-major for the scores, whose softmax over the slots
+    is then a reduction over an outer axis (several times faster on a CPU than over
+    an axis of 11 next to one of 4), and target-major for the weighted sums.
+
+    Attributes:
+        self_x: ``(B, T, Fs)`` target features (batch axes flattened into ``B``).
+        u: ``(P, B, T, K, C)`` the neighbour rows (zero in the padding).
+        u_slots: ``(P, K, B, T, C)`` the same, slot-major.
+        bias: ``(P, K + 1, B, T, 1)`` 0 for a real edge and the self-loop, ``-inf``
+            for a missing edge or padding (added to the scores before the softmax).
+        batch: the original leading batch shape.
+        sizes: ``K_p`` of every meta-path.
+    """
+
+    self_x: torch.Tensor
+    u: torch.Tensor
+    u_slots: torch.Tensor
+    bias: torch.Tensor
+    batch: tuple[int, ...]
+    sizes: tuple[int, ...]
 
 
 class HANEncoder(nn.Module):
@@ -185,6 +175,13 @@ class HANEncoder(nn.Module):
         uav_edge_dim, mt_edge_dim: edge feature widths of the two meta-paths.
         dim: embedding width D; heads: attention heads (D % heads == 0).
         variant: one of :data:`VARIANTS`.
+
+    Evaluation (all meta-paths and heads at once, no Python loop over either): the
+    projections are linear, so scores and weighted sums run on the neighbour rows
+    ``u`` of a :class:`PackedNeighbourhood`: with ``α`` the masked softmax of the
+    scores, ``z_p = ELU((Σ_j α_j u_j) M_p + α_self h_i)`` per head, which equals the
+    textbook ``ELU(Σ_j α_j (h_j + g_ij) + α_self h_i)``; no ``(..., T, K, D)`` tensor
+    is built.
     """
 
     def __init__(
@@ -201,12 +198,16 @@ class HANEncoder(nn.Module):
         super().__init__()
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+        if dim % heads:
+            raise ValueError(f"dim={dim} must be a multiple of heads={heads}")
         self.variant, self.dim = variant, dim
+        self.heads, self.dh = heads, dim // heads
         if variant == "no-het":
             self.node_width = max(self_dim, uav_dim, mt_dim)
             self.edge_width = max(uav_edge_dim, mt_edge_dim)
             self.proj = nn.Linear(self.node_width, dim)
             self.paths = nn.ModuleDict({"all": _NodeAttention(self.edge_width, dim, heads)})
+            widths = [(self.node_width, self.edge_width)]
         else:
             self.proj_uav = nn.Linear(uav_dim, dim)
             self.proj_self = self.proj_uav if self_dim == uav_dim else nn.Linear(self_dim, dim)
@@ -217,50 +218,155 @@ class HANEncoder(nn.Module):
                     "mu": _NodeAttention(mt_edge_dim, dim, heads),
                 }
             )
+            widths = [(uav_dim, uav_edge_dim), (mt_dim, mt_edge_dim)]
         if variant == "full":
             # semantic-level attention: w_p = mean_i q · tanh(W_s z_i^p + b_s)
             self.sem = nn.Linear(dim, dim)  # W_s, b_s
             self.q = nn.Parameter(torch.randn(dim) * dim**-0.5)
+        # neighbour row layout of path p: [x_j (F_p), e_ij (E_p), 1, zero padding]
+        self._widths = widths
+        self._min_width = max(f + e + 1 for f, e in widths)
+        self.register_buffer("_eye", torch.eye(heads), persistent=False)
 
     @staticmethod
     def _pad(x: torch.Tensor, width: int) -> torch.Tensor:
         return F.pad(x, (0, width - x.shape[-1]))
 
+    def _self_proj(self) -> nn.Linear:
+        return self.proj if self.variant == "no-het" else self.proj_self
+
+    def _path_params(self) -> list[tuple[nn.Linear, _NodeAttention]]:
+        if self.variant == "no-het":
+            return [(self.proj, self.paths["all"])]
+        return [(self.proj_uav, self.paths["uu"]), (self.proj_mt, self.paths["mu"])]
+
+    def _row_width(self, k: int) -> int:
+        """Width ``C`` of the neighbour rows for ``K`` slots: what the paths need,
+        padded with zero columns so that a ``(H, K) x (K, C)`` product has at least
+        400 multiply-adds (torch's CPU ``bmm`` runs smaller ones in a slow loop)."""
+        return max(self._min_width, min(64, -(-400 // (self.heads * max(k, 1)))))
+
+    # -- data layout ----------------------------------------------------------
+    def pack(self, nb: Neighbourhood) -> PackedNeighbourhood:
+        """The neighbour rows and masks of ``nb`` (see :class:`PackedNeighbourhood`)."""
+        batch = tuple(nb.self_x.shape[:-2])
+        t = nb.self_x.shape[-2]
+
+        def flat(x: torch.Tensor, keep: int) -> torch.Tensor:
+            return x.reshape(-1, *x.shape[x.ndim - keep :])
+
+        if self.variant == "no-het":
+            w, ew = self.node_width, self.edge_width
+            self_x = self._pad(flat(nb.self_x, 2), w)
+            x = torch.cat([self._pad(flat(nb.uav_x, 2), w), self._pad(flat(nb.mt_x, 2), w)], -2)
+            e = torch.cat([self._pad(flat(nb.uav_e, 3), ew), self._pad(flat(nb.mt_e, 3), ew)], -2)
+            mask = torch.cat([flat(nb.uav_mask, 2), flat(nb.mt_mask, 2)], dim=-1)
+            paths = [(x, e, mask)]
+        else:
+            self_x = flat(nb.self_x, 2)
+            paths = [
+                (flat(nb.uav_x, 2), flat(nb.uav_e, 3), flat(nb.uav_mask, 2)),
+                (flat(nb.mt_x, 2), flat(nb.mt_e, 3), flat(nb.mt_mask, 2)),
+            ]
+        b = self_x.shape[0]
+        sizes = tuple(x.shape[-2] for x, _, _ in paths)
+        k_max = max(sizes)
+        c = self._row_width(k_max)
+        # both layouts written in place (a transposing copy of u is slower)
+        u = self_x.new_zeros(len(paths), b, t, k_max, c)
+        u_slots = self_x.new_zeros(len(paths), k_max, b, t, c)
+        keep = torch.zeros(len(paths), k_max + 1, b, t, dtype=torch.bool, device=self_x.device)
+        for p, (x, e, mask) in enumerate(paths):
+            k, f, ew = x.shape[-2], x.shape[-1], e.shape[-1]
+            u[p, :, :, :k, :f] = x.unsqueeze(1)  # shared by the T targets
+            u[p, :, :, :k, f : f + ew] = e
+            u[p, :, :, :k, f + ew] = 1.0
+            u_slots[p, :k, :, :, :f] = x.transpose(0, 1).unsqueeze(2)
+            u_slots[p, :k, :, :, f : f + ew] = e.permute(2, 0, 1, 3)
+            u_slots[p, :k, :, :, f + ew] = 1.0
+            keep[p, :k] = mask.permute(2, 0, 1)
+        keep[:, k_max] = True  # the self-loop
+        bias = torch.zeros(keep.shape, dtype=self_x.dtype, device=self_x.device)
+        bias = bias.masked_fill_(~keep, float("-inf")).unsqueeze(-1)
+        return PackedNeighbourhood(self_x, u, u_slots, bias, batch, sizes)
+
+    # -- parameters as row matrices -------------------------------------------
+    def _row_matrices(self, c: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``M (P, H C, D)`` the messages of the neighbour rows per head (block
+        diagonal: head ``h``'s rows ``h C .. h C + C`` map to its ``dh`` outputs),
+        ``s (P, C, H)`` the rows' scores, and ``A (D, 2 P H)`` such that ``h_i A``
+        holds every path's ``a^src · h_i`` then its self-loop score ``(a^src +
+        a^dst) · h_i``."""
+        h, dh, d = self.heads, self.dh, self.dim
+        ms, a_e, a_dst, a_src = [], [], [], []
+        for (proj, att), (f, e) in zip(self._path_params(), self._widths, strict=True):
+            rows = [proj.weight.t(), att.edge.weight.t(), proj.bias.unsqueeze(0)]
+            if c > f + e + 1:
+                rows.append(proj.weight.new_zeros(c - f - e - 1, d))
+            ms.append(torch.cat(rows, dim=0))
+            a_e.append(att.a_edge)
+            a_dst.append(att.a_dst)
+            a_src.append(att.a_src)
+        m = torch.stack(ms).unflatten(-1, (h, dh))  # (P, C, H, dh)
+        dst = torch.stack(a_dst)
+        # edge rows score with a^e, every other row (node features, bias) with a^dst
+        edge_rows = torch.zeros(len(ms), c, 1, 1, dtype=torch.bool, device=m.device)
+        for p, (f, e) in enumerate(self._widths):
+            edge_rows[p, f : f + e] = True
+        a_row = torch.where(edge_rows, torch.stack(a_e)[:, None], dst[:, None])
+        s = (m * a_row).sum(-1)  # (P, C, H)
+        src = torch.stack(a_src)
+        # A[(h', d), (j, p, h)] = [a^src, a^src + a^dst][j][p, h, d] if h == h'
+        a = torch.einsum("jphd,hg->gdjph", torch.stack([src, src + dst]), self._eye)
+        m = torch.einsum("pchd,hg->phcgd", m, self._eye).reshape(len(ms), h * c, d)
+        return m, s, a.reshape(d, -1)
+
     def forward(
-        self, nb: Neighbourhood, return_attention: bool = False
+        self, nb: Neighbourhood | PackedNeighbourhood, return_attention: bool = False
     ) -> torch.Tensor | tuple[torch.Tensor, dict[str, Any]]:
         """Embeddings ``(..., T, dim)`` of the targets.
 
-        With ``return_attention``, also a dict: ``"node"`` maps each meta-path to its
-        ``(..., T, K+1, H)`` node-level weights (self-loop last; for ``"no-het"`` one
-        path ``"all"`` over the UAV then the MT neighbours) and ``"semantic"`` holds
-        the ``(..., P)`` meta-path weights β (fixed 1/P for ``"no-fusion"``, a single
-        1 for ``"no-het"``).
+        ``nb`` may be packed already (:meth:`pack`). With ``return_attention``, also a
+        dict: ``"node"`` maps each meta-path to its ``(..., T, K+1, H)`` node-level
+        weights (self-loop last; for ``"no-het"`` one path ``"all"`` over the UAV then
+        the MT neighbours) and ``"semantic"`` holds the ``(..., P)`` meta-path weights
+        β (fixed 1/P for ``"no-fusion"``, a single 1 for ``"no-het"``).
         """
-        if self.variant == "no-het":
-            w, ew = self.node_width, self.edge_width
-            h_self = self.proj(self._pad(nb.self_x, w))
-            x_nb = torch.cat([self._pad(nb.uav_x, w), self._pad(nb.mt_x, w)], dim=-2)
-            e = torch.cat([self._pad(nb.uav_e, ew), self._pad(nb.mt_e, ew)], dim=-2)
-            mask = torch.cat([nb.uav_mask, nb.mt_mask], dim=-1)
-            z, alpha = self.paths["all"](h_self, x_nb, self.proj, e, mask)
-            out = z + h_self
-            beta = torch.ones(*z.shape[:-2], 1, dtype=z.dtype, device=z.device)
-            att = {"node": {"all": alpha}, "semantic": beta}
-            return (out, att) if return_attention else out
-        h_self = self.proj_self(nb.self_x)
-        z_uu, a_uu = self.paths["uu"](h_self, nb.uav_x, self.proj_uav, nb.uav_e, nb.uav_mask)
-        z_mu, a_mu = self.paths["mu"](h_self, nb.mt_x, self.proj_mt, nb.mt_e, nb.mt_mask)
-        zs = torch.stack([z_uu, z_mu], dim=-2)  # (..., T, P, D)
+        pk = nb if isinstance(nb, PackedNeighbourhood) else self.pack(nb)
+        n_p, b, t, k, c = pk.u.shape
+        h, dh, d = self.heads, self.dh, self.dim
+        m, s_row, a_src = self._row_matrices(c)
+        h_self = self._self_proj()(pk.self_x)  # (B, T, D)
+        # (2, P, 1, B, T, H): a^src · h_i and the self-loop's score
+        s_tgt = (h_self @ a_src).unflatten(-1, (2, n_p, 1, h)).permute(2, 3, 4, 0, 1, 5)
+        s_nb = torch.bmm(pk.u_slots.view(n_p, -1, c), s_row).view(n_p, k, b, t, h)
+        scores = torch.cat([s_nb + s_tgt[0], s_tgt[1]], dim=1)  # (P, K+1, B, T, H)
+        alpha = torch.softmax(F.leaky_relu(scores, 0.2) + pk.bias, dim=1)
+        # Σ_j α_j u_j per head, its per-path, per-head messages, and the self-loop
+        u_bar = torch.matmul(alpha[:, :k].permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
+        a_self = alpha[:, k].unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
+        z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
+        z = F.elu(z).view(n_p, b, t, d)
         if self.variant == "full":
-            w = (torch.tanh(self.sem(zs)) * self.q).sum(-1).mean(-2)  # (..., P)
+            w = (torch.tanh(self.sem(z)) @ self.q).mean(-1)  # (P, B)
             # written out: torch.softmax is slow on CPU for many rows of 2 entries
-            ex = (w - w.detach().amax(-1, keepdim=True)).exp()
-            beta = ex / ex.sum(-1, keepdim=True)
+            ex = (w - w.detach().amax(0)).exp()
+            beta = ex / ex.sum(0)
+            out = (beta[:, :, None, None] * z).sum(0) + h_self
+        elif self.variant == "no-fusion":
+            beta = torch.full((n_p, b), 1.0 / n_p, dtype=z.dtype, device=z.device)
+            out = z.mean(0) + h_self
         else:
-            beta = torch.full((*zs.shape[:-3], 2), 0.5, dtype=zs.dtype, device=zs.device)
-        z = (beta.unsqueeze(-2).unsqueeze(-1) * zs).sum(-2)
-        out = z + h_self
-        if return_attention:
-            return out, {"node": {"uu": a_uu, "mu": a_mu}, "semantic": beta}
-        return out
+            beta = torch.ones(1, b, dtype=z.dtype, device=z.device)
+            out = z[0] + h_self
+        out = out.reshape(*pk.batch, t, d)
+        if not return_attention:
+            return out
+        names = ("all",) if self.variant == "no-het" else ("uu", "mu")
+        node = {
+            name: torch.cat([alpha[p, :kp], alpha[p, k:]])
+            .permute(1, 2, 0, 3)
+            .reshape(*pk.batch, t, kp + 1, h)
+            for p, (name, kp) in enumerate(zip(names, pk.sizes, strict=True))
+        }
+        return out, {"node": node, "semantic": beta.t().reshape(*pk.batch, n_p)}

@@ -231,6 +231,123 @@ def test_han_equals_a_loop_over_the_textbook_equations():
     torch.testing.assert_close(att["semantic"], beta, atol=1e-6, rtol=1e-6)
 
 
+def _old_node_attention(att, h_self, x_nb, proj, e, mask):
+    """rl.han's previous per-meta-path node attention (before the batched rewrite),
+    kept as the reference of the fast path: same parameters, one path at a time."""
+    h, dh = att.heads, att.dh
+    w = proj.weight.view(h, dh, -1)
+    b = proj.bias.view(h, dh)
+    w_e = att.edge.weight.view(h, dh, -1)
+    hs = h_self.unflatten(-1, (h, dh))
+    s_src = (hs * att.a_src).sum(-1)
+    wd = torch.einsum("hdf,hd->fh", w, att.a_dst)
+    s_dst = x_nb @ wd + (b * att.a_dst).sum(-1)
+    s_edge = e @ torch.einsum("hde,hd->eh", w_e, att.a_edge)
+    s_nb = s_src.unsqueeze(-2) + s_dst.unsqueeze(-3) + s_edge
+    s_self = s_src + (hs * att.a_dst).sum(-1)
+    s = torch.cat([s_nb, s_self.unsqueeze(-2)], dim=-2)
+    keep = torch.cat([mask, torch.ones_like(mask[..., :1])], dim=-1).unsqueeze(-1)
+    s = torch.nn.functional.leaky_relu(s, 0.2).masked_fill(~keep, float("-inf"))
+    alpha = torch.softmax(s, dim=-2)
+    a_nb, a_self = alpha[..., :-1, :], alpha[..., -1, :]
+    at = a_nb.transpose(-1, -2)
+    x_bar = (at.flatten(-3, -2) @ x_nb).unflatten(-2, at.shape[-3:-1])
+    e_bar = at @ e
+    z = (
+        torch.einsum("...hf,hdf->...hd", x_bar, w)
+        + a_nb.sum(-2).unsqueeze(-1) * b
+        + torch.einsum("...he,hde->...hd", e_bar, w_e)
+        + a_self.unsqueeze(-1) * hs
+    )
+    return torch.nn.functional.elu(z.flatten(-2)), alpha
+
+
+def _old_han(enc: HANEncoder, nb: Neighbourhood):
+    """rl.han.HANEncoder.forward before the batched rewrite (every variant): the
+    embeddings and the attention dict."""
+    pad = HANEncoder._pad
+    if enc.variant == "no-het":
+        w, ew = enc.node_width, enc.edge_width
+        h_self = enc.proj(pad(nb.self_x, w))
+        x_nb = torch.cat([pad(nb.uav_x, w), pad(nb.mt_x, w)], dim=-2)
+        e = torch.cat([pad(nb.uav_e, ew), pad(nb.mt_e, ew)], dim=-2)
+        mask = torch.cat([nb.uav_mask, nb.mt_mask], dim=-1)
+        z, alpha = _old_node_attention(enc.paths["all"], h_self, x_nb, enc.proj, e, mask)
+        beta = torch.ones(*z.shape[:-2], 1)
+        return z + h_self, {"node": {"all": alpha}, "semantic": beta}
+    h_self = enc.proj_self(nb.self_x)
+    z_uu, a_uu = _old_node_attention(
+        enc.paths["uu"], h_self, nb.uav_x, enc.proj_uav, nb.uav_e, nb.uav_mask
+    )
+    z_mu, a_mu = _old_node_attention(
+        enc.paths["mu"], h_self, nb.mt_x, enc.proj_mt, nb.mt_e, nb.mt_mask
+    )
+    zs = torch.stack([z_uu, z_mu], dim=-2)
+    if enc.variant == "full":
+        beta = torch.softmax((torch.tanh(enc.sem(zs)) * enc.q).sum(-1).mean(-2), dim=-1)
+    else:
+        beta = torch.full((*zs.shape[:-3], 2), 0.5)
+    z = (beta.unsqueeze(-2).unsqueeze(-1) * zs).sum(-2)
+    return z + h_self, {"node": {"uu": a_uu, "mu": a_mu}, "semantic": beta}
+
+
+def _random_masks(nb: Neighbourhood, seed: int) -> Neighbourhood:
+    """``nb`` with random adjacency (some targets with no neighbour at all)."""
+    g = torch.Generator().manual_seed(seed)
+    uu = torch.rand(nb.uav_mask.shape, generator=g) < 0.5
+    mu = torch.rand(nb.mt_mask.shape, generator=g) < 0.3
+    uu[..., 0, :] = False
+    mu[..., 0, :] = False
+    return nb._replace(uav_mask=uu, mt_mask=mu)
+
+
+@pytest.mark.parametrize("variant", ["full", "no-fusion", "no-het"])
+@pytest.mark.parametrize("graph", ["global", "local"])
+@pytest.mark.parametrize("dim, heads", [(16, 4), (64, 4), (12, 3)])
+def test_batched_han_equals_the_per_path_implementation(variant, graph, dim, heads):
+    """The batched encoder (every meta-path and head at once) gives the outputs,
+    attention weights and parameter gradients of the previous per-path code."""
+    torch.manual_seed(1)
+    x = inputs((5,), seed=2)
+    if graph == "global":
+        enc = HANEncoder(8, 8, 3, 5, 5, dim=dim, heads=heads, variant=variant)
+        nb = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
+    else:
+        enc = HANEncoder(8, 1, 1, 3, 5, dim=dim, heads=heads, variant=variant)
+        nb = local_neighbourhood(x["obs"], SC.n_uav, SC.n_mt)
+    for case in (nb, _random_masks(nb, 3)):
+        out, att = enc(case, return_attention=True)
+        ref, ref_att = _old_han(enc, case)
+        torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+        assert att["node"].keys() == ref_att["node"].keys()
+        for k in ref_att["node"]:
+            torch.testing.assert_close(att["node"][k], ref_att["node"][k], atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(att["semantic"], ref_att["semantic"], atol=1e-6, rtol=1e-5)
+        # the packed input gives the same, and so do the gradients
+        torch.testing.assert_close(enc(enc.pack(case)), out, atol=0, rtol=0)
+        w = torch.randn(out.shape, generator=torch.Generator().manual_seed(4))
+        names, params = zip(*enc.named_parameters(), strict=True)
+        g_new = torch.autograd.grad((out * w).sum(), params, allow_unused=True)
+        g_ref = torch.autograd.grad((ref * w).sum(), params, allow_unused=True)
+        for name, a, b in zip(names, g_new, g_ref, strict=True):
+            if b is None:
+                assert a is None or float(a.abs().max()) == 0, name
+                continue
+            tol = 1e-5 * (1 + float(b.abs().max()))
+            torch.testing.assert_close(a, b, atol=tol, rtol=1e-4, msg=name)
+
+
+def test_batched_han_keeps_the_batch_shape():
+    enc = HANEncoder(8, 8, 3, 5, 5, dim=8, heads=2)
+    x = inputs((3, 2))
+    nb = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
+    out, att = enc(nb, return_attention=True)
+    ref, ref_att = _old_han(enc, nb)
+    assert out.shape == (3, 2, SC.n_uav, 8) and att["semantic"].shape == (3, 2, 2)
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(att["node"]["mu"], ref_att["node"]["mu"])
+
+
 def test_attention_weights_are_distributions_over_the_adjacency():
     enc = HANEncoder(8, 8, 3, 5, 5, dim=16, heads=4)
     x = inputs((4,))
