@@ -27,6 +27,16 @@ from .nets import GRAPH_FIELDS, Actor, Critic, Dims, squash
 __all__ = ["Learner"]
 
 
+def _adam(params: Any, lr: float) -> torch.optim.Optimizer:
+    """Adam with the fused (one kernel for every parameter) implementation where
+    torch has it, else the multi-tensor one: the same update up to round-off."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
 class Learner:
     """Networks, targets, optimisers and the noise generator of one algorithm.
 
@@ -52,8 +62,8 @@ class Learner:
         self.critic = critic.to(self.device)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
+        self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
+        self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
         self.log_alpha = torch.tensor(
             float(torch.log(torch.tensor(cfg.init_alpha))), device=self.device
         )
@@ -61,6 +71,7 @@ class Learner:
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.critic_lr)
         self.target_entropy = -float(dims.act_dim)
         self.updates = 0
+        self._actor_params = list(self.actor.parameters())
 
     # -- inputs -------------------------------------------------------------
     @property
@@ -81,21 +92,30 @@ class Learner:
 
     # -- the update ---------------------------------------------------------
     def update(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """One gradient update on a batch of transitions (fields of the buffer)."""
+        """One gradient update on a batch of transitions (fields of the buffer).
+
+        The batch is one-dimensional (``(B, ...)`` fields). The critic's inputs are
+        laid out once (:meth:`rl.nets.Critic.prepare`) for its step and the actor's;
+        in the actor step the critic's encoder runs without gradient (the graph does
+        not depend on the actor), only the heads the loss reads are evaluated (TD3
+        and DDPG: Q1), and gradients are computed for the actor's parameters alone.
+        """
         cfg, dims, gen = self.cfg, self.dims, self.gen
-        ci, nci = self._critic_inputs(b, ""), self._critic_inputs(b, "next_")
+        critic, critic_t = self.critic, self.critic_t
+        ci = critic.prepare(self._critic_inputs(b, ""))
+        nci = critic_t.prepare(self._critic_inputs(b, "next_"))
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():
             if cfg.update == "sac":
                 a2, logp2 = squash(cfg, dims, self.actor(b["next_obs"]), "train", gen)
-                q2 = self.critic_t(nci, a2).amin(-1) - alpha * logp2.sum(-1)
+                q2 = critic_t.value(critic_t.embed(nci), a2).amin(-1) - alpha * logp2.sum(-1)
             else:
                 mode = "target" if cfg.update == "td3" else "train"
                 a2, _ = squash(cfg, dims, self.actor_t(b["next_obs"]), mode, gen)
-                q2 = self.critic_t(nci, a2)
+                q2 = critic_t.value(critic_t.embed(nci), a2)
                 q2 = q2.amin(-1) if cfg.twin else q2[..., 0]
             y = b["reward"] + cfg.gamma * (1.0 - b["terminated"]) * q2
-        q = self.critic(ci, b["action"])
+        q = critic.value(critic.embed(ci), b["action"])
         critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
@@ -106,13 +126,14 @@ class Learner:
             return out
 
         a, logp = squash(cfg, dims, self.actor(b["obs"]), "train", gen)
-        qa = self.critic(ci, a)
+        with torch.no_grad():
+            x = critic.embed(ci)
         if cfg.update == "sac":
-            actor_loss = (alpha * logp.sum(-1) - qa.amin(-1)).mean()
+            actor_loss = (alpha * logp.sum(-1) - critic.value(x, a).amin(-1)).mean()
         else:
-            actor_loss = -qa[..., 0].mean()
+            actor_loss = -critic.value(x, a, members=1)[..., 0].mean()
         self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
+        actor_loss.backward(inputs=self._actor_params)
         self.actor_opt.step()
         out["actor_loss"] = actor_loss.detach()
         if cfg.update == "sac" and cfg.learn_alpha:

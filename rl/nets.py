@@ -86,7 +86,9 @@ class StackedMLP(nn.Module):
             self.weights.append(nn.Parameter(torch.empty(groups, a, b).uniform_(-bound, bound)))
             self.biases.append(nn.Parameter(torch.empty(groups, b).uniform_(-bound, bound)))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, members: int | None = None) -> torch.Tensor:
+        """``(..., G, in) -> (..., G, out)``; with ``members = k`` (``G > 1``) only the
+        first ``k`` MLPs on ``(..., k, in)``."""
         last = len(self.weights) - 1
         if self.groups == 1:
             for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -94,14 +96,17 @@ class StackedMLP(nn.Module):
                 if i < last:
                     x = F.relu(x)
             return x
+        g = self.groups if members is None else members
         # (G, B, features) through every layer: one bmm per layer, no weight copies
         batch = x.shape[:-2]
-        h = x.reshape(-1, self.groups, x.shape[-1]).transpose(0, 1)
+        h = x.reshape(-1, g, x.shape[-1]).transpose(0, 1)
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if g != self.groups:
+                w, b = w[:g], b[:g]
             h = torch.baddbmm(b.unsqueeze(1), h, w)
             if i < last:
                 h = F.relu(h)
-        return h.transpose(0, 1).reshape(*batch, self.groups, -1)
+        return h.transpose(0, 1).reshape(*batch, g, -1)
 
 
 def _flat(x: torch.Tensor, keep: int) -> tuple[torch.Tensor, tuple[int, ...]]:
@@ -163,18 +168,45 @@ class Critic(nn.Module):
         d_in = feat + dims.n_uav * dims.act_dim
         self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1)
 
+    def prepare(self, inputs: dict[str, torch.Tensor]) -> Any:
+        """What :meth:`embed` reads, from the inputs alone (data, no parameters; batch
+        axes flattened): the packed slot graph (:meth:`rl.han.HANEncoder.pack`) or
+        the ``(B, state_dim)`` state. Build it once to evaluate a batch several
+        times (a learner's critic and actor steps)."""
+        if self.enc is None:
+            return inputs["state"].reshape(-1, self.dims.state_dim)
+        ref = inputs[GRAPH_FIELDS[0]]
+        lead = ref.ndim - 2  # uav_x is (..., N, 8)
+        g = HeteroGraph(*(inputs[k].reshape(-1, *inputs[k].shape[lead:]) for k in GRAPH_FIELDS))
+        return self.enc.pack(global_neighbourhood(g))
+
+    def embed(self, prepared: Any) -> torch.Tensor:
+        """The ``(B, feat)`` features the head reads besides the action."""
+        if self.enc is None:
+            return prepared
+        return self.enc(prepared).flatten(-2)
+
+    def value(
+        self, x: torch.Tensor, action: torch.Tensor, members: int | None = None
+    ) -> torch.Tensor:
+        """``(B, E)`` values of features ``x (B, feat)`` (:meth:`embed`) and actions
+        ``(B, N, act_dim)``; with ``members = k`` only the first ``k`` ensemble heads
+        (``(B, k)``, e.g. TD3's actor loss reads Q1 alone)."""
+        x = torch.cat([x, action.reshape(action.shape[0], -1)], dim=-1)
+        k = self.ensemble if members is None else members
+        return self.head(x.unsqueeze(-2).expand(-1, k, -1), members=k).squeeze(-1)
+
     def forward(self, inputs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
         a, batch = _flat(action, 2)
-        if self.enc is not None:
-            g = HeteroGraph(
-                *(inputs[k].reshape(-1, *inputs[k].shape[len(batch) :]) for k in GRAPH_FIELDS)
-            )
-            x = self.enc(global_neighbourhood(g)).flatten(-2)
-        else:
-            x = inputs["state"].reshape(-1, self.dims.state_dim)
-        x = torch.cat([x, a.flatten(-2)], dim=-1)
-        q = self.head(x.unsqueeze(-2).expand(-1, self.ensemble, -1)).squeeze(-1)
+        q = self.value(self.embed(self.prepare(inputs)), a)
         return q.reshape(*batch, self.ensemble)
+
+
+def _softmax_last(x: torch.Tensor) -> torch.Tensor:
+    """``torch.softmax(x, -1)`` written out (the same function up to round-off): on a
+    CPU torch's kernel is several times slower for a last axis of N = 3 entries."""
+    ex = (x - x.detach().amax(-1, keepdim=True)).exp()
+    return ex / ex.sum(-1, keepdim=True)
 
 
 def _uniform(like: torch.Tensor, gen: torch.Generator | None) -> torch.Tensor:
@@ -243,20 +275,21 @@ def squash(
             z = (z + torch.log(v) - torch.log1p(-v)) / cfg.gumbel_tau
         off = 2 * torch.sigmoid(z) - 1
     logits = u[..., sl_mig].unflatten(-1, (m, n))
+    softmax = _softmax_last
     if mode == "exec":
         p = F.one_hot(logits.argmax(-1), n).to(logits.dtype)
     elif sac:
         p = (
             F.one_hot(logits.argmax(-1), n).to(logits.dtype)
             if mode == "explore"
-            else torch.softmax(logits / cfg.gumbel_tau, dim=-1)
+            else softmax(logits / cfg.gumbel_tau)
         )
     else:
         g = -torch.log(-torch.log(_uniform(logits, gen)))
         if mode == "explore":
             p = F.one_hot((logits + g).argmax(-1), n).to(logits.dtype)
         else:
-            p = torch.softmax((logits + g) / cfg.gumbel_tau, dim=-1)
+            p = softmax((logits + g) / cfg.gumbel_tau)
     parts = [cont[..., :3], off, (2 * p - 1).flatten(-2)]
     if a_dim > sl_mig.stop:
         parts.append(cont[..., sl_mig.stop :])

@@ -393,6 +393,136 @@ def test_local_neighbourhood_reads_only_the_agents_observation():
     assert torch.equal(nb.mt_mask[:, :, 0], obs[..., 8 + 4 * (SC.n_uav - 1) :: 7] > 0.5)
 
 
+# -- the update against its straightforward form ------------------------------
+
+
+def _reference_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """rl.learner.Learner.update before its speed-ups: the critics evaluated from
+    the raw inputs every time (encoder included, with gradient) and one plain
+    ``backward`` for the actor loss."""
+    cfg, dims, gen = lr.cfg, lr.dims, lr.gen
+    ci, nci = lr._critic_inputs(b, ""), lr._critic_inputs(b, "next_")
+    alpha = lr.log_alpha.detach().exp()
+    with torch.no_grad():
+        if cfg.update == "sac":
+            a2, logp2 = squash(cfg, dims, lr.actor(b["next_obs"]), "train", gen)
+            q2 = lr.critic_t(nci, a2).amin(-1) - alpha * logp2.sum(-1)
+        else:
+            mode = "target" if cfg.update == "td3" else "train"
+            a2, _ = squash(cfg, dims, lr.actor_t(b["next_obs"]), mode, gen)
+            q2 = lr.critic_t(nci, a2)
+            q2 = q2.amin(-1) if cfg.twin else q2[..., 0]
+        y = b["reward"] + cfg.gamma * (1.0 - b["terminated"]) * q2
+    q = lr.critic(ci, b["action"])
+    critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
+    lr.critic_opt.zero_grad(set_to_none=True)
+    critic_loss.backward()
+    lr.critic_opt.step()
+    lr.updates += 1
+    out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
+    if lr.updates % cfg.policy_delay:
+        return out
+    a, logp = squash(cfg, dims, lr.actor(b["obs"]), "train", gen)
+    qa = lr.critic(ci, a)
+    if cfg.update == "sac":
+        actor_loss = (alpha * logp.sum(-1) - qa.amin(-1)).mean()
+    else:
+        actor_loss = -qa[..., 0].mean()
+    lr.actor_opt.zero_grad(set_to_none=True)
+    actor_loss.backward()
+    lr.actor_opt.step()
+    out["actor_loss"] = actor_loss.detach()
+    if cfg.update == "sac" and cfg.learn_alpha:
+        alpha_loss = -(lr.log_alpha * (logp.detach() + lr.target_entropy)).mean()
+        lr.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        lr.alpha_opt.step()
+        out["alpha"] = alpha.detach()
+    with torch.no_grad():
+        pairs = [(lr.critic_t, lr.critic)]
+        if cfg.update != "sac":
+            pairs.append((lr.actor_t, lr.actor))
+        for tgt, src in pairs:
+            torch._foreach_lerp_(list(tgt.parameters()), list(src.parameters()), cfg.tau)
+    return out
+
+
+def _batch(cfg: AlgoConfig, n: int, seed: int) -> dict[str, torch.Tensor]:
+    dims = dims_of(SC, cfg)
+    cur, nxt = inputs((n,), seed), inputs((n,), seed + 100)
+    fields = ("obs", *(GRAPH_FIELDS if cfg.encoder == "han" else ("state",)))
+    g = torch.Generator().manual_seed(seed)
+    b = {k: cur[k] for k in fields} | {f"next_{k}": nxt[k] for k in fields}
+    b["action"] = torch.rand((n, SC.n_uav, dims.act_dim), generator=g) * 2 - 1
+    b["reward"] = torch.randn((n,), generator=g)
+    b["terminated"] = (torch.rand((n,), generator=g) < 0.2).float()
+    return b
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_update_equals_its_straightforward_form(name):
+    """Learner.update (packed inputs, encoder without gradient in the actor step, Q1
+    alone for TD3, gradients for the actor only, fused Adam) moves every network
+    as the straightforward update with plain Adam does."""
+    cfg = tiny(name, batch_size=32)
+    dims = dims_of(SC, cfg)
+    fast, ref = Learner(cfg, dims, seed=7), Learner(cfg, dims, seed=7)
+    ref.actor_opt = torch.optim.Adam(ref.actor.parameters(), lr=cfg.actor_lr)
+    ref.critic_opt = torch.optim.Adam(ref.critic.parameters(), lr=cfg.critic_lr)
+    for step in range(4):
+        b = _batch(cfg, 32, step)
+        out, want = fast.update(b), _reference_update(ref, b)
+        assert out.keys() == want.keys()
+        for k in want:
+            torch.testing.assert_close(out[k], want[k], atol=1e-5, rtol=1e-4)
+    for net in ("actor", "critic", "actor_t", "critic_t"):
+        a, r = getattr(fast, net).state_dict(), getattr(ref, net).state_dict()
+        for k in r:
+            torch.testing.assert_close(a[k], r[k], atol=1e-6, rtol=1e-5, msg=f"{net}.{k}")
+    torch.testing.assert_close(fast.log_alpha, ref.log_alpha)
+    assert torch.equal(fast.gen.get_state(), ref.gen.get_state())  # same noise draws
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "matd3"])
+def test_critic_members_and_prepared_inputs(name):
+    cfg = tiny(name)
+    dims = dims_of(SC, cfg)
+    critic = Critic(cfg, dims)
+    x = inputs((6,))
+    a = torch.rand((6, SC.n_uav, dims.act_dim)) * 2 - 1
+    q = critic(x, a)
+    emb = critic.embed(critic.prepare(x))
+    torch.testing.assert_close(critic.value(emb, a), q, atol=0, rtol=0)
+    torch.testing.assert_close(critic.value(emb, a, members=1), q[:, :1], atol=0, rtol=0)
+
+
+def test_written_out_softmax_equals_torch_softmax():
+    from rl.nets import _softmax_last
+
+    x = torch.randn(50, 10, 3) * 20
+    torch.testing.assert_close(_softmax_last(x), torch.softmax(x, -1))
+    x.requires_grad_(True)
+    w = torch.randn(50, 10, 3)
+    (ga,) = torch.autograd.grad((_softmax_last(x) * w).sum(), x)
+    (gb,) = torch.autograd.grad((torch.softmax(x, -1) * w).sum(), x)
+    torch.testing.assert_close(ga, gb)
+
+
+def test_shipped_policy_acts_as_with_the_per_path_encoder():
+    pol = load_policy("han-matd3-calibrated-v1")
+    actor = pol.actor
+    obs = inputs((16,), seed=5)["obs"]
+    with torch.no_grad():
+        pre = actor(obs)
+        flat = obs.reshape(-1, *obs.shape[-2:])
+        emb, _ = _old_han(actor.enc, local_neighbourhood(flat, SC.n_uav, SC.n_mt))
+        ref = actor.head(emb.squeeze(-2)).reshape(pre.shape)
+    torch.testing.assert_close(pre, ref, atol=1e-5, rtol=1e-5)
+    a, _ = squash(pol.cfg, pol.dims, pre, "exec")
+    b, _ = squash(pol.cfg, pol.dims, ref, "exec")
+    torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+
+
 # -- training, resumption, seeding -------------------------------------------
 
 TC = TrainConfig(
