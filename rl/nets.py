@@ -14,6 +14,7 @@ critic serves all of them.
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -109,6 +110,29 @@ class StackedMLP(nn.Module):
         return h.transpose(0, 1).reshape(*batch, g, -1)
 
 
+    def forward_shared(
+        self, parts: Sequence[torch.Tensor], members: int | None = None
+    ) -> torch.Tensor:
+        """Every MLP (or the first ``members``) on one shared input given in parts:
+        ``(B, in_1), (B, in_2), ...`` whose concatenation is the input -> ``(B, G,
+        out)``. The first layer takes each part through its own rows of the weights,
+        so a part that needs no gradient (data, or a detached embedding) costs none.
+        """
+        g = self.groups if members is None else members
+        last = len(self.weights) - 1
+        h, off = self.biases[0][:g].unsqueeze(1), 0
+        for x in parts:
+            w = self.weights[0][:g, off : off + x.shape[-1]]
+            h = torch.baddbmm(h, x.unsqueeze(0).expand(g, -1, -1), w)
+            off += x.shape[-1]
+        if off != self.weights[0].shape[1]:
+            width = self.weights[0].shape[1]
+            raise ValueError(f"input parts of width {off}, the MLP reads {width}")
+        for i in range(1, last + 1):
+            h = torch.baddbmm(self.biases[i][:g].unsqueeze(1), F.relu(h), self.weights[i][:g])
+        return h.transpose(0, 1)
+
+
 def _flat(x: torch.Tensor, keep: int) -> tuple[torch.Tensor, tuple[int, ...]]:
     """Flatten the batch axes in front of the last ``keep`` axes (matmuls on 2-D+)."""
     batch = tuple(x.shape[: x.ndim - keep])
@@ -192,9 +216,8 @@ class Critic(nn.Module):
         """``(B, E)`` values of features ``x (B, feat)`` (:meth:`embed`) and actions
         ``(B, N, act_dim)``; with ``members = k`` only the first ``k`` ensemble heads
         (``(B, k)``, e.g. TD3's actor loss reads Q1 alone)."""
-        x = torch.cat([x, action.reshape(action.shape[0], -1)], dim=-1)
-        k = self.ensemble if members is None else members
-        return self.head(x.unsqueeze(-2).expand(-1, k, -1), members=k).squeeze(-1)
+        q = self.head.forward_shared([x, action.reshape(action.shape[0], -1)], members)
+        return q.squeeze(-1)
 
     def forward(self, inputs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
         a, batch = _flat(action, 2)
