@@ -227,10 +227,22 @@ class HANEncoder(nn.Module):
         self._widths = widths
         self._min_width = max(f + e + 1 for f, e in widths)
         self.register_buffer("_eye", torch.eye(heads), persistent=False)
+        self._edge_rows_cache: dict[tuple[int, str], torch.Tensor] = {}
 
     @staticmethod
     def _pad(x: torch.Tensor, width: int) -> torch.Tensor:
         return F.pad(x, (0, width - x.shape[-1]))
+
+    def _edge_rows(self, c: int, device: torch.device) -> torch.Tensor:
+        """``(P, C, 1, 1)`` bool: the rows of each path's row layout that hold edge
+        features (built once per width and device)."""
+        key = (c, str(device))
+        if key not in self._edge_rows_cache:
+            rows = torch.zeros(len(self._widths), c, 1, 1, dtype=torch.bool)
+            for p, (f, e) in enumerate(self._widths):
+                rows[p, f : f + e] = True
+            self._edge_rows_cache[key] = rows.to(device)
+        return self._edge_rows_cache[key]
 
     def _self_proj(self) -> nn.Linear:
         return self.proj if self.variant == "no-het" else self.proj_self
@@ -272,22 +284,18 @@ class HANEncoder(nn.Module):
         sizes = tuple(x.shape[-2] for x, _, _ in paths)
         k_max = max(sizes)
         c = self._row_width(k_max)
-        # both layouts written in place (a transposing copy of u is slower)
+        # written in place, then one transposing copy for the slot-major layout
         u = self_x.new_zeros(len(paths), b, t, k_max, c)
-        u_slots = self_x.new_zeros(len(paths), k_max, b, t, c)
-        keep = torch.zeros(len(paths), k_max + 1, b, t, dtype=torch.bool, device=self_x.device)
+        bias = self_x.new_full((len(paths), k_max + 1, b, t), float("-inf"))
         for p, (x, e, mask) in enumerate(paths):
             k, f, ew = x.shape[-2], x.shape[-1], e.shape[-1]
             u[p, :, :, :k, :f] = x.unsqueeze(1)  # shared by the T targets
             u[p, :, :, :k, f : f + ew] = e
             u[p, :, :, :k, f + ew] = 1.0
-            u_slots[p, :k, :, :, :f] = x.transpose(0, 1).unsqueeze(2)
-            u_slots[p, :k, :, :, f : f + ew] = e.permute(2, 0, 1, 3)
-            u_slots[p, :k, :, :, f + ew] = 1.0
-            keep[p, :k] = mask.permute(2, 0, 1)
-        keep[:, k_max] = True  # the self-loop
-        bias = torch.zeros(keep.shape, dtype=self_x.dtype, device=self_x.device)
-        bias = bias.masked_fill_(~keep, float("-inf")).unsqueeze(-1)
+            bias[p, :k].masked_fill_(mask.permute(2, 0, 1), 0.0)
+        bias[:, k_max] = 0.0  # the self-loop
+        u_slots = u.permute(0, 3, 1, 2, 4).contiguous()
+        bias = bias.unsqueeze(-1)
         return PackedNeighbourhood(self_x, u, u_slots, bias, batch, sizes)
 
     # -- parameters as row matrices -------------------------------------------
@@ -310,10 +318,7 @@ class HANEncoder(nn.Module):
         m = torch.stack(ms).unflatten(-1, (h, dh))  # (P, C, H, dh)
         dst = torch.stack(a_dst)
         # edge rows score with a^e, every other row (node features, bias) with a^dst
-        edge_rows = torch.zeros(len(ms), c, 1, 1, dtype=torch.bool, device=m.device)
-        for p, (f, e) in enumerate(self._widths):
-            edge_rows[p, f : f + e] = True
-        a_row = torch.where(edge_rows, torch.stack(a_e)[:, None], dst[:, None])
+        a_row = torch.where(self._edge_rows(c, m.device), torch.stack(a_e)[:, None], dst[:, None])
         s = (m * a_row).sum(-1)  # (P, C, H)
         src = torch.stack(a_src)
         # A[(h', d), (j, p, h)] = [a^src, a^src + a^dst][j][p, h, d] if h == h'

@@ -109,7 +109,6 @@ class StackedMLP(nn.Module):
                 h = F.relu(h)
         return h.transpose(0, 1).reshape(*batch, g, -1)
 
-
     def forward_shared(
         self, parts: Sequence[torch.Tensor], members: int | None = None
     ) -> torch.Tensor:
