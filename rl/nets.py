@@ -118,17 +118,18 @@ class StackedMLP(nn.Module):
         so a part that needs no gradient (data, or a detached embedding) costs none.
         """
         g = self.groups if members is None else members
-        last = len(self.weights) - 1
-        h, off = self.biases[0][:g].unsqueeze(1), 0
-        for x in parts:
-            w = self.weights[0][:g, off : off + x.shape[-1]]
+        ws, bs = list(self.weights), list(self.biases)
+        if g != self.groups:
+            ws, bs = [w[:g] for w in ws], [b[:g] for b in bs]
+        widths = [x.shape[-1] for x in parts]
+        if sum(widths) != ws[0].shape[1]:
+            raise ValueError(f"input parts of width {sum(widths)}, the MLP reads {ws[0].shape[1]}")
+        # split, not sliced: the backward concatenates the parts' gradients, no zero fill
+        h = bs[0].unsqueeze(1)
+        for x, w in zip(parts, ws[0].split(widths, dim=1), strict=True):
             h = torch.baddbmm(h, x.unsqueeze(0).expand(g, -1, -1), w)
-            off += x.shape[-1]
-        if off != self.weights[0].shape[1]:
-            width = self.weights[0].shape[1]
-            raise ValueError(f"input parts of width {off}, the MLP reads {width}")
-        for i in range(1, last + 1):
-            h = torch.baddbmm(self.biases[i][:g].unsqueeze(1), F.relu(h), self.weights[i][:g])
+        for w, b in zip(ws[1:], bs[1:], strict=True):
+            h = torch.baddbmm(b.unsqueeze(1), F.relu(h), w)
         return h.transpose(0, 1)
 
 
