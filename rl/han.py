@@ -143,14 +143,9 @@ class PackedNeighbourhood(NamedTuple):
     that its message ``W_p x_j + b_p + W_p^e e_ij`` is the matrix product ``u M_p``
     and its score (less the target's ``a^src`` term) ``u s_p``.
 
-    The rows are held twice: slot-major for the scores, whose softmax over the slots
-    is then a reduction over an outer axis (several times faster on a CPU than over
-    an axis of 11 next to one of 4), and target-major for the weighted sums.
-
     Attributes:
         self_x: ``(B, T, Fs)`` target features (batch axes flattened into ``B``).
         u: ``(P, B, T, K, C)`` the neighbour rows (zero in the padding).
-        u_slots: ``(P, K, B, T, C)`` the same, slot-major.
         bias: ``(P, K + 1, B, T, 1)`` 0 for a real edge and the self-loop, ``-inf``
             for a missing edge or padding (added to the scores before the softmax).
         batch: the original leading batch shape.
@@ -159,7 +154,6 @@ class PackedNeighbourhood(NamedTuple):
 
     self_x: torch.Tensor
     u: torch.Tensor
-    u_slots: torch.Tensor
     bias: torch.Tensor
     batch: tuple[int, ...]
     sizes: tuple[int, ...]
@@ -284,7 +278,7 @@ class HANEncoder(nn.Module):
         sizes = tuple(x.shape[-2] for x, _, _ in paths)
         k_max = max(sizes)
         c = self._row_width(k_max)
-        # written in place, then one transposing copy for the slot-major layout
+        # written in place (fewer large temporaries than concatenating and padding)
         u = self_x.new_zeros(len(paths), b, t, k_max, c)
         bias = self_x.new_full((len(paths), k_max + 1, b, t), float("-inf"))
         for p, (x, e, mask) in enumerate(paths):
@@ -294,9 +288,7 @@ class HANEncoder(nn.Module):
             u[p, :, :, :k, f + ew] = 1.0
             bias[p, :k].masked_fill_(mask.permute(2, 0, 1), 0.0)
         bias[:, k_max] = 0.0  # the self-loop
-        u_slots = u.permute(0, 3, 1, 2, 4).contiguous()
-        bias = bias.unsqueeze(-1)
-        return PackedNeighbourhood(self_x, u, u_slots, bias, batch, sizes)
+        return PackedNeighbourhood(self_x, u, bias.unsqueeze(-1), batch, sizes)
 
     # -- parameters as row matrices -------------------------------------------
     def _row_matrices(self, c: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -344,7 +336,11 @@ class HANEncoder(nn.Module):
         h_self = self._self_proj()(pk.self_x)  # (B, T, D)
         # (2, P, 1, B, T, H): a^src · h_i and the self-loop's score
         s_tgt = (h_self @ a_src).unflatten(-1, (2, n_p, 1, h)).permute(2, 3, 4, 0, 1, 5)
-        s_nb = torch.bmm(pk.u_slots.view(n_p, -1, c), s_row).view(n_p, k, b, t, h)
+        s_nb = torch.bmm(pk.u.view(n_p, -1, c), s_row).view(n_p, b, t, k, h)
+        # slot-major (the concatenation writes it contiguous): the softmax over the
+        # slots is then a reduction over an outer axis, several times faster on a CPU
+        # than over an axis of 11 next to one of 4
+        s_nb = s_nb.permute(0, 3, 1, 2, 4)
         scores = torch.cat([s_nb + s_tgt[0], s_tgt[1]], dim=1)  # (P, K+1, B, T, H)
         alpha = torch.softmax(F.leaky_relu(scores, 0.2) + pk.bias, dim=1)
         # Σ_j α_j u_j per head, its per-path, per-head messages, and the self-loop
