@@ -341,11 +341,13 @@ class HANEncoder(nn.Module):
         # slots is then a reduction over an outer axis, several times faster on a CPU
         # than over an axis of 11 next to one of 4
         s_nb = s_nb.permute(0, 3, 1, 2, 4)
-        scores = torch.cat([s_nb + s_tgt[0], s_tgt[1]], dim=1)  # (P, K+1, B, T, H)
+        s_src, s_self = s_tgt.unbind(0)  # unbind, not indexing: no zero-filled gradients
+        scores = torch.cat([s_nb + s_src, s_self], dim=1)  # (P, K+1, B, T, H)
         alpha = torch.softmax(F.leaky_relu(scores, 0.2) + pk.bias, dim=1)
         # Σ_j α_j u_j per head, its per-path, per-head messages, and the self-loop
-        u_bar = torch.matmul(alpha[:, :k].permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
-        a_self = alpha[:, k].unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
+        a_nb, a_self = alpha.split([k, 1], dim=1)
+        u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
+        a_self = a_self.squeeze(1).unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
         z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
         z = F.elu(z).view(n_p, b, t, d)
         if self.variant == "full":
