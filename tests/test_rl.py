@@ -496,6 +496,31 @@ def test_critic_members_and_prepared_inputs(name):
     torch.testing.assert_close(critic.value(emb, a, members=1), q[:, :1], atol=0, rtol=0)
 
 
+@pytest.mark.parametrize("name", ["han-matd3", "maddpg", "masac"])
+def test_critic_head_in_parts_equals_the_concatenated_input(name):
+    """Critic.value (the first layer fed embedding and action separately, or only
+    the first members) equals the ensemble MLP on the concatenated, expanded input
+    (the previous code path), values and gradients."""
+    cfg = tiny(name)
+    dims = dims_of(SC, cfg)
+    critic = Critic(cfg, dims)
+    emb = critic.embed(critic.prepare(inputs((6,)))).detach().requires_grad_(True)
+    a = (torch.rand((6, SC.n_uav, dims.act_dim)) * 2 - 1).requires_grad_(True)
+    x = torch.cat([emb, a.flatten(-2)], dim=-1)
+    ref = critic.head(x.unsqueeze(-2).expand(-1, critic.ensemble, -1)).squeeze(-1)
+    q = critic.value(emb, a)
+    torch.testing.assert_close(q, ref, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(critic.value(emb, a, members=1), ref[:, :1], atol=1e-6, rtol=1e-5)
+    w = torch.randn(q.shape)
+    params = [emb, a, *critic.head.parameters()]
+    g = torch.autograd.grad((q * w).sum(), params)
+    g_ref = torch.autograd.grad((ref * w).sum(), params)
+    for x1, x2 in zip(g, g_ref, strict=True):
+        torch.testing.assert_close(x1, x2, atol=1e-6, rtol=1e-5)
+    with pytest.raises(ValueError, match="width"):
+        critic.head.forward_shared([emb])
+
+
 def test_written_out_softmax_equals_torch_softmax():
     from rl.nets import _softmax_last
 
