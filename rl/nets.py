@@ -87,9 +87,7 @@ class StackedMLP(nn.Module):
             self.weights.append(nn.Parameter(torch.empty(groups, a, b).uniform_(-bound, bound)))
             self.biases.append(nn.Parameter(torch.empty(groups, b).uniform_(-bound, bound)))
 
-    def forward(self, x: torch.Tensor, members: int | None = None) -> torch.Tensor:
-        """``(..., G, in) -> (..., G, out)``; with ``members = k`` (``G > 1``) only the
-        first ``k`` MLPs on ``(..., k, in)``."""
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         last = len(self.weights) - 1
         if self.groups == 1:
             for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -97,17 +95,14 @@ class StackedMLP(nn.Module):
                 if i < last:
                     x = F.relu(x)
             return x
-        g = self.groups if members is None else members
         # (G, B, features) through every layer: one bmm per layer, no weight copies
         batch = x.shape[:-2]
-        h = x.reshape(-1, g, x.shape[-1]).transpose(0, 1)
+        h = x.reshape(-1, self.groups, x.shape[-1]).transpose(0, 1)
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            if g != self.groups:
-                w, b = w[:g], b[:g]
             h = torch.baddbmm(b.unsqueeze(1), h, w)
             if i < last:
                 h = F.relu(h)
-        return h.transpose(0, 1).reshape(*batch, g, -1)
+        return h.transpose(0, 1).reshape(*batch, self.groups, -1)
 
     def forward_shared(
         self, parts: Sequence[torch.Tensor], members: int | None = None
@@ -298,21 +293,20 @@ def squash(
             z = (z + torch.log(v) - torch.log1p(-v)) / cfg.gumbel_tau
         off = 2 * torch.sigmoid(z) - 1
     logits = u[..., sl_mig].unflatten(-1, (m, n))
-    softmax = _softmax_last
     if mode == "exec":
         p = F.one_hot(logits.argmax(-1), n).to(logits.dtype)
     elif sac:
         p = (
             F.one_hot(logits.argmax(-1), n).to(logits.dtype)
             if mode == "explore"
-            else softmax(logits / cfg.gumbel_tau)
+            else _softmax_last(logits / cfg.gumbel_tau)
         )
     else:
         g = -torch.log(-torch.log(_uniform(logits, gen)))
         if mode == "explore":
             p = F.one_hot((logits + g).argmax(-1), n).to(logits.dtype)
         else:
-            p = softmax((logits + g) / cfg.gumbel_tau)
+            p = _softmax_last((logits + g) / cfg.gumbel_tau)
     parts = [cont[..., :3], off, (2 * p - 1).flatten(-2)]
     if a_dim > sl_mig.stop:
         parts.append(cont[..., sl_mig.stop :])
