@@ -14,6 +14,7 @@ critic serves all of them.
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -103,6 +104,29 @@ class StackedMLP(nn.Module):
                 h = F.relu(h)
         return h.transpose(0, 1).reshape(*batch, self.groups, -1)
 
+    def forward_shared(
+        self, parts: Sequence[torch.Tensor], members: int | None = None
+    ) -> torch.Tensor:
+        """Every MLP (or the first ``members``) on one shared input given in parts:
+        ``(B, in_1), (B, in_2), ...`` whose concatenation is the input -> ``(B, G,
+        out)``. The first layer takes each part through its own rows of the weights,
+        so a part that needs no gradient (data, or a detached embedding) costs none.
+        """
+        g = self.groups if members is None else members
+        ws, bs = list(self.weights), list(self.biases)
+        if g != self.groups:
+            ws, bs = [w[:g] for w in ws], [b[:g] for b in bs]
+        widths = [x.shape[-1] for x in parts]
+        if sum(widths) != ws[0].shape[1]:
+            raise ValueError(f"input parts of width {sum(widths)}, the MLP reads {ws[0].shape[1]}")
+        # split, not sliced: the backward concatenates the parts' gradients, no zero fill
+        h = bs[0].unsqueeze(1)
+        for x, w in zip(parts, ws[0].split(widths, dim=1), strict=True):
+            h = torch.baddbmm(h, x.unsqueeze(0).expand(g, -1, -1), w)
+        for w, b in zip(ws[1:], bs[1:], strict=True):
+            h = torch.baddbmm(b.unsqueeze(1), F.relu(h), w)
+        return h.transpose(0, 1)
+
 
 def _flat(x: torch.Tensor, keep: int) -> tuple[torch.Tensor, tuple[int, ...]]:
     """Flatten the batch axes in front of the last ``keep`` axes (matmuls on 2-D+)."""
@@ -163,18 +187,44 @@ class Critic(nn.Module):
         d_in = feat + dims.n_uav * dims.act_dim
         self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1)
 
+    def prepare(self, inputs: dict[str, torch.Tensor]) -> Any:
+        """What :meth:`embed` reads, from the inputs alone (data, no parameters; batch
+        axes flattened): the packed slot graph (:meth:`rl.han.HANEncoder.pack`) or
+        the ``(B, state_dim)`` state. Build it once to evaluate a batch several
+        times (a learner's critic and actor steps)."""
+        if self.enc is None:
+            return inputs["state"].reshape(-1, self.dims.state_dim)
+        ref = inputs[GRAPH_FIELDS[0]]
+        lead = ref.ndim - 2  # uav_x is (..., N, 8)
+        g = HeteroGraph(*(inputs[k].reshape(-1, *inputs[k].shape[lead:]) for k in GRAPH_FIELDS))
+        return self.enc.pack(global_neighbourhood(g))
+
+    def embed(self, prepared: Any) -> torch.Tensor:
+        """The ``(B, feat)`` features the head reads besides the action."""
+        if self.enc is None:
+            return prepared
+        return self.enc(prepared).flatten(-2)
+
+    def value(
+        self, x: torch.Tensor, action: torch.Tensor, members: int | None = None
+    ) -> torch.Tensor:
+        """``(B, E)`` values of features ``x (B, feat)`` (:meth:`embed`) and actions
+        ``(B, N, act_dim)``; with ``members = k`` only the first ``k`` ensemble heads
+        (``(B, k)``, e.g. TD3's actor loss reads Q1 alone)."""
+        q = self.head.forward_shared([x, action.reshape(action.shape[0], -1)], members)
+        return q.squeeze(-1)
+
     def forward(self, inputs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
         a, batch = _flat(action, 2)
-        if self.enc is not None:
-            g = HeteroGraph(
-                *(inputs[k].reshape(-1, *inputs[k].shape[len(batch) :]) for k in GRAPH_FIELDS)
-            )
-            x = self.enc(global_neighbourhood(g)).flatten(-2)
-        else:
-            x = inputs["state"].reshape(-1, self.dims.state_dim)
-        x = torch.cat([x, a.flatten(-2)], dim=-1)
-        q = self.head(x.unsqueeze(-2).expand(-1, self.ensemble, -1)).squeeze(-1)
+        q = self.value(self.embed(self.prepare(inputs)), a)
         return q.reshape(*batch, self.ensemble)
+
+
+def _softmax_last(x: torch.Tensor) -> torch.Tensor:
+    """``torch.softmax(x, -1)`` written out (the same function up to round-off): on a
+    CPU torch's kernel is several times slower for a last axis of N = 3 entries."""
+    ex = (x - x.detach().amax(-1, keepdim=True)).exp()
+    return ex / ex.sum(-1, keepdim=True)
 
 
 def _uniform(like: torch.Tensor, gen: torch.Generator | None) -> torch.Tensor:
@@ -249,14 +299,14 @@ def squash(
         p = (
             F.one_hot(logits.argmax(-1), n).to(logits.dtype)
             if mode == "explore"
-            else torch.softmax(logits / cfg.gumbel_tau, dim=-1)
+            else _softmax_last(logits / cfg.gumbel_tau)
         )
     else:
         g = -torch.log(-torch.log(_uniform(logits, gen)))
         if mode == "explore":
             p = F.one_hot((logits + g).argmax(-1), n).to(logits.dtype)
         else:
-            p = torch.softmax((logits + g) / cfg.gumbel_tau, dim=-1)
+            p = _softmax_last((logits + g) / cfg.gumbel_tau)
     parts = [cont[..., :3], off, (2 * p - 1).flatten(-2)]
     if a_dim > sl_mig.stop:
         parts.append(cont[..., sl_mig.stop :])

@@ -231,6 +231,123 @@ def test_han_equals_a_loop_over_the_textbook_equations():
     torch.testing.assert_close(att["semantic"], beta, atol=1e-6, rtol=1e-6)
 
 
+def _old_node_attention(att, h_self, x_nb, proj, e, mask):
+    """rl.han's previous per-meta-path node attention (before the batched rewrite),
+    kept as the reference of the fast path: same parameters, one path at a time."""
+    h, dh = att.heads, att.dh
+    w = proj.weight.view(h, dh, -1)
+    b = proj.bias.view(h, dh)
+    w_e = att.edge.weight.view(h, dh, -1)
+    hs = h_self.unflatten(-1, (h, dh))
+    s_src = (hs * att.a_src).sum(-1)
+    wd = torch.einsum("hdf,hd->fh", w, att.a_dst)
+    s_dst = x_nb @ wd + (b * att.a_dst).sum(-1)
+    s_edge = e @ torch.einsum("hde,hd->eh", w_e, att.a_edge)
+    s_nb = s_src.unsqueeze(-2) + s_dst.unsqueeze(-3) + s_edge
+    s_self = s_src + (hs * att.a_dst).sum(-1)
+    s = torch.cat([s_nb, s_self.unsqueeze(-2)], dim=-2)
+    keep = torch.cat([mask, torch.ones_like(mask[..., :1])], dim=-1).unsqueeze(-1)
+    s = torch.nn.functional.leaky_relu(s, 0.2).masked_fill(~keep, float("-inf"))
+    alpha = torch.softmax(s, dim=-2)
+    a_nb, a_self = alpha[..., :-1, :], alpha[..., -1, :]
+    at = a_nb.transpose(-1, -2)
+    x_bar = (at.flatten(-3, -2) @ x_nb).unflatten(-2, at.shape[-3:-1])
+    e_bar = at @ e
+    z = (
+        torch.einsum("...hf,hdf->...hd", x_bar, w)
+        + a_nb.sum(-2).unsqueeze(-1) * b
+        + torch.einsum("...he,hde->...hd", e_bar, w_e)
+        + a_self.unsqueeze(-1) * hs
+    )
+    return torch.nn.functional.elu(z.flatten(-2)), alpha
+
+
+def _old_han(enc: HANEncoder, nb: Neighbourhood):
+    """rl.han.HANEncoder.forward before the batched rewrite (every variant): the
+    embeddings and the attention dict."""
+    pad = HANEncoder._pad
+    if enc.variant == "no-het":
+        w, ew = enc.node_width, enc.edge_width
+        h_self = enc.proj(pad(nb.self_x, w))
+        x_nb = torch.cat([pad(nb.uav_x, w), pad(nb.mt_x, w)], dim=-2)
+        e = torch.cat([pad(nb.uav_e, ew), pad(nb.mt_e, ew)], dim=-2)
+        mask = torch.cat([nb.uav_mask, nb.mt_mask], dim=-1)
+        z, alpha = _old_node_attention(enc.paths["all"], h_self, x_nb, enc.proj, e, mask)
+        beta = torch.ones(*z.shape[:-2], 1)
+        return z + h_self, {"node": {"all": alpha}, "semantic": beta}
+    h_self = enc.proj_self(nb.self_x)
+    z_uu, a_uu = _old_node_attention(
+        enc.paths["uu"], h_self, nb.uav_x, enc.proj_uav, nb.uav_e, nb.uav_mask
+    )
+    z_mu, a_mu = _old_node_attention(
+        enc.paths["mu"], h_self, nb.mt_x, enc.proj_mt, nb.mt_e, nb.mt_mask
+    )
+    zs = torch.stack([z_uu, z_mu], dim=-2)
+    if enc.variant == "full":
+        beta = torch.softmax((torch.tanh(enc.sem(zs)) * enc.q).sum(-1).mean(-2), dim=-1)
+    else:
+        beta = torch.full((*zs.shape[:-3], 2), 0.5)
+    z = (beta.unsqueeze(-2).unsqueeze(-1) * zs).sum(-2)
+    return z + h_self, {"node": {"uu": a_uu, "mu": a_mu}, "semantic": beta}
+
+
+def _random_masks(nb: Neighbourhood, seed: int) -> Neighbourhood:
+    """``nb`` with random adjacency (some targets with no neighbour at all)."""
+    g = torch.Generator().manual_seed(seed)
+    uu = torch.rand(nb.uav_mask.shape, generator=g) < 0.5
+    mu = torch.rand(nb.mt_mask.shape, generator=g) < 0.3
+    uu[..., 0, :] = False
+    mu[..., 0, :] = False
+    return nb._replace(uav_mask=uu, mt_mask=mu)
+
+
+@pytest.mark.parametrize("variant", ["full", "no-fusion", "no-het"])
+@pytest.mark.parametrize("graph", ["global", "local"])
+@pytest.mark.parametrize("dim, heads", [(16, 4), (64, 4), (12, 3)])
+def test_batched_han_equals_the_per_path_implementation(variant, graph, dim, heads):
+    """The batched encoder (every meta-path and head at once) gives the outputs,
+    attention weights and parameter gradients of the previous per-path code."""
+    torch.manual_seed(1)
+    x = inputs((5,), seed=2)
+    if graph == "global":
+        enc = HANEncoder(8, 8, 3, 5, 5, dim=dim, heads=heads, variant=variant)
+        nb = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
+    else:
+        enc = HANEncoder(8, 1, 1, 3, 5, dim=dim, heads=heads, variant=variant)
+        nb = local_neighbourhood(x["obs"], SC.n_uav, SC.n_mt)
+    for case in (nb, _random_masks(nb, 3)):
+        out, att = enc(case, return_attention=True)
+        ref, ref_att = _old_han(enc, case)
+        torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+        assert att["node"].keys() == ref_att["node"].keys()
+        for k in ref_att["node"]:
+            torch.testing.assert_close(att["node"][k], ref_att["node"][k], atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(att["semantic"], ref_att["semantic"], atol=1e-6, rtol=1e-5)
+        # the packed input gives the same, and so do the gradients
+        torch.testing.assert_close(enc(enc.pack(case)), out, atol=0, rtol=0)
+        w = torch.randn(out.shape, generator=torch.Generator().manual_seed(4))
+        names, params = zip(*enc.named_parameters(), strict=True)
+        g_new = torch.autograd.grad((out * w).sum(), params, allow_unused=True)
+        g_ref = torch.autograd.grad((ref * w).sum(), params, allow_unused=True)
+        for name, a, b in zip(names, g_new, g_ref, strict=True):
+            if b is None:
+                assert a is None or float(a.abs().max()) == 0, name
+                continue
+            tol = 1e-5 * (1 + float(b.abs().max()))
+            torch.testing.assert_close(a, b, atol=tol, rtol=1e-4, msg=name)
+
+
+def test_batched_han_keeps_the_batch_shape():
+    enc = HANEncoder(8, 8, 3, 5, 5, dim=8, heads=2)
+    x = inputs((3, 2))
+    nb = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
+    out, att = enc(nb, return_attention=True)
+    ref, ref_att = _old_han(enc, nb)
+    assert out.shape == (3, 2, SC.n_uav, 8) and att["semantic"].shape == (3, 2, 2)
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(att["node"]["mu"], ref_att["node"]["mu"])
+
+
 def test_attention_weights_are_distributions_over_the_adjacency():
     enc = HANEncoder(8, 8, 3, 5, 5, dim=16, heads=4)
     x = inputs((4,))
@@ -274,6 +391,161 @@ def test_local_neighbourhood_reads_only_the_agents_observation():
     assert nb.self_x.shape == (2, SC.n_uav, 1, 8)
     assert nb.mt_e.shape == (2, SC.n_uav, 1, SC.n_mt, 5)
     assert torch.equal(nb.mt_mask[:, :, 0], obs[..., 8 + 4 * (SC.n_uav - 1) :: 7] > 0.5)
+
+
+# -- the update against its straightforward form ------------------------------
+
+
+def _reference_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """rl.learner.Learner.update before its speed-ups: the critics evaluated from
+    the raw inputs every time (encoder included, with gradient) and one plain
+    ``backward`` for the actor loss."""
+    cfg, dims, gen = lr.cfg, lr.dims, lr.gen
+    ci, nci = lr._critic_inputs(b, ""), lr._critic_inputs(b, "next_")
+    alpha = lr.log_alpha.detach().exp()
+    with torch.no_grad():
+        if cfg.update == "sac":
+            a2, logp2 = squash(cfg, dims, lr.actor(b["next_obs"]), "train", gen)
+            q2 = lr.critic_t(nci, a2).amin(-1) - alpha * logp2.sum(-1)
+        else:
+            mode = "target" if cfg.update == "td3" else "train"
+            a2, _ = squash(cfg, dims, lr.actor_t(b["next_obs"]), mode, gen)
+            q2 = lr.critic_t(nci, a2)
+            q2 = q2.amin(-1) if cfg.twin else q2[..., 0]
+        y = b["reward"] + cfg.gamma * (1.0 - b["terminated"]) * q2
+    q = lr.critic(ci, b["action"])
+    critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
+    lr.critic_opt.zero_grad(set_to_none=True)
+    critic_loss.backward()
+    lr.critic_opt.step()
+    lr.updates += 1
+    out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
+    if lr.updates % cfg.policy_delay:
+        return out
+    a, logp = squash(cfg, dims, lr.actor(b["obs"]), "train", gen)
+    qa = lr.critic(ci, a)
+    if cfg.update == "sac":
+        actor_loss = (alpha * logp.sum(-1) - qa.amin(-1)).mean()
+    else:
+        actor_loss = -qa[..., 0].mean()
+    lr.actor_opt.zero_grad(set_to_none=True)
+    actor_loss.backward()
+    lr.actor_opt.step()
+    out["actor_loss"] = actor_loss.detach()
+    if cfg.update == "sac" and cfg.learn_alpha:
+        alpha_loss = -(lr.log_alpha * (logp.detach() + lr.target_entropy)).mean()
+        lr.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        lr.alpha_opt.step()
+        out["alpha"] = alpha.detach()
+    with torch.no_grad():
+        pairs = [(lr.critic_t, lr.critic)]
+        if cfg.update != "sac":
+            pairs.append((lr.actor_t, lr.actor))
+        for tgt, src in pairs:
+            torch._foreach_lerp_(list(tgt.parameters()), list(src.parameters()), cfg.tau)
+    return out
+
+
+def _batch(cfg: AlgoConfig, n: int, seed: int) -> dict[str, torch.Tensor]:
+    dims = dims_of(SC, cfg)
+    cur, nxt = inputs((n,), seed), inputs((n,), seed + 100)
+    fields = ("obs", *(GRAPH_FIELDS if cfg.encoder == "han" else ("state",)))
+    g = torch.Generator().manual_seed(seed)
+    b = {k: cur[k] for k in fields} | {f"next_{k}": nxt[k] for k in fields}
+    b["action"] = torch.rand((n, SC.n_uav, dims.act_dim), generator=g) * 2 - 1
+    b["reward"] = torch.randn((n,), generator=g)
+    b["terminated"] = (torch.rand((n,), generator=g) < 0.2).float()
+    return b
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_update_equals_its_straightforward_form(name):
+    """Learner.update (packed inputs, encoder without gradient in the actor step, Q1
+    alone for TD3, gradients for the actor only, fused Adam) moves every network
+    as the straightforward update with plain Adam does."""
+    cfg = tiny(name, batch_size=32)
+    dims = dims_of(SC, cfg)
+    fast, ref = Learner(cfg, dims, seed=7), Learner(cfg, dims, seed=7)
+    ref.actor_opt = torch.optim.Adam(ref.actor.parameters(), lr=cfg.actor_lr)
+    ref.critic_opt = torch.optim.Adam(ref.critic.parameters(), lr=cfg.critic_lr)
+    for step in range(4):
+        b = _batch(cfg, 32, step)
+        out, want = fast.update(b), _reference_update(ref, b)
+        assert out.keys() == want.keys()
+        for k in want:
+            torch.testing.assert_close(out[k], want[k], atol=1e-5, rtol=1e-4)
+    for net in ("actor", "critic", "actor_t", "critic_t"):
+        a, r = getattr(fast, net).state_dict(), getattr(ref, net).state_dict()
+        for k in r:
+            torch.testing.assert_close(a[k], r[k], atol=1e-6, rtol=1e-5, msg=f"{net}.{k}")
+    torch.testing.assert_close(fast.log_alpha, ref.log_alpha)
+    assert torch.equal(fast.gen.get_state(), ref.gen.get_state())  # same noise draws
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "matd3"])
+def test_critic_members_and_prepared_inputs(name):
+    cfg = tiny(name)
+    dims = dims_of(SC, cfg)
+    critic = Critic(cfg, dims)
+    x = inputs((6,))
+    a = torch.rand((6, SC.n_uav, dims.act_dim)) * 2 - 1
+    q = critic(x, a)
+    emb = critic.embed(critic.prepare(x))
+    torch.testing.assert_close(critic.value(emb, a), q, atol=0, rtol=0)
+    torch.testing.assert_close(critic.value(emb, a, members=1), q[:, :1], atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "maddpg", "masac"])
+def test_critic_head_in_parts_equals_the_concatenated_input(name):
+    """Critic.value (the first layer fed embedding and action separately, or only
+    the first members) equals the ensemble MLP on the concatenated, expanded input
+    (the previous code path), values and gradients."""
+    cfg = tiny(name)
+    dims = dims_of(SC, cfg)
+    critic = Critic(cfg, dims)
+    emb = critic.embed(critic.prepare(inputs((6,)))).detach().requires_grad_(True)
+    a = (torch.rand((6, SC.n_uav, dims.act_dim)) * 2 - 1).requires_grad_(True)
+    x = torch.cat([emb, a.flatten(-2)], dim=-1)
+    ref = critic.head(x.unsqueeze(-2).expand(-1, critic.ensemble, -1)).squeeze(-1)
+    q = critic.value(emb, a)
+    torch.testing.assert_close(q, ref, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(critic.value(emb, a, members=1), ref[:, :1], atol=1e-6, rtol=1e-5)
+    w = torch.randn(q.shape)
+    params = [emb, a, *critic.head.parameters()]
+    g = torch.autograd.grad((q * w).sum(), params)
+    g_ref = torch.autograd.grad((ref * w).sum(), params)
+    for x1, x2 in zip(g, g_ref, strict=True):
+        torch.testing.assert_close(x1, x2, atol=1e-6, rtol=1e-5)
+    with pytest.raises(ValueError, match="width"):
+        critic.head.forward_shared([emb])
+
+
+def test_written_out_softmax_equals_torch_softmax():
+    from rl.nets import _softmax_last
+
+    x = torch.randn(50, 10, 3) * 20
+    torch.testing.assert_close(_softmax_last(x), torch.softmax(x, -1))
+    x.requires_grad_(True)
+    w = torch.randn(50, 10, 3)
+    (ga,) = torch.autograd.grad((_softmax_last(x) * w).sum(), x)
+    (gb,) = torch.autograd.grad((torch.softmax(x, -1) * w).sum(), x)
+    torch.testing.assert_close(ga, gb)
+
+
+def test_shipped_policy_acts_as_with_the_per_path_encoder():
+    pol = load_policy("han-matd3-calibrated-v1")
+    actor = pol.actor
+    obs = inputs((16,), seed=5)["obs"]
+    with torch.no_grad():
+        pre = actor(obs)
+        flat = obs.reshape(-1, *obs.shape[-2:])
+        emb, _ = _old_han(actor.enc, local_neighbourhood(flat, SC.n_uav, SC.n_mt))
+        ref = actor.head(emb.squeeze(-2)).reshape(pre.shape)
+    torch.testing.assert_close(pre, ref, atol=1e-5, rtol=1e-5)
+    a, _ = squash(pol.cfg, pol.dims, pre, "exec")
+    b, _ = squash(pol.cfg, pol.dims, ref, "exec")
+    torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
 
 
 # -- training, resumption, seeding -------------------------------------------
