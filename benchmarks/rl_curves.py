@@ -5,8 +5,9 @@
 
 ``run`` trains each (algorithm, seed) pair in turn with ``python -m rl train`` (the
 same code as ``uavopt train``; finished runs are skipped, interrupted ones resume
-from their checkpoint, and a run folder written to in the last 5 minutes is left to
-the worker on it, so that several workers can share one ``--out``). Every
+from their checkpoint). Several workers can share one ``--out``: a worker claims a
+run folder by creating its ``worker.lock`` (atomically, holding its PID) and skips a
+folder whose lock names a live process; a lock left by a dead worker is taken over. Every
 algorithm gets the same budget and the same defaults.
 ``table`` prints, per algorithm, the mean ± std over seeds of the last evaluation
 (return, latency, energy, similarity, violations on the fixed evaluation seeds) as
@@ -18,9 +19,9 @@ that stay there), and plots the evaluation return against transitions.
 
 import argparse
 import csv
+import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,48 @@ def _run_dir(out: Path, algo: str, seed: int) -> Path:
     return out / f"{algo}_calibrated-v1_seed{seed}"
 
 
+LOCK = "worker.lock"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _claim(folder: Path) -> bool:
+    """Create ``folder/worker.lock`` holding this PID; False if a live worker holds it.
+
+    A lock whose PID is dead is renamed away (atomic: of two workers taking it
+    over, one rename succeeds) and the claim is tried again.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = folder / LOCK
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text() or 0)
+            except (FileNotFoundError, ValueError):
+                pid = 0
+            if pid and _alive(pid):
+                return False
+            try:
+                os.rename(lock, folder / f"{LOCK}.stale.{os.getpid()}")
+            except FileNotFoundError:
+                pass  # another worker took it over first: try again
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        return True
+    return False
+
+
 def run(args: argparse.Namespace) -> None:
     out = Path(args.out)
     for seed in parse_seeds(args.seeds):
@@ -46,17 +89,17 @@ def run(args: argparse.Namespace) -> None:
             folder = _run_dir(out, algo, seed)
             if (folder / "policy.pt").exists():
                 continue
-            # another worker is on it (a file written in the last 5 minutes)
-            if folder.exists() and any(
-                time.time() - f.stat().st_mtime < 300 for f in folder.iterdir()
-            ):
-                print(f"skip {folder.name}: in progress elsewhere", flush=True)
+            if not _claim(folder):
+                print(f"skip {folder.name}: another worker is on it", flush=True)
                 continue
-            cmd = [sys.executable, "-m", "rl", "train", "--algo", algo, "--seed", str(seed)]
-            cmd += ["--steps", str(args.steps), "--eval-every", str(args.eval_every)]
-            cmd += ["--checkpoint-every", str(args.eval_every), "--out", str(out), "--quiet"]
-            print(" ".join(cmd[1:]), flush=True)
-            subprocess.run(cmd, cwd=ROOT, check=True)
+            try:
+                cmd = [sys.executable, "-m", "rl", "train", "--algo", algo, "--seed", str(seed)]
+                cmd += ["--steps", str(args.steps), "--eval-every", str(args.eval_every)]
+                cmd += ["--checkpoint-every", str(args.eval_every), "--out", str(out), "--quiet"]
+                print(" ".join(cmd[1:]), flush=True)
+                subprocess.run(cmd, cwd=ROOT, check=True)
+            finally:
+                (folder / LOCK).unlink(missing_ok=True)
 
 
 def _read(p: Path) -> list[dict[str, float]]:

@@ -37,3 +37,19 @@ def test_bad_arguments_are_named():
         plateau(_rows([-1, -2, -3]))
     with pytest.raises(ValueError, match="frac"):
         plateau(_rows([-1, -2, -3, -4, -5]), frac=0)
+
+
+def test_workers_claim_a_run_folder_once(tmp_path):
+    import subprocess
+    import sys
+
+    from benchmarks.rl_curves import LOCK, _claim
+
+    run = tmp_path / "han-matd3_calibrated-v1_seed0"
+    assert _claim(run)
+    assert not _claim(run)  # held by a live process (this one)
+    done = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    (run / LOCK).write_text(done.stdout.strip())  # a worker that has exited
+    assert _claim(run)
+    assert (run / LOCK).read_text() == str(__import__("os").getpid())
