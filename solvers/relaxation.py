@@ -129,20 +129,17 @@ def conic_relaxation(
     row += 1
     n_nonneg = row - n_zero
 
-    def soc(t: np.ndarray, v_var: np.ndarray, v_opt: tuple | None, u: tuple) -> None:
-        """(t + v, 2u, t − v) ∈ SOC(3) per term; v a variable, or a sum of options
-        (v_opt = (term of each option, options)); u = (term, variable, coefficient)."""
+    def soc(t: np.ndarray, v: tuple, u: tuple) -> None:
+        """(t + v, 2u, t − v) ∈ SOC(3), one cone per entry of the epigraph ``t``;
+        ``v`` and ``u`` are linear forms given as (cone of each term, variable,
+        coefficient)."""
         nonlocal row
         base = row + 3 * np.arange(len(t))
         put(base, t, -1.0)
         put(base + 2, t, -1.0)
-        if v_opt is None:
-            put(base, v_var, -1.0)
-            put(base + 2, v_var, 1.0)
-        else:
-            term, var = v_opt
-            put(base[term], var, -1.0)
-            put(base[term] + 2, var, 1.0)
+        term, var, coef = v
+        put(base[term], var, -coef)
+        put(base[term] + 2, var, coef)
         term, var, coef = u
         put(base[term] + 1, var, -2.0 * coef)
         b.append(np.zeros(3 * len(t)))
@@ -152,10 +149,11 @@ def conic_relaxation(
     sq_b = np.sqrt(opts["b"])[mt[j_mig], s[j_mig], k[j_mig]]
     sq_c = np.sqrt(opts["c"])[mt[j_off]]
     sq_e = np.sqrt(opts["e"])[p_keys // n]
-    soc(t_a, v_x, None, (x_of, j_off, sq_a))  # a I² / x
-    soc(t_b, v_z, None, (z_of, j_mig, sq_b))  # (Σ √b y)² / z
-    soc(t_c, v_p, None, (p_of, j_off, sq_c))  # c E² / φ
-    soc(t_e, None, (p_of, j_off), (np.arange(nphi), v_p, sq_e))  # e φ² / E
+    own = np.arange  # a share variable is its own cone's v (or u), coefficient 1
+    soc(t_a, (own(nx), v_x, 1.0), (x_of, j_off, sq_a))  # a I² / x
+    soc(t_b, (own(nz), v_z, 1.0), (z_of, j_mig, sq_b))  # (Σ √b y)² / z
+    soc(t_c, (own(nphi), v_p, 1.0), (p_of, j_off, sq_c))  # c E² / φ
+    soc(t_e, (p_of, j_off, 1.0), (own(nphi), v_p, sq_e))  # e φ² / E
     n_soc = nx + nz + 2 * nphi
 
     a_mat = sparse.csc_matrix(
