@@ -1,7 +1,7 @@
 """Learning curves of every registered algorithm over several seeds, and their table.
 
     python benchmarks/rl_curves.py run  --steps 30000 --seeds 0-2 --out runs/cmp
-    python benchmarks/rl_curves.py table --out runs/cmp [--png curves.png]
+    python benchmarks/rl_curves.py table --out runs/cmp [--png curves.png] [--at 100000]
 
 ``run`` trains each (algorithm, seed) pair in turn with ``python -m rl train`` (the
 same code as ``uavopt train``; finished runs are skipped, interrupted ones resume
@@ -113,6 +113,9 @@ def table(args: argparse.Namespace) -> None:
     for algo in ALGORITHMS:
         runs = sorted(out.glob(f"{algo}_calibrated-v1_seed*"))
         rows = [_read(r / "eval.csv") for r in runs if (r / "policy.pt").exists()]
+        if args.at is not None:  # the same runs cut at a common budget
+            rows = [[e for e in r if e["env_steps"] <= args.at] for r in rows]
+            rows = [r for r in rows if r and r[-1]["env_steps"] == args.at]
         if rows:
             curves[algo] = rows
     heads = ["plateau at", "plateau wall [min]", "stable"]
@@ -170,6 +173,12 @@ def main() -> None:
     t = sub.add_parser("table")
     t.add_argument("--out", default="runs/cmp")
     t.add_argument("--png")
+    t.add_argument(
+        "--at",
+        type=int,
+        help="cut every curve at this many transitions (runs that did not reach it are "
+        "left out); a longer run's first N transitions are those of an N-transition run",
+    )
     t.set_defaults(func=table)
     args = p.parse_args()
     args.func(args)
