@@ -154,6 +154,10 @@ def allocation_objective(
     return terms.sum(axis=-1)
 
 
+#: Share of its pool given to a task whose coefficient is 0 (see inverse_share_kkt).
+ZERO_COEF_SHARE = 1e-9
+
+
 def _groups(owner: np.ndarray, n: int) -> np.ndarray:
     """``(..., N, M)`` 0/1 membership of each task in each UAV's pool."""
     return (owner[..., None, :] == np.arange(n)[:, None]).astype(float)
@@ -173,12 +177,25 @@ def inverse_share_kkt(coef: np.ndarray, owner: np.ndarray, n: int, pool: float) 
     """argmin Σ_m coef_m / x_m s.t. Σ_{m in pool k} x_m ≤ pool, for every pool k.
 
     KKT: x_m = pool √coef_m / Σ_j √coef_j within each pool. ``(..., M) -> (..., M)``.
+
+    A task with coef 0 (a link of infinite SINR: two UAVs at one point) needs only
+    some positive share, and the infimum is not attained at any; it gets
+    :data:`ZERO_COEF_SHARE` of the pool and the others share the rest as above (a
+    pool of such tasks alone is split equally), so every used share is positive
+    and the objective is within a relative 1e-9 of the infimum.
     """
     root = np.sqrt(coef)
     g = _groups(owner, n)
+    used = owner >= 0
     per_task = _per_task(g, _per_pool(g, root))
+    zero = used & (root == 0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        x = np.where((owner >= 0) & (per_task > 0), pool * root / per_task, 0.0)
+        x = np.where(used & (per_task > 0), pool * root / per_task, 0.0)
+        if zero.any():  # rare: the pools holding a zero-coefficient task
+            n_zero = _per_task(g, _per_pool(g, zero.astype(float)))
+            n_used = _per_task(g, _per_pool(g, used.astype(float)))
+            mixed = np.where(zero, ZERO_COEF_SHARE * pool, (1 - ZERO_COEF_SHARE * n_zero) * x)
+            x = np.where(used, np.where(per_task > 0, mixed, pool / n_used), 0.0)
     return x
 
 

@@ -146,3 +146,30 @@ def test_bad_patterns_are_refused():
         allocate(sc, state, offload.astype(float), migrate)
     with pytest.raises(ValueError, match="method must be"):
         allocate(sc, state, offload, migrate, method="scip")
+
+
+def test_a_migration_of_infinite_sinr_gets_a_positive_share_and_finite_cost():
+    """b = 0 (two UAVs at one point): the KKT share is positive, not 0, so the
+    migration takes no time and C(t) is finite. Alone in its pool it gets the pool;
+    beside others, ZERO_COEF_SHARE of it, and they lose a relative 1e-9."""
+    from solvers.allocation import ZERO_COEF_SHARE, inverse_share_kkt
+
+    sc = uavopt.load_scenario(n_uav=2, n_mt=2)
+    state = uavopt.State(
+        uav_pos=np.array([[0.0, 0, 60], [0, 0, 60]]),
+        mt_pos=np.array([[10.0, 10, 0], [20, 5, 0]]),
+        mt_vel=np.zeros(2),
+        mt_heading=np.zeros(2),
+        mt_heading_mean=np.zeros(2),
+        task_bits=np.full(2, 4e6),
+        battery=np.full(2, sc.e_batt),
+        t=np.array(0),
+    )
+    res = allocate(sc, state, np.array([0, 0]), np.array([1, -1]))
+    assert res.bw_mig[0] == sc.bw_a2a  # alone in UAV 0's A2A pool
+    assert np.isfinite(res.cost) and res.metrics.violations["bw_mig_positive"] == 0
+    x = inverse_share_kkt(np.array([0.0, 1.0, 4.0]), np.array([0, 0, 0]), 1, 1.0)
+    eps = ZERO_COEF_SHARE
+    np.testing.assert_allclose(x, [eps, (1 - eps) / 3, 2 * (1 - eps) / 3], rtol=1e-12)
+    alone = inverse_share_kkt(np.array([0.0, 0.0, 2.0]), np.array([0, 0, 1]), 2, 1.0)
+    np.testing.assert_allclose(alone, [0.5, 0.5, 1.0])

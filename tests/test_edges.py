@@ -111,3 +111,27 @@ def test_reflection_matches_the_reference_at_exact_wall_multiples():
         want_flip.append(f)
     np.testing.assert_array_equal(folded, want)
     np.testing.assert_array_equal(flip, want_flip)
+
+
+def _colocated(sc):
+    """Two UAVs at one point (both clipped into a corner), one MT served by UAV 0."""
+    state = _state(sc, [[0, 0, 60], [0, 0, 60]], [[10, 10, 0]])
+    ch = uavopt.channel_state(sc, state.uav_pos, state.mt_pos)
+    assert ch.sinr_a2a[0, 1] == np.inf
+    return state
+
+
+def test_migration_between_colocated_uavs_is_instant_or_starved_never_nan():
+    """r = inf on the A2A link: a positive share migrates in no time; a zero share is
+    starved (inf s, flagged), not 0 · inf = NaN."""
+    sc = uavopt.load_scenario(n_uav=2, n_mt=1)
+    state = _colocated(sc)
+    dec = policies.greedy(sc, state).replace(offload=np.array([0]), migrate=np.array([1]))
+    dec = dec.replace(bw=np.array([sc.bw_uav]), cpu=np.array([sc.f_uav]))
+    some = uavopt.evaluate_slot(sc, state, dec.replace(bw_mig=np.array([1e3])))
+    none = uavopt.evaluate_slot(sc, state, dec.replace(bw_mig=np.array([0.0])))
+    lat_no_mig = uavopt.evaluate_slot(sc, state, dec.replace(migrate=np.array([-1]))).latency
+    np.testing.assert_allclose(some.latency, lat_no_mig, rtol=1e-12)  # L_mig = 0
+    assert none.latency[0] == np.inf and not np.isnan(none.cost)
+    assert none.violations["bw_mig_positive"] == 1
+    assert uavopt.cost.rate(0.0, np.inf) == 0.0

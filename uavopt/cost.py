@@ -45,9 +45,19 @@ def exec_cycles(sc: Scenario, u: np.ndarray) -> np.ndarray:
 
 
 def rate(bw: np.ndarray, sinr: np.ndarray) -> np.ndarray:
-    """Shannon rate W log2(1 + r) [bit/s] for bandwidth ``bw`` [Hz], linear SINR."""
+    """Shannon rate W log2(1 + r) [bit/s] for bandwidth ``bw`` [Hz], linear SINR.
+
+    No bandwidth, no rate: ``bw`` ≤ 0 gives 0 even where r = inf (two UAVs at one
+    point), where the product 0 · inf would be NaN; the latency is then inf.
+    """
     bw = bk.asfloat(bw)
-    return bw * bk.namespace(bw).log2(1.0 + bk.asfloat(sinr, bw))
+    xp = bk.namespace(bw)
+    with bk.errstate(invalid="ignore"):
+        out = bw * xp.log2(1.0 + bk.asfloat(sinr, bw))
+    starved = bw <= 0
+    if starved.any():  # rare: only then pay for the where
+        out = xp.where(starved, bw * 0.0, out)
+    return out
 
 
 def _over(num: np.ndarray, den: np.ndarray) -> np.ndarray:
