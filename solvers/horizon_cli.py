@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import uavopt
-from uavopt.io import atomic_write_text, format_table, read_json, write_csv
+from uavopt.io import atomic_write_text, write_csv
 from uavopt.rollout import run_episode
 
 __all__ = ["METHODS", "register", "solve_episode"]
@@ -134,9 +134,13 @@ _FLAGS = {
 
 
 def _cmd(args: argparse.Namespace) -> None:
-    from tqdm import tqdm
-
-    from uavopt.cli import episodes_from_args, plot_paths, scenario_from_args
+    from uavopt.cli import (
+        cached_episodes,
+        episodes_from_args,
+        plot_paths,
+        report_episodes,
+        scenario_from_args,
+    )
 
     sc = scenario_from_args(args)
     seeds, horizon = episodes_from_args(args, sc)
@@ -155,22 +159,10 @@ def _cmd(args: argparse.Namespace) -> None:
     atomic_write_text(out / f"{tag}_scenario.toml", uavopt.dump_scenario(sc))
     if args.method == "planner" and not args.quiet:
         print("planner: clairvoyant reference (knows MT motion and tasks in advance)")
-    todo = [s for s in seeds if not (ep_dir / f"seed_{s}.json").exists()]
-    bar = tqdm(
-        total=len(todo) * horizon,
-        desc=f"solve {args.method}",
-        unit="slot",
-        disable=args.quiet or not todo,
-        leave=False,
-    )
-    rows = []
-    for seed in seeds:
-        cached = ep_dir / f"seed_{seed}.json"
-        if cached.exists():
-            rows.append(read_json(cached))
-            continue
+
+    def one(seed: int, progress: Any) -> dict[str, Any]:
         row, slots, uav, mt, planned = solve_episode(
-            sc, args.method, seed, horizon, options, progress=bar.update
+            sc, args.method, seed, horizon, options, progress=progress
         )
         row["key"] = key  # which options made it (episodes/<tag>_<key>/)
         write_csv(ep_dir / f"seed_{seed}_slots.csv", slots)
@@ -179,15 +171,18 @@ def _cmd(args: argparse.Namespace) -> None:
             png = out / f"{tag}_seed{seed}_paths.png"
             title = f"{sc.name}, {args.method}, seed {seed}, {horizon} slots"
             plot_paths(png, sc, uav, mt, title, planned=planned)
-        atomic_write_text(cached, json.dumps(row))  # last: the episode is finished
-        rows.append(row)
-    bar.close()
-    csv_path = out / f"{tag}.csv"
-    write_csv(csv_path, rows)
-    if not args.quiet:
-        print(f"scenario {sc.name}, method {args.method}, {horizon} slots per episode")
-        print(format_table([{c: r[c] for c in SCREEN} for r in rows]))
-    print(f"wrote {csv_path}")
+        return row
+
+    rows = cached_episodes(
+        ep_dir, seeds, horizon, one, desc=f"solve {args.method}", quiet=args.quiet
+    )
+    report_episodes(
+        rows,
+        out / f"{tag}.csv",
+        f"scenario {sc.name}, method {args.method}, {horizon} slots per episode",
+        SCREEN,
+        args.quiet,
+    )
 
 
 def register(sub: Any) -> None:

@@ -10,6 +10,7 @@ import hashlib
 import json
 import sys
 import tomllib
+from collections.abc import Callable
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, NoReturn
@@ -27,7 +28,15 @@ from .scenario import (
     parameter_table,
 )
 
-__all__ = ["episodes_from_args", "fail", "main", "plot_paths", "scenario_from_args"]
+__all__ = [
+    "cached_episodes",
+    "episodes_from_args",
+    "fail",
+    "main",
+    "plot_paths",
+    "report_episodes",
+    "scenario_from_args",
+]
 
 SCREEN_COLUMNS = ["seed", "latency", "energy", "similarity", "sem_ok", "violations", "return"]
 
@@ -137,9 +146,52 @@ def plot_paths(
     plt.close(fig)
 
 
-def _cmd_simulate(args: argparse.Namespace) -> None:
+def cached_episodes(
+    ep_dir: Path,
+    seeds: list[int],
+    horizon: int,
+    run: Callable[[int, Callable[[int], None]], dict[str, Any]],
+    desc: str,
+    quiet: bool = False,
+    reuse: Callable[[int], bool] = lambda seed: True,
+) -> list[dict[str, Any]]:
+    """One row per seed: ``ep_dir/seed_S.json`` where it exists (and ``reuse(S)``),
+    else ``run(S, progress)``, whose row is then stored atomically, last, so that an
+    interrupted command loses no finished episode. ``progress(k)`` advances a tqdm
+    bar over the slots still to run.
+    """
     from tqdm import tqdm
 
+    todo = [s for s in seeds if not (ep_dir / f"seed_{s}.json").exists()]
+    bar = tqdm(
+        total=len(todo) * horizon, desc=desc, unit="slot", disable=quiet or not todo, leave=False
+    )
+    rows = []
+    for seed in seeds:
+        cached = ep_dir / f"seed_{seed}.json"
+        if cached.exists() and reuse(seed):
+            rows.append(read_json(cached))
+            continue
+        row = run(seed, bar.update)
+        atomic_write_text(cached, json.dumps(row))
+        rows.append(row)
+    bar.close()
+    return rows
+
+
+def report_episodes(
+    rows: list[dict[str, Any]], csv_path: Path, header: str, columns: list[str], quiet: bool
+) -> None:
+    """Write the episode rows to ``csv_path``; unless ``quiet``, print ``header`` and a
+    table of ``columns``."""
+    write_csv(csv_path, rows)
+    if not quiet:
+        print(header)
+        print(format_table([{c: r[c] for c in columns} for r in rows]))
+    print(f"wrote {csv_path}")
+
+
+def _cmd_simulate(args: argparse.Namespace) -> None:
     from .rollout import run_episode
 
     sc = scenario_from_args(args)
@@ -154,37 +206,36 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
     ).hexdigest()[:16]
     ep_dir = out / "episodes" / f"{tag}_{key}"
     atomic_write_text(out / f"{tag}_scenario.toml", dump_scenario(sc))
-    rows = []
-    todo = [s for s in seeds if not (ep_dir / f"seed_{s}.json").exists()]
-    bar = tqdm(
-        total=len(todo) * horizon,
-        desc=f"simulate {args.policy}",
-        unit="slot",
-        disable=args.quiet or not todo,
-        leave=False,
-    )
-    for seed in seeds:
-        cached = ep_dir / f"seed_{seed}.json"
-        want_plot = args.plot and seed == seeds[0]
-        if cached.exists() and not want_plot:
-            rows.append(read_json(cached))
-            continue
-        ep = run_episode(sc, policy, seed, horizon, record=want_plot, progress=bar.update)
-        row = {"seed": seed, "scenario": sc.name, "policy": args.policy, **ep.summary}
-        atomic_write_text(cached, json.dumps(row))
-        rows.append(row)
+
+    def plotted(seed: int) -> bool:  # the first seed's paths, when --plot
+        return bool(args.plot) and seed == seeds[0]
+
+    def one(seed: int, progress: Callable[[int], None]) -> dict[str, Any]:
+        want_plot = plotted(seed)
+        ep = run_episode(sc, policy, seed, horizon, record=want_plot, progress=progress)
         if want_plot:
             png = out / f"{tag}_seed{seed}_paths.png"
             title = f"{sc.name}, policy {args.policy}, seed {seed}, {horizon} slots"
             plot_paths(png, sc, ep.uav_path, ep.mt_path, title)
             print(f"wrote {png}")
-    bar.close()
-    csv_path = out / f"{tag}.csv"
-    write_csv(csv_path, rows)
-    if not args.quiet:
-        print(f"scenario {sc.name}, policy {args.policy}, {horizon} slots per episode")
-        print(format_table([{c: r[c] for c in SCREEN_COLUMNS} for r in rows]))
-    print(f"wrote {csv_path}")
+        return {"seed": seed, "scenario": sc.name, "policy": args.policy, **ep.summary}
+
+    rows = cached_episodes(
+        ep_dir,
+        seeds,
+        horizon,
+        one,
+        desc=f"simulate {args.policy}",
+        quiet=args.quiet,
+        reuse=lambda seed: not plotted(seed),  # a plot needs the episode's paths
+    )
+    report_episodes(
+        rows,
+        out / f"{tag}.csv",
+        f"scenario {sc.name}, policy {args.policy}, {horizon} slots per episode",
+        SCREEN_COLUMNS,
+        args.quiet,
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
