@@ -7,6 +7,8 @@ Paper scale (N = 3, M = 10 in both presets). The vectorised ``step`` runs at bat
 offloaded tasks migrated to another UAV (so the migration path is exercised); the
 reference (tests/reference.py: plain Python loops over UAVs and MTs) runs the same
 slot one entry at a time, in the same process. ``numpy`` is the default backend;
+``numpy`` runs ``step`` as it runs by default (on 2 threads from
+``uavopt.slot.THREAD_MIN_ROWS`` rows on), ``numpy-1t`` with ``threads=1``;
 ``torch-cpu`` is the same code on float64 tensors (``--device cuda`` adds a GPU
 column when one is there). Each figure is the best of 3 repeats; the ratio columns
 divide by the reference's slots/s.
@@ -62,17 +64,28 @@ def main() -> None:
         backends += ["cpu", *args.device]
     except ImportError:
         pass
-    names = ["numpy" if b is None else f"torch-{b}" for b in backends]
+    # (label, backend, threads): numpy as step runs it by default, numpy on one
+    # thread, then torch
+    runs: list[tuple[str, str | None, int | None]] = [("numpy", None, None), ("numpy-1t", None, 1)]
+    runs += [(f"torch-{b}", b, None) for b in backends[1:]]
     print(f"scenario {sc.name}: N = {sc.n_uav}, M = {sc.n_mt}; reference {ref_rate:,.0f} slots/s")
-    head = "".join(f"{n + ' slots/s':>20}{'x ref':>8}" for n in names)
+    print(
+        f"numpy: step's default threads (uavopt.slot.default_threads: "
+        f"{uavopt.slot.default_threads(4096)} at batch 4096); numpy-1t: threads=1"
+    )
+    head = "".join(f"{n + ' slots/s':>20}{'x ref':>8}" for n, _, _ in runs)
     print(f"{'batch':>6}{head}")
     for batch in [1, 64, 1024, 4096]:
         state = uavopt.reset(sc, rng, (batch,))
         dec = _decision(sc, state, rng)
         cells = ""
-        for b in backends:
+        for _, b, threads in runs:
             s_b, d_b = state.to(b), dec.to(b)
-            rate = best_rate(lambda s=s_b, d=d_b: uavopt.step(sc, s, d, rng), args.seconds, batch)
+
+            def one(s=s_b, d=d_b, th=threads):
+                uavopt.step(sc, s, d, rng, threads=th)
+
+            rate = best_rate(one, args.seconds, batch)
             cells += f"{rate:20,.0f}{rate / ref_rate:8.1f}"
         print(f"{batch:>6}{cells}")
 

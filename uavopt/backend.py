@@ -120,7 +120,8 @@ def take_along(x: Any, idx: Any, axis: int) -> Any:
 
 
 def take_rows(x: Any, idx: Any) -> Any:
-    """Rows ``x[idx]`` of a 2-D ``x`` for an integer array ``idx`` of any shape."""
+    """Rows ``x[idx]`` of a 2-D ``x`` (entries of a 1-D one) for an integer array
+    ``idx`` of any shape."""
     if is_torch(x):
         return x[idx]
     return np.take(x, idx, axis=0)

@@ -51,9 +51,17 @@ def db_to_linear(x_db: np.ndarray | float) -> np.ndarray | float:
 def _pair_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """‖a - b‖ over the last axis (length 3), broadcasting the others.
 
-    Summed coordinate by coordinate: three strided slices are much faster in numpy
-    than a reduction over a trailing axis of length 3.
+    Summed coordinate by coordinate, ((a0-b0)² + (a1-b1)²) + (a2-b2)², the same
+    operations in the same order on every path below, so that every path gives the
+    same bits. ``a`` and ``b`` of one shape (numpy) take the difference in one
+    contiguous pass first: much faster than three strided slices.
     """
+    if not bk.is_torch(a) and a.shape == b.shape:
+        d = a - b
+        d *= d
+        total = d[..., 0] + d[..., 1]
+        total += d[..., 2]
+        return np.sqrt(total, out=total)
     total = None
     for k in range(3):
         d = a[..., k] - b[..., k]
@@ -61,14 +69,43 @@ def _pair_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return namespace(total).sqrt(total)
 
 
+#: Batch rows from which the numpy pair distances between two point sets run with
+#: the batch as the innermost (longest) axis; below, the broadcast form is faster.
+BATCH_LAST_MIN_ROWS = 64
+
+
+def _cross_distance(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """‖p_i - q_j‖ for ``p (..., P, 3)``, ``q (..., Q, 3)`` -> ``(..., P, Q)``.
+
+    numpy with many batch rows: the broadcast over two short axes makes numpy's inner
+    loops 3 long, so the points are moved to a batch-last layout ``(P, 3, rows)``
+    first (inner loops as long as the batch), computed as a
+    ``(P, Q, rows)`` array, copied back to C order; the numbers are those of
+    :func:`_pair_distance`.
+    """
+    batch = tuple(p.shape[:-2])
+    rows = int(np.prod(batch, dtype=np.int64))
+    if bk.is_torch(p) or rows < BATCH_LAST_MIN_ROWS or tuple(q.shape[:-2]) != batch:
+        return _pair_distance(p[..., :, None, :], q[..., None, :, :])
+    pt = np.ascontiguousarray(p.reshape(rows, *p.shape[-2:]).transpose(1, 2, 0))
+    qt = pt if q is p else np.ascontiguousarray(q.reshape(rows, *q.shape[-2:]).transpose(1, 2, 0))
+    d = pt[:, None] - qt[None, :]  # (P, Q, 3, rows)
+    d *= d
+    total = d[:, :, 0] + d[:, :, 1]
+    total += d[:, :, 2]
+    np.sqrt(total, out=total)
+    out = np.ascontiguousarray(total.transpose(2, 0, 1))  # C order for what follows
+    return out.reshape(*batch, p.shape[-2], q.shape[-2])
+
+
 def mt_distances(uav_pos: np.ndarray, mt_pos: np.ndarray) -> np.ndarray:
     """UAV-MT distances d_{n,m}: ``(..., N, 3), (..., M, 3) -> (..., N, M)`` [m]."""
-    return _pair_distance(uav_pos[..., :, None, :], mt_pos[..., None, :, :])
+    return _cross_distance(uav_pos, mt_pos)
 
 
 def uav_distances(uav_pos: np.ndarray) -> np.ndarray:
     """UAV-UAV distances d_{n,n'}: ``(..., N, 3) -> (..., N, N)`` [m]."""
-    return _pair_distance(uav_pos[..., :, None, :], uav_pos[..., None, :, :])
+    return _cross_distance(uav_pos, uav_pos)
 
 
 def coverage(sc: Scenario, d_mt: np.ndarray) -> np.ndarray:
@@ -283,9 +320,7 @@ def served_links(
     links = uav_links(sc, d_uav)
     sinr_nn = a2a_gain(sc, d_uav) * (sc.p_uav / noise_power(sc, "a2a"))
     n = d_uav.shape[-1]
-    pair = serv * n + exe
-    xp = namespace(sinr_nn)
-    flat = xp.stack([bk.asfloat(links, sinr_nn), sinr_nn], axis=-1)
-    flat = flat.reshape(*serv.shape[:-1], n * n, 2)
-    both = _gather_rows(flat, pair)
-    return d <= sc.r_u2m, sinr, both[..., 0] > 0, both[..., 1]
+    batch = tuple(serv.shape[:-1])
+    pair = _row_offsets(batch, n * n, serv) + (serv * n + exe)  # flat (entry, n, n')
+    linked = bk.take_rows(links.reshape(-1), pair)
+    return d <= sc.r_u2m, sinr, linked, bk.take_rows(sinr_nn.reshape(-1), pair)

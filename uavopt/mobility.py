@@ -100,7 +100,8 @@ def move_mts(
     mt_vel: np.ndarray,
     mt_heading: np.ndarray,
     mt_heading_mean: np.ndarray,
-    rng: np.random.Generator,
+    rng: np.random.Generator | None,
+    noise: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One Gauss-Markov step of every MT (SPEC §2).
 
@@ -112,14 +113,18 @@ def move_mts(
     ``reflect_mean_heading`` (**[decision]**).
 
     Shapes ``(..., M, 3)``, ``(..., M)``; draws ``w`` then ``w'`` from ``rng``,
-    each of shape ``(..., M)``. Returns new (pos, vel, heading, heading_mean).
+    each of shape ``(..., M)``, unless ``noise = (w, w')`` gives them (then ``rng``
+    is not used). Returns new (pos, vel, heading, heading_mean).
     """
     a = sc.gm_alpha
     s = np.sqrt(1.0 - a * a)
     xp = bk.namespace(mt_vel)
     shape = tuple(mt_vel.shape)
-    w_v = bk.asfloat(rng.standard_normal(shape), mt_vel)
-    w_h = bk.asfloat(rng.standard_normal(shape), mt_vel)
+    if noise is None:
+        if rng is None:
+            raise TypeError("move_mts needs an rng or the noise (w, w')")
+        noise = rng.standard_normal(shape), rng.standard_normal(shape)
+    w_v, w_h = (bk.asfloat(w, mt_vel) for w in noise)
     step = mt_vel * sc.dt
     x, flip_x = reflect(mt_pos[..., 0] + step * xp.cos(mt_heading), sc.area_side)
     y, flip_y = reflect(mt_pos[..., 1] + step * xp.sin(mt_heading), sc.area_side)

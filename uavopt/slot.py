@@ -5,6 +5,8 @@ latency, energy and similarity at q(t) -> UAVs fly (flight energy of slot t) ->
 MTs move -> new tasks for t+1.
 """
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -19,8 +21,10 @@ from .types import VIOLATION_NAMES, Decision, SlotMetrics, State
 
 __all__ = [
     "BUDGET_RTOL",
+    "THREAD_MIN_ROWS",
     "DecisionError",
     "check_decision",
+    "default_threads",
     "evaluate_slot",
     "reset",
     "step",
@@ -41,7 +45,7 @@ class DecisionError(ValueError):
 # ----------------------------------------------------------------------------------
 
 
-def _check_state(sc: Scenario, state: State) -> tuple[int, ...]:
+def _check_state(sc: Scenario, state: State, finite: bool = True) -> tuple[int, ...]:
     batch = tuple(state.uav_pos.shape[:-2])
     want = {
         "uav_pos": (*batch, sc.n_uav, 3),
@@ -59,13 +63,16 @@ def _check_state(sc: Scenario, state: State) -> tuple[int, ...]:
                 f"State.{name} has shape {tuple(arr.shape)}, expected {shape} "
                 f"(batch {batch}, n_uav={sc.n_uav}, n_mt={sc.n_mt})"
             )
-        if not bk.all_finite(arr):
+        if finite and not bk.all_finite(arr):
             raise ValueError(f"State.{name} holds non-finite values")
     return batch
 
 
-def _check_structure(sc: Scenario, decision: Decision, batch: tuple[int, ...]) -> None:
-    """Shapes, dtypes, index ranges and finiteness: a malformed decision raises."""
+def _check_structure(
+    sc: Scenario, decision: Decision, batch: tuple[int, ...], values: bool = True
+) -> None:
+    """Shapes, dtypes, index ranges and finiteness (``values``; else only the
+    shapes): a malformed decision raises."""
     n, m = sc.n_uav, sc.n_mt
     for name, k in [
         ("offload", m),
@@ -85,6 +92,8 @@ def _check_structure(sc: Scenario, decision: Decision, batch: tuple[int, ...]) -
                 f"Decision.{name} has shape {tuple(arr.shape)}, expected {(*batch, k)} "
                 f"(batch {batch}, {'n_mt' if k == m else 'n_uav'}={k})"
             )
+        if not values:
+            continue
         if name in ("offload", "migrate"):
             if not bk.is_integer(arr):
                 raise DecisionError(
@@ -237,10 +246,14 @@ def evaluate_slot(sc: Scenario, state: State, decision: Decision) -> SlotMetrics
         "boundary": box_violation(sc, commanded),
         "battery": battery_next < 0,
     }
+    none = None  # one shared all-zero count for the conditions nowhere broken
     violations: dict[str, np.ndarray] = {}
-    for group in (per_task, per_uav):
-        counts = bk.as_int64(xp.stack(list(group.values()), axis=-1).sum(axis=-2))
-        violations.update(zip(group, xp.moveaxis(counts, -1, 0), strict=True))
+    for name, cond in (*per_task.items(), *per_uav.items()):
+        if cond.any():
+            violations[name] = bk.as_int64(cond.sum(axis=-1))
+        else:  # the common case, decided without a reduction per row
+            none = bk.as_int64(cond[..., 0] & False) if none is None else none
+            violations[name] = none
     violations["collision"] = bk.as_int64(close.sum(axis=(-1, -2)))
     violations["semantic"] = bk.as_int64(similarity < sc.delta_th)
     violations = {k: violations[k] for k in VIOLATION_NAMES}
@@ -309,17 +322,41 @@ def reset(
     return state if device is None else state.to(device)
 
 
-def step(
-    sc: Scenario, state: State, decision: Decision, rng: np.random.Generator
-) -> tuple[State, SlotMetrics]:
-    """Advance one slot: evaluate at q(t), fly, move MTs, draw the next tasks.
+#: Batch rows from which :func:`step` (numpy) splits its batch over threads when
+#: ``threads`` is left at ``None``; below, the threads' overhead outweighs the gain.
+THREAD_MIN_ROWS = 2048
 
-    Returns the state of slot t+1 and the :class:`SlotMetrics` of slot t. The horizon
-    is not enforced here (environments reset at ``sc.horizon``).
-    """
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    """A process-wide pool of ``threads`` workers, started on first use."""
+    if threads not in _POOLS:
+        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="uavopt-step")
+    return _POOLS[threads]
+
+
+def default_threads(rows: int) -> int:
+    """Threads :func:`step` uses for a numpy batch of ``rows`` entries by default:
+    up to 2 (the CPUs this process may use) from :data:`THREAD_MIN_ROWS` rows on."""
+    if rows < THREAD_MIN_ROWS:
+        return 1
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(2, cpus or 1))
+
+
+def _advance(
+    sc: Scenario,
+    state: State,
+    decision: Decision,
+    w_v: np.ndarray,
+    w_h: np.ndarray,
+    tasks: np.ndarray,
+) -> tuple[State, SlotMetrics]:
+    """:func:`step` on given draws: the Gauss-Markov noise and the next tasks."""
     metrics = evaluate_slot(sc, state, decision)
     mt_pos, mt_vel, mt_heading, mt_mean = move_mts(
-        sc, state.mt_pos, state.mt_vel, state.mt_heading, state.mt_heading_mean, rng
+        sc, state.mt_pos, state.mt_vel, state.mt_heading, state.mt_heading_mean, None, (w_v, w_h)
     )
     nxt = State(
         uav_pos=metrics.uav_pos_next,
@@ -327,8 +364,93 @@ def step(
         mt_vel=mt_vel,
         mt_heading=mt_heading,
         mt_heading_mean=mt_mean,
-        task_bits=bk.asfloat(_draw_tasks(sc, rng, tuple(state.task_bits.shape)), mt_vel),
+        task_bits=bk.asfloat(tasks, mt_vel),
         battery=metrics.battery_next,
         t=bk.asarray(state.t, mt_vel) + 1,
     )
     return nxt, metrics
+
+
+def _flat(x: Any, rows: int, nb: int) -> np.ndarray:
+    """``x`` with its ``nb`` leading batch axes merged into one of ``rows``."""
+    x = np.asarray(x)
+    return x.reshape(rows, *x.shape[nb:])
+
+
+def _chunked(
+    sc: Scenario,
+    state: State,
+    decision: Decision,
+    draws: tuple[np.ndarray, np.ndarray, np.ndarray],
+    threads: int,
+) -> tuple[State, SlotMetrics]:
+    """:func:`_advance` on ``threads`` contiguous chunks of the batch at once, then
+    the chunks put back together: entry by entry the same arithmetic."""
+    batch = tuple(state.uav_pos.shape[:-2])
+    nb, rows = len(batch), int(np.prod(batch, dtype=np.int64))
+    # shapes are checked on the whole batch first, so that errors name its shape;
+    # each chunk checks its values
+    _check_structure(sc, decision, _check_state(sc, state, finite=False), values=False)
+    flat_s = {k: _flat(v, rows, nb) for k, v in state._items()}
+    flat_d = {k: _flat(v, rows, nb) for k, v in decision._items()}
+    flat_w = [_flat(w, rows, nb) for w in draws]
+    edges = np.linspace(0, rows, threads + 1).astype(int)
+
+    def run(i: int) -> tuple[State, SlotMetrics]:
+        sl = slice(edges[i], edges[i + 1])
+        part_s = State(**{k: v[sl] for k, v in flat_s.items()})
+        part_d = Decision(**{k: v[sl] for k, v in flat_d.items()})
+        return _advance(sc, part_s, part_d, *(w[sl] for w in flat_w))
+
+    parts = list(_pool(threads).map(run, range(threads)))
+
+    def join(arrays: list[np.ndarray]) -> np.ndarray:
+        out = np.concatenate(arrays)
+        return out.reshape(*batch, *out.shape[1:])
+
+    def merge(objs: list[Any]) -> Any:
+        fields = {}
+        for k, v in objs[0]._items():
+            if isinstance(v, dict):
+                fields[k] = {n: join([getattr(o, k)[n] for o in objs]) for n in v}
+            else:
+                fields[k] = join([getattr(o, k) for o in objs])
+        return type(objs[0])(**fields)
+
+    return merge([p[0] for p in parts]), merge([p[1] for p in parts])
+
+
+def step(
+    sc: Scenario,
+    state: State,
+    decision: Decision,
+    rng: np.random.Generator,
+    *,
+    threads: int | None = None,
+) -> tuple[State, SlotMetrics]:
+    """Advance one slot: evaluate at q(t), fly, move MTs, draw the next tasks.
+
+    Returns the state of slot t+1 and the :class:`SlotMetrics` of slot t. The horizon
+    is not enforced here (environments reset at ``sc.horizon``). The draws, in this
+    order: the Gauss-Markov noise w then w' ``(..., M)`` each, then the next tasks.
+
+    Args:
+        threads: numpy batches only: evaluate the batch in this many contiguous
+            chunks on as many threads (numpy releases the GIL inside its loops).
+            ``None``: :func:`default_threads` (2 from :data:`THREAD_MIN_ROWS` rows
+            on, where 2 CPUs are there, else 1). Every value gives the same
+            numbers, bit for bit: the draws are made for the whole batch before the
+            split, and each entry's arithmetic does not depend on the others.
+    """
+    shape = tuple(state.task_bits.shape)
+    w_v, w_h = rng.standard_normal(shape), rng.standard_normal(shape)
+    draws = (w_v, w_h, _draw_tasks(sc, rng, shape))
+    rows = int(np.prod(shape[:-1], dtype=np.int64))
+    if threads is None:
+        threads = 1 if bk.is_torch(state.uav_pos) else default_threads(rows)
+    elif not isinstance(threads, int | np.integer) or isinstance(threads, bool) or threads < 1:
+        raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
+    threads = min(int(threads), max(rows, 1))
+    if threads == 1 or bk.is_torch(state.uav_pos) or len(shape) < 2:
+        return _advance(sc, state, decision, *draws)
+    return _chunked(sc, state, decision, draws, threads)
