@@ -56,14 +56,23 @@ def box_violation(sc: Scenario, pos: np.ndarray) -> np.ndarray:
     """``(..., N)`` bool: the position lies outside [0, L]² × [z_min, z_max]
     by more than :data:`POSITION_TOL`."""
     lo, hi = _box(sc, pos)
-    return ((pos < lo - POSITION_TOL) | (pos > hi + POSITION_TOL)).any(axis=-1)
+    out = (pos < lo - POSITION_TOL) | (pos > hi + POSITION_TOL)
+    return out[..., 0] | out[..., 1] | out[..., 2]  # faster than any() over 3
 
 
 def clip_to_box(sc: Scenario, pos: np.ndarray) -> np.ndarray:
     """Positions clipped back into the box (**[decision]** SPEC §2: the simulator
     clips after the move and counts the commanded move as a boundary violation)."""
-    lo, hi = _box(sc, pos)
-    return bk.namespace(pos).clip(pos, lo, hi)
+    if bk.is_torch(pos):
+        lo, hi = _box(sc, pos)
+        return pos.clip(lo, hi)
+    # numpy: one clip per coordinate with scalar bounds (a broadcast of the bounds
+    # over a last axis of 3 makes numpy's inner loops 3 long)
+    box = [(0.0, sc.area_side), (0.0, sc.area_side), (sc.z_min, sc.z_max)]
+    out = np.empty_like(pos, dtype=float)
+    for k, (lo_k, hi_k) in enumerate(box):
+        np.clip(pos[..., k], lo_k, hi_k, out=out[..., k])
+    return out
 
 
 def reflect(x: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:

@@ -345,30 +345,39 @@ def default_threads(rows: int) -> int:
     return max(1, min(2, cpus or 1))
 
 
-def _advance(
+def _draw(sc: Scenario, rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[Any, ...]:
+    """The draws of one step, in their documented order: w, w', next tasks."""
+    w_v, w_h = rng.standard_normal(shape), rng.standard_normal(shape)
+    return w_v, w_h, _draw_tasks(sc, rng, shape)
+
+
+def _move(sc: Scenario, state: State, draws: tuple[Any, ...]) -> tuple[Any, ...]:
+    """The MTs' Gauss-Markov step on the step's draws."""
+    return move_mts(
+        sc, state.mt_pos, state.mt_vel, state.mt_heading, state.mt_heading_mean, None, draws[:2]
+    )
+
+
+def _next_state(
     sc: Scenario,
     state: State,
-    decision: Decision,
-    w_v: np.ndarray,
-    w_h: np.ndarray,
-    tasks: np.ndarray,
-) -> tuple[State, SlotMetrics]:
-    """:func:`step` on given draws: the Gauss-Markov noise and the next tasks."""
-    metrics = evaluate_slot(sc, state, decision)
-    mt_pos, mt_vel, mt_heading, mt_mean = move_mts(
-        sc, state.mt_pos, state.mt_vel, state.mt_heading, state.mt_heading_mean, None, (w_v, w_h)
-    )
-    nxt = State(
+    metrics: SlotMetrics,
+    draws: tuple[Any, ...],
+    moved: tuple[Any, ...] | None = None,
+) -> State:
+    """The state of slot t+1 from the slot's metrics, the step's draws and the moved
+    MTs (moved here unless given)."""
+    mt_pos, mt_vel, mt_heading, mt_mean = _move(sc, state, draws) if moved is None else moved
+    return State(
         uav_pos=metrics.uav_pos_next,
         mt_pos=mt_pos,
         mt_vel=mt_vel,
         mt_heading=mt_heading,
         mt_heading_mean=mt_mean,
-        task_bits=bk.asfloat(tasks, mt_vel),
+        task_bits=bk.asfloat(draws[2], mt_vel),
         battery=metrics.battery_next,
         t=bk.asarray(state.t, mt_vel) + 1,
     )
-    return nxt, metrics
 
 
 def _flat(x: Any, rows: int, nb: int) -> np.ndarray:
@@ -377,15 +386,12 @@ def _flat(x: Any, rows: int, nb: int) -> np.ndarray:
     return x.reshape(rows, *x.shape[nb:])
 
 
-def _chunked(
-    sc: Scenario,
-    state: State,
-    decision: Decision,
-    draws: tuple[np.ndarray, np.ndarray, np.ndarray],
-    threads: int,
-) -> tuple[State, SlotMetrics]:
-    """:func:`_advance` on ``threads`` contiguous chunks of the batch at once, then
-    the chunks put back together: entry by entry the same arithmetic."""
+def _evaluate_chunked(
+    sc: Scenario, state: State, decision: Decision, threads: int, meanwhile: Any
+) -> tuple[SlotMetrics, Any]:
+    """:func:`evaluate_slot` on ``threads`` contiguous chunks of the batch at once,
+    put back together (entry by entry the same arithmetic). ``meanwhile()`` runs on
+    the calling thread while the chunks run; returns the metrics and its result."""
     batch = tuple(state.uav_pos.shape[:-2])
     nb, rows = len(batch), int(np.prod(batch, dtype=np.int64))
     # shapes are checked on the whole batch first, so that errors name its shape;
@@ -393,31 +399,31 @@ def _chunked(
     _check_structure(sc, decision, _check_state(sc, state, finite=False), values=False)
     flat_s = {k: _flat(v, rows, nb) for k, v in state._items()}
     flat_d = {k: _flat(v, rows, nb) for k, v in decision._items()}
-    flat_w = [_flat(w, rows, nb) for w in draws]
     edges = np.linspace(0, rows, threads + 1).astype(int)
 
-    def run(i: int) -> tuple[State, SlotMetrics]:
+    def run(i: int) -> SlotMetrics:
         sl = slice(edges[i], edges[i + 1])
         part_s = State(**{k: v[sl] for k, v in flat_s.items()})
         part_d = Decision(**{k: v[sl] for k, v in flat_d.items()})
-        return _advance(sc, part_s, part_d, *(w[sl] for w in flat_w))
+        return evaluate_slot(sc, part_s, part_d)
 
-    parts = list(_pool(threads).map(run, range(threads)))
+    futures = [_pool(threads).submit(run, i) for i in range(threads)]
+    try:
+        extra = meanwhile()
+    finally:
+        parts = [f.result() for f in futures]  # re-raises a chunk's error
 
     def join(arrays: list[np.ndarray]) -> np.ndarray:
         out = np.concatenate(arrays)
         return out.reshape(*batch, *out.shape[1:])
 
-    def merge(objs: list[Any]) -> Any:
-        fields = {}
-        for k, v in objs[0]._items():
-            if isinstance(v, dict):
-                fields[k] = {n: join([getattr(o, k)[n] for o in objs]) for n in v}
-            else:
-                fields[k] = join([getattr(o, k) for o in objs])
-        return type(objs[0])(**fields)
-
-    return merge([p[0] for p in parts]), merge([p[1] for p in parts])
+    fields: dict[str, Any] = {}
+    for k, v in parts[0]._items():
+        if isinstance(v, dict):
+            fields[k] = {n: join([getattr(p, k)[n] for p in parts]) for n in v}
+        else:
+            fields[k] = join([getattr(p, k) for p in parts])
+    return SlotMetrics(**fields), extra
 
 
 def step(
@@ -439,12 +445,11 @@ def step(
             chunks on as many threads (numpy releases the GIL inside its loops).
             ``None``: :func:`default_threads` (2 from :data:`THREAD_MIN_ROWS` rows
             on, where 2 CPUs are there, else 1). Every value gives the same
-            numbers, bit for bit: the draws are made for the whole batch before the
-            split, and each entry's arithmetic does not depend on the others.
+            numbers, bit for bit: the chunks only evaluate the slot, while the
+            calling thread makes the draws for the whole batch and moves the MTs;
+            each entry's arithmetic does not depend on the others.
     """
     shape = tuple(state.task_bits.shape)
-    w_v, w_h = rng.standard_normal(shape), rng.standard_normal(shape)
-    draws = (w_v, w_h, _draw_tasks(sc, rng, shape))
     rows = int(np.prod(shape[:-1], dtype=np.int64))
     if threads is None:
         threads = 1 if bk.is_torch(state.uav_pos) else default_threads(rows)
@@ -452,5 +457,13 @@ def step(
         raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
     threads = min(int(threads), max(rows, 1))
     if threads == 1 or bk.is_torch(state.uav_pos) or len(shape) < 2:
-        return _advance(sc, state, decision, *draws)
-    return _chunked(sc, state, decision, draws, threads)
+        metrics = evaluate_slot(sc, state, decision)
+        return _next_state(sc, state, metrics, _draw(sc, rng, shape)), metrics
+
+    def draw_and_move() -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+        draws = _draw(sc, rng, shape)
+        return draws, _move(sc, state, draws)
+
+    # the chunks evaluate the slot while this thread draws and moves the MTs
+    metrics, (draws, moved) = _evaluate_chunked(sc, state, decision, threads, draw_and_move)
+    return _next_state(sc, state, metrics, draws, moved), metrics
