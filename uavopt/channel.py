@@ -5,6 +5,7 @@ arrays or torch tensors (:mod:`uavopt.backend`), float64. SINR depends on positi
 only, never on offloading or allocation (SPEC §4).
 """
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -84,7 +85,7 @@ def _cross_distance(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     :func:`_pair_distance`.
     """
     batch = tuple(p.shape[:-2])
-    rows = int(np.prod(batch, dtype=np.int64))
+    rows = math.prod(batch)
     if bk.is_torch(p) or rows < BATCH_LAST_MIN_ROWS or tuple(q.shape[:-2]) != batch:
         return _pair_distance(p[..., :, None, :], q[..., None, :, :])
     pt = np.ascontiguousarray(p.reshape(rows, *p.shape[-2:]).transpose(1, 2, 0))
@@ -263,14 +264,14 @@ def channel_state(sc: Scenario, uav_pos: np.ndarray, mt_pos: np.ndarray) -> Chan
 
 def _row_offsets(batch: tuple[int, ...], n: int, like: object) -> object:
     """``(*batch, 1)`` offsets b·n of each batch entry's first row, on ``like``'s backend."""
-    rows = int(np.prod(batch, dtype=np.int64))
+    rows = math.prod(batch)
     return bk.arange(rows, like).reshape(*batch, 1) * n
 
 
 def _gather_rows(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """``x (..., N, K)``, ``idx (..., M)`` -> ``x[..., idx, :]`` as ``(..., M, K)``."""
     batch, n = tuple(x.shape[:-2]), x.shape[-2]
-    rows = int(np.prod(batch, dtype=np.int64))
+    rows = math.prod(batch)
     flat = _row_offsets(batch, n, idx) + idx
     return bk.take_rows(x.reshape(rows * n, x.shape[-1]), flat)
 

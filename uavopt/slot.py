@@ -5,6 +5,7 @@ latency, energy and similarity at q(t) -> UAVs fly (flight energy of slot t) ->
 MTs move -> new tasks for t+1.
 """
 
+import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -138,7 +139,7 @@ def _per_uav_sums(owner: np.ndarray, n: int, *values: np.ndarray) -> list[np.nda
     a scatter-add without a loop, and far faster than a one-hot product.
     """
     batch = tuple(owner.shape[:-1])
-    rows = int(np.prod(batch, dtype=np.int64))
+    rows = math.prod(batch)
     first = (bk.arange(rows, owner) * (n + 1)).reshape(*batch, 1)
     bins = (first + (owner + 1)).reshape(-1)  # bin 0 of each entry: nobody
     size = rows * (n + 1)
@@ -393,7 +394,7 @@ def _evaluate_chunked(
     put back together (entry by entry the same arithmetic). ``meanwhile()`` runs on
     the calling thread while the chunks run; returns the metrics and its result."""
     batch = tuple(state.uav_pos.shape[:-2])
-    nb, rows = len(batch), int(np.prod(batch, dtype=np.int64))
+    nb, rows = len(batch), math.prod(batch)
     # shapes are checked on the whole batch first, so that errors name its shape;
     # each chunk checks its values
     _check_structure(sc, decision, _check_state(sc, state, finite=False), values=False)
@@ -450,7 +451,7 @@ def step(
             each entry's arithmetic does not depend on the others.
     """
     shape = tuple(state.task_bits.shape)
-    rows = int(np.prod(shape[:-1], dtype=np.int64))
+    rows = math.prod(shape[:-1])
     if threads is None:
         threads = 1 if bk.is_torch(state.uav_pos) else default_threads(rows)
     elif not isinstance(threads, int | np.integer) or isinstance(threads, bool) or threads < 1:
