@@ -96,3 +96,23 @@ def test_batch_last_distances_give_the_bits_of_one_entry(preset):
                 np.testing.assert_array_equal(got[i], getattr(one, name), err_msg=name)
             alone = uavopt.evaluate_slot(sc, state.index(i), dec.index(i))
             _assert_same_bits(metrics.index(i), alone)
+
+
+def test_threaded_step_works_in_a_forked_child():
+    """A child forked after the parent used the thread pool gets its own pool (the
+    inherited one has no threads and would hang)."""
+    import multiprocessing as mp
+
+    sc = uavopt.load_scenario()
+    state = uavopt.reset(sc, np.random.default_rng(0), (8,))
+    dec = uavopt.policies.greedy(sc, state)
+    want = uavopt.step(sc, state, dec, np.random.default_rng(1), threads=2)[1].reward
+    ctx = mp.get_context("fork")
+    with ctx.Pool(1) as pool:
+        got = pool.apply_async(_child_reward, (state, dec)).get(timeout=60)
+    np.testing.assert_array_equal(got, want)
+
+
+def _child_reward(state, dec):
+    sc = uavopt.load_scenario()
+    return uavopt.step(sc, state, dec, np.random.default_rng(1), threads=2)[1].reward

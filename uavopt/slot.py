@@ -327,14 +327,16 @@ def reset(
 #: ``threads`` is left at ``None``; below, the threads' overhead outweighs the gain.
 THREAD_MIN_ROWS = 2048
 
-_POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS: dict[tuple[int, int], ThreadPoolExecutor] = {}
 
 
 def _pool(threads: int) -> ThreadPoolExecutor:
-    """A process-wide pool of ``threads`` workers, started on first use."""
-    if threads not in _POOLS:
-        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="uavopt-step")
-    return _POOLS[threads]
+    """A process-wide pool of ``threads`` workers, started on first use. Keyed by
+    the process id too: a forked child inherits the dict but not the threads."""
+    key = (os.getpid(), threads)
+    if key not in _POOLS:
+        _POOLS[key] = ThreadPoolExecutor(threads, thread_name_prefix="uavopt-step")
+    return _POOLS[key]
 
 
 def default_threads(rows: int) -> int:
