@@ -115,6 +115,32 @@ def local_neighbourhood(obs: torch.Tensor, n_uav: int, n_mt: int) -> Neighbourho
     )
 
 
+class _ELU(torch.autograd.Function):
+    """``F.elu`` (alpha 1) as ``max(x, exp(min(x, 0)) - 1)``, the same function up to
+    round-off (``exp(x) - 1`` instead of ``expm1``, an absolute difference below
+    1e-7): torch's CPU ELU evaluates ``expm1`` one element at a time, several times
+    slower than its vectorised ``exp``. The backward is one product with the saved
+    ``exp(min(x, 0))``, which is the derivative on both sides of 0."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        e = x.clamp(max=0.0).exp_()
+        y = e - 1.0
+        torch.maximum(y, x, out=y)
+        ctx.save_for_backward(e)
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, g: torch.Tensor) -> torch.Tensor:
+        (e,) = ctx.saved_tensors
+        return g * e
+
+
+def elu(x: torch.Tensor) -> torch.Tensor:
+    """``F.elu(x)`` (see :class:`_ELU`), any shape."""
+    return _ELU.apply(x)
+
+
 class _NodeAttention(nn.Module):
     """The parameters of one meta-path's multi-head node-level attention (see the
     module doc): the edge projection ``W_p^e`` and the score vectors ``a_p^src``,
@@ -220,7 +246,10 @@ class HANEncoder(nn.Module):
         # neighbour row layout of path p: [x_j (F_p), e_ij (E_p), 1, zero padding]
         self._widths = widths
         self._min_width = max(f + e + 1 for f, e in widths)
-        self.register_buffer("_eye", torch.eye(heads), persistent=False)
+        # (H, 1, D): true where embedding column d belongs to head h
+        head_of = torch.arange(dim).div(self.dh, rounding_mode="floor")
+        block = head_of == torch.arange(heads)[:, None]
+        self.register_buffer("_block", block.unsqueeze(1), persistent=False)
         self._edge_rows_cache: dict[tuple[int, str], torch.Tensor] = {}
 
     @staticmethod
@@ -228,15 +257,19 @@ class HANEncoder(nn.Module):
         return F.pad(x, (0, width - x.shape[-1]))
 
     def _edge_rows(self, c: int, device: torch.device) -> torch.Tensor:
-        """``(P, C, 1, 1)`` bool: the rows of each path's row layout that hold edge
+        """``(P, C, 1)`` bool: the rows of each path's row layout that hold edge
         features (built once per width and device)."""
         key = (c, str(device))
         if key not in self._edge_rows_cache:
-            rows = torch.zeros(len(self._widths), c, 1, 1, dtype=torch.bool)
+            rows = torch.zeros(len(self._widths), c, 1, dtype=torch.bool)
             for p, (f, e) in enumerate(self._widths):
                 rows[p, f : f + e] = True
             self._edge_rows_cache[key] = rows.to(device)
         return self._edge_rows_cache[key]
+
+    def _block_mask(self, like: torch.Tensor) -> torch.Tensor:
+        """:attr:`_block` in the dtype of ``like`` (a 0/1 float mask)."""
+        return self._block.to(like.dtype)
 
     def _self_proj(self) -> nn.Linear:
         return self.proj if self.variant == "no-het" else self.proj_self
@@ -296,27 +329,31 @@ class HANEncoder(nn.Module):
         diagonal: head ``h``'s rows ``h C .. h C + C`` map to its ``dh`` outputs),
         ``s (P, C, H)`` the rows' scores, and ``A (D, 2 P H)`` such that ``h_i A``
         holds every path's ``a^src · h_i`` then its self-loop score ``(a^src +
-        a^dst) · h_i``."""
-        h, dh, d = self.heads, self.dh, self.dim
-        ms, a_e, a_dst, a_src = [], [], [], []
+        a^dst) · h_i``.
+
+        Built with few tensor operations (their count, not their size, is the cost):
+        one concatenation of every path's rows ``R (P, C, D)``, one stack of every
+        attention vector, and block-diagonal masks (``(H, 1, D)``, true where column
+        ``d`` belongs to head ``h``) instead of products with an identity.
+        """
+        h, d = self.heads, self.dim
+        pieces, vecs = [], []
         for (proj, att), (f, e) in zip(self._path_params(), self._widths, strict=True):
-            rows = [proj.weight.t(), att.edge.weight.t(), proj.bias.unsqueeze(0)]
+            pieces += [proj.weight.t(), att.edge.weight.t(), proj.bias.unsqueeze(0)]
             if c > f + e + 1:
-                rows.append(proj.weight.new_zeros(c - f - e - 1, d))
-            ms.append(torch.cat(rows, dim=0))
-            a_e.append(att.a_edge)
-            a_dst.append(att.a_dst)
-            a_src.append(att.a_src)
-        m = torch.stack(ms).unflatten(-1, (h, dh))  # (P, C, H, dh)
-        dst = torch.stack(a_dst)
+                pieces.append(proj.weight.new_zeros(c - f - e - 1, d))
+            vecs += [att.a_src, att.a_dst, att.a_edge]
+        n_p = len(self._widths)
+        r = torch.cat(pieces).view(n_p, 1, c, d)  # (P, 1, C, D)
+        a_src, a_dst, a_edge = torch.stack(vecs).view(n_p, 3, 1, d).unbind(1)  # (P, 1, D)
+        block = self._block_mask(r)  # (H, 1, D)
         # edge rows score with a^e, every other row (node features, bias) with a^dst
-        a_row = torch.where(self._edge_rows(c, m.device), torch.stack(a_e)[:, None], dst[:, None])
-        s = (m * a_row).sum(-1)  # (P, C, H)
-        src = torch.stack(a_src)
-        # A[(h', d), (j, p, h)] = [a^src, a^src + a^dst][j][p, h, d] if h == h'
-        a = torch.einsum("jphd,hg->gdjph", torch.stack([src, src + dst]), self._eye)
-        m = torch.einsum("pchd,hg->phcgd", m, self._eye).reshape(len(ms), h * c, d)
-        return m, s, a.reshape(d, -1)
+        a_row = torch.where(self._edge_rows(c, r.device), a_edge, a_dst)  # (P, C, D)
+        s = (r.squeeze(1) * a_row).view(n_p, c, h, d // h).sum(-1)  # (P, C, H)
+        m = (r * block).view(n_p, h * c, d)  # (P, H C, D)
+        # A[(h', j), (k, p, h)] = [a^src, a^src + a^dst][k][p, h, j] if h == h'
+        pair = torch.stack([a_src, a_src + a_dst]) * block.squeeze(1)  # (2, P, H, D)
+        return m, s, pair.permute(3, 0, 1, 2).reshape(d, 2 * n_p * h)
 
     def forward(
         self, nb: Neighbourhood | PackedNeighbourhood, return_attention: bool = False
@@ -349,7 +386,7 @@ class HANEncoder(nn.Module):
         u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
         a_self = a_self.squeeze(1).unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
         z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
-        z = F.elu(z).view(n_p, b, t, d)
+        z = elu(z).view(n_p, b, t, d)
         if self.variant == "full":
             w = (torch.tanh(self.sem(z)) @ self.q).mean(-1)  # (P, B)
             # written out: torch.softmax is slow on CPU for many rows of 2 entries
