@@ -248,7 +248,7 @@ class HANEncoder(nn.Module):
         self._min_width = max(f + e + 1 for f, e in widths)
         # (H, 1, D): true where embedding column d belongs to head h
         head_of = torch.arange(dim).div(self.dh, rounding_mode="floor")
-        block = head_of == torch.arange(heads)[:, None]
+        block = (head_of == torch.arange(heads)[:, None]).float()
         self.register_buffer("_block", block.unsqueeze(1), persistent=False)
         self._edge_rows_cache: dict[tuple[int, str], torch.Tensor] = {}
 
@@ -268,8 +268,9 @@ class HANEncoder(nn.Module):
         return self._edge_rows_cache[key]
 
     def _block_mask(self, like: torch.Tensor) -> torch.Tensor:
-        """:attr:`_block` in the dtype of ``like`` (a 0/1 float mask)."""
-        return self._block.to(like.dtype)
+        """:attr:`_block` (a 0/1 mask) in the dtype of ``like`` (a no-op unless the
+        module's and the parameters' dtypes differ)."""
+        return self._block if self._block.dtype == like.dtype else self._block.to(like.dtype)
 
     def _self_proj(self) -> nn.Linear:
         return self.proj if self.variant == "no-het" else self.proj_self
@@ -380,19 +381,24 @@ class HANEncoder(nn.Module):
         s_nb = s_nb.permute(0, 3, 1, 2, 4)
         s_src, s_self = s_tgt.unbind(0)  # unbind, not indexing: no zero-filled gradients
         scores = torch.cat([s_nb + s_src, s_self], dim=1)  # (P, K+1, B, T, H)
-        alpha = torch.softmax(F.leaky_relu(scores, 0.2) + pk.bias, dim=1)
+        # in place on the LeakyReLU's output (its backward reads its input only)
+        alpha = torch.softmax(F.leaky_relu(scores, 0.2).add_(pk.bias), dim=1)
         # Σ_j α_j u_j per head, its per-path, per-head messages, and the self-loop
         a_nb, a_self = alpha.split([k, 1], dim=1)
         u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
-        a_self = a_self.squeeze(1).unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
-        z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
+        z = torch.bmm(u_bar.view(n_p, b * t, h * c), m).view(n_p, b, t, h, dh)
+        # + α_self h_i, in place on the product (whose backward does not read it)
+        z = z.addcmul_(a_self.squeeze(1).unsqueeze(-1), h_self.unflatten(-1, (h, dh)))
         z = elu(z).view(n_p, b, t, d)
         if self.variant == "full":
             w = (torch.tanh(self.sem(z)) @ self.q).mean(-1)  # (P, B)
             # written out: torch.softmax is slow on CPU for many rows of 2 entries
             ex = (w - w.detach().amax(0)).exp()
             beta = ex / ex.sum(0)
-            out = (beta[:, :, None, None] * z).sum(0) + h_self
+            # h_i + Σ_p β_p z_p as a chain of fused multiply-adds (no (P, ...) product)
+            out = h_self
+            for z_p, beta_p in zip(z.unbind(0), beta.unbind(0), strict=True):
+                out = torch.addcmul(out, beta_p[:, None, None], z_p)
         elif self.variant == "no-fusion":
             beta = torch.full((n_p, b), 1.0 / n_p, dtype=z.dtype, device=z.device)
             out = z.mean(0) + h_self

@@ -72,6 +72,11 @@ class Learner:
         self.target_entropy = -float(dims.act_dim)
         self.updates = 0
         self._actor_params = list(self.actor.parameters())
+        # (target, source) parameter lists of the Polyak averaging, listed once
+        pairs = [(self.critic_t, self.critic)]
+        if cfg.update != "sac":
+            pairs.append((self.actor_t, self.actor))
+        self._polyak = [(list(t.parameters()), list(s.parameters())) for t, s in pairs]
 
     # -- inputs -------------------------------------------------------------
     @property
@@ -143,11 +148,8 @@ class Learner:
             self.alpha_opt.step()
             out["alpha"] = alpha.detach()
         with torch.no_grad():
-            pairs = [(self.critic_t, self.critic)]
-            if cfg.update != "sac":
-                pairs.append((self.actor_t, self.actor))
-            for tgt, src in pairs:
-                torch._foreach_lerp_(list(tgt.parameters()), list(src.parameters()), cfg.tau)
+            for tgt, src in self._polyak:
+                torch._foreach_lerp_(tgt, src, cfg.tau)
         return out
 
     # -- checkpoints --------------------------------------------------------

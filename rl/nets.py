@@ -101,7 +101,7 @@ class StackedMLP(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = torch.baddbmm(b.unsqueeze(1), h, w)
             if i < last:
-                h = F.relu(h)
+                h = h.relu_()  # in place: the product's backward does not read it
         return h.transpose(0, 1).reshape(*batch, self.groups, -1)
 
     def forward_shared(
@@ -124,7 +124,7 @@ class StackedMLP(nn.Module):
         for x, w in zip(parts, ws[0].split(widths, dim=1), strict=True):
             h = torch.baddbmm(h, x.unsqueeze(0).expand(g, -1, -1), w)
         for w, b in zip(ws[1:], bs[1:], strict=True):
-            h = torch.baddbmm(b.unsqueeze(1), F.relu(h), w)
+            h = torch.baddbmm(b.unsqueeze(1), h.relu_(), w)
         return h.transpose(0, 1)
 
 
@@ -229,7 +229,12 @@ def _softmax_last(x: torch.Tensor) -> torch.Tensor:
 
 def _uniform(like: torch.Tensor, gen: torch.Generator | None) -> torch.Tensor:
     u = torch.rand(like.shape, generator=gen, dtype=like.dtype, device=like.device)
-    return u.clamp(1e-6, 1 - 1e-6)
+    return u.clamp_(1e-6, 1 - 1e-6)
+
+
+def _div(x: torch.Tensor, tau: float) -> torch.Tensor:
+    """``x / tau``, skipping the (exact) division by 1 (the default temperature)."""
+    return x if tau == 1.0 else x / tau
 
 
 def squash(
@@ -289,9 +294,9 @@ def squash(
             cont = (cont + noise).clamp(-1, 1)
         z = u[..., sl_off]
         if mode != "exec":
-            v = _uniform(z, gen)
-            z = (z + torch.log(v) - torch.log1p(-v)) / cfg.gumbel_tau
-        off = 2 * torch.sigmoid(z) - 1
+            # logistic noise log v - log(1 - v) = logit(v)
+            z = _div(z + torch.logit(_uniform(z, gen)), cfg.gumbel_tau)
+        off = torch.tanh(0.5 * z)  # = 2 σ(z) - 1
     logits = u[..., sl_mig].unflatten(-1, (m, n))
     if mode == "exec":
         p = F.one_hot(logits.argmax(-1), n).to(logits.dtype)
@@ -302,11 +307,12 @@ def squash(
             else _softmax_last(logits / cfg.gumbel_tau)
         )
     else:
-        g = -torch.log(-torch.log(_uniform(logits, gen)))
+        # gumbel noise -log(-log u)
+        noisy = logits - torch.log(-torch.log(_uniform(logits, gen)))
         if mode == "explore":
-            p = F.one_hot((logits + g).argmax(-1), n).to(logits.dtype)
+            p = F.one_hot(noisy.argmax(-1), n).to(logits.dtype)
         else:
-            p = _softmax_last((logits + g) / cfg.gumbel_tau)
+            p = _softmax_last(_div(noisy, cfg.gumbel_tau))
     parts = [cont[..., :3], off, (2 * p - 1).flatten(-2)]
     if a_dim > sl_mig.stop:
         parts.append(cont[..., sl_mig.stop :])
