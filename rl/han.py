@@ -195,6 +195,14 @@ class HANEncoder(nn.Module):
         uav_edge_dim, mt_edge_dim: edge feature widths of the two meta-paths.
         dim: embedding width D; heads: attention heads (D % heads == 0).
         variant: one of :data:`VARIANTS`.
+        fused: evaluate the self-loop term, the ELU and the meta-path fusion with
+            fewer memory passes (in-place multiply-add on the message product,
+            :func:`elu`, a chain of ``addcmul``): the same function, different
+            round-off. ``False`` keeps the reference operation order (``baddbmm``,
+            ``F.elu``, ``(β z).sum``), bit for bit: the actors use it, so that the
+            shipped policies act exactly as when their results were recorded
+            (an episode's discrete decisions amplify any round-off); the critics,
+            whose round-off reaches no recorded number, use the fused form.
 
     Evaluation (all meta-paths and heads at once, no Python loop over either): the
     projections are linear, so scores and weighted sums run on the neighbour rows
@@ -214,13 +222,14 @@ class HANEncoder(nn.Module):
         dim: int = 64,
         heads: int = 4,
         variant: str = "full",
+        fused: bool = False,
     ) -> None:
         super().__init__()
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
         if dim % heads:
             raise ValueError(f"dim={dim} must be a multiple of heads={heads}")
-        self.variant, self.dim = variant, dim
+        self.variant, self.dim, self.fused = variant, dim, fused
         self.heads, self.dh = heads, dim // heads
         if variant == "no-het":
             self.node_width = max(self_dim, uav_dim, mt_dim)
@@ -386,19 +395,27 @@ class HANEncoder(nn.Module):
         # Σ_j α_j u_j per head, its per-path, per-head messages, and the self-loop
         a_nb, a_self = alpha.split([k, 1], dim=1)
         u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
-        z = torch.bmm(u_bar.view(n_p, b * t, h * c), m).view(n_p, b, t, h, dh)
-        # + α_self h_i, in place on the product (whose backward does not read it)
-        z = z.addcmul_(a_self.squeeze(1).unsqueeze(-1), h_self.unflatten(-1, (h, dh)))
-        z = elu(z).view(n_p, b, t, d)
+        a_self = a_self.squeeze(1).unsqueeze(-1)  # (P, B, T, H, 1)
+        if self.fused:
+            z = torch.bmm(u_bar.view(n_p, b * t, h * c), m).view(n_p, b, t, h, dh)
+            # + α_self h_i, in place on the product (whose backward does not read it)
+            z = elu(z.addcmul_(a_self, h_self.unflatten(-1, (h, dh)))).view(n_p, b, t, d)
+        else:
+            a_self = a_self * h_self.unflatten(-1, (h, dh))
+            z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
+            z = F.elu(z).view(n_p, b, t, d)
         if self.variant == "full":
             w = (torch.tanh(self.sem(z)) @ self.q).mean(-1)  # (P, B)
             # written out: torch.softmax is slow on CPU for many rows of 2 entries
             ex = (w - w.detach().amax(0)).exp()
             beta = ex / ex.sum(0)
-            # h_i + Σ_p β_p z_p as a chain of fused multiply-adds (no (P, ...) product)
-            out = h_self
-            for z_p, beta_p in zip(z.unbind(0), beta.unbind(0), strict=True):
-                out = torch.addcmul(out, beta_p[:, None, None], z_p)
+            if self.fused:
+                # h_i + Σ_p β_p z_p as a chain of multiply-adds (no (P, ...) product)
+                out = h_self
+                for z_p, beta_p in zip(z.unbind(0), beta.unbind(0), strict=True):
+                    out = torch.addcmul(out, beta_p[:, None, None], z_p)
+            else:
+                out = (beta[:, :, None, None] * z).sum(0) + h_self
         elif self.variant == "no-fusion":
             beta = torch.full((n_p, b), 1.0 / n_p, dtype=z.dtype, device=z.device)
             out = z.mean(0) + h_self

@@ -181,7 +181,9 @@ class Critic(nn.Module):
         self.enc: HANEncoder | None = None
         feat = dims.state_dim
         if cfg.encoder == "han":
-            self.enc = HANEncoder(8, 8, 3, 5, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant)
+            self.enc = HANEncoder(
+                8, 8, 3, 5, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant, fused=True
+            )
             feat = dims.n_uav * cfg.han_dim
         self.ensemble = 2 if cfg.twin else 1
         d_in = feat + dims.n_uav * dims.act_dim
@@ -296,7 +298,9 @@ def squash(
         if mode != "exec":
             # logistic noise log v - log(1 - v) = logit(v)
             z = _div(z + torch.logit(_uniform(z, gen)), cfg.gumbel_tau)
-        off = torch.tanh(0.5 * z)  # = 2 σ(z) - 1
+        # 2 σ(z) - 1, written tanh(z / 2) (one op) where no recorded number reads it:
+        # execution keeps the old form bit for bit (see rl.han.HANEncoder's fused)
+        off = 2 * torch.sigmoid(z) - 1 if mode == "exec" else torch.tanh(0.5 * z)
     logits = u[..., sl_mig].unflatten(-1, (m, n))
     if mode == "exec":
         p = F.one_hot(logits.argmax(-1), n).to(logits.dtype)

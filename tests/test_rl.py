@@ -301,19 +301,21 @@ def _random_masks(nb: Neighbourhood, seed: int) -> Neighbourhood:
     return nb._replace(uav_mask=uu, mt_mask=mu)
 
 
+@pytest.mark.parametrize("fused", [False, True])
 @pytest.mark.parametrize("variant", ["full", "no-fusion", "no-het"])
 @pytest.mark.parametrize("graph", ["global", "local"])
 @pytest.mark.parametrize("dim, heads", [(16, 4), (64, 4), (12, 3)])
-def test_batched_han_equals_the_per_path_implementation(variant, graph, dim, heads):
-    """The batched encoder (every meta-path and head at once) gives the outputs,
-    attention weights and parameter gradients of the previous per-path code."""
+def test_batched_han_equals_the_per_path_implementation(variant, graph, dim, heads, fused):
+    """The batched encoder (every meta-path and head at once, fused or in the
+    reference operation order) gives the outputs, attention weights and parameter
+    gradients of the previous per-path code."""
     torch.manual_seed(1)
     x = inputs((5,), seed=2)
     if graph == "global":
-        enc = HANEncoder(8, 8, 3, 5, 5, dim=dim, heads=heads, variant=variant)
+        enc = HANEncoder(8, 8, 3, 5, 5, dim=dim, heads=heads, variant=variant, fused=fused)
         nb = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
     else:
-        enc = HANEncoder(8, 1, 1, 3, 5, dim=dim, heads=heads, variant=variant)
+        enc = HANEncoder(8, 1, 1, 3, 5, dim=dim, heads=heads, variant=variant, fused=fused)
         nb = local_neighbourhood(x["obs"], SC.n_uav, SC.n_mt)
     for case in (nb, _random_masks(nb, 3)):
         out, att = enc(case, return_attention=True)
@@ -335,6 +337,46 @@ def test_batched_han_equals_the_per_path_implementation(variant, graph, dim, hea
                 continue
             tol = 1e-5 * (1 + float(b.abs().max()))
             torch.testing.assert_close(a, b, atol=tol, rtol=1e-4, msg=name)
+
+
+def _han_before_fusion(enc: HANEncoder, nb: Neighbourhood) -> torch.Tensor:
+    """HANEncoder.forward ("full") as before this change, from the same packed rows
+    and row matrices: baddbmm for the self-loop term, F.elu, (β z).sum."""
+    pk = enc.pack(nb)
+    n_p, b, t, k, c = pk.u.shape
+    h, dh, d = enc.heads, enc.dh, enc.dim
+    m, s_row, a_src = enc._row_matrices(c)
+    h_self = enc._self_proj()(pk.self_x)
+    s_tgt = (h_self @ a_src).unflatten(-1, (2, n_p, 1, h)).permute(2, 3, 4, 0, 1, 5)
+    s_nb = torch.bmm(pk.u.view(n_p, -1, c), s_row).view(n_p, b, t, k, h).permute(0, 3, 1, 2, 4)
+    s_src, s_self = s_tgt.unbind(0)
+    scores = torch.cat([s_nb + s_src, s_self], dim=1)
+    alpha = torch.softmax(torch.nn.functional.leaky_relu(scores, 0.2) + pk.bias, dim=1)
+    a_nb, a_self = alpha.split([k, 1], dim=1)
+    u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)
+    a_self = a_self.squeeze(1).unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
+    z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
+    z = torch.nn.functional.elu(z).view(n_p, b, t, d)
+    w = (torch.tanh(enc.sem(z)) @ enc.q).mean(-1)
+    ex = (w - w.detach().amax(0)).exp()
+    beta = ex / ex.sum(0)
+    return ((beta[:, :, None, None] * z).sum(0) + h_self).reshape(*pk.batch, t, d)
+
+
+def test_unfused_han_is_bit_for_bit_the_previous_code_and_actors_use_it():
+    """The actors' encoder (fused=False) reproduces the previous forward exactly, so
+    a shipped policy's episodes (whose discrete decisions amplify any round-off)
+    are unchanged; the critics' encoder is fused (equal up to round-off)."""
+    cfg = get_config("han-matd3")
+    dims = dims_of(SC, cfg)
+    actor, critic = Actor(cfg, dims), Critic(cfg, dims)
+    assert not actor.enc.fused and critic.enc.fused
+    x = inputs((7,), seed=4)
+    with torch.no_grad():
+        nb = local_neighbourhood(x["obs"].reshape(-1, *x["obs"].shape[-2:]), SC.n_uav, SC.n_mt)
+        assert torch.equal(actor.enc(nb), _han_before_fusion(actor.enc, nb))
+        g = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
+        torch.testing.assert_close(critic.enc(g), _han_before_fusion(critic.enc, g))
 
 
 def test_batched_han_keeps_the_batch_shape():
@@ -531,6 +573,80 @@ def test_written_out_softmax_equals_torch_softmax():
     (ga,) = torch.autograd.grad((_softmax_last(x) * w).sum(), x)
     (gb,) = torch.autograd.grad((torch.softmax(x, -1) * w).sum(), x)
     torch.testing.assert_close(ga, gb)
+
+
+def _old_squash_td3(cfg, dims, pre, mode, gen):
+    """rl.nets.squash for TD3/DDPG before its op count was cut (2 σ - 1, log v -
+    log1p(-v), division by the temperature even at 1)."""
+    n, m = dims.n_uav, dims.n_mt
+    sl_off, sl_mig = slice(3, 3 + m), slice(3 + m, 3 + m + m * n)
+
+    def uniform(like):
+        return torch.rand(like.shape, generator=gen, dtype=like.dtype).clamp(1e-6, 1 - 1e-6)
+
+    u = pre
+    cont = torch.tanh(u)
+    if mode == "explore" and cfg.explore_noise > 0:
+        noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype)
+        cont = (cont + cfg.explore_noise * noise).clamp(-1, 1)
+    elif mode == "target" and cfg.target_noise > 0:
+        noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype)
+        noise = (cfg.target_noise * noise).clamp(-cfg.noise_clip, cfg.noise_clip)
+        cont = (cont + noise).clamp(-1, 1)
+    z = u[..., sl_off]
+    if mode != "exec":
+        v = uniform(z)
+        z = (z + torch.log(v) - torch.log1p(-v)) / cfg.gumbel_tau
+    off = 2 * torch.sigmoid(z) - 1
+    logits = u[..., sl_mig].unflatten(-1, (m, n))
+    if mode == "exec":
+        p = torch.nn.functional.one_hot(logits.argmax(-1), n).to(logits.dtype)
+    else:
+        g = -torch.log(-torch.log(uniform(logits)))
+        if mode == "explore":
+            p = torch.nn.functional.one_hot((logits + g).argmax(-1), n).to(logits.dtype)
+        else:
+            p = torch.softmax((logits + g) / cfg.gumbel_tau, -1)
+    parts = [cont[..., :3], off, (2 * p - 1).flatten(-2)]
+    if dims.act_dim > sl_mig.stop:
+        parts.append(cont[..., sl_mig.stop :])
+    return torch.cat(parts, dim=-1)
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "maddpg", "hybrid-han-matd3"])
+@pytest.mark.parametrize("gumbel_tau", [1.0, 0.7])
+def test_squash_equals_its_previous_form(name, gumbel_tau):
+    """squash (logit, tanh(z/2), no division by a unit temperature) draws the same
+    noise and gives the same actions and gradients as before, in every mode."""
+    cfg = tiny(name, gumbel_tau=gumbel_tau)
+    dims = dims_of(SC, cfg)
+    pre = (torch.randn(5, SC.n_uav, dims.act_dim) * 3).requires_grad_(True)
+    w = torch.randn(5, SC.n_uav, dims.act_dim)
+    for mode in ("exec", "explore", "train", "target"):
+        g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+        a, _ = squash(cfg, dims, pre, mode, g1)
+        ref = _old_squash_td3(cfg, dims, pre, mode, g2)
+        torch.testing.assert_close(a, ref, atol=1e-6, rtol=1e-5, msg=mode)
+        assert torch.equal(g1.get_state(), g2.get_state())
+        if mode in ("train", "target"):
+            (ga,) = torch.autograd.grad((a * w).sum(), pre)
+            (gb,) = torch.autograd.grad((ref * w).sum(), pre)
+            torch.testing.assert_close(ga, gb, atol=1e-5, rtol=1e-5, msg=mode)
+
+
+def test_written_out_elu_equals_torch_elu():
+    from rl.han import elu
+
+    x = torch.cat([torch.randn(4000) * 4, torch.tensor([0.0, -0.0, 1e-8, -1e-8, -100.0])])
+    x.requires_grad_(True)
+    w = torch.randn(x.shape)
+    y, ref = elu(x), torch.nn.functional.elu(x)
+    torch.testing.assert_close(y, ref, atol=1e-7, rtol=1e-6)
+    (ga,) = torch.autograd.grad((y * w).sum(), x)
+    (gb,) = torch.autograd.grad((ref * w).sum(), x)
+    torch.testing.assert_close(ga, gb, atol=1e-7, rtol=1e-6)
+    with torch.no_grad():
+        torch.testing.assert_close(elu(x), ref.detach(), atol=1e-7, rtol=1e-6)
 
 
 def test_shipped_policy_acts_as_with_the_per_path_encoder():
