@@ -199,10 +199,10 @@ class HANEncoder(nn.Module):
             fewer memory passes (in-place multiply-add on the message product,
             :func:`elu`, a chain of ``addcmul``): the same function, different
             round-off. ``False`` keeps the reference operation order (``baddbmm``,
-            ``F.elu``, ``(β z).sum``), bit for bit: the actors use it, so that the
-            shipped policies act exactly as when their results were recorded
-            (an episode's discrete decisions amplify any round-off); the critics,
-            whose round-off reaches no recorded number, use the fused form.
+            ``F.elu``, ``(β z).sum``), bit for bit: the policy wrapper evaluates
+            actors so (``forward(..., fused=False)``), and the shipped policies act
+            exactly as when their results were recorded (an episode's discrete
+            decisions amplify any round-off); training uses the fused form.
 
     Evaluation (all meta-paths and heads at once, no Python loop over either): the
     projections are linear, so scores and weighted sums run on the neighbour rows
@@ -366,9 +366,15 @@ class HANEncoder(nn.Module):
         return m, s, pair.permute(3, 0, 1, 2).reshape(d, 2 * n_p * h)
 
     def forward(
-        self, nb: Neighbourhood | PackedNeighbourhood, return_attention: bool = False
+        self,
+        nb: Neighbourhood | PackedNeighbourhood,
+        return_attention: bool = False,
+        fused: bool | None = None,
     ) -> torch.Tensor | tuple[torch.Tensor, dict[str, Any]]:
         """Embeddings ``(..., T, dim)`` of the targets.
+
+        ``fused`` overrides the module's evaluation order for this call (``None``:
+        :attr:`fused`).
 
         ``nb`` may be packed already (:meth:`pack`). With ``return_attention``, also a
         dict: ``"node"`` maps each meta-path to its ``(..., T, K+1, H)`` node-level
@@ -376,6 +382,7 @@ class HANEncoder(nn.Module):
         the MT neighbours) and ``"semantic"`` holds the ``(..., P)`` meta-path weights
         β (fixed 1/P for ``"no-fusion"``, a single 1 for ``"no-het"``).
         """
+        fused = self.fused if fused is None else fused
         pk = nb if isinstance(nb, PackedNeighbourhood) else self.pack(nb)
         n_p, b, t, k, c = pk.u.shape
         h, dh, d = self.heads, self.dh, self.dim
@@ -396,7 +403,7 @@ class HANEncoder(nn.Module):
         a_nb, a_self = alpha.split([k, 1], dim=1)
         u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
         a_self = a_self.squeeze(1).unsqueeze(-1)  # (P, B, T, H, 1)
-        if self.fused:
+        if fused:
             z = torch.bmm(u_bar.view(n_p, b * t, h * c), m).view(n_p, b, t, h, dh)
             # + α_self h_i, in place on the product (whose backward does not read it)
             z = elu(z.addcmul_(a_self, h_self.unflatten(-1, (h, dh)))).view(n_p, b, t, d)
@@ -409,7 +416,7 @@ class HANEncoder(nn.Module):
             # written out: torch.softmax is slow on CPU for many rows of 2 entries
             ex = (w - w.detach().amax(0)).exp()
             beta = ex / ex.sum(0)
-            if self.fused:
+            if fused:
                 # h_i + Σ_p β_p z_p as a chain of multiply-adds (no (P, ...) product)
                 out = h_self
                 for z_p, beta_p in zip(z.unbind(0), beta.unbind(0), strict=True):

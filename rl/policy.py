@@ -91,7 +91,8 @@ class LearnedPolicy:
         """Deterministic environment actions ``(..., N, env_dim)`` of observations
         ``(..., N, obs_dim)``."""
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        a, _ = squash(self.cfg, self.dims, self.actor(x), "exec")
+        # the reference operation order: recorded results reproduce bit for bit
+        a, _ = squash(self.cfg, self.dims, self.actor(x, fused=False), "exec")
         return self.dims.to_env(a).double().cpu().numpy()
 
     def __call__(self, sc: Scenario, state: State) -> Decision:

@@ -363,20 +363,29 @@ def _han_before_fusion(enc: HANEncoder, nb: Neighbourhood) -> torch.Tensor:
     return ((beta[:, :, None, None] * z).sum(0) + h_self).reshape(*pk.batch, t, d)
 
 
-def test_unfused_han_is_bit_for_bit_the_previous_code_and_actors_use_it():
-    """The actors' encoder (fused=False) reproduces the previous forward exactly, so
-    a shipped policy's episodes (whose discrete decisions amplify any round-off)
-    are unchanged; the critics' encoder is fused (equal up to round-off)."""
-    cfg = get_config("han-matd3")
-    dims = dims_of(SC, cfg)
-    actor, critic = Actor(cfg, dims), Critic(cfg, dims)
-    assert not actor.enc.fused and critic.enc.fused
+def test_unfused_han_is_bit_for_bit_the_previous_code_and_the_policy_uses_it():
+    """fused=False reproduces the previous forward exactly, and the policy wrapper
+    evaluates actors so: a shipped policy's episodes (whose discrete decisions
+    amplify any round-off) are unchanged. Training's fused form is equal up to
+    round-off."""
+    pol = load_policy("han-matd3-calibrated-v1")
+    cfg, dims, actor = pol.cfg, pol.dims, pol.actor
+    critic = Critic(cfg, dims)
+    assert actor.enc.fused and critic.enc.fused
     x = inputs((7,), seed=4)
     with torch.no_grad():
-        nb = local_neighbourhood(x["obs"].reshape(-1, *x["obs"].shape[-2:]), SC.n_uav, SC.n_mt)
-        assert torch.equal(actor.enc(nb), _han_before_fusion(actor.enc, nb))
+        flat = x["obs"].reshape(-1, *x["obs"].shape[-2:])
+        nb = local_neighbourhood(flat, SC.n_uav, SC.n_mt)
+        ref = _han_before_fusion(actor.enc, nb)
+        assert torch.equal(actor.enc(nb, fused=False), ref)
+        torch.testing.assert_close(actor.enc(nb), ref)
+        pre = actor.head(ref.squeeze(-2)).reshape((*x["obs"].shape[:-1], -1))
+        a, _ = squash(cfg, dims, pre, "exec")
+        assert np.array_equal(pol.raw_actions(x["obs"].numpy()), dims.to_env(a).double().numpy())
         g = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
-        torch.testing.assert_close(critic.enc(g), _han_before_fusion(critic.enc, g))
+        ref = _han_before_fusion(critic.enc, g)
+        assert torch.equal(critic.enc(g, fused=False), ref)
+        torch.testing.assert_close(critic.enc(g), ref)
 
 
 def test_batched_han_keeps_the_batch_shape():
