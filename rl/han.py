@@ -397,8 +397,10 @@ class HANEncoder(nn.Module):
         s_nb = s_nb.permute(0, 3, 1, 2, 4)
         s_src, s_self = s_tgt.unbind(0)  # unbind, not indexing: no zero-filled gradients
         scores = torch.cat([s_nb + s_src, s_self], dim=1)  # (P, K+1, B, T, H)
-        # in place on the LeakyReLU's output (its backward reads its input only)
-        alpha = torch.softmax(F.leaky_relu(scores, 0.2).add_(pk.bias), dim=1)
+        # in place (neither the concatenation's backward nor the LeakyReLU's, which
+        # reads its result, needs the overwritten values); the mask bias (0 or -inf)
+        # goes first: LeakyReLU(s + b) = LeakyReLU(s) + b for b in {0, -inf}
+        alpha = torch.softmax(F.leaky_relu_(scores.add_(pk.bias), 0.2), dim=1)
         # Σ_j α_j u_j per head, its per-path, per-head messages, and the self-loop
         a_nb, a_self = alpha.split([k, 1], dim=1)
         u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
@@ -412,15 +414,16 @@ class HANEncoder(nn.Module):
             z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
             z = F.elu(z).view(n_p, b, t, d)
         if self.variant == "full":
-            w = (torch.tanh(self.sem(z)) @ self.q).mean(-1)  # (P, B)
+            w = (self.sem(z).tanh_() @ self.q).mean(-1)  # (P, B); tanh_ reads its result
             # written out: torch.softmax is slow on CPU for many rows of 2 entries
             ex = (w - w.detach().amax(0)).exp()
             beta = ex / ex.sum(0)
             if fused:
                 # h_i + Σ_p β_p z_p as a chain of multiply-adds (no (P, ...) product)
-                out = h_self
-                for z_p, beta_p in zip(z.unbind(0), beta.unbind(0), strict=True):
-                    out = torch.addcmul(out, beta_p[:, None, None], z_p)
+                z_ps, beta_ps = z.unbind(0), beta[:, :, None, None].unbind(0)
+                out = torch.addcmul(h_self, beta_ps[0], z_ps[0])
+                for z_p, beta_p in zip(z_ps[1:], beta_ps[1:], strict=True):
+                    out = out.addcmul_(beta_p, z_p)  # in place: addcmul reads no output
             else:
                 out = (beta[:, :, None, None] * z).sum(0) + h_self
         elif self.variant == "no-fusion":
