@@ -239,6 +239,12 @@ def _softmax_last(x: torch.Tensor) -> torch.Tensor:
     return ex / ex.sum(-1, keepdim=True)
 
 
+def _softmax_last_(x: torch.Tensor) -> torch.Tensor:
+    """:func:`_softmax_last` overwriting ``x`` (no gradient; the same values)."""
+    x = x.sub_(x.amax(-1, keepdim=True)).exp_()
+    return x.div_(x.sum(-1, keepdim=True))
+
+
 def _uniform(like: torch.Tensor, gen: torch.Generator | None) -> torch.Tensor:
     u = torch.rand(like.shape, generator=gen, dtype=like.dtype, device=like.device)
     return u.clamp_(1e-6, 1 - 1e-6)
@@ -279,6 +285,8 @@ def squash(
     sl_off = slice(3, 3 + m)
     sl_mig = slice(3 + m, 3 + m + m * n)
     sac = cfg.update == "sac"
+    # no gradient will be taken: intermediate results may be overwritten
+    inplace = not (torch.is_grad_enabled() and pre.requires_grad)
     logp = None
     if sac:
         mean, log_std = pre[..., :a_dim], pre[..., a_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX)
@@ -297,13 +305,15 @@ def squash(
     else:
         u = pre
         cont = torch.tanh(u)
-        if mode == "explore" and cfg.explore_noise > 0:
-            noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype, device=u.device)
-            cont = (cont + cfg.explore_noise * noise).clamp(-1, 1)
-        elif mode == "target" and cfg.target_noise > 0:
-            noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype, device=u.device)
-            noise = (cfg.target_noise * noise).clamp(-cfg.noise_clip, cfg.noise_clip)
-            cont = (cont + noise).clamp(-1, 1)
+        if mode in ("explore", "target"):
+            std = cfg.explore_noise if mode == "explore" else cfg.target_noise
+            if std > 0:
+                noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype, device=u.device)
+                noise = noise.mul_(std)
+                if mode == "target":
+                    noise = noise.clamp_(-cfg.noise_clip, cfg.noise_clip)
+                # in place where no gradient reads tanh's result (the same values)
+                cont = cont.add_(noise).clamp_(-1, 1) if inplace else (cont + noise).clamp(-1, 1)
         z = u[..., sl_off]
         if mode != "exec":
             # logistic noise log v - log(1 - v) = logit(v)
@@ -322,12 +332,20 @@ def squash(
         )
     else:
         # gumbel noise -log(-log u)
-        noisy = logits - torch.log(-torch.log(_uniform(logits, gen)))
+        noisy = logits - _uniform(logits, gen).log_().neg_().log_()
         if mode == "explore":
             p = F.one_hot(noisy.argmax(-1), n).to(logits.dtype)
+        elif inplace:
+            p = _softmax_last_(_div(noisy, cfg.gumbel_tau))
         else:
             p = _softmax_last(_div(noisy, cfg.gumbel_tau))
-    parts = [cont[..., :3], off, (2 * p - 1).flatten(-2)]
+    mig = (p.mul_(2).sub_(1) if inplace else 2 * p - 1).flatten(-2)
+    if inplace and not sac:
+        # written into tanh's result (same values as the concatenation)
+        cont[..., sl_off] = off
+        cont[..., sl_mig] = mig
+        return cont, logp
+    parts = [cont[..., :3], off, mig]
     if a_dim > sl_mig.stop:
         parts.append(cont[..., sl_mig.stop :])
     return torch.cat(parts, dim=-1), logp

@@ -656,8 +656,9 @@ def _old_squash_td3(cfg, dims, pre, mode, gen):
 @pytest.mark.parametrize("name", ["han-matd3", "maddpg", "hybrid-han-matd3"])
 @pytest.mark.parametrize("gumbel_tau", [1.0, 0.7])
 def test_squash_equals_its_previous_form(name, gumbel_tau):
-    """squash (logit, tanh(z/2), no division by a unit temperature) draws the same
-    noise and gives the same actions and gradients as before, in every mode."""
+    """squash (logit, tanh(z/2), no division by a unit temperature, in place without
+    gradient) draws the same noise and gives the same actions and gradients as
+    before, in every mode."""
     cfg = tiny(name, gumbel_tau=gumbel_tau)
     dims = dims_of(SC, cfg)
     pre = (torch.randn(5, SC.n_uav, dims.act_dim) * 3).requires_grad_(True)
@@ -668,6 +669,10 @@ def test_squash_equals_its_previous_form(name, gumbel_tau):
         ref = _old_squash_td3(cfg, dims, pre, mode, g2)
         torch.testing.assert_close(a, ref, atol=1e-6, rtol=1e-5, msg=mode)
         assert torch.equal(g1.get_state(), g2.get_state())
+        with torch.no_grad():  # the in-place path: the same values bit for bit
+            g3 = torch.Generator().manual_seed(3)
+            assert torch.equal(squash(cfg, dims, pre, mode, g3)[0], a.detach()), mode
+            assert torch.equal(g3.get_state(), g1.get_state())
         if mode in ("train", "target"):
             (ga,) = torch.autograd.grad((a * w).sum(), pre)
             (gb,) = torch.autograd.grad((ref * w).sum(), pre)
