@@ -115,32 +115,6 @@ def local_neighbourhood(obs: torch.Tensor, n_uav: int, n_mt: int) -> Neighbourho
     )
 
 
-class _ELU(torch.autograd.Function):
-    """``F.elu`` (alpha 1) as ``max(x, exp(min(x, 0)) - 1)``, the same function up to
-    round-off (``exp(x) - 1`` instead of ``expm1``, an absolute difference below
-    1e-7): torch's CPU ELU evaluates ``expm1`` one element at a time, several times
-    slower than its vectorised ``exp``. The backward is one product with the saved
-    ``exp(min(x, 0))``, which is the derivative on both sides of 0."""
-
-    @staticmethod
-    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
-        e = x.clamp(max=0.0).exp_()
-        y = e - 1.0
-        torch.maximum(y, x, out=y)
-        ctx.save_for_backward(e)
-        return y
-
-    @staticmethod
-    def backward(ctx: Any, g: torch.Tensor) -> torch.Tensor:
-        (e,) = ctx.saved_tensors
-        return g * e
-
-
-def elu(x: torch.Tensor) -> torch.Tensor:
-    """``F.elu(x)`` (see :class:`_ELU`), any shape."""
-    return _ELU.apply(x)
-
-
 class _NodeAttention(nn.Module):
     """The parameters of one meta-path's multi-head node-level attention (see the
     module doc): the edge projection ``W_p^e`` and the score vectors ``a_p^src``,
@@ -195,14 +169,6 @@ class HANEncoder(nn.Module):
         uav_edge_dim, mt_edge_dim: edge feature widths of the two meta-paths.
         dim: embedding width D; heads: attention heads (D % heads == 0).
         variant: one of :data:`VARIANTS`.
-        fused: evaluate the self-loop term, the ELU and the meta-path fusion with
-            fewer memory passes (in-place multiply-add on the message product,
-            :func:`elu`, a chain of ``addcmul``): the same function, different
-            round-off. ``False`` keeps the reference operation order (``baddbmm``,
-            ``F.elu``, ``(β z).sum``), bit for bit: the policy wrapper evaluates
-            actors so (``forward(..., fused=False)``), and the shipped policies act
-            exactly as when their results were recorded (an episode's discrete
-            decisions amplify any round-off); training uses the fused form.
 
     Evaluation (all meta-paths and heads at once, no Python loop over either): the
     projections are linear, so scores and weighted sums run on the neighbour rows
@@ -222,14 +188,13 @@ class HANEncoder(nn.Module):
         dim: int = 64,
         heads: int = 4,
         variant: str = "full",
-        fused: bool = False,
     ) -> None:
         super().__init__()
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
         if dim % heads:
             raise ValueError(f"dim={dim} must be a multiple of heads={heads}")
-        self.variant, self.dim, self.fused = variant, dim, fused
+        self.variant, self.dim = variant, dim
         self.heads, self.dh = heads, dim // heads
         if variant == "no-het":
             self.node_width = max(self_dim, uav_dim, mt_dim)
@@ -366,15 +331,9 @@ class HANEncoder(nn.Module):
         return m, s, pair.permute(3, 0, 1, 2).reshape(d, 2 * n_p * h)
 
     def forward(
-        self,
-        nb: Neighbourhood | PackedNeighbourhood,
-        return_attention: bool = False,
-        fused: bool | None = None,
+        self, nb: Neighbourhood | PackedNeighbourhood, return_attention: bool = False
     ) -> torch.Tensor | tuple[torch.Tensor, dict[str, Any]]:
         """Embeddings ``(..., T, dim)`` of the targets.
-
-        ``fused`` overrides the module's evaluation order for this call (``None``:
-        :attr:`fused`).
 
         ``nb`` may be packed already (:meth:`pack`). With ``return_attention``, also a
         dict: ``"node"`` maps each meta-path to its ``(..., T, K+1, H)`` node-level
@@ -382,7 +341,6 @@ class HANEncoder(nn.Module):
         the MT neighbours) and ``"semantic"`` holds the ``(..., P)`` meta-path weights
         β (fixed 1/P for ``"no-fusion"``, a single 1 for ``"no-het"``).
         """
-        fused = self.fused if fused is None else fused
         pk = nb if isinstance(nb, PackedNeighbourhood) else self.pack(nb)
         n_p, b, t, k, c = pk.u.shape
         h, dh, d = self.heads, self.dh, self.dim
@@ -404,28 +362,15 @@ class HANEncoder(nn.Module):
         # Σ_j α_j u_j per head, its per-path, per-head messages, and the self-loop
         a_nb, a_self = alpha.split([k, 1], dim=1)
         u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
-        a_self = a_self.squeeze(1).unsqueeze(-1)  # (P, B, T, H, 1)
-        if fused:
-            z = torch.bmm(u_bar.view(n_p, b * t, h * c), m).view(n_p, b, t, h, dh)
-            # + α_self h_i, in place on the product (whose backward does not read it)
-            z = elu(z.addcmul_(a_self, h_self.unflatten(-1, (h, dh)))).view(n_p, b, t, d)
-        else:
-            a_self = a_self * h_self.unflatten(-1, (h, dh))
-            z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
-            z = F.elu(z).view(n_p, b, t, d)
+        a_self = a_self.squeeze(1).unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
+        z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
+        z = F.elu(z).view(n_p, b, t, d)
         if self.variant == "full":
             w = (self.sem(z).tanh_() @ self.q).mean(-1)  # (P, B); tanh_ reads its result
             # written out: torch.softmax is slow on CPU for many rows of 2 entries
             ex = (w - w.detach().amax(0)).exp()
             beta = ex / ex.sum(0)
-            if fused:
-                # h_i + Σ_p β_p z_p as a chain of multiply-adds (no (P, ...) product)
-                z_ps, beta_ps = z.unbind(0), beta[:, :, None, None].unbind(0)
-                out = torch.addcmul(h_self, beta_ps[0], z_ps[0])
-                for z_p, beta_p in zip(z_ps[1:], beta_ps[1:], strict=True):
-                    out = out.addcmul_(beta_p, z_p)  # in place: addcmul reads no output
-            else:
-                out = (beta[:, :, None, None] * z).sum(0) + h_self
+            out = (beta[:, :, None, None] * z).sum(0) + h_self
         elif self.variant == "no-fusion":
             beta = torch.full((n_p, b), 1.0 / n_p, dtype=z.dtype, device=z.device)
             out = z.mean(0) + h_self

@@ -140,11 +140,6 @@ class Actor(nn.Module):
     ``out`` is ``act_dim`` (``2 act_dim`` for SAC: mean and log-std). With the HAN
     encoder each agent's ego graph (:func:`rl.han.local_neighbourhood`) is encoded by
     a HAN shared by all agents; the head is per agent unless ``share_params``.
-
-    The encoder is ``fused`` (:class:`rl.han.HANEncoder`) in training; ``forward(obs,
-    fused=False)`` evaluates it in the reference operation order, bit for bit as the
-    code that recorded the shipped policies' results (:class:`rl.policy.LearnedPolicy`
-    acts so).
     """
 
     def __init__(self, cfg: AlgoConfig, dims: Dims) -> None:
@@ -153,22 +148,17 @@ class Actor(nn.Module):
         self.enc: HANEncoder | None = None
         feat = dims.obs_dim
         if cfg.encoder == "han":
-            self.enc = HANEncoder(
-                8, 1, 1, 3, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant, fused=True
-            )
+            self.enc = HANEncoder(8, 1, 1, 3, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant)
             feat = cfg.han_dim
         out = dims.act_dim * (2 if cfg.update == "sac" else 1)
         groups = 1 if cfg.share_params else dims.n_uav
         feat += dims.n_uav if cfg.share_params else 0
         self.head = StackedMLP(groups, feat, cfg.hidden, cfg.layers, out)
 
-    def forward(self, obs: torch.Tensor, fused: bool | None = None) -> torch.Tensor:
-        """Pre-activations ``(..., N, out)`` of ``obs (..., N, obs_dim)``; ``fused``
-        overrides the encoder's evaluation order (``None``: its own)."""
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x, batch = _flat(obs, 2)
         if self.enc is not None:
-            nb = local_neighbourhood(x, self.dims.n_uav, self.dims.n_mt)
-            x = self.enc(nb, fused=fused).squeeze(-2)
+            x = self.enc(local_neighbourhood(x, self.dims.n_uav, self.dims.n_mt)).squeeze(-2)
         if self.cfg.share_params:
             eye = torch.eye(self.dims.n_uav, dtype=x.dtype, device=x.device)
             x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
@@ -191,9 +181,7 @@ class Critic(nn.Module):
         self.enc: HANEncoder | None = None
         feat = dims.state_dim
         if cfg.encoder == "han":
-            self.enc = HANEncoder(
-                8, 8, 3, 5, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant, fused=True
-            )
+            self.enc = HANEncoder(8, 8, 3, 5, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant)
             feat = dims.n_uav * cfg.han_dim
         self.ensemble = 2 if cfg.twin else 1
         d_in = feat + dims.n_uav * dims.act_dim
@@ -318,9 +306,7 @@ def squash(
         if mode != "exec":
             # logistic noise log v - log(1 - v) = logit(v)
             z = _div(z + torch.logit(_uniform(z, gen)), cfg.gumbel_tau)
-        # 2 σ(z) - 1, written tanh(z / 2) (one op) where no recorded number reads it:
-        # execution keeps the old form bit for bit (see rl.han.HANEncoder's fused)
-        off = 2 * torch.sigmoid(z) - 1 if mode == "exec" else torch.tanh(0.5 * z)
+        off = 2 * torch.sigmoid(z) - 1
     logits = u[..., sl_mig].unflatten(-1, (m, n))
     if mode == "exec":
         p = F.one_hot(logits.argmax(-1), n).to(logits.dtype)

@@ -91,8 +91,7 @@ class LearnedPolicy:
         """Deterministic environment actions ``(..., N, env_dim)`` of observations
         ``(..., N, obs_dim)``."""
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        # the reference operation order: recorded results reproduce bit for bit
-        a, _ = squash(self.cfg, self.dims, self.actor(x, fused=False), "exec")
+        a, _ = squash(self.cfg, self.dims, self.actor(x), "exec")
         return self.dims.to_env(a).double().cpu().numpy()
 
     def __call__(self, sc: Scenario, state: State) -> Decision:

@@ -302,21 +302,19 @@ def _random_masks(nb: Neighbourhood, seed: int) -> Neighbourhood:
     return nb._replace(uav_mask=uu, mt_mask=mu)
 
 
-@pytest.mark.parametrize("fused", [False, True])
 @pytest.mark.parametrize("variant", ["full", "no-fusion", "no-het"])
 @pytest.mark.parametrize("graph", ["global", "local"])
 @pytest.mark.parametrize("dim, heads", [(16, 4), (64, 4), (12, 3)])
-def test_batched_han_equals_the_per_path_implementation(variant, graph, dim, heads, fused):
-    """The batched encoder (every meta-path and head at once, fused or in the
-    reference operation order) gives the outputs, attention weights and parameter
-    gradients of the previous per-path code."""
+def test_batched_han_equals_the_per_path_implementation(variant, graph, dim, heads):
+    """The batched encoder (every meta-path and head at once) gives the outputs,
+    attention weights and parameter gradients of the previous per-path code."""
     torch.manual_seed(1)
     x = inputs((5,), seed=2)
     if graph == "global":
-        enc = HANEncoder(8, 8, 3, 5, 5, dim=dim, heads=heads, variant=variant, fused=fused)
+        enc = HANEncoder(8, 8, 3, 5, 5, dim=dim, heads=heads, variant=variant)
         nb = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
     else:
-        enc = HANEncoder(8, 1, 1, 3, 5, dim=dim, heads=heads, variant=variant, fused=fused)
+        enc = HANEncoder(8, 1, 1, 3, 5, dim=dim, heads=heads, variant=variant)
         nb = local_neighbourhood(x["obs"], SC.n_uav, SC.n_mt)
     for case in (nb, _random_masks(nb, 3)):
         out, att = enc(case, return_attention=True)
@@ -340,13 +338,39 @@ def test_batched_han_equals_the_per_path_implementation(variant, graph, dim, hea
             torch.testing.assert_close(a, b, atol=tol, rtol=1e-4, msg=name)
 
 
-def _han_before_fusion(enc: HANEncoder, nb: Neighbourhood) -> torch.Tensor:
-    """HANEncoder.forward ("full") as before this change, from the same packed rows
-    and row matrices: baddbmm for the self-loop term, F.elu, (β z).sum."""
+def _previous_row_matrices(enc: HANEncoder, c: int):
+    """HANEncoder._row_matrices before its op count was cut (einsum with an identity)."""
+    h, dh, d = enc.heads, enc.dh, enc.dim
+    ms, a_e, a_dst, a_src = [], [], [], []
+    for (proj, att), (f, e) in zip(enc._path_params(), enc._widths, strict=True):
+        rows = [proj.weight.t(), att.edge.weight.t(), proj.bias.unsqueeze(0)]
+        if c > f + e + 1:
+            rows.append(proj.weight.new_zeros(c - f - e - 1, d))
+        ms.append(torch.cat(rows, dim=0))
+        a_e.append(att.a_edge)
+        a_dst.append(att.a_dst)
+        a_src.append(att.a_src)
+    m = torch.stack(ms).unflatten(-1, (h, dh))
+    dst = torch.stack(a_dst)
+    edge = torch.zeros(len(ms), c, 1, 1, dtype=torch.bool)
+    for p, (f, e) in enumerate(enc._widths):
+        edge[p, f : f + e] = True
+    a_row = torch.where(edge, torch.stack(a_e)[:, None], dst[:, None])
+    s = (m * a_row).sum(-1)
+    src = torch.stack(a_src)
+    eye = torch.eye(h)
+    a = torch.einsum("jphd,hg->gdjph", torch.stack([src, src + dst]), eye)
+    m = torch.einsum("pchd,hg->phcgd", m, eye).reshape(len(ms), h * c, d)
+    return m, s, a.reshape(d, -1)
+
+
+def _previous_han(enc: HANEncoder, nb: Neighbourhood) -> torch.Tensor:
+    """HANEncoder.forward ("full") before this change: the previous row matrices,
+    LeakyReLU then the mask bias out of place, tanh out of place."""
     pk = enc.pack(nb)
     n_p, b, t, k, c = pk.u.shape
     h, dh, d = enc.heads, enc.dh, enc.dim
-    m, s_row, a_src = enc._row_matrices(c)
+    m, s_row, a_src = _previous_row_matrices(enc, c)
     h_self = enc._self_proj()(pk.self_x)
     s_tgt = (h_self @ a_src).unflatten(-1, (2, n_p, 1, h)).permute(2, 3, 4, 0, 1, 5)
     s_nb = torch.bmm(pk.u.view(n_p, -1, c), s_row).view(n_p, b, t, k, h).permute(0, 3, 1, 2, 4)
@@ -364,29 +388,28 @@ def _han_before_fusion(enc: HANEncoder, nb: Neighbourhood) -> torch.Tensor:
     return ((beta[:, :, None, None] * z).sum(0) + h_self).reshape(*pk.batch, t, d)
 
 
-def test_unfused_han_is_bit_for_bit_the_previous_code_and_the_policy_uses_it():
-    """fused=False reproduces the previous forward exactly, and the policy wrapper
-    evaluates actors so: a shipped policy's episodes (whose discrete decisions
-    amplify any round-off) are unchanged. Training's fused form is equal up to
-    round-off."""
+def test_han_is_bit_for_bit_the_previous_code():
+    """The row matrices and the forward reproduce the previous code exactly (only
+    the number of operations changed), so a shipped policy's episodes, whose
+    discrete decisions amplify any round-off, are unchanged."""
     pol = load_policy("han-matd3-calibrated-v1")
     cfg, dims, actor = pol.cfg, pol.dims, pol.actor
     critic = Critic(cfg, dims)
-    assert actor.enc.fused and critic.enc.fused
     x = inputs((7,), seed=4)
     with torch.no_grad():
+        for enc in (actor.enc, critic.enc):
+            for c in (enc._min_width, 16, 20):
+                got, want = enc._row_matrices(c), _previous_row_matrices(enc, c)
+                assert all(torch.equal(x1, x2) for x1, x2 in zip(got, want, strict=True))
         flat = x["obs"].reshape(-1, *x["obs"].shape[-2:])
         nb = local_neighbourhood(flat, SC.n_uav, SC.n_mt)
-        ref = _han_before_fusion(actor.enc, nb)
-        assert torch.equal(actor.enc(nb, fused=False), ref)
-        torch.testing.assert_close(actor.enc(nb), ref)
+        ref = _previous_han(actor.enc, nb)
+        assert torch.equal(actor.enc(nb), ref)
         pre = actor.head(ref.squeeze(-2)).reshape((*x["obs"].shape[:-1], -1))
         a, _ = squash(cfg, dims, pre, "exec")
         assert np.array_equal(pol.raw_actions(x["obs"].numpy()), dims.to_env(a).double().numpy())
         g = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
-        ref = _han_before_fusion(critic.enc, g)
-        assert torch.equal(critic.enc(g, fused=False), ref)
-        torch.testing.assert_close(critic.enc(g), ref)
+        assert torch.equal(critic.enc(g), _previous_han(critic.enc, g))
 
 
 def test_batched_han_keeps_the_batch_shape():
@@ -656,9 +679,9 @@ def _old_squash_td3(cfg, dims, pre, mode, gen):
 @pytest.mark.parametrize("name", ["han-matd3", "maddpg", "hybrid-han-matd3"])
 @pytest.mark.parametrize("gumbel_tau", [1.0, 0.7])
 def test_squash_equals_its_previous_form(name, gumbel_tau):
-    """squash (logit, tanh(z/2), no division by a unit temperature, in place without
-    gradient) draws the same noise and gives the same actions and gradients as
-    before, in every mode."""
+    """squash (logit, no division by a unit temperature, in place without gradient)
+    draws the same noise and gives the same actions and gradients as before, in
+    every mode; without gradient the same values bit for bit."""
     cfg = tiny(name, gumbel_tau=gumbel_tau)
     dims = dims_of(SC, cfg)
     pre = (torch.randn(5, SC.n_uav, dims.act_dim) * 3).requires_grad_(True)
@@ -677,21 +700,6 @@ def test_squash_equals_its_previous_form(name, gumbel_tau):
             (ga,) = torch.autograd.grad((a * w).sum(), pre)
             (gb,) = torch.autograd.grad((ref * w).sum(), pre)
             torch.testing.assert_close(ga, gb, atol=1e-5, rtol=1e-5, msg=mode)
-
-
-def test_written_out_elu_equals_torch_elu():
-    from rl.han import elu
-
-    x = torch.cat([torch.randn(4000) * 4, torch.tensor([0.0, -0.0, 1e-8, -1e-8, -100.0])])
-    x.requires_grad_(True)
-    w = torch.randn(x.shape)
-    y, ref = elu(x), torch.nn.functional.elu(x)
-    torch.testing.assert_close(y, ref, atol=1e-7, rtol=1e-6)
-    (ga,) = torch.autograd.grad((y * w).sum(), x)
-    (gb,) = torch.autograd.grad((ref * w).sum(), x)
-    torch.testing.assert_close(ga, gb, atol=1e-7, rtol=1e-6)
-    with torch.no_grad():
-        torch.testing.assert_close(elu(x), ref.detach(), atol=1e-7, rtol=1e-6)
 
 
 def test_shipped_policy_acts_as_with_the_per_path_encoder():
