@@ -363,17 +363,24 @@ class HANEncoder(nn.Module):
         a_nb, a_self = alpha.split([k, 1], dim=1)
         u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
         a_self = a_self.squeeze(1).unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
-        z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
-        z = F.elu(z).view(n_p, b, t, d)
+        # without gradient the products and activations overwrite their inputs (the
+        # same kernels, the same values; fewer fresh buffers to fill)
+        inplace = not torch.is_grad_enabled()
+        baddbmm = torch.Tensor.baddbmm_ if inplace else torch.baddbmm
+        z = baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
+        z = F.elu(z, inplace=inplace).view(n_p, b, t, d)
         if self.variant == "full":
             w = (self.sem(z).tanh_() @ self.q).mean(-1)  # (P, B); tanh_ reads its result
             # written out: torch.softmax is slow on CPU for many rows of 2 entries
             ex = (w - w.detach().amax(0)).exp()
             beta = ex / ex.sum(0)
-            out = (beta[:, :, None, None] * z).sum(0) + h_self
+            if inplace:
+                out = z.mul_(beta[:, :, None, None]).sum(0).add_(h_self)
+            else:
+                out = (beta[:, :, None, None] * z).sum(0) + h_self
         elif self.variant == "no-fusion":
             beta = torch.full((n_p, b), 1.0 / n_p, dtype=z.dtype, device=z.device)
-            out = z.mean(0) + h_self
+            out = z.mean(0).add_(h_self) if inplace else z.mean(0) + h_self
         else:
             beta = torch.ones(1, b, dtype=z.dtype, device=z.device)
             out = z[0] + h_self

@@ -389,9 +389,10 @@ def _previous_han(enc: HANEncoder, nb: Neighbourhood) -> torch.Tensor:
 
 
 def test_han_is_bit_for_bit_the_previous_code():
-    """The row matrices and the forward reproduce the previous code exactly (only
-    the number of operations changed), so a shipped policy's episodes, whose
-    discrete decisions amplify any round-off, are unchanged."""
+    """The row matrices and the forward (with and without gradient, the latter with
+    in-place shortcuts) reproduce the previous code exactly (only the number of
+    operations changed), so a shipped policy's episodes, whose discrete decisions
+    amplify any round-off, are unchanged."""
     pol = load_policy("han-matd3-calibrated-v1")
     cfg, dims, actor = pol.cfg, pol.dims, pol.actor
     critic = Critic(cfg, dims)
@@ -410,6 +411,9 @@ def test_han_is_bit_for_bit_the_previous_code():
         assert np.array_equal(pol.raw_actions(x["obs"].numpy()), dims.to_env(a).double().numpy())
         g = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
         assert torch.equal(critic.enc(g), _previous_han(critic.enc, g))
+    # with gradient (no in-place shortcuts) too
+    assert torch.equal(critic.enc(g), _previous_han(critic.enc, g))
+    assert torch.equal(actor.enc(nb), _previous_han(actor.enc, nb))
 
 
 def test_batched_han_keeps_the_batch_shape():
