@@ -37,69 +37,6 @@ def _adam(params: Any, lr: float) -> torch.optim.Optimizer:
         return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
-class _AdamStep:
-    """``opt.step()`` for a fused :class:`torch.optim.Adam` (one parameter group, no
-    AMSGrad), without the per-call bookkeeping of :meth:`torch.optim.Optimizer.step`
-    (grouping by device and dtype, hooks, profiler ranges): the same two kernels
-    (``_foreach_add_`` on the step counters, ``_fused_adam_``) on the optimiser's own
-    state tensors, hence bit for bit the same update and the same ``state_dict``.
-    Falls back to ``opt.step()`` whenever the fast path does not apply: the first
-    steps (state not created yet), a parameter without a gradient, a state replaced
-    by ``load_state_dict``, or a non-fused optimiser.
-    """
-
-    def __init__(self, opt: torch.optim.Optimizer) -> None:
-        self.opt = opt
-        self._state: Any = None  # the opt.state the lists below were read from
-        self._lists: tuple[list[torch.Tensor], ...] = ()
-
-    def _ready(self) -> bool:
-        opt = self.opt
-        if self._state is opt.state:
-            return True
-        g = opt.param_groups
-        if len(g) != 1 or not g[0].get("fused") or g[0]["amsgrad"] or g[0]["maximize"]:
-            return False
-        params = g[0]["params"]
-        if not all(p in opt.state and "exp_avg" in opt.state[p] for p in params):
-            return False
-        st = [opt.state[p] for p in params]
-        self._lists = tuple([s[k] for s in st] for k in ("exp_avg", "exp_avg_sq", "step"))
-        self._state = opt.state
-        return True
-
-    def zero_grad(self) -> None:
-        for p in self.opt.param_groups[0]["params"]:
-            p.grad = None
-
-    def step(self) -> None:
-        group = self.opt.param_groups[0]
-        grads = [p.grad for p in group["params"]]
-        if any(g is None for g in grads) or not self._ready():
-            self.opt.step()
-            return
-        exp_avgs, exp_avg_sqs, steps = self._lists
-        beta1, beta2 = group["betas"]
-        torch._foreach_add_(steps, 1)
-        torch._fused_adam_(
-            group["params"],
-            grads,
-            exp_avgs,
-            exp_avg_sqs,
-            [],
-            steps,
-            amsgrad=False,
-            lr=group["lr"],
-            beta1=beta1,
-            beta2=beta2,
-            weight_decay=group["weight_decay"],
-            eps=group["eps"],
-            maximize=False,
-            grad_scale=None,
-            found_inf=None,
-        )
-
-
 class Learner:
     """Networks, targets, optimisers and the noise generator of one algorithm.
 
@@ -135,7 +72,6 @@ class Learner:
         self.target_entropy = -float(dims.act_dim)
         self.updates = 0
         self._actor_params = list(self.actor.parameters())
-        self._steps: dict[str, _AdamStep] = {}
         # (target, source) parameter lists of the Polyak averaging, listed once
         pairs = [(self.critic_t, self.critic)]
         if cfg.update != "sac":
@@ -150,15 +86,6 @@ class Learner:
 
     def _critic_inputs(self, b: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
         return {k: b[prefix + k] for k in self.critic_fields}
-
-    def _stepper(self, name: str) -> _AdamStep:
-        """The :class:`_AdamStep` of the optimiser ``self.<name>`` (rebuilt if that
-        attribute was replaced)."""
-        opt = getattr(self, name)
-        step = self._steps.get(name)
-        if step is None or step.opt is not opt:
-            step = self._steps[name] = _AdamStep(opt)
-        return step
 
     # -- acting -------------------------------------------------------------
     @torch.no_grad()
@@ -195,10 +122,9 @@ class Learner:
             y = b["reward"] + cfg.gamma * (1.0 - b["terminated"]) * q2
         q = critic.value(critic.embed(ci), b["action"])
         critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
-        critic_step = self._stepper("critic_opt")
-        critic_step.zero_grad()
+        self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
-        critic_step.step()
+        self.critic_opt.step()
         self.updates += 1
         out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
         if self.updates % cfg.policy_delay:
@@ -211,10 +137,9 @@ class Learner:
             actor_loss = (alpha * logp.sum(-1) - critic.value(x, a).amin(-1)).mean()
         else:
             actor_loss = -critic.value(x, a, members=1)[..., 0].mean()
-        actor_step = self._stepper("actor_opt")
-        actor_step.zero_grad()
+        self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward(inputs=self._actor_params)
-        actor_step.step()
+        self.actor_opt.step()
         out["actor_loss"] = actor_loss.detach()
         if cfg.update == "sac" and cfg.learn_alpha:
             alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()

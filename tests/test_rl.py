@@ -1,7 +1,6 @@
 """Learners (rl/): shapes, CTDE locality, relaxed gradients, ablations, training,
 resumption, seeding, the policy wrapper and the CLI. Everything is tiny."""
 
-import copy
 import csv
 import dataclasses
 
@@ -560,36 +559,6 @@ def test_update_equals_its_straightforward_form(name):
             torch.testing.assert_close(a[k], r[k], atol=1e-6, rtol=1e-5, msg=f"{net}.{k}")
     torch.testing.assert_close(fast.log_alpha, ref.log_alpha)
     assert torch.equal(fast.gen.get_state(), ref.gen.get_state())  # same noise draws
-
-
-def test_lean_adam_step_is_torch_adam_bit_for_bit():
-    """rl.learner._AdamStep updates parameters and optimiser state exactly as
-    torch's fused Adam step, also after a missing gradient and load_state_dict."""
-    from rl.learner import _adam, _AdamStep
-
-    torch.manual_seed(0)
-    ps = [torch.nn.Parameter(torch.randn(5, 3)), torch.nn.Parameter(torch.randn(4))]
-    qs = [torch.nn.Parameter(p.detach().clone()) for p in ps]
-    oa, ob = _adam(ps, 1e-3), _adam(qs, 1e-3)
-    lean = _AdamStep(oa)
-    for i in range(6):
-        gs = [torch.randn(p.shape) for p in ps]
-        if i == 3:
-            gs[1] = None  # a parameter without gradient: torch's own step
-        lean.zero_grad()
-        ob.zero_grad(set_to_none=True)
-        for p, q, g in zip(ps, qs, gs, strict=True):
-            p.grad, q.grad = (None, None) if g is None else (g.clone(), g.clone())
-        lean.step()
-        ob.step()
-        if i == 4:
-            oa.load_state_dict(copy.deepcopy(ob.state_dict()))  # new state: lists re-read
-        for p, q in zip(ps, qs, strict=True):
-            assert torch.equal(p, q)
-    sa, sb = oa.state_dict()["state"], ob.state_dict()["state"]
-    for k in sb:
-        for key in sb[k]:
-            assert torch.equal(sa[k][key], sb[k][key]), key
 
 
 @pytest.mark.parametrize("name", ["han-matd3", "matd3"])
