@@ -220,7 +220,10 @@ class HANEncoder(nn.Module):
         # neighbour row layout of path p: [x_j (F_p), e_ij (E_p), 1, zero padding]
         self._widths = widths
         self._min_width = max(f + e + 1 for f, e in widths)
-        self.register_buffer("_eye", torch.eye(heads), persistent=False)
+        # (H, 1, D): true where embedding column d belongs to head h
+        head_of = torch.arange(dim).div(self.dh, rounding_mode="floor")
+        block = (head_of == torch.arange(heads)[:, None]).float()
+        self.register_buffer("_block", block.unsqueeze(1), persistent=False)
         self._edge_rows_cache: dict[tuple[int, str], torch.Tensor] = {}
 
     @staticmethod
@@ -228,15 +231,20 @@ class HANEncoder(nn.Module):
         return F.pad(x, (0, width - x.shape[-1]))
 
     def _edge_rows(self, c: int, device: torch.device) -> torch.Tensor:
-        """``(P, C, 1, 1)`` bool: the rows of each path's row layout that hold edge
+        """``(P, C, 1)`` bool: the rows of each path's row layout that hold edge
         features (built once per width and device)."""
         key = (c, str(device))
         if key not in self._edge_rows_cache:
-            rows = torch.zeros(len(self._widths), c, 1, 1, dtype=torch.bool)
+            rows = torch.zeros(len(self._widths), c, 1, dtype=torch.bool)
             for p, (f, e) in enumerate(self._widths):
                 rows[p, f : f + e] = True
             self._edge_rows_cache[key] = rows.to(device)
         return self._edge_rows_cache[key]
+
+    def _block_mask(self, like: torch.Tensor) -> torch.Tensor:
+        """:attr:`_block` (a 0/1 mask) in the dtype of ``like`` (a no-op unless the
+        module's and the parameters' dtypes differ)."""
+        return self._block if self._block.dtype == like.dtype else self._block.to(like.dtype)
 
     def _self_proj(self) -> nn.Linear:
         return self.proj if self.variant == "no-het" else self.proj_self
@@ -296,27 +304,31 @@ class HANEncoder(nn.Module):
         diagonal: head ``h``'s rows ``h C .. h C + C`` map to its ``dh`` outputs),
         ``s (P, C, H)`` the rows' scores, and ``A (D, 2 P H)`` such that ``h_i A``
         holds every path's ``a^src · h_i`` then its self-loop score ``(a^src +
-        a^dst) · h_i``."""
-        h, dh, d = self.heads, self.dh, self.dim
-        ms, a_e, a_dst, a_src = [], [], [], []
+        a^dst) · h_i``.
+
+        Built with few tensor operations (their count, not their size, is the cost):
+        one concatenation of every path's rows ``R (P, C, D)``, one stack of every
+        attention vector, and block-diagonal masks (``(H, 1, D)``, true where column
+        ``d`` belongs to head ``h``) instead of products with an identity.
+        """
+        h, d = self.heads, self.dim
+        pieces, vecs = [], []
         for (proj, att), (f, e) in zip(self._path_params(), self._widths, strict=True):
-            rows = [proj.weight.t(), att.edge.weight.t(), proj.bias.unsqueeze(0)]
+            pieces += [proj.weight.t(), att.edge.weight.t(), proj.bias.unsqueeze(0)]
             if c > f + e + 1:
-                rows.append(proj.weight.new_zeros(c - f - e - 1, d))
-            ms.append(torch.cat(rows, dim=0))
-            a_e.append(att.a_edge)
-            a_dst.append(att.a_dst)
-            a_src.append(att.a_src)
-        m = torch.stack(ms).unflatten(-1, (h, dh))  # (P, C, H, dh)
-        dst = torch.stack(a_dst)
+                pieces.append(proj.weight.new_zeros(c - f - e - 1, d))
+            vecs += [att.a_src, att.a_dst, att.a_edge]
+        n_p = len(self._widths)
+        r = torch.cat(pieces).view(n_p, 1, c, d)  # (P, 1, C, D)
+        a_src, a_dst, a_edge = torch.stack(vecs).view(n_p, 3, 1, d).unbind(1)  # (P, 1, D)
+        block = self._block_mask(r)  # (H, 1, D)
         # edge rows score with a^e, every other row (node features, bias) with a^dst
-        a_row = torch.where(self._edge_rows(c, m.device), torch.stack(a_e)[:, None], dst[:, None])
-        s = (m * a_row).sum(-1)  # (P, C, H)
-        src = torch.stack(a_src)
-        # A[(h', d), (j, p, h)] = [a^src, a^src + a^dst][j][p, h, d] if h == h'
-        a = torch.einsum("jphd,hg->gdjph", torch.stack([src, src + dst]), self._eye)
-        m = torch.einsum("pchd,hg->phcgd", m, self._eye).reshape(len(ms), h * c, d)
-        return m, s, a.reshape(d, -1)
+        a_row = torch.where(self._edge_rows(c, r.device), a_edge, a_dst)  # (P, C, D)
+        s = (r.squeeze(1) * a_row).view(n_p, c, h, d // h).sum(-1)  # (P, C, H)
+        m = (r * block).view(n_p, h * c, d)  # (P, H C, D)
+        # A[(h', j), (k, p, h)] = [a^src, a^src + a^dst][k][p, h, j] if h == h'
+        pair = torch.stack([a_src, a_src + a_dst]) * block.squeeze(1)  # (2, P, H, D)
+        return m, s, pair.permute(3, 0, 1, 2).reshape(d, 2 * n_p * h)
 
     def forward(
         self, nb: Neighbourhood | PackedNeighbourhood, return_attention: bool = False
@@ -343,22 +355,32 @@ class HANEncoder(nn.Module):
         s_nb = s_nb.permute(0, 3, 1, 2, 4)
         s_src, s_self = s_tgt.unbind(0)  # unbind, not indexing: no zero-filled gradients
         scores = torch.cat([s_nb + s_src, s_self], dim=1)  # (P, K+1, B, T, H)
-        alpha = torch.softmax(F.leaky_relu(scores, 0.2) + pk.bias, dim=1)
+        # in place (neither the concatenation's backward nor the LeakyReLU's, which
+        # reads its result, needs the overwritten values); the mask bias (0 or -inf)
+        # goes first: LeakyReLU(s + b) = LeakyReLU(s) + b for b in {0, -inf}
+        alpha = torch.softmax(F.leaky_relu_(scores.add_(pk.bias), 0.2), dim=1)
         # Σ_j α_j u_j per head, its per-path, per-head messages, and the self-loop
         a_nb, a_self = alpha.split([k, 1], dim=1)
         u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
         a_self = a_self.squeeze(1).unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
-        z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
-        z = F.elu(z).view(n_p, b, t, d)
+        # without gradient the products and activations overwrite their inputs (the
+        # same kernels, the same values; fewer fresh buffers to fill)
+        inplace = not torch.is_grad_enabled()
+        baddbmm = torch.Tensor.baddbmm_ if inplace else torch.baddbmm
+        z = baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
+        z = F.elu(z, inplace=inplace).view(n_p, b, t, d)
         if self.variant == "full":
-            w = (torch.tanh(self.sem(z)) @ self.q).mean(-1)  # (P, B)
+            w = (self.sem(z).tanh_() @ self.q).mean(-1)  # (P, B); tanh_ reads its result
             # written out: torch.softmax is slow on CPU for many rows of 2 entries
             ex = (w - w.detach().amax(0)).exp()
             beta = ex / ex.sum(0)
-            out = (beta[:, :, None, None] * z).sum(0) + h_self
+            if inplace:
+                out = z.mul_(beta[:, :, None, None]).sum(0).add_(h_self)
+            else:
+                out = (beta[:, :, None, None] * z).sum(0) + h_self
         elif self.variant == "no-fusion":
             beta = torch.full((n_p, b), 1.0 / n_p, dtype=z.dtype, device=z.device)
-            out = z.mean(0) + h_self
+            out = z.mean(0).add_(h_self) if inplace else z.mean(0) + h_self
         else:
             beta = torch.ones(1, b, dtype=z.dtype, device=z.device)
             out = z[0] + h_self

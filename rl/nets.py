@@ -101,7 +101,7 @@ class StackedMLP(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = torch.baddbmm(b.unsqueeze(1), h, w)
             if i < last:
-                h = F.relu(h)
+                h = h.relu_()  # in place: the product's backward does not read it
         return h.transpose(0, 1).reshape(*batch, self.groups, -1)
 
     def forward_shared(
@@ -124,7 +124,7 @@ class StackedMLP(nn.Module):
         for x, w in zip(parts, ws[0].split(widths, dim=1), strict=True):
             h = torch.baddbmm(h, x.unsqueeze(0).expand(g, -1, -1), w)
         for w, b in zip(ws[1:], bs[1:], strict=True):
-            h = torch.baddbmm(b.unsqueeze(1), F.relu(h), w)
+            h = torch.baddbmm(b.unsqueeze(1), h.relu_(), w)
         return h.transpose(0, 1)
 
 
@@ -227,9 +227,20 @@ def _softmax_last(x: torch.Tensor) -> torch.Tensor:
     return ex / ex.sum(-1, keepdim=True)
 
 
+def _softmax_last_(x: torch.Tensor) -> torch.Tensor:
+    """:func:`_softmax_last` overwriting ``x`` (no gradient; the same values)."""
+    x = x.sub_(x.amax(-1, keepdim=True)).exp_()
+    return x.div_(x.sum(-1, keepdim=True))
+
+
 def _uniform(like: torch.Tensor, gen: torch.Generator | None) -> torch.Tensor:
     u = torch.rand(like.shape, generator=gen, dtype=like.dtype, device=like.device)
-    return u.clamp(1e-6, 1 - 1e-6)
+    return u.clamp_(1e-6, 1 - 1e-6)
+
+
+def _div(x: torch.Tensor, tau: float) -> torch.Tensor:
+    """``x / tau``, skipping the (exact) division by 1 (the default temperature)."""
+    return x if tau == 1.0 else x / tau
 
 
 def squash(
@@ -262,6 +273,8 @@ def squash(
     sl_off = slice(3, 3 + m)
     sl_mig = slice(3 + m, 3 + m + m * n)
     sac = cfg.update == "sac"
+    # no gradient will be taken: intermediate results may be overwritten
+    inplace = not (torch.is_grad_enabled() and pre.requires_grad)
     logp = None
     if sac:
         mean, log_std = pre[..., :a_dim], pre[..., a_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX)
@@ -280,17 +293,19 @@ def squash(
     else:
         u = pre
         cont = torch.tanh(u)
-        if mode == "explore" and cfg.explore_noise > 0:
-            noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype, device=u.device)
-            cont = (cont + cfg.explore_noise * noise).clamp(-1, 1)
-        elif mode == "target" and cfg.target_noise > 0:
-            noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype, device=u.device)
-            noise = (cfg.target_noise * noise).clamp(-cfg.noise_clip, cfg.noise_clip)
-            cont = (cont + noise).clamp(-1, 1)
+        if mode in ("explore", "target"):
+            std = cfg.explore_noise if mode == "explore" else cfg.target_noise
+            if std > 0:
+                noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype, device=u.device)
+                noise = noise.mul_(std)
+                if mode == "target":
+                    noise = noise.clamp_(-cfg.noise_clip, cfg.noise_clip)
+                # in place where no gradient reads tanh's result (the same values)
+                cont = cont.add_(noise).clamp_(-1, 1) if inplace else (cont + noise).clamp(-1, 1)
         z = u[..., sl_off]
         if mode != "exec":
-            v = _uniform(z, gen)
-            z = (z + torch.log(v) - torch.log1p(-v)) / cfg.gumbel_tau
+            # logistic noise log v - log(1 - v) = logit(v)
+            z = _div(z + torch.logit(_uniform(z, gen)), cfg.gumbel_tau)
         off = 2 * torch.sigmoid(z) - 1
     logits = u[..., sl_mig].unflatten(-1, (m, n))
     if mode == "exec":
@@ -302,12 +317,21 @@ def squash(
             else _softmax_last(logits / cfg.gumbel_tau)
         )
     else:
-        g = -torch.log(-torch.log(_uniform(logits, gen)))
+        # gumbel noise -log(-log u)
+        noisy = logits - _uniform(logits, gen).log_().neg_().log_()
         if mode == "explore":
-            p = F.one_hot((logits + g).argmax(-1), n).to(logits.dtype)
+            p = F.one_hot(noisy.argmax(-1), n).to(logits.dtype)
+        elif inplace:
+            p = _softmax_last_(_div(noisy, cfg.gumbel_tau))
         else:
-            p = _softmax_last((logits + g) / cfg.gumbel_tau)
-    parts = [cont[..., :3], off, (2 * p - 1).flatten(-2)]
+            p = _softmax_last(_div(noisy, cfg.gumbel_tau))
+    mig = (p.mul_(2).sub_(1) if inplace else 2 * p - 1).flatten(-2)
+    if inplace and not sac:
+        # written into tanh's result (same values as the concatenation)
+        cont[..., sl_off] = off
+        cont[..., sl_mig] = mig
+        return cont, logp
+    parts = [cont[..., :3], off, mig]
     if a_dim > sl_mig.stop:
         parts.append(cont[..., sl_mig.stop :])
     return torch.cat(parts, dim=-1), logp

@@ -337,6 +337,84 @@ def test_batched_han_equals_the_per_path_implementation(variant, graph, dim, hea
             torch.testing.assert_close(a, b, atol=tol, rtol=1e-4, msg=name)
 
 
+def _previous_row_matrices(enc: HANEncoder, c: int):
+    """HANEncoder._row_matrices before its op count was cut (einsum with an identity)."""
+    h, dh, d = enc.heads, enc.dh, enc.dim
+    ms, a_e, a_dst, a_src = [], [], [], []
+    for (proj, att), (f, e) in zip(enc._path_params(), enc._widths, strict=True):
+        rows = [proj.weight.t(), att.edge.weight.t(), proj.bias.unsqueeze(0)]
+        if c > f + e + 1:
+            rows.append(proj.weight.new_zeros(c - f - e - 1, d))
+        ms.append(torch.cat(rows, dim=0))
+        a_e.append(att.a_edge)
+        a_dst.append(att.a_dst)
+        a_src.append(att.a_src)
+    m = torch.stack(ms).unflatten(-1, (h, dh))
+    dst = torch.stack(a_dst)
+    edge = torch.zeros(len(ms), c, 1, 1, dtype=torch.bool)
+    for p, (f, e) in enumerate(enc._widths):
+        edge[p, f : f + e] = True
+    a_row = torch.where(edge, torch.stack(a_e)[:, None], dst[:, None])
+    s = (m * a_row).sum(-1)
+    src = torch.stack(a_src)
+    eye = torch.eye(h)
+    a = torch.einsum("jphd,hg->gdjph", torch.stack([src, src + dst]), eye)
+    m = torch.einsum("pchd,hg->phcgd", m, eye).reshape(len(ms), h * c, d)
+    return m, s, a.reshape(d, -1)
+
+
+def _previous_han(enc: HANEncoder, nb: Neighbourhood) -> torch.Tensor:
+    """HANEncoder.forward ("full") before this change: the previous row matrices,
+    LeakyReLU then the mask bias out of place, tanh out of place."""
+    pk = enc.pack(nb)
+    n_p, b, t, k, c = pk.u.shape
+    h, dh, d = enc.heads, enc.dh, enc.dim
+    m, s_row, a_src = _previous_row_matrices(enc, c)
+    h_self = enc._self_proj()(pk.self_x)
+    s_tgt = (h_self @ a_src).unflatten(-1, (2, n_p, 1, h)).permute(2, 3, 4, 0, 1, 5)
+    s_nb = torch.bmm(pk.u.view(n_p, -1, c), s_row).view(n_p, b, t, k, h).permute(0, 3, 1, 2, 4)
+    s_src, s_self = s_tgt.unbind(0)
+    scores = torch.cat([s_nb + s_src, s_self], dim=1)
+    alpha = torch.softmax(torch.nn.functional.leaky_relu(scores, 0.2) + pk.bias, dim=1)
+    a_nb, a_self = alpha.split([k, 1], dim=1)
+    u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)
+    a_self = a_self.squeeze(1).unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
+    z = torch.baddbmm(a_self.view(n_p, b * t, d), u_bar.view(n_p, b * t, h * c), m)
+    z = torch.nn.functional.elu(z).view(n_p, b, t, d)
+    w = (torch.tanh(enc.sem(z)) @ enc.q).mean(-1)
+    ex = (w - w.detach().amax(0)).exp()
+    beta = ex / ex.sum(0)
+    return ((beta[:, :, None, None] * z).sum(0) + h_self).reshape(*pk.batch, t, d)
+
+
+def test_han_is_bit_for_bit_the_previous_code():
+    """The row matrices and the forward (with and without gradient, the latter with
+    in-place shortcuts) reproduce the previous code exactly (only the number of
+    operations changed), so a shipped policy's episodes, whose discrete decisions
+    amplify any round-off, are unchanged."""
+    pol = load_policy("han-matd3-calibrated-v1")
+    cfg, dims, actor = pol.cfg, pol.dims, pol.actor
+    critic = Critic(cfg, dims)
+    x = inputs((7,), seed=4)
+    with torch.no_grad():
+        for enc in (actor.enc, critic.enc):
+            for c in (enc._min_width, 16, 20):
+                got, want = enc._row_matrices(c), _previous_row_matrices(enc, c)
+                assert all(torch.equal(x1, x2) for x1, x2 in zip(got, want, strict=True))
+        flat = x["obs"].reshape(-1, *x["obs"].shape[-2:])
+        nb = local_neighbourhood(flat, SC.n_uav, SC.n_mt)
+        ref = _previous_han(actor.enc, nb)
+        assert torch.equal(actor.enc(nb), ref)
+        pre = actor.head(ref.squeeze(-2)).reshape((*x["obs"].shape[:-1], -1))
+        a, _ = squash(cfg, dims, pre, "exec")
+        assert np.array_equal(pol.raw_actions(x["obs"].numpy()), dims.to_env(a).double().numpy())
+        g = global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
+        assert torch.equal(critic.enc(g), _previous_han(critic.enc, g))
+    # with gradient (no in-place shortcuts) too
+    assert torch.equal(critic.enc(g), _previous_han(critic.enc, g))
+    assert torch.equal(actor.enc(nb), _previous_han(actor.enc, nb))
+
+
 def test_batched_han_keeps_the_batch_shape():
     enc = HANEncoder(8, 8, 3, 5, 5, dim=8, heads=2)
     x = inputs((3, 2))
@@ -531,6 +609,70 @@ def test_written_out_softmax_equals_torch_softmax():
     (ga,) = torch.autograd.grad((_softmax_last(x) * w).sum(), x)
     (gb,) = torch.autograd.grad((torch.softmax(x, -1) * w).sum(), x)
     torch.testing.assert_close(ga, gb)
+
+
+def _old_squash_td3(cfg, dims, pre, mode, gen):
+    """rl.nets.squash for TD3/DDPG before its op count was cut (2 σ - 1, log v -
+    log1p(-v), division by the temperature even at 1)."""
+    n, m = dims.n_uav, dims.n_mt
+    sl_off, sl_mig = slice(3, 3 + m), slice(3 + m, 3 + m + m * n)
+
+    def uniform(like):
+        return torch.rand(like.shape, generator=gen, dtype=like.dtype).clamp(1e-6, 1 - 1e-6)
+
+    u = pre
+    cont = torch.tanh(u)
+    if mode == "explore" and cfg.explore_noise > 0:
+        noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype)
+        cont = (cont + cfg.explore_noise * noise).clamp(-1, 1)
+    elif mode == "target" and cfg.target_noise > 0:
+        noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype)
+        noise = (cfg.target_noise * noise).clamp(-cfg.noise_clip, cfg.noise_clip)
+        cont = (cont + noise).clamp(-1, 1)
+    z = u[..., sl_off]
+    if mode != "exec":
+        v = uniform(z)
+        z = (z + torch.log(v) - torch.log1p(-v)) / cfg.gumbel_tau
+    off = 2 * torch.sigmoid(z) - 1
+    logits = u[..., sl_mig].unflatten(-1, (m, n))
+    if mode == "exec":
+        p = torch.nn.functional.one_hot(logits.argmax(-1), n).to(logits.dtype)
+    else:
+        g = -torch.log(-torch.log(uniform(logits)))
+        if mode == "explore":
+            p = torch.nn.functional.one_hot((logits + g).argmax(-1), n).to(logits.dtype)
+        else:
+            p = torch.softmax((logits + g) / cfg.gumbel_tau, -1)
+    parts = [cont[..., :3], off, (2 * p - 1).flatten(-2)]
+    if dims.act_dim > sl_mig.stop:
+        parts.append(cont[..., sl_mig.stop :])
+    return torch.cat(parts, dim=-1)
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "maddpg", "hybrid-han-matd3"])
+@pytest.mark.parametrize("gumbel_tau", [1.0, 0.7])
+def test_squash_equals_its_previous_form(name, gumbel_tau):
+    """squash (logit, no division by a unit temperature, in place without gradient)
+    draws the same noise and gives the same actions and gradients as before, in
+    every mode; without gradient the same values bit for bit."""
+    cfg = tiny(name, gumbel_tau=gumbel_tau)
+    dims = dims_of(SC, cfg)
+    pre = (torch.randn(5, SC.n_uav, dims.act_dim) * 3).requires_grad_(True)
+    w = torch.randn(5, SC.n_uav, dims.act_dim)
+    for mode in ("exec", "explore", "train", "target"):
+        g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+        a, _ = squash(cfg, dims, pre, mode, g1)
+        ref = _old_squash_td3(cfg, dims, pre, mode, g2)
+        torch.testing.assert_close(a, ref, atol=1e-6, rtol=1e-5, msg=mode)
+        assert torch.equal(g1.get_state(), g2.get_state())
+        with torch.no_grad():  # the in-place path: the same values bit for bit
+            g3 = torch.Generator().manual_seed(3)
+            assert torch.equal(squash(cfg, dims, pre, mode, g3)[0], a.detach()), mode
+            assert torch.equal(g3.get_state(), g1.get_state())
+        if mode in ("train", "target"):
+            (ga,) = torch.autograd.grad((a * w).sum(), pre)
+            (gb,) = torch.autograd.grad((ref * w).sum(), pre)
+            torch.testing.assert_close(ga, gb, atol=1e-5, rtol=1e-5, msg=mode)
 
 
 def test_shipped_policy_acts_as_with_the_per_path_encoder():
