@@ -324,8 +324,12 @@ def reset(
 
 
 #: Batch rows from which :func:`step` (numpy) splits its batch over threads when
-#: ``threads`` is left at ``None``; below, the threads' overhead outweighs the gain.
-THREAD_MIN_ROWS = 2048
+#: ``threads`` is left at ``None``. Below, the threads lose more to the GIL (held
+#: between numpy's calls, which are short at small chunks) than they gain: on the
+#: 2-core machine, ``python benchmarks/model_ab.py . . --step-kw threads=1 --batches
+#: 2048,4096,8192,16384,32768`` measured 2 threads at 0.73, 0.96, 1.12, 1.44 and 1.63
+#: times the speed of 1.
+THREAD_MIN_ROWS = 8192
 
 _POOLS: dict[tuple[int, int], ThreadPoolExecutor] = {}
 
