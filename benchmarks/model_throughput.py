@@ -3,7 +3,7 @@
     python benchmarks/model_throughput.py [--scenario calibrated-v1] [--seconds 2]
 
 Paper scale (N = 3, M = 10 in both presets). The vectorised ``step`` runs at batch
-1, 64, 1024 and 4096 on decisions of the k-means hover policy with a third of the
+1, 64, 1024, 4096 and 16384 on decisions of the k-means hover policy with a third of the
 offloaded tasks migrated to another UAV (so the migration path is exercised); the
 reference (tests/reference.py: plain Python loops over UAVs and MTs) runs the same
 slot one entry at a time, in the same process. ``numpy`` is the default backend;
@@ -75,7 +75,7 @@ def main() -> None:
     )
     head = "".join(f"{n + ' slots/s':>20}{'x ref':>8}" for n, _, _ in runs)
     print(f"{'batch':>6}{head}")
-    for batch in [1, 64, 1024, 4096]:
+    for batch in [1, 64, 1024, 4096, 16384]:
         state = uavopt.reset(sc, rng, (batch,))
         dec = _decision(sc, state, rng)
         cells = ""
