@@ -12,33 +12,19 @@ Any extra ``step`` keyword (``--step-kw threads=2``) goes to the new side only.
 """
 
 import argparse
-import importlib.util
 import statistics
 import sys
 import time
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks._timing import load_package  # noqa: E402
 from benchmarks.model_throughput import _decision  # noqa: E402
 from uavopt.io import format_table  # noqa: E402
-
-
-def load_uavopt(alias: str, root: Path) -> ModuleType:
-    """``root/uavopt`` imported as the package ``alias``."""
-    spec = importlib.util.spec_from_file_location(
-        alias, root / "uavopt" / "__init__.py", submodule_search_locations=[str(root / "uavopt")]
-    )
-    if spec is None or spec.loader is None:
-        raise SystemExit(f"no uavopt package under {root}")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[alias] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _leaves(x: object) -> list[np.ndarray]:
@@ -61,7 +47,10 @@ def main() -> None:
     p.add_argument("--step-kw", action="append", default=[], help="KEY=INT for the new step")
     args = p.parse_args()
     kw = {k: int(v) for k, v in (s.split("=", 1) for s in args.step_kw)}
-    sides = {"old": load_uavopt("uavopt_old", args.old), "new": load_uavopt("uavopt_new", args.new)}
+    sides = {
+        "old": load_package("uavopt_old", args.old, "uavopt"),
+        "new": load_package("uavopt_new", args.new, "uavopt"),
+    }
     rows = []
     for batch in [int(b) for b in args.batches.split(",")]:
         inputs = {}

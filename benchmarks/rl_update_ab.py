@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import uavopt  # noqa: E402
+from benchmarks._timing import load_package  # noqa: E402
 from rl.buffer import ReplayBuffer  # noqa: E402
 from rl.config import ALGORITHMS  # noqa: E402
 from rl.learner import Learner  # noqa: E402
@@ -38,14 +39,7 @@ from uavopt.io import format_table  # noqa: E402
 def load_learner_module(alias: str, root: Path) -> ModuleType:
     """``root/rl`` imported as the package ``alias`` (beside this checkout's ``rl``);
     returns its ``learner`` module."""
-    spec = importlib.util.spec_from_file_location(
-        alias, root / "rl" / "__init__.py", submodule_search_locations=[str(root / "rl")]
-    )
-    if spec is None or spec.loader is None:
-        raise SystemExit(f"no rl package under {root}")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[alias] = mod
-    spec.loader.exec_module(mod)
+    load_package(alias, root, "rl")
     return importlib.import_module(f"{alias}.learner")
 
 
