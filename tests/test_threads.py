@@ -116,3 +116,15 @@ def test_threaded_step_works_in_a_forked_child():
 def _child_reward(state, dec):
     sc = uavopt.load_scenario()
     return uavopt.step(sc, state, dec, np.random.default_rng(1), threads=2)[1].reward
+
+
+def test_violation_counts_are_separate_arrays():
+    """The all-zero counts of unbroken constraints are separate arrays: changing one
+    leaves the others alone."""
+    sc = uavopt.load_scenario()
+    state = uavopt.reset(sc, np.random.default_rng(0), (3,))
+    m = uavopt.evaluate_slot(sc, state, uavopt.policies.all_local(sc, state))
+    zeros = [k for k, v in m.violations.items() if not v.any()]
+    assert len(zeros) > 2
+    m.violations[zeros[0]] += 1
+    assert not any(m.violations[k].any() for k in zeros[1:])
