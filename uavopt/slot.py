@@ -454,7 +454,9 @@ def step(
             on, where 2 CPUs are there, else 1). Every value gives the same
             numbers, bit for bit: the chunks only evaluate the slot, while the
             calling thread makes the draws for the whole batch and moves the MTs;
-            each entry's arithmetic does not depend on the others.
+            each entry's arithmetic does not depend on the others. (On threads, a
+            step that raises on a bad state or decision has made its draws by then;
+            on one thread it raises before drawing.)
     """
     shape = tuple(state.task_bits.shape)
     rows = math.prod(shape[:-1])
