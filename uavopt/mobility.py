@@ -63,15 +63,14 @@ def box_violation(sc: Scenario, pos: np.ndarray) -> np.ndarray:
 def clip_to_box(sc: Scenario, pos: np.ndarray) -> np.ndarray:
     """Positions clipped back into the box (**[decision]** SPEC §2: the simulator
     clips after the move and counts the commanded move as a boundary violation)."""
+    lo, hi = _box(sc, pos)
     if bk.is_torch(pos):
-        lo, hi = _box(sc, pos)
         return pos.clip(lo, hi)
     # numpy: one clip per coordinate with scalar bounds (a broadcast of the bounds
     # over a last axis of 3 makes numpy's inner loops 3 long)
-    box = [(0.0, sc.area_side), (0.0, sc.area_side), (sc.z_min, sc.z_max)]
     out = np.empty_like(pos, dtype=float)
-    for k, (lo_k, hi_k) in enumerate(box):
-        np.clip(pos[..., k], lo_k, hi_k, out=out[..., k])
+    for k in range(3):
+        np.clip(pos[..., k], lo[k], hi[k], out=out[..., k])
     return out
 
 

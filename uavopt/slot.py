@@ -461,11 +461,11 @@ def step(
     shape = tuple(state.task_bits.shape)
     rows = math.prod(shape[:-1])
     if threads is None:
-        threads = 1 if bk.is_torch(state.uav_pos) else default_threads(rows)
+        threads = default_threads(rows)
     elif not isinstance(threads, int | np.integer) or isinstance(threads, bool) or threads < 1:
         raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
     threads = min(int(threads), max(rows, 1))
-    if threads == 1 or bk.is_torch(state.uav_pos) or len(shape) < 2:
+    if threads == 1 or bk.is_torch(state.uav_pos):  # a batch () has one row
         metrics = evaluate_slot(sc, state, decision)
         return _next_state(sc, state, metrics, _draw(sc, rng, shape)), metrics
 
