@@ -330,22 +330,20 @@ class HANEncoder(nn.Module):
         pair = torch.stack([a_src, a_src + a_dst]) * block.squeeze(1)  # (2, P, H, D)
         return m, s, pair.permute(3, 0, 1, 2).reshape(d, 2 * n_p * h)
 
-    def forward(
-        self, nb: Neighbourhood | PackedNeighbourhood, return_attention: bool = False
-    ) -> torch.Tensor | tuple[torch.Tensor, dict[str, Any]]:
-        """Embeddings ``(..., T, dim)`` of the targets.
-
-        ``nb`` may be packed already (:meth:`pack`). With ``return_attention``, also a
-        dict: ``"node"`` maps each meta-path to its ``(..., T, K+1, H)`` node-level
-        weights (self-loop last; for ``"no-het"`` one path ``"all"`` over the UAV then
-        the MT neighbours) and ``"semantic"`` holds the ``(..., P)`` meta-path weights
-        β (fixed 1/P for ``"no-fusion"``, a single 1 for ``"no-het"``).
-        """
-        pk = nb if isinstance(nb, PackedNeighbourhood) else self.pack(nb)
+    def _attend(
+        self,
+        pk: PackedNeighbourhood,
+        h_self: torch.Tensor,
+        s_row: torch.Tensor,
+        a_src: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The node-level attention of every meta-path and head, from the target
+        projections ``h_self (B, T, D)`` and the score matrices of
+        :meth:`_row_matrices`: the weights ``alpha (P, K+1, B, T, H)`` (self-loop
+        last), the weighted neighbour rows ``u_bar = Σ_j α_j u_j (P, B, T, H, C)``
+        and the self-loop term ``α_self h_i (P, B, T, H, dh)``."""
         n_p, b, t, k, c = pk.u.shape
-        h, dh, d = self.heads, self.dh, self.dim
-        m, s_row, a_src = self._row_matrices(c)
-        h_self = self._self_proj()(pk.self_x)  # (B, T, D)
+        h, dh = self.heads, self.dh
         # (2, P, 1, B, T, H): a^src · h_i and the self-loop's score
         s_tgt = (h_self @ a_src).unflatten(-1, (2, n_p, 1, h)).permute(2, 3, 4, 0, 1, 5)
         s_nb = torch.bmm(pk.u.view(n_p, -1, c), s_row).view(n_p, b, t, k, h)
@@ -363,6 +361,25 @@ class HANEncoder(nn.Module):
         a_nb, a_self = alpha.split([k, 1], dim=1)
         u_bar = torch.matmul(a_nb.permute(0, 2, 3, 4, 1), pk.u)  # (P, B, T, H, C)
         a_self = a_self.squeeze(1).unsqueeze(-1) * h_self.unflatten(-1, (h, dh))
+        return alpha, u_bar, a_self
+
+    def forward(
+        self, nb: Neighbourhood | PackedNeighbourhood, return_attention: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, dict[str, Any]]:
+        """Embeddings ``(..., T, dim)`` of the targets.
+
+        ``nb`` may be packed already (:meth:`pack`). With ``return_attention``, also a
+        dict: ``"node"`` maps each meta-path to its ``(..., T, K+1, H)`` node-level
+        weights (self-loop last; for ``"no-het"`` one path ``"all"`` over the UAV then
+        the MT neighbours) and ``"semantic"`` holds the ``(..., P)`` meta-path weights
+        β (fixed 1/P for ``"no-fusion"``, a single 1 for ``"no-het"``).
+        """
+        pk = nb if isinstance(nb, PackedNeighbourhood) else self.pack(nb)
+        n_p, b, t, k, c = pk.u.shape
+        h, d = self.heads, self.dim
+        m, s_row, a_src = self._row_matrices(c)
+        h_self = self._self_proj()(pk.self_x)  # (B, T, D)
+        alpha, u_bar, a_self = self._attend(pk, h_self, s_row, a_src)
         # without gradient the products and activations overwrite their inputs (the
         # same kernels, the same values; fewer fresh buffers to fill)
         inplace = not torch.is_grad_enabled()

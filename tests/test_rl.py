@@ -869,3 +869,34 @@ def test_shipped_policy_loads_and_runs():
     assert pol.cfg.name == "han-matd3" and "command" in pol.meta
     rows = evaluate_policy(SC, pol, [0], horizon=2)
     assert np.isfinite(rows[0]["return"])
+
+
+def test_the_benchmarks_attention_free_bound_replaces_the_attention_of_every_encoder():
+    """benchmarks/rl_update_bounds.py's "no attention" learner: each HAN encoder
+    returns other embeddings than the real one (its attention is gone, so the bound
+    measures an update without it), yet the update runs with the real shapes."""
+    from benchmarks.rl_update_bounds import without_attention
+
+    cfg = tiny("han-matd3")
+    dims = dims_of(SC, cfg)
+    real, bound = Learner(cfg, dims, seed=0), without_attention(Learner(cfg, dims, seed=0))
+    x = inputs((4,))
+    for net in ("actor", "actor_t", "critic", "critic_t"):
+        a, b = getattr(real, net).enc, getattr(bound, net).enc
+        nb = (
+            local_neighbourhood(x["obs"], dims.n_uav, dims.n_mt)
+            if "actor" in net
+            else global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
+        )
+        za, zb = a(nb), b(nb)
+        assert za.shape == zb.shape
+        assert not torch.allclose(za, zb), net
+    batch = {**{k: v for k, v in x.items()}, **{f"next_{k}": v for k, v in x.items()}}
+    batch.update(
+        action=torch.zeros(4, dims.n_uav, dims.act_dim),
+        reward=torch.zeros(4),
+        terminated=torch.zeros(4),
+    )
+    for _ in range(2):
+        out = bound.update(batch)
+    assert torch.isfinite(out["critic_loss"]) and torch.isfinite(out["actor_loss"])
