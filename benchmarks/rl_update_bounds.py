@@ -15,7 +15,9 @@ alternate between the variants, so that the rest of the machine slows all alike:
 - ``compiled``: the actors' forward and the critics' ``embed`` and ``value`` through
   ``torch.compile`` (inductor, C++ code built with the machine's compiler; the noise
   draws, the batch packing and the optimisers stay eager). The first two updates,
-  which compile, are timed apart (``compile s``). Skipped with ``--no-compile``.
+  which compile, are timed apart (``compile s``: with whatever inductor's on-disk
+  cache holds from earlier runs, so a first run takes longer). Skipped with
+  ``--no-compile``.
 
 Reported: best and median ms/update of the rounds and each variant's speed-up over
 ``eager``. torch runs on one CPU thread (``--threads``).
@@ -73,7 +75,11 @@ def without_attention(learner: Learner) -> Learner:
 
 
 def compiled(learner: Learner) -> Learner:
-    """``learner`` with the actors' forward and the critics' embed and value compiled."""
+    """``learner`` with the actors' forward and the critics' embed and value compiled.
+
+    Every learner (and grad mode) compiles its own graphs of the same functions: the
+    recompile limit is raised so that none of them falls back to eager."""
+    torch._dynamo.config.recompile_limit = 64
     for actor in (learner.actor, learner.actor_t):
         actor.forward = torch.compile(actor.forward)
     for critic in (learner.critic, learner.critic_t):
