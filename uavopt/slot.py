@@ -247,14 +247,12 @@ def evaluate_slot(sc: Scenario, state: State, decision: Decision) -> SlotMetrics
         "boundary": box_violation(sc, commanded),
         "battery": battery_next < 0,
     }
-    none = None  # an all-zero count, copied for each condition nowhere broken
     violations: dict[str, np.ndarray] = {}
     for name, cond in (*per_task.items(), *per_uav.items()):
         if cond.any():
             violations[name] = bk.as_int64(cond.sum(axis=-1))
-        else:  # the common case, decided without a reduction per row
-            none = bk.as_int64(cond[..., 0] & False) if none is None else none
-            violations[name] = none.clone() if bk.is_torch(none) else none.copy()
+        else:  # the common case, decided without a reduction per row: a fresh zero count
+            violations[name] = bk.as_int64(cond[..., 0] & False)
     violations["collision"] = bk.as_int64(close.sum(axis=(-1, -2)))
     violations["semantic"] = bk.as_int64(similarity < sc.delta_th)
     violations = {k: violations[k] for k in VIOLATION_NAMES}
