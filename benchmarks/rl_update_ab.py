@@ -66,6 +66,14 @@ def batches(name: str, n: int = 8, size: int = 256) -> list[dict[str, torch.Tens
     return [buf.sample(size, gen) for _ in range(n)]
 
 
+def ms_per_update(learner: object, bs: list[dict[str, torch.Tensor]], updates: int) -> float:
+    """Mean ms of ``updates`` consecutive updates of ``learner`` on the batches in turn."""
+    start = time.perf_counter()
+    for i in range(updates):
+        learner.update(bs[i % len(bs)])
+    return (time.perf_counter() - start) / updates * 1e3
+
+
 def compare(name: str, old: ModuleType, new: ModuleType, rounds: int, updates: int) -> dict:
     cfg = ALGORITHMS[name]
     dims = dims_of(uavopt.load_scenario("calibrated-v1"), cfg)
@@ -80,16 +88,10 @@ def compare(name: str, old: ModuleType, new: ModuleType, rounds: int, updates: i
         for p, q in zip(getattr(lo, net).parameters(), getattr(ln, net).parameters(), strict=True)
     )
 
-    def run(learner: object) -> float:
-        start = time.perf_counter()
-        for i in range(updates):
-            learner.update(bs[i % len(bs)])
-        return (time.perf_counter() - start) / updates * 1e3
-
     t_old, t_new = [], []
     for _ in range(rounds):
-        t_old.append(run(lo))
-        t_new.append(run(ln))
+        t_old.append(ms_per_update(lo, bs, updates))
+        t_new.append(ms_per_update(ln, bs, updates))
     t_old.sort()
     t_new.sort()
     return {

@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import uavopt  # noqa: E402
-from benchmarks.rl_update_ab import batches  # noqa: E402
+from benchmarks.rl_update_ab import batches, ms_per_update  # noqa: E402
 from rl.config import ALGORITHMS  # noqa: E402
 from rl.han import HANEncoder, PackedNeighbourhood  # noqa: E402
 from rl.learner import Learner  # noqa: E402
@@ -104,18 +104,12 @@ def measure(name: str, rounds: int, updates: int, compile_: bool) -> list[dict]:
         compile_s["compiled"] = time.perf_counter() - start
         variants["compiled"] = learner
 
-    def run(learner: Learner) -> float:
-        start = time.perf_counter()
-        for i in range(updates):
-            learner.update(bs[i % len(bs)])
-        return (time.perf_counter() - start) / updates * 1e3
-
     for learner in variants.values():  # warm-up: allocator, caches
-        run(learner)
+        ms_per_update(learner, bs, updates)
     times: dict[str, list[float]] = {k: [] for k in variants}
     for _ in range(rounds):
         for key, learner in variants.items():
-            times[key].append(run(learner))
+            times[key].append(ms_per_update(learner, bs, updates))
     best = {k: min(v) for k, v in times.items()}
     return [
         {
