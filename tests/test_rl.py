@@ -891,7 +891,7 @@ def test_the_benchmarks_attention_free_bound_replaces_the_attention_of_every_enc
         za, zb = a(nb), b(nb)
         assert za.shape == zb.shape
         assert not torch.allclose(za, zb), net
-    batch = {**{k: v for k, v in x.items()}, **{f"next_{k}": v for k, v in x.items()}}
+    batch = {**x, **{f"next_{k}": v for k, v in x.items()}}
     batch.update(
         action=torch.zeros(4, dims.n_uav, dims.act_dim),
         reward=torch.zeros(4),
