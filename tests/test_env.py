@@ -1,5 +1,7 @@
 """Environments, action encoding, observations and the heterogeneous graph."""
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -9,6 +11,7 @@ from pettingzoo.test import parallel_seed_test
 import uavopt
 from uavopt.env import (
     ActionError,
+    ActionLayout,
     BatchedEnv,
     UavSemComEnv,
     action_dim,
@@ -112,22 +115,112 @@ def _setup(preset, seed, batch=(16,), **over):
     n_uav=st.integers(1, 5),
     n_mt=st.integers(1, 14),
     r=st.sampled_from([150.0, 500.0, 2000.0]),
+    flight=st.sampled_from(["waypoint", "centroid", "velocity"]),
 )
-def test_executed_decisions_meet_every_constraint(seed, preset, n_uav, n_mt, r):
+def test_executed_decisions_meet_every_constraint(seed, preset, n_uav, n_mt, r, flight):
     sc, state, ch, raw = _setup(preset, seed, n_uav=n_uav, n_mt=n_mt, r_u2m=r, r_u2u=r)
-    dec = decode_actions(sc, state, raw, ch)
+    layout = ActionLayout(sc.n_uav, sc.n_mt, flight=flight)
+    dec = decode_actions(sc, state, raw, ch, layout)
     uavopt.check_decision(sc, state, dec)  # coverage, links, shares, budgets, flight
     m = uavopt.evaluate_slot(sc, state, dec)
     commanded = uavopt.mobility.fly(sc, state.uav_pos, dec.speed, dec.heading, dec.pitch)
     z = commanded[..., 2]
     assert np.all((z >= sc.z_min - 1e-6) & (z <= sc.z_max + 1e-6))  # altitude kept
+    if flight != "velocity":  # the whole box is kept
+        assert not uavopt.mobility.box_violation(sc, commanded).any()
+        assert int(np.sum(m.violations["boundary"])) == 0
     assert np.isfinite(m.latency).all()
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_waypoint_flight_flies_to_the_target_and_hovers_there(preset):
+    sc, state, ch, raw = _setup(preset, 3, batch=(64,))
+    dec = decode_actions(sc, state, raw, ch)
+    a = raw[..., :3]
+    target = np.stack(
+        [
+            (a[..., 0] + 1) / 2 * sc.area_side,
+            (a[..., 1] + 1) / 2 * sc.area_side,
+            sc.z_min + (a[..., 2] + 1) / 2 * (sc.z_max - sc.z_min),
+        ],
+        -1,
+    )
+    dist = np.linalg.norm(target - state.uav_pos, axis=-1)
+    np.testing.assert_allclose(dec.speed, np.minimum(sc.v_max, dist / sc.dt), rtol=1e-12)
+    nxt = uavopt.mobility.fly(sc, state.uav_pos, dec.speed, dec.heading, dec.pitch)
+    # on the segment towards the target, v_max dt along it (or on it)
+    step = np.minimum(sc.v_max * sc.dt, dist)[..., None]
+    want = state.uav_pos + (target - state.uav_pos) / np.maximum(dist, 1e-300)[..., None] * step
+    np.testing.assert_allclose(nxt, want, atol=1e-9)
+    # a constant action: after enough slots every UAV sits on its target, speed 0
+    env = BatchedEnv(sc, num_envs=8, seed=1)
+    env.reset()
+    const = np.broadcast_to(raw[:8], (8, sc.n_uav, raw.shape[-1])).copy()
+    for _ in range(40):
+        _, _, _, _, info = env.step(const)
+    np.testing.assert_allclose(info["decision"].speed, 0.0, atol=1e-9)
+    np.testing.assert_allclose(env.state.uav_pos, target[:8], atol=1e-6)
+
+
+def test_centroid_flight_aims_at_the_covered_mts():
+    sc, state, ch, raw = _setup("calibrated-v1", 5, batch=(32,))
+    layout = ActionLayout(sc.n_uav, sc.n_mt, flight="centroid")
+    zero = np.zeros_like(raw)
+    zero[..., 2] = -1.0  # z_min
+    dec = decode_actions(sc, state, zero, ch, layout)
+    nxt = uavopt.mobility.fly(sc, state.uav_pos, dec.speed, dec.heading, dec.pitch)
+    for b in range(32):
+        for n in range(sc.n_uav):
+            mts = state.mt_pos[b, ch.cover[b, n], :2]
+            c = mts.mean(0) if len(mts) else state.uav_pos[b, n, :2]
+            goal = np.array([*c, sc.z_min])
+            d = np.linalg.norm(goal - state.uav_pos[b, n])
+            # v_max dt closer to the centroid (or on it)
+            want = max(d - sc.v_max * sc.dt, 0.0)
+            assert np.linalg.norm(goal - nxt[b, n]) == pytest.approx(want, abs=1e-6)
+
+
+def test_encode_decision_round_trips_heuristics_and_kkt_allocations():
+    from solvers import allocate
+    from uavopt.env import encode_decision
+
+    sc = uavopt.load_scenario("calibrated-v1")
+    rng = np.random.default_rng(7)
+    state = uavopt.reset(sc, rng, batch=(32,))
+    for _ in range(4):
+        state, _ = uavopt.step(sc, state, uavopt.policies.kmeans_hover(sc, state), rng)
+    ch = uavopt.channel_state(sc, state.uav_pos, state.mt_pos)
+    greedy = uavopt.policies.greedy(sc, state)
+    # a third of the served tasks migrated to a linked UAV, exact KKT shares
+    other = (greedy.offload + 1) % sc.n_uav
+    serv = np.where(greedy.offload >= 0, greedy.offload, 0)
+    linked = ch.links[np.arange(32)[:, None], serv]  # (B, M, N): the server's links
+    ok = np.take_along_axis(linked, other[..., None], axis=2)[..., 0]
+    mig = np.where((greedy.offload >= 0) & ok & (rng.random(ok.shape) < 0.33), other, -1)
+    kkt = allocate(sc, state, greedy.offload, mig).decision
+    assert (kkt.migrate >= 0).any()
+    for d, flight in itertools.product(
+        (uavopt.policies.kmeans_hover(sc, state), greedy, kkt), ("waypoint", "centroid")
+    ):
+        layout = ActionLayout(sc.n_uav, sc.n_mt, flight=flight)
+        raw = encode_decision(sc, state, d, ch, layout)
+        assert raw.min() >= -1 and raw.max() <= 1
+        back = decode_actions(sc, state, raw, ch, layout)
+        np.testing.assert_array_equal(back.offload, d.offload)
+        np.testing.assert_array_equal(back.migrate, d.migrate)
+        for f in ("bw", "bw_mig", "cpu"):
+            np.testing.assert_allclose(getattr(back, f), getattr(d, f), rtol=1e-9, atol=1e-3)
+        m, m2 = uavopt.evaluate_slot(sc, state, d), uavopt.evaluate_slot(sc, state, back)
+        np.testing.assert_allclose(m2.uav_pos_next, m.uav_pos_next, atol=1e-9)
+        np.testing.assert_allclose(m2.cost, m.cost, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="waypoint"):
+        encode_decision(sc, state, greedy, ch, ActionLayout(sc.n_uav, sc.n_mt, flight="velocity"))
 
 
 def test_decoding_follows_the_documented_rules():
     sc, state, ch, raw = _setup("calibrated-v1", 0, batch=(64,))
-    dec = decode_actions(sc, state, raw, ch)
-    lay = uavopt.env.ActionLayout(sc.n_uav, sc.n_mt)
+    lay = uavopt.env.ActionLayout(sc.n_uav, sc.n_mt, flight="velocity")
+    dec = decode_actions(sc, state, raw, ch, lay)
     sl = lay.slices
     np.testing.assert_allclose(dec.speed, sc.v_max * (raw[..., 0] + 1) / 2)
     score = np.where(ch.cover, raw[..., sl["offload"]], -np.inf)
@@ -157,14 +250,19 @@ def test_bad_actions_name_the_problem():
         env.step({"uav_0": np.zeros(action_dim(env.scenario))})
 
 
-def test_relaxed_gradients_reach_every_action_component():
+@pytest.mark.parametrize("flight", ["waypoint", "centroid", "velocity"])
+def test_relaxed_gradients_reach_every_action_component(flight):
     # large radii: every MT is covered by every UAV and every pair is linked
     sc, state, _ch, raw = _setup("calibrated-v1", 4, batch=(8,), r_u2m=5000.0, r_u2u=5000.0)
+    layout = ActionLayout(sc.n_uav, sc.n_mt, flight=flight)
     st_t = state.to("cpu")
     ch_t = uavopt.channel_state(sc, st_t.uav_pos, st_t.mt_pos)
-    a = torch.tensor(raw * 0.9, requires_grad=True)  # inside the box: no flat clip
+    raw = raw * 0.9  # inside the box: no flat clip
+    if flight == "centroid":  # offsets of at most 100 m (R_U2M is 5 km here)
+        raw[..., :2] *= 100.0 / sc.r_u2m
+    a = torch.tensor(raw, requires_grad=True)
     gen = torch.Generator().manual_seed(0)
-    relaxed = relaxed_actions(sc, st_t, a, ch_t, tau=0.7, generator=gen)
+    relaxed = relaxed_actions(sc, st_t, a, ch_t, tau=0.7, generator=gen, layout=layout)
     weights = torch.Generator().manual_seed(1)
     loss = sum((x * torch.rand(x.shape, generator=weights, dtype=x.dtype)).sum() for x in relaxed)
     loss.backward()

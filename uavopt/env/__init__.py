@@ -6,6 +6,7 @@ from .actions import (
     RelaxedDecision,
     action_dim,
     decode_actions,
+    encode_decision,
     migration_targets,
     relaxed_actions,
 )
@@ -25,6 +26,7 @@ __all__ = [
     "action_dim",
     "build_graph",
     "decode_actions",
+    "encode_decision",
     "global_state",
     "make",
     "migration_targets",

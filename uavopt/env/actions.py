@@ -7,7 +7,8 @@ slots in MT index order and ``N`` UAVs:
 ============  ==========  ==============================================================
 slice         size        meaning
 ============  ==========  ==============================================================
-flight        3           speed, heading, pitch (see below)
+flight        3           a target point (``"waypoint"``, the default) or speed,
+                          heading, pitch (``"velocity"``, the paper's); see below
 offload       M           score of this UAV for serving each MT
 migrate       M · N       per MT, logits over {keep, the other N-1 UAVs in index order}
 bw            M           uplink-share logits of the MTs this UAV serves
@@ -18,9 +19,21 @@ cpu           M           CPU-share logits of the tasks this UAV executes
 Decoding (:func:`decode_actions`) can only produce decisions that meet every
 constraint of SPEC §2 and §6:
 
-- speed = v_max (a + 1)/2 ∈ [0, v_max]; heading = π a (π itself maps to -π);
-  sin(pitch) = a scaled into the range that keeps the altitude in [z_min, z_max]
-  after the move (a = 0 level, ±1 the steepest climb or descent allowed).
+- flight ``"waypoint"`` (:attr:`ActionLayout.flight`, the default): a target point
+  in the box, ``x* = (a0 + 1)/2 L``, ``y* = (a1 + 1)/2 L``,
+  ``z* = z_min + (a2 + 1)/2 (z_max - z_min)``; the UAV flies straight towards it at
+  ``min(v_max, distance / dt)`` and stops on it, so a constant action hovers at one
+  point (a relative target would drift with any bias of the actor). The target is
+  a point of the box and the move a piece of the segment to it, so the decoded
+  flight never leaves the box (the box is convex). No heading wraps.
+- flight ``"centroid"``: a target relative to what the agent observes, the centroid
+  of the MTs it covers (its own (x, y) if none) + (a0, a1) R_U2M, clipped to the
+  area; altitude as for ``"waypoint"``. a = 0 flies to the covered MTs.
+- flight ``"velocity"`` (the paper's encoding, kept as a named option): speed =
+  v_max (a + 1)/2 ∈ [0, v_max]; heading = π a (π itself maps to -π); sin(pitch) = a
+  scaled into the range that keeps the altitude in [z_min, z_max] after the move
+  (a = 0 level, ±1 the steepest climb or descent allowed). It keeps the altitude
+  but not the horizontal box, and a = 0 flies at v_max/2.
 - each MT goes to the covering UAV with the highest score, or stays local when no
   covering UAV's score beats :attr:`ActionLayout.local_score` (0);
 - a served task follows its serving UAV's migration logits, over keep and the linked
@@ -45,14 +58,22 @@ from ..scenario import Scenario
 from ..types import Decision, State
 
 __all__ = [
+    "FLIGHT_ENCODINGS",
     "ActionError",
     "ActionLayout",
     "RelaxedDecision",
     "action_dim",
     "decode_actions",
+    "encode_decision",
+    "flight_of",
     "migration_targets",
     "relaxed_actions",
+    "waypoint_target",
 ]
+
+
+#: The flight encodings of :attr:`ActionLayout.flight`.
+FLIGHT_ENCODINGS = ("waypoint", "centroid", "velocity")
 
 
 class ActionError(ValueError):
@@ -69,6 +90,9 @@ class ActionLayout:
         share_scale: logits are multiplied by this before a softmax (a tanh output
             in [-1, 1] then spans share ratios up to e^(2·scale)).
         offload_scale: scores are multiplied by this in the relaxed softmax.
+        flight: ``"waypoint"`` (a target point in the box, flown to; the default),
+            ``"centroid"`` (a target relative to the centroid of the covered MTs) or
+            ``"velocity"`` (the paper's speed, heading, pitch).
     """
 
     n_uav: int
@@ -76,6 +100,11 @@ class ActionLayout:
     local_score: float = 0.0
     share_scale: float = 4.0
     offload_scale: float = 4.0
+    flight: str = "waypoint"
+
+    def __post_init__(self) -> None:
+        if self.flight not in FLIGHT_ENCODINGS:
+            raise ValueError(f"flight must be one of {FLIGHT_ENCODINGS}, got {self.flight!r}")
 
     @property
     def dim(self) -> int:
@@ -163,6 +192,75 @@ def _flight(sc: Scenario, uav_z: Any, raw: Any) -> tuple[Any, Any, Any]:
     return speed, heading, pitch
 
 
+def waypoint_target(sc: Scenario, raw: Any) -> Any:
+    """``(..., N, 3)`` [m] target points of raw waypoint actions ``(..., N, 3)`` in
+    [-1, 1]: each entry mapped linearly onto [0, L], [0, L], [z_min, z_max]. A move
+    that ends on a wall is inside the box up to the kinematics' rounding, which the
+    box check tolerates (:data:`uavopt.mobility.POSITION_TOL`)."""
+    xp = bk.namespace(raw)
+    half = 0.5 * (raw + 1.0)
+    x = half[..., 0] * sc.area_side
+    y = half[..., 1] * sc.area_side
+    z = sc.z_min + half[..., 2] * (sc.z_max - sc.z_min)
+    return xp.stack([x, y, z], axis=-1)
+
+
+def centroid_target(sc: Scenario, uav_pos: Any, mt_pos: Any, cover: Any, raw: Any) -> Any:
+    """``(..., N, 3)`` [m] targets of raw ``"centroid"`` flight actions: the centroid
+    of the MTs the UAV covers (its own (x, y) when it covers none) + a R_U2M,
+    clipped to the area; the altitude as for ``"waypoint"``."""
+    xp = bk.namespace(raw)
+    w = bk.asfloat(cover, raw)  # (..., N, M)
+    count = w.sum(-1)
+    mt_xy = bk.asfloat(mt_pos, raw)[..., :2]
+    own = uav_pos[..., :2]
+    sums = w @ mt_xy  # (..., N, 2)
+    c = xp.where(count[..., None] > 0, sums / xp.where(count > 0, count, 1.0)[..., None], own)
+    x = xp.clip(c[..., 0] + sc.r_u2m * raw[..., 0], 0.0, sc.area_side)
+    y = xp.clip(c[..., 1] + sc.r_u2m * raw[..., 1], 0.0, sc.area_side)
+    z = sc.z_min + 0.5 * (raw[..., 2] + 1.0) * (sc.z_max - sc.z_min)
+    return xp.stack([x, y, z], axis=-1)
+
+
+def _fly_to(sc: Scenario, uav_pos: Any, target: Any) -> tuple[Any, Any, Any]:
+    """Speed, heading, pitch that fly straight towards ``target``, at most v_max,
+    stopping on it (0, 0, 0 on the target itself)."""
+    xp = bk.namespace(target)
+    delta = target - uav_pos
+    dx, dy, dz = delta[..., 0], delta[..., 1], delta[..., 2]
+    # hypot without its infinite derivative at 0 (a UAV already on its target)
+    h2 = dx * dx + dy * dy
+    horiz = xp.sqrt(xp.where(h2 > 0, h2, 1.0)) * (h2 > 0)
+    d2 = h2 + dz * dz
+    dist = xp.sqrt(xp.where(d2 > 0, d2, 1.0)) * (d2 > 0)
+    speed = xp.minimum(dist / sc.dt, xp.zeros_like(dist) + sc.v_max)
+    heading = xp.arctan2(dy, xp.where(h2 > 0, dx, 1.0))
+    heading = xp.where(heading >= np.pi, -np.pi, heading)
+    pitch = xp.arctan2(dz, xp.where(d2 > 0, horiz, 1.0))
+    return speed, heading, pitch
+
+
+def flight_target(
+    sc: Scenario, layout: "ActionLayout", uav_pos: Any, mt_pos: Any, cover: Any, raw: Any
+) -> Any:
+    """``(..., N, 3)`` [m] the target point of raw ``"waypoint"`` or ``"centroid"``
+    flight actions ``(..., N, 3)``."""
+    if layout.flight == "centroid":
+        return centroid_target(sc, uav_pos, mt_pos, cover, raw)
+    return waypoint_target(sc, raw)
+
+
+def flight_of(
+    sc: Scenario, layout: "ActionLayout", uav_pos: Any, mt_pos: Any, cover: Any, raw: Any
+) -> tuple[Any, Any, Any]:
+    """Speed, heading, pitch ``(..., N)`` of raw flight actions ``(..., N, 3)`` under
+    the layout's :attr:`~ActionLayout.flight` encoding (numpy or torch; ``mt_pos``
+    and the coverage ``cover (..., N, M)`` are read by ``"centroid"`` only)."""
+    if layout.flight == "velocity":
+        return _flight(sc, uav_pos[..., 2], raw)
+    return _fly_to(sc, uav_pos, flight_target(sc, layout, uav_pos, mt_pos, cover, raw))
+
+
 def _masked_softmax(logits: Any, mask: Any, axis: int = -1) -> Any:
     """Softmax of ``logits`` over the entries where ``mask``; 0 elsewhere and on rows
     without any entry."""
@@ -209,7 +307,7 @@ def decode_actions(
     xp = bk.namespace(like)
     n, m = sc.n_uav, sc.n_mt
     p = _split(layout, actions)
-    speed, heading, pitch = _flight(sc, like[..., 2], p["flight"])
+    speed, heading, pitch = flight_of(sc, layout, like, state.mt_pos, channel.cover, p["flight"])
 
     # offloading: the covering UAV with the best score, if it beats the local option
     score = xp.where(channel.cover, p["offload"], -np.inf)  # (..., N, M)
@@ -311,13 +409,14 @@ def relaxed_actions(
     n, _m = sc.n_uav, sc.n_mt
     dev = actions.device
     actions = actions.to(torch.float64)
-    uav_z = torch.as_tensor(state.uav_pos[..., 2], dtype=torch.float64, device=dev)
+    uav_pos = torch.as_tensor(state.uav_pos, dtype=torch.float64, device=dev)
     cover = torch.as_tensor(channel.cover, device=dev)
     links = torch.as_tensor(channel.links, device=dev)
     p = _split(layout, actions)
     # keep sin(pitch) off ±1, where arcsin has an infinite derivative
     flight = torch.cat([p["flight"][..., :2], p["flight"][..., 2:].clamp(-1 + 1e-6, 1 - 1e-6)], -1)
-    speed, heading, pitch = _flight(sc, uav_z, flight)
+    mt_pos = torch.as_tensor(state.mt_pos, dtype=torch.float64, device=dev)
+    speed, heading, pitch = flight_of(sc, layout, uav_pos, mt_pos, cover, flight)
 
     # offloading over {local, UAV 0..N-1}
     local = torch.full_like(p["offload"][..., :1, :], layout.local_score)
@@ -352,3 +451,84 @@ def relaxed_actions(
         heading=heading,
         pitch=pitch,
     )
+
+
+def encode_decision(
+    sc: Scenario,
+    state: State,
+    decision: Decision,
+    channel: Channel,
+    layout: ActionLayout | None = None,
+) -> np.ndarray:
+    """Raw actions ``(..., N, A)`` in [-1, 1] whose :func:`decode_actions` is
+    ``decision`` (numpy): how a heuristic's or a solver's decision is written as a
+    demonstration for a learner.
+
+    - flight (``"waypoint"`` layout only): the target is where the decision moves the
+      UAV, q(t+1) (clipped into the box), so the decoded flight is the same move;
+    - offloading: score 1 for the serving UAV of each offloaded MT, -1 elsewhere;
+    - migration: the one-hot of the chosen option (keep, or the target UAV);
+    - shares: logits ``log(share / largest share) / share_scale`` over each UAV's
+      tasks, clipped at -1 (ratios beyond e^share_scale are not representable and
+      come out at that ratio); equal shares give logits 0.
+
+    Raises:
+        ValueError: a ``"velocity"`` layout (its heading wraps; not needed).
+    """
+    from ..mobility import clip_to_box, fly
+
+    layout = layout or ActionLayout(sc.n_uav, sc.n_mt)
+    if layout.flight == "velocity":
+        raise ValueError(
+            "encode_decision writes waypoint or centroid actions; the layout's flight is 'velocity'"
+        )
+    n, m = sc.n_uav, sc.n_mt
+    q = np.asarray(state.uav_pos, float)
+    batch = q.shape[:-2]
+    out = np.zeros((*batch, n, layout.dim))
+    sl = layout.slices
+    d = decision.to(None)
+    nxt = clip_to_box(sc, fly(sc, q, d.speed, d.heading, d.pitch))
+    fl = np.empty((*batch, n, 3))
+    if layout.flight == "centroid":
+        zero = np.zeros((*batch, n, 3))
+        base = centroid_target(sc, q, state.mt_pos, channel.cover, zero)[..., :2]
+        fl[..., :2] = (nxt[..., :2] - base) / sc.r_u2m
+    else:
+        fl[..., :2] = 2.0 * nxt[..., :2] / sc.area_side - 1.0
+    fl[..., 2] = 2.0 * (nxt[..., 2] - sc.z_min) / (sc.z_max - sc.z_min) - 1.0
+    out[..., sl["flight"]] = np.clip(fl, -1.0, 1.0)
+
+    uav = np.arange(n)[:, None]
+    off = d.offload >= 0
+    served_by = (d.offload[..., None, :] == uav) & off[..., None, :]  # (..., N, M)
+    out[..., sl["offload"]] = np.where(served_by, 1.0, -1.0)
+
+    mig = np.full((*batch, n, m, n), -1.0)
+    targets = migration_targets(n)  # (N_src, N_opt)
+    serv = np.where(off, d.offload, 0)
+    migrated = off & (d.migrate >= 0)
+    # option j of the serving UAV whose target is the chosen UAV (0 = keep)
+    opt = np.where(
+        migrated[..., None],
+        targets[serv] == np.where(migrated, d.migrate, -1)[..., None],
+        np.arange(n) == 0,
+    ).argmax(-1)  # (..., M)
+    onehot = np.arange(n) == opt[..., None]  # (..., M, N_opt)
+    mig = np.where(onehot[..., None, :, :], 1.0, -1.0) * np.ones((n, 1, 1))
+    out[..., sl["migrate"]] = mig.reshape(*batch, n, m * n)
+
+    exe = np.where(migrated, d.migrate, d.offload)
+    exe_by = (exe[..., None, :] == uav) & off[..., None, :]
+
+    def logits(share: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        w = np.where(mask, share[..., None, :], 0.0)  # (..., N, M)
+        top = w.max(axis=-1, keepdims=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.log(w / np.where(top > 0, top, 1.0)) / layout.share_scale
+        return np.where(mask & (w > 0), np.clip(z, -1.0, 0.0), 0.0)
+
+    out[..., sl["bw"]] = logits(d.bw, served_by)
+    out[..., sl["bw_mig"]] = logits(d.bw_mig, served_by & migrated[..., None, :])
+    out[..., sl["cpu"]] = logits(d.cpu, exe_by)
+    return out

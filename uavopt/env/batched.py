@@ -5,6 +5,7 @@ actions (:mod:`uavopt.env.actions`), builds observations and the graph
 (:mod:`uavopt.env.observe`) and keeps the episode clock.
 """
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -15,7 +16,7 @@ from ..channel import channel_state
 from ..scenario import Scenario, load_scenario
 from ..slot import reset, step
 from ..types import Decision, State
-from .actions import ActionLayout, decode_actions
+from .actions import ActionLayout, decode_actions, encode_decision
 from .observe import HeteroGraph, build_graph, global_state, observe
 
 __all__ = ["BatchedEnv", "EnvOutput"]
@@ -117,9 +118,37 @@ class BatchedEnv:
             t=st.t,
         )
 
+    def state_dict(self) -> dict[str, Any]:
+        """Everything that determines the next outputs (numpy copies): the model
+        :class:`~uavopt.State`, the last slot's UAV velocity and the generator's
+        state. :meth:`load_state_dict` of it continues exactly as this one would."""
+        st = self.state
+        return {
+            "state": {
+                f.name: np.asarray(bk.to_numpy(getattr(st, f.name))).copy()
+                for f in dataclasses.fields(st)
+            },
+            "velocity": np.asarray(bk.to_numpy(self._velocity)).copy(),
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, s: dict[str, Any]) -> EnvOutput:
+        """Continue from a :meth:`state_dict`; returns the current output."""
+        state = State(**{k: np.array(v) for k, v in s["state"].items()})
+        self._state = state if self.device is None else state.to(self.device)
+        self._velocity = bk.asfloat(np.array(s["velocity"]), self._state.uav_pos)
+        self.rng.bit_generator.state = s["rng"]
+        return self._output()
+
     def decode(self, actions: Any) -> Decision:
         """The executed decision of raw actions ``(*batch, N, action_dim)``."""
         return decode_actions(self.scenario, self.state, actions, self._channel, self.layout)
+
+    def encode(self, decision: Decision) -> Any:
+        """Raw actions ``(*batch, N, action_dim)`` that decode to ``decision`` in the
+        current slot (:func:`~uavopt.env.actions.encode_decision`; numpy): a
+        heuristic's or a solver's decision as a demonstration."""
+        return encode_decision(self.scenario, self.state, decision, self._channel, self.layout)
 
     def step(self, actions: Any) -> tuple[EnvOutput, Any, Any, Any, dict[str, Any]]:
         """Advance every entry by one slot.
@@ -133,7 +162,8 @@ class BatchedEnv:
             ``terminated`` is always false (no terminal state in SPEC);
             ``truncated (*batch,)`` marks the horizon. ``info`` holds ``decision``,
             ``metrics`` (the :class:`uavopt.SlotMetrics` of the slot) and, at the
-            horizon, ``final`` (the last :class:`EnvOutput` before the reset).
+            horizon, ``final`` (the last :class:`EnvOutput` before the reset) and
+            ``final_state`` (its :class:`uavopt.State`).
         """
         decision = self.decode(actions)
         prev = self.state.uav_pos
@@ -147,5 +177,6 @@ class BatchedEnv:
         info: dict[str, Any] = {"decision": decision, "metrics": metrics}
         if bool(done.all()):
             info["final"] = out
+            info["final_state"] = nxt
             out = self.reset()
         return out, reward, xp.zeros_like(done), done, info
