@@ -50,15 +50,49 @@ def _device(flag: str) -> str:
     return flag
 
 
+def _config_item(item: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` of ``--algo-set`` parsed with the type of the AlgoConfig field."""
+    import dataclasses
+
+    from uavopt.cli import fail
+
+    from .config import AlgoConfig
+
+    fields = {f.name: f for f in dataclasses.fields(AlgoConfig) if f.name not in ("name",)}
+    key, sep, raw = item.partition("=")
+    if not sep or key not in fields:
+        fail(f"--algo-set takes KEY=VALUE with KEY one of {sorted(fields)}, got {item!r}")
+    default = fields[key].default
+    try:
+        if isinstance(default, bool):
+            if raw.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(raw)
+            return key, raw.lower() in ("true", "1")
+        if isinstance(default, int):
+            return key, int(raw)
+        if isinstance(default, float):
+            return key, float(raw)
+    except ValueError:
+        fail(f"--algo-set {key}: expected a {type(default).__name__}, got {raw!r}")
+    return key, (None if raw.lower() == "none" else raw)
+
+
 def _cmd_train(args: argparse.Namespace) -> None:
     from uavopt.cli import fail, scenario_from_args
     from uavopt.io import parse_seeds
 
-    from .config import ConfigError, get_config
+    from .config import ConfigError, get_config, train_overrides
     from .train import TrainConfig, train
 
     sc = scenario_from_args(args)
     device = _device(args.device)
+    try:
+        preset_train = train_overrides(args.preset)
+    except ConfigError as exc:
+        fail(str(exc))
+    for flag in ("num_envs", "updates_per_iter", "warmup"):
+        if getattr(args, flag) is None:
+            setattr(args, flag, preset_train[flag])
     for flag in ("steps", "num_envs", "eval_every", "checkpoint_every", "updates_per_iter"):
         if getattr(args, flag) < 1:
             fail(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")
@@ -73,8 +107,11 @@ def _cmd_train(args: argparse.Namespace) -> None:
         overrides["hidden"] = args.hidden
     if args.share_params:
         overrides["share_params"] = True
+    for item in args.algo_set or []:
+        key, value = _config_item(item)
+        overrides[key] = value
     try:
-        cfg = get_config(args.algo, **overrides)
+        cfg = get_config(args.algo, args.preset, **overrides)
     except ConfigError as exc:
         fail(str(exc))
     try:
@@ -84,7 +121,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
     tcfg = TrainConfig(
         steps=args.steps,
         num_envs=args.num_envs,
-        warmup=5_000 if args.warmup is None else args.warmup,
+        warmup=args.warmup,
         updates_per_iter=args.updates_per_iter,
         eval_every=args.eval_every,
         eval_seeds=eval_seeds,
@@ -94,7 +131,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
         threads=args.threads,
         tensorboard=args.tensorboard,
     )
-    run = Path(args.out) / f"{cfg.name}_{sc.name}_seed{args.seed}"
+    run = Path(args.out) / f"{cfg.name}_{args.preset}_{sc.name}_seed{args.seed}"
     command = (
         "uavopt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         if args.argv is None
@@ -178,7 +215,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
 def register(sub: Any) -> None:
     """Add ``train`` and ``evaluate`` to the ``uavopt`` command's subparsers."""
-    from .config import ALGORITHMS
+    from .config import ALGORITHMS, DEFAULT_PRESET, PRESETS
 
     def scenario_flags(q: argparse.ArgumentParser) -> None:
         q.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
@@ -191,12 +228,25 @@ def register(sub: Any) -> None:
     t.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
     t.add_argument("--steps", type=int, default=200_000, help="environment transitions")
     t.add_argument("--out", default="runs", help="parent folder of the run folder (default runs/)")
-    t.add_argument("--num-envs", type=int, default=8, help="environments stepped together")
-    t.add_argument("--warmup", type=int, help="random-action transitions first (default 5000)")
-    t.add_argument("--updates-per-iter", type=int, default=1, help="updates per env step")
+    t.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=DEFAULT_PRESET,
+        help=f"hyper-parameter preset of every algorithm alike (default {DEFAULT_PRESET}; "
+        "'paper' is the paper's)",
+    )
+    t.add_argument("--num-envs", type=int, help="environments stepped together (preset)")
+    t.add_argument("--warmup", type=int, help="random-action transitions first (preset)")
+    t.add_argument("--updates-per-iter", type=int, help="updates per env step (preset)")
     t.add_argument("--batch-size", type=int, help="override the config's batch size")
     t.add_argument("--hidden", type=int, help="override the config's hidden width")
     t.add_argument("--share-params", action="store_true", help="one actor head for all agents")
+    t.add_argument(
+        "--algo-set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override any AlgoConfig field (e.g. gamma=0.99); the preset is then 'custom'",
+    )
     t.add_argument("--eval-every", type=int, default=20_000, help="transitions between evals")
     t.add_argument("--eval-seeds", default="1000-1002", help="evaluation episode seeds")
     t.add_argument("--eval-horizon", type=int, help="slots per evaluation episode (default T)")

@@ -1,9 +1,21 @@
-"""Algorithm configurations and their registry.
+"""Algorithm configurations, their registry and the hyper-parameter presets.
 
 Every algorithm is a configuration of the same parts (:mod:`rl.nets`,
 :mod:`rl.learner`): an encoder (``"han"`` or ``"mlp"``), an update rule (``"td3"``,
 ``"ddpg"``, ``"sac"``) and whether ``solvers.allocate`` sets the shares. The tests
 iterate over :data:`ALGORITHMS`.
+
+A **preset** (:data:`PRESETS`) is one set of hyper-parameters applied to every
+algorithm alike, recorded in the config (``AlgoConfig.preset``) and so with every
+run and saved policy:
+
+- ``"paper"``: the paper's hyper-parameters and its flight encoding (speed, heading,
+  pitch), uniform random warm-up actions (the :class:`AlgoConfig` field defaults).
+- ``"uavopt-v1"`` (the default): the project's preset, see :data:`PRESETS` for
+  every value and the reason for it in ``docs/rl.md``.
+
+A preset also sets training fields (:class:`rl.train.TrainConfig`: environments,
+updates per iteration, warm-up); :func:`train_overrides` returns them.
 """
 
 import dataclasses
@@ -12,7 +24,20 @@ from typing import Any
 
 from .han import VARIANTS
 
-__all__ = ["ALGORITHMS", "AlgoConfig", "ConfigError", "get_config"]
+__all__ = [
+    "ALGORITHMS",
+    "DEFAULT_PRESET",
+    "PRESETS",
+    "AlgoConfig",
+    "ConfigError",
+    "get_config",
+    "train_overrides",
+]
+
+#: Flight encodings (:attr:`uavopt.env.ActionLayout.flight`).
+FLIGHTS = ("waypoint", "centroid", "velocity")
+#: Demonstrators of the solver-taught variant (``AlgoConfig.demo``).
+DEMOS = (None, "kmeans")
 
 
 class ConfigError(ValueError):
@@ -31,9 +56,11 @@ class AlgoConfig:
         encoder: ``"han"`` (actors on their ego graph, critics on the slot graph) or
             ``"mlp"`` (actors on the flat observation, critics on the global state).
         han_variant: ``"full"``, ``"no-het"`` or ``"no-fusion"`` (:mod:`rl.han`).
-        allocation: ``None`` (the actor emits the share logits too) or ``"kkt"``
-            (the hybrid: the actor decides flight, offloading and migration and
-            ``solvers.allocate(method="kkt")`` sets bandwidth and CPU exactly).
+        allocation: ``None`` (the actor emits the share logits too), ``"kkt"`` (the
+            hybrid: the actor decides flight, offloading and migration and
+            ``solvers.allocate(method="kkt")`` sets bandwidth and CPU exactly) or
+            ``"equal"`` (the same, with equal shares: a diagnostic of how much of a
+            learner's trouble are its shares).
         actor_lr, critic_lr: Adam learning rates.
         gamma: discount factor γ per slot.
         tau: soft target update rate τ.
@@ -50,6 +77,49 @@ class AlgoConfig:
         han_dim, han_heads: HAN embedding width and attention heads.
         share_params: one actor head shared by all agents (with a one-hot agent id
             appended to its input) instead of one head per agent.
+        flight: the environment's flight encoding, ``"velocity"`` (the paper's speed,
+            heading, pitch) or ``"waypoint"`` (a target point flown to, kept in the
+            box; :mod:`uavopt.env.actions`). The saved policy decodes with it.
+        warmup_shares: the share logits of the warm-up's random actions:
+            ``"uniform"`` (like every other entry) or ``"equal"`` (0, i.e. equal
+            shares), so that early data does not say "offloading is bad" because
+            random shares starve tasks.
+        keep_bias: added to the "keep" logit of every migration choice (actor output
+            and warm-up draws, every mode), so that an untrained actor migrates a
+            task with probability (N-1) / (N-1 + e^keep_bias) instead of (N-1)/N.
+        share_scale: the environment's share-logit scale
+            (:attr:`uavopt.env.ActionLayout.share_scale`): share ratios span up to
+            e^(2 share_scale), so a large scale lets one noisy logit starve a task
+            (latency ∝ 1 / share).
+        demo: ``None`` (pure reinforcement learning) or ``"kmeans"``: the solver-taught
+            variant's demonstrations, from :func:`uavopt.policies.kmeans_hover`
+            (flight and offloading; with ``allocation = "kkt"`` the shares of the
+            executed demonstration are the exact KKT allocation).
+        demo_steps: transitions at the start during which a share ``demo_fraction``
+            of the environments executes the demonstrator (the rest the warm-up,
+            then the actor); the demonstrations stay in the replay buffer, flagged.
+        bc_weight, bc_decay: the behaviour-cloning term of the actor loss
+            (TD3+BC-style: ``-Q / mean|Q| + w · BC`` on the flagged demonstrations of
+            each batch), ``w`` falling linearly from ``bc_weight`` to 0 over
+            ``bc_decay`` actor updates (0: constant); 0 turns it off.
+        bc_pretrain: behaviour-cloning actor updates on the demonstrations alone
+            (the warm start), run once when the warm-up ends, before the first
+            reinforcement-learning update.
+        shaping: weight κ of potential-based reward shaping (Ng, Harada, Russell
+            1999): the learner trains on ``r + γ Φ(s') - Φ(s)`` with ``Φ(s) = κ ·
+            δ̄(s)``, where δ̄(s) is the similarity that offloading every MT to its
+            best covering UAV would reach at the slot's positions
+            (:func:`rl.train.placement_potential`). It rewards flight towards
+            better placements in the slot it is flown instead of one slot later
+            through the critic, and leaves the optimal policy unchanged; every
+            evaluation and reported return is the unshaped r. 0 turns it off.
+        straight_through: in the actor's loss and the critic's target, migration is
+            the hard one-hot of the relaxed sample with the relaxed gradient
+            (straight-through gumbel-softmax), so the critic is evaluated on the
+            kind of action the buffer holds (the environment executes one-hots)
+            instead of soft vectors it never saw in training.
+        preset: the name of the preset the other fields came from (a record;
+            ``"custom"`` once a field is overridden).
     """
 
     name: str
@@ -75,28 +145,53 @@ class AlgoConfig:
     han_dim: int = 64
     han_heads: int = 4
     share_params: bool = False
+    flight: str = "velocity"
+    warmup_shares: str = "uniform"
+    keep_bias: float = 0.0
+    share_scale: float = 4.0
+    demo: str | None = None
+    demo_steps: int = 0
+    demo_fraction: float = 0.5
+    bc_weight: float = 0.0
+    bc_decay: int = 0
+    bc_pretrain: int = 0
+    shaping: float = 0.0
+    straight_through: bool = False
+    preset: str = "paper"
 
     def __post_init__(self) -> None:
         choices = {
             "update": ("td3", "ddpg", "sac"),
             "encoder": ("han", "mlp"),
             "han_variant": VARIANTS,
-            "allocation": (None, "kkt"),
+            "allocation": (None, "kkt", "equal"),
+            "flight": FLIGHTS,
+            "warmup_shares": ("uniform", "equal"),
+            "demo": DEMOS,
         }
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
                 raise ConfigError(f"{key} must be one of {allowed}, got {getattr(self, key)!r}")
         positive = ("actor_lr", "critic_lr", "batch_size", "buffer_size", "policy_delay")
-        positive += ("gumbel_tau", "hidden", "han_dim", "han_heads", "init_alpha")
+        positive += ("gumbel_tau", "hidden", "han_dim", "han_heads", "init_alpha", "share_scale")
         for key in positive:
             if not getattr(self, key) > 0:
                 raise ConfigError(f"{key} must be > 0, got {getattr(self, key)!r}")
         for key in ("gamma", "tau"):
             if not 0 < getattr(self, key) <= 1:
                 raise ConfigError(f"{key} must lie in (0, 1], got {getattr(self, key)!r}")
-        for key in ("target_noise", "noise_clip", "explore_noise"):
+        for key in ("target_noise", "noise_clip", "explore_noise", "keep_bias"):
             if getattr(self, key) < 0:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
+        for key in ("demo_steps", "bc_weight", "bc_decay", "bc_pretrain", "shaping"):
+            if getattr(self, key) < 0:
+                raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
+        if not 0 < self.demo_fraction <= 1:
+            raise ConfigError(f"demo_fraction must lie in (0, 1], got {self.demo_fraction!r}")
+        if self.demo is None and (self.demo_steps or self.bc_weight or self.bc_pretrain):
+            raise ConfigError(
+                "demo_steps, bc_weight and bc_pretrain need demonstrations: set demo='kmeans'"
+            )
         if self.layers < 1:
             raise ConfigError(f"layers must be >= 1, got {self.layers}")
         if self.han_dim % self.han_heads:
@@ -129,15 +224,56 @@ ALGORITHMS: dict[str, AlgoConfig] = {
         AlgoConfig("han-matd3-no-het", han_variant="no-het"),
         AlgoConfig("han-matd3-no-fusion", han_variant="no-fusion"),
         AlgoConfig("hybrid-han-matd3", allocation="kkt"),
+        # the solver-taught variant: the hybrid (exact KKT shares) with k-means
+        # demonstrations in the replay buffer and a decaying behaviour-cloning term
+        AlgoConfig(
+            "taught-han-matd3",
+            allocation="kkt",
+            demo="kmeans",
+            demo_steps=20_000,
+            bc_pretrain=2_000,
+            bc_weight=1.0,
+            bc_decay=10_000,
+        ),
     )
 }
 
 
-def get_config(name: str, **overrides: Any) -> AlgoConfig:
-    """The registered config ``name`` with some fields replaced.
+#: Hyper-parameter presets: ``{"algo": AlgoConfig fields, "train": TrainConfig
+#: fields}``, applied to every algorithm alike (measured in RESULTS.md §8).
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": {"algo": {}, "train": {"num_envs": 8, "updates_per_iter": 1, "warmup": 5_000}},
+    "uavopt-v1": {
+        "algo": {
+            "flight": "waypoint",
+            "warmup_shares": "equal",
+            "keep_bias": 3.0,
+            "share_scale": 1.0,
+            "straight_through": True,
+            "gamma": 0.95,
+            "tau": 0.01,
+        },
+        "train": {"num_envs": 16, "updates_per_iter": 4, "warmup": 5_000},
+    },
+}
+DEFAULT_PRESET = "uavopt-v1"
+
+
+def _preset(preset: str) -> dict[str, dict[str, Any]]:
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[preset]
+
+
+def get_config(name: str, preset: str = DEFAULT_PRESET, **overrides: Any) -> AlgoConfig:
+    """The registered config ``name`` under a preset, with some fields replaced.
+
+    The registry's own fields (encoder, update rule, ...) come first, the preset's
+    hyper-parameters over them, then ``overrides``; ``preset`` records the preset's
+    name, or ``"custom"`` when an override changes one of its values.
 
     Raises:
-        ConfigError: an unknown name or key, or a bad value.
+        ConfigError: an unknown name, preset or key, or a bad value.
     """
     if name not in ALGORITHMS:
         raise ConfigError(f"unknown algorithm {name!r}; choose one of {sorted(ALGORITHMS)}")
@@ -145,4 +281,14 @@ def get_config(name: str, **overrides: Any) -> AlgoConfig:
     bad = sorted(set(overrides) - set(base))
     if bad:
         raise ConfigError(f"unknown config keys {bad}; known: {sorted(base)}")
-    return AlgoConfig.from_dict({**base, **overrides})
+    merged = {**base, **_preset(preset)["algo"], "preset": preset}
+    changed = any(k != "preset" and merged.get(k) != v for k, v in overrides.items())
+    merged.update(overrides)
+    if changed and "preset" not in overrides:
+        merged["preset"] = "custom"
+    return AlgoConfig.from_dict(merged)
+
+
+def train_overrides(preset: str = DEFAULT_PRESET) -> dict[str, Any]:
+    """The :class:`rl.train.TrainConfig` fields a preset sets."""
+    return dict(_preset(preset)["train"])

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from .config import AlgoConfig
-from .nets import GRAPH_FIELDS, Actor, Critic, Dims, squash
+from .nets import GRAPH_FIELDS, Actor, Critic, Dims, bc_loss, squash
 
 __all__ = ["Learner"]
 
@@ -71,6 +71,7 @@ class Learner:
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.critic_lr)
         self.target_entropy = -float(dims.act_dim)
         self.updates = 0
+        self.cloned = 0  # behaviour-cloning warm-start updates done
         self._actor_params = list(self.actor.parameters())
         # (target, source) parameter lists of the Polyak averaging, listed once
         pairs = [(self.critic_t, self.critic)]
@@ -130,13 +131,24 @@ class Learner:
         if self.updates % cfg.policy_delay:
             return out
 
-        a, logp = squash(cfg, dims, self.actor(b["obs"]), "train", gen)
+        pre = self.actor(b["obs"])
+        a, logp = squash(cfg, dims, pre, "train", gen)
         with torch.no_grad():
             x = critic.embed(ci)
         if cfg.update == "sac":
-            actor_loss = (alpha * logp.sum(-1) - critic.value(x, a).amin(-1)).mean()
+            objective = critic.value(x, a).amin(-1) - alpha * logp.sum(-1)
         else:
-            actor_loss = -critic.value(x, a, members=1)[..., 0].mean()
+            objective = critic.value(x, a, members=1)[..., 0]
+        w_bc = self.bc_weight()
+        if w_bc > 0:
+            # TD3+BC: the Q term normalised by its own scale, plus cloning of the
+            # demonstrations in the batch
+            bc = bc_loss(cfg, dims, pre, b["action"], b["demo"])
+            actor_loss = -(objective / objective.detach().abs().mean().clamp_min(1e-6)).mean()
+            actor_loss = actor_loss + w_bc * bc
+            out["bc_loss"] = bc.detach()
+        else:
+            actor_loss = -objective.mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward(inputs=self._actor_params)
         self.actor_opt.step()
@@ -152,6 +164,27 @@ class Learner:
                 torch._foreach_lerp_(tgt, src, cfg.tau)
         return out
 
+    def clone_step(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
+        """One actor update on the behaviour-cloning loss alone (the warm start of
+        ``bc_pretrain``) over the flagged demonstrations of batch ``b``."""
+        loss = bc_loss(self.cfg, self.dims, self.actor(b["obs"]), b["action"], b["demo"])
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss.backward(inputs=self._actor_params)
+        self.actor_opt.step()
+        self.cloned += 1
+        return loss.detach()
+
+    def bc_weight(self) -> float:
+        """The behaviour-cloning weight of the next actor update: ``bc_weight``
+        falling linearly to 0 over ``bc_decay`` actor updates (constant if 0)."""
+        cfg = self.cfg
+        if cfg.bc_weight <= 0:
+            return 0.0
+        if cfg.bc_decay <= 0:
+            return cfg.bc_weight
+        done = self.updates // cfg.policy_delay
+        return cfg.bc_weight * max(0.0, 1.0 - done / cfg.bc_decay)
+
     # -- checkpoints --------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -164,6 +197,7 @@ class Learner:
             "log_alpha": self.log_alpha.detach().clone(),
             "alpha_opt": self.alpha_opt.state_dict(),
             "updates": self.updates,
+            "cloned": self.cloned,
             "gen": self.gen.get_state(),
         }
 
@@ -175,4 +209,5 @@ class Learner:
         with torch.no_grad():
             self.log_alpha.copy_(s["log_alpha"])
         self.updates = int(s["updates"])
+        self.cloned = int(s.get("cloned", 0))
         self.gen.set_state(s["gen"].cpu())  # a generator's state is a CPU tensor

@@ -22,12 +22,24 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from uavopt.env.actions import ActionLayout
 from uavopt.env.observe import HeteroGraph
 
 from .config import AlgoConfig
 from .han import HANEncoder, global_neighbourhood, local_neighbourhood
 
-__all__ = ["GRAPH_FIELDS", "Actor", "Critic", "Dims", "StackedMLP", "squash"]
+__all__ = [
+    "GRAPH_FIELDS",
+    "Actor",
+    "Critic",
+    "Dims",
+    "StackedMLP",
+    "bc_loss",
+    "keep_bias",
+    "layout_of",
+    "squash",
+    "warmup_actions",
+]
 
 #: The :class:`HeteroGraph` fields a HAN critic reads (stored in the replay buffer).
 GRAPH_FIELDS = HeteroGraph._fields
@@ -243,6 +255,40 @@ def _div(x: torch.Tensor, tau: float) -> torch.Tensor:
     return x if tau == 1.0 else x / tau
 
 
+def layout_of(n_uav: int, n_mt: int, cfg: AlgoConfig) -> ActionLayout:
+    """The environment's action decoding of an algorithm (flight encoding and share
+    scale from its config)."""
+    return ActionLayout(n_uav, n_mt, share_scale=cfg.share_scale, flight=cfg.flight)
+
+
+def keep_bias(cfg: AlgoConfig, n_uav: int, like: torch.Tensor) -> torch.Tensor:
+    """``(N,)`` the offsets of the N migration options' logits: ``cfg.keep_bias`` on
+    option 0 (keep), 0 on the others."""
+    b = torch.zeros(n_uav, dtype=like.dtype, device=like.device)
+    b[0] = cfg.keep_bias
+    return b
+
+
+def warmup_actions(
+    cfg: AlgoConfig, dims: "Dims", batch: int, gen: torch.Generator | None
+) -> torch.Tensor:
+    """``(batch, N, act_dim)`` random warm-up actions: uniform in [-1, 1], except that
+    migration is a one-hot draw from the logits :func:`keep_bias` (so keep is
+    favoured as the untrained actor favours it) and, with ``warmup_shares =
+    "equal"``, the share logits are 0 (equal shares)."""
+    n, m = dims.n_uav, dims.n_mt
+    device = gen.device if gen is not None else None
+    a = torch.rand((batch, n, dims.act_dim), generator=gen, device=device) * 2 - 1
+    if cfg.keep_bias:
+        u = torch.rand((batch, n, m, n), generator=gen, device=device).clamp_(1e-6, 1 - 1e-6)
+        logits = keep_bias(cfg, n, u) - u.log().neg().log()
+        p = F.one_hot(logits.argmax(-1), n).to(a.dtype)
+        a[..., 3 + m : 3 + m + m * n] = (2 * p - 1).flatten(-2)
+    if cfg.warmup_shares == "equal" and dims.act_dim > 3 + m + m * n:
+        a[..., 3 + m + m * n :] = 0.0
+    return a
+
+
 def squash(
     cfg: AlgoConfig,
     dims: Dims,
@@ -308,6 +354,8 @@ def squash(
             z = _div(z + torch.logit(_uniform(z, gen)), cfg.gumbel_tau)
         off = 2 * torch.sigmoid(z) - 1
     logits = u[..., sl_mig].unflatten(-1, (m, n))
+    if cfg.keep_bias:
+        logits = logits + keep_bias(cfg, n, logits)
     if mode == "exec":
         p = F.one_hot(logits.argmax(-1), n).to(logits.dtype)
     elif sac:
@@ -325,6 +373,11 @@ def squash(
             p = _softmax_last_(_div(noisy, cfg.gumbel_tau))
         else:
             p = _softmax_last(_div(noisy, cfg.gumbel_tau))
+    if cfg.straight_through and mode in ("train", "target"):
+        # straight-through: the one-hot the environment executes forward (what the
+        # buffer holds), the relaxed probabilities' gradient backward
+        hard = F.one_hot(p.argmax(-1), n).to(p.dtype)
+        p = hard if inplace else hard + (p - p.detach())
     mig = (p.mul_(2).sub_(1) if inplace else 2 * p - 1).flatten(-2)
     if inplace and not sac:
         # written into tanh's result (same values as the concatenation)
@@ -335,6 +388,36 @@ def squash(
     if a_dim > sl_mig.stop:
         parts.append(cont[..., sl_mig.stop :])
     return torch.cat(parts, dim=-1), logp
+
+
+def bc_loss(
+    cfg: AlgoConfig, dims: Dims, pre: torch.Tensor, target: torch.Tensor, weight: torch.Tensor
+) -> torch.Tensor:
+    """Behaviour cloning of demonstrated actions ``target (B, N, act_dim)`` by the
+    deterministic actor of pre-activations ``pre`` (SAC: its mean), averaged over
+    the rows with ``weight (B,)`` = 1 (0 where a transition is no demonstration).
+
+    Flight and share entries: squared error of ``tanh``; offloading scores: squared
+    error of ``2 σ - 1``; migration: cross-entropy of the option logits (keep bias
+    included) against the demonstrated option. Per agent, summed over entries.
+    """
+    n, m, a_dim = dims.n_uav, dims.n_mt, dims.act_dim
+    sl_off = slice(3, 3 + m)
+    sl_mig = slice(3 + m, 3 + m + m * n)
+    u = pre[..., :a_dim]
+    err = (torch.tanh(u[..., :3]) - target[..., :3]).pow(2).sum(-1)
+    err = err + (2 * torch.sigmoid(u[..., sl_off]) - 1 - target[..., sl_off]).pow(2).sum(-1)
+    if a_dim > sl_mig.stop:
+        rest = torch.tanh(u[..., sl_mig.stop :]) - target[..., sl_mig.stop :]
+        err = err + rest.pow(2).sum(-1)
+    logits = u[..., sl_mig].unflatten(-1, (m, n))
+    if cfg.keep_bias:
+        logits = logits + keep_bias(cfg, n, logits)
+    option = target[..., sl_mig].unflatten(-1, (m, n)).argmax(-1)
+    ce = F.cross_entropy(logits.flatten(0, -2), option.flatten(), reduction="none")
+    err = err + ce.view(option.shape).sum(-1)  # (B, N)
+    w = weight.to(err.dtype)
+    return (err.mean(-1) * w).sum() / w.sum().clamp_min(1.0)
 
 
 def count_parameters(module: nn.Module) -> int:

@@ -22,12 +22,12 @@ import torch
 
 from uavopt import Decision, Scenario, State
 from uavopt.channel import channel_state
-from uavopt.env.actions import ActionLayout, decode_actions
+from uavopt.env.actions import decode_actions
 from uavopt.env.observe import observe
 from uavopt.rollout import run_episode
 
 from .config import AlgoConfig
-from .nets import Actor, Dims, squash
+from .nets import Actor, Dims, layout_of, squash
 
 __all__ = [
     "POLICY_FORMAT",
@@ -36,6 +36,7 @@ __all__ = [
     "load_policy",
     "policy_path",
     "save_policy",
+    "set_shares",
     "shipped_policies",
 ]
 
@@ -48,6 +49,19 @@ def allocate_shares(sc: Scenario, state: State, d: Decision) -> Decision:
     from solvers import allocate
 
     return allocate(sc, state, d.offload, d.migrate, "kkt", (d.speed, d.heading, d.pitch)).decision
+
+
+def set_shares(allocation: str | None, sc: Scenario, state: State, d: Decision) -> Decision:
+    """``d`` with the shares of an ``AlgoConfig.allocation``: the exact KKT ones
+    (``"kkt"``), equal ones (``"equal"``), or ``d`` itself (``None``)."""
+    if allocation == "kkt":
+        return allocate_shares(sc, state, d)
+    if allocation == "equal":
+        from uavopt.policies import equal_shares
+
+        bw, bw_mig, cpu = equal_shares(sc, d.offload, d.migrate)
+        return Decision(d.offload, d.migrate, bw, bw_mig, cpu, d.speed, d.heading, d.pitch)
+    return d
 
 
 class LearnedPolicy:
@@ -71,7 +85,7 @@ class LearnedPolicy:
         self.actor, self.cfg, self.dims = actor.eval(), cfg, dims
         self.device = torch.device(device)
         self.meta = dict(meta or {})
-        self.layout = ActionLayout(dims.n_uav, dims.n_mt)
+        self.layout = layout_of(dims.n_uav, dims.n_mt, cfg)
         self._prev: np.ndarray | None = None
 
     def check(self, sc: Scenario) -> None:
@@ -104,7 +118,7 @@ class LearnedPolicy:
         channel = channel_state(sc, state.uav_pos, state.mt_pos)
         obs = observe(sc, state, channel, vel)
         d = decode_actions(sc, state, self.raw_actions(obs), channel, self.layout)
-        return allocate_shares(sc, state, d) if self.cfg.allocation == "kkt" else d
+        return set_shares(self.cfg.allocation, sc, state, d)
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> None:

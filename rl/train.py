@@ -11,7 +11,10 @@ environments' state and every RNG state (the environments' numpy Generator, the
 learner's torch.Generator) plus the logs, so a run resumed from its last checkpoint
 continues to exactly the numbers of an uninterrupted one. Files under the run folder:
 
-- ``checkpoint.pt`` (atomic), ``policy.pt`` (the actor, see :mod:`rl.policy`);
+- ``checkpoint.pt`` (atomic), ``policy.pt`` (the last actor, see :mod:`rl.policy`),
+  ``best.pt`` (the actor of the best evaluation so far: checkpoint selection by
+  evaluation, whose return swings between evaluations; its record names the
+  evaluation under ``selected``; report it on other seeds than the evaluation's);
 - ``train.csv``: one row per finished training episode (mean over the environments);
 - ``eval.csv``: one row per evaluation (mean over the evaluation seeds);
 - ``curve.png``: the evaluation return against environment steps.
@@ -33,7 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from uavopt import Scenario, State
+from uavopt import Scenario, policies
 from uavopt.env import BatchedEnv
 from uavopt.env.observe import obs_dim, state_dim
 from uavopt.io import write_csv
@@ -41,18 +44,29 @@ from uavopt.io import write_csv
 from .buffer import ReplayBuffer
 from .config import AlgoConfig
 from .learner import Learner
-from .nets import GRAPH_FIELDS, Dims
+from .nets import GRAPH_FIELDS, Dims, layout_of, warmup_actions
 from .policy import (
     LearnedPolicy,
-    allocate_shares,
     atomic_torch_save,
     evaluate_policy,
     save_policy,
+    set_shares,
 )
 
-__all__ = ["HybridEnv", "TrainConfig", "TrainResult", "dims_of", "make_env", "train"]
+__all__ = [
+    "HybridEnv",
+    "TrainConfig",
+    "TrainResult",
+    "dims_of",
+    "make_env",
+    "placement_potential",
+    "train",
+]
 
 CHECKPOINT_FORMAT = "uavopt-rl-checkpoint-v1"
+
+#: The demonstrators of ``AlgoConfig.demo``: ``policy(sc, state) -> Decision``.
+DEMONSTRATORS = {"kmeans": policies.kmeans_hover}
 
 
 @dataclass(frozen=True)
@@ -113,11 +127,26 @@ class TrainResult:
 
 
 class HybridEnv(BatchedEnv):
-    """:class:`BatchedEnv` whose shares come from ``solvers.allocate(method="kkt")``:
-    the raw actions set flight, offloading and migration only."""
+    """:class:`BatchedEnv` whose shares come from ``solvers.allocate(method="kkt")``
+    (or are equal, ``allocation="equal"``): the raw actions set flight, offloading
+    and migration only."""
+
+    allocation = "kkt"
 
     def decode(self, actions: Any) -> Any:
-        return allocate_shares(self.scenario, self.state, super().decode(actions))
+        return set_shares(self.allocation, self.scenario, self.state, super().decode(actions))
+
+
+def placement_potential(sc: Scenario, state: Any) -> np.ndarray:
+    """``(...,)`` δ̄(s): the mean over MTs of the similarity of each MT's best
+    covering UAV (0 for an MT no UAV covers) at the state's positions — δ(t) of the
+    slot if every task were offloaded there (SPEC §5). The shaping potential of
+    ``AlgoConfig.shaping``; numpy."""
+    from uavopt import abg_similarity, channel_state
+
+    ch = channel_state(sc, state.uav_pos, state.mt_pos)
+    best = np.where(ch.cover, abg_similarity(sc, ch.sinr), 0.0).max(axis=-2)
+    return best.mean(axis=-1)
 
 
 def dims_of(sc: Scenario, cfg: AlgoConfig) -> Dims:
@@ -129,8 +158,12 @@ def make_env(
     sc: Scenario, cfg: AlgoConfig, num_envs: int, seed: int, horizon: int | None
 ) -> BatchedEnv:
     """The (numpy) training environments of an algorithm."""
-    cls = HybridEnv if cfg.allocation == "kkt" else BatchedEnv
-    return cls(sc, num_envs=num_envs, seed=seed, horizon=horizon)
+    cls = HybridEnv if cfg.allocation is not None else BatchedEnv
+    layout = layout_of(sc.n_uav, sc.n_mt, cfg)
+    env = cls(sc, num_envs=num_envs, seed=seed, horizon=horizon, layout=layout)
+    if cfg.allocation is not None:
+        env.allocation = cfg.allocation
+    return env
 
 
 def _fields(cfg: AlgoConfig, dims: Dims, sc: Scenario) -> dict[str, tuple[tuple[int, ...], Any]]:
@@ -153,6 +186,8 @@ def _fields(cfg: AlgoConfig, dims: Dims, sc: Scenario) -> dict[str, tuple[tuple[
     out = dict(per)
     out.update({f"next_{k}": v for k, v in per.items()})
     out["action"] = ((n, dims.act_dim), f32)
+    if cfg.demo is not None:
+        out["demo"] = ((), f32)  # 1 for a demonstration (rl.nets.bc_loss)
     out["reward"] = ((), f32)
     out["terminated"] = ((), f32)
     return out
@@ -171,22 +206,6 @@ def _tensors(o: Any, cfg: AlgoConfig, device: torch.device) -> dict[str, torch.T
     else:
         d["state"] = t(o.state)
     return d
-
-
-def _env_state(env: BatchedEnv) -> dict[str, Any]:
-    st = env.state
-    return {
-        "state": {f.name: np.asarray(getattr(st, f.name)).copy() for f in dataclasses.fields(st)},
-        "velocity": np.asarray(env._velocity).copy(),
-        "rng": env.rng.bit_generator.state,
-    }
-
-
-def _restore_env(env: BatchedEnv, s: dict[str, Any]) -> Any:
-    env._state = State(**s["state"])
-    env._velocity = s["velocity"]
-    env.rng.bit_generator.state = s["rng"]
-    return env._output()
 
 
 def _plot_curve(path: Path, rows: list[dict[str, Any]], title: str) -> None:
@@ -212,7 +231,7 @@ def _mean_rows(rows: list[dict[str, float]], keys: list[str]) -> dict[str, float
 EVAL_KEYS = ["return", "latency", "energy", "similarity", "sem_ok", "violations"]
 #: Loss columns of train.csv (NaN before the first update or where an algorithm has
 #: none, e.g. ``alpha`` outside SAC).
-LOSS_KEYS = ["critic_loss", "q", "actor_loss", "alpha"]
+LOSS_KEYS = ["critic_loss", "q", "actor_loss", "alpha", "bc_loss"]
 
 
 def _tensorboard_writer(out: Path) -> Any:
@@ -275,6 +294,7 @@ def train(
         },
     }
     b = tcfg.num_envs
+    demo_rows = max(1, round(cfg.demo_fraction * b))
     total_iters = math.ceil(tcfg.steps / b)
     it, wall, train_rows, eval_rows = 0, 0.0, [], []
     ep_ret = np.zeros(b)
@@ -293,7 +313,7 @@ def train(
             )
         learner.load_state_dict(s["learner"])
         buffer.load_state_dict(s["buffer"])
-        obs_out = _restore_env(env, s["env"])
+        obs_out = env.load_state_dict(s["env"])
         it, wall = s["iteration"], s["wall_s"]
         ep_ret, ep_sim, ep_lat = s["episode"]
         train_rows, eval_rows = s["train_rows"], s["eval_rows"]
@@ -308,7 +328,7 @@ def train(
                 "identity": json.loads(json.dumps(identity)),
                 "learner": learner.state_dict(),
                 "buffer": buffer.state_dict(),
-                "env": _env_state(env),
+                "env": env.state_dict(),
                 "iteration": it,
                 "wall_s": wall + time.perf_counter() - t0,
                 "episode": (ep_ret, ep_sim, ep_lat),
@@ -319,10 +339,25 @@ def train(
             ckpt,
         )
 
+    def record(**extra: Any) -> dict[str, Any]:
+        return {
+            "algo": cfg.name,
+            "preset": cfg.preset,
+            "scenario": sc.name,
+            "seed": int(seed),
+            "env_steps": it * b,
+            "updates": learner.updates,
+            "wall_s": round(wall + time.perf_counter() - t0, 1),
+            "train": dataclasses.asdict(tcfg),
+            **(meta or {}),
+            **extra,
+        }
+
     def evaluate_now() -> None:
         pol = LearnedPolicy(learner.actor, cfg, dims, device)
         rows = evaluate_policy(sc, pol, list(tcfg.eval_seeds), tcfg.eval_horizon)
         learner.actor.train()
+        best_before = max((r["return"] for r in eval_rows), default=-math.inf)
         eval_rows.append(
             {
                 "iteration": it,
@@ -333,6 +368,11 @@ def train(
             }
         )
         write_csv(out / "eval.csv", eval_rows)
+        if eval_rows[-1]["return"] > best_before:
+            # checkpoint selection by evaluation: the actor of the best evaluation
+            selected = {k: eval_rows[-1][k] for k in ("env_steps", "return")}
+            selected["eval_seeds"] = list(tcfg.eval_seeds)
+            save_policy(out / "best.pt", learner.actor, cfg, dims, record(selected=selected))
 
     writer = _tensorboard_writer(out) if tcfg.tensorboard else None
 
@@ -344,19 +384,33 @@ def train(
     ckpt_every_it = max(1, tcfg.checkpoint_every // b)
     stop_it = total_iters if stop_after is None else min(total_iters, math.ceil(stop_after / b))
     cur = _tensors(obs_out, cfg, device)
+    phi = cfg.shaping * placement_potential(sc, env.state) if cfg.shaping else 0.0
     while it < stop_it:
         if it * b < tcfg.warmup:
-            shape = (b, dims.n_uav, dims.act_dim)
-            action = torch.rand(shape, generator=learner.gen, device=device) * 2 - 1
+            action = warmup_actions(cfg, dims, b, learner.gen)
         else:
             action = learner.act(cur["obs"], "explore")
+        demo = None
+        if cfg.demo is not None and it * b < cfg.demo_steps:
+            demo = torch.zeros(b, dtype=torch.float32, device=device)
+            demo[:demo_rows] = 1.0
+            expert = env.encode(DEMONSTRATORS[cfg.demo](sc, env.state))[:demo_rows]
+            action[:demo_rows] = torch.as_tensor(expert[..., : dims.act_dim]).to(action)
         raw = dims.to_env(action).double().cpu().numpy()
         nxt_out, reward, terminated, _truncated, info = env.step(raw)
+        learn_reward = np.asarray(reward)[:, 0]
+        if cfg.shaping:
+            # potential-based shaping of what the learner sees (not of what is reported)
+            phi_next = cfg.shaping * placement_potential(sc, info.get("final_state", env.state))
+            learn_reward = learn_reward + cfg.gamma * phi_next - phi
+            phi = phi_next
         final = info.get("final", nxt_out)
         nxt = _tensors(final, cfg, device)
         trans = {**cur, **{f"next_{k}": v for k, v in nxt.items()}}
         trans["action"] = action
-        trans["reward"] = torch.tensor(np.array(reward)[:, 0], dtype=torch.float32, device=device)
+        if cfg.demo is not None:
+            trans["demo"] = demo if demo is not None else torch.zeros(b, device=device)
+        trans["reward"] = torch.tensor(learn_reward, dtype=torch.float32, device=device)
         trans["terminated"] = torch.as_tensor(
             np.asarray(terminated), dtype=torch.float32, device=device
         )
@@ -366,8 +420,14 @@ def train(
         ep_sim += np.asarray(m.similarity)
         ep_lat += np.asarray(m.latency).mean(-1)
         cur = _tensors(nxt_out, cfg, device) if "final" in info else nxt
+        if cfg.shaping and "final" in info:
+            phi = cfg.shaping * placement_potential(sc, env.state)
         it += 1
         if (it * b >= tcfg.warmup) and len(buffer) >= cfg.batch_size:
+            while learner.cloned < cfg.bc_pretrain:  # the behaviour-cloning warm start
+                last_loss["bc_loss"] = float(
+                    learner.clone_step(buffer.sample(cfg.batch_size, learner.gen))
+                )
             for _ in range(tcfg.updates_per_iter):
                 losses = learner.update(buffer.sample(cfg.batch_size, learner.gen))
             if it % 50 == 0 or "final" in info:
@@ -409,18 +469,8 @@ def train(
     if writer is not None:
         writer.close()
     wall_total = wall + time.perf_counter() - t0
-    record = {
-        "algo": cfg.name,
-        "scenario": sc.name,
-        "seed": int(seed),
-        "env_steps": it * b,
-        "updates": learner.updates,
-        "wall_s": round(wall_total, 1),
-        "train": dataclasses.asdict(tcfg),
-        **(meta or {}),
-    }
     policy = out / "policy.pt"
-    save_policy(policy, learner.actor, cfg, dims, record)
+    save_policy(policy, learner.actor, cfg, dims, record())
     if eval_rows:
         _plot_curve(out / "curve.png", eval_rows, f"{cfg.name}, {sc.name}, seed {seed}")
     final = {k: eval_rows[-1][k] for k in EVAL_KEYS} if eval_rows else {}

@@ -3,16 +3,26 @@ resumption, seeding, the policy wrapper and the CLI. Everything is tiny."""
 
 import csv
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 import torch
+from torch.nn import functional as F
 
 import uavopt
-from rl.config import ALGORITHMS, AlgoConfig, ConfigError, get_config
+from rl.config import (
+    ALGORITHMS,
+    DEFAULT_PRESET,
+    PRESETS,
+    AlgoConfig,
+    ConfigError,
+    get_config,
+    train_overrides,
+)
 from rl.han import HANEncoder, Neighbourhood, global_neighbourhood, local_neighbourhood
 from rl.learner import Learner
-from rl.nets import GRAPH_FIELDS, Actor, Critic, squash
+from rl.nets import GRAPH_FIELDS, Actor, Critic, bc_loss, keep_bias, squash, warmup_actions
 from rl.policy import LearnedPolicy, evaluate_policy, load_policy, shipped_policies
 from rl.train import TrainConfig, dims_of, train
 from uavopt.channel import channel_state
@@ -58,6 +68,7 @@ def test_registry_holds_every_algorithm_and_the_paper_defaults():
         "han-matd3-no-het",
         "han-matd3-no-fusion",
         "hybrid-han-matd3",
+        "taught-han-matd3",
     }
     c = ALGORITHMS["han-matd3"]
     assert (c.actor_lr, c.critic_lr, c.gamma, c.tau) == (1e-4, 1e-3, 0.99, 0.005)
@@ -70,6 +81,119 @@ def test_variants_differ_from_the_full_model_only_in_their_field(name):
     diff = {k for k in full if full[k] != var[k]}
     want = {"hybrid-han-matd3": {"name", "allocation"}}.get(name, {"name", "han_variant"})
     assert diff == want
+
+
+def test_presets_apply_to_every_algorithm_alike_and_are_recorded():
+    for name in NAMES:
+        paper, ours = get_config(name, "paper"), get_config(name)
+        assert paper.preset == "paper" and ours.preset == DEFAULT_PRESET == "uavopt-v1"
+        diff = {k for k, v in paper.to_dict().items() if ours.to_dict()[k] != v}
+        assert diff == set(PRESETS["uavopt-v1"]["algo"]) | {"preset"}
+        # the registry's own choices survive the preset
+        assert ours.update == ALGORITHMS[name].update
+        assert ours.allocation == ALGORITHMS[name].allocation
+    assert get_config("matd3", "paper") == dataclasses.replace(ALGORITHMS["matd3"], preset="paper")
+    assert get_config("matd3", gamma=0.9).preset == "custom"
+    assert get_config("matd3", gamma=PRESETS["uavopt-v1"]["algo"]["gamma"]).preset == "uavopt-v1"
+    assert train_overrides("paper") == {"num_envs": 8, "updates_per_iter": 1, "warmup": 5000}
+    with pytest.raises(ConfigError, match="unknown preset"):
+        get_config("matd3", "fast")
+
+
+def test_a_legacy_policy_record_decodes_with_the_papers_flight():
+    # files written before the presets have no flight, share_scale or keep_bias keys
+    legacy = {k: v for k, v in ALGORITHMS["han-matd3"].to_dict().items()}
+    for key in ("flight", "share_scale", "keep_bias", "warmup_shares", "preset"):
+        legacy.pop(key)
+    cfg = AlgoConfig.from_dict(legacy)
+    assert (cfg.flight, cfg.share_scale, cfg.keep_bias) == ("velocity", 4.0, 0.0)
+
+
+@pytest.mark.parametrize("name", ["matd3", "hybrid-han-matd3"])
+def test_warmup_actions_favour_keep_and_equal_shares(name):
+    cfg = tiny(name)
+    dims = dims_of(SC, cfg)
+    a = warmup_actions(cfg, dims, 4000, torch.Generator().manual_seed(0))
+    m, n = dims.n_mt, dims.n_uav
+    assert a.shape == (4000, n, dims.act_dim) and a.abs().max() <= 1
+    mig = a[..., 3 + m : 3 + m + m * n].unflatten(-1, (m, n))
+    assert set(mig.unique().tolist()) == {-1.0, 1.0} and (mig.sum(-1) == 2 - n).all()
+    keep = (mig.argmax(-1) == 0).float().mean().item()
+    want = math.exp(cfg.keep_bias) / (math.exp(cfg.keep_bias) + n - 1)
+    assert keep == pytest.approx(want, abs=0.01)
+    if dims.act_dim > 3 + m + m * n:  # shares zero (equal)
+        assert (a[..., 3 + m + m * n :] == 0).all()
+    flight = a[..., :3]
+    assert flight.min() < -0.95 and flight.max() > 0.95  # uniform elsewhere
+    # an untrained actor is biased the same way: zero logits keep with that probability
+    pre = torch.zeros(4000, n, dims.act_dim)
+    act, _ = squash(cfg, dims, pre, "explore", torch.Generator().manual_seed(1))
+    opt = act[..., 3 + m : 3 + m + m * n].unflatten(-1, (m, n)).argmax(-1)
+    assert (opt == 0).float().mean().item() == pytest.approx(want, abs=0.01)
+
+
+def test_straight_through_migration_is_one_hot_forward_and_relaxed_backward():
+    soft_cfg = tiny("matd3", straight_through=False)
+    st_cfg = tiny("matd3", straight_through=True)
+    dims = dims_of(SC, st_cfg)
+    m, n = dims.n_mt, dims.n_uav
+    sl = slice(3 + m, 3 + m + m * n)
+    pre = (torch.randn(4, n, dims.act_dim) * 2).requires_grad_(True)
+    w = torch.randn(4, n, dims.act_dim)
+    for mode in ("train", "target"):
+        a_st, _ = squash(st_cfg, dims, pre, mode, torch.Generator().manual_seed(5))
+        a_soft, _ = squash(soft_cfg, dims, pre, mode, torch.Generator().manual_seed(5))
+        mig = a_st[..., sl].unflatten(-1, (m, n))
+        assert set(mig.unique().tolist()) == {-1.0, 1.0} and (mig.sum(-1) == 2 - n).all()
+        # the one-hot of the same relaxed sample
+        want = a_soft[..., sl].unflatten(-1, (m, n)).argmax(-1)
+        assert torch.equal(mig.argmax(-1), want)
+        torch.testing.assert_close(a_st[..., : sl.start], a_soft[..., : sl.start])
+        g_st = torch.autograd.grad((a_st * w).sum(), pre)[0]
+        g_soft = torch.autograd.grad((a_soft * w).sum(), pre)[0]
+        torch.testing.assert_close(g_st, g_soft)
+        with torch.no_grad():  # the in-place path gives the same values
+            a_ng, _ = squash(st_cfg, dims, pre, mode, torch.Generator().manual_seed(5))
+        torch.testing.assert_close(a_ng, a_st.detach())
+
+
+def test_bc_loss_is_zero_on_the_demonstration_and_reads_only_flagged_rows():
+    cfg = tiny("matd3", demo="kmeans", bc_weight=1.0)
+    dims = dims_of(SC, cfg)
+    m, n = dims.n_mt, dims.n_uav
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand((6, n, dims.act_dim), generator=g) * 1.6 - 0.8
+    opt = torch.randint(0, n, (6, n, m), generator=g)
+    target[..., 3 + m : 3 + m + m * n] = (2 * F.one_hot(opt, n) - 1).flatten(-2).float()
+    # pre-activations that reproduce the target (migration logits: a large margin)
+    pre = torch.atanh(target)
+    pre[..., 3 : 3 + m] = torch.logit((target[..., 3 : 3 + m] + 1) / 2)
+    logits = 30.0 * F.one_hot(opt, n).float() - keep_bias(cfg, n, target)
+    pre[..., 3 + m : 3 + m + m * n] = logits.flatten(-2)
+    flag = torch.tensor([1.0, 1, 1, 0, 0, 0])
+    assert bc_loss(cfg, dims, pre, target, flag).item() == pytest.approx(0.0, abs=1e-5)
+    wrong = pre.clone()
+    wrong[3:] = 0.0  # unflagged rows do not count
+    assert bc_loss(cfg, dims, wrong, target, flag).item() == pytest.approx(0.0, abs=1e-5)
+    assert bc_loss(cfg, dims, torch.zeros_like(pre), target, flag).item() > 0.1
+
+
+def test_taught_learner_stores_flagged_demonstrations_and_decays_bc(tmp_path):
+    cfg = tiny("hybrid-han-matd3", demo="kmeans", demo_steps=16, bc_weight=1.0, bc_decay=4)
+    lr = Learner(cfg, dims_of(SC, cfg))
+    assert lr.bc_weight() == 1.0
+    lr.updates = 2 * cfg.policy_delay
+    assert lr.bc_weight() == pytest.approx(0.5)
+    lr.updates = 100
+    assert lr.bc_weight() == 0.0
+    res = train(cfg, SC, 0, TC, tmp_path / "taught", progress=False)
+    blob = torch.load(tmp_path / "taught" / "checkpoint.pt", weights_only=False)
+    demo = blob["buffer"]["data"]["demo"][: blob["buffer"]["size"]]
+    # the first 16 transitions (4 iterations of 4 envs): 2 of 4 environments demonstrate
+    assert demo[:16].sum().item() == 8 and demo[16:].sum().item() == 0
+    assert np.isfinite(list(res.final_eval.values())).all()
+    with pytest.raises(ConfigError, match="demonstrations"):
+        get_config("matd3", bc_weight=1.0)
 
 
 def test_bad_config_values_name_the_key():
@@ -500,12 +624,28 @@ def _reference_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torc
     out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
     if lr.updates % cfg.policy_delay:
         return out
-    a, logp = squash(cfg, dims, lr.actor(b["obs"]), "train", gen)
+    pre = lr.actor(b["obs"])
+    a, logp = squash(cfg, dims, pre, "train", gen)
     qa = lr.critic(ci, a)
     if cfg.update == "sac":
         actor_loss = (alpha * logp.sum(-1) - qa.amin(-1)).mean()
+        objective = qa.amin(-1) - alpha * logp.sum(-1)
     else:
         actor_loss = -qa[..., 0].mean()
+        objective = qa[..., 0]
+    if cfg.bc_weight > 0:  # TD3+BC, the BC term written out on the flagged rows
+        w = cfg.bc_weight
+        if cfg.bc_decay:
+            w *= max(0.0, 1 - (lr.updates // cfg.policy_delay) / cfg.bc_decay)
+        bc = torch.stack(
+            [
+                bc_loss(cfg, dims, pre[i : i + 1], b["action"][i : i + 1], b["demo"][i : i + 1])
+                for i in range(len(pre))
+                if b["demo"][i] > 0
+            ]
+        ).mean()
+        actor_loss = -objective.mean() / objective.detach().abs().mean() + w * bc
+        out["bc_loss"] = bc.detach()
     lr.actor_opt.zero_grad(set_to_none=True)
     actor_loss.backward()
     lr.actor_opt.step()
@@ -534,6 +674,8 @@ def _batch(cfg: AlgoConfig, n: int, seed: int) -> dict[str, torch.Tensor]:
     b["action"] = torch.rand((n, SC.n_uav, dims.act_dim), generator=g) * 2 - 1
     b["reward"] = torch.randn((n,), generator=g)
     b["terminated"] = (torch.rand((n,), generator=g) < 0.2).float()
+    if cfg.demo is not None:
+        b["demo"] = (torch.rand((n,), generator=g) < 0.5).float()
     return b
 
 
@@ -655,7 +797,7 @@ def test_squash_equals_its_previous_form(name, gumbel_tau):
     """squash (logit, no division by a unit temperature, in place without gradient)
     draws the same noise and gives the same actions and gradients as before, in
     every mode; without gradient the same values bit for bit."""
-    cfg = tiny(name, gumbel_tau=gumbel_tau)
+    cfg = get_config(name, "paper", **TINY, gumbel_tau=gumbel_tau)  # the previous form's
     dims = dims_of(SC, cfg)
     pre = (torch.randn(5, SC.n_uav, dims.act_dim) * 3).requires_grad_(True)
     w = torch.randn(5, SC.n_uav, dims.act_dim)
@@ -833,8 +975,10 @@ def test_cli_train_and_evaluate_share_the_simulate_columns(tmp_path, capsys):
             str(tmp_path / "runs"),
         ]
     )
-    run = tmp_path / "runs" / "maddpg_calibrated-v1_seed0"
+    run = tmp_path / "runs" / "maddpg_uavopt-v1_calibrated-v1_seed0"
     assert (run / "policy.pt").exists() and (run / "eval.csv").exists()
+    assert (run / "best.pt").exists()
+    assert load_policy(run / "best.pt").meta["selected"]["eval_seeds"] == [0]
     ev, sim = str(tmp_path / "ev"), str(tmp_path / "sim")
     _main(["evaluate", "--policy", str(run), *"--seeds 0-1 --horizon 2".split(), "--out", ev])
     _main(["simulate", *"--policy greedy --seeds 0 --horizon 2 --quiet".split(), "--out", sim])
@@ -850,6 +994,8 @@ def test_cli_train_and_evaluate_share_the_simulate_columns(tmp_path, capsys):
         (["train", "--steps", "0"], "--steps"),
         (["train", "--device", "tpu"], "--device"),
         (["train", "--eval-seeds", "x"], "--eval-seeds"),
+        (["train", "--algo-set", "gamma=x"], "--algo-set"),
+        (["train", "--algo-set", "gama=0.9"], "--algo-set"),
         (["evaluate", "--policy", "no-such-policy"], "--policy"),
         (["evaluate", "--policy", "greedy", "--seeds", "3-1"], "--seeds"),
     ],
