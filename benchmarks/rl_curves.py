@@ -1,20 +1,25 @@
-"""Learning curves of every registered algorithm over several seeds, and their table.
+"""Learning curves of the registered algorithms over several seeds, tested on unseen
+seeds, and their table.
 
-    python benchmarks/rl_curves.py run  --steps 30000 --seeds 0-2 --out runs/cmp
+    python benchmarks/rl_curves.py run  --steps 100000 --seeds 0-4 --out runs/cmp
     python benchmarks/rl_curves.py table --out runs/cmp [--png curves.png] [--at 100000]
 
 ``run`` trains each (algorithm, seed) pair in turn with ``python -m rl train`` (the
-same code as ``uavopt train``; finished runs are skipped, interrupted ones resume
-from their checkpoint). Several workers can share one ``--out``: a worker claims a
-run folder by creating its ``worker.lock`` (atomically, holding its PID) and skips a
-folder whose lock names a live process; a lock left by a dead worker is taken over. Every
-algorithm gets the same budget and the same defaults.
-``table`` prints, per algorithm, the mean ± std over seeds of the last evaluation
-(return, latency, energy, similarity, violations on the fixed evaluation seeds) as
-a Markdown table with the plateau of :mod:`rl.curves` (mean over seeds of the
-transitions and wall minutes at which each run first covers 90 % of the way from its
-first evaluation to the mean of its last three, and the share of later evaluations
-that stay there), and plots the evaluation return against transitions.
+same code as ``uavopt train``, under ``--preset``; finished runs are skipped,
+interrupted ones resume from their checkpoint), then evaluates the run's
+``best.pt`` (the actor of its best evaluation on the training evaluation seeds
+1000-1002) on the unseen ``--test-seeds`` and writes ``test.csv`` (atomically) in
+the run folder. Several workers can share one ``--out``: a worker claims a run
+folder by creating its ``worker.lock`` (atomically, holding its PID) and skips a
+folder whose lock names a live process; a lock left by a dead worker is taken over.
+Every algorithm gets the same budget and the same preset.
+
+``table`` prints, per algorithm, the mean and the 95 % confidence half-width
+(Student t over seeds) of the last evaluation and of the selected policy on the
+test seeds, the heuristics on the same test seeds, the plateau of
+:mod:`rl.curves`, and Welch's t-test of each algorithm's test return against
+HAN-MATD3's; it plots the evaluation return against transitions (mean and the
+min-max band over seeds).
 """
 
 import argparse
@@ -29,15 +34,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rl.config import ALGORITHMS  # noqa: E402
+from rl.config import ALGORITHMS, DEFAULT_PRESET, PRESETS  # noqa: E402
 from rl.curves import plateau  # noqa: E402
-from uavopt.io import parse_seeds  # noqa: E402
+from uavopt.io import parse_seeds, write_csv  # noqa: E402
 
-COLS = ["return", "latency", "energy", "similarity", "violations"]
+COLS = ["return", "latency", "energy", "similarity", "sem_ok", "violations"]
+SCENARIO = "calibrated-v1"
 
 
-def _run_dir(out: Path, algo: str, seed: int) -> Path:
-    return out / f"{algo}_calibrated-v1_seed{seed}"
+def _run_dir(out: Path, algo: str, preset: str, seed: int) -> Path:
+    return out / f"{algo}_{preset}_{SCENARIO}_seed{seed}"
 
 
 LOCK = "worker.lock"
@@ -82,51 +88,108 @@ def _claim(folder: Path) -> bool:
     return False
 
 
+def test_policy(folder: Path, seeds: list[int]) -> None:
+    """The run's selected policy (``best.pt``) on unseen seeds -> ``test.csv``."""
+    import uavopt
+    from rl.policy import evaluate_policy, load_policy
+
+    pol = load_policy(folder / "best.pt")
+    rows = evaluate_policy(uavopt.load_scenario(SCENARIO), pol, seeds)
+    sel = pol.meta.get("selected", {})
+    for r in rows:
+        r["selected_env_steps"] = sel.get("env_steps")
+    write_csv(folder / "test.csv", rows)
+
+
 def run(args: argparse.Namespace) -> None:
     out = Path(args.out)
+    test_seeds = parse_seeds(args.test_seeds)
     for seed in parse_seeds(args.seeds):
         for algo in args.algos.split(","):
-            folder = _run_dir(out, algo, seed)
-            if (folder / "policy.pt").exists():
+            folder = _run_dir(out, algo, args.preset, seed)
+            if (folder / "test.csv").exists():
                 continue
             if not _claim(folder):
                 print(f"skip {folder.name}: another worker is on it", flush=True)
                 continue
             try:
-                cmd = [sys.executable, "-m", "rl", "train", "--algo", algo, "--seed", str(seed)]
-                cmd += ["--steps", str(args.steps), "--eval-every", str(args.eval_every)]
-                cmd += ["--checkpoint-every", str(args.eval_every), "--out", str(out), "--quiet"]
-                print(" ".join(cmd[1:]), flush=True)
-                subprocess.run(cmd, cwd=ROOT, check=True)
+                if not (folder / "policy.pt").exists():
+                    cmd = [sys.executable, "-m", "rl", "train", "--algo", algo]
+                    cmd += ["--seed", str(seed), "--preset", args.preset]
+                    cmd += ["--steps", str(args.steps), "--eval-every", str(args.eval_every)]
+                    cmd += ["--checkpoint-every", str(args.eval_every), "--out", str(out)]
+                    cmd += ["--quiet"]
+                    print(" ".join(cmd[1:]), flush=True)
+                    subprocess.run(cmd, cwd=ROOT, check=True)
+                test_policy(folder, test_seeds)
+                print(f"tested {folder.name} on seeds {args.test_seeds}", flush=True)
             finally:
                 (folder / LOCK).unlink(missing_ok=True)
 
 
 def _read(p: Path) -> list[dict[str, float]]:
     with open(p) as f:
-        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+        return [
+            {k: float(v) if v else float("nan") for k, v in r.items()} for r in csv.DictReader(f)
+        ]
+
+
+def ci95(x: np.ndarray) -> float:
+    """Half-width of the 95 % confidence interval of the mean (Student t)."""
+    from scipy import stats
+
+    x = np.asarray(x, float)
+    if len(x) < 2:
+        return float("nan")
+    return float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
+
+
+def _cell(x: np.ndarray) -> str:
+    return f"{np.mean(x):.4g} ± {ci95(x):.2g}"
+
+
+def heuristics(seeds: list[int]) -> dict[str, dict[str, float]]:
+    """Mean episode summaries of the heuristics on ``seeds``."""
+    import uavopt
+    from rl.policy import evaluate_policy
+
+    sc = uavopt.load_scenario(SCENARIO)
+    out = {}
+    for name, pol in uavopt.policies.POLICIES.items():
+        rows = evaluate_policy(sc, pol, seeds)
+        out[name] = {c: float(np.mean([r[c] for r in rows])) for c in COLS}
+    return out
 
 
 def table(args: argparse.Namespace) -> None:
+    from scipy import stats
+
     out = Path(args.out)
     curves: dict[str, list[list[dict[str, float]]]] = {}
+    tests: dict[str, list[list[dict[str, float]]]] = {}
     for algo in ALGORITHMS:
-        runs = sorted(out.glob(f"{algo}_calibrated-v1_seed*"))
-        rows = [_read(r / "eval.csv") for r in runs if (r / "policy.pt").exists()]
+        runs = sorted(out.glob(f"{algo}_{args.preset}_{SCENARIO}_seed*"))
+        done = [r for r in runs if (r / "policy.pt").exists()]
+        rows = [_read(r / "eval.csv") for r in done]
         if args.at is not None:  # the same runs cut at a common budget
             rows = [[e for e in r if e["env_steps"] <= args.at] for r in rows]
             rows = [r for r in rows if r and r[-1]["env_steps"] == args.at]
         if rows:
             curves[algo] = rows
+        tested = [_read(r / "test.csv") for r in done if (r / "test.csv").exists()]
+        if tested and args.at is None:
+            tests[algo] = tested
+    seeds = sorted({int(r["seed"]) for t in tests.values() for run in t for r in run})
+    print(
+        f"preset {args.preset}; last evaluation on the training evaluation seeds "
+        "1000-1002; mean ± 95 % CI over training seeds"
+    )
     heads = ["plateau at", "plateau wall [min]", "stable"]
-    print("| algorithm | seeds | transitions | wall [min] | " + " | ".join(COLS + heads) + " |")
+    print("\n| algorithm | seeds | transitions | wall [min] | " + " | ".join(COLS + heads) + " |")
     print("|---" * (4 + len(COLS) + len(heads)) + "|")
     for algo, rows in curves.items():
         last = [r[-1] for r in rows]
-        cells = []
-        for c in COLS:
-            v = np.array([r[c] for r in last])
-            cells.append(f"{v.mean():.4g} ± {v.std():.2g}")
+        cells = [_cell(np.array([r[c] for r in last])) for c in COLS]
         if all(len(r) > 3 for r in rows):
             pl = [plateau(r) for r in rows]
             cells += [
@@ -139,6 +202,29 @@ def table(args: argparse.Namespace) -> None:
         wall = np.mean([r["wall_s"] for r in last]) / 60
         steps = int(last[0]["env_steps"])
         print(f"| {algo} | {len(rows)} | {steps} | {wall:.1f} | " + " | ".join(cells) + " |")
+    if tests:
+        print(
+            f"\nselected policy (best.pt) on the unseen test seeds {seeds}: per training "
+            "seed the mean over test seeds, then mean ± 95 % CI over training seeds; "
+            "p: Welch's t-test of the return against han-matd3's"
+        )
+        print("\n| policy | seeds | " + " | ".join(COLS) + " | p vs han-matd3 |")
+        print("|---" * (3 + len(COLS)) + "|")
+        per = {
+            algo: {c: np.array([np.mean([r[c] for r in run]) for run in t]) for c in COLS}
+            for algo, t in tests.items()
+        }
+        ref = per.get("han-matd3")
+        for algo, v in per.items():
+            p = "-"
+            if ref is not None and algo != "han-matd3" and len(v["return"]) > 1:
+                p = f"{stats.ttest_ind(v['return'], ref['return'], equal_var=False).pvalue:.2g}"
+            cells = [_cell(v[c]) for c in COLS]
+            print(f"| {algo} | {len(v['return'])} | " + " | ".join(cells) + f" | {p} |")
+        for name, h in heuristics(seeds).items():
+            print(
+                f"| {name} (heuristic) | - | " + " | ".join(f"{h[c]:.4g}" for c in COLS) + " | - |"
+            )
     if args.png:
         import matplotlib
 
@@ -153,6 +239,7 @@ def table(args: argparse.Namespace) -> None:
             (line,) = ax.plot(x, y.mean(0), label=f"{algo} ({len(rows)} seeds)")
             ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.15)
         ax.set(xlabel="transitions", ylabel="evaluation return (mean, min-max band)")
+        ax.set_title(f"calibrated-v1, preset {args.preset}", fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         fig.tight_layout()
@@ -164,14 +251,17 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run")
-    r.add_argument("--steps", type=int, default=30_000)
-    r.add_argument("--eval-every", type=int, default=5_000)
-    r.add_argument("--seeds", default="0-2")
+    r.add_argument("--steps", type=int, default=100_000)
+    r.add_argument("--eval-every", type=int, default=10_000)
+    r.add_argument("--seeds", default="0-4")
+    r.add_argument("--test-seeds", default="0-4", help="unseen episode seeds of test.csv")
     r.add_argument("--algos", default=",".join(ALGORITHMS))
+    r.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET)
     r.add_argument("--out", default="runs/cmp")
     r.set_defaults(func=run)
     t = sub.add_parser("table")
     t.add_argument("--out", default="runs/cmp")
+    t.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET)
     t.add_argument("--png")
     t.add_argument(
         "--at",

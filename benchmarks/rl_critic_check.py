@@ -1,0 +1,144 @@
+"""Does a trained critic know what its policy is worth, and which way to fly?
+
+    python benchmarks/rl_critic_check.py RUN_FOLDER [--states 48] [--burn 20]
+
+Loads ``RUN_FOLDER/checkpoint.pt`` (any registered algorithm), drives ``--states``
+environments ``--burn`` slots with the deterministic actor to reach states of the
+policy's own distribution, and there compares the critic with Monte-Carlo returns
+of the same environment (the environment's state and generator restored before each
+rollout, so the rollouts share their random numbers):
+
+- ``Q(s, π(s))`` against the discounted return of following π for ``H`` slots
+  (``γ^H`` < 1 %): correlation and mean bias;
+- flight (waypoint encoding only): the actions with every UAV's flight replaced by
+  the k-means target (towards the MTs) and by its mirror image through the UAV
+  (away), the rest of π's action kept, then π; the critic's difference
+  ``Q(toward) - Q(away)`` against the Monte-Carlo difference.
+
+The numbers say whether a learner's trouble is its critic (bad values or no sense
+of direction) or its actor (a critic that knows, an actor that does not follow).
+"""
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import uavopt  # noqa: E402
+from rl.config import AlgoConfig  # noqa: E402
+from rl.learner import Learner  # noqa: E402
+from rl.train import _tensors, dims_of, make_env  # noqa: E402
+
+
+def rollout(env, learner, cfg, dims, first: np.ndarray | None, slots: int, gamma: float):
+    """Discounted return ``(B,)`` of ``slots`` slots from the environment's current
+    state: ``first`` (actor-space actions) in the first slot if given, then π."""
+    out = env._output()
+    g = np.zeros(env.batch[0])
+    for t in range(slots):
+        if t == 0 and first is not None:
+            a = torch.as_tensor(first, dtype=torch.float32)
+        else:
+            a = learner.act(_tensors(out, cfg, learner.device)["obs"], "exec")
+        raw = dims.to_env(a).double().numpy()
+        out, reward, _, _, _ = env.step(raw)
+        g += gamma**t * np.asarray(reward)[:, 0]
+    return g
+
+
+def mirrored_flight(sc, env, toward: np.ndarray) -> np.ndarray:
+    """Waypoint actions whose target is the mirror of ``toward``'s through the UAV."""
+    q = env.state.uav_pos
+    half = 0.5 * (toward + 1.0)
+    target = np.stack(
+        [
+            half[..., 0] * sc.area_side,
+            half[..., 1] * sc.area_side,
+            sc.z_min + half[..., 2] * (sc.z_max - sc.z_min),
+        ],
+        -1,
+    )
+    away = np.clip(2 * q - target, [0, 0, sc.z_min], [sc.area_side, sc.area_side, sc.z_max])
+    away[..., 2] = target[..., 2]  # same altitude: only the direction differs
+    lo = np.array([0.0, 0.0, sc.z_min])
+    span = np.array([sc.area_side, sc.area_side, sc.z_max - sc.z_min])
+    return 2 * (away - lo) / span - 1
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run", help="a run folder with checkpoint.pt")
+    p.add_argument("--states", type=int, default=48)
+    p.add_argument("--burn", type=int, default=20, help="slots of π before the states")
+    p.add_argument("--seed", type=int, default=12345)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    blob = torch.load(Path(args.run) / "checkpoint.pt", weights_only=False)
+    ident = blob["identity"]
+    cfg = AlgoConfig.from_dict(ident["algo"])
+    sc = uavopt.Scenario(**ident["scenario"])
+    dims = dims_of(sc, cfg)
+    learner = Learner(cfg, dims)
+    learner.load_state_dict(blob["learner"])
+    horizon = math.ceil(math.log(0.01) / math.log(cfg.gamma))
+    env = make_env(sc, cfg, args.states, args.seed, horizon=args.burn + horizon + 2)
+    out = env.reset()
+    for _ in range(args.burn):
+        a = learner.act(_tensors(out, cfg, learner.device)["obs"], "exec")
+        out = env.step(dims.to_env(a).double().numpy())[0]
+    cur = _tensors(out, cfg, learner.device)
+    inputs = {k: cur[k] for k in learner.critic_fields}
+    saved = env.state_dict()
+
+    def q_of(action: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            q = learner.critic(inputs, torch.as_tensor(action, dtype=torch.float32))
+        return (q.amin(-1) if cfg.twin else q[..., 0]).numpy()
+
+    a_pi = learner.act(cur["obs"], "exec").numpy()
+    g_pi = rollout(env, learner, cfg, dims, None, horizon, cfg.gamma)
+    q_pi = q_of(a_pi)
+    print(
+        f"{cfg.name} ({cfg.preset}), {blob['learner']['updates']} updates; "
+        f"{args.states} states after {args.burn} slots of π; H = {horizon} slots, γ = {cfg.gamma}"
+    )
+    print(
+        f"Q(s, π(s)): mean {q_pi.mean():.3f}; Monte-Carlo return: mean {g_pi.mean():.3f} "
+        f"(sd {g_pi.std():.3f}); bias {np.mean(q_pi - g_pi):+.3f}; "
+        f"correlation {np.corrcoef(q_pi, g_pi)[0, 1]:.2f}"
+    )
+    if cfg.flight != "waypoint":
+        print("flight check: waypoint encoding only")
+        return
+    env.load_state_dict(saved)
+    kmeans = uavopt.policies.kmeans_hover(sc, env.state)
+    toward_full = env.encode(kmeans)[..., : dims.act_dim]
+    a_to, a_away = a_pi.copy(), a_pi.copy()
+    # the k-means flight target itself (its q(t+1) is only the first 50 m of the way)
+    cent = uavopt.policies.kmeans_centroids(env.state.mt_pos[..., :2], env.state.uav_pos[..., :2])
+    to_fl = toward_full[..., :3].copy()
+    to_fl[..., :2] = 2 * cent / sc.area_side - 1
+    a_to[..., :3] = to_fl
+    a_away[..., :3] = mirrored_flight(sc, env, to_fl)
+    res = {}
+    for name, a in (("toward", a_to), ("away", a_away)):
+        env.load_state_dict(saved)
+        res[name] = (q_of(a), rollout(env, learner, cfg, dims, a, horizon, cfg.gamma))
+    dq = res["toward"][0] - res["away"][0]
+    dg = res["toward"][1] - res["away"][1]
+    print(
+        f"flight toward the k-means targets minus away (one slot, then π): "
+        f"Monte-Carlo {dg.mean():+.3f} ± {dg.std():.3f}, critic {dq.mean():+.3f} "
+        f"± {dq.std():.3f}, correlation {np.corrcoef(dq, dg)[0, 1]:.2f}, "
+        f"sign agreement {np.mean(np.sign(dq) == np.sign(dg)):.2f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
