@@ -95,11 +95,13 @@ class AlgoConfig:
             variant's demonstrations, from :func:`uavopt.policies.kmeans_hover`
             (flight and offloading; with ``allocation = "kkt"`` the shares of the
             executed demonstration are the exact KKT allocation).
-        demo_steps: transitions at the start during which a share ``demo_fraction``
-            of the environments executes the demonstrator (the rest the warm-up,
-            then the actor); the demonstrations stay in the replay buffer, flagged.
+        demo_steps: transitions at the start during which every transition is
+            labelled with the demonstrator's action at its state (DAgger-style: the
+            learner's own states too, against the covariate shift of cloning) and a
+            share ``demo_fraction`` of the environments executes it (the rest the
+            warm-up, then the actor); the labels stay in the replay buffer.
         bc_weight, bc_decay: the behaviour-cloning term of the actor loss
-            (TD3+BC-style: ``-Q / mean|Q| + w · BC`` on the flagged demonstrations of
+            (TD3+BC-style: ``-Q / mean|Q| + w · BC`` on the labelled transitions of
             each batch), ``w`` falling linearly from ``bc_weight`` to 0 over
             ``bc_decay`` actor updates (0: constant); 0 turns it off.
         bc_pretrain: behaviour-cloning actor updates on the demonstrations alone
@@ -118,6 +120,11 @@ class AlgoConfig:
             (straight-through gumbel-softmax), so the critic is evaluated on the
             kind of action the buffer holds (the environment executes one-hots)
             instead of soft vectors it never saw in training.
+        han_skip: HAN learners only: the actor head reads its flat observation beside
+            the ego-graph embedding, the critic head the global state beside the UAV
+            embeddings. The attention pools MTs into one vector per UAV, which loses
+            which MT is which, while the head emits one offloading score (and share
+            logits) per MT index; measured in RESULTS.md §8.
         preset: the name of the preset the other fields came from (a record;
             ``"custom"`` once a field is overridden).
     """
@@ -157,6 +164,7 @@ class AlgoConfig:
     bc_pretrain: int = 0
     shaping: float = 0.0
     straight_through: bool = False
+    han_skip: bool = False
     preset: str = "paper"
 
     def __post_init__(self) -> None:
@@ -230,10 +238,11 @@ ALGORITHMS: dict[str, AlgoConfig] = {
             "taught-han-matd3",
             allocation="kkt",
             demo="kmeans",
-            demo_steps=20_000,
+            demo_steps=40_000,
             bc_pretrain=2_000,
             bc_weight=1.0,
-            bc_decay=10_000,
+            bc_decay=20_000,
+            flight="centroid",
         ),
     )
 }
@@ -250,6 +259,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "keep_bias": 3.0,
             "share_scale": 1.0,
             "straight_through": True,
+            "han_skip": True,
             "gamma": 0.95,
             "tau": 0.01,
         },
@@ -268,9 +278,11 @@ def _preset(preset: str) -> dict[str, dict[str, Any]]:
 def get_config(name: str, preset: str = DEFAULT_PRESET, **overrides: Any) -> AlgoConfig:
     """The registered config ``name`` under a preset, with some fields replaced.
 
-    The registry's own fields (encoder, update rule, ...) come first, the preset's
-    hyper-parameters over them, then ``overrides``; ``preset`` records the preset's
-    name, or ``"custom"`` when an override changes one of its values.
+    The preset's hyper-parameters apply to every algorithm, except where a registry
+    entry sets a field itself (encoder, update rule, the taught variant's flight
+    encoding, ...): that choice defines the algorithm and wins; then ``overrides``.
+    ``preset`` records the preset's name, or ``"custom"`` when an override changes
+    one of its values.
 
     Raises:
         ConfigError: an unknown name, preset or key, or a bad value.
@@ -281,7 +293,11 @@ def get_config(name: str, preset: str = DEFAULT_PRESET, **overrides: Any) -> Alg
     bad = sorted(set(overrides) - set(base))
     if bad:
         raise ConfigError(f"unknown config keys {bad}; known: {sorted(base)}")
-    merged = {**base, **_preset(preset)["algo"], "preset": preset}
+    # the registry entry's own choices (fields it sets away from the defaults) win
+    # over the preset's: they define the algorithm
+    defaults = AlgoConfig(name).to_dict()
+    own = {k: v for k, v in base.items() if v != defaults[k]}
+    merged = {**base, **_preset(preset)["algo"], **own, "preset": preset}
     changed = any(k != "preset" and merged.get(k) != v for k, v in overrides.items())
     merged.update(overrides)
     if changed and "preset" not in overrides:

@@ -83,7 +83,9 @@ class Learner:
     @property
     def critic_fields(self) -> tuple[str, ...]:
         """What the critic reads from a transition (besides the action)."""
-        return GRAPH_FIELDS if self.cfg.encoder == "han" else ("state",)
+        if self.cfg.encoder != "han":
+            return ("state",)
+        return (*GRAPH_FIELDS, "state") if self.cfg.han_skip else GRAPH_FIELDS
 
     def _critic_inputs(self, b: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
         return {k: b[prefix + k] for k in self.critic_fields}
@@ -143,7 +145,7 @@ class Learner:
         if w_bc > 0:
             # TD3+BC: the Q term normalised by its own scale, plus cloning of the
             # demonstrations in the batch
-            bc = bc_loss(cfg, dims, pre, b["action"], b["demo"])
+            bc = bc_loss(cfg, dims, pre, b["expert"], b["demo"])
             actor_loss = -(objective / objective.detach().abs().mean().clamp_min(1e-6)).mean()
             actor_loss = actor_loss + w_bc * bc
             out["bc_loss"] = bc.detach()
@@ -167,7 +169,7 @@ class Learner:
     def clone_step(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
         """One actor update on the behaviour-cloning loss alone (the warm start of
         ``bc_pretrain``) over the flagged demonstrations of batch ``b``."""
-        loss = bc_loss(self.cfg, self.dims, self.actor(b["obs"]), b["action"], b["demo"])
+        loss = bc_loss(self.cfg, self.dims, self.actor(b["obs"]), b["expert"], b["demo"])
         self.actor_opt.zero_grad(set_to_none=True)
         loss.backward(inputs=self._actor_params)
         self.actor_opt.step()

@@ -161,7 +161,7 @@ class Actor(nn.Module):
         feat = dims.obs_dim
         if cfg.encoder == "han":
             self.enc = HANEncoder(8, 1, 1, 3, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant)
-            feat = cfg.han_dim
+            feat = cfg.han_dim + (dims.obs_dim if cfg.han_skip else 0)
         out = dims.act_dim * (2 if cfg.update == "sac" else 1)
         groups = 1 if cfg.share_params else dims.n_uav
         feat += dims.n_uav if cfg.share_params else 0
@@ -170,7 +170,9 @@ class Actor(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x, batch = _flat(obs, 2)
         if self.enc is not None:
-            x = self.enc(local_neighbourhood(x, self.dims.n_uav, self.dims.n_mt)).squeeze(-2)
+            h = self.enc(local_neighbourhood(x, self.dims.n_uav, self.dims.n_mt)).squeeze(-2)
+            # han_skip: the head also reads the observation itself (MTs by index)
+            x = torch.cat([h, x], dim=-1) if self.cfg.han_skip else h
         if self.cfg.share_params:
             eye = torch.eye(self.dims.n_uav, dtype=x.dtype, device=x.device)
             x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
@@ -194,7 +196,7 @@ class Critic(nn.Module):
         feat = dims.state_dim
         if cfg.encoder == "han":
             self.enc = HANEncoder(8, 8, 3, 5, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant)
-            feat = dims.n_uav * cfg.han_dim
+            feat = dims.n_uav * cfg.han_dim + (dims.state_dim if cfg.han_skip else 0)
         self.ensemble = 2 if cfg.twin else 1
         d_in = feat + dims.n_uav * dims.act_dim
         self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1)
@@ -209,12 +211,18 @@ class Critic(nn.Module):
         ref = inputs[GRAPH_FIELDS[0]]
         lead = ref.ndim - 2  # uav_x is (..., N, 8)
         g = HeteroGraph(*(inputs[k].reshape(-1, *inputs[k].shape[lead:]) for k in GRAPH_FIELDS))
-        return self.enc.pack(global_neighbourhood(g))
+        packed = self.enc.pack(global_neighbourhood(g))
+        if self.cfg.han_skip:
+            return packed, inputs["state"].reshape(-1, self.dims.state_dim)
+        return packed
 
     def embed(self, prepared: Any) -> torch.Tensor:
         """The ``(B, feat)`` features the head reads besides the action."""
         if self.enc is None:
             return prepared
+        if self.cfg.han_skip:  # the global state beside the UAV embeddings
+            packed, state = prepared
+            return torch.cat([self.enc(packed).flatten(-2), state], dim=-1)
         return self.enc(prepared).flatten(-2)
 
     def value(
@@ -397,16 +405,20 @@ def bc_loss(
     deterministic actor of pre-activations ``pre`` (SAC: its mean), averaged over
     the rows with ``weight (B,)`` = 1 (0 where a transition is no demonstration).
 
-    Flight and share entries: squared error of ``tanh``; offloading scores: squared
-    error of ``2 σ - 1``; migration: cross-entropy of the option logits (keep bias
-    included) against the demonstrated option. Per agent, summed over entries.
+    Flight and share entries: squared error of ``tanh``; offloading scores ``2 σ(z) -
+    1``: binary cross-entropy of ``σ(z)`` against ``(score + 1)/2``; migration:
+    cross-entropy of the option logits (keep bias included) against the demonstrated
+    option. Per agent, summed over entries (the offloading and migration terms are
+    0 at their minimum only for hard targets).
     """
     n, m, a_dim = dims.n_uav, dims.n_mt, dims.act_dim
     sl_off = slice(3, 3 + m)
     sl_mig = slice(3 + m, 3 + m + m * n)
     u = pre[..., :a_dim]
     err = (torch.tanh(u[..., :3]) - target[..., :3]).pow(2).sum(-1)
-    err = err + (2 * torch.sigmoid(u[..., sl_off]) - 1 - target[..., sl_off]).pow(2).sum(-1)
+    # offloading scores 2 σ(z) - 1: cross-entropy of σ(z) against (score + 1) / 2
+    p_off = (target[..., sl_off] + 1) / 2
+    err = err + F.binary_cross_entropy_with_logits(u[..., sl_off], p_off, reduction="none").sum(-1)
     if a_dim > sl_mig.stop:
         rest = torch.tanh(u[..., sl_mig.stop :]) - target[..., sl_mig.stop :]
         err = err + rest.pow(2).sum(-1)

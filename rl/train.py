@@ -65,8 +65,18 @@ __all__ = [
 
 CHECKPOINT_FORMAT = "uavopt-rl-checkpoint-v1"
 
-#: The demonstrators of ``AlgoConfig.demo``: ``policy(sc, state) -> Decision``.
-DEMONSTRATORS = {"kmeans": policies.kmeans_hover}
+
+def kmeans_demo(sc: Scenario, state: Any) -> tuple[Any, np.ndarray]:
+    """The k-means hover heuristic's decision and its flight target (the centroid at
+    z_min, which the heuristic flies straight to at min(v_max, distance / dt))."""
+    cent = policies.kmeans_centroids(state.mt_pos[..., :2], state.uav_pos[..., :2])
+    target = np.concatenate([cent, np.full((*cent.shape[:-1], 1), sc.z_min)], axis=-1)
+    return policies.kmeans_hover(sc, state), target
+
+
+#: The demonstrators of ``AlgoConfig.demo``: ``demo(sc, state) -> (Decision, flight
+#: target (..., N, 3) [m] or None)``.
+DEMONSTRATORS = {"kmeans": kmeans_demo}
 
 
 @dataclass(frozen=True)
@@ -181,13 +191,16 @@ def _fields(cfg: AlgoConfig, dims: Dims, sc: Scenario) -> dict[str, tuple[tuple[
             "edge_mu": ((n, m, 5), f32),
         }
         per.update({k: shapes[k] for k in GRAPH_FIELDS})
+        if cfg.han_skip:
+            per["state"] = ((dims.state_dim,), f32)
     else:
         per["state"] = ((dims.state_dim,), f32)
     out = dict(per)
     out.update({f"next_{k}": v for k, v in per.items()})
     out["action"] = ((n, dims.act_dim), f32)
     if cfg.demo is not None:
-        out["demo"] = ((), f32)  # 1 for a demonstration (rl.nets.bc_loss)
+        out["demo"] = ((), f32)  # 1 where "expert" holds the demonstrator's label
+        out["expert"] = ((n, dims.act_dim), f32)  # the demonstrator's action (rl.nets.bc_loss)
     out["reward"] = ((), f32)
     out["terminated"] = ((), f32)
     return out
@@ -203,6 +216,8 @@ def _tensors(o: Any, cfg: AlgoConfig, device: torch.device) -> dict[str, torch.T
     d = {"obs": t(o.obs)}
     if cfg.encoder == "han":
         d.update({k: t(getattr(o.graph, k)) for k in GRAPH_FIELDS})
+        if cfg.han_skip:
+            d["state"] = t(o.state)
     else:
         d["state"] = t(o.state)
     return d
@@ -390,12 +405,13 @@ def train(
             action = warmup_actions(cfg, dims, b, learner.gen)
         else:
             action = learner.act(cur["obs"], "explore")
-        demo = None
-        if cfg.demo is not None and it * b < cfg.demo_steps:
-            demo = torch.zeros(b, dtype=torch.float32, device=device)
-            demo[:demo_rows] = 1.0
-            expert = env.encode(DEMONSTRATORS[cfg.demo](sc, env.state))[:demo_rows]
-            action[:demo_rows] = torch.as_tensor(expert[..., : dims.act_dim]).to(action)
+        labelled = cfg.demo is not None and it * b < cfg.demo_steps
+        if labelled:
+            # the demonstrator's action at every environment's state (DAgger labels:
+            # the learner's own states too); the first demo_rows environments execute it
+            expert = env.encode(*DEMONSTRATORS[cfg.demo](sc, env.state))[..., : dims.act_dim]
+            expert = torch.as_tensor(expert, dtype=action.dtype, device=device)
+            action[:demo_rows] = expert[:demo_rows]
         raw = dims.to_env(action).double().cpu().numpy()
         nxt_out, reward, terminated, _truncated, info = env.step(raw)
         learn_reward = np.asarray(reward)[:, 0]
@@ -409,7 +425,8 @@ def train(
         trans = {**cur, **{f"next_{k}": v for k, v in nxt.items()}}
         trans["action"] = action
         if cfg.demo is not None:
-            trans["demo"] = demo if demo is not None else torch.zeros(b, device=device)
+            trans["demo"] = torch.full((b,), float(labelled), device=device)
+            trans["expert"] = expert if labelled else torch.zeros_like(action)
         trans["reward"] = torch.tensor(learn_reward, dtype=torch.float32, device=device)
         trans["terminated"] = torch.as_tensor(
             np.asarray(terminated), dtype=torch.float32, device=device

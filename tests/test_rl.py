@@ -88,7 +88,12 @@ def test_presets_apply_to_every_algorithm_alike_and_are_recorded():
         paper, ours = get_config(name, "paper"), get_config(name)
         assert paper.preset == "paper" and ours.preset == DEFAULT_PRESET == "uavopt-v1"
         diff = {k for k, v in paper.to_dict().items() if ours.to_dict()[k] != v}
-        assert diff == set(PRESETS["uavopt-v1"]["algo"]) | {"preset"}
+        own = {
+            k for k, v in ALGORITHMS[name].to_dict().items() if v != AlgoConfig(name).to_dict()[k]
+        }
+        assert diff == (set(PRESETS["uavopt-v1"]["algo"]) - own) | {"preset"}
+        for k in own:  # the registry's own choices survive the preset
+            assert getattr(ours, k) == getattr(ALGORITHMS[name], k)
         # the registry's own choices survive the preset
         assert ours.update == ALGORITHMS[name].update
         assert ours.allocation == ALGORITHMS[name].allocation
@@ -165,9 +170,11 @@ def test_bc_loss_is_zero_on_the_demonstration_and_reads_only_flagged_rows():
     target = torch.rand((6, n, dims.act_dim), generator=g) * 1.6 - 0.8
     opt = torch.randint(0, n, (6, n, m), generator=g)
     target[..., 3 + m : 3 + m + m * n] = (2 * F.one_hot(opt, n) - 1).flatten(-2).float()
-    # pre-activations that reproduce the target (migration logits: a large margin)
-    pre = torch.atanh(target)
-    pre[..., 3 : 3 + m] = torch.logit((target[..., 3 : 3 + m] + 1) / 2)
+    serve = torch.rand((6, n, m), generator=g) < 0.5
+    target[..., 3 : 3 + m] = serve.float() * 2 - 1  # hard offloading scores
+    # pre-activations that reproduce the target (hard entries: a large margin)
+    pre = torch.atanh(target.clamp(-0.8, 0.8))
+    pre[..., 3 : 3 + m] = torch.where(serve, 30.0, -30.0)
     logits = 30.0 * F.one_hot(opt, n).float() - keep_bias(cfg, n, target)
     pre[..., 3 + m : 3 + m + m * n] = logits.flatten(-2)
     flag = torch.tensor([1.0, 1, 1, 0, 0, 0])
@@ -179,7 +186,9 @@ def test_bc_loss_is_zero_on_the_demonstration_and_reads_only_flagged_rows():
 
 
 def test_taught_learner_stores_flagged_demonstrations_and_decays_bc(tmp_path):
-    cfg = tiny("hybrid-han-matd3", demo="kmeans", demo_steps=16, bc_weight=1.0, bc_decay=4)
+    cfg = tiny(
+        "hybrid-han-matd3", demo="kmeans", demo_steps=16, bc_weight=1.0, bc_decay=4, bc_pretrain=3
+    )
     lr = Learner(cfg, dims_of(SC, cfg))
     assert lr.bc_weight() == 1.0
     lr.updates = 2 * cfg.policy_delay
@@ -188,9 +197,16 @@ def test_taught_learner_stores_flagged_demonstrations_and_decays_bc(tmp_path):
     assert lr.bc_weight() == 0.0
     res = train(cfg, SC, 0, TC, tmp_path / "taught", progress=False)
     blob = torch.load(tmp_path / "taught" / "checkpoint.pt", weights_only=False)
-    demo = blob["buffer"]["data"]["demo"][: blob["buffer"]["size"]]
-    # the first 16 transitions (4 iterations of 4 envs): 2 of 4 environments demonstrate
-    assert demo[:16].sum().item() == 8 and demo[16:].sum().item() == 0
+    data = {k: v[: blob["buffer"]["size"]] for k, v in blob["buffer"]["data"].items()}
+    # the first 16 transitions (4 iterations of 4 envs) carry the demonstrator's label;
+    # 2 of the 4 environments executed it
+    assert data["demo"][:16].sum().item() == 16 and data["demo"][16:].sum().item() == 0
+    for i in range(4):
+        rows = slice(4 * i, 4 * i + 4)
+        executed, label = data["action"][rows], data["expert"][rows]
+        assert torch.equal(executed[:2], label[:2]) and not torch.equal(executed[2:], label[2:])
+    assert (data["expert"][16:] == 0).all()
+    assert blob["learner"]["cloned"] == cfg.bc_pretrain
     assert np.isfinite(list(res.final_eval.values())).all()
     with pytest.raises(ConfigError, match="demonstrations"):
         get_config("matd3", bc_weight=1.0)
@@ -639,7 +655,7 @@ def _reference_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torc
             w *= max(0.0, 1 - (lr.updates // cfg.policy_delay) / cfg.bc_decay)
         bc = torch.stack(
             [
-                bc_loss(cfg, dims, pre[i : i + 1], b["action"][i : i + 1], b["demo"][i : i + 1])
+                bc_loss(cfg, dims, pre[i : i + 1], b["expert"][i : i + 1], b["demo"][i : i + 1])
                 for i in range(len(pre))
                 if b["demo"][i] > 0
             ]
@@ -668,7 +684,7 @@ def _reference_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torc
 def _batch(cfg: AlgoConfig, n: int, seed: int) -> dict[str, torch.Tensor]:
     dims = dims_of(SC, cfg)
     cur, nxt = inputs((n,), seed), inputs((n,), seed + 100)
-    fields = ("obs", *(GRAPH_FIELDS if cfg.encoder == "han" else ("state",)))
+    fields = ("obs", *(GRAPH_FIELDS if cfg.encoder == "han" else ()), "state")
     g = torch.Generator().manual_seed(seed)
     b = {k: cur[k] for k in fields} | {f"next_{k}": nxt[k] for k in fields}
     b["action"] = torch.rand((n, SC.n_uav, dims.act_dim), generator=g) * 2 - 1
@@ -676,6 +692,7 @@ def _batch(cfg: AlgoConfig, n: int, seed: int) -> dict[str, torch.Tensor]:
     b["terminated"] = (torch.rand((n,), generator=g) < 0.2).float()
     if cfg.demo is not None:
         b["demo"] = (torch.rand((n,), generator=g) < 0.5).float()
+        b["expert"] = torch.rand((n, SC.n_uav, dims.act_dim), generator=g) * 2 - 1
     return b
 
 

@@ -459,14 +459,22 @@ def encode_decision(
     decision: Decision,
     channel: Channel,
     layout: ActionLayout | None = None,
+    target: np.ndarray | None = None,
 ) -> np.ndarray:
     """Raw actions ``(..., N, A)`` in [-1, 1] whose :func:`decode_actions` is
     ``decision`` (numpy): how a heuristic's or a solver's decision is written as a
     demonstration for a learner.
 
-    - flight (``"waypoint"`` layout only): the target is where the decision moves the
-      UAV, q(t+1) (clipped into the box), so the decoded flight is the same move;
-    - offloading: score 1 for the serving UAV of each offloaded MT, -1 elsewhere;
+    - flight (``"waypoint"`` or ``"centroid"`` layout): the target is where the
+      decision moves the UAV, q(t+1) (clipped into the box), so the decoded flight is
+      the same move; or ``target (..., N, 3)`` [m], the point a decision that flies
+      straight towards it at min(v_max, distance / dt) is heading for (the same
+      move, written as the demonstrator's intent: a hovering demonstrator's target
+      stays put while the UAV travels);
+    - offloading: an MT served by its best-similarity covering UAV gets scores
+      0.05 + 0.95 δ_nm / g1 from every covering UAV (-1 from the others), so the
+      argmax is the server and each score follows from the UAV's own link; any other
+      served MT gets 1 from its server and -1 elsewhere; a local MT -1 everywhere;
     - migration: the one-hot of the chosen option (keep, or the target UAV);
     - shares: logits ``log(share / largest share) / share_scale`` over each UAV's
       tasks, clipped at -1 (ratios beyond e^share_scale are not representable and
@@ -489,6 +497,8 @@ def encode_decision(
     sl = layout.slices
     d = decision.to(None)
     nxt = clip_to_box(sc, fly(sc, q, d.speed, d.heading, d.pitch))
+    if target is not None:
+        nxt = np.asarray(target, float)
     fl = np.empty((*batch, n, 3))
     if layout.flight == "centroid":
         zero = np.zeros((*batch, n, 3))
@@ -502,7 +512,19 @@ def encode_decision(
     uav = np.arange(n)[:, None]
     off = d.offload >= 0
     served_by = (d.offload[..., None, :] == uav) & off[..., None, :]  # (..., N, M)
-    out[..., sl["offload"]] = np.where(served_by, 1.0, -1.0)
+    # where an MT goes to its best-similarity covering UAV, every covering UAV's score
+    # grows with its similarity to the MT (a rule each agent can follow from what it
+    # observes of its own links); elsewhere the serving UAV scores 1, the rest -1
+    from ..semantic import abg_similarity
+
+    cover = np.asarray(channel.cover)
+    sim = np.where(cover, abg_similarity(sc, np.asarray(channel.sinr)), -1.0)  # (..., N, M)
+    graded = np.where(cover, 0.05 + 0.95 * np.clip(sim, 0.0, None) / sc.abg_g1, -1.0)
+    top = graded.max(axis=-2, keepdims=True)
+    unique = ((graded == top).sum(axis=-2) == 1) & (np.argmax(graded, axis=-2) == d.offload)
+    out[..., sl["offload"]] = np.where(
+        (unique & off)[..., None, :], graded, np.where(served_by, 1.0, -1.0)
+    )
 
     mig = np.full((*batch, n, m, n), -1.0)
     targets = migration_targets(n)  # (N_src, N_opt)

@@ -144,11 +144,13 @@ class BatchedEnv:
         """The executed decision of raw actions ``(*batch, N, action_dim)``."""
         return decode_actions(self.scenario, self.state, actions, self._channel, self.layout)
 
-    def encode(self, decision: Decision) -> Any:
+    def encode(self, decision: Decision, target: Any = None) -> Any:
         """Raw actions ``(*batch, N, action_dim)`` that decode to ``decision`` in the
-        current slot (:func:`~uavopt.env.actions.encode_decision`; numpy): a
-        heuristic's or a solver's decision as a demonstration."""
-        return encode_decision(self.scenario, self.state, decision, self._channel, self.layout)
+        current slot (:func:`~uavopt.env.actions.encode_decision`, with its flight
+        ``target``; numpy): a heuristic's or a solver's decision as a demonstration."""
+        return encode_decision(
+            self.scenario, self.state, decision, self._channel, self.layout, target
+        )
 
     def step(self, actions: Any) -> tuple[EnvOutput, Any, Any, Any, dict[str, Any]]:
         """Advance every entry by one slot.
