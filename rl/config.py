@@ -125,6 +125,11 @@ class AlgoConfig:
             embeddings. The attention pools MTs into one vector per UAV, which loses
             which MT is which, while the head emits one offloading score (and share
             logits) per MT index; measured in RESULTS.md §8.
+        afterstate: the critic head also reads what the flight action does to the
+            geometry (:func:`rl.nets.afterstate_features`: the UAV positions after
+            the move and every UAV-MT distance and elevation there), computed from
+            the global state and the action; waypoint and centroid flight only, and
+            for HAN critics with ``han_skip`` (they need the global state).
         preset: the name of the preset the other fields came from (a record;
             ``"custom"`` once a field is overridden).
     """
@@ -165,6 +170,7 @@ class AlgoConfig:
     shaping: float = 0.0
     straight_through: bool = False
     han_skip: bool = False
+    afterstate: bool = False
     preset: str = "paper"
 
     def __post_init__(self) -> None:
@@ -200,6 +206,10 @@ class AlgoConfig:
             raise ConfigError(
                 "demo_steps, bc_weight and bc_pretrain need demonstrations: set demo='kmeans'"
             )
+        if self.afterstate and self.flight == "velocity":
+            raise ConfigError("afterstate needs flight='waypoint' or 'centroid', not 'velocity'")
+        if self.afterstate and self.encoder == "han" and not self.han_skip:
+            raise ConfigError("afterstate with the HAN encoder needs han_skip=True (the state)")
         if self.layers < 1:
             raise ConfigError(f"layers must be >= 1, got {self.layers}")
         if self.han_dim % self.han_heads:

@@ -55,6 +55,9 @@ class Dims:
         obs_dim: 8 + 4 (N-1) + 7 M; state_dim: 8 N + 3 M + 2 N M + N².
         allocate: the shares come from ``solvers.allocate`` (hybrid), so the actor
             emits only flight, offloading and migration.
+        geometry: what :func:`afterstate_features` needs of the scenario, ``(L,
+            z_min, z_max, v_max dt, R_U2M, centroid)`` [m; centroid 1.0 for the
+            centroid flight encoding, 0.0 for waypoint]; ``None`` without them.
     """
 
     n_uav: int
@@ -62,6 +65,7 @@ class Dims:
     obs_dim: int
     state_dim: int
     allocate: bool = False
+    geometry: tuple[float, ...] | None = None
 
     @property
     def env_dim(self) -> int:
@@ -198,6 +202,10 @@ class Critic(nn.Module):
             self.enc = HANEncoder(8, 8, 3, 5, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant)
             feat = dims.n_uav * cfg.han_dim + (dims.state_dim if cfg.han_skip else 0)
         self.ensemble = 2 if cfg.twin else 1
+        if cfg.afterstate:
+            if dims.geometry is None:
+                raise ValueError("afterstate features need Dims.geometry (rl.train.dims_of)")
+            feat += afterstate_dim(dims)
         d_in = feat + dims.n_uav * dims.act_dim
         self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1)
 
@@ -231,13 +239,60 @@ class Critic(nn.Module):
         """``(B, E)`` values of features ``x (B, feat)`` (:meth:`embed`) and actions
         ``(B, N, act_dim)``; with ``members = k`` only the first ``k`` ensemble heads
         (``(B, k)``, e.g. TD3's actor loss reads Q1 alone)."""
-        q = self.head.forward_shared([x, action.reshape(action.shape[0], -1)], members)
+        parts = [x, action.reshape(action.shape[0], -1)]
+        if self.cfg.afterstate:  # the state is x's last state_dim columns
+            parts.insert(1, afterstate_features(self.dims, x[:, -self.dims.state_dim :], action))
+        q = self.head.forward_shared(parts, members)
         return q.squeeze(-1)
 
     def forward(self, inputs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
         a, batch = _flat(action, 2)
         q = self.value(self.embed(self.prepare(inputs)), a)
         return q.reshape(*batch, self.ensemble)
+
+
+def afterstate_dim(dims: Dims) -> int:
+    """Width of :func:`afterstate_features`: 3 N + 2 N M."""
+    return 3 * dims.n_uav + 2 * dims.n_uav * dims.n_mt
+
+
+def afterstate_features(dims: Dims, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """``(B, 3 N + 2 N M)`` what the flight part of ``action (B, N, A)`` does to the
+    geometry, from the global state ``(B, state_dim)`` (:func:`uavopt.env.observe.
+    global_state` layout): each UAV's position after the move (the waypoint or
+    centroid target flown to at most v_max dt, as the environment decodes it;
+    normalised like the state), and for every (UAV, MT) pair the distance after
+    the move / R_U2M and the sine of the elevation, MTs where they are now. The
+    flight's effect on the channel appears in the slot after the move, so without
+    these a critic must learn the kinematics to tell flying towards the MTs from
+    flying away; differentiable in the action (the actor's gradient reaches the
+    flight through them)."""
+    n, m = dims.n_uav, dims.n_mt
+    side, z_min, z_max, step, reach, centroid = dims.geometry
+    b = state.shape[0]
+    uav = state[:, : 8 * n].view(b, n, 8)
+    span = z_max - z_min
+    q = torch.stack([uav[..., 0] * side, uav[..., 1] * side, z_min + uav[..., 2] * span], -1)
+    mts = state[:, 8 * n : 8 * n + 3 * m].view(b, m, 3)
+    p = torch.stack([mts[..., 0] * side, mts[..., 1] * side, torch.zeros_like(mts[..., 0])], -1)
+    a = action[..., :3]
+    half = 0.5 * (a + 1.0)
+    z_t = z_min + half[..., 2] * span
+    if centroid:
+        cover = state[:, 8 * n + 3 * m : 8 * n + 3 * m + n * m].view(b, n, m)
+        count = cover.sum(-1, keepdim=True)
+        c = torch.where(count > 0, cover @ p[..., :2] / count.clamp_min(1.0), q[..., :2])
+        xy = (c + reach * a[..., :2]).clamp(0.0, side)
+    else:
+        xy = half[..., :2] * side
+    target = torch.cat([xy, z_t.unsqueeze(-1)], -1)
+    delta = target - q
+    dist = delta.pow(2).sum(-1, keepdim=True).clamp_min(1e-12).sqrt()
+    nxt = q + delta * (dist.clamp_max(step) / dist)
+    rel = nxt.unsqueeze(-2) - p.unsqueeze(-3)  # (B, N, M, 3)
+    d = rel.pow(2).sum(-1).clamp_min(1e-12).sqrt()
+    norm = torch.stack([nxt[..., 0] / side, nxt[..., 1] / side, (nxt[..., 2] - z_min) / span], -1)
+    return torch.cat([norm.flatten(1), (d / reach).flatten(1), (rel[..., 2] / d).flatten(1)], -1)
 
 
 def _softmax_last(x: torch.Tensor) -> torch.Tensor:

@@ -161,7 +161,15 @@ def placement_potential(sc: Scenario, state: Any) -> np.ndarray:
 
 def dims_of(sc: Scenario, cfg: AlgoConfig) -> Dims:
     """The network sizes of a scenario for an algorithm."""
-    return Dims(sc.n_uav, sc.n_mt, obs_dim(sc), state_dim(sc), cfg.allocation is not None)
+    geometry = (
+        float(sc.area_side),
+        float(sc.z_min),
+        float(sc.z_max),
+        float(sc.v_max * sc.dt),
+        float(sc.r_u2m),
+        1.0 if cfg.flight == "centroid" else 0.0,
+    )
+    return Dims(sc.n_uav, sc.n_mt, obs_dim(sc), state_dim(sc), cfg.allocation is not None, geometry)
 
 
 def make_env(

@@ -22,11 +22,21 @@ from rl.config import (
 )
 from rl.han import HANEncoder, Neighbourhood, global_neighbourhood, local_neighbourhood
 from rl.learner import Learner
-from rl.nets import GRAPH_FIELDS, Actor, Critic, bc_loss, keep_bias, squash, warmup_actions
+from rl.nets import (
+    GRAPH_FIELDS,
+    Actor,
+    Critic,
+    afterstate_features,
+    bc_loss,
+    keep_bias,
+    layout_of,
+    squash,
+    warmup_actions,
+)
 from rl.policy import LearnedPolicy, evaluate_policy, load_policy, shipped_policies
 from rl.train import TrainConfig, dims_of, train
 from uavopt.channel import channel_state
-from uavopt.env.actions import relaxed_actions
+from uavopt.env.actions import decode_actions, relaxed_actions
 from uavopt.env.observe import HeteroGraph, build_graph, global_state, observe
 from uavopt.rollout import EPISODE_COLUMNS, run_episode
 
@@ -1063,3 +1073,38 @@ def test_the_benchmarks_attention_free_bound_replaces_the_attention_of_every_enc
     for _ in range(2):
         out = bound.update(batch)
     assert torch.isfinite(out["critic_loss"]) and torch.isfinite(out["actor_loss"])
+
+
+@pytest.mark.parametrize("flight", ["waypoint", "centroid"])
+def test_afterstate_features_are_the_environments_next_geometry(flight):
+    cfg = tiny("matd3", flight=flight, afterstate=True)
+    dims = dims_of(SC, cfg)
+    rng = np.random.default_rng(3)
+    st = uavopt.reset(SC, rng, (16,))
+    ch = channel_state(SC, st.uav_pos, st.mt_pos)
+    vel = np.zeros_like(st.uav_pos)
+    state = global_state(SC, st, ch, vel)
+    raw = rng.uniform(-1, 1, (16, SC.n_uav, dims.act_dim))
+    raw[:4, :, :3] = rng.uniform(-0.05, 0.05, (4, SC.n_uav, 3))  # near targets too
+    feats = afterstate_features(
+        dims, torch.as_tensor(state), torch.as_tensor(raw, dtype=torch.float64)
+    ).numpy()
+    dec = decode_actions(
+        SC, st, dims.to_env(torch.as_tensor(raw)).numpy(), ch, layout_of(3, 10, cfg)
+    )
+    nxt = uavopt.mobility.fly(SC, st.uav_pos, dec.speed, dec.heading, dec.pitch)
+    n, m = SC.n_uav, SC.n_mt
+    lo = np.array([0.0, 0.0, SC.z_min])
+    span = np.array([SC.area_side, SC.area_side, SC.z_max - SC.z_min])
+    np.testing.assert_allclose(feats[:, : 3 * n].reshape(16, n, 3), (nxt - lo) / span, atol=1e-9)
+    rel = nxt[:, :, None] - st.mt_pos[:, None]
+    d = np.linalg.norm(rel, axis=-1)
+    np.testing.assert_allclose(feats[:, 3 * n : 3 * n + n * m].reshape(16, n, m), d / SC.r_u2m)
+    np.testing.assert_allclose(feats[:, 3 * n + n * m :].reshape(16, n, m), rel[..., 2] / d)
+    # the critic's value reaches the flight entries of the action
+    critic = Critic(cfg, dims)
+    a = torch.as_tensor(raw, dtype=torch.float32).requires_grad_(True)
+    critic({"state": torch.as_tensor(state, dtype=torch.float32)}, a).sum().backward()
+    assert (a.grad[..., :3] != 0).any()
+    with pytest.raises(ConfigError, match="afterstate"):
+        tiny("matd3", flight="velocity", afterstate=True)
