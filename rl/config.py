@@ -270,6 +270,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "share_scale": 1.0,
             "straight_through": True,
             "han_skip": True,
+            "afterstate": True,
             "gamma": 0.95,
             "tau": 0.01,
         },

@@ -753,7 +753,10 @@ def test_critic_head_in_parts_equals_the_concatenated_input(name):
     critic = Critic(cfg, dims)
     emb = critic.embed(critic.prepare(inputs((6,)))).detach().requires_grad_(True)
     a = (torch.rand((6, SC.n_uav, dims.act_dim)) * 2 - 1).requires_grad_(True)
-    x = torch.cat([emb, a.flatten(-2)], dim=-1)
+    parts = [emb, a.flatten(-2)]
+    if cfg.afterstate:  # the geometry after the move, between embedding and action
+        parts.insert(1, afterstate_features(dims, emb[:, -dims.state_dim :], a))
+    x = torch.cat(parts, dim=-1)
     ref = critic.head(x.unsqueeze(-2).expand(-1, critic.ensemble, -1)).squeeze(-1)
     q = critic.value(emb, a)
     torch.testing.assert_close(q, ref, atol=1e-6, rtol=1e-5)
