@@ -130,6 +130,9 @@ class AlgoConfig:
             the move and every UAV-MT distance and elevation there), computed from
             the global state and the action; waypoint and centroid flight only, and
             for HAN critics with ``han_skip`` (they need the global state).
+        critic_norm: layer normalisation (without affine parameters) before every
+            hidden ReLU of the critic head, against the critic's extrapolation
+            beyond the data that the actor exploits (RLPD, Ball et al. 2023).
         preset: the name of the preset the other fields came from (a record;
             ``"custom"`` once a field is overridden).
     """
@@ -171,6 +174,7 @@ class AlgoConfig:
     straight_through: bool = False
     han_skip: bool = False
     afterstate: bool = False
+    critic_norm: bool = False
     preset: str = "paper"
 
     def __post_init__(self) -> None:

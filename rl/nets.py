@@ -92,10 +92,13 @@ class StackedMLP(nn.Module):
     (shared parameters). Hidden layers are ReLU.
     """
 
-    def __init__(self, groups: int, d_in: int, hidden: int, layers: int, d_out: int) -> None:
+    def __init__(
+        self, groups: int, d_in: int, hidden: int, layers: int, d_out: int, norm: bool = False
+    ) -> None:
         super().__init__()
         sizes = [d_in] + [hidden] * layers + [d_out]
         self.groups = groups
+        self.norm = norm  # layer normalisation (no affine) before every hidden ReLU
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for a, b in itertools.pairwise(sizes):
@@ -109,7 +112,7 @@ class StackedMLP(nn.Module):
             for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
                 x = torch.addmm(b[0], x.reshape(-1, x.shape[-1]), w[0]).reshape(*x.shape[:-1], -1)
                 if i < last:
-                    x = F.relu(x)
+                    x = F.relu(self._norm(x))
             return x
         # (G, B, features) through every layer: one bmm per layer, no weight copies
         batch = x.shape[:-2]
@@ -117,7 +120,7 @@ class StackedMLP(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = torch.baddbmm(b.unsqueeze(1), h, w)
             if i < last:
-                h = h.relu_()  # in place: the product's backward does not read it
+                h = self._norm(h).relu_()  # in place: the product's backward does not read it
         return h.transpose(0, 1).reshape(*batch, self.groups, -1)
 
     def forward_shared(
@@ -140,8 +143,11 @@ class StackedMLP(nn.Module):
         for x, w in zip(parts, ws[0].split(widths, dim=1), strict=True):
             h = torch.baddbmm(h, x.unsqueeze(0).expand(g, -1, -1), w)
         for w, b in zip(ws[1:], bs[1:], strict=True):
-            h = torch.baddbmm(b.unsqueeze(1), h.relu_(), w)
+            h = torch.baddbmm(b.unsqueeze(1), self._norm(h).relu_(), w)
         return h.transpose(0, 1)
+
+    def _norm(self, h: torch.Tensor) -> torch.Tensor:
+        return F.layer_norm(h, h.shape[-1:]) if self.norm else h
 
 
 def _flat(x: torch.Tensor, keep: int) -> tuple[torch.Tensor, tuple[int, ...]]:
@@ -207,7 +213,7 @@ class Critic(nn.Module):
                 raise ValueError("afterstate features need Dims.geometry (rl.train.dims_of)")
             feat += afterstate_dim(dims)
         d_in = feat + dims.n_uav * dims.act_dim
-        self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1)
+        self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1, norm=cfg.critic_norm)
 
     def prepare(self, inputs: dict[str, torch.Tensor]) -> Any:
         """What :meth:`embed` reads, from the inputs alone (data, no parameters; batch
