@@ -39,6 +39,8 @@ from rl.curves import plateau  # noqa: E402
 from uavopt.io import parse_seeds, write_csv  # noqa: E402
 
 COLS = ["return", "latency", "energy", "similarity", "sem_ok", "violations"]
+#: the test table adds Σ_t C(t) per episode (the planners' objective)
+TEST_COLS = [*COLS, "cost"]
 SCENARIO = "calibrated-v1"
 
 
@@ -157,7 +159,21 @@ def heuristics(seeds: list[int]) -> dict[str, dict[str, float]]:
     out = {}
     for name, pol in uavopt.policies.POLICIES.items():
         rows = evaluate_policy(sc, pol, seeds)
-        out[name] = {c: float(np.mean([r[c] for r in rows])) for c in COLS}
+        out[name] = {c: float(np.mean([r[c] for r in rows])) for c in TEST_COLS}
+    return out
+
+
+def references(folder: str | None, seeds: list[int]) -> dict[str, dict[str, float]]:
+    """Mean episode rows of ``uavopt solve`` outputs (``<scenario>_<method>.csv`` in
+    ``folder``) on exactly ``seeds``; methods that lack a seed are left out."""
+    out: dict[str, dict[str, float]] = {}
+    if folder is None:
+        return out
+    for path in sorted(Path(folder).glob(f"{SCENARIO}_*.csv")):
+        rows = [r for r in _read(path) if int(r["seed"]) in seeds]
+        if sorted(int(r["seed"]) for r in rows) == sorted(seeds):
+            name = path.stem.removeprefix(f"{SCENARIO}_")
+            out[name] = {c: float(np.mean([r[c] for r in rows])) for c in TEST_COLS}
     return out
 
 
@@ -208,10 +224,10 @@ def table(args: argparse.Namespace) -> None:
             "seed the mean over test seeds, then mean ± 95 % CI over training seeds; "
             "p: Welch's t-test of the return against han-matd3's"
         )
-        print("\n| policy | seeds | " + " | ".join(COLS) + " | p vs han-matd3 |")
-        print("|---" * (3 + len(COLS)) + "|")
+        print("\n| policy | seeds | " + " | ".join(TEST_COLS) + " | p vs han-matd3 |")
+        print("|---" * (3 + len(TEST_COLS)) + "|")
         per = {
-            algo: {c: np.array([np.mean([r[c] for r in run]) for run in t]) for c in COLS}
+            algo: {c: np.array([np.mean([r[c] for r in run]) for run in t]) for c in TEST_COLS}
             for algo, t in tests.items()
         }
         ref = per.get("han-matd3")
@@ -219,12 +235,15 @@ def table(args: argparse.Namespace) -> None:
             p = "-"
             if ref is not None and algo != "han-matd3" and len(v["return"]) > 1:
                 p = f"{stats.ttest_ind(v['return'], ref['return'], equal_var=False).pvalue:.2g}"
-            cells = [_cell(v[c]) for c in COLS]
+            cells = [_cell(v[c]) for c in TEST_COLS]
             print(f"| {algo} | {len(v['return'])} | " + " | ".join(cells) + f" | {p} |")
-        for name, h in heuristics(seeds).items():
-            print(
-                f"| {name} (heuristic) | - | " + " | ".join(f"{h[c]:.4g}" for c in COLS) + " | - |"
-            )
+        rows = [
+            (f"{k} (uavopt solve, a reference)", h)
+            for k, h in references(args.references, seeds).items()
+        ]
+        rows += [(f"{k} (heuristic)", h) for k, h in heuristics(seeds).items()]
+        for name, h in rows:
+            print(f"| {name} | - | " + " | ".join(f"{h[c]:.4g}" for c in TEST_COLS) + " | - |")
     if args.png:
         import matplotlib
 
@@ -263,6 +282,11 @@ def main() -> None:
     t.add_argument("--out", default="runs/cmp")
     t.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET)
     t.add_argument("--png")
+    t.add_argument(
+        "--references",
+        help="a folder of `uavopt solve` outputs (e.g. --method mpc) on the test seeds, "
+        "shown beside the learners",
+    )
     t.add_argument(
         "--at",
         type=int,

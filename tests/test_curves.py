@@ -1,5 +1,6 @@
 """The plateau rule of rl.curves on hand-made curves."""
 
+import numpy as np
 import pytest
 
 from rl.curves import plateau
@@ -53,3 +54,12 @@ def test_workers_claim_a_run_folder_once(tmp_path):
     (run / LOCK).write_text(done.stdout.strip())  # a worker that has exited
     assert _claim(run)
     assert (run / LOCK).read_text() == str(__import__("os").getpid())
+
+
+def test_benchmark_ci_is_the_student_t_half_width():
+    from benchmarks.rl_curves import ci95
+
+    # squared deviations 1, 0, 1, 0.5, 0.5: sd sqrt(3/4); t(0.975, 4) = 2.7764451
+    x = [1.0, 2.0, 3.0, 2.0 + 0.5**0.5, 2.0 - 0.5**0.5]
+    assert ci95(x) == pytest.approx(2.7764451 * 0.75**0.5 / 5**0.5, rel=1e-6)
+    assert np.isnan(ci95([1.0]))
