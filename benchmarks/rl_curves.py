@@ -130,10 +130,18 @@ def run(args: argparse.Namespace) -> None:
 
 
 def _read(p: Path) -> list[dict[str, float]]:
+    """A CSV's numeric columns as floats (text columns such as the scenario or the
+    policy name are left out; empty cells are NaN)."""
+
+    def num(v: str) -> float | None:
+        try:
+            return float(v) if v else float("nan")
+        except ValueError:
+            return None
+
     with open(p) as f:
-        return [
-            {k: float(v) if v else float("nan") for k, v in r.items()} for r in csv.DictReader(f)
-        ]
+        rows = [{k: num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    return [{k: v for k, v in r.items() if v is not None} for r in rows]
 
 
 def ci95(x: np.ndarray) -> float:
