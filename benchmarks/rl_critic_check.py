@@ -10,7 +10,7 @@ rollout, so the rollouts share their random numbers):
 
 - ``Q(s, π(s))`` against the discounted return of following π for ``H`` slots
   (``γ^H`` < 1 %): correlation and mean bias;
-- flight (waypoint encoding only): the actions with every UAV's flight replaced by
+- flight (waypoint and centroid encodings): the actions with every UAV's flight replaced by
   the k-means target (towards the MTs) and by its mirror image through the UAV
   (away), the rest of π's action kept, then π; the critic's difference
   ``Q(toward) - Q(away)`` against the Monte-Carlo difference.
@@ -52,23 +52,22 @@ def rollout(env, learner, cfg, dims, first: np.ndarray | None, slots: int, gamma
     return g
 
 
-def mirrored_flight(sc, env, toward: np.ndarray) -> np.ndarray:
-    """Waypoint actions whose target is the mirror of ``toward``'s through the UAV."""
-    q = env.state.uav_pos
-    half = 0.5 * (toward + 1.0)
-    target = np.stack(
-        [
-            half[..., 0] * sc.area_side,
-            half[..., 1] * sc.area_side,
-            sc.z_min + half[..., 2] * (sc.z_max - sc.z_min),
-        ],
-        -1,
-    )
-    away = np.clip(2 * q - target, [0, 0, sc.z_min], [sc.area_side, sc.area_side, sc.z_max])
-    away[..., 2] = target[..., 2]  # same altitude: only the direction differs
-    lo = np.array([0.0, 0.0, sc.z_min])
-    span = np.array([sc.area_side, sc.area_side, sc.z_max - sc.z_min])
-    return 2 * (away - lo) / span - 1
+def flight_actions(sc, env, target: np.ndarray) -> np.ndarray:
+    """Raw flight actions ``(B, N, 3)`` of the environment's layout (waypoint or
+    centroid) whose target is ``target (B, N, 3)`` [m] (clipped to what is
+    representable)."""
+    from uavopt.env.actions import centroid_target
+
+    st = env.state
+    a = np.empty_like(target)
+    a[..., 2] = 2 * (target[..., 2] - sc.z_min) / (sc.z_max - sc.z_min) - 1
+    if env.layout.flight == "centroid":
+        zero = np.zeros_like(target)
+        base = centroid_target(sc, st.uav_pos, st.mt_pos, env._channel.cover, zero)[..., :2]
+        a[..., :2] = (target[..., :2] - base) / sc.r_u2m
+    else:
+        a[..., :2] = 2 * target[..., :2] / sc.area_side - 1
+    return np.clip(a, -1.0, 1.0)
 
 
 def main() -> None:
@@ -113,19 +112,19 @@ def main() -> None:
         f"(sd {g_pi.std():.3f}); bias {np.mean(q_pi - g_pi):+.3f}; "
         f"correlation {np.corrcoef(q_pi, g_pi)[0, 1]:.2f}"
     )
-    if cfg.flight != "waypoint":
-        print("flight check: waypoint encoding only")
+    if cfg.flight == "velocity":
+        print("flight check: waypoint and centroid encodings only")
         return
     env.load_state_dict(saved)
-    kmeans = uavopt.policies.kmeans_hover(sc, env.state)
-    toward_full = env.encode(kmeans)[..., : dims.act_dim]
-    a_to, a_away = a_pi.copy(), a_pi.copy()
-    # the k-means flight target itself (its q(t+1) is only the first 50 m of the way)
+    # the k-means targets (centroids at z_min) and their mirror images through each UAV
     cent = uavopt.policies.kmeans_centroids(env.state.mt_pos[..., :2], env.state.uav_pos[..., :2])
-    to_fl = toward_full[..., :3].copy()
-    to_fl[..., :2] = 2 * cent / sc.area_side - 1
-    a_to[..., :3] = to_fl
-    a_away[..., :3] = mirrored_flight(sc, env, to_fl)
+    toward = np.concatenate([cent, np.full((*cent.shape[:-1], 1), sc.z_min)], axis=-1)
+    q = env.state.uav_pos
+    away = np.clip(2 * q - toward, [0, 0, sc.z_min], [sc.area_side, sc.area_side, sc.z_max])
+    away[..., 2] = sc.z_min  # same altitude: only the direction differs
+    a_to, a_away = a_pi.copy(), a_pi.copy()
+    a_to[..., :3] = flight_actions(sc, env, toward)
+    a_away[..., :3] = flight_actions(sc, env, away)
     res = {}
     for name, a in (("toward", a_to), ("away", a_away)):
         env.load_state_dict(saved)
