@@ -1,0 +1,70 @@
+"""Ship a run's selected policy inside the package, with its record and curve.
+
+    python benchmarks/ship_policy.py RUN_FOLDER NAME [--note "..."]
+
+Copies ``RUN_FOLDER/best.pt`` (the actor of the run's best evaluation on its
+evaluation seeds) to ``rl/policies/NAME.pt`` and writes beside it ``NAME.json``
+(the training record: command, git commit, preset and config, seed, the selected
+evaluation; the run's ``test.csv`` episodes on the unseen test seeds with their
+mean, and the command that reproduces them), ``NAME.curve.csv`` (the run's
+``eval.csv``) and ``NAME.curve.png``. ``uavopt evaluate --policy NAME`` then loads it.
+"""
+
+import argparse
+import csv
+import json
+import shutil
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from rl.policy import load_policy  # noqa: E402
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run")
+    p.add_argument("name")
+    p.add_argument("--note", default="")
+    args = p.parse_args()
+    run, dest = Path(args.run), ROOT / "rl" / "policies"
+    for f in ("best.pt", "eval.csv", "test.csv"):
+        if not (run / f).exists():
+            sys.exit(f"ship_policy: {run / f} is missing (train and test the run first)")
+    pol = load_policy(run / "best.pt")
+    with open(run / "test.csv") as f:
+        episodes = list(csv.DictReader(f))
+    keys = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violations")
+    seeds = [int(e["seed"]) for e in episodes]
+    record = {
+        "policy": args.name,
+        "file": f"{args.name}.pt",
+        "algo": pol.cfg.name,
+        "preset": pol.cfg.preset,
+        "config": pol.cfg.to_dict(),
+        "trained": pol.meta,
+        "note": args.note,
+        "learning_curve": f"{args.name}.curve.csv (the run's eval.csv), {args.name}.curve.png",
+        "test": {
+            "command": (
+                f"uavopt evaluate --policy {args.name} --scenario calibrated-v1 "
+                f"--seeds {min(seeds)}-{max(seeds)} --out results/"
+            ),
+            "episodes": [
+                {"seed": int(e["seed"]), **{k: float(e[k]) for k in keys}} for e in episodes
+            ],
+            "mean": {k: sum(float(e[k]) for e in episodes) / len(episodes) for k in keys},
+        },
+    }
+    shutil.copyfile(run / "best.pt", dest / f"{args.name}.pt")
+    shutil.copyfile(run / "eval.csv", dest / f"{args.name}.curve.csv")
+    if (run / "curve.png").exists():
+        shutil.copyfile(run / "curve.png", dest / f"{args.name}.curve.png")
+    (dest / f"{args.name}.json").write_text(json.dumps(record, indent=2) + "\n")
+    print(f"shipped {run / 'best.pt'} as {dest / args.name}.pt; test mean {record['test']['mean']}")
+
+
+if __name__ == "__main__":
+    main()
