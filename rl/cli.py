@@ -186,7 +186,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         except (FileNotFoundError, ValueError) as exc:
             fail(f"--policy: {exc} (or a heuristic: {', '.join(sorted(POLICIES))})")
         p = Path(args.policy)
-        tag = p.parent.name if p.name == "policy.pt" else (p.name if p.is_dir() else p.stem)
+        if p.name in ("policy.pt", "best.pt"):  # a run folder's files: the run's name
+            tag = p.parent.name + ("_best" if p.name == "best.pt" else "")
+        else:
+            tag = p.name if p.is_dir() else p.stem
     bar = tqdm(
         total=len(seeds) * horizon,
         desc=f"evaluate {tag}",
