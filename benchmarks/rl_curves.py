@@ -4,7 +4,8 @@ seeds, and their table.
     python benchmarks/rl_curves.py run  --steps 100000 --seeds 0-4 --out runs/cmp
     python benchmarks/rl_curves.py table --out runs/cmp [--png curves.png] [--at 100000]
 
-``run`` trains each (algorithm, seed) pair in turn with ``python -m rl train`` (the
+``run`` trains each (algorithm, seed) pair in turn (skipping those tested already,
+in ``--out`` or in the committed outputs of ``--done``) with ``python -m rl train`` (the
 same code as ``uavopt train``, under ``--preset``; finished runs are skipped,
 interrupted ones resume from their checkpoint), then evaluates the run's
 ``best.pt`` (the actor of its best evaluation on the training evaluation seeds
@@ -111,6 +112,8 @@ def run(args: argparse.Namespace) -> None:
             folder = _run_dir(out, algo, args.preset, seed)
             if (folder / "test.csv").exists():
                 continue
+            if args.done and (Path(args.done) / folder.name / "test.csv").exists():
+                continue  # finished in an earlier session, its outputs committed there
             if not _claim(folder):
                 print(f"skip {folder.name}: another worker is on it", flush=True)
                 continue
@@ -193,7 +196,8 @@ def table(args: argparse.Namespace) -> None:
     tests: dict[str, list[list[dict[str, float]]]] = {}
     for algo in ALGORITHMS:
         runs = sorted(out.glob(f"{algo}_{args.preset}_{SCENARIO}_seed*"))
-        done = [r for r in runs if (r / "policy.pt").exists()]
+        # finished: trained (policy.pt) or, in a folder of committed outputs, tested
+        done = [r for r in runs if (r / "policy.pt").exists() or (r / "test.csv").exists()]
         rows = [_read(r / "eval.csv") for r in done]
         if args.at is not None:  # the same runs cut at a common budget
             rows = [[e for e in r if e["env_steps"] <= args.at] for r in rows]
@@ -285,6 +289,11 @@ def main() -> None:
     r.add_argument("--algos", default=",".join(ALGORITHMS))
     r.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET)
     r.add_argument("--out", default="runs/cmp")
+    r.add_argument(
+        "--done",
+        help="a folder of committed outputs (e.g. benchmarks/rl_outputs/cmp60k): runs "
+        "whose test.csv is there are skipped, so a fresh checkout resumes the rest",
+    )
     r.set_defaults(func=run)
     t = sub.add_parser("table")
     t.add_argument("--out", default="runs/cmp")
