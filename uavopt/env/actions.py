@@ -54,7 +54,9 @@ import numpy as np
 
 from .. import backend as bk
 from ..channel import Channel
+from ..mobility import clip_to_box, fly
 from ..scenario import Scenario
+from ..semantic import abg_similarity
 from ..types import Decision, State
 
 __all__ = [
@@ -201,8 +203,12 @@ def waypoint_target(sc: Scenario, raw: Any) -> Any:
     half = 0.5 * (raw + 1.0)
     x = half[..., 0] * sc.area_side
     y = half[..., 1] * sc.area_side
-    z = sc.z_min + half[..., 2] * (sc.z_max - sc.z_min)
-    return xp.stack([x, y, z], axis=-1)
+    return xp.stack([x, y, _altitude(sc, raw[..., 2])], axis=-1)
+
+
+def _altitude(sc: Scenario, a: Any) -> Any:
+    """[m] the target altitude of a raw waypoint or centroid entry ``a`` in [-1, 1]."""
+    return sc.z_min + 0.5 * (a + 1.0) * (sc.z_max - sc.z_min)
 
 
 def centroid_target(sc: Scenario, uav_pos: Any, mt_pos: Any, cover: Any, raw: Any) -> Any:
@@ -218,8 +224,7 @@ def centroid_target(sc: Scenario, uav_pos: Any, mt_pos: Any, cover: Any, raw: An
     c = xp.where(count[..., None] > 0, sums / xp.where(count > 0, count, 1.0)[..., None], own)
     x = xp.clip(c[..., 0] + sc.r_u2m * raw[..., 0], 0.0, sc.area_side)
     y = xp.clip(c[..., 1] + sc.r_u2m * raw[..., 1], 0.0, sc.area_side)
-    z = sc.z_min + 0.5 * (raw[..., 2] + 1.0) * (sc.z_max - sc.z_min)
-    return xp.stack([x, y, z], axis=-1)
+    return xp.stack([x, y, _altitude(sc, raw[..., 2])], axis=-1)
 
 
 def _fly_to(sc: Scenario, uav_pos: Any, target: Any) -> tuple[Any, Any, Any]:
@@ -483,8 +488,6 @@ def encode_decision(
     Raises:
         ValueError: a ``"velocity"`` layout (its heading wraps; not needed).
     """
-    from ..mobility import clip_to_box, fly
-
     layout = layout or ActionLayout(sc.n_uav, sc.n_mt)
     if layout.flight == "velocity":
         raise ValueError(
@@ -515,8 +518,6 @@ def encode_decision(
     # where an MT goes to its best-similarity covering UAV, every covering UAV's score
     # grows with its similarity to the MT (a rule each agent can follow from what it
     # observes of its own links); elsewhere the serving UAV scores 1, the rest -1
-    from ..semantic import abg_similarity
-
     cover = np.asarray(channel.cover)
     sim = np.where(cover, abg_similarity(sc, np.asarray(channel.sinr)), -1.0)  # (..., N, M)
     graded = np.where(cover, 0.05 + 0.95 * np.clip(sim, 0.0, None) / sc.abg_g1, -1.0)
@@ -526,7 +527,6 @@ def encode_decision(
         (unique & off)[..., None, :], graded, np.where(served_by, 1.0, -1.0)
     )
 
-    mig = np.full((*batch, n, m, n), -1.0)
     targets = migration_targets(n)  # (N_src, N_opt)
     serv = np.where(off, d.offload, 0)
     migrated = off & (d.migrate >= 0)
