@@ -22,6 +22,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from uavopt.env.actions import FLIGHT_ENCODINGS
+
 from .han import VARIANTS
 
 __all__ = [
@@ -34,8 +36,6 @@ __all__ = [
     "train_overrides",
 ]
 
-#: Flight encodings (:attr:`uavopt.env.ActionLayout.flight`).
-FLIGHTS = ("waypoint", "centroid", "velocity")
 #: Demonstrators of the solver-taught variant (``AlgoConfig.demo``).
 DEMOS = (None, "kmeans")
 
@@ -78,8 +78,9 @@ class AlgoConfig:
         share_params: one actor head shared by all agents (with a one-hot agent id
             appended to its input) instead of one head per agent.
         flight: the environment's flight encoding, ``"velocity"`` (the paper's speed,
-            heading, pitch) or ``"waypoint"`` (a target point flown to, kept in the
-            box; :mod:`uavopt.env.actions`). The saved policy decodes with it.
+            heading, pitch), ``"waypoint"`` (a target point flown to, kept in the box)
+            or ``"centroid"`` (a target relative to the covered MTs' centroid);
+            :mod:`uavopt.env.actions`. The saved policy decodes with it.
         warmup_shares: the share logits of the warm-up's random actions:
             ``"uniform"`` (like every other entry) or ``"equal"`` (0, i.e. equal
             shares), so that early data does not say "offloading is bad" because
@@ -183,7 +184,7 @@ class AlgoConfig:
             "encoder": ("han", "mlp"),
             "han_variant": VARIANTS,
             "allocation": (None, "kkt", "equal"),
-            "flight": FLIGHTS,
+            "flight": FLIGHT_ENCODINGS,
             "warmup_shares": ("uniform", "equal"),
             "demo": DEMOS,
         }
@@ -198,10 +199,9 @@ class AlgoConfig:
         for key in ("gamma", "tau"):
             if not 0 < getattr(self, key) <= 1:
                 raise ConfigError(f"{key} must lie in (0, 1], got {getattr(self, key)!r}")
-        for key in ("target_noise", "noise_clip", "explore_noise", "keep_bias"):
-            if getattr(self, key) < 0:
-                raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
-        for key in ("demo_steps", "bc_weight", "bc_decay", "bc_pretrain", "shaping"):
+        non_negative = ("target_noise", "noise_clip", "explore_noise", "keep_bias")
+        non_negative += ("demo_steps", "bc_weight", "bc_decay", "bc_pretrain", "shaping")
+        for key in non_negative:
             if getattr(self, key) < 0:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
         if not 0 < self.demo_fraction <= 1:
