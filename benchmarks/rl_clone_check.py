@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import uavopt  # noqa: E402
+from rl.cli import _config_item  # noqa: E402  (the parsing of uavopt train --algo-set)
 from rl.config import DEFAULT_PRESET, PRESETS, get_config  # noqa: E402
 from rl.learner import Learner  # noqa: E402
 from rl.nets import squash  # noqa: E402
@@ -37,19 +38,6 @@ from rl.train import _tensors, dims_of, kmeans_demo, make_env  # noqa: E402
 from uavopt.types import Decision  # noqa: E402
 
 KEYS = ("return", "similarity", "sem_ok", "latency")
-
-
-def _parse(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        k, _, v = item.partition("=")
-        low = v.lower()
-        out[k] = (
-            low == "true"
-            if low in ("true", "false")
-            else (float(v) if v.replace(".", "", 1).replace("e-", "", 1).isdigit() else v)
-        )
-    return out
 
 
 def _mixed(pol: LearnedPolicy, flight: str, offload: str):
@@ -72,16 +60,19 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--algo", default="han-matd3")
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET)
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="as uavopt train --algo-set"
+    )
     p.add_argument("--rounds", type=int, default=4)
     p.add_argument("--updates", type=int, default=2000)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
     torch.set_num_threads(1)
     sc = uavopt.load_scenario("calibrated-v1")
-    cfg = get_config(args.algo, args.preset, **_parse(args.set))
+    overrides = dict(_config_item(item) for item in args.set)
+    cfg = get_config(args.algo, args.preset, **overrides)
     if cfg.allocation is None:  # clone flight, offloading and migration; KKT shares
-        cfg = get_config(args.algo, args.preset, **_parse(args.set), allocation="kkt")
+        cfg = get_config(args.algo, args.preset, **overrides, allocation="kkt")
     dims = dims_of(sc, cfg)
     env = make_env(sc, cfg, 16, args.seed, None)
     out = env.reset()

@@ -52,24 +52,6 @@ def rollout(env, learner, cfg, dims, first: np.ndarray | None, slots: int, gamma
     return g
 
 
-def flight_actions(sc, env, target: np.ndarray) -> np.ndarray:
-    """Raw flight actions ``(B, N, 3)`` of the environment's layout (waypoint or
-    centroid) whose target is ``target (B, N, 3)`` [m] (clipped to what is
-    representable)."""
-    from uavopt.env.actions import centroid_target
-
-    st = env.state
-    a = np.empty_like(target)
-    a[..., 2] = 2 * (target[..., 2] - sc.z_min) / (sc.z_max - sc.z_min) - 1
-    if env.layout.flight == "centroid":
-        zero = np.zeros_like(target)
-        base = centroid_target(sc, st.uav_pos, st.mt_pos, env._channel.cover, zero)[..., :2]
-        a[..., :2] = (target[..., :2] - base) / sc.r_u2m
-    else:
-        a[..., :2] = 2 * target[..., :2] / sc.area_side - 1
-    return np.clip(a, -1.0, 1.0)
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run", help="a run folder with checkpoint.pt")
@@ -122,9 +104,12 @@ def main() -> None:
     q = env.state.uav_pos
     away = np.clip(2 * q - toward, [0, 0, sc.z_min], [sc.area_side, sc.area_side, sc.z_max])
     away[..., 2] = sc.z_min  # same altitude: only the direction differs
+    # the flight entries of those targets in the run's encoding (encode_decision's
+    # target; the rest of the action stays π's)
+    kmeans = uavopt.policies.kmeans_hover(sc, env.state)
     a_to, a_away = a_pi.copy(), a_pi.copy()
-    a_to[..., :3] = flight_actions(sc, env, toward)
-    a_away[..., :3] = flight_actions(sc, env, away)
+    a_to[..., :3] = env.encode(kmeans, toward)[..., :3]
+    a_away[..., :3] = env.encode(kmeans, away)[..., :3]
     res = {}
     for name, a in (("toward", a_to), ("away", a_away)):
         env.load_state_dict(saved)
