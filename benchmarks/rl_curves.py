@@ -104,6 +104,23 @@ def test_policy(folder: Path, seeds: list[int]) -> None:
     write_csv(folder / "test.csv", rows)
 
 
+#: the outputs of a finished run that are committed (checkpoints are not)
+PUBLISHED = ("eval.csv", "test.csv", "train.csv", "curve.png")
+
+
+def publish(folder: Path, dest: Path) -> None:
+    """Copy a tested run's :data:`PUBLISHED` files into ``dest`` (each atomically:
+    written beside, then renamed), ``test.csv`` last, so that a ``dest`` holding
+    ``test.csv`` holds the whole run."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in sorted(PUBLISHED, key=lambda n: n == "test.csv"):
+        src = folder / name
+        if src.exists():
+            tmp = dest / (name + ".tmp")
+            tmp.write_bytes(src.read_bytes())
+            os.replace(tmp, dest / name)
+
+
 def run(args: argparse.Namespace) -> None:
     out = Path(args.out)
     test_seeds = parse_seeds(args.test_seeds)
@@ -128,6 +145,9 @@ def run(args: argparse.Namespace) -> None:
                     subprocess.run(cmd, cwd=ROOT, check=True)
                 test_policy(folder, test_seeds)
                 print(f"tested {folder.name} on seeds {args.test_seeds}", flush=True)
+                if args.done:
+                    publish(folder, Path(args.done) / folder.name)
+                    print(f"copied its outputs to {args.done}/{folder.name}", flush=True)
             finally:
                 (folder / LOCK).unlink(missing_ok=True)
 
@@ -292,7 +312,8 @@ def main() -> None:
     r.add_argument(
         "--done",
         help="a folder of committed outputs (e.g. benchmarks/rl_outputs/cmp60k): runs "
-        "whose test.csv is there are skipped, so a fresh checkout resumes the rest",
+        "whose test.csv is there are skipped, so a fresh checkout resumes the rest, and "
+        "each run tested now has its CSVs and curve copied there",
     )
     r.set_defaults(func=run)
     t = sub.add_parser("table")

@@ -63,3 +63,16 @@ def test_benchmark_ci_is_the_student_t_half_width():
     x = [1.0, 2.0, 3.0, 2.0 + 0.5**0.5, 2.0 - 0.5**0.5]
     assert ci95(x) == pytest.approx(2.7764451 * 0.75**0.5 / 5**0.5, rel=1e-6)
     assert np.isnan(ci95([1.0]))
+
+
+def test_a_tested_run_is_published_whole_and_checkpoints_stay_behind(tmp_path):
+    from benchmarks.rl_curves import PUBLISHED, publish
+
+    run = tmp_path / "runs" / "matd3_uavopt-v1_calibrated-v1_seed0"
+    run.mkdir(parents=True)
+    for name in (*PUBLISHED, "checkpoint.pt", "best.pt"):
+        (run / name).write_text(name)
+    dest = tmp_path / "done" / run.name
+    publish(run, dest)
+    assert sorted(p.name for p in dest.iterdir()) == sorted(PUBLISHED)
+    assert (dest / "test.csv").read_text() == "test.csv"
