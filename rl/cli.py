@@ -131,7 +131,10 @@ def _cmd_train(args: argparse.Namespace) -> None:
         threads=args.threads,
         tensorboard=args.tensorboard,
     )
-    run = Path(args.out) / f"{cfg.name}_{args.preset}_{sc.name}_seed{args.seed}"
+    # a run with overridden fields gets its own folder (named by them), never the
+    # preset's
+    tag = args.preset + "".join(f"+{k}={v}" for k, v in sorted(overrides.items()))
+    run = Path(args.out) / f"{cfg.name}_{tag}_{sc.name}_seed{args.seed}"
     command = (
         "uavopt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         if args.argv is None

@@ -134,6 +134,13 @@ class AlgoConfig:
         critic_norm: layer normalisation (without affine parameters) before every
             hidden ReLU of the critic head, against the critic's extrapolation
             beyond the data that the actor exploits (RLPD, Ball et al. 2023).
+        n_step: the critic's target sums ``n_step`` rewards before it bootstraps,
+            ``y = Σ_{k<n} γ^k r_{t+k} + γ^n Q'(s_{t+n}, π'(s_{t+n}))`` (shorter at the
+            episode's end, where it bootstraps from the final observation), so a
+            flight's effect on the next slots' rewards reaches its Q value directly
+            instead of through n bootstraps of a biased critic (Sutton 1988; the
+            uncorrected off-policy form of Rainbow and D4PG). 1 is the paper's
+            one-step target.
         preset: the name of the preset the other fields came from (a record;
             ``"custom"`` once a field is overridden).
     """
@@ -176,6 +183,7 @@ class AlgoConfig:
     han_skip: bool = False
     afterstate: bool = False
     critic_norm: bool = False
+    n_step: int = 1
     preset: str = "paper"
 
     def __post_init__(self) -> None:
@@ -191,7 +199,7 @@ class AlgoConfig:
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
                 raise ConfigError(f"{key} must be one of {allowed}, got {getattr(self, key)!r}")
-        positive = ("actor_lr", "critic_lr", "batch_size", "buffer_size", "policy_delay")
+        positive = ("actor_lr", "critic_lr", "batch_size", "buffer_size", "policy_delay", "n_step")
         positive += ("gumbel_tau", "hidden", "han_dim", "han_heads", "init_alpha", "share_scale")
         for key in positive:
             if not getattr(self, key) > 0:

@@ -122,7 +122,10 @@ class Learner:
                 a2, _ = squash(cfg, dims, self.actor_t(b["next_obs"]), mode, gen)
                 q2 = critic_t.value(critic_t.embed(nci), a2)
                 q2 = q2.amin(-1) if cfg.twin else q2[..., 0]
-            y = b["reward"] + cfg.gamma * (1.0 - b["terminated"]) * q2
+            if "discount" in b:  # n-step transitions carry γ^k of their bootstrap
+                y = b["reward"] + b["discount"] * q2
+            else:
+                y = b["reward"] + cfg.gamma * (1.0 - b["terminated"]) * q2
         q = critic.value(critic.embed(ci), b["action"])
         critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
         self.critic_opt.zero_grad(set_to_none=True)

@@ -211,7 +211,48 @@ def _fields(cfg: AlgoConfig, dims: Dims, sc: Scenario) -> dict[str, tuple[tuple[
         out["expert"] = ((n, dims.act_dim), f32)  # the demonstrator's action (rl.nets.bc_loss)
     out["reward"] = ((), f32)
     out["terminated"] = ((), f32)
+    if cfg.n_step > 1:
+        out["discount"] = ((), f32)  # γ^k (0 after a termination) of the bootstrap
     return out
+
+
+class NStepWindow:
+    """The last ``n`` one-step transitions of ``B`` synchronous environments, turned
+    into ``n``-step ones (:attr:`rl.config.AlgoConfig.n_step`).
+
+    :meth:`push` takes one batched transition (the buffer's fields without
+    ``discount``) and returns the ``n``-step transitions that are complete: the
+    oldest one once ``n`` are held, and all held ones at the episode's end (each
+    then shorter, bootstrapping from the final observation). Each carries the
+    first transition's observation and action, ``reward = Σ_k γ^k r_k`` (a
+    termination stops the sum), the last one's ``next_*`` fields and ``discount =
+    γ^k`` of the bootstrap (0 after a termination).
+    """
+
+    def __init__(self, n: int, gamma: float) -> None:
+        self.n, self.gamma = int(n), float(gamma)
+        self.held: list[dict[str, torch.Tensor]] = []
+
+    def push(self, trans: dict[str, torch.Tensor], end: bool) -> list[dict[str, torch.Tensor]]:
+        self.held.append(trans)
+        out = []
+        while self.held and (end or len(self.held) == self.n):
+            out.append(self._emit())
+            self.held.pop(0)
+        return out
+
+    def _emit(self) -> dict[str, torch.Tensor]:
+        first, last = self.held[0], self.held[-1]
+        ret = torch.zeros_like(first["reward"])
+        disc = torch.ones_like(first["reward"])
+        for t in self.held:
+            ret = ret + disc * t["reward"]
+            disc = disc * self.gamma * (1.0 - t["terminated"])
+        out = {k: v for k, v in first.items() if not k.startswith("next_")}
+        out.update({k: v for k, v in last.items() if k.startswith("next_")})
+        out["reward"], out["discount"] = ret, disc
+        out["terminated"] = 1.0 - (disc > 0).to(disc.dtype)
+        return out
 
 
 def _tensors(o: Any, cfg: AlgoConfig, device: torch.device) -> dict[str, torch.Tensor]:
@@ -325,11 +366,18 @@ def train(
     ep_lat = np.zeros(b)
     last_loss: dict[str, float] = {}
     ckpt = out / "checkpoint.pt"
+    window = NStepWindow(cfg.n_step, cfg.gamma) if cfg.n_step > 1 else None
     if resume and ckpt.exists():
         s = torch.load(ckpt, map_location=device, weights_only=False)
         if s.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{ckpt} is not a {CHECKPOINT_FORMAT} file")
-        if s["identity"] != json.loads(json.dumps(identity)):
+        stored = s["identity"]
+        # a checkpoint written before a field existed resumes when the run uses
+        # that field's default
+        defaults = {f.name: f.default for f in dataclasses.fields(AlgoConfig)}
+        added = {k: defaults[k] for k in identity["algo"] if k not in stored["algo"]}
+        stored = {**stored, "algo": {**added, **stored["algo"]}}
+        if stored != json.loads(json.dumps(identity)):
             raise ValueError(
                 f"{ckpt} belongs to another run (algorithm, scenario, seed or training "
                 "settings differ); use another --out or delete it"
@@ -341,6 +389,8 @@ def train(
         ep_ret, ep_sim, ep_lat = s["episode"]
         train_rows, eval_rows = s["train_rows"], s["eval_rows"]
         last_loss = s["last_loss"]
+        if window is not None:
+            window.held = s.get("n_step_window", [])
     else:
         obs_out = env.reset()
 
@@ -358,6 +408,7 @@ def train(
                 "train_rows": train_rows,
                 "eval_rows": eval_rows,
                 "last_loss": last_loss,
+                **({"n_step_window": window.held} if window is not None else {}),
             },
             ckpt,
         )
@@ -439,7 +490,11 @@ def train(
         trans["terminated"] = torch.as_tensor(
             np.asarray(terminated), dtype=torch.float32, device=device
         )
-        buffer.add(trans)
+        if window is None:
+            buffer.add(trans)
+        else:
+            for t in window.push(trans, end="final" in info):
+                buffer.add(t)
         m = info["metrics"]
         ep_ret += np.asarray(reward)[:, 0]
         ep_sim += np.asarray(m.similarity)

@@ -927,8 +927,9 @@ def _actor_state(path):
     return torch.load(path, weights_only=True)["actor"]
 
 
-def test_resumed_run_matches_an_uninterrupted_one(tmp_path):
-    cfg = tiny("han-matd3")
+@pytest.mark.parametrize("n_step", [1, 3])
+def test_resumed_run_matches_an_uninterrupted_one(tmp_path, n_step):
+    cfg = dataclasses.replace(tiny("han-matd3"), n_step=n_step)
     tc = dataclasses.replace(TC, steps=64, eval_every=32)
     full = train(cfg, SC, 5, tc, tmp_path / "a", progress=False)
     train(cfg, SC, 5, tc, tmp_path / "b", progress=False, stop_after=28)
@@ -1005,7 +1006,8 @@ def test_cli_train_and_evaluate_share_the_simulate_columns(tmp_path, capsys):
             str(tmp_path / "runs"),
         ]
     )
-    run = tmp_path / "runs" / "maddpg_uavopt-v1_calibrated-v1_seed0"
+    # an overridden field (--batch-size) names the folder: never the preset's own
+    run = tmp_path / "runs" / "maddpg_uavopt-v1+batch_size=8_calibrated-v1_seed0"
     assert (run / "policy.pt").exists() and (run / "eval.csv").exists()
     assert (run / "best.pt").exists()
     assert load_policy(run / "best.pt").meta["selected"]["eval_seeds"] == [0]
@@ -1125,3 +1127,51 @@ def test_shipped_uavopt_v1_policies_reproduce_their_recorded_test_episode(name):
     row = evaluate_policy(SC, pol, [ep["seed"]])[0]
     assert row["return"] == pytest.approx(ep["return"], rel=1e-9)
     assert row["similarity"] == pytest.approx(ep["similarity"], rel=1e-9)
+
+
+def test_n_step_window_sums_discounted_rewards_and_flushes_at_the_episode_end():
+    from rl.train import NStepWindow
+
+    g = 0.5
+    w = NStepWindow(3, g)
+    rewards = [[1.0, 10.0], [2.0, 20.0], [4.0, 40.0], [8.0, 80.0]]
+    term = [[0.0, 0.0], [0.0, 1.0], [0.0, 0.0], [0.0, 0.0]]
+    out = []
+    for t, (r, d) in enumerate(zip(rewards, term, strict=True)):
+        trans = {
+            "obs": torch.full((2, 1), float(t)),
+            "next_obs": torch.full((2, 1), float(t + 1)),
+            "action": torch.full((2, 1), float(t)),
+            "reward": torch.tensor(r),
+            "terminated": torch.tensor(d),
+        }
+        out += [(t, x) for x in w.push(trans, end=t == 3)]
+    # one transition when 3 are held, then all 3 held ones at the end
+    assert [t for t, _ in out] == [2, 3, 3, 3]
+    first = out[0][1]
+    assert first["obs"][:, 0].tolist() == [0.0, 0.0]
+    assert first["next_obs"][:, 0].tolist() == [3.0, 3.0]
+    # env 0: 1 + .5 * 2 + .25 * 4; env 1 terminates at its second slot
+    assert first["reward"].tolist() == [3.0, 20.0]
+    assert first["discount"].tolist() == [g**3, 0.0]
+    assert first["terminated"].tolist() == [0.0, 1.0]
+    tail = [x for _, x in out[1:]]
+    assert [x["obs"][0, 0].item() for x in tail] == [1.0, 2.0, 3.0]
+    assert all(x["next_obs"][0, 0].item() == 4.0 for x in tail)
+    assert [x["reward"][0].item() for x in tail] == [2 + 2 + 2, 4 + 4, 8]
+    assert [x["discount"][0].item() for x in tail] == [g**3, g**2, g]
+    assert not w.held
+
+
+def test_a_checkpoint_older_than_a_field_resumes_under_its_default(tmp_path):
+    cfg = tiny("matd3")
+    tc = dataclasses.replace(TC, steps=64, eval_every=32)
+    train(cfg, SC, 5, tc, tmp_path / "a", progress=False, stop_after=28)
+    ckpt = tmp_path / "a" / "checkpoint.pt"
+    s = torch.load(ckpt, weights_only=False)
+    del s["identity"]["algo"]["n_step"]  # as written before the field existed
+    torch.save(s, ckpt)
+    train(cfg, SC, 5, tc, tmp_path / "a", progress=False)
+    torch.save(s, ckpt)
+    with pytest.raises(ValueError, match="another run"):
+        train(dataclasses.replace(cfg, n_step=2), SC, 5, tc, tmp_path / "a", progress=False)
