@@ -78,8 +78,10 @@ class AlgoConfig:
         share_params: one actor head shared by all agents (with a one-hot agent id
             appended to its input) instead of one head per agent.
         flight: the environment's flight encoding, ``"velocity"`` (the paper's speed,
-            heading, pitch), ``"waypoint"`` (a target point flown to, kept in the box)
-            or ``"centroid"`` (a target relative to the covered MTs' centroid);
+            heading, pitch), ``"waypoint"`` (a target point flown to, kept in the box),
+            ``"centroid"`` (a target relative to the covered MTs' centroid) or
+            ``"voronoi"`` (relative to the centroid of the MTs nearest to the UAV:
+            a = 0 at the lowest altitude is the k-means hover heuristic's flight);
             :mod:`uavopt.env.actions`. The saved policy decodes with it.
         warmup_shares: the share logits of the warm-up's random actions:
             ``"uniform"`` (like every other entry) or ``"equal"`` (0, i.e. equal
@@ -129,7 +131,7 @@ class AlgoConfig:
         afterstate: the critic head also reads what the flight action does to the
             geometry (:func:`rl.nets.afterstate_features`: the UAV positions after
             the move and every UAV-MT distance and elevation there), computed from
-            the global state and the action; waypoint and centroid flight only, and
+            the global state and the action; waypoint, centroid and voronoi flight, and
             for HAN critics with ``han_skip`` (they need the global state).
         critic_norm: layer normalisation (without affine parameters) before every
             hidden ReLU of the critic head, against the critic's extrapolation
@@ -219,7 +221,9 @@ class AlgoConfig:
                 "demo_steps, bc_weight and bc_pretrain need demonstrations: set demo='kmeans'"
             )
         if self.afterstate and self.flight == "velocity":
-            raise ConfigError("afterstate needs flight='waypoint' or 'centroid', not 'velocity'")
+            raise ConfigError(
+                "afterstate needs flight='waypoint', 'centroid' or 'voronoi', not 'velocity'"
+            )
         if self.afterstate and self.encoder == "han" and not self.han_skip:
             raise ConfigError("afterstate with the HAN encoder needs han_skip=True (the state)")
         if self.layers < 1:

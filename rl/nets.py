@@ -16,13 +16,14 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from uavopt.env.actions import ActionLayout
+from uavopt.env.actions import FLIGHT_ENCODINGS, ActionLayout, flight_target
 from uavopt.env.observe import HeteroGraph
 
 from .config import AlgoConfig
@@ -56,8 +57,9 @@ class Dims:
         allocate: the shares come from ``solvers.allocate`` (hybrid), so the actor
             emits only flight, offloading and migration.
         geometry: what :func:`afterstate_features` needs of the scenario, ``(L,
-            z_min, z_max, v_max dt, R_U2M, centroid)`` [m; centroid 1.0 for the
-            centroid flight encoding, 0.0 for waypoint]; ``None`` without them.
+            z_min, z_max, v_max dt, R_U2M, flight)`` [m; flight: the index of the
+            encoding in :data:`uavopt.env.actions.FLIGHT_ENCODINGS`, 0.0 waypoint,
+            1.0 centroid, 3.0 voronoi]; ``None`` without them.
     """
 
     n_uav: int
@@ -265,8 +267,9 @@ def afterstate_dim(dims: Dims) -> int:
 def afterstate_features(dims: Dims, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     """``(B, 3 N + 2 N M)`` what the flight part of ``action (B, N, A)`` does to the
     geometry, from the global state ``(B, state_dim)`` (:func:`uavopt.env.observe.
-    global_state` layout): each UAV's position after the move (the waypoint or
-    centroid target flown to at most v_max dt, as the environment decodes it;
+    global_state` layout): each UAV's position after the move (the waypoint,
+    centroid or voronoi target of :func:`uavopt.env.actions.flight_target` flown to
+    at most v_max dt;
     normalised like the state), and for every (UAV, MT) pair the distance after
     the move / R_U2M and the sine of the elevation, MTs where they are now. The
     flight's effect on the channel appears in the slot after the move, so without
@@ -274,24 +277,19 @@ def afterstate_features(dims: Dims, state: torch.Tensor, action: torch.Tensor) -
     flying away; differentiable in the action (the actor's gradient reaches the
     flight through them)."""
     n, m = dims.n_uav, dims.n_mt
-    side, z_min, z_max, step, reach, centroid = dims.geometry
+    side, z_min, z_max, step, reach, flight = dims.geometry
     b = state.shape[0]
     uav = state[:, : 8 * n].view(b, n, 8)
     span = z_max - z_min
     q = torch.stack([uav[..., 0] * side, uav[..., 1] * side, z_min + uav[..., 2] * span], -1)
     mts = state[:, 8 * n : 8 * n + 3 * m].view(b, m, 3)
     p = torch.stack([mts[..., 0] * side, mts[..., 1] * side, torch.zeros_like(mts[..., 0])], -1)
-    a = action[..., :3]
-    half = 0.5 * (a + 1.0)
-    z_t = z_min + half[..., 2] * span
-    if centroid:
-        cover = state[:, 8 * n + 3 * m : 8 * n + 3 * m + n * m].view(b, n, m)
-        count = cover.sum(-1, keepdim=True)
-        c = torch.where(count > 0, cover @ p[..., :2] / count.clamp_min(1.0), q[..., :2])
-        xy = (c + reach * a[..., :2]).clamp(0.0, side)
-    else:
-        xy = half[..., :2] * side
-    target = torch.cat([xy, z_t.unsqueeze(-1)], -1)
+    cover = state[:, 8 * n + 3 * m : 8 * n + 3 * m + n * m].view(b, n, m)
+    # the environment's own decoding of the target (float64 there), not a copy of it
+    geo = SimpleNamespace(area_side=side, z_min=z_min, z_max=z_max, r_u2m=reach)
+    layout = ActionLayout(n, m, flight=FLIGHT_ENCODINGS[int(flight)])
+    raw = action[..., :3]
+    target = flight_target(geo, layout, q, p, cover, raw).to(state.dtype)  # type: ignore[arg-type]
     delta = target - q
     dist = delta.pow(2).sum(-1, keepdim=True).clamp_min(1e-12).sqrt()
     nxt = q + delta * (dist.clamp_max(step) / dist)

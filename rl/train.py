@@ -38,6 +38,7 @@ import torch
 
 from uavopt import Scenario, policies
 from uavopt.env import BatchedEnv
+from uavopt.env.actions import FLIGHT_ENCODINGS
 from uavopt.env.observe import obs_dim, state_dim
 from uavopt.io import write_csv
 
@@ -167,7 +168,7 @@ def dims_of(sc: Scenario, cfg: AlgoConfig) -> Dims:
         float(sc.z_max),
         float(sc.v_max * sc.dt),
         float(sc.r_u2m),
-        1.0 if cfg.flight == "centroid" else 0.0,
+        float(FLIGHT_ENCODINGS.index(cfg.flight)),
     )
     return Dims(sc.n_uav, sc.n_mt, obs_dim(sc), state_dim(sc), cfg.allocation is not None, geometry)
 

@@ -115,7 +115,7 @@ def _setup(preset, seed, batch=(16,), **over):
     n_uav=st.integers(1, 5),
     n_mt=st.integers(1, 14),
     r=st.sampled_from([150.0, 500.0, 2000.0]),
-    flight=st.sampled_from(["waypoint", "centroid", "velocity"]),
+    flight=st.sampled_from(["waypoint", "centroid", "velocity", "voronoi"]),
 )
 def test_executed_decisions_meet_every_constraint(seed, preset, n_uav, n_mt, r, flight):
     sc, state, ch, raw = _setup(preset, seed, n_uav=n_uav, n_mt=n_mt, r_u2m=r, r_u2u=r)
@@ -180,6 +180,43 @@ def test_centroid_flight_aims_at_the_covered_mts():
             assert np.linalg.norm(goal - nxt[b, n]) == pytest.approx(want, abs=1e-6)
 
 
+def test_voronoi_flight_at_zero_is_a_lloyd_step_and_repeated_it_is_kmeans_hover():
+    sc, state, ch, raw = _setup("calibrated-v1", 5, batch=(32,))
+    layout = ActionLayout(sc.n_uav, sc.n_mt, flight="voronoi")
+    zero = np.zeros_like(raw)
+    zero[..., 2] = -1.0  # z_min
+    dec = decode_actions(sc, state, zero, ch, layout)
+    nxt = uavopt.mobility.fly(sc, state.uav_pos, dec.speed, dec.heading, dec.pitch)
+    for b in range(32):
+        q, p = state.uav_pos[b, :, :2], state.mt_pos[b, :, :2]
+        owner = [int(np.argmin([np.hypot(*(p[m] - q[n])) for n in range(sc.n_uav)]))
+                 for m in range(sc.n_mt)]  # fmt: skip
+        for n in range(sc.n_uav):
+            mts = p[[m for m in range(sc.n_mt) if owner[m] == n]]
+            c = mts.mean(0) if len(mts) else q[n]
+            goal = np.array([*c, sc.z_min])
+            want = max(np.linalg.norm(goal - state.uav_pos[b, n]) - sc.v_max * sc.dt, 0.0)
+            assert np.linalg.norm(goal - nxt[b, n]) == pytest.approx(want, abs=1e-6)
+    # flown every slot with k-means offloading, it is the k-means hover heuristic
+    rng_a, rng_b = np.random.default_rng(2), np.random.default_rng(2)
+    a = b = uavopt.reset(sc, np.random.default_rng(1))
+    for _ in range(30):
+        ch_b = uavopt.channel_state(sc, b.uav_pos, b.mt_pos)
+        mine = decode_actions(sc, b, encode_decision_zero_flight(sc, b, ch_b, layout), ch_b, layout)
+        a, _ = uavopt.step(sc, a, uavopt.policies.kmeans_hover(sc, a), rng_a)
+        b, _ = uavopt.step(sc, b, mine, rng_b)
+    np.testing.assert_allclose(b.uav_pos, a.uav_pos, atol=1e-6)
+
+
+def encode_decision_zero_flight(sc, state, ch, layout):
+    """k-means hover's offloading and shares with the voronoi flight a = (0, 0, -1)."""
+    from uavopt.env import encode_decision
+
+    raw = encode_decision(sc, state, uavopt.policies.kmeans_hover(sc, state), ch, layout)
+    raw[..., :3] = [0.0, 0.0, -1.0]
+    return raw
+
+
 def test_encode_decision_round_trips_heuristics_and_kkt_allocations():
     from solvers import allocate
     from uavopt.env import encode_decision
@@ -200,7 +237,7 @@ def test_encode_decision_round_trips_heuristics_and_kkt_allocations():
     kkt = allocate(sc, state, greedy.offload, mig).decision
     assert (kkt.migrate >= 0).any()
     for d, flight in itertools.product(
-        (uavopt.policies.kmeans_hover(sc, state), greedy, kkt), ("waypoint", "centroid")
+        (uavopt.policies.kmeans_hover(sc, state), greedy, kkt), ("waypoint", "centroid", "voronoi")
     ):
         layout = ActionLayout(sc.n_uav, sc.n_mt, flight=flight)
         raw = encode_decision(sc, state, d, ch, layout)
@@ -250,7 +287,7 @@ def test_bad_actions_name_the_problem():
         env.step({"uav_0": np.zeros(action_dim(env.scenario))})
 
 
-@pytest.mark.parametrize("flight", ["waypoint", "centroid", "velocity"])
+@pytest.mark.parametrize("flight", ["waypoint", "centroid", "velocity", "voronoi"])
 def test_relaxed_gradients_reach_every_action_component(flight):
     # large radii: every MT is covered by every UAV and every pair is linked
     sc, state, _ch, raw = _setup("calibrated-v1", 4, batch=(8,), r_u2m=5000.0, r_u2u=5000.0)
@@ -260,6 +297,8 @@ def test_relaxed_gradients_reach_every_action_component(flight):
     raw = raw * 0.9  # inside the box: no flat clip
     if flight == "centroid":  # offsets of at most 100 m (R_U2M is 5 km here)
         raw[..., :2] *= 100.0 / sc.r_u2m
+    if flight == "voronoi":  # of at most 1 m: a cell's centroid can lie near a wall
+        raw[..., :2] *= 1.0 / sc.r_u2m
     a = torch.tensor(raw, requires_grad=True)
     gen = torch.Generator().manual_seed(0)
     relaxed = relaxed_actions(sc, st_t, a, ch_t, tau=0.7, generator=gen, layout=layout)

@@ -1080,7 +1080,7 @@ def test_the_benchmarks_attention_free_bound_replaces_the_attention_of_every_enc
     assert torch.isfinite(out["critic_loss"]) and torch.isfinite(out["actor_loss"])
 
 
-@pytest.mark.parametrize("flight", ["waypoint", "centroid"])
+@pytest.mark.parametrize("flight", ["waypoint", "centroid", "voronoi"])
 def test_afterstate_features_are_the_environments_next_geometry(flight):
     cfg = tiny("matd3", flight=flight, afterstate=True)
     dims = dims_of(SC, cfg)

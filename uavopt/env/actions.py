@@ -29,6 +29,13 @@ constraint of SPEC §2 and §6:
 - flight ``"centroid"``: a target relative to what the agent observes, the centroid
   of the MTs it covers (its own (x, y) if none) + (a0, a1) R_U2M, clipped to the
   area; altitude as for ``"waypoint"``. a = 0 flies to the covered MTs.
+- flight ``"voronoi"``: a target relative to the centroid of the MTs nearer (in
+  the plane) to this UAV than to any other, its own (x, y) if none, + (a0, a1)
+  R_U2M, clipped to the area; altitude as for ``"waypoint"``. Flying to it is one
+  Lloyd step of k-means from the UAVs' positions, so a = (0, 0, -1) in every slot
+  is the k-means hover heuristic's flight; the MT-to-UAV split needs every UAV's
+  position (the global state; the U2U links share them). The covered-MT centroid
+  of ``"centroid"`` instead sends UAVs that cover the same MTs to the same point.
 - flight ``"velocity"`` (the paper's encoding, kept as a named option): speed =
   v_max (a + 1)/2 ∈ [0, v_max]; heading = π a (π itself maps to -π); sin(pitch) = a
   scaled into the range that keeps the altitude in [z_min, z_max] after the move
@@ -75,7 +82,7 @@ __all__ = [
 
 
 #: The flight encodings of :attr:`ActionLayout.flight`.
-FLIGHT_ENCODINGS = ("waypoint", "centroid", "velocity")
+FLIGHT_ENCODINGS = ("waypoint", "centroid", "velocity", "voronoi")
 
 
 class ActionError(ValueError):
@@ -93,8 +100,9 @@ class ActionLayout:
             in [-1, 1] then spans share ratios up to e^(2·scale)).
         offload_scale: scores are multiplied by this in the relaxed softmax.
         flight: ``"waypoint"`` (a target point in the box, flown to; the default),
-            ``"centroid"`` (a target relative to the centroid of the covered MTs) or
-            ``"velocity"`` (the paper's speed, heading, pitch).
+            ``"centroid"`` (a target relative to the centroid of the covered MTs),
+            ``"voronoi"`` (relative to the centroid of the MTs nearest to the UAV)
+            or ``"velocity"`` (the paper's speed, heading, pitch).
     """
 
     n_uav: int
@@ -215,11 +223,38 @@ def centroid_target(sc: Scenario, uav_pos: Any, mt_pos: Any, cover: Any, raw: An
     """``(..., N, 3)`` [m] targets of raw ``"centroid"`` flight actions: the centroid
     of the MTs the UAV covers (its own (x, y) when it covers none) + a R_U2M,
     clipped to the area; the altitude as for ``"waypoint"``."""
+    return _offset_target(sc, uav_pos, mt_pos, bk.asfloat(cover, raw), raw)
+
+
+def voronoi_weights(uav_pos: Any, mt_pos: Any) -> Any:
+    """``(..., N, M)`` 1.0 where UAV n is the nearest UAV to MT m in the plane (the
+    first such UAV on ties), else 0.0: the k-means assignment step."""
+    xp = bk.namespace(uav_pos)
+    q = bk.asfloat(uav_pos)[..., :2]
+    p = bk.asfloat(mt_pos, q)[..., :2]
+    d2 = ((q[..., :, None, :] - p[..., None, :, :]) ** 2).sum(-1)  # (..., N, M)
+    nearest = d2.argmin(-2)  # (..., M)
+    n = q.shape[-2]
+    idx = xp.arange(n) if not bk.is_torch(q) else xp.arange(n, device=q.device)
+    return bk.asfloat(nearest[..., None, :] == idx[:, None], q)
+
+
+def voronoi_target(sc: Scenario, uav_pos: Any, mt_pos: Any, raw: Any) -> Any:
+    """``(..., N, 3)`` [m] targets of raw ``"voronoi"`` flight actions: the centroid
+    of the MTs nearest to the UAV (:func:`voronoi_weights`; its own (x, y) when
+    none) + a R_U2M, clipped to the area; the altitude as for ``"waypoint"``."""
+    return _offset_target(
+        sc, uav_pos, mt_pos, bk.asfloat(voronoi_weights(uav_pos, mt_pos), raw), raw
+    )
+
+
+def _offset_target(sc: Scenario, uav_pos: Any, mt_pos: Any, w: Any, raw: Any) -> Any:
+    """The centroid of the MTs weighted by ``w (..., N, M)`` (the UAV's own (x, y)
+    where its weights sum to 0) + raw (a0, a1) R_U2M, clipped to the area."""
     xp = bk.namespace(raw)
-    w = bk.asfloat(cover, raw)  # (..., N, M)
     count = w.sum(-1)
     mt_xy = bk.asfloat(mt_pos, raw)[..., :2]
-    own = uav_pos[..., :2]
+    own = bk.asfloat(uav_pos, raw)[..., :2]
     sums = w @ mt_xy  # (..., N, 2)
     c = xp.where(count[..., None] > 0, sums / xp.where(count > 0, count, 1.0)[..., None], own)
     x = xp.clip(c[..., 0] + sc.r_u2m * raw[..., 0], 0.0, sc.area_side)
@@ -248,10 +283,12 @@ def _fly_to(sc: Scenario, uav_pos: Any, target: Any) -> tuple[Any, Any, Any]:
 def flight_target(
     sc: Scenario, layout: "ActionLayout", uav_pos: Any, mt_pos: Any, cover: Any, raw: Any
 ) -> Any:
-    """``(..., N, 3)`` [m] the target point of raw ``"waypoint"`` or ``"centroid"``
-    flight actions ``(..., N, 3)``."""
+    """``(..., N, 3)`` [m] the target point of raw ``"waypoint"``, ``"centroid"`` or
+    ``"voronoi"`` flight actions ``(..., N, 3)``."""
     if layout.flight == "centroid":
         return centroid_target(sc, uav_pos, mt_pos, cover, raw)
+    if layout.flight == "voronoi":
+        return voronoi_target(sc, uav_pos, mt_pos, raw)
     return waypoint_target(sc, raw)
 
 
@@ -260,7 +297,8 @@ def flight_of(
 ) -> tuple[Any, Any, Any]:
     """Speed, heading, pitch ``(..., N)`` of raw flight actions ``(..., N, 3)`` under
     the layout's :attr:`~ActionLayout.flight` encoding (numpy or torch; ``mt_pos``
-    and the coverage ``cover (..., N, M)`` are read by ``"centroid"`` only)."""
+    is read by ``"centroid"`` and ``"voronoi"``, the coverage ``cover (..., N, M)`` by
+    ``"centroid"`` only)."""
     if layout.flight == "velocity":
         return _flight(sc, uav_pos[..., 2], raw)
     return _fly_to(sc, uav_pos, flight_target(sc, layout, uav_pos, mt_pos, cover, raw))
@@ -470,7 +508,7 @@ def encode_decision(
     ``decision`` (numpy): how a heuristic's or a solver's decision is written as a
     demonstration for a learner.
 
-    - flight (``"waypoint"`` or ``"centroid"`` layout): the target is where the
+    - flight (``"waypoint"``, ``"centroid"`` or ``"voronoi"`` layout): the target is where the
       decision moves the UAV, q(t+1) (clipped into the box), so the decoded flight is
       the same move; or ``target (..., N, 3)`` [m], the point a decision that flies
       straight towards it at min(v_max, distance / dt) is heading for (the same
@@ -491,7 +529,8 @@ def encode_decision(
     layout = layout or ActionLayout(sc.n_uav, sc.n_mt)
     if layout.flight == "velocity":
         raise ValueError(
-            "encode_decision writes waypoint or centroid actions; the layout's flight is 'velocity'"
+            "encode_decision writes waypoint, centroid or voronoi actions; the layout's "
+            "flight is 'velocity'"
         )
     n, m = sc.n_uav, sc.n_mt
     q = np.asarray(state.uav_pos, float)
@@ -503,9 +542,9 @@ def encode_decision(
     if target is not None:
         nxt = np.asarray(target, float)
     fl = np.empty((*batch, n, 3))
-    if layout.flight == "centroid":
+    if layout.flight in ("centroid", "voronoi"):
         zero = np.zeros((*batch, n, 3))
-        base = centroid_target(sc, q, state.mt_pos, channel.cover, zero)[..., :2]
+        base = flight_target(sc, layout, q, state.mt_pos, channel.cover, zero)[..., :2]
         fl[..., :2] = (nxt[..., :2] - base) / sc.r_u2m
     else:
         fl[..., :2] = 2.0 * nxt[..., :2] / sc.area_side - 1.0
