@@ -136,6 +136,18 @@ class AlgoConfig:
         critic_norm: layer normalisation (without affine parameters) before every
             hidden ReLU of the critic head, against the critic's extrapolation
             beyond the data that the actor exploits (RLPD, Ball et al. 2023).
+        local_score: the score an MT's local option has in the action decoding
+            (:attr:`uavopt.env.ActionLayout.local_score`): an MT is computed locally
+            when no covering UAV's score (in (-1, 1)) beats it. 0 (the sign of a
+            score decides) in ``paper``; lower makes serving the default and local
+            computing a choice the actor has to make.
+        flight_prior: weight λ of ``λ · Σ (a_flight - a0)²`` in the actor's loss
+            (the deterministic action, summed over the 3 flight entries, averaged
+            over agents; :func:`rl.nets.flight_prior_loss`), a0 = (0, 0, -1): no
+            offset, the lowest altitude. With ``flight="voronoi"`` a0 is the
+            k-means hover flight, so the actor leaves it only where the critic's
+            gradient outweighs the pull (residual learning around a prior). Needs
+            the ``"voronoi"`` or ``"centroid"`` encoding; 0 turns it off.
         n_step: the critic's target sums ``n_step`` rewards before it bootstraps,
             ``y = Σ_{k<n} γ^k r_{t+k} + γ^n Q'(s_{t+n}, π'(s_{t+n}))`` (shorter at the
             episode's end, where it bootstraps from the final observation), so a
@@ -185,6 +197,8 @@ class AlgoConfig:
     han_skip: bool = False
     afterstate: bool = False
     critic_norm: bool = False
+    local_score: float = 0.0
+    flight_prior: float = 0.0
     n_step: int = 1
     preset: str = "paper"
 
@@ -211,6 +225,7 @@ class AlgoConfig:
                 raise ConfigError(f"{key} must lie in (0, 1], got {getattr(self, key)!r}")
         non_negative = ("target_noise", "noise_clip", "explore_noise", "keep_bias")
         non_negative += ("demo_steps", "bc_weight", "bc_decay", "bc_pretrain", "shaping")
+        non_negative += ("flight_prior",)
         for key in non_negative:
             if getattr(self, key) < 0:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
@@ -226,6 +241,12 @@ class AlgoConfig:
             )
         if self.afterstate and self.encoder == "han" and not self.han_skip:
             raise ConfigError("afterstate with the HAN encoder needs han_skip=True (the state)")
+        if not -1.0 <= self.local_score < 1.0:
+            raise ConfigError(f"local_score must lie in [-1, 1), got {self.local_score!r}")
+        if self.flight_prior and self.flight not in ("voronoi", "centroid"):
+            raise ConfigError(
+                f"flight_prior needs flight='voronoi' or 'centroid', not {self.flight!r}"
+            )
         if self.layers < 1:
             raise ConfigError(f"layers must be >= 1, got {self.layers}")
         if self.han_dim % self.han_heads:

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from .config import AlgoConfig
-from .nets import GRAPH_FIELDS, Actor, Critic, Dims, bc_loss, squash
+from .nets import GRAPH_FIELDS, Actor, Critic, Dims, bc_loss, flight_prior_loss, squash
 
 __all__ = ["Learner"]
 
@@ -154,6 +154,8 @@ class Learner:
             out["bc_loss"] = bc.detach()
         else:
             actor_loss = -objective.mean()
+        if cfg.flight_prior:
+            actor_loss = actor_loss + cfg.flight_prior * flight_prior_loss(cfg, pre).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward(inputs=self._actor_params)
         self.actor_opt.step()

@@ -323,9 +323,11 @@ def _div(x: torch.Tensor, tau: float) -> torch.Tensor:
 
 
 def layout_of(n_uav: int, n_mt: int, cfg: AlgoConfig) -> ActionLayout:
-    """The environment's action decoding of an algorithm (flight encoding and share
-    scale from its config)."""
-    return ActionLayout(n_uav, n_mt, share_scale=cfg.share_scale, flight=cfg.flight)
+    """The environment's action decoding of an algorithm (flight encoding, share
+    scale and local score from its config)."""
+    return ActionLayout(
+        n_uav, n_mt, share_scale=cfg.share_scale, flight=cfg.flight, local_score=cfg.local_score
+    )
 
 
 def keep_bias(cfg: AlgoConfig, n_uav: int, like: torch.Tensor) -> torch.Tensor:
@@ -334,6 +336,18 @@ def keep_bias(cfg: AlgoConfig, n_uav: int, like: torch.Tensor) -> torch.Tensor:
     b = torch.zeros(n_uav, dtype=like.dtype, device=like.device)
     b[0] = cfg.keep_bias
     return b
+
+
+#: the flight action ``flight_prior`` pulls towards: no offset from the encoding's
+#: centroid, the lowest altitude (for ``"voronoi"``: the k-means hover flight)
+FLIGHT_PRIOR = (0.0, 0.0, -1.0)
+
+
+def flight_prior_loss(cfg: AlgoConfig, pre: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` per transition, the mean over agents of ``Σ (tanh(u) - a0)²`` over the
+    deterministic flight entries ``u = pre[..., :3]`` and :data:`FLIGHT_PRIOR` a0."""
+    a0 = torch.tensor(FLIGHT_PRIOR, dtype=pre.dtype, device=pre.device)
+    return (torch.tanh(pre[..., :3]) - a0).pow(2).sum(-1).mean(-1)
 
 
 def warmup_actions(

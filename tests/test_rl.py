@@ -229,6 +229,35 @@ def test_bad_config_values_name_the_key():
         get_config("han-matd3", gama=0.9)
     with pytest.raises(ConfigError, match="unknown algorithm"):
         get_config("ppo")
+    with pytest.raises(ConfigError, match="local_score"):
+        get_config("han-matd3", local_score=1.0)
+    with pytest.raises(ConfigError, match="flight_prior needs"):
+        get_config("han-matd3", flight="waypoint", flight_prior=1.0)
+    with pytest.raises(ConfigError, match="n_step"):
+        get_config("han-matd3", n_step=0)
+
+
+def test_local_score_makes_serving_the_default_and_the_prior_pulls_to_kmeans_flight():
+    from rl.nets import FLIGHT_PRIOR, flight_prior_loss
+
+    cfg = tiny("han-matd3", flight="voronoi", local_score=-0.9)
+    dims = dims_of(SC, cfg)
+    layout = layout_of(SC.n_uav, SC.n_mt, cfg)
+    assert layout.local_score == -0.9
+    st = uavopt.reset(SC, np.random.default_rng(0))
+    ch = channel_state(SC, st.uav_pos, st.mt_pos)
+    raw = np.full((SC.n_uav, layout.dim), -0.5)  # every score -0.5, all shares equal
+    covered = ch.cover.any(0)
+    dec = decode_actions(SC, st, raw, ch, layout)
+    assert (dec.offload[covered] >= 0).all()  # -0.5 beats -0.9: served
+    lay0 = layout_of(SC.n_uav, SC.n_mt, tiny("han-matd3", flight="voronoi"))
+    assert (decode_actions(SC, st, raw, ch, lay0).offload == -1).all()  # 0 is not beaten
+    # the prior's loss is 0 at a0 and grows away from it, per transition
+    pre = torch.zeros(2, SC.n_uav, dims.act_dim)
+    pre[0, :, :3] = torch.atanh(torch.tensor(FLIGHT_PRIOR).clamp(-0.999999, 0.999999))
+    loss = flight_prior_loss(cfg, pre)
+    assert loss[0].item() == pytest.approx(0.0, abs=1e-5)
+    assert loss[1].item() == pytest.approx(1.0)  # tanh(0) = 0: (0 - (-1))² on the altitude
 
 
 # -- networks ----------------------------------------------------------------

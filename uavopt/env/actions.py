@@ -95,7 +95,9 @@ class ActionLayout:
 
     Attributes:
         n_uav, n_mt: N and M of the scenario.
-        local_score: the score an MT's local option has; a UAV must beat it.
+        local_score: the score an MT's local option has; a UAV must beat it (in
+            [-1, 1), the range of the scores; 0 by default: a score's sign says
+            serve or not).
         share_scale: logits are multiplied by this before a softmax (a tanh output
             in [-1, 1] then spans share ratios up to e^(2·scale)).
         offload_scale: scores are multiplied by this in the relaxed softmax.
@@ -115,6 +117,10 @@ class ActionLayout:
     def __post_init__(self) -> None:
         if self.flight not in FLIGHT_ENCODINGS:
             raise ValueError(f"flight must be one of {FLIGHT_ENCODINGS}, got {self.flight!r}")
+        if not -1.0 <= self.local_score < 1.0:
+            raise ValueError(
+                f"local_score must lie in [-1, 1) (scores do), got {self.local_score!r}"
+            )
 
     @property
     def dim(self) -> int:
