@@ -147,7 +147,7 @@ class AlgoConfig:
             offset, the lowest altitude. With ``flight="voronoi"`` a0 is the
             k-means hover flight, so the actor leaves it only where the critic's
             gradient outweighs the pull (residual learning around a prior). Needs
-            the ``"voronoi"`` or ``"centroid"`` encoding; 0 turns it off.
+            the ``"voronoi"`` encoding; 0 turns it off.
         n_step: the critic's target sums ``n_step`` rewards before it bootstraps,
             ``y = Σ_{k<n} γ^k r_{t+k} + γ^n Q'(s_{t+n}, π'(s_{t+n}))`` (shorter at the
             episode's end, where it bootstraps from the final observation), so a
@@ -243,9 +243,11 @@ class AlgoConfig:
             raise ConfigError("afterstate with the HAN encoder needs han_skip=True (the state)")
         if not -1.0 <= self.local_score < 1.0:
             raise ConfigError(f"local_score must lie in [-1, 1), got {self.local_score!r}")
-        if self.flight_prior and self.flight not in ("voronoi", "centroid"):
+        if self.flight_prior and self.flight != "voronoi":
             raise ConfigError(
-                f"flight_prior needs flight='voronoi' or 'centroid', not {self.flight!r}"
+                f"flight_prior needs flight='voronoi', not {self.flight!r} (its zero offset "
+                "is the k-means flight; the centroid encoding's sends UAVs that cover the "
+                "same MTs to one point)"
             )
         if self.layers < 1:
             raise ConfigError(f"layers must be >= 1, got {self.layers}")
@@ -305,6 +307,24 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "warmup_shares": "equal",
             "keep_bias": 3.0,
             "share_scale": 1.0,
+            "straight_through": True,
+            "han_skip": True,
+            "afterstate": True,
+            "gamma": 0.95,
+            "tau": 0.01,
+        },
+        "train": {"num_envs": 16, "updates_per_iter": 4, "warmup": 5_000},
+    },
+    # uavopt-v1 around the k-means prior: the flight an offset from the Voronoi
+    # centroid pulled to no offset, serving every covered MT, shares near equal
+    "uavopt-v2": {
+        "algo": {
+            "flight": "voronoi",
+            "flight_prior": 1.0,
+            "local_score": -1.0,
+            "warmup_shares": "equal",
+            "keep_bias": 3.0,
+            "share_scale": 0.25,
             "straight_through": True,
             "han_skip": True,
             "afterstate": True,

@@ -1,0 +1,87 @@
+"""What the learners' action priors are worth on calibrated-v1 before any learning.
+
+    python benchmarks/action_priors.py [--seeds 1000-1002] [--slots 20]
+
+1. Flight encodings at their zero offset (a = (0, 0, -1): no offset, lowest
+   altitude) in every slot, with the k-means hover heuristic's offloading and
+   shares, beside k-means itself: ``"voronoi"`` (the centroid of the MTs nearest to
+   the UAV) and ``"centroid"`` (the centroid of the MTs the UAV covers). Return,
+   share of slots with δ(t) ≥ δ_th, collisions.
+2. The local option: on ``--slots`` states along k-means trajectories (episode
+   seeds 0 and 1, every sixth slot), how many MTs that some UAV covers the slot
+   optimum (:func:`solvers.solve_slot`, hover flight) computes locally: the evidence
+   for a ``local_score`` below 0.
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import uavopt  # noqa: E402
+from rl.train import kmeans_demo  # noqa: E402
+from uavopt.env import ActionLayout, BatchedEnv  # noqa: E402
+from uavopt.env.actions import flight_target  # noqa: E402
+from uavopt.io import parse_seeds  # noqa: E402
+
+
+def flights(sc, seeds):
+    print("| flight | return | sem_ok | collisions |")
+    print("|---|---|---|---|")
+    for name in ("kmeans", "voronoi", "centroid"):
+        ret, ok, coll = [], [], 0
+        for seed in seeds:
+            env = BatchedEnv(sc, num_envs=None, seed=seed)
+            env.reset(seed)
+            total = 0.0
+            for _ in range(sc.horizon):
+                st = env.state
+                decision, target = kmeans_demo(sc, st)
+                if name != "kmeans":
+                    zero = np.tile([0.0, 0.0, -1.0], (sc.n_uav, 1))
+                    layout = ActionLayout(sc.n_uav, sc.n_mt, flight=name)
+                    cover = uavopt.channel_state(sc, st.uav_pos, st.mt_pos).cover
+                    target = flight_target(sc, layout, st.uav_pos, st.mt_pos, cover, zero)
+                _, r, _, _, info = env.step(env.encode(decision, target))
+                total += float(np.asarray(r)[0])
+                m = info["metrics"]
+                ok.append(float(m.similarity >= sc.delta_th))
+                coll += int(m.violations["collision"])
+            ret.append(total)
+        print(f"| {name} | {np.mean(ret):.1f} | {np.mean(ok):.3f} | {coll} |", flush=True)
+
+
+def local_option(sc, slots):
+    from solvers import solve_slot
+
+    local = covered = seen = 0
+    for seed in (0, 1):
+        rng = np.random.default_rng(seed)
+        st = uavopt.reset(sc, rng)
+        for t in range(6 * ((slots + 1) // 2)):
+            if t % 6 == 5 and seen < slots:
+                sol = solve_slot(sc, st, time_limit=20)
+                cov = uavopt.channel_state(sc, st.uav_pos, st.mt_pos).cover.any(0)
+                local += int(((sol.decision.offload < 0) & cov).sum())
+                covered += int(cov.sum())
+                seen += 1
+            st, _ = uavopt.step(sc, st, uavopt.policies.kmeans_hover(sc, st), rng)
+    print(f"slot optimum on {seen} slots: {local} of {covered} covered MTs computed locally")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", default="1000-1002")
+    p.add_argument("--slots", type=int, default=20)
+    args = p.parse_args()
+    sc = uavopt.load_scenario("calibrated-v1")
+    flights(sc, parse_seeds(args.seeds))
+    local_option(sc, args.slots)
+
+
+if __name__ == "__main__":
+    main()
