@@ -15,11 +15,19 @@ rollout, so the rollouts share their random numbers):
   (away), the rest of π's action kept, then π; the critic's difference
   ``Q(toward) - Q(away)`` against the Monte-Carlo difference.
 
+- offloading: the actions with every UAV's offloading scores replaced by those of
+  the k-means heuristic's offloading (each MT to its best-SINR covering UAV) and
+  by those of the worst one (each MT covered twice or more to its worst-SINR
+  covering UAV), the rest of π's action kept, then π; the critic's difference
+  against the Monte-Carlo one (mostly the slot's own reward: offloading has no
+  effect on later slots except through the batteries).
+
 The numbers say whether a learner's trouble is its critic (bad values or no sense
 of direction) or its actor (a critic that knows, an actor that does not follow).
 """
 
 import argparse
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -114,10 +122,31 @@ def main() -> None:
     for name, a in (("toward", a_to), ("away", a_away)):
         env.load_state_dict(saved)
         res[name] = (q_of(a), rollout(env, learner, cfg, dims, a, horizon, cfg.gamma))
-    dq = res["toward"][0] - res["away"][0]
-    dg = res["toward"][1] - res["away"][1]
+    _compare("flight toward the k-means targets minus away", res["toward"], res["away"])
+
+    # offloading: best-SINR covering UAV (k-means') against the worst-SINR one
+    env.load_state_dict(saved)
+    st = env.state
+    ch = uavopt.channel_state(sc, st.uav_pos, st.mt_pos)
+    sinr = np.where(ch.cover, ch.sinr, np.inf)
+    worst = np.where(kmeans.offload >= 0, np.argmin(sinr, axis=-2), -1)
+    bw, bw_mig, cpu = uavopt.policies.equal_shares(sc, worst, np.full_like(worst, -1))
+    bad = dataclasses.replace(kmeans, offload=worst, bw=bw, bw_mig=bw_mig, cpu=cpu)
+    off = slice(3, 3 + sc.n_mt)
+    a_best, a_worst = a_pi.copy(), a_pi.copy()
+    a_best[..., off] = env.encode(kmeans)[..., off]
+    a_worst[..., off] = env.encode(bad)[..., off]
+    for name, a in (("best", a_best), ("worst", a_worst)):
+        env.load_state_dict(saved)
+        res[name] = (q_of(a), rollout(env, learner, cfg, dims, a, horizon, cfg.gamma))
+    _compare("offloading to the best-SINR UAV minus the worst", res["best"], res["worst"])
+
+
+def _compare(what: str, a: tuple, b: tuple) -> None:
+    """Print the critic's and the Monte-Carlo difference of two one-slot actions."""
+    dq, dg = a[0] - b[0], a[1] - b[1]
     print(
-        f"flight toward the k-means targets minus away (one slot, then π): "
+        f"{what} (one slot, then π): "
         f"Monte-Carlo {dg.mean():+.3f} ± {dg.std():.3f}, critic {dq.mean():+.3f} "
         f"± {dq.std():.3f}, correlation {np.corrcoef(dq, dg)[0, 1]:.2f}, "
         f"sign agreement {np.mean(np.sign(dq) == np.sign(dg)):.2f}"

@@ -136,6 +136,11 @@ class AlgoConfig:
         critic_norm: layer normalisation (without affine parameters) before every
             hidden ReLU of the critic head, against the critic's extrapolation
             beyond the data that the actor exploits (RLPD, Ball et al. 2023).
+        decision_features: the critic head also reads the offloading the action's
+            scores decode to (:func:`rl.nets.decision_features`: each MT's soft
+            assignment to the UAVs, the expected gain of its serving link, each
+            UAV's expected load), computed from the global state and the action;
+            needs the global state (MLP critics, or HAN with ``han_skip``).
         local_score: the score an MT's local option has in the action decoding
             (:attr:`uavopt.env.ActionLayout.local_score`): an MT is computed locally
             when no covering UAV's score (in (-1, 1)) beats it. 0 (the sign of a
@@ -197,6 +202,7 @@ class AlgoConfig:
     han_skip: bool = False
     afterstate: bool = False
     critic_norm: bool = False
+    decision_features: bool = False
     local_score: float = 0.0
     flight_prior: float = 0.0
     n_step: int = 1
@@ -239,6 +245,8 @@ class AlgoConfig:
             raise ConfigError(
                 "afterstate needs flight='waypoint', 'centroid' or 'voronoi', not 'velocity'"
             )
+        if self.decision_features and self.encoder == "han" and not self.han_skip:
+            raise ConfigError("decision_features with the HAN encoder needs han_skip=True")
         if self.afterstate and self.encoder == "han" and not self.han_skip:
             raise ConfigError("afterstate with the HAN encoder needs han_skip=True (the state)")
         if not -1.0 <= self.local_score < 1.0:

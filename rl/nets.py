@@ -214,6 +214,8 @@ class Critic(nn.Module):
             if dims.geometry is None:
                 raise ValueError("afterstate features need Dims.geometry (rl.train.dims_of)")
             feat += afterstate_dim(dims)
+        if cfg.decision_features:
+            feat += decision_dim(dims)
         d_in = feat + dims.n_uav * dims.act_dim
         self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1, norm=cfg.critic_norm)
 
@@ -248,8 +250,11 @@ class Critic(nn.Module):
         ``(B, N, act_dim)``; with ``members = k`` only the first ``k`` ensemble heads
         (``(B, k)``, e.g. TD3's actor loss reads Q1 alone)."""
         parts = [x, action.reshape(action.shape[0], -1)]
-        if self.cfg.afterstate:  # the state is x's last state_dim columns
-            parts.insert(1, afterstate_features(self.dims, x[:, -self.dims.state_dim :], action))
+        state = x[:, -self.dims.state_dim :]  # with these features x ends with the state
+        if self.cfg.decision_features:
+            parts.insert(1, decision_features(self.cfg, self.dims, state, action))
+        if self.cfg.afterstate:
+            parts.insert(1, afterstate_features(self.dims, state, action))
         q = self.head.forward_shared(parts, members)
         return q.squeeze(-1)
 
@@ -257,6 +262,40 @@ class Critic(nn.Module):
         a, batch = _flat(action, 2)
         q = self.value(self.embed(self.prepare(inputs)), a)
         return q.reshape(*batch, self.ensemble)
+
+
+def decision_dim(dims: Dims) -> int:
+    """Width of :func:`decision_features`: N M + M + N."""
+    return dims.n_uav * dims.n_mt + dims.n_mt + dims.n_uav
+
+
+def decision_features(
+    cfg: AlgoConfig, dims: Dims, state: torch.Tensor, action: torch.Tensor
+) -> torch.Tensor:
+    """``(B, N M + M + N)`` the offloading the scores of ``action (B, N, A)`` decode
+    to, from the global state ``(B, state_dim)``: the soft assignment ``p (B, N, M)``
+    of each MT to each UAV (the softmax over {local at ``cfg.local_score``, the
+    covering UAVs' scores}, times the decoding's offload scale, as
+    :func:`uavopt.env.actions.relaxed_actions` relaxes the executed argmax), per MT
+    the expected normalised gain of its serving link ``Σ_n p_nm g_nm`` (the state's
+    gain feature), and per UAV its expected load ``Σ_m p_nm / M``.
+
+    The executed assignment is an argmax across agents of their scores (and the
+    link it gets decides the task's similarity), a function a critic reading raw
+    scores has to learn from data; measured in RESULTS.md §8 (the critic did not
+    tell the best-SINR UAV from the worst). Differentiable in the scores."""
+    n, m = dims.n_uav, dims.n_mt
+    b = state.shape[0]
+    base = 8 * n + 3 * m
+    cover = state[:, base : base + n * m].view(b, n, m) > 0.5
+    gain = state[:, base + n * m : base + 2 * n * m].view(b, n, m)
+    scale = ActionLayout(n, m).offload_scale
+    scores = action[..., 3 : 3 + m].masked_fill(~cover, -torch.inf)
+    local = torch.full_like(scores[:, :1], cfg.local_score)
+    p = torch.softmax(scale * torch.cat([local, scores], dim=1), dim=1)[:, 1:]  # (B, N, M)
+    served_gain = (p * gain).sum(1)
+    load = p.sum(-1) / m
+    return torch.cat([p.flatten(1), served_gain, load], dim=-1)
 
 
 def afterstate_dim(dims: Dims) -> int:

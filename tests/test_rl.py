@@ -1204,3 +1204,35 @@ def test_a_checkpoint_older_than_a_field_resumes_under_its_default(tmp_path):
     torch.save(s, ckpt)
     with pytest.raises(ValueError, match="another run"):
         train(dataclasses.replace(cfg, n_step=2), SC, 5, tc, tmp_path / "a", progress=False)
+
+
+@pytest.mark.parametrize("local_score", [0.0, -1.0])
+def test_decision_features_argmax_is_the_executed_offloading(local_score):
+    from rl.nets import decision_dim, decision_features
+
+    cfg = tiny("matd3", decision_features=True, local_score=local_score)
+    dims = dims_of(SC, cfg)
+    rng = np.random.default_rng(11)
+    st = uavopt.reset(SC, rng, (32,))
+    ch = channel_state(SC, st.uav_pos, st.mt_pos)
+    state = global_state(SC, st, ch, np.zeros_like(st.uav_pos))
+    raw = rng.uniform(-1, 1, (32, SC.n_uav, dims.act_dim))
+    a = torch.as_tensor(raw, dtype=torch.float32).requires_grad_(True)
+    feats = decision_features(cfg, dims, torch.as_tensor(state, dtype=torch.float32), a)
+    n, m = SC.n_uav, SC.n_mt
+    assert feats.shape == (32, decision_dim(dims))
+    p = feats[:, : n * m].reshape(32, n, m).detach().numpy()
+    dec = decode_actions(
+        SC, st, dims.to_env(torch.as_tensor(raw)).numpy(), ch, layout_of(n, m, cfg)
+    )
+    local = 1.0 - p.sum(1)  # the local option's probability
+    want = np.where(local >= p.max(1), -1, p.argmax(1))
+    np.testing.assert_array_equal(want, dec.offload)
+    assert (p[~ch.cover] == 0).all()
+    feats[:, n * m :].sum().backward()  # served gains and loads reach the scores
+    assert (a.grad[..., 3 : 3 + m] != 0).any()
+    critic = Critic(cfg, dims)
+    q = critic({"state": torch.as_tensor(state, dtype=torch.float32)}, a.detach())
+    assert q.shape == (32, 2)
+    with pytest.raises(ConfigError, match="decision_features"):
+        tiny("han-matd3", decision_features=True, han_skip=False)
