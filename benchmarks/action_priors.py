@@ -7,7 +7,9 @@
    shares, beside k-means itself: ``"voronoi"`` (the centroid of the MTs nearest to
    the UAV) and ``"centroid"`` (the centroid of the MTs the UAV covers). Return,
    share of slots with δ(t) ≥ δ_th, collisions.
-2. The local option: on ``--slots`` states along k-means trajectories (episode
+2. Shares: k-means' decisions with the exact KKT shares of
+   :func:`solvers.allocate` instead of equal ones (what learned shares could gain).
+3. The local option: on ``--slots`` states along k-means trajectories (episode
    seeds 0 and 1, every sixth slot), how many MTs that some UAV covers the slot
    optimum (:func:`solvers.solve_slot`, hover flight) computes locally: the evidence
    for a ``local_score`` below 0.
@@ -55,6 +57,29 @@ def flights(sc, seeds):
         print(f"| {name} | {np.mean(ret):.1f} | {np.mean(ok):.3f} | {coll} |", flush=True)
 
 
+def kkt_shares(sc, seeds):
+    import dataclasses
+
+    from solvers import allocate
+
+    for name in ("equal", "kkt"):
+        ret = []
+        for seed in seeds:
+            env = BatchedEnv(sc, num_envs=None, seed=seed)
+            env.reset(seed)
+            total = 0.0
+            for _ in range(sc.horizon):
+                st = env.state
+                d, target = kmeans_demo(sc, st)
+                if name == "kkt":
+                    k = allocate(sc, st, d.offload, d.migrate).decision
+                    d = dataclasses.replace(k, speed=d.speed, heading=d.heading, pitch=d.pitch)
+                _, r, _, _, _ = env.step(env.encode(d, target))
+                total += float(np.asarray(r)[0])
+            ret.append(total)
+        print(f"k-means with {name} shares: return {np.mean(ret):.1f}", flush=True)
+
+
 def local_option(sc, slots):
     from solvers import solve_slot
 
@@ -80,6 +105,7 @@ def main() -> None:
     args = p.parse_args()
     sc = uavopt.load_scenario("calibrated-v1")
     flights(sc, parse_seeds(args.seeds))
+    kkt_shares(sc, parse_seeds(args.seeds))
     local_option(sc, args.slots)
 
 

@@ -141,6 +141,13 @@ class AlgoConfig:
             assignment to the UAVs, the expected gain of its serving link, each
             UAV's expected load), computed from the global state and the action;
             needs the global state (MLP critics, or HAN with ``han_skip``).
+        reward_head: the critic is ``Q(s, a) = r̂(s, a) + γ V(s, φ(s, a))``: a reward
+            head r̂ fitted to the slot's reward (regression, no bootstrap) and a
+            value head V that reads the state and the afterstate features φ only,
+            fitted to the TD target less r̂. The next state depends on the action
+            only through the flight (the MTs move by themselves; the batteries
+            barely), so offloading, migration and shares reach Q through r̂, which
+            is learnt from the reward itself. Needs ``afterstate``.
         local_score: the score an MT's local option has in the action decoding
             (:attr:`uavopt.env.ActionLayout.local_score`): an MT is computed locally
             when no covering UAV's score (in (-1, 1)) beats it. 0 (the sign of a
@@ -203,6 +210,7 @@ class AlgoConfig:
     afterstate: bool = False
     critic_norm: bool = False
     decision_features: bool = False
+    reward_head: bool = False
     local_score: float = 0.0
     flight_prior: float = 0.0
     n_step: int = 1
@@ -245,6 +253,8 @@ class AlgoConfig:
             raise ConfigError(
                 "afterstate needs flight='waypoint', 'centroid' or 'voronoi', not 'velocity'"
             )
+        if self.reward_head and not self.afterstate:
+            raise ConfigError("reward_head needs afterstate=True (V reads the flight's geometry)")
         if self.decision_features and self.encoder == "han" and not self.han_skip:
             raise ConfigError("decision_features with the HAN encoder needs han_skip=True")
         if self.afterstate and self.encoder == "han" and not self.han_skip:

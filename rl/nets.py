@@ -214,10 +214,18 @@ class Critic(nn.Module):
             if dims.geometry is None:
                 raise ValueError("afterstate features need Dims.geometry (rl.train.dims_of)")
             feat += afterstate_dim(dims)
+        d_value = feat  # what the afterstate value head of reward_head reads
         if cfg.decision_features:
             feat += decision_dim(dims)
         d_in = feat + dims.n_uav * dims.act_dim
-        self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1, norm=cfg.critic_norm)
+        mlp = (cfg.hidden, cfg.layers, 1)
+        if cfg.reward_head:
+            # Q(s, a) = r̂(s, a) + γ V(s, afterstate): the action reaches V only
+            # through the flight's geometry
+            self.reward = StackedMLP(self.ensemble, d_in, *mlp, norm=cfg.critic_norm)
+            self.head = StackedMLP(self.ensemble, d_value, *mlp, norm=cfg.critic_norm)
+        else:
+            self.head = StackedMLP(self.ensemble, d_in, *mlp, norm=cfg.critic_norm)
 
     def prepare(self, inputs: dict[str, torch.Tensor]) -> Any:
         """What :meth:`embed` reads, from the inputs alone (data, no parameters; batch
@@ -249,14 +257,27 @@ class Critic(nn.Module):
         """``(B, E)`` values of features ``x (B, feat)`` (:meth:`embed`) and actions
         ``(B, N, act_dim)``; with ``members = k`` only the first ``k`` ensemble heads
         (``(B, k)``, e.g. TD3's actor loss reads Q1 alone)."""
-        parts = [x, action.reshape(action.shape[0], -1)]
+        q, r = self.value_and_reward(x, action, members)
+        return q if r is None else r + self.cfg.gamma * q
+
+    def value_and_reward(
+        self, x: torch.Tensor, action: torch.Tensor, members: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(Q, None)`` of :meth:`value`, or with ``reward_head`` ``(V, r̂)``: the
+        afterstate value ``V (B, E)`` and the slot's reward model ``r̂ (B, E)``, Q =
+        r̂ + γ V (the learner fits r̂ to the reward and V to the TD target - r̂)."""
         state = x[:, -self.dims.state_dim :]  # with these features x ends with the state
-        if self.cfg.decision_features:
-            parts.insert(1, decision_features(self.cfg, self.dims, state, action))
+        value = [x]
         if self.cfg.afterstate:
-            parts.insert(1, afterstate_features(self.dims, state, action))
-        q = self.head.forward_shared(parts, members)
-        return q.squeeze(-1)
+            value.append(afterstate_features(self.dims, state, action))
+        parts = list(value)
+        if self.cfg.decision_features:
+            parts.append(decision_features(self.cfg, self.dims, state, action))
+        parts.append(action.reshape(action.shape[0], -1))
+        if not self.cfg.reward_head:
+            return self.head.forward_shared(parts, members).squeeze(-1), None
+        r = self.reward.forward_shared(parts, members).squeeze(-1)
+        return self.head.forward_shared(value, members).squeeze(-1), r
 
     def forward(self, inputs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
         a, batch = _flat(action, 2)

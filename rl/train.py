@@ -214,6 +214,8 @@ def _fields(cfg: AlgoConfig, dims: Dims, sc: Scenario) -> dict[str, tuple[tuple[
     out["terminated"] = ((), f32)
     if cfg.n_step > 1:
         out["discount"] = ((), f32)  # γ^k (0 after a termination) of the bootstrap
+        if cfg.reward_head:
+            out["reward1"] = ((), f32)  # the first slot's reward, r̂'s target
     return out
 
 
@@ -227,11 +229,12 @@ class NStepWindow:
     then shorter, bootstrapping from the final observation). Each carries the
     first transition's observation and action, ``reward = Σ_k γ^k r_k`` (a
     termination stops the sum), the last one's ``next_*`` fields and ``discount =
-    γ^k`` of the bootstrap (0 after a termination).
+    γ^k`` of the bootstrap (0 after a termination); with ``reward1`` also the first
+    slot's reward as ``reward1`` (the target of a critic's reward head).
     """
 
-    def __init__(self, n: int, gamma: float) -> None:
-        self.n, self.gamma = int(n), float(gamma)
+    def __init__(self, n: int, gamma: float, reward1: bool = False) -> None:
+        self.n, self.gamma, self.reward1 = int(n), float(gamma), reward1
         self.held: list[dict[str, torch.Tensor]] = []
 
     def push(self, trans: dict[str, torch.Tensor], end: bool) -> list[dict[str, torch.Tensor]]:
@@ -252,6 +255,8 @@ class NStepWindow:
         out = {k: v for k, v in first.items() if not k.startswith("next_")}
         out.update({k: v for k, v in last.items() if k.startswith("next_")})
         out["reward"], out["discount"] = ret, disc
+        if self.reward1:
+            out["reward1"] = first["reward"]
         out["terminated"] = 1.0 - (disc > 0).to(disc.dtype)
         return out
 
@@ -367,7 +372,7 @@ def train(
     ep_lat = np.zeros(b)
     last_loss: dict[str, float] = {}
     ckpt = out / "checkpoint.pt"
-    window = NStepWindow(cfg.n_step, cfg.gamma) if cfg.n_step > 1 else None
+    window = NStepWindow(cfg.n_step, cfg.gamma, cfg.reward_head) if cfg.n_step > 1 else None
     if resume and ckpt.exists():
         s = torch.load(ckpt, map_location=device, weights_only=False)
         if s.get("format") != CHECKPOINT_FORMAT:

@@ -1236,3 +1236,26 @@ def test_decision_features_argmax_is_the_executed_offloading(local_score):
     assert q.shape == (32, 2)
     with pytest.raises(ConfigError, match="decision_features"):
         tiny("han-matd3", decision_features=True, han_skip=False)
+
+
+@pytest.mark.parametrize("n_step", [1, 2])
+def test_reward_head_critic_fits_the_reward_and_is_q_of_its_parts(tmp_path, n_step):
+    cfg = tiny("hybrid-han-matd3", flight="waypoint", afterstate=True, han_skip=True,
+               reward_head=True, decision_features=True, n_step=n_step)  # fmt: skip
+    dims = dims_of(SC, cfg)
+    critic = Critic(cfg, dims)
+    x = inputs((6,))
+    a = torch.rand(6, SC.n_uav, dims.act_dim) * 2 - 1
+    emb = critic.embed(critic.prepare(x))
+    v, r_hat = critic.value_and_reward(emb, a)
+    torch.testing.assert_close(critic.value(emb, a), r_hat + cfg.gamma * v)
+    # V does not read the offloading scores; r̂ does
+    a2 = a.clone()
+    a2[..., 3 : 3 + SC.n_mt] = -a2[..., 3 : 3 + SC.n_mt]
+    v2, r2 = critic.value_and_reward(emb, a2)
+    torch.testing.assert_close(v2, v)
+    assert not torch.allclose(r2, r_hat)
+    res = train(cfg, SC, 0, TC, tmp_path / "run", progress=False)
+    assert np.isfinite(list(res.final_eval.values())).all()
+    with pytest.raises(ConfigError, match="reward_head needs afterstate"):
+        tiny("matd3", reward_head=True, afterstate=False)
