@@ -294,10 +294,11 @@ def decision_features(
     cfg: AlgoConfig, dims: Dims, state: torch.Tensor, action: torch.Tensor
 ) -> torch.Tensor:
     """``(B, N M + M + N)`` the offloading the scores of ``action (B, N, A)`` decode
-    to, from the global state ``(B, state_dim)``: the soft assignment ``p (B, N, M)``
-    of each MT to each UAV (the softmax over {local at ``cfg.local_score``, the
-    covering UAVs' scores}, times the decoding's offload scale, as
-    :func:`uavopt.env.actions.relaxed_actions` relaxes the executed argmax), per MT
+    to, from the global state ``(B, state_dim)``: the assignment ``p (B, N, M)`` of
+    each MT to each UAV, the executed one-hot (the argmax over {local at
+    ``cfg.local_score``, the covering UAVs' scores}) with the gradient of its
+    relaxation (straight-through: the softmax of the scores times the decoding's
+    offload scale, as :func:`uavopt.env.actions.relaxed_actions` relaxes it), per MT
     the expected normalised gain of its serving link ``Σ_n p_nm g_nm`` (the state's
     gain feature), and per UAV its expected load ``Σ_m p_nm / M``.
 
@@ -313,7 +314,10 @@ def decision_features(
     scale = ActionLayout(n, m).offload_scale
     scores = action[..., 3 : 3 + m].masked_fill(~cover, -torch.inf)
     local = torch.full_like(scores[:, :1], cfg.local_score)
-    p = torch.softmax(scale * torch.cat([local, scores], dim=1), dim=1)[:, 1:]  # (B, N, M)
+    soft = torch.softmax(scale * torch.cat([local, scores], dim=1), dim=1)  # (B, N+1, M)
+    # the executed (argmax) assignment forward, the relaxed one's gradient backward
+    hard = F.one_hot(soft.argmax(1), n + 1).transpose(1, 2).to(soft.dtype)
+    p = (hard + (soft - soft.detach()))[:, 1:]  # (B, N, M)
     served_gain = (p * gain).sum(1)
     load = p.sum(-1) / m
     return torch.cat([p.flatten(1), served_gain, load], dim=-1)

@@ -1225,8 +1225,9 @@ def test_decision_features_argmax_is_the_executed_offloading(local_score):
     dec = decode_actions(
         SC, st, dims.to_env(torch.as_tensor(raw)).numpy(), ch, layout_of(n, m, cfg)
     )
-    local = 1.0 - p.sum(1)  # the local option's probability
-    want = np.where(local >= p.max(1), -1, p.argmax(1))
+    # the executed assignment itself: one-hot over the UAVs, none for a local MT
+    assert set(np.unique(p)) <= {0.0, 1.0}
+    want = np.where(p.sum(1) == 0, -1, p.argmax(1))
     np.testing.assert_array_equal(want, dec.offload)
     assert (p[~ch.cover] == 0).all()
     feats[:, n * m :].sum().backward()  # served gains and loads reach the scores
