@@ -9,7 +9,12 @@
    share of slots with δ(t) ≥ δ_th, collisions.
 2. Shares: k-means' decisions with the exact KKT shares of
    :func:`solvers.allocate` instead of equal ones (what learned shares could gain).
-3. The local option: on ``--slots`` states along k-means trajectories (episode
+3. What offloading is worth within a slot: along k-means trajectories, the slot's
+   reward with k-means' offloading (each MT to its best-SINR covering UAV) minus
+   the reward with each MT covered twice or more sent to its worst-SINR one (equal
+   shares both): the mean, the median, and the share of slots where the semantic
+   penalty differs (δ(t) on different sides of δ_th).
+4. The local option: on ``--slots`` states along k-means trajectories (episode
    seeds 0 and 1, every sixth slot), how many MTs that some UAV covers the slot
    optimum (:func:`solvers.solve_slot`, hover flight) computes locally: the evidence
    for a ``local_score`` below 0.
@@ -80,6 +85,34 @@ def kkt_shares(sc, seeds):
         print(f"k-means with {name} shares: return {np.mean(ret):.1f}", flush=True)
 
 
+def offloading_worth(sc, seeds):
+    import dataclasses
+
+    from uavopt.policies import equal_shares
+
+    diff, crossed = [], []
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        st = uavopt.reset(sc, rng)
+        for _ in range(sc.horizon):
+            best = uavopt.policies.kmeans_hover(sc, st)
+            ch = uavopt.channel_state(sc, st.uav_pos, st.mt_pos)
+            sinr = np.where(ch.cover, ch.sinr, np.inf)
+            worst = np.where(best.offload >= 0, np.argmin(sinr, axis=-2), -1)
+            bw, bw_mig, cpu = equal_shares(sc, worst, np.full_like(worst, -1))
+            bad = dataclasses.replace(best, offload=worst, bw=bw, bw_mig=bw_mig, cpu=cpu)
+            m_best, m_bad = uavopt.evaluate_slot(sc, st, best), uavopt.evaluate_slot(sc, st, bad)
+            diff.append(float(m_best.reward - m_bad.reward))
+            crossed.append(float(m_best.penalty != m_bad.penalty))
+            st, _ = uavopt.step(sc, st, best, rng)
+    d = np.array(diff)
+    print(
+        f"slot reward, best- minus worst-SINR offloading: mean {d.mean():+.4f}, median "
+        f"{np.median(d):+.4f}, penalty differs in {np.mean(crossed):.3f} of {len(d)} slots; "
+        f"mean where it does not {d[np.array(crossed) == 0].mean():+.4f}"
+    )
+
+
 def local_option(sc, slots):
     from solvers import solve_slot
 
@@ -106,6 +139,7 @@ def main() -> None:
     sc = uavopt.load_scenario("calibrated-v1")
     flights(sc, parse_seeds(args.seeds))
     kkt_shares(sc, parse_seeds(args.seeds))
+    offloading_worth(sc, parse_seeds(args.seeds))
     local_option(sc, args.slots)
 
 
