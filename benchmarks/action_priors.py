@@ -36,30 +36,38 @@ from uavopt.env.actions import flight_target  # noqa: E402
 from uavopt.io import parse_seeds  # noqa: E402
 
 
+def episode(sc, seed, decide):
+    """One episode in the environment of ``decide(state) -> (decision, flight target)``:
+    (return, per-slot δ(t) ≥ δ_th, collisions)."""
+    env = BatchedEnv(sc, num_envs=None, seed=seed)
+    env.reset(seed)
+    total, ok, coll = 0.0, [], 0
+    for _ in range(sc.horizon):
+        _, r, _, _, info = env.step(env.encode(*decide(env.state)))
+        total += float(np.asarray(r)[0])
+        ok.append(float(info["metrics"].similarity >= sc.delta_th))
+        coll += int(info["metrics"].violations["collision"])
+    return total, ok, coll
+
+
 def flights(sc, seeds):
     print("| flight | return | sem_ok | collisions |")
     print("|---|---|---|---|")
     for name in ("kmeans", "voronoi", "centroid"):
-        ret, ok, coll = [], [], 0
-        for seed in seeds:
-            env = BatchedEnv(sc, num_envs=None, seed=seed)
-            env.reset(seed)
-            total = 0.0
-            for _ in range(sc.horizon):
-                st = env.state
-                decision, target = kmeans_demo(sc, st)
-                if name != "kmeans":
-                    zero = np.tile([0.0, 0.0, -1.0], (sc.n_uav, 1))
-                    layout = ActionLayout(sc.n_uav, sc.n_mt, flight=name)
-                    cover = uavopt.channel_state(sc, st.uav_pos, st.mt_pos).cover
-                    target = flight_target(sc, layout, st.uav_pos, st.mt_pos, cover, zero)
-                _, r, _, _, info = env.step(env.encode(decision, target))
-                total += float(np.asarray(r)[0])
-                m = info["metrics"]
-                ok.append(float(m.similarity >= sc.delta_th))
-                coll += int(m.violations["collision"])
-            ret.append(total)
-        print(f"| {name} | {np.mean(ret):.1f} | {np.mean(ok):.3f} | {coll} |", flush=True)
+
+        def decide(st, name=name):
+            decision, target = kmeans_demo(sc, st)
+            if name != "kmeans":
+                zero = np.tile([0.0, 0.0, -1.0], (sc.n_uav, 1))
+                layout = ActionLayout(sc.n_uav, sc.n_mt, flight=name)
+                cover = uavopt.channel_state(sc, st.uav_pos, st.mt_pos).cover
+                target = flight_target(sc, layout, st.uav_pos, st.mt_pos, cover, zero)
+            return decision, target
+
+        runs = [episode(sc, seed, decide) for seed in seeds]
+        ret = np.mean([r[0] for r in runs])
+        ok = np.mean([x for r in runs for x in r[1]])
+        print(f"| {name} | {ret:.1f} | {ok:.3f} | {sum(r[2] for r in runs)} |", flush=True)
 
 
 def kkt_shares(sc, seeds):
@@ -68,21 +76,16 @@ def kkt_shares(sc, seeds):
     from solvers import allocate
 
     for name in ("equal", "kkt"):
-        ret = []
-        for seed in seeds:
-            env = BatchedEnv(sc, num_envs=None, seed=seed)
-            env.reset(seed)
-            total = 0.0
-            for _ in range(sc.horizon):
-                st = env.state
-                d, target = kmeans_demo(sc, st)
-                if name == "kkt":
-                    k = allocate(sc, st, d.offload, d.migrate).decision
-                    d = dataclasses.replace(k, speed=d.speed, heading=d.heading, pitch=d.pitch)
-                _, r, _, _, _ = env.step(env.encode(d, target))
-                total += float(np.asarray(r)[0])
-            ret.append(total)
-        print(f"k-means with {name} shares: return {np.mean(ret):.1f}", flush=True)
+
+        def decide(st, name=name):
+            d, target = kmeans_demo(sc, st)
+            if name == "kkt":
+                k = allocate(sc, st, d.offload, d.migrate).decision
+                d = dataclasses.replace(k, speed=d.speed, heading=d.heading, pitch=d.pitch)
+            return d, target
+
+        ret = np.mean([episode(sc, seed, decide)[0] for seed in seeds])
+        print(f"k-means with {name} shares: return {ret:.1f}", flush=True)
 
 
 def offloading_worth(sc, seeds):

@@ -162,16 +162,29 @@ def test_waypoint_flight_flies_to_the_target_and_hovers_there(preset):
     np.testing.assert_allclose(env.state.uav_pos, target[:8], atol=1e-6)
 
 
-def test_centroid_flight_aims_at_the_covered_mts():
+def _aimed_at(sc, state, ch, b, n, flight):
+    """The MTs whose centroid the zero offset of ``flight`` sends UAV n of entry b to
+    (loop-per-entity reference): those it covers, or those nearer to it than to any
+    other UAV in the plane (first UAV on ties)."""
+    if flight == "centroid":
+        return np.flatnonzero(ch.cover[b, n])
+    q, p = state.uav_pos[b, :, :2], state.mt_pos[b, :, :2]
+    owner = [int(np.argmin([np.hypot(*(p[m] - q[k])) for k in range(sc.n_uav)]))
+             for m in range(sc.n_mt)]  # fmt: skip
+    return [m for m in range(sc.n_mt) if owner[m] == n]
+
+
+@pytest.mark.parametrize("flight", ["centroid", "voronoi"])
+def test_offset_flight_at_zero_aims_at_its_centroid(flight):
     sc, state, ch, raw = _setup("calibrated-v1", 5, batch=(32,))
-    layout = ActionLayout(sc.n_uav, sc.n_mt, flight="centroid")
+    layout = ActionLayout(sc.n_uav, sc.n_mt, flight=flight)
     zero = np.zeros_like(raw)
     zero[..., 2] = -1.0  # z_min
     dec = decode_actions(sc, state, zero, ch, layout)
     nxt = uavopt.mobility.fly(sc, state.uav_pos, dec.speed, dec.heading, dec.pitch)
     for b in range(32):
         for n in range(sc.n_uav):
-            mts = state.mt_pos[b, ch.cover[b, n], :2]
+            mts = state.mt_pos[b, _aimed_at(sc, state, ch, b, n, flight), :2]
             c = mts.mean(0) if len(mts) else state.uav_pos[b, n, :2]
             goal = np.array([*c, sc.z_min])
             d = np.linalg.norm(goal - state.uav_pos[b, n])
@@ -180,23 +193,9 @@ def test_centroid_flight_aims_at_the_covered_mts():
             assert np.linalg.norm(goal - nxt[b, n]) == pytest.approx(want, abs=1e-6)
 
 
-def test_voronoi_flight_at_zero_is_a_lloyd_step_and_repeated_it_is_kmeans_hover():
-    sc, state, ch, raw = _setup("calibrated-v1", 5, batch=(32,))
+def test_voronoi_flight_at_zero_flown_every_slot_is_kmeans_hover():
+    sc = uavopt.load_scenario("calibrated-v1")
     layout = ActionLayout(sc.n_uav, sc.n_mt, flight="voronoi")
-    zero = np.zeros_like(raw)
-    zero[..., 2] = -1.0  # z_min
-    dec = decode_actions(sc, state, zero, ch, layout)
-    nxt = uavopt.mobility.fly(sc, state.uav_pos, dec.speed, dec.heading, dec.pitch)
-    for b in range(32):
-        q, p = state.uav_pos[b, :, :2], state.mt_pos[b, :, :2]
-        owner = [int(np.argmin([np.hypot(*(p[m] - q[n])) for n in range(sc.n_uav)]))
-                 for m in range(sc.n_mt)]  # fmt: skip
-        for n in range(sc.n_uav):
-            mts = p[[m for m in range(sc.n_mt) if owner[m] == n]]
-            c = mts.mean(0) if len(mts) else q[n]
-            goal = np.array([*c, sc.z_min])
-            want = max(np.linalg.norm(goal - state.uav_pos[b, n]) - sc.v_max * sc.dt, 0.0)
-            assert np.linalg.norm(goal - nxt[b, n]) == pytest.approx(want, abs=1e-6)
     # flown every slot with k-means offloading, it is the k-means hover heuristic
     rng_a, rng_b = np.random.default_rng(2), np.random.default_rng(2)
     a = b = uavopt.reset(sc, np.random.default_rng(1))

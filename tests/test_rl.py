@@ -1109,15 +1109,19 @@ def test_the_benchmarks_attention_free_bound_replaces_the_attention_of_every_enc
     assert torch.isfinite(out["critic_loss"]) and torch.isfinite(out["actor_loss"])
 
 
+def _hover_states(rng, batch):
+    """Random reset states ``(batch,)``, their channel and global state (velocity 0)."""
+    st = uavopt.reset(SC, rng, (batch,))
+    ch = channel_state(SC, st.uav_pos, st.mt_pos)
+    return st, ch, global_state(SC, st, ch, np.zeros_like(st.uav_pos))
+
+
 @pytest.mark.parametrize("flight", ["waypoint", "centroid", "voronoi"])
 def test_afterstate_features_are_the_environments_next_geometry(flight):
     cfg = tiny("matd3", flight=flight, afterstate=True)
     dims = dims_of(SC, cfg)
     rng = np.random.default_rng(3)
-    st = uavopt.reset(SC, rng, (16,))
-    ch = channel_state(SC, st.uav_pos, st.mt_pos)
-    vel = np.zeros_like(st.uav_pos)
-    state = global_state(SC, st, ch, vel)
+    st, ch, state = _hover_states(rng, 16)
     raw = rng.uniform(-1, 1, (16, SC.n_uav, dims.act_dim))
     raw[:4, :, :3] = rng.uniform(-0.05, 0.05, (4, SC.n_uav, 3))  # near targets too
     feats = afterstate_features(
@@ -1213,9 +1217,7 @@ def test_decision_features_argmax_is_the_executed_offloading(local_score):
     cfg = tiny("matd3", decision_features=True, local_score=local_score)
     dims = dims_of(SC, cfg)
     rng = np.random.default_rng(11)
-    st = uavopt.reset(SC, rng, (32,))
-    ch = channel_state(SC, st.uav_pos, st.mt_pos)
-    state = global_state(SC, st, ch, np.zeros_like(st.uav_pos))
+    st, ch, state = _hover_states(rng, 32)
     raw = rng.uniform(-1, 1, (32, SC.n_uav, dims.act_dim))
     a = torch.as_tensor(raw, dtype=torch.float32).requires_grad_(True)
     feats = decision_features(cfg, dims, torch.as_tensor(state, dtype=torch.float32), a)
