@@ -311,10 +311,10 @@ def decision_features(
     base = 8 * n + 3 * m
     cover = state[:, base : base + n * m].view(b, n, m) > 0.5
     gain = state[:, base + n * m : base + 2 * n * m].view(b, n, m)
-    scale = ActionLayout(n, m).offload_scale
+    layout = layout_of(n, m, cfg)  # the decoding's offload scale and local score
     scores = action[..., 3 : 3 + m].masked_fill(~cover, -torch.inf)
-    local = torch.full_like(scores[:, :1], cfg.local_score)
-    soft = torch.softmax(scale * torch.cat([local, scores], dim=1), dim=1)  # (B, N+1, M)
+    local = torch.full_like(scores[:, :1], layout.local_score)
+    soft = torch.softmax(layout.offload_scale * torch.cat([local, scores], dim=1), dim=1)
     # the executed (argmax) assignment forward, the relaxed one's gradient backward
     hard = F.one_hot(soft.argmax(1), n + 1).transpose(1, 2).to(soft.dtype)
     p = (hard + (soft - soft.detach()))[:, 1:]  # (B, N, M)
