@@ -160,6 +160,13 @@ class AlgoConfig:
             k-means hover flight, so the actor leaves it only where the critic's
             gradient outweighs the pull (residual learning around a prior). Needs
             the ``"voronoi"`` encoding; 0 turns it off.
+        link_prior: β of the offloading scores' link bias in the action decoding
+            (:attr:`uavopt.env.ActionLayout.link_prior`, :func:`uavopt.env.
+            actions.link_bias`): a UAV's score is its action plus β times its
+            uplink's SINR shortfall below the MT's best covering link (in units of
+            10 dB, clipped at 1). A zero action then offloads every MT to its
+            best-SINR UAV, as k-means does, and the actor learns a residual around
+            it; in [0, 1 - local_score). 0 turns it off.
         n_step: the critic's target sums ``n_step`` rewards before it bootstraps,
             ``y = Σ_{k<n} γ^k r_{t+k} + γ^n Q'(s_{t+n}, π'(s_{t+n}))`` (shorter at the
             episode's end, where it bootstraps from the final observation), so a
@@ -213,6 +220,7 @@ class AlgoConfig:
     reward_head: bool = False
     local_score: float = 0.0
     flight_prior: float = 0.0
+    link_prior: float = 0.0
     n_step: int = 1
     preset: str = "paper"
 
@@ -261,6 +269,16 @@ class AlgoConfig:
             raise ConfigError("afterstate with the HAN encoder needs han_skip=True (the state)")
         if not -1.0 <= self.local_score < 1.0:
             raise ConfigError(f"local_score must lie in [-1, 1), got {self.local_score!r}")
+        if not 0.0 <= self.link_prior < 1.0 - self.local_score:
+            raise ConfigError(
+                f"link_prior must lie in [0, 1 - local_score) = [0, {1.0 - self.local_score:g}) "
+                f"(every decision stays representable), got {self.link_prior!r}"
+            )
+        if self.link_prior and self.decision_features:
+            raise ConfigError(
+                "decision_features reads the raw offloading scores; it cannot be combined "
+                "with link_prior (set one of them to 0)"
+            )
         if self.flight_prior and self.flight != "voronoi":
             raise ConfigError(
                 f"flight_prior needs flight='voronoi', not {self.flight!r} (its zero offset "
@@ -340,6 +358,24 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "flight": "voronoi",
             "flight_prior": 1.0,
             "local_score": -1.0,
+            "warmup_shares": "equal",
+            "keep_bias": 3.0,
+            "share_scale": 0.25,
+            "straight_through": True,
+            "han_skip": True,
+            "afterstate": True,
+            "gamma": 0.95,
+            "tau": 0.01,
+        },
+        "train": {"num_envs": 16, "updates_per_iter": 4, "warmup": 5_000},
+    },
+    # uavopt-v2 with the offloading a residual around each MT's best-SINR link
+    "uavopt-v3": {
+        "algo": {
+            "flight": "voronoi",
+            "flight_prior": 1.0,
+            "local_score": -1.0,
+            "link_prior": 1.5,
             "warmup_shares": "equal",
             "keep_bias": 3.0,
             "share_scale": 0.25,

@@ -388,9 +388,14 @@ def _div(x: torch.Tensor, tau: float) -> torch.Tensor:
 
 def layout_of(n_uav: int, n_mt: int, cfg: AlgoConfig) -> ActionLayout:
     """The environment's action decoding of an algorithm (flight encoding, share
-    scale and local score from its config)."""
+    scale, local score and link prior from its config)."""
     return ActionLayout(
-        n_uav, n_mt, share_scale=cfg.share_scale, flight=cfg.flight, local_score=cfg.local_score
+        n_uav,
+        n_mt,
+        share_scale=cfg.share_scale,
+        flight=cfg.flight,
+        local_score=cfg.local_score,
+        link_prior=cfg.link_prior,
     )
 
 

@@ -1,6 +1,8 @@
 """Environments, action encoding, observations and the heterogeneous graph."""
 
+import dataclasses
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -273,6 +275,53 @@ def test_decoding_follows_the_documented_rules():
                 np.testing.assert_allclose(dec.bw[b, m], share[m], rtol=1e-12)
 
 
+def _link_bias_reference(sc, ch, beta):
+    """Loop-per-entity SPEC reading of the link bias: per MT, per covering UAV, β times
+    the clipped SINR shortfall [dB] below the best covering UAV, / 10 dB."""
+    out = np.zeros(ch.sinr.shape)
+    for idx in np.ndindex(ch.sinr.shape[:-2]):
+        for m in range(sc.n_mt):
+            cov = [n for n in range(sc.n_uav) if ch.cover[idx][n, m]]
+            if not cov:
+                continue
+            best = max(10 * math.log10(ch.sinr[idx][n, m]) for n in cov)
+            for n in cov:
+                short = (10 * math.log10(ch.sinr[idx][n, m]) - best) / 10.0
+                out[idx][n, m] = beta * min(max(short, -1.0), 0.0)
+    return out
+
+
+def test_link_prior_zero_action_offloads_to_the_best_link_and_keeps_decisions_representable():
+    from uavopt.env import encode_decision
+    from uavopt.env.actions import link_bias
+
+    sc, state, ch, raw = _setup("calibrated-v1", 5, batch=(24,), r_u2m=600.0)
+    assert (ch.cover.sum(-2) >= 2).mean() > 0.3  # many MTs have a choice of UAV
+    lay = ActionLayout(sc.n_uav, sc.n_mt, local_score=-1.0, link_prior=1.5, flight="voronoi")
+    np.testing.assert_allclose(link_bias(lay, ch), _link_bias_reference(sc, ch, 1.5), atol=1e-12)
+    zero = np.zeros_like(raw)
+    dec = decode_actions(sc, state, zero, ch, lay)
+    np.testing.assert_array_equal(dec.offload, uavopt.policies.best_sinr_offload(sc, state))
+    # uniform raw scores: the decoding follows score + bias, documented rule
+    dec = decode_actions(sc, state, raw, ch, lay)
+    score = np.where(ch.cover, raw[..., lay.slices["offload"]] + link_bias(lay, ch), -np.inf)
+    best = np.argmax(score, axis=-2)
+    top = np.take_along_axis(score, best[..., None, :], -2)[..., 0, :]
+    np.testing.assert_array_equal(dec.offload, np.where(top > lay.local_score, best, -1))
+    # every MT to its worst covering UAV (against the bias), and some local: representable
+    worst = np.argmin(np.where(ch.cover, ch.sinr, np.inf), axis=-2)
+    covered = ch.cover.any(-2)
+    rng = np.random.default_rng(3)
+    off = np.where(covered & (rng.random(covered.shape) < 0.8), worst, -1)
+    kmeans = uavopt.policies.kmeans_hover(sc, state)
+    want = dataclasses.replace(kmeans, offload=off, migrate=np.full_like(off, -1))
+    for layout in (lay, ActionLayout(sc.n_uav, sc.n_mt, local_score=0.0, link_prior=0.99)):
+        back = decode_actions(sc, state, encode_decision(sc, state, want, ch, layout), ch, layout)
+        np.testing.assert_array_equal(back.offload, off)
+    with pytest.raises(ValueError, match="link_prior must lie in"):
+        ActionLayout(sc.n_uav, sc.n_mt, local_score=0.0, link_prior=1.0)
+
+
 def test_bad_actions_name_the_problem():
     sc, state, ch, raw = _setup("calibrated-v1", 0, batch=(2,))
     raw[1, 2, 5] = 1.5
@@ -310,12 +359,14 @@ def test_relaxed_gradients_reach_every_action_component(flight):
 
 
 @pytest.mark.parametrize("preset", PRESETS)
-def test_noise_free_relaxation_argmax_is_the_executed_decision(preset):
-    sc, state, ch, raw = _setup(preset, 2, batch=(32,))
-    dec = decode_actions(sc, state, raw, ch)
+@pytest.mark.parametrize(("local_score", "link_prior"), [(0.0, 0.0), (-1.0, 1.5)])
+def test_noise_free_relaxation_argmax_is_the_executed_decision(preset, local_score, link_prior):
+    sc, state, ch, raw = _setup(preset, 2, batch=(32,), r_u2m=600.0)
+    lay = ActionLayout(sc.n_uav, sc.n_mt, local_score=local_score, link_prior=link_prior)
+    dec = decode_actions(sc, state, raw, ch, lay)
     st_t = state.to("cpu")
     ch_t = uavopt.channel_state(sc, st_t.uav_pos, st_t.mt_pos)
-    rel = relaxed_actions(sc, st_t, torch.as_tensor(raw), ch_t, tau=1.0)
+    rel = relaxed_actions(sc, st_t, torch.as_tensor(raw), ch_t, tau=1.0, layout=lay)
     np.testing.assert_array_equal(rel.offload.argmax(-1).numpy() - 1, dec.offload)
     targets = uavopt.env.migration_targets(sc.n_uav)
     serv = np.where(dec.offload >= 0, dec.offload, 0)

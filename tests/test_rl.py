@@ -235,6 +235,22 @@ def test_bad_config_values_name_the_key():
         get_config("han-matd3", flight="waypoint", flight_prior=1.0)
     with pytest.raises(ConfigError, match="n_step"):
         get_config("han-matd3", n_step=0)
+    with pytest.raises(
+        ConfigError, match=r"link_prior must lie in \[0, 1 - local_score\) = \[0, 1\)"
+    ):
+        get_config("han-matd3", link_prior=1.0)
+    with pytest.raises(ConfigError, match="decision_features"):
+        get_config("matd3", link_prior=0.5, decision_features=True)
+
+
+def test_link_prior_reaches_the_policy_decoding():
+    cfg = get_config("han-matd3", preset="uavopt-v3")
+    layout = layout_of(SC.n_uav, SC.n_mt, cfg)
+    assert (layout.link_prior, layout.local_score, layout.flight) == (1.5, -1.0, "voronoi")
+    st = uavopt.reset(SC, np.random.default_rng(4))
+    ch = channel_state(SC, st.uav_pos, st.mt_pos)
+    dec = decode_actions(SC, st, np.zeros((SC.n_uav, layout.dim)), ch, layout)
+    np.testing.assert_array_equal(dec.offload, uavopt.policies.best_sinr_offload(SC, st))
 
 
 def test_local_score_makes_serving_the_default_and_the_prior_pulls_to_kmeans_flight():

@@ -42,7 +42,12 @@ constraint of SPEC §2 and §6:
   (a = 0 level, ±1 the steepest climb or descent allowed). It keeps the altitude
   but not the horizontal box, and a = 0 flies at v_max/2.
 - each MT goes to the covering UAV with the highest score, or stays local when no
-  covering UAV's score beats :attr:`ActionLayout.local_score` (0);
+  covering UAV's score beats :attr:`ActionLayout.local_score` (0). With
+  :attr:`ActionLayout.link_prior` β > 0 a UAV's score is its action plus
+  ``β · clip((SINR_dB - best SINR_dB) / LINK_SPAN_DB, -1, 0)``, the MT's best
+  covering link (SPEC §4) scoring no bias: a = 0 offloads every MT to its
+  best-SINR UAV (the k-means heuristic's offloading), and the action is a
+  residual around it (:func:`link_bias`);
 - a served task follows its serving UAV's migration logits, over keep and the linked
   neighbours only;
 - shares are softmaxes (logits times :attr:`ActionLayout.share_scale`) over the tasks
@@ -75,6 +80,7 @@ __all__ = [
     "decode_actions",
     "encode_decision",
     "flight_of",
+    "link_bias",
     "migration_targets",
     "relaxed_actions",
     "waypoint_target",
@@ -83,6 +89,11 @@ __all__ = [
 
 #: The flight encodings of :attr:`ActionLayout.flight`.
 FLIGHT_ENCODINGS = ("waypoint", "centroid", "velocity", "voronoi")
+
+#: [dB] the SINR shortfall below an MT's best covering link at which
+#: :func:`link_bias` reaches its full -β (MTs covered twice on k-means' flight have
+#: links 7.5-11.7 dB apart, 10th-90th percentile; RESULTS.md §8.8)
+LINK_SPAN_DB = 10.0
 
 
 class ActionError(ValueError):
@@ -105,6 +116,10 @@ class ActionLayout:
             ``"centroid"`` (a target relative to the centroid of the covered MTs),
             ``"voronoi"`` (relative to the centroid of the MTs nearest to the UAV)
             or ``"velocity"`` (the paper's speed, heading, pitch).
+        link_prior: β of :func:`link_bias`, added to the offloading scores (0: none);
+            in [0, 1 - local_score), so that a score of 1 on any covering UAV
+            still beats -1 on the others and the local option (every decision
+            stays representable, :func:`encode_decision`).
     """
 
     n_uav: int
@@ -113,6 +128,7 @@ class ActionLayout:
     share_scale: float = 4.0
     offload_scale: float = 4.0
     flight: str = "waypoint"
+    link_prior: float = 0.0
 
     def __post_init__(self) -> None:
         if self.flight not in FLIGHT_ENCODINGS:
@@ -120,6 +136,11 @@ class ActionLayout:
         if not -1.0 <= self.local_score < 1.0:
             raise ValueError(
                 f"local_score must lie in [-1, 1) (scores do), got {self.local_score!r}"
+            )
+        if not 0.0 <= self.link_prior < 1.0 - self.local_score:
+            raise ValueError(
+                f"link_prior must lie in [0, 1 - local_score) = [0, {1.0 - self.local_score:g}) "
+                f"(so that every decision stays representable), got {self.link_prior!r}"
             )
 
     @property
@@ -310,6 +331,22 @@ def flight_of(
     return _fly_to(sc, uav_pos, flight_target(sc, layout, uav_pos, mt_pos, cover, raw))
 
 
+def link_bias(layout: ActionLayout, channel: Channel) -> Any:
+    """``(..., N, M)`` the offloading-score bias ``β · clip((SINR_dB(n, m) - max_n'
+    SINR_dB(n', m)) / LINK_SPAN_DB, -1, 0)`` over the UAVs covering MT m (0 on an
+    MT's best covering link, down to -β; 0 where UAV n does not cover m), β =
+    :attr:`ActionLayout.link_prior`; the backend of ``channel``. Each UAV measures
+    its own uplinks; the best one among the covering UAVs is what k-means'
+    offloading (:func:`uavopt.policies.best_sinr_offload`) picks."""
+    xp = bk.namespace(channel.sinr)
+    cover = channel.cover
+    db = 10.0 * xp.log10(xp.where(cover, channel.sinr, 1.0) + 1e-300)
+    masked = xp.where(cover, db, -np.inf)
+    top = masked.max(axis=-2, keepdims=True) if not bk.is_torch(db) else masked.amax(-2, True)
+    rel = xp.where(cover, (db - xp.where(xp.isfinite(top), top, 0.0)) / LINK_SPAN_DB, 0.0)
+    return layout.link_prior * xp.clip(rel, -1.0, 0.0)
+
+
 def _masked_softmax(logits: Any, mask: Any, axis: int = -1) -> Any:
     """Softmax of ``logits`` over the entries where ``mask``; 0 elsewhere and on rows
     without any entry."""
@@ -359,7 +396,8 @@ def decode_actions(
     speed, heading, pitch = flight_of(sc, layout, like, state.mt_pos, channel.cover, p["flight"])
 
     # offloading: the covering UAV with the best score, if it beats the local option
-    score = xp.where(channel.cover, p["offload"], -np.inf)  # (..., N, M)
+    raw = p["offload"] + link_bias(layout, channel) if layout.link_prior else p["offload"]
+    score = xp.where(channel.cover, raw, -np.inf)  # (..., N, M)
     best = xp.argmax(score, axis=-2)  # (..., M)
     best_score = bk.take_along(score, best[..., None, :], axis=-2)[..., 0, :]
     offload = xp.where(best_score > layout.local_score, best, -1)
@@ -469,7 +507,11 @@ def relaxed_actions(
 
     # offloading over {local, UAV 0..N-1}
     local = torch.full_like(p["offload"][..., :1, :], layout.local_score)
-    scores = torch.cat([local, p["offload"]], dim=-2) * layout.offload_scale  # (..., N+1, M)
+    raw = p["offload"]
+    if layout.link_prior:
+        sinr = torch.as_tensor(channel.sinr, dtype=torch.float64, device=dev)
+        raw = raw + link_bias(layout, channel._replace(cover=cover, sinr=sinr))
+    scores = torch.cat([local, raw], dim=-2) * layout.offload_scale  # (..., N+1, M)
     opts = torch.cat([torch.ones_like(cover[..., :1, :]), cover], dim=-2)
     p_off = _gumbel_softmax(scores.transpose(-1, -2), opts.transpose(-1, -2), tau, generator)
 
@@ -523,7 +565,10 @@ def encode_decision(
     - offloading: an MT served by its best-similarity covering UAV gets scores
       0.05 + 0.95 δ_nm / g1 from every covering UAV (-1 from the others), so the
       argmax is the server and each score follows from the UAV's own link; any other
-      served MT gets 1 from its server and -1 elsewhere; a local MT -1 everywhere;
+      served MT gets 1 from its server and -1 elsewhere; a local MT -1 everywhere
+      (with :attr:`ActionLayout.link_prior` β: the best link's bias is 0 and the
+      others' ≤ 0, so the graded argmax stays; 1 + bias ≥ 1 - β still beats the
+      local score and every other UAV's -1 + bias ≤ -1);
     - migration: the one-hot of the chosen option (keep, or the target UAV);
     - shares: logits ``log(share / largest share) / share_scale`` over each UAV's
       tasks, clipped at -1 (ratios beyond e^share_scale are not representable and
