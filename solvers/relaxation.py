@@ -15,13 +15,25 @@ share and epigraph variable that only they use. A deep node is then a smaller co
 program, and building it from index arithmetic costs far less than cvxpy's
 canonicalisation (the profile of ``solve_slot`` at M = 10 had that at a third of the
 time of a node). Clarabel is called on the matrices as built.
+
+The value returned is a **certified** lower bound, not Clarabel's objective: an
+interior-point solution meets its tolerances only approximately, and its primal and
+dual objectives were seen above the relaxation's true optimum (by up to 3e-6
+relative). The bound is evaluated from Clarabel's dual point ``z`` by weak duality
+after making ``z`` exactly dual feasible, in the manner of Neumaier and Shcherbina
+(2004, "Safe bounds in linear and mixed-integer linear programming"), extended to the
+second-order cones (:func:`certified_bound`). Infeasibility is decided exactly by a
+linear test, never from a solver status (:func:`similarity_reachable`).
 """
 
 import warnings
+from typing import Any
 
 import numpy as np
 
-__all__ = ["conic_relaxation"]
+__all__ = ["certified_bound", "conic_relaxation", "similarity_reachable"]
+
+_EPS = np.finfo(float).eps
 
 _STATUS = {
     "Solved": "optimal",
@@ -36,6 +48,104 @@ def _pairs(mt: np.ndarray, uav: np.ndarray, n: int) -> tuple[np.ndarray, np.ndar
     key = mt * n + uav
     uniq, inv = np.unique(key, return_inverse=True)
     return uniq, inv
+
+
+def similarity_reachable(opts: dict[str, np.ndarray], allowed: np.ndarray, delta_th: float) -> bool:
+    """Whether the relaxation with the options ``allowed (M, 1 + N²)`` is feasible:
+    Σ_m max over m's allowed options of δ (local: 0) ≥ M δ_th (the similarity
+    constraint at its most favourable choice; every other constraint of the
+    relaxation can always be met, with positive shares on every pool), and every MT
+    keeps an option. Exact up to the rounding of one sum of M terms, which is
+    resolved towards "reachable" (the bound then stays valid)."""
+    m, _cols = allowed.shape
+    n = opts["a"].shape[1]
+    if not allowed.any(axis=1).all():
+        return False
+    sim = np.zeros((m, allowed.shape[1]))
+    sim[:, 1:] = np.repeat(opts["delta"], n, axis=1)  # option (s, k) has δ_{m,s}
+    best = np.where(allowed, sim, -np.inf).max(axis=1)
+    total = float(np.sum(best))
+    return total >= m * delta_th - 4 * m * _EPS * max(1.0, float(np.abs(best).sum()))
+
+
+def certified_bound(
+    q: np.ndarray,
+    a_mat: "Any",
+    b_vec: np.ndarray,
+    n_zero: int,
+    n_nonneg: int,
+    z: np.ndarray,
+    upper: np.ndarray,
+) -> float:
+    """A lower bound on ``min q'x s.t. A x + s = b, s ∈ K``, valid whatever the
+    accuracy of the dual point ``z`` it is computed from.
+
+    K is {0}^n_zero × R+^n_nonneg × SOC(3)^k (Clarabel's order). For any ẑ in the
+    dual cone K* and any feasible x, ẑ's ≥ 0 gives q'x ≥ r'x - b'ẑ with the dual
+    residual r = q + A'ẑ, so ``q'x ≥ -b'ẑ + Σ_i min(0, r_i) upper_i`` when
+    0 ≤ x ≤ upper. ẑ is z made exactly dual feasible: nonnegative parts clipped at
+    0; in each cone (z0, z1, z2) z0 raised to ‖(z1, z2)‖ if below; and, for every
+    variable without a finite upper bound (an epigraph), every cone whose row holds
+    it scaled down until that variable's residual is positive (a cone stays a cone
+    under scaling; these rows have b = 0, so the objective -b'ẑ does not change).
+    Rounding errors of r and b'ẑ are bounded (γ_k of Higham's standard model) and
+    subtracted, so the value is ≤ the true optimum in exact arithmetic.
+
+    Args:
+        q: ``(n,)`` objective; a_mat: ``(rows, n)`` sparse; b_vec: ``(rows,)``.
+        n_zero, n_nonneg: sizes of the zero and nonnegative cones; the rest are
+            SOC(3) cones, first entry first.
+        z: ``(rows,)`` Clarabel's dual point.
+        upper: ``(n,)`` an upper bound of each variable over the feasible set (every
+            variable is ≥ 0 by a nonnegative row); ``inf`` where there is none.
+
+    Returns:
+        The bound; ``-inf`` when no finite certificate follows from ``z``.
+    """
+    z = np.array(z, dtype=float)
+    if not np.isfinite(z).all():
+        return -np.inf
+    nn = slice(n_zero, n_zero + n_nonneg)
+    z[nn] = np.maximum(z[nn], 0.0)
+    soc = z[n_zero + n_nonneg :].reshape(-1, 3)  # a view: edits reach z
+    norm = np.hypot(soc[:, 1], soc[:, 2])
+    soc[:, 0] = np.maximum(soc[:, 0], norm * (1.0 + 4 * _EPS))
+    at = a_mat.T.tocsr()
+    free = ~np.isfinite(upper)
+    # the rows x_i ≥ 0 come first in the nonnegative cone (b = 0): an unbounded
+    # column's own row gets the dual 0, which only raises its residual
+    z[n_zero + np.flatnonzero(free)] = 0.0
+    # each unbounded column's residual: scale the cones in its rows (b = 0 there)
+    # until q_i + Σ A_ri z_r > 0; an epigraph sits in one cone
+    csc = a_mat.tocsc()
+    first = n_zero + n_nonneg
+    for i in np.flatnonzero(free):
+        rows = csc.indices[csc.indptr[i] : csc.indptr[i + 1]]
+        vals = csc.data[csc.indptr[i] : csc.indptr[i + 1]]
+        in_soc = rows >= first
+        other = float(q[i] + vals[~in_soc] @ z[rows[~in_soc]])
+        neg = -float(vals[in_soc] @ z[rows[in_soc]])  # the cones' share
+        if neg <= other * (1.0 - 1e-10):
+            continue
+        if other <= 0.0 or np.any(b_vec[rows[in_soc]] != 0.0):
+            return -np.inf
+        factor = other * (1.0 - 1e-10) / neg  # the residual becomes 1e-10 other
+        for c in np.unique((rows[in_soc] - first) // 3):
+            soc[c] *= factor
+    r = q + at @ z
+    # γ_k bound of the rounding in each computed r_i = q_i + Σ_r A_ri z_r
+    k = np.diff(at.indptr) + 2
+    gamma = k * _EPS / (1.0 - k * _EPS)
+    err = gamma * (np.abs(q) + abs(at) @ np.abs(z))
+    if np.any(r[free] - err[free] < 0.0):
+        return -np.inf
+    lin = np.where(free, 0.0, np.minimum(0.0, r - err) * np.where(free, 0.0, upper))
+    dual = -float(b_vec @ z)
+    n_b = len(b_vec) + 2
+    dual_err = n_b * _EPS / (1.0 - n_b * _EPS) * float(np.abs(b_vec) @ np.abs(z))
+    total = dual + float(np.sum(lin))
+    total_err = (len(lin) + 2) * _EPS * (abs(dual) + float(np.abs(lin).sum()))
+    return total - dual_err - total_err
 
 
 def conic_relaxation(
@@ -60,16 +170,19 @@ def conic_relaxation(
 
     Returns:
         (status, value, y): status ``"optimal"``, ``"optimal_inaccurate"``,
-        ``"infeasible"`` or ``None`` (no level ended usably: the caller falls back);
-        value the relaxation's optimum (without the flight term); y ``(M, 1 + N²)``
-        the relaxed options (0 where not allowed), ``None`` unless solved.
+        ``"infeasible"`` (decided by :func:`similarity_reachable`) or ``None`` (no
+        level ended with a usable certificate: the caller falls back); value a
+        certified lower bound on the relaxation's optimum (without the flight term;
+        :func:`certified_bound`, within about 1e-9 of it when Clarabel solved to its
+        tolerances); y ``(M, 1 + N²)`` the relaxed options (0 where not allowed),
+        ``None`` unless solved.
     """
     import clarabel
     from scipy import sparse
 
     m, cols = allowed.shape
     n = opts["a"].shape[1]
-    if not allowed.any(axis=1).all():  # an MT with no option left
+    if not similarity_reachable(opts, allowed, delta_th):  # exact, not a solver status
         return "infeasible", np.inf, None
     mt, col = np.nonzero(allowed)  # the options, grouped by MT
     n_w = len(mt)
@@ -163,7 +276,13 @@ def conic_relaxation(
     b_vec = np.concatenate(b)
     cones = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
     cones += [clarabel.SecondOrderConeT(3)] * n_soc
-    status, res = None, None
+    # upper bounds of the variables over the feasible set: options and shares in
+    # [0, 1]; the epigraphs have none
+    upper = np.full(n_var, np.inf)
+    upper[:t0] = 1.0
+    # every level's dual point gives a valid bound whatever its status: keep the
+    # best, stop at the first level that Clarabel solved to its tolerances
+    best: tuple[float, str, Any] | None = None
     for level in levels:
         settings = clarabel.DefaultSettings()
         settings.verbose = False
@@ -174,13 +293,17 @@ def conic_relaxation(
             warnings.simplefilter("ignore")
             res = clarabel.DefaultSolver(p_mat, q, a_mat, b_vec, cones, settings).solve()
         status = _STATUS.get(str(res.status))
-        if status in ("optimal", "infeasible"):
+        # the similarity test said feasible: a solver "infeasible" is a numerical failure
+        if status in ("optimal", "optimal_inaccurate"):
+            bound = certified_bound(q, a_mat, b_vec, n_zero, n_nonneg, np.asarray(res.z), upper)
+            if np.isfinite(bound) and (best is None or bound > best[0]):
+                best = (bound, status, res)
+        if status == "optimal":
             break
-    if status is None:
+    if best is None:
         return None, np.nan, None
-    if status == "infeasible":
-        return "infeasible", np.inf, None
+    bound, status, res = best
     x = np.asarray(res.x)
     y = np.zeros((m, cols))
     y[mt, col] = x[:n_w]
-    return status, float(q @ x), y
+    return status, bound, y

@@ -15,7 +15,10 @@ with Σ_o y_{m,o} = 1, pool budgets Σ_m x_{m,n} ≤ 1 (fractions of each pool),
 δ(t) = Σ δ_{n,m} I_{m,n} / M ≥ δ_th. On integer y every term equals the model's cost
 (a I²/x = a/x when I = 1, 0 when I = 0): relaxing y to [0, 1] gives a convex program
 whose optimum is a valid lower bound — the perspective relaxation. The battery
-constraint is dropped from the relaxation (which keeps the bound valid).
+constraint is dropped from the relaxation (which keeps the bound valid). The bound
+reported is certified: weak duality evaluated at Clarabel's dual point made exactly
+dual feasible, with rounding errors bounded (:func:`solvers.relaxation.
+certified_bound`), so solver tolerances cannot put it above the optimum.
 
 ``method="relaxed"`` returns that bound; ``method="greedy"`` rounds the relaxation
 (each MT takes its largest y, repaired towards δ_th if needed) and completes it with
@@ -183,22 +186,27 @@ def _solve_relaxation(
     (s, k) at 1 + s N + k); returns (status, value, y (M, 1 + N²)).
 
     Solved by :func:`solvers.relaxation.conic_relaxation` (Clarabel on the conic
-    program built directly, forbidden options left out); only when no tolerance
-    level ends usably there does the cvxpy statement of the same program
-    (:func:`_relaxation`) get solved instead.
+    program built directly, forbidden options left out), whose value is a certified
+    lower bound; only when no tolerance level ends with a certificate there does the
+    cvxpy statement of the same program (:func:`_relaxation`) get solved instead, for
+    its y, with the bound -inf (uncertified).
     """
     if allowed is None:
         allowed = _all_options(opts)
     status, value, y = conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)
     if status is not None:
         return status, value, y
-    return _solve_relaxation_cvxpy(sc, opts, allowed)
+    status, _value, y = _solve_relaxation_cvxpy(sc, opts, allowed)
+    # cvxpy's optimum is not certified (the direct form's is): no bound from it
+    return status, (np.inf if status == "infeasible" else -np.inf), y
 
 
 def _solve_relaxation_cvxpy(
     sc: Scenario, opts: dict[str, np.ndarray], allowed: np.ndarray
 ) -> tuple[str, float, Any]:
-    """:func:`_solve_relaxation` through cvxpy's DPP problem (the reference form)."""
+    """The relaxation through cvxpy's DPP problem (the reference form): (status,
+    solver's optimum, y); the optimum is as accurate as Clarabel's tolerances, not
+    certified."""
     import cvxpy as cp
 
     n, m = sc.n_uav, sc.n_mt
@@ -458,7 +466,10 @@ def solve_slot(
         top = weight.max(axis=1)
         fractional = top < 1.0 - INTEGRAL_TOL
         if not fractional.any():
-            continue  # integral: its pattern was completed when the node was solved
+            # integral: its pattern was completed when the node was solved; its bound
+            # stays in the reported one (the completion may be dearer: the battery)
+            floor = min(floor, lb)
+            continue
         i = int(np.argmin(np.where(fractional, top, np.inf)))
         o = int(np.argmax(weight[i]))
         fix = allowed.copy()

@@ -41,7 +41,7 @@ def test_exact_equals_enumeration(preset, seed, n_uav, n_mt):
         return
     assert sol.status == "optimal"
     np.testing.assert_allclose(sol.cost, opt, rtol=1e-6, atol=1e-9)
-    assert sol.bound <= sol.cost + 1e-12 and sol.gap <= 1e-9
+    assert sol.bound <= sol.cost and sol.gap <= 1e-7  # the certificate costs ~1e-8
     m = uavopt.evaluate_slot(sc, state, sol.decision)
     assert m.feasible and m.similarity >= sc.delta_th
     np.testing.assert_allclose(m.cost, sol.cost, rtol=1e-12)
@@ -172,7 +172,9 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
             assert (got[0] == "infeasible") == (ref[0] == "infeasible"), trial
             if ref[0] == "infeasible":
                 continue
-            np.testing.assert_allclose(got[1], ref[1], rtol=1e-6, atol=1e-9)
+            # the certified bound sits at most a little below the solver's optimum
+            # (which itself may lie slightly above the true one: issue 14)
+            np.testing.assert_allclose(got[1], ref[1], rtol=1e-5, atol=1e-9)
             y = got[2]
             assert np.all(y[~allowed] == 0)
             np.testing.assert_allclose(y.sum(axis=1), 1.0, atol=1e-6)
@@ -190,3 +192,110 @@ def test_direct_conic_relaxation_with_an_mt_left_without_options():
     allowed = _all_options(opts)
     allowed[3] = False
     assert conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)[0] == "infeasible"
+
+
+# --- the certified bound (issue 14 §1) ---------------------------------------------
+
+
+def _bound_instances(count, seed0):
+    """Random small instances (N 2-4, M 3-6, both presets, δ_th at 85 % of the
+    reachable mean similarity) whose patterns enumerate in well under a second."""
+    from solvers.slot import _best_similarity, slot_options
+
+    rng = np.random.default_rng(seed0)
+    made = 0
+    while made < count:
+        preset = PRESETS[made % 2]
+        n_uav, n_mt = int(rng.integers(2, 5)), int(rng.integers(3, 7))
+        side = float(rng.choice([300.0, 400.0, 600.0]))
+        sc = uavopt.load_scenario(preset, n_uav=n_uav, n_mt=n_mt, area_side=side)
+        state = uavopt.reset(sc, np.random.default_rng(int(rng.integers(2**31))))
+        opts = slot_options(sc, state)
+        if np.prod(1 + opts["allowed"].reshape(n_mt, -1).sum(1)) > 20_000:
+            continue
+        reach = float(np.maximum(_best_similarity(opts)[1], 0).mean())
+        frac = float(rng.choice([0.5, 0.85, 0.97]))
+        sc = uavopt.load_scenario(preset, n_uav=n_uav, n_mt=n_mt, area_side=side,
+                                  delta_th=max(frac * reach, 0.01))  # fmt: skip
+        made += 1
+        yield sc, state
+
+
+def _check_bounds(instances):
+    checked = 0
+    for sc, state in instances:
+        opt, _count = enumerate_optimum(sc, state)
+        for method, limit in (("relaxed", None), ("greedy", None), ("exact", 1), ("exact", 3),
+                              ("exact", 10), ("exact", None)):  # fmt: skip
+            sol = solve_slot(sc, state, method=method, node_limit=limit)
+            # no tolerance: the certificate holds in exact arithmetic, and opt is the
+            # exactly evaluated cost of a feasible decision
+            assert sol.bound <= opt, (method, limit, sol.bound, opt)
+            if np.isfinite(sol.gap):
+                assert sol.gap >= 0.0, (method, limit, sol.gap)
+            if sol.decision is not None and sol.status in ("optimal", "feasible"):
+                assert sol.bound <= sol.cost
+        checked += np.isfinite(opt)
+    return checked
+
+
+def test_bound_never_exceeds_the_enumerated_optimum():
+    assert _check_bounds(_bound_instances(24, 0)) >= 12
+
+
+@pytest.mark.slow
+def test_bound_never_exceeds_the_enumerated_optimum_on_200_instances():
+    assert _check_bounds(_bound_instances(200, 1)) >= 100
+
+
+def test_the_issue_repro_bound_is_below_the_optimum():
+    sc = uavopt.load_scenario("paper-v1", n_uav=4, n_mt=3, delta_th=0.3, area_side=400.0)
+    state = uavopt.reset(sc, np.random.default_rng(8171))
+    opt, _count = enumerate_optimum(sc, state)
+    rel = solve_slot(sc, state, method="relaxed")
+    assert rel.bound <= opt
+    ex = solve_slot(sc, state, method="exact")
+    assert ex.bound <= opt <= ex.cost and ex.gap >= 0.0
+
+
+def test_certified_bound_holds_for_any_dual_point():
+    """Weak duality after the repair: even a perturbed or random dual point gives a
+    value at most the exact cost of a feasible decision (here the enumerated one)."""
+    import solvers.relaxation as R
+    from solvers.slot import RELAXATION_LEVELS, _all_options, slot_options
+
+    sc, state = _instance("calibrated-v1", 3, n_uav=3, n_mt=4, area_side=350.0, delta_th=0.7)
+    opt, _ = enumerate_optimum(sc, state)
+    assert np.isfinite(opt)
+    opts = slot_options(sc, state)
+    seen = {}
+    calls = []
+    orig = R.certified_bound
+
+    def spy(q, a, b, nz, nn, z, up):
+        seen.update(q=q, a=a, b=b, nz=nz, nn=nn, z=np.array(z), up=up)
+        calls.append((-b @ np.asarray(z), orig(q, a, b, nz, nn, z, up)))
+        return calls[-1][1]
+
+    R.certified_bound = spy
+    try:
+        status, value, _y = R.conic_relaxation(opts, _all_options(opts), sc.delta_th,
+                                               RELAXATION_LEVELS)  # fmt: skip
+    finally:
+        R.certified_bound = orig
+    flight = solve_slot(sc, state, method="relaxed").bound - value  # the constant term
+    assert status in ("optimal", "optimal_inaccurate") and value + flight <= opt
+    assert value == max(c for _d, c in calls)  # the best certificate over the levels
+    # at Clarabel's own dual points the certificate costs little against -b'z
+    assert all(d - c < 1e-5 * abs(d) for d, c in calls)
+    rng = np.random.default_rng(0)
+    z = seen["z"]
+    for scale in (1e-6, 1e-3, 1e-1, 1.0):
+        for _ in range(10):
+            zz = z + scale * rng.standard_normal(z.shape) * (1 + np.abs(z))
+            lb = R.certified_bound(seen["q"], seen["a"], seen["b"], seen["nz"], seen["nn"],
+                                   zz, seen["up"])  # fmt: skip
+            assert lb + flight <= opt
+    zz = rng.standard_normal(z.shape) * 10
+    lb = R.certified_bound(seen["q"], seen["a"], seen["b"], seen["nz"], seen["nn"], zz, seen["up"])
+    assert lb + flight <= opt
