@@ -110,33 +110,34 @@ def certified_bound(
     soc = z[n_zero + n_nonneg :].reshape(-1, 3)  # a view: edits reach z
     norm = np.hypot(soc[:, 1], soc[:, 2])
     soc[:, 0] = np.maximum(soc[:, 0], norm * (1.0 + 4 * _EPS))
-    at = a_mat.T.tocsr()
+    a_mat = a_mat.tocsc()  # no copy when already CSC (as built here)
     free = ~np.isfinite(upper)
     # the rows x_i ≥ 0 come first in the nonnegative cone (b = 0): an unbounded
     # column's own row gets the dual 0, which only raises its residual
     z[n_zero + np.flatnonzero(free)] = 0.0
     # each unbounded column's residual: scale the cones in its rows (b = 0 there)
     # until q_i + Σ A_ri z_r > 0; an epigraph sits in one cone
-    csc = a_mat.tocsc()
     first = n_zero + n_nonneg
-    for i in np.flatnonzero(free):
-        rows = csc.indices[csc.indptr[i] : csc.indptr[i + 1]]
-        vals = csc.data[csc.indptr[i] : csc.indptr[i + 1]]
-        in_soc = rows >= first
-        other = float(q[i] + vals[~in_soc] @ z[rows[~in_soc]])
-        neg = -float(vals[in_soc] @ z[rows[in_soc]])  # the cones' share
-        if neg <= other * (1.0 - 1e-10):
-            continue
-        if other <= 0.0 or np.any(b_vec[rows[in_soc]] != 0.0):
+    cols = np.flatnonzero(free)
+    if len(cols):
+        sub = a_mat[:, cols]
+        lin, con = sub[:first], sub[first:].tocoo()
+        if np.any(b_vec[first + con.row] != 0.0):
             return -np.inf
-        factor = other * (1.0 - 1e-10) / neg  # the residual becomes 1e-10 other
-        for c in np.unique((rows[in_soc] - first) // 3):
-            soc[c] *= factor
-    r = q + at @ z
+        other = q[cols] + lin.T @ z[:first]
+        neg = -(con.T @ z[first:])  # the cones' share of each residual
+        need = neg > other * (1.0 - 1e-10)
+        if np.any(need & (other <= 0.0)):
+            return -np.inf
+        factor = np.where(need, other * (1.0 - 1e-10) / np.where(need, neg, 1.0), 1.0)
+        cone_factor = np.ones(len(soc))
+        np.minimum.at(cone_factor, con.row // 3, factor[con.col])
+        soc *= cone_factor[:, None]
+    r = q + a_mat.T @ z
     # γ_k bound of the rounding in each computed r_i = q_i + Σ_r A_ri z_r
-    k = np.diff(at.indptr) + 2
+    k = np.diff(a_mat.indptr) + 2
     gamma = k * _EPS / (1.0 - k * _EPS)
-    err = gamma * (np.abs(q) + abs(at) @ np.abs(z))
+    err = gamma * (np.abs(q) + abs(a_mat).T @ np.abs(z))
     if np.any(r[free] - err[free] < 0.0):
         return -np.inf
     lin = np.where(free, 0.0, np.minimum(0.0, r - err) * np.where(free, 0.0, upper))
