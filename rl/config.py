@@ -167,6 +167,12 @@ class AlgoConfig:
             10 dB, clipped at 1). A zero action then offloads every MT to its
             best-SINR UAV, as k-means does, and the actor learns a residual around
             it; in [0, 1 - local_score). 0 turns it off.
+        offload_prior: weight λ of ``λ · Σ_m a_offload,m²`` in the actor's loss (the
+            deterministic offloading scores, summed over the M MTs, averaged over
+            agents; :func:`rl.nets.offload_prior_loss`): pulls the residual around
+            the best link towards none, so that the actor leaves k-means'
+            offloading only where the critic's gradient outweighs the pull, as
+            ``flight_prior`` does for the flight. Needs ``link_prior`` > 0.
         n_step: the critic's target sums ``n_step`` rewards before it bootstraps,
             ``y = Σ_{k<n} γ^k r_{t+k} + γ^n Q'(s_{t+n}, π'(s_{t+n}))`` (shorter at the
             episode's end, where it bootstraps from the final observation), so a
@@ -221,6 +227,7 @@ class AlgoConfig:
     local_score: float = 0.0
     flight_prior: float = 0.0
     link_prior: float = 0.0
+    offload_prior: float = 0.0
     n_step: int = 1
     preset: str = "paper"
 
@@ -247,7 +254,7 @@ class AlgoConfig:
                 raise ConfigError(f"{key} must lie in (0, 1], got {getattr(self, key)!r}")
         non_negative = ("target_noise", "noise_clip", "explore_noise", "keep_bias")
         non_negative += ("demo_steps", "bc_weight", "bc_decay", "bc_pretrain", "shaping")
-        non_negative += ("flight_prior",)
+        non_negative += ("flight_prior", "offload_prior")
         for key in non_negative:
             if getattr(self, key) < 0:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
@@ -273,6 +280,11 @@ class AlgoConfig:
             raise ConfigError(
                 f"link_prior must lie in [0, 1 - local_score) = [0, {1.0 - self.local_score:g}) "
                 f"(every decision stays representable), got {self.link_prior!r}"
+            )
+        if self.offload_prior and not self.link_prior:
+            raise ConfigError(
+                "offload_prior needs link_prior > 0 (without the link bias a zero score "
+                "is no offloading rule)"
             )
         if self.link_prior and self.decision_features:
             raise ConfigError(

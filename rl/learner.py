@@ -22,7 +22,16 @@ from typing import Any
 import torch
 
 from .config import AlgoConfig
-from .nets import GRAPH_FIELDS, Actor, Critic, Dims, bc_loss, flight_prior_loss, squash
+from .nets import (
+    GRAPH_FIELDS,
+    Actor,
+    Critic,
+    Dims,
+    bc_loss,
+    flight_prior_loss,
+    offload_prior_loss,
+    squash,
+)
 
 __all__ = ["Learner"]
 
@@ -164,6 +173,8 @@ class Learner:
             actor_loss = -objective.mean()
         if cfg.flight_prior:
             actor_loss = actor_loss + cfg.flight_prior * flight_prior_loss(cfg, pre).mean()
+        if cfg.offload_prior:
+            actor_loss = actor_loss + cfg.offload_prior * offload_prior_loss(dims, pre).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward(inputs=self._actor_params)
         self.actor_opt.step()

@@ -419,6 +419,13 @@ def flight_prior_loss(cfg: AlgoConfig, pre: torch.Tensor) -> torch.Tensor:
     return (torch.tanh(pre[..., :3]) - a0).pow(2).sum(-1).mean(-1)
 
 
+def offload_prior_loss(dims: "Dims", pre: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` per transition, the mean over agents of ``Σ_m tanh(u_m)²`` over the
+    deterministic offloading scores ``u = pre[..., 3 : 3 + M]`` (the residual of
+    ``link_prior``'s best-link rule; 0 = k-means' offloading)."""
+    return torch.tanh(pre[..., 3 : 3 + dims.n_mt]).pow(2).sum(-1).mean(-1)
+
+
 def warmup_actions(
     cfg: AlgoConfig, dims: "Dims", batch: int, gen: torch.Generator | None
 ) -> torch.Tensor:

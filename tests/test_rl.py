@@ -243,6 +243,34 @@ def test_bad_config_values_name_the_key():
         get_config("matd3", link_prior=0.5, decision_features=True)
 
 
+def test_offload_prior_pulls_the_scores_to_the_best_link_rule():
+    from rl.nets import offload_prior_loss
+
+    with pytest.raises(ConfigError, match="offload_prior needs link_prior"):
+        get_config("han-matd3", offload_prior=1.0)
+    cfg = tiny("han-matd3", link_prior=0.5, offload_prior=2.0)
+    dims = dims_of(SC, cfg)
+    pre = torch.zeros(3, SC.n_uav, dims.act_dim)
+    pre[1, :, 3 : 3 + SC.n_mt] = 20.0  # saturated scores: tanh = 1 on every MT
+    pre[2, :, :3] = 5.0  # flight and other parts are not pulled
+    pre[2, :, 3 + SC.n_mt :] = 5.0
+    loss = offload_prior_loss(dims, pre)
+    np.testing.assert_allclose(loss.numpy(), [0.0, SC.n_mt, 0.0], atol=1e-6)
+
+    # and it reaches the actor's loss: with the pull, updates take the scores to 0
+    def scores_after(weight):
+        c = tiny("han-matd3", link_prior=0.5, offload_prior=weight, policy_delay=1,
+                 batch_size=32, actor_lr=1e-2)  # fmt: skip
+        learner = Learner(c, dims, seed=5)
+        for step in range(20):
+            learner.update(_batch(c, 32, step))
+        with torch.no_grad():
+            pre = learner.actor(inputs((16,), 99)["obs"])
+        return offload_prior_loss(dims, pre).mean().item()
+
+    assert scores_after(100.0) < 0.1 * scores_after(0.0)
+
+
 def test_link_prior_reaches_the_policy_decoding():
     cfg = get_config("han-matd3", preset="uavopt-v3")
     layout = layout_of(SC.n_uav, SC.n_mt, cfg)
