@@ -44,11 +44,14 @@ __all__ = [
     "allocation_coefficients",
     "allocation_objective",
     "cpu_kkt",
+    "cpu_kkt_battery",
     "inverse_share_kkt",
 ]
 
 #: Iteration caps of the KKT searches (they stop earlier at machine precision).
 NEWTON_ITERS = 60
+#: Bisection steps on the battery multiplier (geometric, stops at a ratio 1 + 1e-13).
+BATTERY_ITERS = 200
 #: Objective coefficient of a task alone in a dummy pool (see ``_clarabel_problem``).
 DUMMY_COEF = 1e-3
 #: Clarabel tolerance levels, tried in turn until one ends "optimal" (the reduced
@@ -114,7 +117,8 @@ def allocation_coefficients(
     """The coefficients a, b, c, e ``(..., M)`` of the allocation problem (module doc)
     and the owners of each task in the three pools, from the model's own terms.
 
-    Returns a dict with ``a, b, c, e`` (0 where a task does not use the pool) and
+    Returns a dict with ``a, b, c, e`` (0 where a task does not use the pool),
+    ``e_j`` [J] (the task's computing energy at the whole CPU of a UAV) and
     ``serv, src, exe`` (owner UAV of each task in the uplink, A2A and CPU pools,
     -1 where unused).
     """
@@ -134,10 +138,18 @@ def allocation_coefficients(
         "b": np.where(migrated, b, 0.0),
         "c": np.where(off, w_lat * C.compute_latency(sc, u, one), 0.0),
         "e": np.where(off, w_en * C.compute_energy(sc, u, one), 0.0),
+        "e_j": np.where(off, C.compute_energy(sc, u, one) * sc.f_uav**2, 0.0),
         "serv": np.where(off, offload, -1),
         "src": np.where(migrated, offload, -1),
         "exe": np.where(off, exe, -1),
     }
+
+
+def _compute_budget(sc: Scenario, state: State, flight: tuple[Any, Any, Any]) -> np.ndarray:
+    """``(..., N)`` [J] the battery each UAV has left for computing in this slot: its
+    battery less the slot's flight energy dt P(v) (SPEC §8)."""
+    speed = np.asarray(flight[0], float)
+    return np.asarray(state.battery, float) - sc.dt * C.propulsion_power(sc, speed)
 
 
 def allocation_objective(
@@ -260,6 +272,61 @@ def cpu_kkt(c: np.ndarray, e: np.ndarray, owner: np.ndarray, n: int) -> tuple[np
     return phi, np.where(binds, mu, 0.0)
 
 
+def cpu_kkt_battery(
+    c: np.ndarray,
+    e: np.ndarray,
+    e_j: np.ndarray,
+    owner: np.ndarray,
+    n: int,
+    budget: np.ndarray,
+) -> tuple[np.ndarray, ...]:
+    """:func:`cpu_kkt` with each UAV's battery as a constraint (SPEC §8-9):
+    argmin Σ (c_m/φ_m + e_m φ_m²) s.t. Σ_{m in pool k} φ_m ≤ 1 and
+    Σ_{m in pool k} e_j,m φ_m² ≤ budget_k.
+
+    ``e_j (..., M)`` [J] is each task's computing energy at the whole CPU (φ = 1),
+    ``budget (..., N)`` [J] the battery left for computing after the slot's flight.
+    Stationarity adds ν_k ≥ 0: c/φ² = 2 (e + ν_k e_j) φ + μ_k, so for a fixed ν the
+    problem is :func:`cpu_kkt` with e + ν e_j, and its energy falls as ν grows. ν_k
+    is found by a geometric bisection between 0 and an explicit upper bound (the
+    energy of the roots φ = (c / 2ν e_j)^(1/3), which exceed the constrained ones, is
+    at most budget_k there); the returned φ is the feasible end, within a relative
+    1e-13 of ν. Pools whose budget is ≤ 0 (the flight alone breaks the battery) keep
+    the shares of :func:`cpu_kkt`: no share can help.
+
+    Returns (φ ``(..., M)``, μ ``(..., N)``, ν ``(..., N)`` [1/J, in the units of e]).
+    """
+    phi, mu = cpu_kkt(c, e, owner, n)
+    g = _groups(owner, n)
+    used = owner >= 0
+    e_j = np.where(used, e_j, 0.0)
+    budget = np.asarray(budget, float) * (1.0 - 1e-12)  # met strictly, not to rounding
+    energy = _per_pool(g, e_j * phi * phi)
+    binds = (energy > budget) & (budget > 0)
+    nu = np.zeros_like(energy)
+    if not binds.any():
+        return phi, mu, nu
+    with np.errstate(divide="ignore", invalid="ignore"):
+        term = np.where(used & (e_j > 0), np.cbrt(e_j) * np.cbrt(0.5 * c) ** 2, 0.0)
+        hi = np.where(binds, (_per_pool(g, term) / np.where(binds, budget, 1.0)) ** 1.5, 1.0)
+    hi = np.maximum(2.0 * hi, 1e-300)  # feasible with room for rounding
+    lo = hi * 1e-40
+    best_phi, best_mu = phi, mu
+    for it in range(BATTERY_ITERS + 1):
+        last = it == BATTERY_ITERS or bool(np.all(~binds | (hi <= lo * (1 + 1e-13))))
+        nu_try = np.where(binds, hi if last else np.sqrt(lo * hi), 0.0)
+        p_t, m_t = cpu_kkt(c, e + _per_task(g, nu_try) * e_j, owner, n)
+        if last:
+            best_phi = np.where(_per_task(g, binds.astype(float)) > 0, p_t, phi)
+            best_mu = np.where(binds, m_t, mu)
+            nu = nu_try
+            break
+        over = _per_pool(g, e_j * p_t * p_t) > budget
+        lo = np.where(binds & over, nu_try, lo)
+        hi = np.where(binds & ~over, nu_try, hi)
+    return best_phi, best_mu, nu
+
+
 @lru_cache(maxsize=16)
 def _clarabel_problem(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """The DPP problem for N UAVs and M tasks, built once and re-solved.
@@ -279,6 +346,8 @@ def _clarabel_problem(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, An
         "b": cp.Parameter(m, nonneg=True),
         "c": cp.Parameter(m, nonneg=True),
         "e": cp.Parameter(m, nonneg=True),
+        # each UAV's battery: row k holds e_j / budget_k of its tasks (0 rows: none)
+        "A_batt": cp.Parameter((n, m), nonneg=True),
     }
     objective = (
         cp.sum(cp.multiply(p["a"], cp.inv_pos(v["up"])))
@@ -290,6 +359,7 @@ def _clarabel_problem(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, An
         p["A_up"] @ v["up"] <= 1,
         p["A_mig"] @ v["mig"] <= 1,
         p["A_cpu"] @ v["cpu"] <= 1,
+        p["A_batt"] @ cp.square(v["cpu"]) <= 1,
     ]
     prob = cp.Problem(cp.Minimize(objective), cons)
     assert prob.is_dpp()
@@ -297,9 +367,10 @@ def _clarabel_problem(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, An
 
 
 def _solve_clarabel(
-    sc: Scenario, coef: dict[str, np.ndarray]
+    sc: Scenario, coef: dict[str, np.ndarray], budget: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One unbatched instance through the cached DPP problem."""
+    """One unbatched instance through the cached DPP problem; ``budget (N,)`` [J] the
+    battery left for computing (:func:`_compute_budget`)."""
     n, m = sc.n_uav, sc.n_mt
     prob, v, p = _clarabel_problem(n, m)
 
@@ -332,6 +403,12 @@ def _solve_clarabel(
     p["A_up"].value = member(coef["serv"])
     p["A_mig"].value = member(coef["src"])
     p["A_cpu"].value = member(coef["exe"])
+    batt = np.zeros((n, m))
+    for k in range(n):
+        sel = coef["exe"] == k
+        if budget[k] > 0 and sel.any():  # a budget ≤ 0 cannot be helped (as in the KKT)
+            batt[k, sel] = coef["e_j"][sel] / (budget[k] * (1.0 - 1e-12))
+    p["A_batt"].value = batt
     # Tight tolerances first; when Clarabel cannot reach them (it stops for lack of
     # progress, cvxpy raises) the next, looser level is tried. "optimal_inaccurate"
     # (Clarabel's AlmostSolved) means the level's reduced tolerances were met.
@@ -360,10 +437,16 @@ def _solve_clarabel(
                 x[sel] /= total
         return pool * x
 
+    cpu = feasible(v["cpu"].value, coef["exe"], sc.f_uav) / sc.f_uav
+    for k in range(n):  # the battery to the same tolerance: scale the CPU down onto it
+        sel = coef["exe"] == k
+        used = float(np.sum(coef["e_j"][sel] * cpu[sel] ** 2))
+        if budget[k] > 0 and used > budget[k] * (1.0 - 1e-12):
+            cpu[sel] *= np.sqrt(budget[k] * (1.0 - 1e-12) / used)
     return (
         feasible(v["up"].value, coef["serv"], sc.bw_uav),
         feasible(v["mig"].value, coef["src"], sc.bw_a2a),
-        feasible(v["cpu"].value, coef["exe"], sc.f_uav),
+        sc.f_uav * cpu,
     )
 
 
@@ -394,23 +477,26 @@ def allocate(
     offload, migrate, _off, _mig, _exe = _pattern(sc, offload, migrate)
     coef = allocation_coefficients(sc, state, offload, migrate)
     n = sc.n_uav
+    if flight is None:
+        flight = uavopt.policies.hover(sc, state)
     if method == "kkt":
         bw = inverse_share_kkt(coef["a"], coef["serv"], n, sc.bw_uav)
         bw_mig = inverse_share_kkt(coef["b"], coef["src"], n, sc.bw_a2a)
         c_n = coef["c"] / sc.f_uav
         e_n = coef["e"] * sc.f_uav**2
-        phi, mu = cpu_kkt(c_n, e_n, coef["exe"], n)
+        phi, mu, _nu = cpu_kkt_battery(
+            c_n, e_n, coef["e_j"], coef["exe"], n, _compute_budget(sc, state, flight)
+        )
         cpu = sc.f_uav * phi
     else:
         batch = offload.shape[:-1]
         out = np.zeros((3, *batch, sc.n_mt))
+        budget = _compute_budget(sc, state, flight)
         for idx in np.ndindex(*batch):
             one = {k: v[idx] for k, v in coef.items()}
-            out[(slice(None), *idx)] = _solve_clarabel(sc, one)
+            out[(slice(None), *idx)] = _solve_clarabel(sc, one, budget[idx])
         bw, bw_mig, cpu = out
         mu = np.full((*batch, n), np.nan)
-    if flight is None:
-        flight = uavopt.policies.hover(sc, state)
     speed, heading, pitch = (np.asarray(f, float) for f in flight)
     decision = Decision(offload, migrate, bw, bw_mig, cpu, speed, heading, pitch)
     metrics = uavopt.evaluate_slot(sc, state, decision)

@@ -155,6 +155,7 @@ def conic_relaxation(
     delta_th: float,
     levels: tuple[dict[str, float], ...],
     max_iter: int = 400,
+    budget: np.ndarray | None = None,
 ) -> tuple[str | None, float, np.ndarray | None]:
     """Solve the perspective relaxation of one slot with the options ``allowed``.
 
@@ -168,6 +169,16 @@ def conic_relaxation(
         levels: Clarabel tolerance settings, tried in turn until one ends optimal
             or infeasible.
         max_iter: Clarabel's iteration limit per level.
+        budget: ``(N,)`` [J] each UAV's battery left for computing after the slot's
+            flight, or None (no battery). A UAV whose budget is below the largest
+            computing energy a task could spend there gets the row
+            Σ t_e ≤ (ω_E / E_batt) budget over its CPU epigraphs (t_e ≥ e φ²/E is
+            (ω_E / E_batt) times the task's computing energy in the perspective
+            form, exact on integer y), so the battery binds in the relaxation as
+            it does in :func:`solvers.allocate`. A negative budget makes the slot
+            infeasible (the flight alone breaks the battery); at 0, no task may
+            execute there. Without an energy weight (ω_E = 0) the rows are left
+            out, which keeps the bound valid.
 
     Returns:
         (status, value, y): status ``"optimal"``, ``"optimal_inaccurate"``,
@@ -183,6 +194,13 @@ def conic_relaxation(
 
     m, cols = allowed.shape
     n = opts["a"].shape[1]
+    if budget is not None:
+        budget = np.asarray(budget, float)
+        if np.any(budget < 0):  # the flight alone breaks a battery: nothing helps
+            return "infeasible", np.inf, None
+        if np.any(budget == 0):  # no task can execute there at a positive share
+            k_of = np.concatenate([[-1], np.tile(np.arange(n), n)])  # executor per column
+            allowed = allowed & ~np.isin(k_of, np.flatnonzero(budget == 0))[None, :]
     if not similarity_reachable(opts, allowed, delta_th):  # exact, not a solver status
         return "infeasible", np.inf, None
     mt, col = np.nonzero(allowed)  # the options, grouped by MT
@@ -241,6 +259,18 @@ def conic_relaxation(
     put(np.full(len(j_off), row), j_off, -opts["delta"][mt[j_off], s[j_off]])  # similarity
     b.append(np.array([-m * delta_th]))
     row += 1
+    w_en = opts.get("w_energy", 0.0)
+    if budget is not None and w_en > 0:  # batteries that can bind: Σ t_e ≤ w budget
+        e_j = opts["e"][p_keys // n] / w_en  # [J] at the whole CPU, per (MT, executor)
+        k_p = p_keys % n
+        most = np.zeros(n)
+        np.maximum.at(most, k_p, e_j)
+        tight = np.flatnonzero(most > budget)
+        for i, uav in enumerate(tight):  # scaled to Σ t_e / (w budget) ≤ 1 (conditioning)
+            scale = 1.0 / (w_en * budget[uav])
+            put(np.full(int(np.sum(k_p == uav)), row + i), t_e[k_p == uav], scale)
+        b.append(np.ones(len(tight)))
+        row += len(tight)
     n_nonneg = row - n_zero
 
     def soc(t: np.ndarray, v: tuple, u: tuple) -> None:

@@ -14,8 +14,10 @@ the shares. Writing y_{m,o} ∈ {0, 1} for the options,
 with Σ_o y_{m,o} = 1, pool budgets Σ_m x_{m,n} ≤ 1 (fractions of each pool),
 δ(t) = Σ δ_{n,m} I_{m,n} / M ≥ δ_th. On integer y every term equals the model's cost
 (a I²/x = a/x when I = 1, 0 when I = 0): relaxing y to [0, 1] gives a convex program
-whose optimum is a valid lower bound — the perspective relaxation. The battery
-constraint is dropped from the relaxation (which keeps the bound valid). The bound
+whose optimum is a valid lower bound — the perspective relaxation. Each UAV's
+battery (its computing energy within what the flight leaves) is a constraint of the
+relaxation and of the allocation (:func:`solvers.allocate` lowers the CPU shares
+where it binds), so no pattern is lost to a binding battery. The bound
 reported is certified: weak duality evaluated at Clarabel's dual point made exactly
 dual feasible, with rounding errors bounded (:func:`solvers.relaxation.
 certified_bound`), so solver tolerances cannot put it above the optimum.
@@ -40,7 +42,7 @@ from uavopt import Decision, Scenario, State
 from uavopt import cost as C
 from uavopt.channel import channel_state
 
-from .allocation import CLARABEL_LEVELS, allocate
+from .allocation import CLARABEL_LEVELS, _compute_budget, allocate
 from .relaxation import conic_relaxation
 
 __all__ = ["SlotSolution", "enumerate_slot", "slot_options", "solve_slot"]
@@ -90,7 +92,9 @@ def slot_options(sc: Scenario, state: State) -> dict[str, np.ndarray]:
 
     Returns arrays for M MTs and N UAVs: ``allowed (M, N, N)`` (served by n, executed
     at k), ``a (M, N)``, ``b (M, N, N)``, ``c (M,)``, ``e (M,)`` (shares as fractions
-    of each pool), ``lin_loc (M,)``, ``lin_off (M, N)``, ``delta (M, N)``.
+    of each pool), ``lin_loc (M,)``, ``lin_off (M, N)``, ``delta (M, N)``, and the
+    scalar ``w_energy`` = ω_E / E_batt [1/J] (``e`` / w_energy is a task's computing
+    energy at a whole CPU [J]).
     """
     if state.batch_shape != ():
         raise ValueError(f"solve_slot takes one slot (batch shape ()), got {state.batch_shape}")
@@ -113,7 +117,8 @@ def slot_options(sc: Scenario, state: State) -> dict[str, np.ndarray]:
     lin_loc = w_lat * C.local_latency(sc, u) + w_en * C.local_energy(sc, u)
     lin_enc = w_lat * C.encode_latency(sc, u) + w_en * C.encode_energy(sc, u)
     lin_off = lin_enc[:, None] - sc.w_similarity * delta / m
-    return dict(allowed=allowed, a=a, b=b, c=c, e=e, lin_loc=lin_loc, lin_off=lin_off, delta=delta)
+    return dict(allowed=allowed, a=a, b=b, c=c, e=e, lin_loc=lin_loc, lin_off=lin_off,
+                delta=delta, w_energy=w_en)  # fmt: skip
 
 
 @lru_cache(maxsize=8)
@@ -180,7 +185,10 @@ def _relaxation(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
 
 
 def _solve_relaxation(
-    sc: Scenario, opts: dict[str, np.ndarray], allowed: np.ndarray | None = None
+    sc: Scenario,
+    opts: dict[str, np.ndarray],
+    allowed: np.ndarray | None = None,
+    budget: np.ndarray | None = None,
 ) -> tuple[str, float, Any]:
     """The relaxation with the options ``allowed (M, 1 + N²)`` (column 0 local, then
     (s, k) at 1 + s N + k); returns (status, value, y (M, 1 + N²)).
@@ -189,11 +197,14 @@ def _solve_relaxation(
     program built directly, forbidden options left out), whose value is a certified
     lower bound; only when no tolerance level ends with a certificate there does the
     cvxpy statement of the same program (:func:`_relaxation`) get solved instead, for
-    its y, with the bound -inf (uncertified).
+    its y, with the bound -inf (uncertified). ``budget (N,)`` [J]: the batteries
+    left for computing (:func:`solvers.relaxation.conic_relaxation`).
     """
     if allowed is None:
         allowed = _all_options(opts)
-    status, value, y = conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)
+    status, value, y = conic_relaxation(
+        opts, allowed, sc.delta_th, RELAXATION_LEVELS, budget=budget
+    )
     if status is not None:
         return status, value, y
     status, _value, y = _solve_relaxation_cvxpy(sc, opts, allowed)
@@ -389,8 +400,9 @@ def solve_slot(
     reach = np.maximum(_best_similarity(opts)[1], 0.0).mean()  # local gives δ = 0
     shortfall = max(0.0, sc.delta_th - float(reach))
     const = _flight_energy_term(sc, flight)
+    budget = _compute_budget(sc, state, flight)  # the battery binds in every relaxation
     root = _all_options(opts)
-    status, value, y = _solve_relaxation(sc, opts, root)
+    status, value, y = _solve_relaxation(sc, opts, root, budget)
     bound = value + const if status != "infeasible" else np.inf
 
     def elapsed() -> float:
@@ -439,7 +451,6 @@ def solve_slot(
     # only when it is popped, so nodes that the incumbent closes are never solved.
     heap: list[tuple[float, int, np.ndarray, Any]] = [(bound, 0, root, y)]
     floor = np.inf  # the smallest bound of every node closed by the gap test
-    timed_out = False
     made = 0
     while heap:
         lb, _, allowed, y_node = heapq.heappop(heap)
@@ -450,10 +461,9 @@ def solve_slot(
         out_of_time = time_limit is not None and elapsed() > time_limit
         if out_of_time or (node_limit is not None and nodes >= node_limit):
             heapq.heappush(heap, (lb, -1, allowed, y_node))
-            timed_out = True
             break
         if y_node is None:  # solve the node now
-            st_c, val_c, y_node = _solve_relaxation(sc, opts, allowed)
+            st_c, val_c, y_node = _solve_relaxation(sc, opts, allowed, budget)
             nodes += 1
             if st_c == "infeasible":
                 continue
@@ -485,7 +495,9 @@ def solve_slot(
         cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
         return SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), "infeasible", shortfall)
     g = max(0.0, (best_cost - lower) / abs(best_cost))
-    st = "feasible" if timed_out and g > gap else "optimal"
+    # "optimal" only where the certified gap reached the request (an exhausted tree
+    # whose certificates stay looser than ``gap`` is reported as feasible)
+    st = "optimal" if g <= gap else "feasible"
     return SlotSolution(best_dec, best_cost, lower, g, nodes, elapsed(), st, shortfall)
 
 

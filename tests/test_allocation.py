@@ -173,3 +173,61 @@ def test_a_migration_of_infinite_sinr_gets_a_positive_share_and_finite_cost():
     np.testing.assert_allclose(x, [eps, (1 - eps) / 3, 2 * (1 - eps) / 3], rtol=1e-12)
     alone = inverse_share_kkt(np.array([0.0, 0.0, 2.0]), np.array([0, 0, 1]), 2, 1.0)
     np.testing.assert_allclose(alone, [0.5, 0.5, 1.0])
+
+
+# --- the battery as a constraint (issue 14 §2) ----------------------------------------
+
+
+def _low_battery(sc, state, offload, migrate, frac, rng):
+    """The state with each UAV's battery at its hover energy + ``frac`` (random per
+    UAV, in (0, 1) x frac) of the computing energy the unconstrained shares spend."""
+    free = allocate(sc, state, offload, migrate)
+    fly = sc.dt * uavopt.cost.propulsion_power(sc, np.zeros(state.battery.shape))
+    comp = state.battery - free.metrics.battery_next - fly
+    scale = frac * rng.uniform(0.2, 1.0, state.battery.shape)
+    comp = np.maximum(comp, 0.0)  # UAVs computing nothing: rounding, not energy
+    return state.replace(battery=fly + scale * comp + 1e-6), comp
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), preset=st.sampled_from(PRESETS))
+def test_binding_battery_kkt_equals_clarabel_and_holds(seed, preset):
+    sc, state, offload, migrate = _instance(preset, seed, (3,), n_mt=8)
+    rng = np.random.default_rng(seed)
+    low, comp = _low_battery(sc, state, offload, migrate, 0.9, rng)
+    kkt = allocate(sc, low, offload, migrate, "kkt")
+    cla = allocate(sc, low, offload, migrate, "clarabel")
+    for res in (kkt, cla):
+        assert res.metrics.violations["battery"].sum() == 0
+        assert res.metrics.violations["cpu_budget"].sum() == 0
+    coef = allocation_coefficients(sc, low, offload, migrate)
+    f_k = allocation_objective(coef, kkt.bw, kkt.bw_mig, kkt.cpu)
+    f_c = allocation_objective(coef, cla.bw, cla.bw_mig, cla.cpu)
+    np.testing.assert_allclose(f_k, f_c, rtol=1e-6)
+    assert np.all(f_k <= f_c * (1 + 1e-8))
+    # where a battery bound, the constrained optimum costs more than the free one
+    free = allocate(sc, state, offload, migrate)
+    bound = (comp > 1e-6).any(-1)
+    assert np.all(kkt.cost[bound] >= free.cost[bound] - 1e-15)
+
+
+def test_the_issue_battery_repro_is_feasible_with_lower_shares():
+    """calibrated-v1 after 30 slots of k-means hover, UAV 0's battery at its flight
+    energy + half its computing energy: lowering that UAV's CPU shares meets it."""
+    from uavopt.rollout import state_after
+
+    sc = uavopt.load_scenario("calibrated-v1")
+    state = state_after(sc, policies.kmeans_hover, 0, 30)
+    d = policies.kmeans_hover(sc, state)
+    free = allocate(sc, state, d.offload, d.migrate)
+    fly = sc.dt * uavopt.cost.propulsion_power(sc, np.zeros(sc.n_uav))
+    comp = state.battery - free.metrics.battery_next - fly
+    assert comp[0] > 0
+    battery = state.battery.copy()
+    battery[0] = fly[0] + 0.5 * comp[0]
+    low = state.replace(battery=battery)
+    res = allocate(sc, low, d.offload, d.migrate)
+    assert res.metrics.violations["battery"].sum() == 0
+    assert res.cost > free.cost
+    cla = allocate(sc, low, d.offload, d.migrate, "clarabel")
+    np.testing.assert_allclose(res.cost, cla.cost, rtol=1e-7)

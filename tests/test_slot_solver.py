@@ -35,7 +35,7 @@ def test_exact_equals_enumeration(preset, seed, n_uav, n_mt):
     sc, state = _instance(preset, seed, n_uav=n_uav, n_mt=n_mt, area_side=350.0,
                           delta_th=delta_th)  # fmt: skip
     opt, _patterns = enumerate_optimum(sc, state)
-    sol = solve_slot(sc, state, method="exact", gap=1e-9)
+    sol = solve_slot(sc, state, method="exact", gap=1e-7)  # certificates cost ~1e-8
     if not np.isfinite(opt):
         assert sol.status == "infeasible"
         return
@@ -299,3 +299,64 @@ def test_certified_bound_holds_for_any_dual_point():
     zz = rng.standard_normal(z.shape) * 10
     lb = R.certified_bound(seen["q"], seen["a"], seen["b"], seen["nz"], seen["nn"], zz, seen["up"])
     assert lb + flight <= opt
+
+
+# --- batteries that bind (issue 14 §2) -----------------------------------------------
+
+
+def _with_low_battery(sc, state, frac, uav):
+    """``state`` with UAV ``uav``'s battery at its hover energy + ``frac`` of the
+    computing energy it spends in the unconstrained slot optimum (at full battery)."""
+    free = solve_slot(sc, state)
+    fly = sc.dt * uavopt.cost.propulsion_power(sc, np.zeros(sc.n_uav))
+    m = uavopt.evaluate_slot(sc, state, free.decision)
+    comp = state.battery - m.battery_next - fly
+    battery = state.battery.copy()
+    battery[uav] = fly[uav] + frac * max(comp[uav], 0.0) + 1e-6
+    return state.replace(battery=battery), comp[uav]
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("seed", range(5))
+def test_binding_battery_solved_exactly_against_enumeration(preset, seed):
+    over = dict(n_uav=3, n_mt=4, area_side=400.0, delta_th=0.3 if preset == "paper-v1" else 0.7)
+    sc, state = _instance(preset, 100 + seed, **over)
+    if not np.isfinite(enumerate_optimum(sc, state)[0]):
+        pytest.skip("δ_th out of reach on this instance")
+    checked = 0
+    for uav, frac in ((seed % 3, 0.3), ((seed + 1) % 3, 0.7)):
+        low, comp = _with_low_battery(sc, state, frac, uav)
+        if comp <= 1e-3:  # that UAV computes nothing: no binding battery
+            continue
+        opt, _ = enumerate_optimum(sc, low)
+        sol = solve_slot(sc, low)
+        assert np.isfinite(opt) and sol.status == "optimal", (sol.status, opt)
+        assert sol.bound <= opt <= sol.cost
+        np.testing.assert_allclose(sol.cost, opt, rtol=1e-6)
+        m = uavopt.evaluate_slot(sc, low, sol.decision)
+        assert m.violations["battery"].sum() == 0 and m.similarity >= sc.delta_th
+        for method, limit in (("relaxed", None), ("greedy", None), ("exact", 1), ("exact", 3)):
+            assert solve_slot(sc, low, method=method, node_limit=limit).bound <= opt
+        checked += 1
+    assert checked >= 1
+
+
+def test_the_issue_battery_repro_solves_fast_and_feasible():
+    """calibrated-v1 after 30 slots of k-means hover, a UAV's battery at its flight
+    energy + half its computing energy: was "infeasible" after 2 031 nodes in 30 s."""
+    sc = uavopt.load_scenario("calibrated-v1")
+    state = state_after(sc, policies.kmeans_hover, 0, 30)
+    for uav in range(sc.n_uav):
+        low, comp = _with_low_battery(sc, state, 0.5, uav)
+        assert comp > 0
+        sol = solve_slot(sc, low, node_limit=200)
+        assert sol.status == "optimal" and sol.gap <= 1e-6
+        m = uavopt.evaluate_slot(sc, low, sol.decision)
+        assert m.violations["battery"].sum() == 0 and m.similarity >= sc.delta_th
+        # never worse than k-means' pattern with battery-aware shares
+        d = policies.kmeans_hover(sc, low)
+        from solvers import allocate
+
+        km = allocate(sc, low, d.offload, d.migrate)
+        if km.metrics.similarity >= sc.delta_th:
+            assert sol.cost <= km.cost + 1e-12
