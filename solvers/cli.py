@@ -79,7 +79,9 @@ def _cmd(args: argparse.Namespace) -> None:
         f"gap = {sol.gap:.2e}  nodes = {sol.nodes}  time = {sol.time:.3f} s"
     )
     if sol.status == "infeasible":
-        print(f"δ_th = {sc.delta_th} is out of reach by {sol.shortfall:.4g}")
+        print(f"δ_th = {sc.delta_th} is out of reach by {sol.shortfall:.4g} (proven)")
+    elif sol.status == "limit":
+        print("no decision meeting δ_th and the batteries found within the limit (not proven)")
     if args.json:
         atomic_write_text(Path(args.json), json.dumps(out, indent=2) + "\n")
         print(f"wrote {args.json}")

@@ -36,8 +36,10 @@ class SlotGap:
         best_cost: ``(T,)`` C(t) of the slot solver's decision at the same state and
             flight (what the policy could have had in that slot).
         bound: ``(T,)`` certified lower bound on C(t) at that state and flight.
-        status: the slot solver's status per slot (``"infeasible"``: δ_th out of
-            reach at those positions; its decision then maximises δ).
+        status: the slot solver's status per slot (``"infeasible"``: proven that
+            δ_th is out of reach at those positions, its decision then maximises
+            δ; ``"limit"``: the time limit came before any decision met δ_th, the
+            bound still holds; :data:`solvers.slot.STATUSES`).
         policy_semantic_ok: ``(T,)`` bool, δ(t) ≥ δ_th under the policy.
         policy_feasible: ``(T,)`` bool, the policy's decision broke no constraint
             of SPEC §2, §6 and §9 (battery, coverage, budgets, …) in that slot.
@@ -56,7 +58,9 @@ class SlotGap:
         not apply to its decision): ``policy_cost``,
         ``best_cost``, ``bound``, ``gap`` (policy cost − Σ bound ≥ 0),
         ``relative_gap`` (gap / |policy cost|); plus ``slots`` (counted),
-        ``slots_policy_missed_delta`` and ``slots_infeasible`` (δ_th out of reach)."""
+        ``slots_policy_missed_delta``, ``slots_infeasible`` (δ_th proven out of
+        reach; only these are left out as such) and ``slots_limit`` (the solver's
+        limit came first: counted, with their certified bounds)."""
         ok = np.asarray(self.policy_semantic_ok, bool) & np.array(
             [s != "infeasible" for s in self.status], bool
         )
@@ -74,6 +78,7 @@ class SlotGap:
             "slots": int(ok.sum()),
             "slots_policy_missed_delta": int((~np.asarray(self.policy_semantic_ok, bool)).sum()),
             "slots_infeasible": int(sum(s == "infeasible" for s in self.status)),
+            "slots_limit": int(sum(s == "limit" for s in self.status)),
         }
 
 

@@ -57,6 +57,8 @@ RELAXATION_LEVELS = tuple(
 )
 #: A relaxed option above 1 - this counts as chosen (integral).
 INTEGRAL_TOL = 1e-6
+#: The statuses of :class:`SlotSolution` (see there).
+STATUSES = ("optimal", "feasible", "limit", "infeasible", "bound")
 
 
 @dataclass(frozen=True)
@@ -72,8 +74,14 @@ class SlotSolution:
         time: wall time [s] of the solve, everything included (the relaxations
             are built per node; cvxpy's form, built once per (N, M), is used only
             as a fallback).
-        status: ``"feasible"`` (δ(t) ≥ δ_th met), ``"bound"`` (relaxed only) or
-            ``"infeasible"`` (no pattern reaches δ_th; ``shortfall`` says by how much).
+        status: one of :data:`STATUSES`: ``"optimal"`` (the certified gap reached
+            the request), ``"feasible"`` (a decision meeting δ_th and the battery,
+            the gap not certified to the request: a time or node limit, or looser
+            certificates), ``"limit"`` (no such decision found and none proven
+            impossible: a limit, or the greedy rounding failed; the decision is
+            the one of largest similarity), ``"infeasible"`` (proven: no decision
+            reaches δ_th within the batteries; ``shortfall`` says by how much δ_th
+            is out of reach) or ``"bound"`` (``method="relaxed"``).
         shortfall: δ_th minus the largest reachable δ(t) (0 when reachable).
     """
 
@@ -189,6 +197,7 @@ def _solve_relaxation(
     opts: dict[str, np.ndarray],
     allowed: np.ndarray | None = None,
     budget: np.ndarray | None = None,
+    fallback: bool = True,
 ) -> tuple[str, float, Any]:
     """The relaxation with the options ``allowed (M, 1 + N²)`` (column 0 local, then
     (s, k) at 1 + s N + k); returns (status, value, y (M, 1 + N²)).
@@ -197,8 +206,10 @@ def _solve_relaxation(
     program built directly, forbidden options left out), whose value is a certified
     lower bound; only when no tolerance level ends with a certificate there does the
     cvxpy statement of the same program (:func:`_relaxation`) get solved instead, for
-    its y, with the bound -inf (uncertified). ``budget (N,)`` [J]: the batteries
-    left for computing (:func:`solvers.relaxation.conic_relaxation`).
+    its y, with the bound -inf (uncertified), unless ``fallback`` is False; status
+    ``"failed"`` (bound -inf, y None) when neither gives a solution. ``budget (N,)``
+    [J]: the batteries left for computing (:func:`solvers.relaxation.
+    conic_relaxation`).
     """
     if allowed is None:
         allowed = _all_options(opts)
@@ -207,9 +218,16 @@ def _solve_relaxation(
     )
     if status is not None:
         return status, value, y
-    status, _value, y = _solve_relaxation_cvxpy(sc, opts, allowed)
+    if not fallback:  # under a time limit: cvxpy's first build can take seconds
+        return "failed", -np.inf, None
+    try:
+        status, _value, y = _solve_relaxation_cvxpy(sc, opts, allowed)
+    except RuntimeError:
+        return "failed", -np.inf, None
+    if status == "infeasible":  # the exact test said reachable: numerical, not proof
+        return "failed", -np.inf, None
     # cvxpy's optimum is not certified (the direct form's is): no bound from it
-    return status, (np.inf if status == "infeasible" else -np.inf), y
+    return status, -np.inf, y
 
 
 def _solve_relaxation_cvxpy(
@@ -374,7 +392,9 @@ def solve_slot(
             the root relaxation + :func:`solvers.allocate`, no search).
         gap: relative optimality gap at which ``"exact"`` stops.
         time_limit: wall-time limit [s] of ``"exact"``; the best decision so far is
-            returned with status ``"feasible"`` when it is reached.
+            returned with status ``"feasible"`` (``"limit"`` if none met δ_th yet)
+            when it is reached. The clock covers everything: under a time limit
+            the cvxpy fallback (seconds to build at M = 14) is not used.
         flight: (speed, heading, pitch) ``(N,)`` of the slot; default hover. The
             reported cost is C(t) at this flight.
         node_limit: at most this many relaxations in ``"exact"`` (the root counts);
@@ -382,9 +402,9 @@ def solve_slot(
             load. When reached, the status is ``"feasible"`` unless the gap closed.
 
     Returns:
-        :class:`SlotSolution`. Status ``"optimal"`` (gap reached), ``"feasible"``
-        (time limit), ``"bound"`` (relaxed) or ``"infeasible"``: δ_th cannot be
-        reached, ``shortfall`` says by how much and the decision of largest
+        :class:`SlotSolution` (its ``status`` says what is proven: ``"optimal"``,
+        ``"feasible"``, ``"limit"``, ``"infeasible"``, ``"bound"``). Where δ_th cannot
+        be reached, ``shortfall`` says by how much and the decision of largest
         similarity is returned, never an exception.
     """
     if method not in METHODS:
@@ -402,8 +422,11 @@ def solve_slot(
     const = _flight_energy_term(sc, flight)
     budget = _compute_budget(sc, state, flight)  # the battery binds in every relaxation
     root = _all_options(opts)
-    status, value, y = _solve_relaxation(sc, opts, root, budget)
+    fallback = time_limit is None  # the clock covers set-up: no cvxpy build under it
+    status, value, y = _solve_relaxation(sc, opts, root, budget, fallback)
     bound = value + const if status != "infeasible" else np.inf
+    if status == "failed":  # no relaxation solved: no bound, round the best-δ options
+        y = _max_similarity_y(sc, opts)
 
     def elapsed() -> float:
         return time.perf_counter() - start
@@ -440,8 +463,8 @@ def solve_slot(
     if method == "greedy":
         if best_dec is None:
             cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
-            return SlotSolution(dec, cost, bound, np.nan, 1, elapsed(), "infeasible", shortfall)
-        g = (best_cost - bound) / abs(best_cost)
+            return SlotSolution(dec, cost, bound, np.nan, 1, elapsed(), "limit", shortfall)
+        g = max(0.0, (best_cost - bound) / abs(best_cost))
         return SlotSolution(best_dec, best_cost, bound, g, 1, elapsed(), "feasible", shortfall)
 
     def closed(lb: float) -> bool:
@@ -463,9 +486,12 @@ def solve_slot(
             heapq.heappush(heap, (lb, -1, allowed, y_node))
             break
         if y_node is None:  # solve the node now
-            st_c, val_c, y_node = _solve_relaxation(sc, opts, allowed, budget)
+            st_c, val_c, y_node = _solve_relaxation(sc, opts, allowed, budget, fallback)
             nodes += 1
             if st_c == "infeasible":
+                continue
+            if st_c == "failed":  # unexplored: its parent's bound stays in the result
+                floor = min(floor, lb)
                 continue
             lb = max(lb, val_c + const)
             consider(np.where(allowed, y_node, 0.0))
@@ -493,7 +519,9 @@ def solve_slot(
     lower = min([best_cost, floor] + [h[0] for h in heap])
     if best_dec is None:  # reachable in the relaxation, yet no pattern met δ_th
         cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
-        return SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), "infeasible", shortfall)
+        # proven only if every node ended infeasible (no limit, no unexplored node)
+        st = "infeasible" if not heap and floor == np.inf else "limit"
+        return SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), st, shortfall)
     g = max(0.0, (best_cost - lower) / abs(best_cost))
     # "optimal" only where the certified gap reached the request (an exhausted tree
     # whose certificates stay looser than ``gap`` is reported as feasible)

@@ -88,9 +88,39 @@ def test_unreachable_threshold_reports_the_shortfall():
 def test_time_limit_returns_the_best_so_far():
     sc, state = _instance("calibrated-v1", 3, n_uav=3, n_mt=6, area_side=350.0, delta_th=0.75)
     sol = solve_slot(sc, state, time_limit=0.0)
-    assert sol.status in ("feasible", "optimal", "infeasible")
+    assert sol.status in ("feasible", "optimal", "limit")  # reachable here: never proven out
     if sol.status == "feasible":
         assert sol.decision is not None and sol.bound <= sol.cost
+
+
+def test_no_decision_found_is_a_limit_not_a_proof(monkeypatch):
+    """Where no completed pattern meets δ_th (simulated: every completion fails) the
+    status is "limit", never "infeasible", and the gap tools do not count the slot
+    as out of reach; proven infeasibility stays "infeasible"."""
+    import solvers.slot as S
+    from solvers.gap import SlotGap
+
+    sc, state = _instance("calibrated-v1", 3, n_uav=3, n_mt=5, area_side=350.0, delta_th=0.75)
+    real = S._complete
+
+    def failing(*a):
+        cost, dec, _ok = real(*a)
+        return cost, dec, False
+
+    monkeypatch.setattr(S, "_complete", failing)
+    monkeypatch.setattr(S, "_local_search", lambda *a, **k: (np.inf, None))
+    for kw in ({"method": "greedy"}, {"node_limit": 1}, {"node_limit": 5}, {}):
+        sol = S.solve_slot(sc, state, **kw)
+        assert sol.status == "limit", kw
+        assert sol.decision is not None and sol.bound < np.inf
+    gaps = SlotGap(np.zeros(2), np.zeros(2), np.zeros(2), ["limit", "infeasible"],
+                   np.ones(2, bool))  # fmt: skip
+    summary = gaps.summary()
+    assert summary["slots_infeasible"] == 1 and summary["slots_limit"] == 1
+    assert summary["slots"] == 1  # the limit slot is counted with its bound
+    monkeypatch.undo()
+    out = solve_slot(*_instance("calibrated-v1", 0, n_mt=4, delta_th=0.95))
+    assert out.status == "infeasible"
 
 
 def test_method_names_are_checked():
@@ -129,7 +159,7 @@ def test_node_limit_is_deterministic():
     sc = uavopt.load_scenario("calibrated-v1")
     state = state_after(sc, uavopt.policies.kmeans_hover, 2, 30)
     one = solve_slot(sc, state, node_limit=1)
-    assert one.nodes == 1 and one.status in ("optimal", "feasible", "infeasible")
+    assert one.nodes == 1 and one.status in ("optimal", "feasible", "limit")
     a, b = solve_slot(sc, state, node_limit=3), solve_slot(sc, state, node_limit=3)
     assert a.nodes <= 3 and a.cost == b.cost and a.bound == b.bound
     full = solve_slot(sc, state)
