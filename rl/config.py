@@ -291,11 +291,11 @@ class AlgoConfig:
                 "decision_features reads the raw offloading scores; it cannot be combined "
                 "with link_prior (set one of them to 0)"
             )
-        if self.flight_prior and self.flight != "voronoi":
+        if self.flight_prior and self.flight not in ("voronoi", "kmeans"):
             raise ConfigError(
-                f"flight_prior needs flight='voronoi', not {self.flight!r} (its zero offset "
-                "is the k-means flight; the centroid encoding's sends UAVs that cover the "
-                "same MTs to one point)"
+                f"flight_prior needs flight='voronoi' or 'kmeans', not {self.flight!r} "
+                "(their zero offset is the k-means flight; the centroid encoding's sends "
+                "UAVs that cover the same MTs to one point)"
             )
         if self.layers < 1:
             raise ConfigError(f"layers must be >= 1, got {self.layers}")
@@ -381,13 +381,16 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         },
         "train": {"num_envs": 16, "updates_per_iter": 4, "warmup": 5_000},
     },
-    # uavopt-v2 with the offloading a residual around each MT's best-SINR link
+    # uavopt-v2 around the k-means heuristic itself: the flight an offset from the
+    # UAV's converged k-means centroid, the offloading a residual around each MT's
+    # best-SINR link, both pulled to no offset
     "uavopt-v3": {
         "algo": {
-            "flight": "voronoi",
+            "flight": "kmeans",
             "flight_prior": 1.0,
             "local_score": -1.0,
             "link_prior": 1.5,
+            "offload_prior": 1.0,
             "warmup_shares": "equal",
             "keep_bias": 3.0,
             "share_scale": 0.25,

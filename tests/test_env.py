@@ -117,7 +117,7 @@ def _setup(preset, seed, batch=(16,), **over):
     n_uav=st.integers(1, 5),
     n_mt=st.integers(1, 14),
     r=st.sampled_from([150.0, 500.0, 2000.0]),
-    flight=st.sampled_from(["waypoint", "centroid", "velocity", "voronoi"]),
+    flight=st.sampled_from(["waypoint", "centroid", "velocity", "voronoi", "kmeans"]),
 )
 def test_executed_decisions_meet_every_constraint(seed, preset, n_uav, n_mt, r, flight):
     sc, state, ch, raw = _setup(preset, seed, n_uav=n_uav, n_mt=n_mt, r_u2m=r, r_u2u=r)
@@ -195,18 +195,30 @@ def test_offset_flight_at_zero_aims_at_its_centroid(flight):
             assert np.linalg.norm(goal - nxt[b, n]) == pytest.approx(want, abs=1e-6)
 
 
-def test_voronoi_flight_at_zero_flown_every_slot_is_kmeans_hover():
+@pytest.mark.parametrize(("flight", "seed"), [("voronoi", 1), ("kmeans", 1), ("kmeans", 11)])
+def test_offset_flight_at_zero_flown_every_slot_is_kmeans_hover(flight, seed):
     sc = uavopt.load_scenario("calibrated-v1")
-    layout = ActionLayout(sc.n_uav, sc.n_mt, flight="voronoi")
+    layout = ActionLayout(sc.n_uav, sc.n_mt, flight=flight)
     # flown every slot with k-means offloading, it is the k-means hover heuristic
+    # (voronoi: from this start; kmeans: from any, its target is the heuristic's own)
     rng_a, rng_b = np.random.default_rng(2), np.random.default_rng(2)
-    a = b = uavopt.reset(sc, np.random.default_rng(1))
+    a = b = uavopt.reset(sc, np.random.default_rng(seed))
     for _ in range(30):
         ch_b = uavopt.channel_state(sc, b.uav_pos, b.mt_pos)
         mine = decode_actions(sc, b, encode_decision_zero_flight(sc, b, ch_b, layout), ch_b, layout)
         a, _ = uavopt.step(sc, a, uavopt.policies.kmeans_hover(sc, a), rng_a)
         b, _ = uavopt.step(sc, b, mine, rng_b)
     np.testing.assert_allclose(b.uav_pos, a.uav_pos, atol=1e-6)
+
+
+def test_kmeans_flight_target_is_the_same_on_torch():
+    from uavopt.env.actions import kmeans_target
+
+    sc, state, _ch, raw = _setup("calibrated-v1", 6, batch=(8,))
+    want = kmeans_target(sc, state.uav_pos, state.mt_pos, raw[..., :3])
+    got = kmeans_target(sc, torch.as_tensor(state.uav_pos), torch.as_tensor(state.mt_pos),
+                        torch.as_tensor(raw[..., :3]))  # fmt: skip
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-12, atol=1e-9)
 
 
 def encode_decision_zero_flight(sc, state, ch, layout):
@@ -238,8 +250,11 @@ def test_encode_decision_round_trips_heuristics_and_kkt_allocations():
     kkt = allocate(sc, state, greedy.offload, mig).decision
     assert (kkt.migrate >= 0).any()
     for d, flight in itertools.product(
-        (uavopt.policies.kmeans_hover(sc, state), greedy, kkt), ("waypoint", "centroid", "voronoi")
+        (uavopt.policies.kmeans_hover(sc, state), greedy, kkt),
+        ("waypoint", "centroid", "voronoi", "kmeans"),
     ):
+        if flight == "kmeans" and (d is kkt or d is greedy):
+            continue  # they hover: beyond R_U2M of the k-means centroid, clipped
         layout = ActionLayout(sc.n_uav, sc.n_mt, flight=flight)
         raw = encode_decision(sc, state, d, ch, layout)
         assert raw.min() >= -1 and raw.max() <= 1
@@ -335,7 +350,7 @@ def test_bad_actions_name_the_problem():
         env.step({"uav_0": np.zeros(action_dim(env.scenario))})
 
 
-@pytest.mark.parametrize("flight", ["waypoint", "centroid", "velocity", "voronoi"])
+@pytest.mark.parametrize("flight", ["waypoint", "centroid", "velocity", "voronoi", "kmeans"])
 def test_relaxed_gradients_reach_every_action_component(flight):
     # large radii: every MT is covered by every UAV and every pair is linked
     sc, state, _ch, raw = _setup("calibrated-v1", 4, batch=(8,), r_u2m=5000.0, r_u2u=5000.0)
@@ -345,7 +360,7 @@ def test_relaxed_gradients_reach_every_action_component(flight):
     raw = raw * 0.9  # inside the box: no flat clip
     if flight == "centroid":  # offsets of at most 100 m (R_U2M is 5 km here)
         raw[..., :2] *= 100.0 / sc.r_u2m
-    if flight == "voronoi":  # of at most 1 m: a cell's centroid can lie near a wall
+    if flight in ("voronoi", "kmeans"):  # of at most 1 m: a cell's centroid can lie near a wall
         raw[..., :2] *= 1.0 / sc.r_u2m
     a = torch.tensor(raw, requires_grad=True)
     gen = torch.Generator().manual_seed(0)

@@ -274,7 +274,7 @@ def test_offload_prior_pulls_the_scores_to_the_best_link_rule():
 def test_link_prior_reaches_the_policy_decoding():
     cfg = get_config("han-matd3", preset="uavopt-v3")
     layout = layout_of(SC.n_uav, SC.n_mt, cfg)
-    assert (layout.link_prior, layout.local_score, layout.flight) == (1.5, -1.0, "voronoi")
+    assert (layout.link_prior, layout.local_score, layout.flight) == (1.5, -1.0, "kmeans")
     st = uavopt.reset(SC, np.random.default_rng(4))
     ch = channel_state(SC, st.uav_pos, st.mt_pos)
     dec = decode_actions(SC, st, np.zeros((SC.n_uav, layout.dim)), ch, layout)

@@ -6,9 +6,11 @@ every solver and learner is compared against.
 """
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
+from . import backend as bk
 from .channel import channel_state
 from .scenario import Scenario
 from .types import Decision, State
@@ -23,6 +25,8 @@ __all__ = [
     "hover",
     "kmeans_centroids",
     "kmeans_hover",
+    "nearest_centre",
+    "weighted_centres",
 ]
 
 Policy = Callable[[Scenario, State], Decision]
@@ -88,20 +92,40 @@ def greedy(sc: Scenario, state: State) -> Decision:
     return _decision(sc, best_sinr_offload(sc, state), hover(sc, state))
 
 
-def kmeans_centroids(mt_xy: np.ndarray, init_xy: np.ndarray, iters: int = 20) -> np.ndarray:
-    """Lloyd's k-means of MT positions, vectorised over the batch.
+def nearest_centre(centres_xy: Any, mt_xy: Any) -> Any:
+    """``(..., K, M)`` 1.0 where centre k is the nearest centre to MT m in the plane
+    (the first such centre on ties), else 0.0: the assignment step of Lloyd's
+    k-means (numpy or torch)."""
+    xp = bk.namespace(centres_xy)
+    q = bk.asfloat(centres_xy)[..., :2]
+    p = bk.asfloat(mt_xy, q)[..., :2]
+    d2 = ((q[..., :, None, :] - p[..., None, :, :]) ** 2).sum(-1)  # (..., K, M)
+    nearest = d2.argmin(-2)  # (..., M)
+    k = q.shape[-2]
+    idx = xp.arange(k) if not bk.is_torch(q) else xp.arange(k, device=q.device)
+    return bk.asfloat(nearest[..., None, :] == idx[:, None], q)
+
+
+def weighted_centres(w: Any, mt_xy: Any, own_xy: Any) -> Any:
+    """``(..., K, 2)`` the centroid of the MTs weighted by ``w (..., K, M)``, and
+    ``own_xy (..., K, 2)`` where a centre's weights sum to 0 (the update step)."""
+    xp = bk.namespace(own_xy)
+    count = w.sum(-1)
+    sums = w @ bk.asfloat(mt_xy, own_xy)[..., :2]  # (..., K, 2)
+    return xp.where(count[..., None] > 0, sums / xp.where(count > 0, count, 1.0)[..., None],
+                    own_xy)  # fmt: skip
+
+
+def kmeans_centroids(mt_xy: Any, init_xy: Any, iters: int = 20) -> Any:
+    """Lloyd's k-means of MT positions, vectorised over the batch (numpy or torch).
 
     ``mt_xy (..., M, 2)``, ``init_xy (..., K, 2)`` -> centroids ``(..., K, 2)``.
     Initialised at ``init_xy`` (deterministic); an empty cluster keeps its centroid.
     """
-    cent = np.array(init_xy, float)
-    k = cent.shape[-2]
+    cent = bk.asfloat(init_xy)[..., :2]
+    cent = cent.clone() if bk.is_torch(cent) else np.array(cent, float)
     for _ in range(iters):
-        d2 = np.sum((mt_xy[..., :, None, :] - cent[..., None, :, :]) ** 2, axis=-1)
-        onehot = np.argmin(d2, axis=-1)[..., None] == np.arange(k)  # (..., M, K)
-        counts = onehot.sum(axis=-2)[..., None]  # (..., K, 1)
-        sums = np.einsum("...mk,...mc->...kc", onehot, mt_xy)
-        cent = np.where(counts > 0, sums / np.maximum(counts, 1), cent)
+        cent = weighted_centres(nearest_centre(cent, mt_xy), mt_xy, cent)
     return cent
 
 

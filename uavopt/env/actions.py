@@ -36,6 +36,11 @@ constraint of SPEC §2 and §6:
   is the k-means hover heuristic's flight; the MT-to-UAV split needs every UAV's
   position (the global state; the U2U links share them). The covered-MT centroid
   of ``"centroid"`` instead sends UAVs that cover the same MTs to the same point.
+- flight ``"kmeans"``: as ``"voronoi"``, relative to the UAV's centroid of Lloyd's
+  k-means run to convergence (20 iterations) from the UAVs' positions, the
+  k-means hover heuristic's own target: a = (0, 0, -1) in every slot is that
+  heuristic's flight (one Lloyd step per slot, ``"voronoi"``, can settle in
+  another clustering: 35.0 against 36.2 on seeds 0-4, RESULTS.md §8.8).
 - flight ``"velocity"`` (the paper's encoding, kept as a named option): speed =
   v_max (a + 1)/2 ∈ [0, v_max]; heading = π a (π itself maps to -π); sin(pitch) = a
   scaled into the range that keeps the altitude in [z_min, z_max] after the move
@@ -67,6 +72,7 @@ import numpy as np
 from .. import backend as bk
 from ..channel import Channel
 from ..mobility import clip_to_box, fly
+from ..policies import kmeans_centroids, nearest_centre, weighted_centres
 from ..scenario import Scenario
 from ..semantic import abg_similarity
 from ..types import Decision, State
@@ -88,7 +94,7 @@ __all__ = [
 
 
 #: The flight encodings of :attr:`ActionLayout.flight`.
-FLIGHT_ENCODINGS = ("waypoint", "centroid", "velocity", "voronoi")
+FLIGHT_ENCODINGS = ("waypoint", "centroid", "velocity", "voronoi", "kmeans")
 
 #: [dB] the SINR shortfall below an MT's best covering link at which
 #: :func:`link_bias` reaches its full -β (MTs covered twice on k-means' flight have
@@ -114,8 +120,9 @@ class ActionLayout:
         offload_scale: scores are multiplied by this in the relaxed softmax.
         flight: ``"waypoint"`` (a target point in the box, flown to; the default),
             ``"centroid"`` (a target relative to the centroid of the covered MTs),
-            ``"voronoi"`` (relative to the centroid of the MTs nearest to the UAV)
-            or ``"velocity"`` (the paper's speed, heading, pitch).
+            ``"voronoi"`` (relative to the centroid of the MTs nearest to the UAV),
+            ``"kmeans"`` (relative to the UAV's k-means centroid) or ``"velocity"``
+            (the paper's speed, heading, pitch).
         link_prior: β of :func:`link_bias`, added to the offloading scores (0: none);
             in [0, 1 - local_score), so that a score of 1 on any covering UAV
             still beats -1 on the others and the local option (every decision
@@ -255,15 +262,9 @@ def centroid_target(sc: Scenario, uav_pos: Any, mt_pos: Any, cover: Any, raw: An
 
 def voronoi_weights(uav_pos: Any, mt_pos: Any) -> Any:
     """``(..., N, M)`` 1.0 where UAV n is the nearest UAV to MT m in the plane (the
-    first such UAV on ties), else 0.0: the k-means assignment step."""
-    xp = bk.namespace(uav_pos)
-    q = bk.asfloat(uav_pos)[..., :2]
-    p = bk.asfloat(mt_pos, q)[..., :2]
-    d2 = ((q[..., :, None, :] - p[..., None, :, :]) ** 2).sum(-1)  # (..., N, M)
-    nearest = d2.argmin(-2)  # (..., M)
-    n = q.shape[-2]
-    idx = xp.arange(n) if not bk.is_torch(q) else xp.arange(n, device=q.device)
-    return bk.asfloat(nearest[..., None, :] == idx[:, None], q)
+    first such UAV on ties), else 0.0: the k-means assignment step
+    (:func:`uavopt.policies.nearest_centre`)."""
+    return nearest_centre(uav_pos, mt_pos)
 
 
 def voronoi_target(sc: Scenario, uav_pos: Any, mt_pos: Any, raw: Any) -> Any:
@@ -275,15 +276,27 @@ def voronoi_target(sc: Scenario, uav_pos: Any, mt_pos: Any, raw: Any) -> Any:
     )
 
 
+def kmeans_target(sc: Scenario, uav_pos: Any, mt_pos: Any, raw: Any) -> Any:
+    """``(..., N, 3)`` [m] targets of raw ``"kmeans"`` flight actions: UAV n's centroid
+    of Lloyd's k-means of the MTs initialised at the UAVs' (x, y)
+    (:func:`uavopt.policies.kmeans_centroids`, the k-means hover heuristic's own
+    target) + a R_U2M, clipped to the area; the altitude as for ``"waypoint"``."""
+    xp = bk.namespace(raw)
+    own = bk.asfloat(uav_pos, raw)[..., :2]
+    c = kmeans_centroids(bk.asfloat(mt_pos, raw)[..., :2], own)
+    return _shifted(sc, xp, c, raw)
+
+
 def _offset_target(sc: Scenario, uav_pos: Any, mt_pos: Any, w: Any, raw: Any) -> Any:
     """The centroid of the MTs weighted by ``w (..., N, M)`` (the UAV's own (x, y)
     where its weights sum to 0) + raw (a0, a1) R_U2M, clipped to the area."""
     xp = bk.namespace(raw)
-    count = w.sum(-1)
-    mt_xy = bk.asfloat(mt_pos, raw)[..., :2]
     own = bk.asfloat(uav_pos, raw)[..., :2]
-    sums = w @ mt_xy  # (..., N, 2)
-    c = xp.where(count[..., None] > 0, sums / xp.where(count > 0, count, 1.0)[..., None], own)
+    return _shifted(sc, xp, weighted_centres(w, mt_pos, own), raw)
+
+
+def _shifted(sc: Scenario, xp: Any, c: Any, raw: Any) -> Any:
+    """``c (..., N, 2)`` + raw (a0, a1) R_U2M clipped to the area, at the raw altitude."""
     x = xp.clip(c[..., 0] + sc.r_u2m * raw[..., 0], 0.0, sc.area_side)
     y = xp.clip(c[..., 1] + sc.r_u2m * raw[..., 1], 0.0, sc.area_side)
     return xp.stack([x, y, _altitude(sc, raw[..., 2])], axis=-1)
@@ -311,11 +324,13 @@ def flight_target(
     sc: Scenario, layout: "ActionLayout", uav_pos: Any, mt_pos: Any, cover: Any, raw: Any
 ) -> Any:
     """``(..., N, 3)`` [m] the target point of raw ``"waypoint"``, ``"centroid"`` or
-    ``"voronoi"`` flight actions ``(..., N, 3)``."""
+    ``"voronoi"`` or ``"kmeans"`` flight actions ``(..., N, 3)``."""
     if layout.flight == "centroid":
         return centroid_target(sc, uav_pos, mt_pos, cover, raw)
     if layout.flight == "voronoi":
         return voronoi_target(sc, uav_pos, mt_pos, raw)
+    if layout.flight == "kmeans":
+        return kmeans_target(sc, uav_pos, mt_pos, raw)
     return waypoint_target(sc, raw)
 
 
@@ -324,7 +339,7 @@ def flight_of(
 ) -> tuple[Any, Any, Any]:
     """Speed, heading, pitch ``(..., N)`` of raw flight actions ``(..., N, 3)`` under
     the layout's :attr:`~ActionLayout.flight` encoding (numpy or torch; ``mt_pos``
-    is read by ``"centroid"`` and ``"voronoi"``, the coverage ``cover (..., N, M)`` by
+    is read by ``"centroid"``, ``"voronoi"`` and ``"kmeans"``, the coverage ``cover (..., N, M)`` by
     ``"centroid"`` only)."""
     if layout.flight == "velocity":
         return _flight(sc, uav_pos[..., 2], raw)
@@ -556,12 +571,14 @@ def encode_decision(
     ``decision`` (numpy): how a heuristic's or a solver's decision is written as a
     demonstration for a learner.
 
-    - flight (``"waypoint"``, ``"centroid"`` or ``"voronoi"`` layout): the target is where the
-      decision moves the UAV, q(t+1) (clipped into the box), so the decoded flight is
-      the same move; or ``target (..., N, 3)`` [m], the point a decision that flies
-      straight towards it at min(v_max, distance / dt) is heading for (the same
-      move, written as the demonstrator's intent: a hovering demonstrator's target
-      stays put while the UAV travels);
+    - flight (``"waypoint"``, ``"centroid"``, ``"voronoi"`` or ``"kmeans"`` layout): the
+      target is where the decision moves the UAV, q(t+1) (clipped into the box), so the
+      decoded flight is the same move; or ``target (..., N, 3)`` [m], the point a
+      decision that flies straight towards it at min(v_max, distance / dt) is heading
+      for (the same move, written as the demonstrator's intent: a hovering
+      demonstrator's target stays put while the UAV travels); under the offset
+      encodings a target more than R_U2M from the encoding's centroid is not
+      representable and comes out clipped at R_U2M;
     - offloading: an MT served by its best-similarity covering UAV gets scores
       0.05 + 0.95 δ_nm / g1 from every covering UAV (-1 from the others), so the
       argmax is the server and each score follows from the UAV's own link; any other
@@ -593,7 +610,7 @@ def encode_decision(
     if target is not None:
         nxt = np.asarray(target, float)
     fl = np.empty((*batch, n, 3))
-    if layout.flight in ("centroid", "voronoi"):
+    if layout.flight in ("centroid", "voronoi", "kmeans"):
         zero = np.zeros((*batch, n, 3))
         base = flight_target(sc, layout, q, state.mt_pos, channel.cover, zero)[..., :2]
         fl[..., :2] = (nxt[..., :2] - base) / sc.r_u2m
