@@ -5,7 +5,8 @@
 1. Flight encodings at their zero offset (a = (0, 0, -1): no offset, lowest
    altitude) in every slot, with the k-means hover heuristic's offloading and
    shares, beside k-means itself: ``"voronoi"`` (the centroid of the MTs nearest to
-   the UAV) and ``"centroid"`` (the centroid of the MTs the UAV covers). Return,
+   the UAV: one Lloyd step per slot), ``"kmeans"`` (the UAV's converged k-means
+   centroid) and ``"centroid"`` (the centroid of the MTs the UAV covers). Return,
    share of slots with δ(t) ≥ δ_th, collisions.
 2. Shares: k-means' decisions with the exact KKT shares of
    :func:`solvers.allocate` instead of equal ones (what learned shares could gain).
@@ -53,13 +54,14 @@ def episode(sc, seed, decide):
 def flights(sc, seeds):
     print("| flight | return | sem_ok | collisions |")
     print("|---|---|---|---|")
-    for name in ("kmeans", "voronoi", "centroid"):
+    for name, encoding in (("k-means heuristic", None), ("voronoi", "voronoi"),
+                           ("kmeans", "kmeans"), ("centroid", "centroid")):  # fmt: skip
 
-        def decide(st, name=name):
+        def decide(st, encoding=encoding):
             decision, target = kmeans_demo(sc, st)
-            if name != "kmeans":
+            if encoding is not None:
                 zero = np.tile([0.0, 0.0, -1.0], (sc.n_uav, 1))
-                layout = ActionLayout(sc.n_uav, sc.n_mt, flight=name)
+                layout = ActionLayout(sc.n_uav, sc.n_mt, flight=encoding)
                 cover = uavopt.channel_state(sc, st.uav_pos, st.mt_pos).cover
                 target = flight_target(sc, layout, st.uav_pos, st.mt_pos, cover, zero)
             return decision, target

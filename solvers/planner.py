@@ -597,8 +597,10 @@ def plan(
     """The clairvoyant planner: plan episode ``seed`` knowing its MTs and tasks, then
     complete it slot by slot (:func:`complete`).
 
-    This planner sees the future (MT motion, every task): it is a reference that
-    bounds what trajectory planning can reach, not a policy that could run online.
+    This planner sees the future (MT motion, every task), yet its trajectory comes
+    from local NLP solves (IPOPT): its Σ C(t) is an achieved cost, a reference, not
+    a bound on what trajectory planning can reach (and not a policy that could run
+    online).
     """
     config = PlannerConfig() if config is None else config
     horizon = sc.horizon if horizon is None else int(horizon)
