@@ -42,6 +42,7 @@ __all__ = [
     "Allocation",
     "allocate",
     "allocation_coefficients",
+    "allocation_lower_bound",
     "allocation_objective",
     "cpu_kkt",
     "cpu_kkt_battery",
@@ -52,6 +53,7 @@ __all__ = [
 NEWTON_ITERS = 60
 #: Bisection steps on the battery multiplier (geometric, stops at a ratio 1 + 1e-13).
 BATTERY_ITERS = 200
+_EPS = np.finfo(float).eps
 #: Objective coefficient of a task alone in a dummy pool (see ``_clarabel_problem``).
 DUMMY_COEF = 1e-3
 #: Clarabel tolerance levels, tried in turn until one ends "optimal" (the reduced
@@ -81,6 +83,12 @@ class Allocation:
             normalised units of :func:`cpu_kkt`; 0 where the budget is slack).
         metrics: the :class:`uavopt.SlotMetrics` of ``decision`` (``cost`` is
             ``metrics.cost``).
+        battery_multiplier: ``(..., N)`` the battery multiplier ν of each UAV
+            (:func:`cpu_kkt_battery`; 0 where the battery is slack; nan for
+            ``"clarabel"``).
+        lower: ``(...)`` a certified lower bound on C(t) over every choice of shares
+            for this pattern and flight (:func:`allocation_lower_bound`; ``inf``
+            where the flight alone empties a battery; nan for ``"clarabel"``).
     """
 
     bw: np.ndarray
@@ -90,6 +98,8 @@ class Allocation:
     decision: Decision
     multiplier: np.ndarray
     metrics: SlotMetrics
+    battery_multiplier: np.ndarray | None = None
+    lower: np.ndarray | None = None
 
 
 def _pattern(sc: Scenario, offload: Any, migrate: Any) -> tuple[np.ndarray, ...]:
@@ -327,6 +337,49 @@ def cpu_kkt_battery(
     return best_phi, best_mu, nu
 
 
+def allocation_lower_bound(
+    sc: Scenario,
+    coef: dict[str, np.ndarray],
+    phi: np.ndarray,
+    mu: np.ndarray,
+    nu: np.ndarray,
+    budget: np.ndarray,
+) -> np.ndarray:
+    """``(...)`` a lower bound on the allocation objective (:func:`allocation_objective`)
+    over every feasible choice of shares, valid for any multipliers: weak duality.
+
+    Uplink and A2A pools: the dual function at λ = (Σ √a / W)², 2 √λ Σ √a - λ W
+    (= the optimum (Σ √a)² / W). CPU pools, in the units of :func:`cpu_kkt`
+    (c/φ + e φ², Σ φ ≤ 1, Σ e_j φ² ≤ budget) with μ ``(..., N)`` and ν ``(..., N)``
+    ≥ 0: g = Σ_m min_φ [c/φ + (e + ν e_j) φ² + μ φ] - μ - ν budget, each inner
+    minimum bounded below in closed form by splitting c = t c + (1 - t) c,
+    2 √(t c μ) + 3 ((1 - t) c / 2)^(2/3) (e + ν e_j)^(1/3) (AM-GM on each half),
+    with t = μ φ² / c from the given shares ``phi`` (tight at the exact KKT point,
+    valid for any t in [0, 1]). A pool whose budget is < 0 gives ``inf`` (no
+    shares meet the battery), as does one at 0 with a task to execute.
+    """
+    n = sc.n_uav
+    total = np.zeros(np.shape(coef["a"])[:-1])
+    for key, owner, pool in (("a", "serv", sc.bw_uav), ("b", "src", sc.bw_a2a)):
+        g = _groups(coef[owner], n)
+        root = _per_pool(g, np.sqrt(np.where(coef[owner] >= 0, coef[key], 0.0)))
+        lam = (root / pool) ** 2
+        total = total + np.sum(2.0 * np.sqrt(lam) * root - lam * pool, axis=-1)
+    g = _groups(coef["exe"], n)
+    used = coef["exe"] >= 0
+    c = np.where(used, coef["c"] / sc.f_uav, 0.0)
+    e_eff = np.where(used, coef["e"] * sc.f_uav**2 + _per_task(g, nu) * coef["e_j"], 0.0)
+    mu_t = _per_task(g, mu)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(np.where(c > 0, mu_t * phi * phi / np.where(c > 0, c, 1.0), 0.0), 0.0, 1.0)
+    inner = 2.0 * np.sqrt(t * c * mu_t) + 3.0 * np.cbrt(0.5 * (1.0 - t) * c) ** 2 * np.cbrt(e_eff)
+    total = total + np.sum(np.where(used, inner, 0.0), axis=-1)
+    total = total - np.sum(mu, axis=-1) - np.sum(nu * np.maximum(budget, 0.0), axis=-1)
+    busy = _per_pool(g, used.astype(float)) > 0
+    broken = np.any(budget < 0, axis=-1) | np.any((budget <= 0) & busy, axis=-1)
+    return np.where(broken, np.inf, total)
+
+
 @lru_cache(maxsize=16)
 def _clarabel_problem(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """The DPP problem for N UAVs and M tasks, built once and re-solved.
@@ -484,9 +537,8 @@ def allocate(
         bw_mig = inverse_share_kkt(coef["b"], coef["src"], n, sc.bw_a2a)
         c_n = coef["c"] / sc.f_uav
         e_n = coef["e"] * sc.f_uav**2
-        phi, mu, _nu = cpu_kkt_battery(
-            c_n, e_n, coef["e_j"], coef["exe"], n, _compute_budget(sc, state, flight)
-        )
+        budget = _compute_budget(sc, state, flight)
+        phi, mu, nu = cpu_kkt_battery(c_n, e_n, coef["e_j"], coef["exe"], n, budget)
         cpu = sc.f_uav * phi
     else:
         batch = offload.shape[:-1]
@@ -497,6 +549,7 @@ def allocate(
             out[(slice(None), *idx)] = _solve_clarabel(sc, one, budget[idx])
         bw, bw_mig, cpu = out
         mu = np.full((*batch, n), np.nan)
+        nu = budget = None
     speed, heading, pitch = (np.asarray(f, float) for f in flight)
     decision = Decision(offload, migrate, bw, bw_mig, cpu, speed, heading, pitch)
     metrics = uavopt.evaluate_slot(sc, state, decision)
@@ -507,4 +560,12 @@ def allocate(
     }
     if broken:
         raise DecisionError(f"the pattern breaks constraints: {broken}")
-    return Allocation(bw, bw_mig, cpu, metrics.cost, decision, mu, metrics)
+    if nu is None:
+        return Allocation(bw, bw_mig, cpu, metrics.cost, decision, mu, metrics)
+    dual = allocation_lower_bound(sc, coef, phi, mu, nu, budget)
+    f_hat = allocation_objective(coef, bw, bw_mig, cpu)
+    # C(t) = (terms the shares do not change) + the allocation objective
+    lower = metrics.cost - f_hat + dual
+    # the rounding of these sums (a few hundred terms at most): far below 1e-12
+    lower = lower - 1e-12 * (np.abs(metrics.cost) + np.abs(f_hat) + np.abs(dual))
+    return Allocation(bw, bw_mig, cpu, metrics.cost, decision, mu, metrics, nu, lower)

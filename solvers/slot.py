@@ -45,7 +45,7 @@ from uavopt.channel import channel_state
 from .allocation import CLARABEL_LEVELS, _compute_budget, allocate
 from .relaxation import conic_relaxation
 
-__all__ = ["SlotSolution", "enumerate_slot", "slot_options", "solve_slot"]
+__all__ = ["SlotSolution", "enumerate_slot", "pattern_count", "slot_options", "solve_slot"]
 
 METHODS = ("exact", "relaxed", "greedy")
 #: Clarabel tolerances of the relaxations, tried in turn: a bound accurate to 1e-9
@@ -57,6 +57,17 @@ RELAXATION_LEVELS = tuple(
 )
 #: A relaxed option above 1 - this counts as chosen (integral).
 INTEGRAL_TOL = 1e-6
+#: ``solve_slot(method="exact")`` enumerates every pattern (each completed by the
+#: exact allocation, each with its weak-duality bound) when a slot has at most this
+#: many: about 0.2 s here, less than a search on symmetric instances (clustered UAVs)
+ENUM_PATTERNS = 20_000
+#: ... and falls back to enumeration after a search that did not close the gap when
+#: the slot has at most this many patterns (and the time limit leaves room)
+ENUM_FALLBACK = 200_000
+#: [s] the enumeration's cost per pattern used to check the time limit (measured here)
+ENUM_SECONDS = 2e-5
+#: relaxations a search may spend before that fallback enumeration
+FALLBACK_NODES = 300
 #: The statuses of :class:`SlotSolution` (see there).
 STATUSES = ("optimal", "feasible", "limit", "infeasible", "bound")
 
@@ -381,6 +392,7 @@ def solve_slot(
     time_limit: float | None = None,
     flight: tuple[Any, Any, Any] | None = None,
     node_limit: int | None = None,
+    enumerate_below: int = ENUM_PATTERNS,
 ) -> SlotSolution:
     """Solve the offloading/migration/allocation problem of one slot.
 
@@ -400,6 +412,12 @@ def solve_slot(
         node_limit: at most this many relaxations in ``"exact"`` (the root counts);
             unlike ``time_limit`` the result then does not depend on the machine's
             load. When reached, the status is ``"feasible"`` unless the gap closed.
+        enumerate_below: ``"exact"`` enumerates every pattern instead of searching
+            when the slot has at most this many (:data:`ENUM_PATTERNS`; 0: never),
+            and after a search that left the gap open when it has at most
+            :data:`ENUM_FALLBACK` and no ``node_limit`` is set (``nodes`` then
+            counts the relaxations only). The enumeration's bound is the least
+            weak-duality bound of the patterns that reach δ_th.
 
     Returns:
         :class:`SlotSolution` (its ``status`` says what is proven: ``"optimal"``,
@@ -438,6 +456,35 @@ def solve_slot(
         cost, dec, _ok = _complete(sc, state, *_round(sc, opts, _max_similarity_y(sc, opts)),
                                    flight)  # fmt: skip
         return SlotSolution(dec, cost, np.inf, np.nan, 1, elapsed(), "infeasible", shortfall)
+    count = pattern_count(opts)
+
+    def enumerated(prior: SlotSolution | None) -> SlotSolution:
+        best, dec, _count, lb = _enumerate(sc, state, flight)
+        nodes = 1 if prior is None else prior.nodes
+        if prior is not None:
+            lb = max(lb, prior.bound)  # both certified: the larger holds
+            if prior.decision is not None and prior.status != "limit" and prior.cost < best:
+                best, dec = prior.cost, prior.decision
+        if dec is None:  # every pattern tried: none meets δ_th within the batteries
+            c, d, _ok = _complete(sc, state, *_round(sc, opts, _max_similarity_y(sc, opts)),
+                                  flight)  # fmt: skip
+            return SlotSolution(d, c, np.inf, np.nan, nodes, elapsed(), "infeasible", shortfall)
+        g = max(0.0, (best - lb) / abs(best))
+        st = "optimal" if g <= gap else "feasible"
+        return SlotSolution(dec, best, min(lb, best), g, nodes, elapsed(), st, shortfall)
+
+    if method == "exact" and count <= enumerate_below:
+        return enumerated(None)
+
+    def _maybe_enumerate(sol: SlotSolution) -> SlotSolution:
+        """A search that left the gap open: enumerate where that is cheap enough."""
+        if sol.status == "optimal" or node_limit is not None or count > ENUM_FALLBACK:
+            return sol
+        if enumerate_below <= 0:
+            return sol
+        if time_limit is not None and elapsed() + ENUM_SECONDS * count > time_limit:
+            return sol
+        return enumerated(sol)
 
     best_cost, best_dec = np.inf, None
     seen: set[bytes] = set()  # rounded patterns already completed
@@ -470,6 +517,13 @@ def solve_slot(
     def closed(lb: float) -> bool:
         return lb >= best_cost - gap * abs(best_cost)
 
+    # where an enumeration can follow, the search stops in time to leave it room
+    fallback_ok = node_limit is None and enumerate_below > 0 and count <= ENUM_FALLBACK
+    search_nodes = FALLBACK_NODES if fallback_ok else node_limit
+    search_time = time_limit
+    if fallback_ok and time_limit is not None:
+        search_time = max(0.0, time_limit - ENUM_SECONDS * count)
+
     # Best-first search. A node enters the heap with its parent's bound and is solved
     # only when it is popped, so nodes that the incumbent closes are never solved.
     heap: list[tuple[float, int, np.ndarray, Any]] = [(bound, 0, root, y)]
@@ -481,8 +535,8 @@ def solve_slot(
             floor = min(floor, lb)
             heap.clear()
             break
-        out_of_time = time_limit is not None and elapsed() > time_limit
-        if out_of_time or (node_limit is not None and nodes >= node_limit):
+        out_of_time = search_time is not None and elapsed() > search_time
+        if out_of_time or (search_nodes is not None and nodes >= search_nodes):
             heapq.heappush(heap, (lb, -1, allowed, y_node))
             break
         if y_node is None:  # solve the node now
@@ -521,12 +575,61 @@ def solve_slot(
         cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
         # proven only if every node ended infeasible (no limit, no unexplored node)
         st = "infeasible" if not heap and floor == np.inf else "limit"
-        return SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), st, shortfall)
+        out = SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), st, shortfall)
+        return out if st == "infeasible" else _maybe_enumerate(out)
     g = max(0.0, (best_cost - lower) / abs(best_cost))
     # "optimal" only where the certified gap reached the request (an exhausted tree
     # whose certificates stay looser than ``gap`` is reported as feasible)
     st = "optimal" if g <= gap else "feasible"
-    return SlotSolution(best_dec, best_cost, lower, g, nodes, elapsed(), st, shortfall)
+    out = SlotSolution(best_dec, best_cost, lower, g, nodes, elapsed(), st, shortfall)
+    return _maybe_enumerate(out)
+
+
+def _pattern_choices(opts: dict[str, np.ndarray]) -> list[list[tuple[int, int]]]:
+    """Per MT, its (serving UAV, migration target) options, local (-1, -1) first."""
+    per_mt = []
+    for m in range(opts["allowed"].shape[0]):
+        choices = [(-1, -1)]
+        for s, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
+            choices.append((int(s), -1 if k == s else int(k)))
+        per_mt.append(choices)
+    return per_mt
+
+
+def pattern_count(opts: dict[str, np.ndarray]) -> int:
+    """The number of offloading/migration patterns of a slot (local counts)."""
+    m = opts["allowed"].shape[0]
+    return int(np.prod(1 + opts["allowed"].reshape(m, -1).sum(1).astype(float)))
+
+
+def _enumerate(
+    sc: Scenario, state: State, flight: tuple[np.ndarray, ...], chunk: int = 100_000
+) -> tuple[float, Decision | None, int, float]:
+    """Every pattern completed by :func:`allocate` at ``flight``: (best C(t) meeting
+    δ_th and the battery, its decision, patterns, certified bound). The bound is the
+    least :attr:`Allocation.lower` (weak duality per pattern) over the patterns that
+    reach δ_th (an exact test: δ(t) depends on the pattern only); inf when none."""
+    import itertools
+
+    opts = slot_options(sc, state)
+    best, best_dec, count, bound = np.inf, None, 0, np.inf
+    patterns = itertools.product(*_pattern_choices(opts))
+    fl = tuple(np.broadcast_to(f, (chunk, sc.n_uav)) for f in flight)
+    while block := list(itertools.islice(patterns, chunk)):
+        combos = np.array(block)  # (P, M, 2)
+        p = len(combos)
+        count += p
+        tiled = state.tile((p,))
+        res = allocate(sc, tiled, combos[..., 0], combos[..., 1], flight=tuple(f[:p] for f in fl))
+        reach = res.metrics.similarity >= sc.delta_th
+        if reach.any():
+            bound = min(bound, float(np.min(res.lower[reach])))
+        ok = _meets(sc, res.metrics)
+        if ok.any():
+            j = int(np.argmin(np.where(ok, res.cost, np.inf)))
+            if res.cost[j] < best:
+                best, best_dec = float(res.cost[j]), res.decision.index(j)
+    return best, best_dec, count, bound
 
 
 def enumerate_slot(
@@ -537,25 +640,6 @@ def enumerate_slot(
     batches of ``chunk`` patterns. Returns (cost, decision, number of patterns); cost
     is inf and decision None when no pattern meets δ_th. Exponential in M: a
     reference for small instances."""
-    import itertools
-
-    opts = slot_options(sc, state)
-    per_mt = []
-    for m in range(sc.n_mt):
-        choices = [(-1, -1)]
-        for s, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
-            choices.append((int(s), -1 if k == s else int(k)))
-        per_mt.append(choices)
-    best, best_dec, count = np.inf, None, 0
-    patterns = itertools.product(*per_mt)
-    while block := list(itertools.islice(patterns, chunk)):
-        combos = np.array(block)  # (P, M, 2)
-        count += len(combos)
-        tiled = state.tile((len(combos),))
-        res = allocate(sc, tiled, combos[..., 0], combos[..., 1])
-        ok = _meets(sc, res.metrics)
-        if ok.any():
-            j = int(np.argmin(np.where(ok, res.cost, np.inf)))
-            if res.cost[j] < best:
-                best, best_dec = float(res.cost[j]), res.decision.index(j)
-    return best, best_dec, count
+    flight = tuple(np.asarray(f, float) for f in uavopt.policies.hover(sc, state))
+    best, dec, count, _bound = _enumerate(sc, state, flight, chunk)
+    return best, dec, count

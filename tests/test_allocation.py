@@ -231,3 +231,22 @@ def test_the_issue_battery_repro_is_feasible_with_lower_shares():
     assert res.cost > free.cost
     cla = allocate(sc, low, d.offload, d.migrate, "clarabel")
     np.testing.assert_allclose(res.cost, cla.cost, rtol=1e-7)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), preset=st.sampled_from(PRESETS), low=st.booleans())
+def test_pattern_lower_bound_is_below_every_feasible_allocation(seed, preset, low):
+    """Allocation.lower (weak duality at the KKT multipliers) lies below the cost of the
+    KKT shares, of Clarabel's, and of equal shares wherever those meet the battery;
+    and within 1e-8 of the KKT cost (tight)."""
+    sc, state, offload, migrate = _instance(preset, seed, (4,), n_mt=8)
+    if low:
+        state, _comp = _low_battery(sc, state, offload, migrate, 0.7, np.random.default_rng(seed))
+    kkt = allocate(sc, state, offload, migrate)
+    cla = allocate(sc, state, offload, migrate, "clarabel")
+    assert np.all(kkt.lower <= kkt.cost) and np.all(kkt.lower <= cla.cost)
+    np.testing.assert_allclose(kkt.lower, kkt.cost, rtol=1e-8)
+    eq = policies.equal_shares(sc, offload, migrate)
+    m_eq = uavopt.evaluate_slot(sc, state, kkt.decision.replace(bw=eq[0], bw_mig=eq[1], cpu=eq[2]))
+    ok = m_eq.violations["battery"] == 0
+    assert np.all(kkt.lower[ok] <= m_eq.cost[ok])

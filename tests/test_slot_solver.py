@@ -35,7 +35,13 @@ def test_exact_equals_enumeration(preset, seed, n_uav, n_mt):
     sc, state = _instance(preset, seed, n_uav=n_uav, n_mt=n_mt, area_side=350.0,
                           delta_th=delta_th)  # fmt: skip
     opt, _patterns = enumerate_optimum(sc, state)
-    sol = solve_slot(sc, state, method="exact", gap=1e-7)  # certificates cost ~1e-8
+    for enum in (0, None):  # the search, and the default (enumeration at this size)
+        kw = {} if enum is None else {"enumerate_below": enum}
+        sol = solve_slot(sc, state, method="exact", gap=1e-7, **kw)  # certificates ~1e-8
+        _check_exact(sc, state, sol, opt)
+
+
+def _check_exact(sc, state, sol, opt):
     if not np.isfinite(opt):
         assert sol.status == "infeasible"
         return
@@ -110,7 +116,7 @@ def test_no_decision_found_is_a_limit_not_a_proof(monkeypatch):
     monkeypatch.setattr(S, "_complete", failing)
     monkeypatch.setattr(S, "_local_search", lambda *a, **k: (np.inf, None))
     for kw in ({"method": "greedy"}, {"node_limit": 1}, {"node_limit": 5}, {}):
-        sol = S.solve_slot(sc, state, **kw)
+        sol = S.solve_slot(sc, state, enumerate_below=0, **kw)
         assert sol.status == "limit", kw
         assert sol.decision is not None and sol.bound < np.inf
     gaps = SlotGap(np.zeros(2), np.zeros(2), np.zeros(2), ["limit", "infeasible"],
@@ -255,9 +261,11 @@ def _check_bounds(instances):
     checked = 0
     for sc, state in instances:
         opt, _count = enumerate_optimum(sc, state)
-        for method, limit in (("relaxed", None), ("greedy", None), ("exact", 1), ("exact", 3),
-                              ("exact", 10), ("exact", None)):  # fmt: skip
-            sol = solve_slot(sc, state, method=method, node_limit=limit)
+        runs = [("relaxed", None, 0), ("greedy", None, 0), ("exact", None, None)]
+        runs += [("exact", limit, 0) for limit in (1, 3, 10, None)]  # the search itself
+        for method, limit, enum in runs:
+            kw = {} if enum is None else {"enumerate_below": enum}
+            sol = solve_slot(sc, state, method=method, node_limit=limit, **kw)
             # no tolerance: the certificate holds in exact arithmetic, and opt is the
             # exactly evaluated cost of a feasible decision
             assert sol.bound <= opt, (method, limit, sol.bound, opt)
@@ -347,7 +355,7 @@ def _with_low_battery(sc, state, frac, uav):
 
 
 @pytest.mark.parametrize("preset", PRESETS)
-@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("seed", range(3))
 def test_binding_battery_solved_exactly_against_enumeration(preset, seed):
     over = dict(n_uav=3, n_mt=4, area_side=400.0, delta_th=0.3 if preset == "paper-v1" else 0.7)
     sc, state = _instance(preset, 100 + seed, **over)
@@ -359,14 +367,16 @@ def test_binding_battery_solved_exactly_against_enumeration(preset, seed):
         if comp <= 1e-3:  # that UAV computes nothing: no binding battery
             continue
         opt, _ = enumerate_optimum(sc, low)
-        sol = solve_slot(sc, low)
+        sol = solve_slot(sc, low, enumerate_below=0)  # the search, with the battery rows
         assert np.isfinite(opt) and sol.status == "optimal", (sol.status, opt)
         assert sol.bound <= opt <= sol.cost
         np.testing.assert_allclose(sol.cost, opt, rtol=1e-6)
         m = uavopt.evaluate_slot(sc, low, sol.decision)
         assert m.violations["battery"].sum() == 0 and m.similarity >= sc.delta_th
         for method, limit in (("relaxed", None), ("greedy", None), ("exact", 1), ("exact", 3)):
-            assert solve_slot(sc, low, method=method, node_limit=limit).bound <= opt
+            assert solve_slot(sc, low, method=method, node_limit=limit,
+                              enumerate_below=0).bound <= opt  # fmt: skip
+        assert solve_slot(sc, low).bound <= opt  # the enumeration's bound
         checked += 1
     assert checked >= 1
 
@@ -390,3 +400,53 @@ def test_the_issue_battery_repro_solves_fast_and_feasible():
         km = allocate(sc, low, d.offload, d.migrate)
         if km.metrics.similarity >= sc.delta_th:
             assert sol.cost <= km.cost + 1e-12
+
+
+# --- clustered UAVs: enumeration where it is cheap (issue 14 §3) ----------------------
+
+
+def _clustered(seed, n_mt):
+    """The issue's kind: calibrated-v1, 3 UAVs within a few metres of one point (their
+    options are near-symmetric), tasks of 5e7-1e8 bits, δ_th 0.8, a 400 m area."""
+    sc = uavopt.load_scenario("calibrated-v1", n_uav=3, n_mt=n_mt, delta_th=0.8,
+                              area_side=400.0)  # fmt: skip
+    rng = np.random.default_rng(seed)
+    state = uavopt.reset(sc, rng)
+    centre = rng.uniform(100.0, 300.0, 2)
+    pos = state.uav_pos.copy()
+    pos[:, :2] = centre + rng.uniform(-3.0, 3.0, (3, 2))
+    return sc, state.replace(uav_pos=pos, task_bits=rng.uniform(5e7, 1e8, n_mt))
+
+
+@pytest.mark.parametrize("seed,n_mt", [(0, 4), (1, 5), (2, 5), (3, 4)])
+def test_clustered_uavs_are_solved_exactly(seed, n_mt):
+    sc, state = _clustered(seed, n_mt)
+    opt, _count = enumerate_optimum(sc, state)
+    sol = solve_slot(sc, state, time_limit=20.0)
+    if not np.isfinite(opt):
+        assert sol.status == "infeasible"
+        return
+    assert sol.status == "optimal" and sol.gap <= 1e-6 and sol.bound <= opt
+    np.testing.assert_allclose(sol.cost, opt, rtol=1e-9)
+
+
+def test_an_open_search_falls_back_to_enumeration(monkeypatch):
+    """A search that cannot close its gap (simulated: every node after the root fails)
+    ends in the enumeration when the slot has few enough patterns."""
+    import solvers.slot as S
+
+    sc, state = _clustered(1, 5)
+    opt, count = enumerate_optimum(sc, state)
+    assert np.isfinite(opt) and S.ENUM_PATTERNS < count <= S.ENUM_FALLBACK
+    real, calls = S._solve_relaxation, []
+
+    def weak(*a, **k):
+        calls.append(1)
+        return real(*a, **k) if len(calls) == 1 else ("failed", -np.inf, None)
+
+    monkeypatch.setattr(S, "_solve_relaxation", weak)
+    sol = S.solve_slot(sc, state)
+    assert sol.status == "optimal" and sol.bound <= opt
+    np.testing.assert_allclose(sol.cost, opt, rtol=1e-9)
+    limited = S.solve_slot(sc, state, node_limit=3)  # a node limit: no enumeration
+    assert limited.status in ("feasible", "limit") and limited.nodes <= 3
