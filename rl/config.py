@@ -381,27 +381,18 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         },
         "train": {"num_envs": 16, "updates_per_iter": 4, "warmup": 5_000},
     },
-    # uavopt-v2 around the k-means heuristic itself: the flight an offset from the
-    # UAV's converged k-means centroid, the offloading a residual around each MT's
-    # best-SINR link, both pulled to no offset
-    "uavopt-v3": {
-        "algo": {
-            "flight": "kmeans",
-            "flight_prior": 1.0,
-            "local_score": -1.0,
-            "link_prior": 1.5,
-            "offload_prior": 1.0,
-            "warmup_shares": "equal",
-            "keep_bias": 3.0,
-            "share_scale": 0.25,
-            "straight_through": True,
-            "han_skip": True,
-            "afterstate": True,
-            "gamma": 0.95,
-            "tau": 0.01,
-        },
-        "train": {"num_envs": 16, "updates_per_iter": 4, "warmup": 5_000},
+}
+# uavopt-v2 around the k-means heuristic itself: the flight an offset from the UAV's
+# converged k-means centroid, the offloading a residual around each MT's best-SINR
+# link, both pulled to no offset
+PRESETS["uavopt-v3"] = {
+    "algo": {
+        **PRESETS["uavopt-v2"]["algo"],
+        "flight": "kmeans",
+        "link_prior": 1.5,
+        "offload_prior": 1.0,
     },
+    "train": dict(PRESETS["uavopt-v2"]["train"]),
 }
 DEFAULT_PRESET = "uavopt-v1"
 
