@@ -1192,14 +1192,17 @@ def test_afterstate_features_are_the_environments_next_geometry(flight):
         tiny("matd3", flight="velocity", afterstate=True)
 
 
-@pytest.mark.parametrize("name", ["han-matd3-uavopt-v1", "taught-han-matd3-uavopt-v1"])
-def test_shipped_uavopt_v1_policies_reproduce_their_recorded_test_episode(name):
+@pytest.mark.parametrize(
+    "name", ["han-matd3-uavopt-v1", "taught-han-matd3-uavopt-v1", "han-matd3-uavopt-v3"]
+)
+def test_shipped_preset_policies_reproduce_their_recorded_test_episode(name):
     import json
     from importlib import resources
 
     record = json.loads((resources.files("rl") / "policies" / f"{name}.json").read_text())
     pol = load_policy(name)
-    assert pol.cfg.preset == "uavopt-v1" and record["preset"] == "uavopt-v1"
+    preset = name.rsplit("-", 2)[-2] + "-" + name.rsplit("-", 1)[-1]  # uavopt-vN
+    assert pol.cfg.preset == preset and record["preset"] == preset
     ep = record["test"]["episodes"][0]
     row = evaluate_policy(SC, pol, [ep["seed"]])[0]
     assert row["return"] == pytest.approx(ep["return"], rel=1e-9)
