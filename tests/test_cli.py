@@ -119,3 +119,29 @@ def test_solve_slot_bad_flags():
     )
     assert proc.returncode == 2 and "invalid choice: 'fast'" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_closed_pipe_and_ctrl_c_end_without_a_traceback(monkeypatch, capsys):
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        f"{sys.executable} -m uavopt.cli scenario show | head -1",
+        shell=True, capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert "Traceback" not in out.stderr and "parameter" in out.stdout
+    from uavopt import cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    parser = cli.build_parser()
+    args = parser.parse_args(["scenario", "show"])
+    monkeypatch.setattr(args, "func", interrupted)
+    monkeypatch.setattr(
+        cli, "build_parser", lambda: type("P", (), {"parse_args": lambda s, a: args})()
+    )
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["scenario", "show"])
+    assert exc.value.code == 130
+    assert "interrupted" in capsys.readouterr().err

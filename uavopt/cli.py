@@ -8,6 +8,7 @@ uavopt scenario dump calibrated-v1 > my.toml
 import argparse
 import hashlib
 import json
+import os
 import sys
 import tomllib
 from collections.abc import Callable
@@ -278,9 +279,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``uavopt`` console script."""
+    """Entry point of the ``uavopt`` console script.
+
+    A closed output pipe (``uavopt scenario show | head``) ends the command quietly
+    (exit 1, as Python's documentation recommends), and Ctrl-C with one line on
+    stderr (exit 130) instead of a traceback; results already written stay (every
+    file is written atomically) and simulate, train and solve resume when rerun."""
     args = build_parser().parse_args(argv)
-    args.func(args)
+    try:
+        args.func(args)
+    except BrokenPipeError:
+        # the reader is gone: point stdout at devnull so the exit's flush is quiet
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        raise SystemExit(1) from None
+    except KeyboardInterrupt:
+        print(
+            "uavopt: interrupted; results already written are kept (simulate, train "
+            "and solve resume where they stopped when rerun)",
+            file=sys.stderr,
+        )
+        raise SystemExit(130) from None
 
 
 if __name__ == "__main__":
