@@ -53,6 +53,8 @@ __all__ = [
 NEWTON_ITERS = 60
 #: Bisection steps on the battery multiplier (geometric, stops at a ratio 1 + 1e-13).
 BATTERY_ITERS = 200
+#: Batteries are met with this relative room (strictly, not only up to rounding).
+BATTERY_MARGIN = 1e-12
 _EPS = np.finfo(float).eps
 #: Objective coefficient of a task alone in a dummy pool (see ``_clarabel_problem``).
 DUMMY_COEF = 1e-3
@@ -84,11 +86,11 @@ class Allocation:
         metrics: the :class:`uavopt.SlotMetrics` of ``decision`` (``cost`` is
             ``metrics.cost``).
         battery_multiplier: ``(..., N)`` the battery multiplier ν of each UAV
-            (:func:`cpu_kkt_battery`; 0 where the battery is slack; nan for
+            (:func:`cpu_kkt_battery`; 0 where the battery is slack; None for
             ``"clarabel"``).
         lower: ``(...)`` a certified lower bound on C(t) over every choice of shares
             for this pattern and flight (:func:`allocation_lower_bound`; ``inf``
-            where the flight alone empties a battery; nan for ``"clarabel"``).
+            where the flight alone empties a battery; None for ``"clarabel"``).
     """
 
     bw: np.ndarray
@@ -310,7 +312,7 @@ def cpu_kkt_battery(
     g = _groups(owner, n)
     used = owner >= 0
     e_j = np.where(used, e_j, 0.0)
-    budget = np.asarray(budget, float) * (1.0 - 1e-12)  # met strictly, not to rounding
+    budget = np.asarray(budget, float) * (1.0 - BATTERY_MARGIN)  # met strictly
     energy = _per_pool(g, e_j * phi * phi)
     binds = (energy > budget) & (budget > 0)
     nu = np.zeros_like(energy)
@@ -460,7 +462,7 @@ def _solve_clarabel(
     for k in range(n):
         sel = coef["exe"] == k
         if budget[k] > 0 and sel.any():  # a budget ≤ 0 cannot be helped (as in the KKT)
-            batt[k, sel] = coef["e_j"][sel] / (budget[k] * (1.0 - 1e-12))
+            batt[k, sel] = coef["e_j"][sel] / (budget[k] * (1.0 - BATTERY_MARGIN))
     p["A_batt"].value = batt
     # Tight tolerances first; when Clarabel cannot reach them (it stops for lack of
     # progress, cvxpy raises) the next, looser level is tried. "optimal_inaccurate"
@@ -494,8 +496,9 @@ def _solve_clarabel(
     for k in range(n):  # the battery to the same tolerance: scale the CPU down onto it
         sel = coef["exe"] == k
         used = float(np.sum(coef["e_j"][sel] * cpu[sel] ** 2))
-        if budget[k] > 0 and used > budget[k] * (1.0 - 1e-12):
-            cpu[sel] *= np.sqrt(budget[k] * (1.0 - 1e-12) / used)
+        room = budget[k] * (1.0 - BATTERY_MARGIN)
+        if budget[k] > 0 and used > room:
+            cpu[sel] *= np.sqrt(room / used)
     return (
         feasible(v["up"].value, coef["serv"], sc.bw_uav),
         feasible(v["mig"].value, coef["src"], sc.bw_a2a),
@@ -532,24 +535,23 @@ def allocate(
     n = sc.n_uav
     if flight is None:
         flight = uavopt.policies.hover(sc, state)
+    budget = _compute_budget(sc, state, flight)
     if method == "kkt":
         bw = inverse_share_kkt(coef["a"], coef["serv"], n, sc.bw_uav)
         bw_mig = inverse_share_kkt(coef["b"], coef["src"], n, sc.bw_a2a)
         c_n = coef["c"] / sc.f_uav
         e_n = coef["e"] * sc.f_uav**2
-        budget = _compute_budget(sc, state, flight)
         phi, mu, nu = cpu_kkt_battery(c_n, e_n, coef["e_j"], coef["exe"], n, budget)
         cpu = sc.f_uav * phi
     else:
         batch = offload.shape[:-1]
         out = np.zeros((3, *batch, sc.n_mt))
-        budget = _compute_budget(sc, state, flight)
         for idx in np.ndindex(*batch):
             one = {k: v[idx] for k, v in coef.items()}
             out[(slice(None), *idx)] = _solve_clarabel(sc, one, budget[idx])
         bw, bw_mig, cpu = out
         mu = np.full((*batch, n), np.nan)
-        nu = budget = None
+        nu = None
     speed, heading, pitch = (np.asarray(f, float) for f in flight)
     decision = Decision(offload, migrate, bw, bw_mig, cpu, speed, heading, pitch)
     metrics = uavopt.evaluate_slot(sc, state, decision)

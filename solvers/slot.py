@@ -449,25 +449,29 @@ def solve_slot(
     def elapsed() -> float:
         return time.perf_counter() - start
 
+    def most_similar() -> tuple[float, Decision]:
+        """The decision of largest similarity (where δ_th is out of reach)."""
+        cost, dec, _ok = _complete(sc, state, *_round(sc, opts, _max_similarity_y(sc, opts)),
+                                   flight)  # fmt: skip
+        return cost, dec
+
     if method == "relaxed":
         st = "bound" if status != "infeasible" else "infeasible"
         return SlotSolution(None, np.nan, bound, np.nan, 1, elapsed(), st, shortfall)
     if status == "infeasible":  # δ_th out of reach: the decision of largest similarity
-        cost, dec, _ok = _complete(sc, state, *_round(sc, opts, _max_similarity_y(sc, opts)),
-                                   flight)  # fmt: skip
+        cost, dec = most_similar()
         return SlotSolution(dec, cost, np.inf, np.nan, 1, elapsed(), "infeasible", shortfall)
     count = pattern_count(opts)
 
     def enumerated(prior: SlotSolution | None) -> SlotSolution:
-        best, dec, _count, lb = _enumerate(sc, state, flight)
+        best, dec, _count, lb = _enumerate(sc, state, flight, opts=opts)
         nodes = 1 if prior is None else prior.nodes
         if prior is not None:
             lb = max(lb, prior.bound)  # both certified: the larger holds
             if prior.decision is not None and prior.status != "limit" and prior.cost < best:
                 best, dec = prior.cost, prior.decision
         if dec is None:  # every pattern tried: none meets δ_th within the batteries
-            c, d, _ok = _complete(sc, state, *_round(sc, opts, _max_similarity_y(sc, opts)),
-                                  flight)  # fmt: skip
+            c, d = most_similar()
             return SlotSolution(d, c, np.inf, np.nan, nodes, elapsed(), "infeasible", shortfall)
         g = max(0.0, (best - lb) / abs(best))
         st = "optimal" if g <= gap else "feasible"
@@ -475,12 +479,12 @@ def solve_slot(
 
     if method == "exact" and count <= enumerate_below:
         return enumerated(None)
+    # an open search may end in an enumeration (no node limit, few enough patterns)
+    fallback_ok = node_limit is None and enumerate_below > 0 and count <= ENUM_FALLBACK
 
-    def _maybe_enumerate(sol: SlotSolution) -> SlotSolution:
+    def maybe_enumerate(sol: SlotSolution) -> SlotSolution:
         """A search that left the gap open: enumerate where that is cheap enough."""
-        if sol.status == "optimal" or node_limit is not None or count > ENUM_FALLBACK:
-            return sol
-        if enumerate_below <= 0:
+        if sol.status == "optimal" or not fallback_ok:
             return sol
         if time_limit is not None and elapsed() + ENUM_SECONDS * count > time_limit:
             return sol
@@ -518,7 +522,6 @@ def solve_slot(
         return lb >= best_cost - gap * abs(best_cost)
 
     # where an enumeration can follow, the search stops in time to leave it room
-    fallback_ok = node_limit is None and enumerate_below > 0 and count <= ENUM_FALLBACK
     search_nodes = FALLBACK_NODES if fallback_ok else node_limit
     search_time = time_limit
     if fallback_ok and time_limit is not None:
@@ -576,13 +579,13 @@ def solve_slot(
         # proven only if every node ended infeasible (no limit, no unexplored node)
         st = "infeasible" if not heap and floor == np.inf else "limit"
         out = SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), st, shortfall)
-        return out if st == "infeasible" else _maybe_enumerate(out)
+        return out if st == "infeasible" else maybe_enumerate(out)
     g = max(0.0, (best_cost - lower) / abs(best_cost))
     # "optimal" only where the certified gap reached the request (an exhausted tree
     # whose certificates stay looser than ``gap`` is reported as feasible)
     st = "optimal" if g <= gap else "feasible"
     out = SlotSolution(best_dec, best_cost, lower, g, nodes, elapsed(), st, shortfall)
-    return _maybe_enumerate(out)
+    return maybe_enumerate(out)
 
 
 def _pattern_choices(opts: dict[str, np.ndarray]) -> list[list[tuple[int, int]]]:
@@ -603,15 +606,20 @@ def pattern_count(opts: dict[str, np.ndarray]) -> int:
 
 
 def _enumerate(
-    sc: Scenario, state: State, flight: tuple[np.ndarray, ...], chunk: int = 100_000
+    sc: Scenario,
+    state: State,
+    flight: tuple[np.ndarray, ...],
+    chunk: int = 100_000,
+    opts: dict[str, np.ndarray] | None = None,
 ) -> tuple[float, Decision | None, int, float]:
     """Every pattern completed by :func:`allocate` at ``flight``: (best C(t) meeting
     δ_th and the battery, its decision, patterns, certified bound). The bound is the
     least :attr:`Allocation.lower` (weak duality per pattern) over the patterns that
-    reach δ_th (an exact test: δ(t) depends on the pattern only); inf when none."""
+    reach δ_th (an exact test: δ(t) depends on the pattern only); inf when none.
+    ``opts``: the slot's :func:`slot_options`, when the caller has them."""
     import itertools
 
-    opts = slot_options(sc, state)
+    opts = slot_options(sc, state) if opts is None else opts
     best, best_dec, count, bound = np.inf, None, 0, np.inf
     patterns = itertools.product(*_pattern_choices(opts))
     fl = tuple(np.broadcast_to(f, (chunk, sc.n_uav)) for f in flight)

@@ -96,14 +96,11 @@ def nearest_centre(centres_xy: Any, mt_xy: Any) -> Any:
     """``(..., K, M)`` 1.0 where centre k is the nearest centre to MT m in the plane
     (the first such centre on ties), else 0.0: the assignment step of Lloyd's
     k-means (numpy or torch)."""
-    xp = bk.namespace(centres_xy)
     q = bk.asfloat(centres_xy)[..., :2]
     p = bk.asfloat(mt_xy, q)[..., :2]
     d2 = ((q[..., :, None, :] - p[..., None, :, :]) ** 2).sum(-1)  # (..., K, M)
     nearest = d2.argmin(-2)  # (..., M)
-    k = q.shape[-2]
-    idx = xp.arange(k) if not bk.is_torch(q) else xp.arange(k, device=q.device)
-    return bk.asfloat(nearest[..., None, :] == idx[:, None], q)
+    return bk.asfloat(nearest[..., None, :] == bk.arange(q.shape[-2], q)[:, None], q)
 
 
 def weighted_centres(w: Any, mt_xy: Any, own_xy: Any) -> Any:

@@ -281,22 +281,20 @@ def kmeans_target(sc: Scenario, uav_pos: Any, mt_pos: Any, raw: Any) -> Any:
     of Lloyd's k-means of the MTs initialised at the UAVs' (x, y)
     (:func:`uavopt.policies.kmeans_centroids`, the k-means hover heuristic's own
     target) + a R_U2M, clipped to the area; the altitude as for ``"waypoint"``."""
-    xp = bk.namespace(raw)
     own = bk.asfloat(uav_pos, raw)[..., :2]
-    c = kmeans_centroids(bk.asfloat(mt_pos, raw)[..., :2], own)
-    return _shifted(sc, xp, c, raw)
+    return _shifted(sc, kmeans_centroids(bk.asfloat(mt_pos, raw)[..., :2], own), raw)
 
 
 def _offset_target(sc: Scenario, uav_pos: Any, mt_pos: Any, w: Any, raw: Any) -> Any:
     """The centroid of the MTs weighted by ``w (..., N, M)`` (the UAV's own (x, y)
     where its weights sum to 0) + raw (a0, a1) R_U2M, clipped to the area."""
-    xp = bk.namespace(raw)
     own = bk.asfloat(uav_pos, raw)[..., :2]
-    return _shifted(sc, xp, weighted_centres(w, mt_pos, own), raw)
+    return _shifted(sc, weighted_centres(w, mt_pos, own), raw)
 
 
-def _shifted(sc: Scenario, xp: Any, c: Any, raw: Any) -> Any:
+def _shifted(sc: Scenario, c: Any, raw: Any) -> Any:
     """``c (..., N, 2)`` + raw (a0, a1) R_U2M clipped to the area, at the raw altitude."""
+    xp = bk.namespace(raw)
     x = xp.clip(c[..., 0] + sc.r_u2m * raw[..., 0], 0.0, sc.area_side)
     y = xp.clip(c[..., 1] + sc.r_u2m * raw[..., 1], 0.0, sc.area_side)
     return xp.stack([x, y, _altitude(sc, raw[..., 2])], axis=-1)
