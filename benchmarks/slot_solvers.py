@@ -12,10 +12,13 @@ share-dependent part of C(t), ``solvers.allocation.allocation_objective``), max
 relative difference.
 
 Then the exact slot solver (``solvers.solve_slot``, branch and bound on perspective
-relaxations) at M = 6, 10, 14 (N = 3) on states reached after 30 slots of k-means hover
-from ``reset(seed)`` (so that δ_th is mostly reachable), beside SCIP (PySCIPOpt, the
-optional extra ``scip``) on the same instances and, at M = 6, exhaustive enumeration
-of every pattern. Both solvers run to a relative gap of 1e-6 (``--gap``).
+relaxations) at M = 6, 10, 14 (N = 3) on two kinds of states: reached after 30 slots
+of k-means hover from ``reset(seed)`` (so that δ_th is mostly reachable), and
+``reset(seed)`` itself (random UAV positions), each split into the instances with
+UAV-UAV links (migration possible, the harder case) and without. Beside it SCIP
+(PySCIPOpt, the optional extra ``scip``) on the same instances and, at M = 6,
+exhaustive enumeration of every pattern. Both solvers run to a relative gap of 1e-6
+(``--gap``).
 """
 
 import argparse
@@ -47,7 +50,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="calibrated-v1")
     p.add_argument("--instances", type=int, default=200)
-    p.add_argument("--seeds", type=int, default=10, help="exact-solver instances per M")
+    p.add_argument("--seeds", type=int, default=20, help="exact-solver states per M and kind")
+    p.add_argument("--states", default="hover,random", help="comma list: hover, random")
     p.add_argument("--sizes", default="6,10,14", help="comma list of M for the exact solver")
     p.add_argument("--gap", type=float, default=1e-6)
     p.add_argument("--scip-time-limit", type=float, default=120.0)
@@ -96,8 +100,18 @@ def main() -> None:
     exact_table(args)
 
 
+def _states(sc, kind: str, seeds: int) -> list:
+    """``seeds`` slot states of one kind: ``"hover"`` (30 slots of k-means hover from
+    ``reset(seed)``, δ_th mostly reachable) or ``"random"`` (``reset(seed)`` itself:
+    UAVs anywhere in the area, often close enough for UAV-UAV links)."""
+    if kind == "hover":
+        return [state_after(sc, uavopt.policies.kmeans_hover, seed, 30) for seed in range(seeds)]
+    return [uavopt.reset(sc, np.random.default_rng(seed)) for seed in range(seeds)]
+
+
 def exact_table(args) -> None:
     from solvers.slot import enumerate_slot, solve_slot
+    from uavopt.channel import channel_state
 
     scip = None
     if not args.no_scip:
@@ -106,48 +120,64 @@ def exact_table(args) -> None:
         except ImportError:
             print("(PySCIPOpt not installed: pip install -e '.[scip]'; SCIP columns skipped)")
     head = (
-        f"{'M':>3} {'n':>3} {'feas':>4} {'exact median':>13} {'worst':>8} {'max gap':>8} "
-        f"{'nodes med':>9} {'SCIP median':>12} {'worst':>8} {'x SCIP':>7} {'max |diff|':>10}"
+        f"{'M':>3} {'states':>6} {'links':>5} {'n':>3} {'feas':>4} {'exact median':>13} "
+        f"{'p90':>8} {'worst':>8} {'max gap':>8} {'nodes med':>9} {'SCIP median':>12} "
+        f"{'x SCIP':>7} {'max |diff|':>10}"
     )
     print(head)
     for m in [int(v) for v in args.sizes.split(",")]:
         sc = uavopt.load_scenario(args.scenario, n_mt=m)
-        hover = uavopt.policies.kmeans_hover
-        states = [state_after(sc, hover, seed, 30) for seed in range(args.seeds)]
-        solve_slot(sc, states[0], gap=args.gap)  # warm-up: imports, first calls
-        times, gaps, nodes, s_times, diffs, feas = [], [], [], [], [], 0
-        for state in states:
-            sol = solve_slot(sc, state, gap=args.gap)
-            if sol.status == "infeasible":
-                continue
-            feas += 1
-            times.append(sol.time)
-            gaps.append(sol.gap)
-            nodes.append(sol.nodes)
-            ref = None
-            if scip is not None:
-                r = scip(sc, state, gap=args.gap, time_limit=args.scip_time_limit)
-                s_times.append(r.time)
-                ref = r.cost
-            if m <= 6:
-                ref, _dec, _count = enumerate_slot(sc, state)
-            if ref is not None:
-                diffs.append(abs(sol.cost - ref) / abs(ref))
-        if not times:
-            print(f"{m:>3} {len(states):>3} {0:>4}  (no instance reaches δ_th)")
+        for kind in args.states.split(","):
+            states = _states(sc, kind, args.seeds)
+            solve_slot(sc, states[0], gap=args.gap)  # warm-up: imports, first calls
+            groups: dict[bool, list] = {True: [], False: []}
+            for state in states:
+                links = bool(channel_state(sc, state.uav_pos, state.mt_pos).links.any())
+                groups[links].append(state)
+            for links in (True, False):
+                row = (m, kind, links, groups[links])
+                _exact_row(args, sc, *row, scip, enumerate_slot, solve_slot)
+    print(
+        "links: whether any UAV-UAV link exists (migration possible). Times and nodes over\n"
+        "the instances where δ_th is reachable (feas); max |diff|: relative cost\n"
+        "difference to SCIP (M > 6) or to enumeration (M = 6)"
+    )
+
+
+def _exact_row(args, sc, m, kind, links, states, scip, enumerate_slot, solve_slot) -> None:
+    label = f"{m:>3} {kind:>6} {'yes' if links else 'no':>5} {len(states):>3}"
+    times, gaps, nodes, s_times, diffs = [], [], [], [], []
+    for state in states:
+        sol = solve_slot(sc, state, gap=args.gap)
+        if sol.status == "infeasible":
             continue
-        ratio = np.median(s_times) / np.median(times) if s_times else np.nan
-        print(
-            f"{m:>3} {len(states):>3} {feas:>4} {np.median(times) * 1e3:10.1f} ms "
-            f"{max(times):7.2f}s {max(gaps):8.1e} {np.median(nodes):9.0f} "
-            + (
-                f"{np.median(s_times) * 1e3:9.1f} ms {max(s_times):7.2f}s {ratio:7.1f} "
-                if s_times
-                else f"{'-':>12} {'-':>8} {'-':>7} "
-            )
-            + (f"{max(diffs):10.1e}" if diffs else f"{'-':>10}")
+        times.append(sol.time)
+        gaps.append(sol.gap)
+        nodes.append(sol.nodes)
+        ref = None
+        if scip is not None:
+            r = scip(sc, state, gap=args.gap, time_limit=args.scip_time_limit)
+            s_times.append(r.time)
+            ref = r.cost
+        if m <= 6:
+            ref, _dec, _count = enumerate_slot(sc, state)
+        if ref is not None:
+            diffs.append(abs(sol.cost - ref) / abs(ref))
+    if not times:
+        print(f"{label} {0:>4}  (no instance reaches δ_th)")
+        return
+    ratio = np.median(s_times) / np.median(times) if s_times else np.nan
+    print(
+        f"{label} {len(times):>4} {np.median(times) * 1e3:10.1f} ms "
+        f"{np.percentile(times, 90):7.2f}s {max(times):7.2f}s {max(gaps):8.1e} "
+        f"{np.median(nodes):9.0f} "
+        + (
+            f"{np.median(s_times) * 1e3:9.1f} ms {ratio:7.1f} "
+            if s_times
+            else f"{'-':>12} {'-':>7} "
         )
-    print("max |diff|: relative cost difference to SCIP (M > 6) or to enumeration (M = 6)")
+        + (f"{max(diffs):10.1e}" if diffs else f"{'-':>10}")
+    )
 
 
 if __name__ == "__main__":

@@ -63,7 +63,10 @@ def solve_episode(
     ``planner`` (a :class:`~solvers.planner.PlannerConfig`). The row has the
     :data:`uavopt.rollout.EPISODE_COLUMNS` and ``time`` [s], plus the planners'
     ``relaxed_cost``, ``slack_used``, ``plan_time``, ``complete_time``,
-    ``ipopt_status`` and ``clairvoyant``.
+    ``ipopt_status`` (the set), ``ipopt_windows`` (each window's status, in order),
+    ``ipopt_unsolved`` (windows that did not end ``Solve_Succeeded``, e.g. at the
+    iteration cap), ``trajectory`` and ``candidates`` (the planner's guard, see
+    :class:`~solvers.planner.PlannerConfig`) and ``clairvoyant``.
     """
     start = time.perf_counter()
     row: dict[str, Any] = {"seed": seed, "scenario": sc.name, "method": method}
@@ -82,6 +85,11 @@ def solve_episode(
             plan_time=res.plan_time,
             complete_time=res.complete_time,
             ipopt_status=";".join(sorted(set(res.solver_status))),
+            # per window, in order, and how many stopped short of IPOPT's tolerance
+            ipopt_windows=";".join(res.solver_status),
+            ipopt_unsolved=sum(st != "Solve_Succeeded" for st in res.solver_status),
+            trajectory=res.trajectory,
+            candidates=json.dumps(res.candidates, sort_keys=True),
         )
         slots, uav, mt, planned = res.slots, res.uav_path, res.mt_path, res.planned_path
     else:

@@ -71,6 +71,14 @@ class NSGA2Config:
         seed_hover: put the hover members (greedy offloading, all local; equal shares)
             into the initial population.
         eliminate_duplicates: pymoo's duplicate elimination of offspring.
+        unreachable: where δ_th is out of reach in the slot (no offloading reaches
+            it: the best-SINR one has the largest δ(t), and the flight does not
+            change this slot's channel), ``"cheapest"`` drops the constraint
+            δ(t) ≥ δ_th, so the search returns the front member of least C(t) that
+            flies safely (the semantic penalty is a step: every decision pays it
+            alike); ``"most_similar"`` keeps it, and pymoo's least violation then
+            returns the member of largest δ(t), the seeded greedy hover member
+            (what every slot of paper-v1 at M = 14 returned before, issue 14 §5).
     """
 
     pop_size: int = 40
@@ -81,8 +89,13 @@ class NSGA2Config:
     pm_eta: float = 20.0
     seed_hover: bool = True
     eliminate_duplicates: bool = True
+    unreachable: str = "cheapest"
 
     def __post_init__(self) -> None:
+        if self.unreachable not in ("cheapest", "most_similar"):
+            raise ValueError(
+                f"unreachable must be 'cheapest' or 'most_similar', got {self.unreachable!r}"
+            )
         if int(self.pop_size) != self.pop_size or self.pop_size < 2:
             raise ValueError(f"pop_size must be an integer >= 2, got {self.pop_size}")
         if int(self.n_gen) != self.n_gen or self.n_gen < 1:
@@ -103,10 +116,12 @@ class NSGA2Result:
     Attributes:
         decision: the chosen :class:`uavopt.Decision` (unbatched).
         cost: C(t) of ``decision`` by :func:`uavopt.evaluate_slot`.
-        feasible: the decision meets δ(t) ≥ δ_th and the flight constraints
-            (no collision, no boundary violation, no empty battery). When false no
+        feasible: the decision meets δ(t) ≥ δ_th (dropped where out of reach, see
+            :attr:`NSGA2Config.unreachable`) and the flight constraints (no
+            collision, no boundary violation, no empty battery). When false no
             member met them and ``decision`` is the member of least constraint
             violation.
+        reachable: whether δ_th can be met in this slot at all.
         front_size: members of the final front (rank 0 among feasible members, or
             1 when none is feasible).
         time: wall time [s] of the solve.
@@ -126,6 +141,7 @@ class NSGA2Result:
     metrics: SlotMetrics
     front: Decision
     front_cost: np.ndarray
+    reachable: bool = True
 
 
 def _ranked(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -166,6 +182,13 @@ class SlotProblem(Problem):
         links = np.asarray(ch.links) & ~np.eye(n, dtype=bool)
         self.link_order, self.link_count = _ranked(links)  # (N, N), (N,)
         self._tiled: dict[int, State] = {}
+        # δ_th out of reach whatever is decided: best covering δ per MT, local 0
+        best = np.where(np.asarray(ch.cover).T, uavopt.abg_similarity(sc, np.asarray(ch.sinr).T),
+                        0.0).max(axis=1)  # fmt: skip
+        self.reachable = bool(best.mean() >= sc.delta_th)
+        self.delta_th = sc.delta_th
+        if not self.reachable and self.config.unreachable == "cheapest":
+            self.delta_th = 0.0
         super().__init__(n_var=5 * m + 3 * n, n_obj=3, n_ieq_constr=2, xl=0.0, xu=1.0)
 
     # ---- decoding ---------------------------------------------------------------
@@ -254,14 +277,15 @@ class SlotProblem(Problem):
         return dec, uavopt.evaluate_slot(self.sc, self._tiled[p], dec)
 
     def constraints(self, met: SlotMetrics) -> np.ndarray:
-        """``G (P, 2)``: δ_th - δ(t) (SPEC §9) and the flight violation (SPEC §2)."""
+        """``G (P, 2)``: δ_th - δ(t) (SPEC §9; 0 - δ(t) where δ_th is out of reach
+        and ``unreachable="cheapest"``) and the flight violation (SPEC §2)."""
         sc = self.sc
         d = uav_distances(met.uav_pos_next)  # (P, N, N) at q(t+1), as the model counts
         off_diag = ~np.eye(sc.n_uav, dtype=bool)
         depth = np.where(off_diag, np.maximum(0.0, sc.d_min - d) / sc.d_min, 0.0).sum(axis=(-1, -2))
         v = met.violations
         flight = depth + v["collision"] + v["boundary"] + v["battery"]
-        return np.stack([sc.delta_th - met.similarity, flight], axis=-1)
+        return np.stack([self.delta_th - met.similarity, flight], axis=-1)
 
     def _evaluate(self, x, out, *args, **kwargs):
         _dec, met = self.metrics(x)
@@ -333,6 +357,7 @@ def nsga2_slot(
         metrics=met.index(best),
         front=dec,
         front_cost=cost,
+        reachable=problem.reachable,
     )
 
 

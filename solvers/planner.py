@@ -55,7 +55,7 @@ import numpy as np
 import uavopt
 from uavopt import Decision, Scenario, State
 from uavopt.mobility import clip_to_box, reflect
-from uavopt.policies import fly_towards, kmeans_hover
+from uavopt.policies import POLICIES, fly_towards, kmeans_hover
 from uavopt.rollout import slot_row, summarize
 
 from . import casadi_model as cm
@@ -116,6 +116,12 @@ class PlannerConfig:
         objective_scale: IPOPT's ``obj_scaling_factor`` (> 0).
         acceptable_iter: IPOPT's ``acceptable_iter``: stop after this many
             consecutive iterations within ``acceptable_tol``.
+        baselines: heuristics of :data:`uavopt.policies.POLICIES` that guard the
+            clairvoyant planner (:func:`plan`): the best of them on the episode (by
+            return) warm-starts its windows, and its episode, as run and with its
+            trajectory completed like the plan, compete with the completed plan;
+            the planner returns the best of the three, so it is never worse than
+            these heuristics on the episode. ``()``: plan alone, k-means warm start.
     """
 
     slack_weight: float = 10.0
@@ -135,6 +141,7 @@ class PlannerConfig:
     objective_scale: float = 1.0
     acceptable_iter: int = 15
     horiz_eps: float = 1.0
+    baselines: tuple[str, ...] = ("kmeans", "all-local", "greedy")
 
     def __post_init__(self) -> None:
         checks = {
@@ -172,6 +179,12 @@ class PlannerConfig:
             )
         if self.completion_time_limit is not None and not self.completion_time_limit > 0:
             raise ValueError("PlannerConfig.completion_time_limit must be > 0 or None")
+        unknown = [b for b in self.baselines if b not in POLICIES]
+        if unknown or isinstance(self.baselines, str):
+            raise ValueError(
+                f"PlannerConfig.baselines must be a tuple of {tuple(POLICIES)}, "
+                f"got {self.baselines!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -439,9 +452,14 @@ def _solve_window(
 
 
 def _kmeans_guess(
-    sc: Scenario, q0: np.ndarray, mt_pos: np.ndarray, task_bits: np.ndarray
+    sc: Scenario,
+    q0: np.ndarray,
+    mt_pos: np.ndarray,
+    task_bits: np.ndarray,
+    policy: Callable[[Scenario, State], Decision] = kmeans_hover,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Warm start: the k-means hover heuristic's path and offloading on the given MTs."""
+    """Warm start: a heuristic's (default k-means hover's) path and offloading on the
+    given MTs."""
     h = mt_pos.shape[0]
     qs, ii = [q0], []
     q = q0
@@ -456,7 +474,7 @@ def _kmeans_guess(
             battery=np.full(sc.n_uav, sc.e_batt),
             t=np.int64(t),
         )
-        dec = kmeans_hover(sc, st)
+        dec = policy(sc, st)
         onehot = np.zeros((sc.n_uav, sc.n_mt))
         served = dec.offload >= 0
         onehot[dec.offload[served], np.flatnonzero(served)] = 1.0
@@ -495,6 +513,11 @@ class PlanResult:
             completion status).
         uav_path: ``(T+1, N, 3)`` executed UAV positions; ``mt_path`` ``(T+1, M, 3)``.
         planned_path: ``(T+1, N, 3)`` the relaxed plan (clairvoyant planner).
+        trajectory: where the executed episode came from: ``"plan"`` (the completed
+            plan), ``"<heuristic>+completion"`` (that heuristic's trajectory,
+            completed like the plan) or ``"<heuristic>"`` (its own episode); see
+            :attr:`PlannerConfig.baselines`.
+        candidates: the return of each candidate episode of :func:`plan`.
     """
 
     method: str
@@ -511,6 +534,8 @@ class PlanResult:
     mt_path: np.ndarray | None = None
     planned_path: np.ndarray | None = None
     config: dict[str, Any] = field(default_factory=dict)
+    trajectory: str = "plan"
+    candidates: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> str:
         """The result without the paths, as JSON (``cost`` is the episode's Σ C(t))."""
@@ -524,6 +549,8 @@ class PlanResult:
             "complete_time": self.complete_time,
             "solver_status": self.solver_status,
             "iterations": self.iterations,
+            "trajectory": self.trajectory,
+            "candidates": self.candidates,
             "config": self.config,
         }
         return json.dumps(out)
@@ -549,14 +576,17 @@ def _complete_slot(
 def complete(
     sc: Scenario,
     seed: int,
-    targets: Callable[[int, State], np.ndarray],
+    targets: Callable[[int, State], np.ndarray] | None,
     horizon: int,
     config: PlannerConfig,
     progress: Callable[[int], None] | None = None,
+    policy: tuple[str, Callable[[Scenario, State], Decision]] | None = None,
 ) -> tuple[list[uavopt.SlotMetrics], list[dict[str, Any]], np.ndarray, np.ndarray, float]:
     """Execute an episode: each slot the UAVs fly to ``targets(t, state)`` and
     :func:`solvers.solve_slot` sets offloading, migration and shares at the actual
     state; the episode is stepped by :func:`uavopt.step` from ``reset(default_rng(seed))``.
+    ``policy`` = (name, heuristic) instead runs the heuristic's own decisions
+    (``targets`` unused; each slot's status is the name).
 
     Returns the slot metrics, per-slot rows, the UAV and MT paths and the time [s]
     spent in the slot solver.
@@ -566,9 +596,11 @@ def complete(
     metrics, rows, uav, mt = [], [], [state.uav_pos], [state.mt_pos]
     spent = 0.0
     for t in range(horizon):
-        target = targets(t, state)
         start = time.perf_counter()
-        dec, status, shortfall = _complete_slot(sc, state, target, config)
+        if policy is None:
+            dec, status, shortfall = _complete_slot(sc, state, targets(t, state), config)
+        else:
+            dec, status, shortfall = policy[1](sc, state), policy[0], np.nan
         spent += time.perf_counter() - start
         state, met = uavopt.step(sc, state, dec, rng)
         metrics.append(met)
@@ -600,11 +632,21 @@ def plan(
     This planner sees the future (MT motion, every task), yet its trajectory comes
     from local NLP solves (IPOPT): its Σ C(t) is an achieved cost, a reference, not
     a bound on what trajectory planning can reach (and not a policy that could run
-    online).
+    online). Guarded by ``config.baselines`` (see there): the result is the best by
+    return of the completed plan and the best heuristic's episode, as run and
+    completed like the plan (``trajectory`` and ``candidates`` say which won).
     """
     config = PlannerConfig() if config is None else config
     horizon = sc.horizon if horizon is None else int(horizon)
     exo = exogenous(sc, seed, horizon)
+    guide, guide_ep, best_name = kmeans_hover, None, ""
+    if config.baselines:  # the best heuristic on this episode warm-starts the plan
+        runs = {
+            name: complete(sc, seed, None, horizon, config, policy=(name, POLICIES[name]))
+            for name in config.baselines
+        }
+        best_name = max(runs, key=lambda k: summarize(sc, runs[k][0])["return"])
+        guide, guide_ep = POLICIES[best_name], runs[best_name]
     seg = horizon if config.segment is None else min(config.segment, horizon)
     length = seg if config.segment is None else min(seg + config.lookahead, horizon)
     q = exo.state0.uav_pos
@@ -616,11 +658,11 @@ def plan(
         weights = (start + np.arange(length) < horizon).astype(float)
         mt_pos, bits = exo.mt_pos[idx], exo.task_bits[idx]
         if prev is None:
-            guess_q, guess_i = _kmeans_guess(sc, q, mt_pos, bits)
-        else:  # the previous window's look-ahead, then k-means hover from its end
+            guess_q, guess_i = _kmeans_guess(sc, q, mt_pos, bits, guide)
+        else:  # the previous window's look-ahead, then the guiding heuristic from its end
             tail_q, tail_i = prev.positions[seg:], prev.serve[seg:]
             more_q, more_i = _kmeans_guess(
-                sc, tail_q[-1], mt_pos[len(tail_i) :], bits[len(tail_i) :]
+                sc, tail_q[-1], mt_pos[len(tail_i) :], bits[len(tail_i) :], guide
             )
             guess_q = np.concatenate([tail_q, more_q[1:]])
             guess_i = np.concatenate([tail_i, more_i])
@@ -639,7 +681,7 @@ def plan(
     metrics, rows, uav, mt, spent = complete(
         sc, seed, lambda t, _s: planned[t + 1], horizon, config, progress
     )
-    return PlanResult(
+    result = PlanResult(
         method="planner",
         clairvoyant=True,
         summary=summarize(sc, metrics),
@@ -655,6 +697,37 @@ def plan(
         planned_path=planned,
         config=asdict(config),
     )
+    if guide_ep is None:
+        result.candidates = {"plan": result.summary["return"]}
+        return result
+    return _guarded(sc, seed, horizon, config, result, best_name, guide_ep)
+
+
+def _guarded(
+    sc: Scenario,
+    seed: int,
+    horizon: int,
+    config: PlannerConfig,
+    result: PlanResult,
+    name: str,
+    episode: Any,
+) -> PlanResult:
+    """The best by return of the completed plan, the heuristic ``name``'s own
+    ``episode`` (what :func:`complete` returns) and that heuristic's trajectory
+    completed like the plan."""
+    path = episode[2]
+    ran = complete(sc, seed, lambda t, _s: path[t + 1], horizon, config)
+    result.complete_time += ran[4]
+    options = {f"{name}+completion": ran, name: episode}
+    summaries = {key: summarize(sc, run[0]) for key, run in options.items()}
+    result.candidates = {"plan": result.summary["return"]}
+    result.candidates.update({key: summ["return"] for key, summ in summaries.items()})
+    winner = max(result.candidates, key=lambda k: result.candidates[k])  # ties: the plan
+    result.trajectory = winner
+    if winner != "plan":
+        _metrics, result.slots, result.uav_path, result.mt_path, _spent = options[winner]
+        result.summary = summaries[winner]
+    return result
 
 
 def mpc(

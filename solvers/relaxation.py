@@ -27,11 +27,17 @@ linear test, never from a solver status (:func:`similarity_reachable`).
 """
 
 import warnings
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["certified_bound", "conic_relaxation", "similarity_reachable"]
+__all__ = [
+    "Relaxed",
+    "certified_bound",
+    "certified_costs",
+    "conic_relaxation",
+    "similarity_reachable",
+]
 
 _EPS = np.finfo(float).eps
 
@@ -41,6 +47,15 @@ _STATUS = {
     "PrimalInfeasible": "infeasible",
     "AlmostPrimalInfeasible": "infeasible",
 }
+
+
+class Relaxed(NamedTuple):
+    """The result of :func:`conic_relaxation` (see there)."""
+
+    status: str | None
+    value: float
+    y: np.ndarray | None
+    reduced: np.ndarray | None
 
 
 def _pairs(mt: np.ndarray, uav: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -77,17 +92,34 @@ def certified_bound(
     z: np.ndarray,
     upper: np.ndarray,
 ) -> float:
+    """A lower bound on ``min q'x s.t. A x + s = b, s ∈ K`` from any dual point ``z``
+    (:func:`certified_costs` without the reduced costs)."""
+    return certified_costs(q, a_mat, b_vec, n_zero, n_nonneg, z, upper)[0]
+
+
+def certified_costs(
+    q: np.ndarray,
+    a_mat: "Any",
+    b_vec: np.ndarray,
+    n_zero: int,
+    n_nonneg: int,
+    z: np.ndarray,
+    upper: np.ndarray,
+) -> tuple[float, np.ndarray]:
     """A lower bound on ``min q'x s.t. A x + s = b, s ∈ K``, valid whatever the
     accuracy of the dual point ``z`` it is computed from.
 
     K is {0}^n_zero × R+^n_nonneg × SOC(3)^k (Clarabel's order). For any ẑ in the
     dual cone K* and any feasible x, ẑ's ≥ 0 gives q'x ≥ r'x - b'ẑ with the dual
     residual r = q + A'ẑ, so ``q'x ≥ -b'ẑ + Σ_i min(0, r_i) upper_i`` when
-    0 ≤ x ≤ upper. ẑ is z made exactly dual feasible: nonnegative parts clipped at
-    0; in each cone (z0, z1, z2) z0 raised to ‖(z1, z2)‖ if below; and, for every
-    variable without a finite upper bound (an epigraph), every cone whose row holds
-    it scaled down until that variable's residual is positive (a cone stays a cone
-    under scaling; these rows have b = 0, so the objective -b'ẑ does not change).
+    0 ≤ x ≤ upper. The first n rows of the nonnegative cone must be x_i ≥ 0 in
+    column order (as :func:`conic_relaxation` builds them); their duals are set to 0,
+    the bound 0 ≤ x ≤ upper standing in for them. ẑ is z made exactly dual feasible:
+    nonnegative parts clipped at 0; in each cone (z0, z1, z2) z0 raised to
+    ‖(z1, z2)‖ if below; and, for every variable without a finite upper bound (an
+    epigraph), every cone whose row holds it scaled down until that variable's
+    residual is positive (a cone stays a cone under scaling; these rows have b = 0,
+    so the objective -b'ẑ does not change).
     Rounding errors of r and b'ẑ are bounded (γ_k of Higham's standard model) and
     subtracted, so the value is ≤ the true optimum in exact arithmetic.
 
@@ -99,12 +131,22 @@ def certified_bound(
         upper: ``(n,)`` an upper bound of each variable over the feasible set (every
             variable is ≥ 0 by a nonnegative row); ``inf`` where there is none.
 
+    The same certificate bounds every solution with a bounded variable fixed
+    (reduced-cost fixing): with ``lo_i ≤ r_i`` (rounding included), the bound counts
+    min(0, lo_i) upper_i for x_i, so any feasible x with x_i = upper_i costs at least
+    ``bound + max(lo_i, 0) upper_i`` and any with x_i = 0 at least
+    ``bound + max(-lo_i, 0) upper_i``.
+
     Returns:
-        The bound; ``-inf`` when no finite certificate follows from ``z``.
+        ``(bound, lo)``: the bound (``-inf`` when no finite certificate follows from
+        ``z``; ``lo`` is then nan) and ``lo (n,)``, a lower bound of each entry of
+        the dual residual r = q + A'ẑ.
     """
     z = np.array(z, dtype=float)
+    n_var = len(q)
+    none = (-np.inf, np.full(n_var, np.nan))
     if not np.isfinite(z).all():
-        return -np.inf
+        return none
     nn = slice(n_zero, n_zero + n_nonneg)
     z[nn] = np.maximum(z[nn], 0.0)
     soc = z[n_zero + n_nonneg :].reshape(-1, 3)  # a view: edits reach z
@@ -112,9 +154,11 @@ def certified_bound(
     soc[:, 0] = np.maximum(soc[:, 0], norm * (1.0 + 4 * _EPS))
     a_mat = a_mat.tocsc()  # no copy when already CSC (as built here)
     free = ~np.isfinite(upper)
-    # the rows x_i ≥ 0 come first in the nonnegative cone (b = 0): an unbounded
-    # column's own row gets the dual 0, which only raises its residual
-    z[n_zero + np.flatnonzero(free)] = 0.0
+    # the rows x_i ≥ 0 come first in the nonnegative cone (b = 0): every column's own
+    # row gets the dual 0. That only raises its residual r_i, so it never lowers the
+    # bound (min(0, r_i) upper_i uses 0 ≤ x_i ≤ upper_i), and it moves the multiplier
+    # of x_i ≥ 0 into r_i, where reduced-cost fixing reads it
+    z[n_zero : n_zero + len(q)] = 0.0
     # each unbounded column's residual: scale the cones in its rows (b = 0 there)
     # until q_i + Σ A_ri z_r > 0; an epigraph sits in one cone
     first = n_zero + n_nonneg
@@ -123,12 +167,12 @@ def certified_bound(
         sub = a_mat[:, cols]
         lin, con = sub[:first], sub[first:].tocoo()
         if np.any(b_vec[first + con.row] != 0.0):
-            return -np.inf
+            return none
         other = q[cols] + lin.T @ z[:first]
         neg = -(con.T @ z[first:])  # the cones' share of each residual
         need = neg > other * (1.0 - 1e-10)
         if np.any(need & (other <= 0.0)):
-            return -np.inf
+            return none
         factor = np.where(need, other * (1.0 - 1e-10) / np.where(need, neg, 1.0), 1.0)
         cone_factor = np.ones(len(soc))
         np.minimum.at(cone_factor, con.row // 3, factor[con.col])
@@ -139,14 +183,14 @@ def certified_bound(
     gamma = k * _EPS / (1.0 - k * _EPS)
     err = gamma * (np.abs(q) + abs(a_mat).T @ np.abs(z))
     if np.any(r[free] - err[free] < 0.0):
-        return -np.inf
+        return none
     lin = np.where(free, 0.0, np.minimum(0.0, r - err) * np.where(free, 0.0, upper))
     dual = -float(b_vec @ z)
     n_b = len(b_vec) + 2
     dual_err = n_b * _EPS / (1.0 - n_b * _EPS) * float(np.abs(b_vec) @ np.abs(z))
     total = dual + float(np.sum(lin))
     total_err = (len(lin) + 2) * _EPS * (abs(dual) + float(np.abs(lin).sum()))
-    return total - dual_err - total_err
+    return total - dual_err - total_err, r - err
 
 
 def conic_relaxation(
@@ -156,7 +200,7 @@ def conic_relaxation(
     levels: tuple[dict[str, float], ...],
     max_iter: int = 400,
     budget: np.ndarray | None = None,
-) -> tuple[str | None, float, np.ndarray | None]:
+) -> "Relaxed":
     """Solve the perspective relaxation of one slot with the options ``allowed``.
 
     Args:
@@ -181,28 +225,33 @@ def conic_relaxation(
             out, which keeps the bound valid.
 
     Returns:
-        (status, value, y): status ``"optimal"``, ``"optimal_inaccurate"``,
-        ``"infeasible"`` (decided by :func:`similarity_reachable`) or ``None`` (no
-        level ended with a usable certificate: the caller falls back); value a
-        certified lower bound on the relaxation's optimum (without the flight term;
-        :func:`certified_bound`, within about 1e-9 of it when Clarabel solved to its
-        tolerances); y ``(M, 1 + N²)`` the relaxed options (0 where not allowed),
-        ``None`` unless solved.
+        :class:`Relaxed` ``(status, value, y, reduced)``: status ``"optimal"``,
+        ``"optimal_inaccurate"``, ``"infeasible"`` (decided by
+        :func:`similarity_reachable`) or ``None`` (no level ended with a usable
+        certificate: the caller falls back); value a certified lower bound on the
+        relaxation's optimum (without the flight term; :func:`certified_costs`,
+        within about 1e-9 of it when Clarabel solved to its tolerances); y
+        ``(M, 1 + N²)`` the relaxed options (0 where not allowed) and ``reduced``
+        ``(M, 1 + N²)`` the certified reduced cost of each allowed option (nan
+        elsewhere): every decision that takes option o of MT m costs at least
+        ``value + max(reduced, 0)``, every one that does not at least
+        ``value + max(-reduced, 0)``; both ``None`` unless solved.
     """
     import clarabel
     from scipy import sparse
 
     m, cols = allowed.shape
     n = opts["a"].shape[1]
+    asked = allowed
     if budget is not None:
         budget = np.asarray(budget, float)
         if np.any(budget < 0):  # the flight alone breaks a battery: nothing helps
-            return "infeasible", np.inf, None
+            return Relaxed("infeasible", np.inf, None, None)
         if np.any(budget == 0):  # no task can execute there at a positive share
             k_of = np.concatenate([[-1], np.tile(np.arange(n), n)])  # executor per column
             allowed = allowed & ~np.isin(k_of, np.flatnonzero(budget == 0))[None, :]
     if not similarity_reachable(opts, allowed, delta_th):  # exact, not a solver status
-        return "infeasible", np.inf, None
+        return Relaxed("infeasible", np.inf, None, None)
     mt, col = np.nonzero(allowed)  # the options, grouped by MT
     n_w = len(mt)
     off = col > 0
@@ -326,15 +375,18 @@ def conic_relaxation(
         status = _STATUS.get(str(res.status))
         # the similarity test said feasible: a solver "infeasible" is a numerical failure
         if status in ("optimal", "optimal_inaccurate"):
-            bound = certified_bound(q, a_mat, b_vec, n_zero, n_nonneg, np.asarray(res.z), upper)
+            z_dual = np.asarray(res.z)
+            bound, lo = certified_costs(q, a_mat, b_vec, n_zero, n_nonneg, z_dual, upper)
             if np.isfinite(bound) and (best is None or bound > best[0]):
-                best = (bound, status, res)
+                best = (bound, status, res, lo)
         if status == "optimal":
             break
     if best is None:
-        return None, np.nan, None
-    bound, status, res = best
+        return Relaxed(None, np.nan, None, None)
+    bound, status, res, lo = best
     x = np.asarray(res.x)
     y = np.zeros((m, cols))
     y[mt, col] = x[:n_w]
-    return status, bound, y
+    reduced = np.where(asked, np.inf, np.nan)  # asked for, yet left out: infeasible
+    reduced[mt, col] = lo[:n_w]
+    return Relaxed(status, bound, y, reduced)

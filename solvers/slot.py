@@ -28,6 +28,7 @@ certified_bound`), so solver tolerances cannot put it above the optimum.
 options with these bounds and incumbents.
 """
 
+import dataclasses
 import heapq
 import time
 import warnings
@@ -43,11 +44,13 @@ from uavopt import cost as C
 from uavopt.channel import channel_state
 
 from .allocation import CLARABEL_LEVELS, _compute_budget, allocate
-from .relaxation import conic_relaxation
+from .relaxation import Relaxed, conic_relaxation
 
 __all__ = ["SlotSolution", "enumerate_slot", "pattern_count", "slot_options", "solve_slot"]
 
 METHODS = ("exact", "relaxed", "greedy")
+#: What :func:`solve_slot` returns where δ_th is out of reach (see there).
+UNREACHABLE = ("cheapest", "most_similar")
 #: Clarabel tolerances of the relaxations, tried in turn: a bound accurate to 1e-9
 #: (absolute, C(t) is O(0.1)) is ample for the solver's default gap of 1e-6, and
 #: saves interior-point iterations over the allocation's 1e-10.
@@ -90,9 +93,11 @@ class SlotSolution:
             the gap not certified to the request: a time or node limit, or looser
             certificates), ``"limit"`` (no such decision found and none proven
             impossible: a limit, or the greedy rounding failed; the decision is
-            the one of largest similarity), ``"infeasible"`` (proven: no decision
+            the rounded relaxation's), ``"infeasible"`` (proven: no decision
             reaches δ_th within the batteries; ``shortfall`` says by how much δ_th
-            is out of reach) or ``"bound"`` (``method="relaxed"``).
+            is out of reach; the decision is the one :func:`solve_slot`'s
+            ``unreachable`` asks for, by default the cheapest) or ``"bound"``
+            (``method="relaxed"``).
         shortfall: δ_th minus the largest reachable δ(t) (0 when reachable).
     """
 
@@ -209,36 +214,36 @@ def _solve_relaxation(
     allowed: np.ndarray | None = None,
     budget: np.ndarray | None = None,
     fallback: bool = True,
-) -> tuple[str, float, Any]:
+) -> Relaxed:
     """The relaxation with the options ``allowed (M, 1 + N²)`` (column 0 local, then
-    (s, k) at 1 + s N + k); returns (status, value, y (M, 1 + N²)).
+    (s, k) at 1 + s N + k); returns :class:`solvers.relaxation.Relaxed` (status,
+    value, y (M, 1 + N²), reduced costs or None).
 
     Solved by :func:`solvers.relaxation.conic_relaxation` (Clarabel on the conic
     program built directly, forbidden options left out), whose value is a certified
     lower bound; only when no tolerance level ends with a certificate there does the
     cvxpy statement of the same program (:func:`_relaxation`) get solved instead, for
-    its y, with the bound -inf (uncertified), unless ``fallback`` is False; status
+    its y, with the bound -inf (uncertified) and no reduced costs, unless
+    ``fallback`` is False; status
     ``"failed"`` (bound -inf, y None) when neither gives a solution. ``budget (N,)``
     [J]: the batteries left for computing (:func:`solvers.relaxation.
     conic_relaxation`).
     """
     if allowed is None:
         allowed = _all_options(opts)
-    status, value, y = conic_relaxation(
-        opts, allowed, sc.delta_th, RELAXATION_LEVELS, budget=budget
-    )
-    if status is not None:
-        return status, value, y
+    res = conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS, budget=budget)
+    if res.status is not None:
+        return res
     if not fallback:  # under a time limit: cvxpy's first build can take seconds
-        return "failed", -np.inf, None
+        return Relaxed("failed", -np.inf, None, None)
     try:
         status, _value, y = _solve_relaxation_cvxpy(sc, opts, allowed)
     except RuntimeError:
-        return "failed", -np.inf, None
+        return Relaxed("failed", -np.inf, None, None)
     if status == "infeasible":  # the exact test said reachable: numerical, not proof
-        return "failed", -np.inf, None
+        return Relaxed("failed", -np.inf, None, None)
     # cvxpy's optimum is not certified (the direct form's is): no bound from it
-    return status, -np.inf, y
+    return Relaxed(status, -np.inf, y, None)
 
 
 def _solve_relaxation_cvxpy(
@@ -393,6 +398,7 @@ def solve_slot(
     flight: tuple[Any, Any, Any] | None = None,
     node_limit: int | None = None,
     enumerate_below: int = ENUM_PATTERNS,
+    unreachable: str = "cheapest",
 ) -> SlotSolution:
     """Solve the offloading/migration/allocation problem of one slot.
 
@@ -418,15 +424,25 @@ def solve_slot(
             :data:`ENUM_FALLBACK` and no ``node_limit`` is set (``nodes`` then
             counts the relaxations only). The enumeration's bound is the least
             weak-duality bound of the patterns that reach δ_th.
+        unreachable: the decision returned where no decision meets δ_th within the
+            batteries (status ``"infeasible"``): ``"cheapest"`` (default) the least
+            C(t) with δ_th dropped (the same search, same limits), because the
+            semantic penalty is a step (SPEC §9: pen_semantic once δ(t) < δ_th,
+            whatever the shortfall), so every decision below δ_th pays the same
+            penalty and the least C(t) is the best reward; ``"most_similar"`` the
+            decision of largest similarity (every MT to its best-δ UAV), completed
+            with the exact shares.
 
     Returns:
         :class:`SlotSolution` (its ``status`` says what is proven: ``"optimal"``,
         ``"feasible"``, ``"limit"``, ``"infeasible"``, ``"bound"``). Where δ_th cannot
-        be reached, ``shortfall`` says by how much and the decision of largest
-        similarity is returned, never an exception.
+        be reached, ``shortfall`` says by how much and the ``unreachable`` decision
+        is returned, never an exception.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
+    if unreachable not in UNREACHABLE:
+        raise ValueError(f"unreachable must be one of {UNREACHABLE}, got {unreachable!r}")
     if not gap >= 0:
         raise ValueError(f"gap must be >= 0, got {gap}")
     if node_limit is not None and node_limit < 1:
@@ -441,7 +457,8 @@ def solve_slot(
     budget = _compute_budget(sc, state, flight)  # the battery binds in every relaxation
     root = _all_options(opts)
     fallback = time_limit is None  # the clock covers set-up: no cvxpy build under it
-    status, value, y = _solve_relaxation(sc, opts, root, budget, fallback)
+    rel = _solve_relaxation(sc, opts, root, budget, fallback)
+    status, value, y = rel.status, rel.value, rel.y
     bound = value + const if status != "infeasible" else np.inf
     if status == "failed":  # no relaxation solved: no bound, round the best-δ options
         y = _max_similarity_y(sc, opts)
@@ -450,7 +467,13 @@ def solve_slot(
         return time.perf_counter() - start
 
     def most_similar() -> tuple[float, Decision]:
-        """The decision of largest similarity (where δ_th is out of reach)."""
+        """The decision returned where δ_th is out of reach (``unreachable``)."""
+        if unreachable == "cheapest" and sc.delta_th > 0:
+            left = None if time_limit is None else max(1e-3, time_limit - elapsed())
+            free = solve_slot(dataclasses.replace(sc, delta_th=0.0), state, method, gap, left,
+                              flight, node_limit, enumerate_below, "most_similar")  # fmt: skip
+            if free.status != "infeasible":  # else a battery breaks whatever is done
+                return free.cost, free.decision
         cost, dec, _ok = _complete(sc, state, *_round(sc, opts, _max_similarity_y(sc, opts)),
                                    flight)  # fmt: skip
         return cost, dec
@@ -458,7 +481,7 @@ def solve_slot(
     if method == "relaxed":
         st = "bound" if status != "infeasible" else "infeasible"
         return SlotSolution(None, np.nan, bound, np.nan, 1, elapsed(), st, shortfall)
-    if status == "infeasible":  # δ_th out of reach: the decision of largest similarity
+    if status == "infeasible":  # δ_th out of reach: the ``unreachable`` decision
         cost, dec = most_similar()
         return SlotSolution(dec, cost, np.inf, np.nan, 1, elapsed(), "infeasible", shortfall)
     count = pattern_count(opts)
@@ -521,6 +544,35 @@ def solve_slot(
     def closed(lb: float) -> bool:
         return lb >= best_cost - gap * abs(best_cost)
 
+    def fixed(allowed: np.ndarray, base: float, reduced: Any) -> tuple[np.ndarray | None, float]:
+        """Reduced-cost fixing at the incumbent: the options of ``allowed`` whose
+        certified reduced costs (at a relaxation of value ``base``, this node's or an
+        ancestor's) prove that taking them, or leaving them, cannot beat the
+        incumbent are dropped, or made the MT's only option.
+        Returns (the options left, None when none is left for some MT; the least
+        bound of what was cut off)."""
+        if reduced is None or not np.isfinite(best_cost):
+            return allowed, np.inf
+        # the incumbent itself, not less the gap: what is cut off stays at least the
+        # final incumbent's cost however much that improves later, so the gap
+        # reported never widens through the cut
+        threshold = best_cost
+        margin = 8 * np.finfo(float).eps * (abs(base) + np.abs(reduced))  # the sums' rounding
+        with np.errstate(invalid="ignore"):
+            cost_in = base + np.maximum(reduced, 0.0) - margin  # every decision taking it
+            cost_out = base + np.maximum(-reduced, 0.0) - margin  # every one leaving it
+            drop = allowed & (cost_in >= threshold)
+            must = allowed & (cost_out >= threshold)
+        if not drop.any() and not must.any():
+            return allowed, np.inf
+        cut = min(np.min(cost_in[drop], initial=np.inf), np.min(cost_out[must], initial=np.inf))
+        left = allowed & ~drop
+        rows = must.any(axis=1)
+        left[rows] &= must[rows]
+        if not left.any(axis=1).all() or (must.sum(axis=1) > 1).any():
+            return None, cut
+        return left, cut
+
     # where an enumeration can follow, the search stops in time to leave it room
     search_nodes = FALLBACK_NODES if fallback_ok else node_limit
     search_time = time_limit
@@ -529,32 +581,50 @@ def solve_slot(
 
     # Best-first search. A node enters the heap with its parent's bound and is solved
     # only when it is popped, so nodes that the incumbent closes are never solved.
-    heap: list[tuple[float, int, np.ndarray, Any]] = [(bound, 0, root, y)]
+    # A heap entry: (bound, tie-break, options, relaxed y or None, (value, reduced
+    # costs) of the latest relaxation solved on it or an ancestor, for fixing).
+    heap: list[tuple[float, int, np.ndarray, Any, Any]] = [
+        (bound, 0, root, y, (bound, rel.reduced))
+    ]
     floor = np.inf  # the smallest bound of every node closed by the gap test
     made = 0
     while heap:
-        lb, _, allowed, y_node = heapq.heappop(heap)
+        lb, _, allowed, y_node, dual = heapq.heappop(heap)
         if closed(lb):  # every open node is at least lb: done
             floor = min(floor, lb)
             heap.clear()
             break
         out_of_time = search_time is not None and elapsed() > search_time
         if out_of_time or (search_nodes is not None and nodes >= search_nodes):
-            heapq.heappush(heap, (lb, -1, allowed, y_node))
+            heapq.heappush(heap, (lb, -1, allowed, y_node, dual))
             break
-        if y_node is None:  # solve the node now
-            st_c, val_c, y_node = _solve_relaxation(sc, opts, allowed, budget, fallback)
-            nodes += 1
-            if st_c == "infeasible":
+        if y_node is None:  # solve the node now, on what the incumbent leaves of it
+            allowed, cut = fixed(allowed, *dual)
+            floor = min(floor, cut)
+            if allowed is None:
                 continue
-            if st_c == "failed":  # unexplored: its parent's bound stays in the result
+            rel_c = _solve_relaxation(sc, opts, allowed, budget, fallback)
+            y_node = rel_c.y
+            nodes += 1
+            if rel_c.status == "infeasible":
+                continue
+            if rel_c.status == "failed":  # unexplored: its parent's bound stays in the result
                 floor = min(floor, lb)
                 continue
-            lb = max(lb, val_c + const)
+            lb = max(lb, rel_c.value + const)
+            dual = (rel_c.value + const, rel_c.reduced)
             consider(np.where(allowed, y_node, 0.0))
             if closed(lb):
                 floor = min(floor, lb)
                 continue
+        narrowed, cut = fixed(allowed, *dual)
+        floor = min(floor, cut)
+        if narrowed is None:
+            continue
+        if narrowed is not allowed:  # fewer options: its own relaxation bounds it better
+            made += 1
+            heapq.heappush(heap, (lb, made, narrowed, None, dual))
+            continue
         weight = np.where(allowed, y_node, -np.inf)
         top = weight.max(axis=1)
         fractional = top < 1.0 - INTEGRAL_TOL
@@ -572,12 +642,15 @@ def solve_slot(
         drop[i, o] = False
         for child in (fix, drop):
             made += 1
-            heapq.heappush(heap, (lb, made, child, None))
+            heapq.heappush(heap, (lb, made, child, None, dual))
     lower = min([best_cost, floor] + [h[0] for h in heap])
     if best_dec is None:  # reachable in the relaxation, yet no pattern met δ_th
-        cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
         # proven only if every node ended infeasible (no limit, no unexplored node)
         st = "infeasible" if not heap and floor == np.inf else "limit"
+        if st == "infeasible":
+            cost, dec = most_similar()
+        else:
+            cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
         out = SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), st, shortfall)
         return out if st == "infeasible" else maybe_enumerate(out)
     g = max(0.0, (best_cost - lower) / abs(best_cost))

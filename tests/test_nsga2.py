@@ -84,7 +84,7 @@ def test_returned_decision_breaks_no_constraint(preset, seed):
         met = uavopt.evaluate_slot(sc, state, res.decision)
         assert met.violations["boundary"] == 0 and met.violations["collision"] == 0
         assert met.violations["battery"] == 0
-        assert res.feasible == bool(met.similarity >= sc.delta_th)
+        assert res.feasible == bool(met.similarity >= sc.delta_th or not res.reachable)
         np.testing.assert_allclose(res.cost, met.cost, rtol=1e-12)
 
 
@@ -93,11 +93,24 @@ def test_feasible_when_reachable_and_flagged_when_not():
     state = _kmeans_state(sc, 0)
     ok = nsga2_slot(sc, state, TINY, seed=0)
     assert ok.feasible and ok.metrics.similarity >= sc.delta_th
+    assert ok.reachable
     hard = uavopt.load_scenario("calibrated-v1", delta_th=0.95)  # above g1 = 0.92
-    res = nsga2_slot(hard, state, TINY, seed=0)
-    assert not res.feasible and res.front_size == 1
+    keep = dataclasses.replace(TINY, unreachable="most_similar")
+    res = nsga2_slot(hard, state, keep, seed=0)
+    assert not res.feasible and not res.reachable and res.front_size == 1
     uavopt.check_decision(hard, state, res.decision)
     assert res.metrics.violations["collision"] == 0
+    # the least violation is the largest δ(t): the seeded greedy hover member
+    greedy = uavopt.policies.greedy(hard, state)
+    np.testing.assert_array_equal(res.decision.offload, greedy.offload)
+    # issue 14 §5: by default δ_th is dropped where out of reach (the penalty is a
+    # step) and the search returns a cheaper decision that flies safely
+    cheap = nsga2_slot(hard, state, NSGA2Config(), seed=0)
+    assert cheap.feasible and not cheap.reachable and cheap.front_size > 1
+    assert cheap.cost < uavopt.evaluate_slot(hard, state, greedy).cost
+    assert cheap.metrics.violations["collision"] == 0
+    with pytest.raises(ValueError, match="unreachable"):
+        dataclasses.replace(TINY, unreachable="closest")
 
 
 @pytest.mark.parametrize("preset", PRESETS)

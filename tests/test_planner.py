@@ -182,6 +182,56 @@ def test_planner_feasible_and_no_worse_than_kmeans(seed):
     assert res.uav_path.shape == (horizon + 1, sc.n_uav, 3)
 
 
+def test_planner_never_worse_than_its_heuristics_where_delta_th_is_out_of_reach():
+    """Issue 14 §5's case (paper-v1, M = 14: δ_th out of reach in every slot): the
+    completion takes the cheapest decision, not the most similar one, and the guard
+    keeps the planner at least at every heuristic's return (it lost to k-means by
+    34 % in Σ C before)."""
+    sc = uavopt.load_scenario("paper-v1", n_mt=14)
+    horizon = 6
+    res = plan(sc, 0, horizon, FAST)
+    heuristics = {
+        name: run_episode(sc, pol, 0, horizon).summary
+        for name, pol in uavopt.policies.POLICIES.items()
+    }
+    assert all(res.summary["return"] >= h["return"] - 1e-9 for h in heuristics.values())
+    assert res.summary["cost"] <= heuristics["kmeans"]["cost"]
+    assert len(res.candidates) == 3 and res.trajectory in res.candidates
+    assert res.summary["return"] == max(res.candidates.values())
+    assert all(row["status"] == "infeasible" for row in res.slots if res.trajectory == "plan")
+
+
+def test_planner_guard_takes_the_better_heuristic_episode(monkeypatch):
+    """A bad plan (every window sends the UAVs to a corner) is replaced by the best
+    candidate, whose summary and rows the result then carries."""
+    import dataclasses
+
+    import solvers.planner as P
+
+    real = P._solve_window
+
+    def to_the_corner(*args, **kwargs):
+        wp = real(*args, **kwargs)
+        pos = wp.positions.copy()
+        pos[1:, :, :2] = 0.0
+        return dataclasses.replace(wp, positions=pos)
+
+    monkeypatch.setattr(P, "_solve_window", to_the_corner)
+    sc = uavopt.load_scenario("calibrated-v1", n_mt=6)
+    cfg = PlannerConfig(completion="greedy", max_iter=20, baselines=("kmeans",))
+    res = plan(sc, 1, 5, cfg)
+    assert set(res.candidates) == {"plan", "kmeans+completion", "kmeans"}
+    assert res.trajectory != "plan" and res.candidates["plan"] < res.summary["return"]
+    assert res.summary["return"] == max(res.candidates.values())
+    assert res.candidates[res.trajectory] == res.summary["return"]
+    assert len(res.slots) == 5 and res.uav_path.shape == (6, sc.n_uav, 3)
+    bare = plan(sc, 1, 5, dataclasses.replace(cfg, baselines=()))
+    assert bare.trajectory == "plan" and set(bare.candidates) == {"plan"}
+    assert bare.summary["return"] == res.candidates["plan"]
+    with pytest.raises(ValueError, match="baselines"):
+        PlannerConfig(baselines=("kmean",))
+
+
 def test_mpc_feasible_and_no_worse_than_kmeans(monkeypatch):
     import solvers.planner
 

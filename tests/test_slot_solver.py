@@ -91,6 +91,30 @@ def test_unreachable_threshold_reports_the_shortfall():
     assert rel.status == "infeasible" and rel.bound == np.inf
 
 
+@pytest.mark.parametrize("enum", [0, None])
+def test_unreachable_threshold_returns_the_cheapest_decision(enum):
+    """δ_th out of reach (issue 14 §5): the semantic penalty is a step, so the slot's
+    decision is the least C(t) with δ_th dropped (equal to the enumerated optimum of
+    the δ_th = 0 scenario, no dearer than any heuristic); ``unreachable=
+    "most_similar"`` keeps the decision of largest similarity."""
+    import dataclasses
+
+    sc, state = _instance("paper-v1", 4, n_uav=2, n_mt=5, area_side=350.0, delta_th=0.95)
+    kw = {} if enum is None else {"enumerate_below": enum}
+    sol = solve_slot(sc, state, **kw)
+    assert sol.status == "infeasible" and sol.shortfall > 0
+    free, _count = enumerate_optimum(dataclasses.replace(sc, delta_th=0.0), state)
+    np.testing.assert_allclose(sol.cost, free, rtol=1e-7)
+    for name, pol in policies.POLICIES.items():
+        assert sol.cost <= uavopt.evaluate_slot(sc, state, pol(sc, state)).cost + 1e-12, name
+    similar = solve_slot(sc, state, unreachable="most_similar", **kw)
+    assert similar.status == "infeasible" and similar.cost > sol.cost
+    metrics = uavopt.evaluate_slot(sc, state, similar.decision)
+    assert metrics.similarity >= uavopt.evaluate_slot(sc, state, sol.decision).similarity
+    with pytest.raises(ValueError, match="unreachable"):
+        solve_slot(sc, state, unreachable="nearest")
+
+
 def test_time_limit_returns_the_best_so_far():
     sc, state = _instance("calibrated-v1", 3, n_uav=3, n_mt=6, area_side=350.0, delta_th=0.75)
     sol = solve_slot(sc, state, time_limit=0.0)
@@ -257,6 +281,35 @@ def _bound_instances(count, seed0):
         yield sc, state
 
 
+def test_reduced_costs_bound_every_fixed_option():
+    """The certified reduced costs that reduced-cost fixing reads: with the option o
+    of MT m forced (the MT's only option) the relaxation's optimum is at least
+    value + max(r, 0); with o forbidden, at least value + max(-r, 0)."""
+    from solvers.relaxation import conic_relaxation
+    from solvers.slot import RELAXATION_LEVELS, _all_options, slot_options
+
+    checked = 0
+    for sc, state in _bound_instances(6, 11):
+        opts = slot_options(sc, state)
+        root = _all_options(opts)
+        rel = conic_relaxation(opts, root, sc.delta_th, RELAXATION_LEVELS)
+        if rel.status not in ("optimal", "optimal_inaccurate"):
+            continue
+        assert np.all(np.isnan(rel.reduced[~root]))
+        for m, o in zip(*np.nonzero(root), strict=True):
+            for keep in (True, False):
+                allowed = root.copy()
+                allowed[m] = False if keep else root[m]
+                allowed[m, o] = keep
+                sub = conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)
+                gain = max(rel.reduced[m, o], 0.0) if keep else max(-rel.reduced[m, o], 0.0)
+                # the sub-problem's own certificate sits up to ~1e-7 below its optimum
+                # (Clarabel's looser levels); the gains tested are far above that
+                assert sub.value >= rel.value + gain - 1e-6 * (1 + abs(rel.value)), (m, o)
+                checked += gain > 1e-4
+    assert checked >= 20
+
+
 def _check_bounds(instances):
     checked = 0
     for sc, state in instances:
@@ -308,19 +361,20 @@ def test_certified_bound_holds_for_any_dual_point():
     opts = slot_options(sc, state)
     seen = {}
     calls = []
-    orig = R.certified_bound
+    orig = R.certified_costs
 
     def spy(q, a, b, nz, nn, z, up):
         seen.update(q=q, a=a, b=b, nz=nz, nn=nn, z=np.array(z), up=up)
-        calls.append((-b @ np.asarray(z), orig(q, a, b, nz, nn, z, up)))
-        return calls[-1][1]
+        out = orig(q, a, b, nz, nn, z, up)
+        calls.append((-b @ np.asarray(z), out[0]))
+        return out
 
-    R.certified_bound = spy
+    R.certified_costs = spy
     try:
-        status, value, _y = R.conic_relaxation(opts, _all_options(opts), sc.delta_th,
-                                               RELAXATION_LEVELS)  # fmt: skip
+        status, value, _y, _reduced = R.conic_relaxation(opts, _all_options(opts), sc.delta_th,
+                                                         RELAXATION_LEVELS)  # fmt: skip
     finally:
-        R.certified_bound = orig
+        R.certified_costs = orig
     flight = solve_slot(sc, state, method="relaxed").bound - value  # the constant term
     assert status in ("optimal", "optimal_inaccurate") and value + flight <= opt
     assert value == max(c for _d, c in calls)  # the best certificate over the levels
@@ -442,7 +496,7 @@ def test_an_open_search_falls_back_to_enumeration(monkeypatch):
 
     def weak(*a, **k):
         calls.append(1)
-        return real(*a, **k) if len(calls) == 1 else ("failed", -np.inf, None)
+        return real(*a, **k) if len(calls) == 1 else S.Relaxed("failed", -np.inf, None, None)
 
     monkeypatch.setattr(S, "_solve_relaxation", weak)
     sol = S.solve_slot(sc, state)
