@@ -7,8 +7,10 @@
 - :func:`nsga2_slot`, :func:`nsga2_policy`: the paper's per-slot NSGA-II baseline (pymoo).
 - :func:`plan`: the clairvoyant CasADi/IPOPT trajectory planner, completed slot by
   slot; :func:`mpc`: its causal receding-horizon counterpart.
+- :func:`horizon_lower_bound`: a certified lower bound on an episode's Σ_t C(t) (or
+  on minus its return) over every policy (docs/bounds.md).
 
-Heavy imports (CasADi, pymoo) happen on first use of the last three.
+Heavy imports (CasADi, pymoo) happen on first use of the last four.
 """
 
 from typing import Any
@@ -21,6 +23,7 @@ __all__ = [
     "SlotSolution",
     "allocate",
     "allocation_coefficients",
+    "horizon_lower_bound",
     "mpc",
     "nsga2_policy",
     "nsga2_slot",
@@ -33,6 +36,7 @@ _LAZY = {
     "nsga2_policy": "nsga2",
     "plan": "planner",
     "mpc": "planner",
+    "horizon_lower_bound": "horizon_bound",
 }
 
 

@@ -111,8 +111,12 @@ class SlotSolution:
     shortfall: float
 
 
-def slot_options(sc: Scenario, state: State) -> dict[str, np.ndarray]:
+def slot_options(sc: Scenario, state: State, channel: Any = None) -> dict[str, np.ndarray]:
     """Allowed options and cost coefficients of one slot, from the model's terms.
+
+    ``channel``: the :class:`uavopt.channel.Channel` to use instead of the one at the
+    state's positions (its ``cover``, ``links``, ``sinr`` and ``sinr_a2a`` are read;
+    :mod:`solvers.horizon_bound` passes optimistic ones).
 
     Returns arrays for M MTs and N UAVs: ``allowed (M, N, N)`` (served by n, executed
     at k), ``a (M, N)``, ``b (M, N, N)``, ``c (M,)``, ``e (M,)`` (shares as fractions
@@ -122,7 +126,7 @@ def slot_options(sc: Scenario, state: State) -> dict[str, np.ndarray]:
     """
     if state.batch_shape != ():
         raise ValueError(f"solve_slot takes one slot (batch shape ()), got {state.batch_shape}")
-    ch = channel_state(sc, state.uav_pos, state.mt_pos)
+    ch = channel_state(sc, state.uav_pos, state.mt_pos) if channel is None else channel
     n, m = sc.n_uav, sc.n_mt
     u = np.asarray(state.task_bits, float)
     w_lat = sc.w_latency / (sc.horizon * sc.dt)
