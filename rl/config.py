@@ -173,6 +173,14 @@ class AlgoConfig:
             the best link towards none, so that the actor leaves k-means'
             offloading only where the critic's gradient outweighs the pull, as
             ``flight_prior`` does for the flight. Needs ``link_prior`` > 0.
+        share_prior: weight λ of ``λ · Σ tanh(u_share)²`` in the actor's loss (the
+            deterministic share logits, summed over the 3 M share entries,
+            averaged over agents; :func:`rl.nets.share_prior_loss`): pulls the
+            shares towards equal ones (logit 0), so that the actor leaves them only
+            where the critic's gradient outweighs the pull. Learned shares lost
+            about 0.4 of return against equal ones at the same decisions under
+            ``uavopt-v3`` (RESULTS.md §8.10). Not with ``allocation`` (no share
+            entries); 0 turns it off.
         n_step: the critic's target sums ``n_step`` rewards before it bootstraps,
             ``y = Σ_{k<n} γ^k r_{t+k} + γ^n Q'(s_{t+n}, π'(s_{t+n}))`` (shorter at the
             episode's end, where it bootstraps from the final observation), so a
@@ -228,6 +236,7 @@ class AlgoConfig:
     flight_prior: float = 0.0
     link_prior: float = 0.0
     offload_prior: float = 0.0
+    share_prior: float = 0.0
     n_step: int = 1
     preset: str = "paper"
 
@@ -254,7 +263,7 @@ class AlgoConfig:
                 raise ConfigError(f"{key} must lie in (0, 1], got {getattr(self, key)!r}")
         non_negative = ("target_noise", "noise_clip", "explore_noise", "keep_bias")
         non_negative += ("demo_steps", "bc_weight", "bc_decay", "bc_pretrain", "shaping")
-        non_negative += ("flight_prior", "offload_prior")
+        non_negative += ("flight_prior", "offload_prior", "share_prior")
         for key in non_negative:
             if getattr(self, key) < 0:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
@@ -285,6 +294,11 @@ class AlgoConfig:
             raise ConfigError(
                 "offload_prior needs link_prior > 0 (without the link bias a zero score "
                 "is no offloading rule)"
+            )
+        if self.share_prior and self.allocation is not None:
+            raise ConfigError(
+                f"share_prior needs learned shares; allocation={self.allocation!r} sets them "
+                "(set share_prior to 0)"
             )
         if self.link_prior and self.decision_features:
             raise ConfigError(
@@ -394,6 +408,11 @@ PRESETS["uavopt-v3"] = {
     },
     "train": dict(PRESETS["uavopt-v2"]["train"]),
 }
+# uavopt-v3 with the shares pulled towards equal ones as well (RESULTS.md §8.10)
+PRESETS["uavopt-v4"] = {
+    "algo": {**PRESETS["uavopt-v3"]["algo"], "share_prior": 1.0},
+    "train": dict(PRESETS["uavopt-v3"]["train"]),
+}
 DEFAULT_PRESET = "uavopt-v1"
 
 
@@ -408,7 +427,9 @@ def get_config(name: str, preset: str = DEFAULT_PRESET, **overrides: Any) -> Alg
 
     The preset's hyper-parameters apply to every algorithm, except where a registry
     entry sets a field itself (encoder, update rule, the taught variant's flight
-    encoding, ...): that choice defines the algorithm and wins; then ``overrides``.
+    encoding, ...): that choice defines the algorithm and wins (a preset's
+    ``share_prior`` does not apply where ``allocation`` sets the shares); then
+    ``overrides``.
     ``preset`` records the preset's name, or ``"custom"`` when an override changes
     one of its values.
 
@@ -426,6 +447,8 @@ def get_config(name: str, preset: str = DEFAULT_PRESET, **overrides: Any) -> Alg
     defaults = AlgoConfig(name).to_dict()
     own = {k: v for k, v in base.items() if v != defaults[k]}
     merged = {**base, **_preset(preset)["algo"], **own, "preset": preset}
+    if merged["allocation"] is not None:  # no learned shares: nothing to pull
+        merged["share_prior"] = 0.0
     changed = any(k != "preset" and merged.get(k) != v for k, v in overrides.items())
     merged.update(overrides)
     if changed and "preset" not in overrides:

@@ -30,6 +30,7 @@ from .nets import (
     bc_loss,
     flight_prior_loss,
     offload_prior_loss,
+    share_prior_loss,
     squash,
 )
 
@@ -175,6 +176,8 @@ class Learner:
             actor_loss = actor_loss + cfg.flight_prior * flight_prior_loss(cfg, pre).mean()
         if cfg.offload_prior:
             actor_loss = actor_loss + cfg.offload_prior * offload_prior_loss(dims, pre).mean()
+        if cfg.share_prior:
+            actor_loss = actor_loss + cfg.share_prior * share_prior_loss(dims, pre).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward(inputs=self._actor_params)
         self.actor_opt.step()

@@ -426,6 +426,14 @@ def offload_prior_loss(dims: "Dims", pre: torch.Tensor) -> torch.Tensor:
     return torch.tanh(pre[..., 3 : 3 + dims.n_mt]).pow(2).sum(-1).mean(-1)
 
 
+def share_prior_loss(dims: "Dims", pre: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` per transition, the mean over agents of ``Σ tanh(u)²`` over the
+    deterministic share logits ``u = pre[..., 3 + M + M N : act_dim]`` (0 = equal
+    shares); 0 for an actor without share entries (``allocation`` set)."""
+    start = 3 + dims.n_mt + dims.n_mt * dims.n_uav
+    return torch.tanh(pre[..., start : dims.act_dim]).pow(2).sum(-1).mean(-1)
+
+
 def warmup_actions(
     cfg: AlgoConfig, dims: "Dims", batch: int, gen: torch.Generator | None
 ) -> torch.Tensor:

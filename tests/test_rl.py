@@ -271,6 +271,46 @@ def test_offload_prior_pulls_the_scores_to_the_best_link_rule():
     assert scores_after(100.0) < 0.1 * scores_after(0.0)
 
 
+def test_share_prior_pulls_the_shares_to_equal_ones():
+    from rl.nets import share_prior_loss
+
+    with pytest.raises(ConfigError, match="share_prior needs learned shares"):
+        get_config("hybrid-han-matd3", share_prior=1.0)
+    assert get_config("hybrid-han-matd3", preset="uavopt-v4").share_prior == 0.0
+    assert get_config("han-matd3", preset="uavopt-v4").share_prior == 1.0
+    cfg = tiny("han-matd3", share_prior=2.0)
+    dims = dims_of(SC, cfg)
+    start = 3 + SC.n_mt + SC.n_mt * SC.n_uav
+    pre = torch.zeros(3, SC.n_uav, dims.act_dim)
+    pre[1, :, start:] = 20.0  # saturated share logits: tanh = 1 on every entry
+    pre[2, :, :start] = 5.0  # flight, offloading and migration are not pulled
+    loss = share_prior_loss(dims, pre)
+    np.testing.assert_allclose(loss.numpy(), [0.0, dims.act_dim - start, 0.0], atol=1e-6)
+    assert dims.act_dim - start == 3 * SC.n_mt
+    # zero logits decode to the equal shares of uavopt.policies.equal_shares
+    layout = layout_of(SC.n_uav, SC.n_mt, cfg)
+    st = uavopt.reset(SC, np.random.default_rng(2))
+    ch = channel_state(SC, st.uav_pos, st.mt_pos)
+    a = np.zeros((SC.n_uav, layout.dim))
+    a[:, 3 : 3 + SC.n_mt] = 0.9  # every covered MT offloaded
+    dec = decode_actions(SC, st, a, ch, layout)
+    bw, _bw_mig, cpu = uavopt.policies.equal_shares(SC, dec.offload, dec.migrate)
+    np.testing.assert_allclose(dec.bw, bw, rtol=1e-12)
+    np.testing.assert_allclose(dec.cpu, cpu, rtol=1e-12)
+
+    # and it reaches the actor's loss: with the pull, updates take the logits to 0
+    def logits_after(weight):
+        c = tiny("han-matd3", share_prior=weight, policy_delay=1, batch_size=32, actor_lr=1e-2)
+        learner = Learner(c, dims, seed=5)
+        for step in range(20):
+            learner.update(_batch(c, 32, step))
+        with torch.no_grad():
+            pre = learner.actor(inputs((16,), 99)["obs"])
+        return share_prior_loss(dims, pre).mean().item()
+
+    assert logits_after(100.0) < 0.1 * logits_after(0.0)
+
+
 def test_link_prior_reaches_the_policy_decoding():
     cfg = get_config("han-matd3", preset="uavopt-v3")
     layout = layout_of(SC.n_uav, SC.n_mt, cfg)
