@@ -24,7 +24,9 @@ from typing import Any
 
 from uavopt.env.actions import FLIGHT_ENCODINGS
 
-from .han import VARIANTS
+#: The HAN encoder's variants (:class:`rl.han.HANEncoder`): the full encoder and the
+#: two ablations of the paper.
+VARIANTS = ("full", "no-het", "no-fusion")
 
 __all__ = [
     "ALGORITHMS",

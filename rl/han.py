@@ -36,6 +36,10 @@ from torch.nn import functional as F
 
 from uavopt.env.observe import HeteroGraph
 
+# defined beside the configs, which must not import torch (the CLI loads them at
+# start-up); re-exported here, where the variants are built
+from .config import VARIANTS
+
 __all__ = [
     "VARIANTS",
     "HANEncoder",
@@ -44,8 +48,6 @@ __all__ = [
     "global_neighbourhood",
     "local_neighbourhood",
 ]
-
-VARIANTS = ("full", "no-het", "no-fusion")
 
 
 class Neighbourhood(NamedTuple):

@@ -145,3 +145,23 @@ def test_closed_pipe_and_ctrl_c_end_without_a_traceback(monkeypatch, capsys):
         cli.main(["scenario", "show"])
     assert exc.value.code == 130
     assert "interrupted" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cmd", [[], ["simulate"], ["solve"], ["solve-slot"], ["train"],
+                                 ["evaluate"], ["scenario"]])  # fmt: skip
+def test_help_imports_no_heavy_library(cmd):
+    """Issue 15 §1: ``--help`` of the command and of every subcommand loads none of
+    torch, cvxpy, casadi, pymoo (they made start-up take 4-12 s); the time itself is
+    measured by ``benchmarks/startup.py``, not here."""
+    probe = (
+        "import sys, runpy\n"
+        "sys.argv = ['uavopt'] + sys.argv[1:] + ['--help']\n"
+        "try:\n    runpy.run_module('uavopt.cli', run_name='__main__')\n"
+        "except SystemExit:\n    pass\n"
+        "print('HEAVY', sorted(m for m in ('torch', 'cvxpy', 'casadi', 'pymoo') "
+        "if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe, *cmd], capture_output=True, text=True,
+                         check=True).stdout  # fmt: skip
+    assert "usage:" in out
+    assert out.rstrip().endswith("HEAVY []"), out[-200:]

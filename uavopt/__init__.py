@@ -1,7 +1,7 @@
 """uavopt: the system model of semantic-communication multi-UAV edge computing.
 
-One implementation of ``shared/SPEC.md`` (HAN-MATD3 system) that the model-based
-solvers (``solvers``) and the learners (``rl``) both call.
+One implementation of the system model of ``docs/model.md`` (HAN-MATD3 system) that
+the model-based solvers (``solvers``) and the learners (``rl``) both call.
 
 Quick start::
 

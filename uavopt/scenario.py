@@ -1,4 +1,5 @@
-"""Scenario: the typed, frozen, validated configuration of SPEC section 11.
+"""Scenario: the typed, frozen, validated configuration of SPEC section 11
+(``docs/model.md`` §11, the system model with the section numbers the code cites).
 
 Every parameter of the system model is a field of :class:`Scenario` with its unit,
 its SPEC section and, where the paper is silent, the **[decision]** it fills. Named,
@@ -407,7 +408,8 @@ def dump_scenario(sc: Scenario) -> str:
     """The scenario as an editable TOML file that :func:`load_scenario` reads back
     to an identical :class:`Scenario` (every parameter written, with its unit)."""
     lines = [
-        "# uavopt scenario file: every parameter of SPEC section 11, SI units.",
+        "# uavopt scenario file: every parameter of the system model (docs/model.md §11,",
+        "# docs/parameters.md), SI units.",
         "# Edit values and load with uavopt.load_scenario('this.toml').",
     ]
     for f in FIELDS.values():
