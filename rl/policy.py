@@ -24,6 +24,7 @@ from uavopt import Decision, Scenario, State
 from uavopt.channel import channel_state
 from uavopt.env.actions import decode_actions
 from uavopt.env.observe import observe
+from uavopt.io import atomic_path
 from uavopt.rollout import run_episode
 
 from .config import AlgoConfig
@@ -122,21 +123,10 @@ class LearnedPolicy:
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> None:
-    """``torch.save`` to a temporary file beside ``path``, then an atomic rename (the
-    parent folder is created): a reader never sees a half-written file."""
-    import os
-    import tempfile
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    """``torch.save`` through :func:`uavopt.io.atomic_path` (a temporary file, then
+    an atomic rename, the umask's mode): a reader never sees a half-written file."""
+    with atomic_path(path) as tmp:
         torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def save_policy(path: str | Path, actor: Actor, cfg: AlgoConfig, dims: Dims, meta: dict) -> None:

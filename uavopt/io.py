@@ -1,30 +1,57 @@
 """Small I/O helpers: atomic writes, seed lists, CSV tables."""
 
+import contextlib
 import csv
 import io
 import json
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_write_text", "format_table", "parse_seeds", "read_json", "write_csv"]
+__all__ = [
+    "atomic_path",
+    "atomic_write_text",
+    "format_table",
+    "parse_seeds",
+    "read_json",
+    "write_csv",
+]
 
 
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temporary file + rename), so that an
-    interrupted run never leaves a half-written result behind."""
+def _umask_mode() -> int:
+    """The mode a newly created file gets under the process's umask (0o644 at 022)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[str]:
+    """A temporary file beside ``path`` (parent folders created) for the caller to
+    write; on success it gets the mode of a file created under the umask (mkstemp's
+    are 0600) and replaces ``path`` atomically, so that a reader never sees a
+    half-written file; on any error or interruption it is removed and ``path`` is
+    left as it was."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        yield tmp
+        os.chmod(tmp, _umask_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (:func:`atomic_path`), so that an
+    interrupted run never leaves a half-written result behind."""
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
 
 
 def read_json(path: str | Path) -> Any:
