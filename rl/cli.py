@@ -221,7 +221,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
 def register(sub: Any) -> None:
     """Add ``train`` and ``evaluate`` to the ``uavopt`` command's subparsers."""
-    from .config import ALGORITHMS, DEFAULT_PRESET, PRESETS
+    from .config import ALGORITHMS, DEFAULT_PRESET, PRESETS, train_overrides
 
     def scenario_flags(q: argparse.ArgumentParser) -> None:
         q.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
@@ -232,7 +232,9 @@ def register(sub: Any) -> None:
     scenario_flags(t)
     t.add_argument("--algo", choices=sorted(ALGORITHMS), default="han-matd3")
     t.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
-    t.add_argument("--steps", type=int, default=200_000, help="environment transitions")
+    t.add_argument(
+        "--steps", type=int, default=200_000, help="environment transitions (default 200000)"
+    )
     t.add_argument("--out", default="runs", help="parent folder of the run folder (default runs/)")
     t.add_argument(
         "--preset",
@@ -241,9 +243,21 @@ def register(sub: Any) -> None:
         help=f"hyper-parameter preset of every algorithm alike (default {DEFAULT_PRESET}; "
         "'paper' is the paper's)",
     )
-    t.add_argument("--num-envs", type=int, help="environments stepped together (preset)")
-    t.add_argument("--warmup", type=int, help="random-action transitions first (preset)")
-    t.add_argument("--updates-per-iter", type=int, help="updates per env step (preset)")
+    preset_train = {k: train_overrides(k) for k in sorted(PRESETS)}
+
+    def by_preset(key: str) -> str:
+        """``16 (uavopt-v1, ...), 8 (paper)``: a train field's value in each preset."""
+        groups: dict[Any, list[str]] = {}
+        for name, fields in preset_train.items():
+            groups.setdefault(fields.get(key), []).append(name)
+        return "; ".join(f"{v} in {', '.join(names)}" for v, names in groups.items())
+
+    t.add_argument("--num-envs", type=int, help="environments stepped together (default "
+                   f"the preset's: {by_preset('num_envs')})")  # fmt: skip
+    t.add_argument("--warmup", type=int, help="random-action transitions first (default "
+                   f"the preset's: {by_preset('warmup')})")  # fmt: skip
+    t.add_argument("--updates-per-iter", type=int, help="updates per env step (default the "
+                   f"preset's: {by_preset('updates_per_iter')})")  # fmt: skip
     t.add_argument("--batch-size", type=int, help="override the config's batch size")
     t.add_argument("--hidden", type=int, help="override the config's hidden width")
     t.add_argument("--share-params", action="store_true", help="one actor head for all agents")
@@ -253,8 +267,10 @@ def register(sub: Any) -> None:
         metavar="KEY=VALUE",
         help="override any AlgoConfig field (e.g. gamma=0.99); the preset is then 'custom'",
     )
-    t.add_argument("--eval-every", type=int, default=20_000, help="transitions between evals")
-    t.add_argument("--eval-seeds", default="1000-1002", help="evaluation episode seeds")
+    t.add_argument("--eval-every", type=int, default=20_000,
+                   help="transitions between evals (default 20000)")  # fmt: skip
+    t.add_argument("--eval-seeds", default="1000-1002",
+                   help="evaluation episode seeds (default 1000-1002)")  # fmt: skip
     t.add_argument("--eval-horizon", type=int, help="slots per evaluation episode (default T)")
     t.add_argument("--checkpoint-every", type=int, default=20_000, help="transitions")
     t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")

@@ -198,7 +198,8 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "solve",
         help="solve whole episodes: heuristics, NSGA-II, the CasADi planner or MPC",
-        description="\n".join(f"{k}: {v}" for k, v in METHODS.items()),
+        description="methods (--method):\n" + "\n".join(f"  {k}: {v}" for k, v in METHODS.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")

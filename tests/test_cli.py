@@ -84,6 +84,10 @@ def test_parse_seeds():
     for bad in ["", "a", "3-1", "-2", "1,1"]:
         with pytest.raises(ValueError):
             parse_seeds(bad)
+    assert len(parse_seeds("0-9999")) == 10_000
+    for huge in ["0-99999999", "0-5000,6000-11000"]:  # issue 15 §4: capped, not built
+        with pytest.raises(ValueError, match="at most 10000 seeds"):
+            parse_seeds(huge)
 
 
 @pytest.mark.parametrize("doc", ["README.md", "docs/env.md"])

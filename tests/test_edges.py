@@ -1,6 +1,7 @@
 """Edge cases give finite, documented results."""
 
 import numpy as np
+import pytest
 
 import uavopt
 from uavopt import State, policies
@@ -111,6 +112,29 @@ def test_reflection_matches_the_reference_at_exact_wall_multiples():
         want_flip.append(f)
     np.testing.assert_array_equal(folded, want)
     np.testing.assert_array_equal(flip, want_flip)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_reflection_in_closed_form_equals_one_mirror_at_a_time(backend):
+    """Issue 15 §4: ``--set dt=1e9`` hung in a loop of one reflection per pass; the
+    fold is closed-form now, equal to that loop at any distance."""
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-s, s, 3000) for s in (15.0, 100.0, 1e4)])
+    want, want_flip = [], []
+    for v in x:
+        f = False
+        while v < 0 or v > 10.0:
+            v = -v if v < 0 else 20.0 - v
+            f = not f
+        want.append(v)
+        want_flip.append(f)
+    arr = x if backend == "numpy" else __import__("torch").tensor(x)
+    folded, flip = uavopt.mobility.reflect(arr, 10.0)
+    np.testing.assert_array_equal(np.asarray(folded), want)
+    np.testing.assert_array_equal(np.asarray(flip), want_flip)
+    far = np.array([1e12 + 3.0, -1e15])  # the loop would take ~1e14 passes here
+    folded, _flip = uavopt.mobility.reflect(far, 10.0)
+    assert np.all((folded >= 0) & (folded <= 10.0))
 
 
 def _colocated(sc):

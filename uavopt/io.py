@@ -69,11 +69,16 @@ def write_csv(path: str | Path, rows: Sequence[dict[str, Any]]) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
+#: The most seeds one list may name (a run per seed; more is a typo or a sweep).
+MAX_SEEDS = 10_000
+
+
 def parse_seeds(text: str) -> list[int]:
     """``"0-4"`` -> [0, 1, 2, 3, 4]; ``"0,3,7"``, ``"2"`` and mixes like ``"0-2,9"``.
 
     Raises:
-        ValueError: naming the offending part and the allowed forms.
+        ValueError: naming the offending part and the allowed forms, or a list of
+            more than :data:`MAX_SEEDS` seeds.
     """
     seeds: list[int] = []
     for part in str(text).split(","):
@@ -84,14 +89,23 @@ def parse_seeds(text: str) -> list[int]:
                 a, b = int(lo), int(hi)
                 if b < a:
                     raise ValueError
+                if len(seeds) + b - a + 1 > MAX_SEEDS:
+                    raise OverflowError
                 seeds.extend(range(a, b + 1))
             else:
                 seeds.append(int(part))
+        except OverflowError:
+            raise ValueError(
+                f"bad seed list {text!r}: at most {MAX_SEEDS} seeds per run, {part!r} alone "
+                f"names {b - a + 1}; split the work into several runs"
+            ) from None
         except ValueError:
             raise ValueError(
                 f"bad seed list {text!r} at {part!r}: use N, A-B (A <= B) or a comma list "
                 "of those, e.g. 0-4 or 0,2,5"
             ) from None
+    if len(seeds) > MAX_SEEDS:
+        raise ValueError(f"bad seed list {text!r}: at most {MAX_SEEDS} seeds per run")
     if any(s < 0 for s in seeds):
         raise ValueError(f"bad seed list {text!r}: seeds must be >= 0")
     if len(set(seeds)) != len(seeds):

@@ -80,21 +80,23 @@ def reflect(x: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:
     Returns the folded coordinates and a bool array, true where an odd number of
     reflections happened (so the direction along that axis is reversed). A point
     outside is mirrored at the wall it crossed until it lies inside (a landing
-    exactly on a wall is inside); only the entries outside are touched.
+    exactly on a wall is inside); only the entries outside are touched. In closed
+    form, whatever the distance: n = ceil(x / L) - 1 reflections above the area
+    (x > L) and n = ceil(-x / L) below it (x < 0), the position then x - n L or
+    (n + 1) L - x (n even or odd) above, x + n L or -x - (n - 1) L below (tested
+    equal to one reflection at a time).
     """
     xp = bk.namespace(x)
     out = (x < 0.0) | (x > side)
     if not out.any():
         return x, out  # the common case: nobody crosses a wall
     v = x[out]
-    odd = xp.zeros_like(v) > 0
-    while True:  # one reflection per pass, for every entry still outside
-        low, high = v < 0.0, v > side
-        crossed = low | high
-        if not crossed.any():
-            break
-        v = xp.where(low, -v, xp.where(high, 2.0 * side - v, v))
-        odd = odd ^ crossed
+    high = v > side
+    n = xp.where(high, xp.ceil(v / side) - 1.0, xp.ceil(-v / side))
+    odd = (n % 2.0) == 1.0
+    above = xp.where(odd, (n + 1.0) * side - v, v - n * side)
+    below = xp.where(odd, -v - (n - 1.0) * side, v + n * side)
+    v = xp.clip(xp.where(high, above, below), 0.0, side)  # rounding at huge |x| only
     folded = x.clone() if bk.is_torch(x) else x.copy()
     folded[out] = v
     flip = out.clone() if bk.is_torch(out) else out.copy()
