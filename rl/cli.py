@@ -78,7 +78,7 @@ def _config_item(item: str) -> tuple[str, Any]:
 
 
 def _cmd_train(args: argparse.Namespace) -> None:
-    from uavopt.cli import fail, scenario_from_args
+    from uavopt.cli import fail, output_dir, scenario_from_args
     from uavopt.io import parse_seeds
 
     from .config import ConfigError, get_config, train_overrides
@@ -134,7 +134,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
     # a run with overridden fields gets its own folder (named by them), never the
     # preset's
     tag = args.preset + "".join(f"+{k}={v}" for k, v in sorted(overrides.items()))
-    run = Path(args.out) / f"{cfg.name}_{tag}_{sc.name}_seed{args.seed}"
+    run = output_dir(Path(args.out) / f"{cfg.name}_{tag}_{sc.name}_seed{args.seed}")
     command = (
         "uavopt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         if args.argv is None
@@ -166,7 +166,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     import torch
     from tqdm import tqdm
 
-    from uavopt.cli import SCREEN_COLUMNS, episodes_from_args, fail, scenario_from_args
+    from uavopt.cli import SCREEN_COLUMNS, episodes_from_args, fail, output_dir, scenario_from_args
     from uavopt.io import format_table, write_csv
     from uavopt.policies import POLICIES
 
@@ -179,6 +179,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     # small per-slot forward passes: extra threads only add synchronisation
     torch.set_num_threads(args.threads)
     seeds, horizon = episodes_from_args(args, sc)
+    out = output_dir(args.out)  # before the work: a bad path must not cost the episodes
     if args.policy in POLICIES:
         policy: Any = POLICIES[args.policy]
         tag = args.policy
@@ -211,7 +212,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         }
         for r in rows
     ]
-    csv_path = Path(args.out) / f"{sc.name}_{tag}.csv"
+    csv_path = out / f"{sc.name}_{tag}.csv"
     write_csv(csv_path, rows)
     if not args.quiet:
         print(f"scenario {sc.name}, policy {tag}, {horizon} slots per episode")

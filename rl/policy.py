@@ -173,15 +173,34 @@ def policy_path(name_or_path: str | Path) -> Path:
 
 
 def load_policy(name_or_path: str | Path, device: Any = "cpu") -> LearnedPolicy:
-    """Load a policy saved by :func:`save_policy` (a path or a shipped name)."""
-    blob = torch.load(policy_path(name_or_path), map_location=device, weights_only=True)
-    if blob.get("format") != POLICY_FORMAT:
-        raise ValueError(f"not a {POLICY_FORMAT} file: {name_or_path}")
-    cfg = AlgoConfig.from_dict(blob["config"])
-    dims = Dims(**blob["dims"])
-    actor = Actor(cfg, dims)
-    actor.load_state_dict(blob["actor"])
-    return LearnedPolicy(actor.to(device), cfg, dims, device, json.loads(blob["meta"]))
+    """Load a policy saved by :func:`save_policy` (a path or a shipped name).
+
+    Raises:
+        FileNotFoundError: no such shipped name or path.
+        ValueError: the file is not a readable uavopt policy (truncated, another
+            format, or saved by an incompatible version), in one line.
+    """
+    path = policy_path(name_or_path)
+    try:
+        blob = torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:  # torch raises many kinds (EOFError, RuntimeError, pickle)
+        raise ValueError(
+            f"{path} is not a readable {POLICY_FORMAT} file (truncated or another format; "
+            f"torch.load raised {type(exc).__name__})"
+        ) from None
+    if not isinstance(blob, dict) or blob.get("format") != POLICY_FORMAT:
+        raise ValueError(f"{path} is not a {POLICY_FORMAT} file")
+    try:
+        cfg = AlgoConfig.from_dict(blob["config"])
+        dims = Dims(**blob["dims"])
+        actor = Actor(cfg, dims)
+        actor.load_state_dict(blob["actor"])
+        meta = json.loads(blob["meta"])
+    except Exception as exc:  # a field missing or of another version's shape
+        raise ValueError(
+            f"{path}: a {POLICY_FORMAT} file this version cannot load ({type(exc).__name__})"
+        ) from None
+    return LearnedPolicy(actor.to(device), cfg, dims, device, meta)
 
 
 def evaluate_policy(

@@ -374,8 +374,14 @@ def train(
     ckpt = out / "checkpoint.pt"
     window = NStepWindow(cfg.n_step, cfg.gamma, cfg.reward_head) if cfg.n_step > 1 else None
     if resume and ckpt.exists():
-        s = torch.load(ckpt, map_location=device, weights_only=False)
-        if s.get("format") != CHECKPOINT_FORMAT:
+        try:
+            s = torch.load(ckpt, map_location=device, weights_only=False)
+        except Exception as exc:  # truncated or overwritten: torch raises many kinds
+            raise ValueError(
+                f"{ckpt} cannot be read ({type(exc).__name__}); rerun with --fresh (or "
+                "delete it) to start this run again, or use another --out"
+            ) from None
+        if not isinstance(s, dict) or s.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{ckpt} is not a {CHECKPOINT_FORMAT} file")
         stored = s["identity"]
         # a checkpoint written before a field existed resumes when the run uses

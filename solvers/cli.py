@@ -41,9 +41,11 @@ def _table(sc: uavopt.Scenario, state: uavopt.State, dec: uavopt.Decision) -> li
 
 
 def _cmd(args: argparse.Namespace) -> None:
-    from uavopt.cli import fail, scenario_from_args
+    from uavopt.cli import fail, output_file, scenario_from_args
 
     sc = scenario_from_args(args)
+    if args.json:  # before the work: a bad path must not cost a solve
+        output_file(args.json, "--json")
     if args.seed < 0 or args.slot < 0:
         fail("--seed and --slot must be >= 0")
     if args.slot >= sc.horizon:

@@ -27,7 +27,6 @@ import importlib.metadata
 import json
 import time
 from dataclasses import asdict
-from pathlib import Path
 from typing import Any
 
 import uavopt
@@ -145,6 +144,7 @@ def _cmd(args: argparse.Namespace) -> None:
     from uavopt.cli import (
         cached_episodes,
         episodes_from_args,
+        output_dir,
         plot_paths,
         report_episodes,
         scenario_from_args,
@@ -161,7 +161,7 @@ def _cmd(args: argparse.Namespace) -> None:
     key = hashlib.sha256(
         json.dumps([sc.to_dict(), args.method, horizon, used, version], sort_keys=True).encode()
     ).hexdigest()[:16]
-    out = Path(args.out)
+    out = output_dir(args.out)
     tag = f"{sc.name}_{args.method}"
     ep_dir = out / "episodes" / f"{tag}_{key}"
     atomic_write_text(out / f"{tag}_scenario.toml", uavopt.dump_scenario(sc))

@@ -10,6 +10,7 @@ import hashlib
 import json
 import os
 import sys
+import tempfile
 import tomllib
 from collections.abc import Callable
 from importlib.metadata import entry_points
@@ -53,6 +54,35 @@ def fail(message: str) -> NoReturn:
     """Exit with status 2 and a one-line error (for plugin subcommands too)."""
     sys.stderr.write(f"uavopt: error: {message}\n")
     raise SystemExit(2)
+
+
+def output_dir(path: str | Path, flag: str = "--out") -> Path:
+    """The output folder ``path``, created, or a one-line error (exit 2) before any
+    work when it cannot hold results: a file on the way, no permission."""
+    p = Path(path)
+    for part in (p, *p.parents):
+        if part.exists() and not part.is_dir():
+            fail(f"{flag} {path}: {part} is a file, not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        fail(f"{flag} {path}: cannot create the folder ({exc.strerror or exc})")
+    try:  # a probe file: permissions, read-only mounts, /proc and the like
+        with tempfile.TemporaryFile(dir=p):
+            pass
+    except OSError as exc:
+        fail(f"{flag} {path}: cannot write in the folder ({exc.strerror or exc})")
+    return p
+
+
+def output_file(path: str | Path, flag: str) -> Path:
+    """A file to be written at the end (``--json``): its folder checked by
+    :func:`output_dir` now, so that no work is lost to a bad path."""
+    p = Path(path)
+    if p.is_dir():
+        fail(f"{flag} {path}: a folder, not a file")
+    output_dir(p.parent, flag)
+    return p
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
@@ -198,7 +228,7 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
     sc = scenario_from_args(args)
     seeds, horizon = episodes_from_args(args, sc)
     policy = POLICIES[args.policy]
-    out = Path(args.out)
+    out = output_dir(args.out)
     tag = f"{sc.name}_{args.policy}"
     # Finished episodes are kept (atomically) and reused when the same run is asked
     # again: the key covers every scenario parameter, the policy and the horizon.
