@@ -195,15 +195,16 @@ def heuristics(seeds: list[int]) -> dict[str, dict[str, float]]:
 
 
 def references(folder: str | None, seeds: list[int]) -> dict[str, dict[str, float]]:
-    """Mean episode rows of ``uavopt solve`` outputs (``<scenario>_<method>.csv`` in
-    ``folder``) on exactly ``seeds``; methods that lack a seed are left out."""
+    """Mean episode rows of ``uavopt solve`` / ``evaluate`` outputs (``<scenario>_
+    <method>[_<key>].csv`` in ``folder``, the method from the rows' ``method`` or
+    ``policy`` column) on exactly ``seeds``; methods that lack a seed are left out."""
     out: dict[str, dict[str, float]] = {}
     if folder is None:
         return out
     for path in sorted(Path(folder).glob(f"{SCENARIO}_*.csv")):
         rows = [r for r in _read(path) if int(r["seed"]) in seeds]
         if sorted(int(r["seed"]) for r in rows) == sorted(seeds):
-            name = path.stem.removeprefix(f"{SCENARIO}_")
+            name = rows[0].get("method") or rows[0].get("policy") or path.stem
             out[name] = {c: float(np.mean([r[c] for r in rows])) for c in TEST_COLS}
     return out
 

@@ -166,7 +166,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     import torch
     from tqdm import tqdm
 
-    from uavopt.cli import SCREEN_COLUMNS, episodes_from_args, fail, output_dir, scenario_from_args
+    from uavopt.cli import (
+        SCREEN_COLUMNS,
+        episodes_from_args,
+        fail,
+        output_dir,
+        run_name,
+        scenario_from_args,
+    )
     from uavopt.io import format_table, write_csv
     from uavopt.policies import POLICIES
 
@@ -212,7 +219,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         }
         for r in rows
     ]
-    csv_path = out / f"{sc.name}_{tag}.csv"
+    csv_path = (
+        out / f"{run_name(f'{sc.name}_{tag}', sc.to_dict(), args.policy, horizon, seeds)}.csv"
+    )
     write_csv(csv_path, rows)
     if not args.quiet:
         print(f"scenario {sc.name}, policy {tag}, {horizon} slots per episode")

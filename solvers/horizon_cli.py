@@ -7,7 +7,9 @@ Methods: ``greedy`` and ``kmeans`` (the heuristics of :mod:`uavopt.policies`),
 CasADi planner) and ``mpc`` (the causal receding-horizon planner),
 :mod:`solvers.planner`. Writes, in ``--out``:
 
-- ``<scenario>_<method>.csv``: one row per episode, the columns of ``uavopt simulate``
+- ``<scenario>_<method>_<id>.csv``: one row per episode (``<id>``: 8 hex digits of
+  the run's identity, the options' ``key`` and the seeds, so that two different runs
+  never write the same file), the columns of ``uavopt simulate``
   (``cost`` = Σ_t C(t); ``latency`` is the mean per task, ``energy`` the mean
   E_total per slot) plus the method's own (planning time, relaxed cost, …) and
   ``key``, the options' hash;
@@ -16,7 +18,9 @@ CasADi planner) and ``mpc`` (the causal receding-horizon planner),
   latency, energy, …), written atomically; a rerun of the same command (same scenario,
   method, options and horizon: ``key``) reuses them, so an interrupted run resumes
   without recomputing finished seeds;
-- ``<scenario>_<method>_seed<s>_paths.png``: the first seed's trajectories.
+- ``<scenario>_<method>_<id>_seed<s>_paths.png``: the first seed's trajectories, and
+  ``<scenario>_<method>_<id>_scenario.toml``, the scenario that ran; each file written
+  is named on screen.
 
 Registered as a plugin of the ``uavopt`` command (entry point group ``uavopt.commands``).
 """
@@ -147,6 +151,7 @@ def _cmd(args: argparse.Namespace) -> None:
         output_dir,
         plot_paths,
         report_episodes,
+        run_name,
         scenario_from_args,
     )
 
@@ -164,7 +169,10 @@ def _cmd(args: argparse.Namespace) -> None:
     out = output_dir(args.out)
     tag = f"{sc.name}_{args.method}"
     ep_dir = out / "episodes" / f"{tag}_{key}"
-    atomic_write_text(out / f"{tag}_scenario.toml", uavopt.dump_scenario(sc))
+    name = run_name(tag, key, seeds)  # the summary files: the options' key and the seeds
+    toml = out / f"{name}_scenario.toml"
+    atomic_write_text(toml, uavopt.dump_scenario(sc))
+    print(f"wrote {toml}")
     if args.method == "planner" and not args.quiet:
         print("planner: clairvoyant reference (knows MT motion and tasks in advance)")
 
@@ -176,9 +184,10 @@ def _cmd(args: argparse.Namespace) -> None:
         write_csv(ep_dir / f"seed_{seed}_slots.csv", slots)
         atomic_write_text(ep_dir / f"seed_{seed}_slots.json", json.dumps(slots))
         if seed == seeds[0]:
-            png = out / f"{tag}_seed{seed}_paths.png"
+            png = out / f"{name}_seed{seed}_paths.png"
             title = f"{sc.name}, {args.method}, seed {seed}, {horizon} slots"
             plot_paths(png, sc, uav, mt, title, planned=planned)
+            print(f"wrote {png} (the first seed's paths)")
         return row
 
     rows = cached_episodes(
@@ -186,7 +195,7 @@ def _cmd(args: argparse.Namespace) -> None:
     )
     report_episodes(
         rows,
-        out / f"{tag}.csv",
+        out / f"{name}.csv",
         f"scenario {sc.name}, method {args.method}, {horizon} slots per episode",
         SCREEN,
         args.quiet,

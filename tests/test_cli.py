@@ -11,18 +11,27 @@ from uavopt.cli import main
 from uavopt.io import parse_seeds
 
 
+def summary(folder, tag):
+    """The one summary file ``<tag>_<run key>.csv`` (or a suffix's) in ``folder``."""
+    found = sorted(p for p in folder.glob(f"{tag}_*.csv") if len(p.stem) == len(tag) + 9)
+    assert len(found) == 1, found
+    return found[0]
+
+
 def test_simulate_writes_table_csv_and_plot(tmp_path, capsys):
     main(["simulate", "--policy", "greedy", "--seeds", "0-1", "--horizon", "5",
           "--out", str(tmp_path), "--plot"])  # fmt: skip
     out = capsys.readouterr().out
     assert "latency" in out and "return" in out
-    rows = list(csv.DictReader(open(tmp_path / "calibrated-v1_greedy.csv")))
+    csv_path = summary(tmp_path, "calibrated-v1_greedy")
+    rows = list(csv.DictReader(open(csv_path)))
     assert [r["seed"] for r in rows] == ["0", "1"]
     for col in ["latency", "energy", "similarity", "sem_ok", "return", "v_semantic"]:
         assert col in rows[0]
-    assert (tmp_path / "calibrated-v1_greedy_seed0_paths.png").stat().st_size > 1000
+    assert (tmp_path / f"{csv_path.stem}_seed0_paths.png").stat().st_size > 1000
+    assert f"wrote {tmp_path / csv_path.stem}_seed0_paths.png" in out
     # the scenario written beside the results loads back to the one that ran
-    sc = uavopt.load_scenario(tmp_path / "calibrated-v1_greedy_scenario.toml")
+    sc = uavopt.load_scenario(tmp_path / f"{csv_path.stem}_scenario.toml")
     assert sc == uavopt.load_scenario("calibrated-v1")
 
 
@@ -30,20 +39,20 @@ def test_simulate_is_reproducible_and_resumes(tmp_path):
     args = ["simulate", "--policy", "kmeans", "--seeds", "3", "--horizon", "4", "--quiet"]
     main([*args, "--out", str(tmp_path / "a")])
     main([*args, "--out", str(tmp_path / "b")])
-    a = (tmp_path / "a" / "calibrated-v1_kmeans.csv").read_text()
-    assert a == (tmp_path / "b" / "calibrated-v1_kmeans.csv").read_text()
+    a = summary(tmp_path / "a", "calibrated-v1_kmeans").read_text()
+    assert a == summary(tmp_path / "b", "calibrated-v1_kmeans").read_text()
     # a finished episode is reused: tamper with its cache and see it come back
     cache = next((tmp_path / "a" / "episodes").rglob("seed_3.json"))
     cache.write_text(cache.read_text().replace('"seed": 3', '"seed": 3, "marker": 1'))
     main([*args, "--out", str(tmp_path / "a")])
-    assert "marker" in (tmp_path / "a" / "calibrated-v1_kmeans.csv").read_text()
+    assert "marker" in summary(tmp_path / "a", "calibrated-v1_kmeans").read_text()
 
 
 def test_episode_matches_library_rollout(tmp_path):
     from uavopt.rollout import run_episode
 
     main(["simulate", "--seeds", "2", "--horizon", "3", "--quiet", "--out", str(tmp_path)])
-    row = next(csv.DictReader(open(tmp_path / "calibrated-v1_greedy.csv")))
+    row = next(csv.DictReader(open(summary(tmp_path, "calibrated-v1_greedy"))))
     sc = uavopt.load_scenario()
     ep = run_episode(sc, uavopt.policies.greedy, seed=2, horizon=3)
     assert float(row["return"]) == pytest.approx(ep.summary["return"], rel=1e-12)
@@ -75,6 +84,30 @@ def test_scenario_show_and_dump(tmp_path, capsys):
     path = tmp_path / "my.toml"
     path.write_text(capsys.readouterr().out)
     assert uavopt.load_scenario(path) == uavopt.load_scenario("paper-v1", n_mt=14)
+
+
+def test_different_runs_never_write_the_same_summary(tmp_path):
+    """Issue 15 §2: --set n_mt=6 --horizon 20 replaced the n_mt=14 run's CSV, a
+    shorter --horizon the 200-slot one, an edited TOML the preset's. Every run's
+    summary files carry its identity; the same run rewrites its own."""
+    base = ["simulate", "--policy", "kmeans", "--quiet", "--out", str(tmp_path)]
+    runs = [
+        ["--seeds", "0", "--horizon", "3"],
+        ["--seeds", "0", "--horizon", "4"],
+        ["--seeds", "0-1", "--horizon", "3"],
+        ["--seeds", "0", "--horizon", "3", "--set", "n_mt=6"],
+        ["--seeds", "0", "--horizon", "3", "--set", "n_mt=7"],
+    ]
+    toml = tmp_path / "edited.toml"
+    toml.write_text(uavopt.dump_scenario(uavopt.load_scenario()).replace("n_mt = 10", "n_mt = 5"))
+    runs.append(["--seeds", "0", "--horizon", "3", "--scenario", str(toml)])
+    for extra in runs:
+        main([*base, *extra])
+    csvs = sorted(tmp_path.glob("*.csv"))
+    assert len(csvs) == len(runs)
+    assert sum("calibrated-v1+custom" in p.name for p in csvs) == 3  # the edited file too
+    main([*base, *runs[0]])  # the same run again: its own file, no new one
+    assert sorted(tmp_path.glob("*.csv")) == csvs
 
 
 def test_parse_seeds():

@@ -272,13 +272,14 @@ def test_config_errors_name_the_field():
 def test_solve_cli_writes_and_resumes(tmp_path, capsys):
     args = ["solve", "--method", "greedy", "--seeds", "0-1", "--horizon", "3", "--out"]
     main([*args, str(tmp_path), "--quiet"])
-    csv = (tmp_path / "calibrated-v1_greedy.csv").read_text().splitlines()
+    (summary,) = tmp_path.glob("calibrated-v1_greedy_*.csv")
+    csv = summary.read_text().splitlines()
     assert len(csv) == 3 and "cost" in csv[0].split(",")
     (ep_dir,) = (tmp_path / "episodes").iterdir()
     first = json.loads((ep_dir / "seed_0.json").read_text())
     want = run_episode(uavopt.load_scenario("calibrated-v1"), uavopt.policies.greedy, 0, 3)
     assert first["cost"] == pytest.approx(want.summary["cost"], rel=1e-12)
-    assert (tmp_path / "calibrated-v1_greedy_seed0_paths.png").exists()
+    assert (tmp_path / f"{summary.stem}_seed0_paths.png").exists()
     slots = json.loads((ep_dir / "seed_1_slots.json").read_text())
     assert [s["slot"] for s in slots] == [0, 1, 2]
     assert sum(s["cost"] for s in slots) == pytest.approx(
@@ -290,7 +291,7 @@ def test_solve_cli_writes_and_resumes(tmp_path, capsys):
     main([*args, str(tmp_path)])
     out = capsys.readouterr().out
     assert "123" in out
-    rows = (tmp_path / "calibrated-v1_greedy.csv").read_text().splitlines()
+    rows = summary.read_text().splitlines()
     assert rows[1].split(",")[rows[0].split(",").index("cost")] == "123.0"
 
 
@@ -334,7 +335,7 @@ def test_solve_cli_nsga2_and_mpc_run(tmp_path):
         ]
     )
     for method in ("nsga2", "mpc"):
-        assert (tmp_path / f"calibrated-v1_{method}.csv").exists()
+        assert len(list(tmp_path.glob(f"calibrated-v1_{method}_*.csv"))) == 1
 
 
 def test_solve_cli_bad_flags(capsys):

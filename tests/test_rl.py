@@ -1128,8 +1128,9 @@ def test_cli_train_and_evaluate_share_the_simulate_columns(tmp_path, capsys):
     _main(["evaluate", "--policy", str(run), *"--seeds 0-1 --horizon 2".split(), "--out", ev])
     _main(["simulate", *"--policy greedy --seeds 0 --horizon 2 --quiet".split(), "--out", sim])
     head = lambda p: next(csv.reader(open(p)))  # noqa: E731
-    learned = head(tmp_path / "ev" / f"calibrated-v1_{run.name}.csv")
-    assert learned == head(tmp_path / "sim" / "calibrated-v1_greedy.csv")
+    (learned_csv,) = (tmp_path / "ev").glob(f"calibrated-v1_{run.name}_*.csv")
+    (greedy_csv,) = (tmp_path / "sim").glob("calibrated-v1_greedy_*.csv")
+    assert head(learned_csv) == head(greedy_csv)
     assert "latency" in capsys.readouterr().out
 
 

@@ -210,6 +210,15 @@ def cached_episodes(
     return rows
 
 
+def run_name(tag: str, *identity: Any) -> str:
+    """``tag`` and 8 hex digits of a hash of the run's identity (the scenario's
+    content, policy or method, horizon, seeds, options): the stem of a run's summary
+    files, so that two different runs never write the same file and the same run
+    rewrites its own."""
+    blob = json.dumps(identity, sort_keys=True, default=str).encode()
+    return f"{tag}_{hashlib.sha256(blob).hexdigest()[:8]}"
+
+
 def report_episodes(
     rows: list[dict[str, Any]], csv_path: Path, header: str, columns: list[str], quiet: bool
 ) -> None:
@@ -236,7 +245,10 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
         json.dumps([sc.to_dict(), args.policy, horizon], sort_keys=True).encode()
     ).hexdigest()[:16]
     ep_dir = out / "episodes" / f"{tag}_{key}"
-    atomic_write_text(out / f"{tag}_scenario.toml", dump_scenario(sc))
+    name = run_name(tag, sc.to_dict(), args.policy, horizon, seeds)
+    toml = out / f"{name}_scenario.toml"
+    atomic_write_text(toml, dump_scenario(sc))
+    print(f"wrote {toml}")
 
     def plotted(seed: int) -> bool:  # the first seed's paths, when --plot
         return bool(args.plot) and seed == seeds[0]
@@ -245,10 +257,10 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
         want_plot = plotted(seed)
         ep = run_episode(sc, policy, seed, horizon, record=want_plot, progress=progress)
         if want_plot:
-            png = out / f"{tag}_seed{seed}_paths.png"
+            png = out / f"{name}_seed{seed}_paths.png"
             title = f"{sc.name}, policy {args.policy}, seed {seed}, {horizon} slots"
             plot_paths(png, sc, ep.uav_path, ep.mt_path, title)
-            print(f"wrote {png}")
+            print(f"wrote {png} (the first seed's paths)")
         return {"seed": seed, "scenario": sc.name, "policy": args.policy, **ep.summary}
 
     rows = cached_episodes(
@@ -262,7 +274,7 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
     )
     report_episodes(
         rows,
-        out / f"{tag}.csv",
+        out / f"{name}.csv",
         f"scenario {sc.name}, policy {args.policy}, {horizon} slots per episode",
         SCREEN_COLUMNS,
         args.quiet,
@@ -292,7 +304,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seeds", default="0-4", help="N, A-B or a comma list (default 0-4)")
     s.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
     s.add_argument("--out", default="results", help="output folder (default results/)")
-    s.add_argument("--plot", action="store_true", help="PNG of UAV paths and MT tracks")
+    s.add_argument(
+        "--plot", action="store_true", help="PNG of the first seed's UAV paths and MT tracks"
+    )
     s.add_argument("--quiet", action="store_true", help="no table, no progress bar")
     s.set_defaults(func=_cmd_simulate)
 

@@ -354,6 +354,8 @@ def load_scenario(name_or_path: str | Path = DEFAULT_SCENARIO, **overrides: Any)
     Args:
         name_or_path: a preset name (``"calibrated-v1"``, ``"paper-v1"``) or the path
             of a TOML file of ``key = value`` pairs (optionally ``base = "<preset>"``).
+            A file whose ``name`` is a preset's but whose values differ from that
+            preset's is named ``<preset>+custom``, as ``overrides`` are.
         **overrides: parameter values by their documented names, e.g. ``n_mt=14``.
 
     Raises:
@@ -389,6 +391,14 @@ def load_scenario(name_or_path: str | Path = DEFAULT_SCENARIO, **overrides: Any)
                 "write flat 'key = value' lines"
             )
         values = {"name": "custom", **PRESETS[base], **data}
+        named = values["name"]
+        if named in PRESETS and not overrides:
+            # a file that names a preset (a dump edited by hand) but differs from it
+            # is not that preset: label it as --set does, so results never share its
+            # name
+            built, preset = _build(values).to_dict(), _build({"name": named, **PRESETS[named]})
+            if built != preset.to_dict():
+                values["name"] = named + "+custom"
     if overrides:
         values.update(overrides)
         if "name" not in overrides and values["name"] in PRESETS:
