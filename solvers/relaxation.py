@@ -26,6 +26,7 @@ second-order cones (:func:`certified_bound`). Infeasibility is decided exactly b
 linear test, never from a solver status (:func:`similarity_reachable`).
 """
 
+import time
 import warnings
 from typing import Any, NamedTuple
 
@@ -44,6 +45,8 @@ _EPS = np.finfo(float).eps
 _STATUS = {
     "Solved": "optimal",
     "AlmostSolved": "optimal_inaccurate",
+    # stopped by the time limit: its dual point still gives a valid certificate
+    "MaxTime": "optimal_inaccurate",
     "PrimalInfeasible": "infeasible",
     "AlmostPrimalInfeasible": "infeasible",
 }
@@ -200,6 +203,7 @@ def conic_relaxation(
     levels: tuple[dict[str, float], ...],
     max_iter: int = 400,
     budget: np.ndarray | None = None,
+    time_limit: float | None = None,
 ) -> "Relaxed":
     """Solve the perspective relaxation of one slot with the options ``allowed``.
 
@@ -223,6 +227,8 @@ def conic_relaxation(
             infeasible (the flight alone breaks the battery); at 0, no task may
             execute there. Without an energy weight (ω_E = 0) the rows are left
             out, which keeps the bound valid.
+        time_limit: [s] for all levels together (Clarabel's own ``time_limit``); a
+            level stopped by it still gives its certificate, if any.
 
     Returns:
         :class:`Relaxed` ``(status, value, y, reduced)``: status ``"optimal"``,
@@ -363,10 +369,16 @@ def conic_relaxation(
     # every level's dual point gives a valid bound whatever its status: keep the
     # best, stop at the first level that Clarabel solved to its tolerances
     best: tuple[float, str, Any] | None = None
+    start = time.perf_counter()
     for level in levels:
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.max_iter = max_iter
+        if time_limit is not None:
+            left = time_limit - (time.perf_counter() - start)
+            if left <= 0:
+                break
+            settings.time_limit = left
         for key, val in level.items():
             setattr(settings, key, val)
         with warnings.catch_warnings():

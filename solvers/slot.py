@@ -30,6 +30,7 @@ options with these bounds and incumbents.
 
 import dataclasses
 import heapq
+import math
 import time
 import warnings
 from dataclasses import dataclass
@@ -218,6 +219,7 @@ def _solve_relaxation(
     allowed: np.ndarray | None = None,
     budget: np.ndarray | None = None,
     fallback: bool = True,
+    time_limit: float | None = None,
 ) -> Relaxed:
     """The relaxation with the options ``allowed (M, 1 + N²)`` (column 0 local, then
     (s, k) at 1 + s N + k); returns :class:`solvers.relaxation.Relaxed` (status,
@@ -231,11 +233,13 @@ def _solve_relaxation(
     ``fallback`` is False; status
     ``"failed"`` (bound -inf, y None) when neither gives a solution. ``budget (N,)``
     [J]: the batteries left for computing (:func:`solvers.relaxation.
-    conic_relaxation`).
+    conic_relaxation`); ``time_limit`` [s]: Clarabel's, over all its levels.
     """
     if allowed is None:
         allowed = _all_options(opts)
-    res = conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS, budget=budget)
+    res = conic_relaxation(
+        opts, allowed, sc.delta_th, RELAXATION_LEVELS, budget=budget, time_limit=time_limit
+    )
     if res.status is not None:
         return res
     if not fallback:  # under a time limit: cvxpy's first build can take seconds
@@ -345,11 +349,16 @@ def _local_search(
     migrate: np.ndarray,
     flight: tuple[np.ndarray, ...],
     rounds: int = 20,
+    deadline: float | None = None,
+    chunk: int | None = None,
 ) -> tuple[float, Decision | None]:
     """Best-improvement 1-opt search from a pattern: every single-MT change of option
-    is completed by one batched :func:`allocate` call per round. Returns the best
-    (C(t), decision) meeting δ_th and the battery, or (inf, None)."""
+    is completed by batched :func:`allocate` calls (``chunk`` patterns each) per
+    round. Returns the best (C(t), decision) meeting δ_th and the battery, or (inf,
+    None). Stops at ``deadline`` (``time.perf_counter()`` value) between chunks
+    (default size: about 2e5 MT entries a chunk, so that one takes well under 0.1 s)."""
     m, n = sc.n_mt, sc.n_uav
+    chunk = max(16, min(2048, 200_000 // m)) if chunk is None else chunk
     moves = [(-1, -1)] + [(s, k) for s in range(n) for k in range(n)]
     best_cost, best_dec = np.inf, None
     cur = (offload.copy(), migrate.copy())
@@ -367,19 +376,26 @@ def _local_search(
                 cand_off.append(o)
                 cand_mig.append(g)
         offs, migs = np.array(cand_off), np.array(cand_mig)
-        batch = (len(offs),)
-        tiled = state.tile(batch)
-        fl = tuple(np.broadcast_to(f, (*batch, n)).copy() for f in flight)
-        res = allocate(sc, tiled, offs, migs, flight=fl)
-        ok = _meets(sc, res.metrics)
-        if not ok.any():
+        round_cost, round_dec, round_pat = np.inf, None, None
+        for lo in range(0, len(offs), chunk):
+            if deadline is not None and time.perf_counter() > deadline:
+                break
+            o, g = offs[lo : lo + chunk], migs[lo : lo + chunk]
+            batch = (len(o),)
+            fl = tuple(np.broadcast_to(f, (*batch, n)).copy() for f in flight)
+            res = allocate(sc, state.tile(batch), o, g, flight=fl)
+            ok = _meets(sc, res.metrics)
+            if not ok.any():
+                continue
+            j = int(np.argmin(np.where(ok, res.cost, np.inf)))
+            if res.cost[j] < round_cost:
+                round_cost, round_dec = float(res.cost[j]), res.decision.index(j)
+                round_pat = (o[j], g[j])
+        if round_dec is None or round_cost >= best_cost:
             break
-        j = int(np.argmin(np.where(ok, res.cost, np.inf)))
-        if res.cost[j] >= best_cost:
+        best_cost, best_dec, cur = round_cost, round_dec, round_pat
+        if deadline is not None and time.perf_counter() > deadline:
             break
-        best_cost = float(res.cost[j])
-        best_dec = res.decision.index(j)
-        cur = (offs[j], migs[j])
     return best_cost, best_dec
 
 
@@ -461,7 +477,8 @@ def solve_slot(
     budget = _compute_budget(sc, state, flight)  # the battery binds in every relaxation
     root = _all_options(opts)
     fallback = time_limit is None  # the clock covers set-up: no cvxpy build under it
-    rel = _solve_relaxation(sc, opts, root, budget, fallback)
+    left = None if time_limit is None else max(1e-3, time_limit - (time.perf_counter() - start))
+    rel = _solve_relaxation(sc, opts, root, budget, fallback, left)
     status, value, y = rel.status, rel.value, rel.y
     bound = value + const if status != "infeasible" else np.inf
     if status == "failed":  # no relaxation solved: no bound, round the best-δ options
@@ -534,8 +551,9 @@ def solve_slot(
     consider(y)
     nodes = 1
     if best_dec is not None and method == "exact":  # polish the first incumbent
+        deadline = None if time_limit is None else start + time_limit
         ls_cost, ls_dec = _local_search(sc, state, opts, best_dec.offload, best_dec.migrate,
-                                        flight)  # fmt: skip
+                                        flight, deadline=deadline)  # fmt: skip
         if ls_cost < best_cost:
             best_cost, best_dec = ls_cost, ls_dec
     if method == "greedy":
@@ -607,7 +625,8 @@ def solve_slot(
             floor = min(floor, cut)
             if allowed is None:
                 continue
-            rel_c = _solve_relaxation(sc, opts, allowed, budget, fallback)
+            left = None if search_time is None else max(1e-3, search_time - elapsed())
+            rel_c = _solve_relaxation(sc, opts, allowed, budget, fallback, left)
             y_node = rel_c.y
             nodes += 1
             if rel_c.status == "infeasible":
@@ -679,7 +698,8 @@ def _pattern_choices(opts: dict[str, np.ndarray]) -> list[list[tuple[int, int]]]
 def pattern_count(opts: dict[str, np.ndarray]) -> int:
     """The number of offloading/migration patterns of a slot (local counts)."""
     m = opts["allowed"].shape[0]
-    return int(np.prod(1 + opts["allowed"].reshape(m, -1).sum(1).astype(float)))
+    # exact (a Python int): a float product overflows to inf beyond M ~ 500
+    return math.prod(1 + int(k) for k in opts["allowed"].reshape(m, -1).sum(1))
 
 
 def _enumerate(
