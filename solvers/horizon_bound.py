@@ -61,7 +61,7 @@ from uavopt import cost as C
 from uavopt.channel import Channel, a2g_gain, free_space_loss, los_probability, noise_power
 
 from .relaxation import conic_relaxation
-from .slot import RELAXATION_LEVELS, _all_options, slot_options, solve_slot
+from .slot import RELAXATION_LEVELS, all_options, slot_options, solve_slot
 
 __all__ = ["HorizonBound", "horizon_lower_bound", "min_propulsion_power", "slot_lower_bound"]
 
@@ -157,7 +157,7 @@ def _box_value(sc: Scenario, slot: _Slot, lo: np.ndarray, hi: np.ndarray, object
     def relaxed(delta_th: float) -> float:
         s = replace(sc, delta_th=delta_th)
         opts = slot_options(s, state, channel=ch)
-        res = conic_relaxation(opts, _all_options(opts), delta_th, RELAXATION_LEVELS)
+        res = conic_relaxation(opts, all_options(opts), delta_th, RELAXATION_LEVELS)
         if res.status == "infeasible":
             return np.inf
         return res.value if res.status is not None else -np.inf

@@ -47,7 +47,14 @@ from uavopt.channel import channel_state
 from .allocation import CLARABEL_LEVELS, _compute_budget, allocate
 from .relaxation import Relaxed, conic_relaxation
 
-__all__ = ["SlotSolution", "enumerate_slot", "pattern_count", "slot_options", "solve_slot"]
+__all__ = [
+    "SlotSolution",
+    "all_options",
+    "enumerate_slot",
+    "pattern_count",
+    "slot_options",
+    "solve_slot",
+]
 
 METHODS = ("exact", "relaxed", "greedy")
 #: What :func:`solve_slot` returns where δ_th is out of reach (see there).
@@ -236,7 +243,7 @@ def _solve_relaxation(
     conic_relaxation`); ``time_limit`` [s]: Clarabel's, over all its levels.
     """
     if allowed is None:
-        allowed = _all_options(opts)
+        allowed = all_options(opts)
     res = conic_relaxation(
         opts, allowed, sc.delta_th, RELAXATION_LEVELS, budget=budget, time_limit=time_limit
     )
@@ -291,7 +298,7 @@ def _solve_relaxation_cvxpy(
     return prob.status, float(prob.value), np.where(allowed, y, 0.0)
 
 
-def _all_options(opts: dict[str, np.ndarray]) -> np.ndarray:
+def all_options(opts: dict[str, np.ndarray]) -> np.ndarray:
     """``(M, 1 + N²)`` bool: local, then every (serving s, executing k) allowed."""
     m = opts["allowed"].shape[0]
     return np.concatenate([np.ones((m, 1), bool), opts["allowed"].reshape(m, -1)], axis=1)
@@ -318,7 +325,7 @@ def _round(sc: Scenario, opts: dict[str, np.ndarray], y: np.ndarray) -> tuple[np
     """Each MT takes its largest relaxed option; while δ(t) < δ_th, the MT that gains
     most similarity by moving to its best-δ UAV (without migration) moves."""
     n, m = sc.n_uav, sc.n_mt
-    pick = np.argmax(np.where(_all_options(opts), y, -np.inf), axis=1)  # 0 local, else 1+sN+k
+    pick = np.argmax(np.where(all_options(opts), y, -np.inf), axis=1)  # 0 local, else 1+sN+k
     serv = np.where(pick > 0, (pick - 1) // n, -1)
     exe = np.where(pick > 0, (pick - 1) % n, -1)
     best, best_delta = _best_similarity(opts)
@@ -475,7 +482,7 @@ def solve_slot(
     shortfall = max(0.0, sc.delta_th - float(reach))
     const = _flight_energy_term(sc, flight)
     budget = _compute_budget(sc, state, flight)  # the battery binds in every relaxation
-    root = _all_options(opts)
+    root = all_options(opts)
     fallback = time_limit is None  # the clock covers set-up: no cvxpy build under it
     left = None if time_limit is None else max(1e-3, time_limit - (time.perf_counter() - start))
     rel = _solve_relaxation(sc, opts, root, budget, fallback, left)

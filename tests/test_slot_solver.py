@@ -208,9 +208,9 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
     from solvers.relaxation import conic_relaxation
     from solvers.slot import (
         RELAXATION_LEVELS,
-        _all_options,
         _best_similarity,
         _solve_relaxation_cvxpy,
+        all_options,
         slot_options,
     )
 
@@ -223,7 +223,7 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
     compared = 0
     for state in states:
         opts = slot_options(sc, state)
-        root = _all_options(opts)
+        root = all_options(opts)
         for trial in range(4):
             allowed = root & (rng.random(root.shape) < (1.0 if trial == 0 else 0.75))
             ref = _solve_relaxation_cvxpy(sc, opts, allowed)
@@ -245,11 +245,11 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
 
 def test_direct_conic_relaxation_with_an_mt_left_without_options():
     from solvers.relaxation import conic_relaxation
-    from solvers.slot import RELAXATION_LEVELS, _all_options, slot_options
+    from solvers.slot import RELAXATION_LEVELS, all_options, slot_options
 
     sc = uavopt.load_scenario("calibrated-v1")
     opts = slot_options(sc, state_after(sc, policies.kmeans_hover, 0, 5))
-    allowed = _all_options(opts)
+    allowed = all_options(opts)
     allowed[3] = False
     assert conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)[0] == "infeasible"
 
@@ -286,12 +286,12 @@ def test_reduced_costs_bound_every_fixed_option():
     of MT m forced (the MT's only option) the relaxation's optimum is at least
     value + max(r, 0); with o forbidden, at least value + max(-r, 0)."""
     from solvers.relaxation import conic_relaxation
-    from solvers.slot import RELAXATION_LEVELS, _all_options, slot_options
+    from solvers.slot import RELAXATION_LEVELS, all_options, slot_options
 
     checked = 0
     for sc, state in _bound_instances(6, 11):
         opts = slot_options(sc, state)
-        root = _all_options(opts)
+        root = all_options(opts)
         rel = conic_relaxation(opts, root, sc.delta_th, RELAXATION_LEVELS)
         if rel.status not in ("optimal", "optimal_inaccurate"):
             continue
@@ -353,7 +353,7 @@ def test_certified_bound_holds_for_any_dual_point():
     """Weak duality after the repair: even a perturbed or random dual point gives a
     value at most the exact cost of a feasible decision (here the enumerated one)."""
     import solvers.relaxation as R
-    from solvers.slot import RELAXATION_LEVELS, _all_options, slot_options
+    from solvers.slot import RELAXATION_LEVELS, all_options, slot_options
 
     sc, state = _instance("calibrated-v1", 3, n_uav=3, n_mt=4, area_side=350.0, delta_th=0.7)
     opt, _ = enumerate_optimum(sc, state)
@@ -371,7 +371,7 @@ def test_certified_bound_holds_for_any_dual_point():
 
     R.certified_costs = spy
     try:
-        status, value, _y, _reduced = R.conic_relaxation(opts, _all_options(opts), sc.delta_th,
+        status, value, _y, _reduced = R.conic_relaxation(opts, all_options(opts), sc.delta_th,
                                                          RELAXATION_LEVELS)  # fmt: skip
     finally:
         R.certified_costs = orig
