@@ -4,7 +4,7 @@ T = 50, 100, 200, MPC, per-slot NSGA-II and the two heuristics.
     python benchmarks/horizon_solvers.py [--seeds 0-2] [--horizons 50,100,200]
         [--scenario calibrated-v1] [--full 50] [--compare-horizon 200]
 
-For every method and seed the episode is run through ``solvers.horizon_cli.solve_episode``
+For every method and seed the episode is run through ``solvers.episodes.solve_episode``
 (the code of ``uavopt solve``): ``cost`` is Σ_t C(t) of the executed, integer-feasible
 episode from ``uavopt.step``. Planner rows give IPOPT's time (``plan s``), the slot
 completion's time, the relaxed objective and the episode wall time; ``--full T``
@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import uavopt
-from solvers.horizon_cli import solve_episode
+from solvers.episodes import solve_episode
 from solvers.nsga2 import NSGA2Config
 from solvers.planner import PlannerConfig
 from uavopt.io import format_table, parse_seeds

@@ -24,8 +24,8 @@ import numpy as np
 
 import uavopt
 from rl.policy import load_policy
+from solvers.episodes import solve_episode
 from solvers.gap import slot_gaps
-from solvers.horizon_cli import solve_episode
 from solvers.nsga2 import NSGA2Config
 from solvers.planner import PlannerConfig
 from uavopt.io import format_table

@@ -1,0 +1,84 @@
+"""Whole episodes of any solver or heuristic, as rows and paths: the library behind
+``uavopt solve``, the benchmarks and the notebooks.
+
+:func:`solve_episode` runs one episode of a method of :data:`METHODS` and returns the
+per-episode row (the columns of :func:`uavopt.rollout.summarize` plus the method's
+own), the per-slot rows and the paths.
+"""
+
+import json
+import time
+from typing import Any
+
+import uavopt
+from uavopt.rollout import run_episode
+
+__all__ = ["METHODS", "solve_episode"]
+
+#: ``--method`` choices and what each is.
+METHODS = {
+    "greedy": "heuristic: best-SINR offloading, equal shares, hover",
+    "kmeans": "heuristic: hover over k-means centroids of the MTs, greedy offloading",
+    "nsga2": "per-slot NSGA-II (pymoo), the paper's baseline",
+    "planner": "CasADi/IPOPT trajectory plan over the horizon, CLAIRVOYANT (knows the "
+    "MT motion and tasks in advance), completed slot by slot with solve_slot",
+    "mpc": "causal receding-horizon CasADi planner (MTs at constant velocity, mean "
+    "tasks), completed slot by slot with solve_slot",
+}
+
+
+def solve_episode(
+    sc: uavopt.Scenario,
+    method: str,
+    seed: int,
+    horizon: int,
+    options: dict[str, Any],
+    progress: Any = None,
+) -> tuple[dict[str, Any], list[dict[str, Any]], Any, Any, Any]:
+    """One episode of ``method``: (row, per-slot rows, UAV path, MT path, planned path).
+
+    ``options`` holds ``nsga2`` (an :class:`~solvers.nsga2.NSGA2Config`) and
+    ``planner`` (a :class:`~solvers.planner.PlannerConfig`). The row has the
+    :data:`uavopt.rollout.EPISODE_COLUMNS` and ``time`` [s], plus the planners'
+    ``relaxed_cost``, ``slack_used``, ``plan_time``, ``complete_time``,
+    ``ipopt_status`` (the set), ``ipopt_windows`` (each window's status, in order),
+    ``ipopt_unsolved`` (windows that did not end ``Solve_Succeeded``, e.g. at the
+    iteration cap), ``trajectory`` and ``candidates`` (the planner's guard, see
+    :class:`~solvers.planner.PlannerConfig`) and ``clairvoyant``.
+    """
+    start = time.perf_counter()
+    row: dict[str, Any] = {"seed": seed, "scenario": sc.name, "method": method}
+    planned = None
+    if method in ("planner", "mpc"):
+        from .planner import mpc, plan
+
+        res = (plan if method == "planner" else mpc)(
+            sc, seed, horizon, options["planner"], progress=progress
+        )
+        row.update(res.summary)
+        row.update(
+            clairvoyant=res.clairvoyant,
+            relaxed_cost=res.relaxed_cost,
+            slack_used=res.slack_used,
+            plan_time=res.plan_time,
+            complete_time=res.complete_time,
+            ipopt_status=";".join(sorted(set(res.solver_status))),
+            # per window, in order, and how many stopped short of IPOPT's tolerance
+            ipopt_windows=";".join(res.solver_status),
+            ipopt_unsolved=sum(st != "Solve_Succeeded" for st in res.solver_status),
+            trajectory=res.trajectory,
+            candidates=json.dumps(res.candidates, sort_keys=True),
+        )
+        slots, uav, mt, planned = res.slots, res.uav_path, res.mt_path, res.planned_path
+    else:
+        if method == "nsga2":
+            from .nsga2 import nsga2_policy
+
+            policy = nsga2_policy(options["nsga2"], seed)
+        else:
+            policy = uavopt.policies.POLICIES[method]
+        ep = run_episode(sc, policy, seed, horizon, record=True, progress=progress)
+        row.update(ep.summary)
+        slots, uav, mt = ep.slots, ep.uav_path, ep.mt_path
+    row["time"] = time.perf_counter() - start
+    return row, slots, uav, mt, planned
