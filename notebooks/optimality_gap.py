@@ -1,10 +1,12 @@
 # %% [markdown]
 # # How far is a learned policy from optimal?
 #
-# A paired notebook source (percent format: open it in Jupyter with jupytext, or run
-# it as a script: `python notebooks/optimality_gap.py`). With `UAVOPT_QUICK=1` it runs
-# on a tiny budget (the test suite runs it that way); without, at paper scale
-# (calibrated-v1, 200 slots, seeds 0-2, several minutes on a laptop).
+# A paired notebook source (percent format: open it in Jupyter with jupytext, which
+# the `dev` extra installs, or run it as a script: `python notebooks/optimality_gap.py`).
+# With `UAVOPT_QUICK=1` it runs on a tiny budget (the test suite runs it that way);
+# without, at paper scale (calibrated-v1, 200 slots, seeds 0-2, several minutes on a
+# laptop). Its figure goes to `$UAVOPT_OUT` (default `results/`), never over the
+# tracked `notebooks/optimality_gap.png`.
 #
 # Two measurements, both from `uavopt.step` only:
 #
@@ -18,6 +20,7 @@
 
 # %%
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +35,10 @@ from uavopt.io import format_table
 from uavopt.rollout import run_episode
 
 QUICK = os.environ.get("UAVOPT_QUICK") == "1"
-POLICY = "han-matd3-calibrated-v1"  # the shipped policy (or a run folder / policy.pt)
+# a shipped policy that meets δ_th in most slots (or a run folder / policy.pt); the
+# older han-matd3-calibrated-v1 misses it everywhere, which leaves section 2 empty
+POLICY = "han-matd3-uavopt-v3"
+OUT = Path(os.environ.get("UAVOPT_OUT", "results"))
 sc = uavopt.load_scenario("calibrated-v1")
 HORIZON = 6 if QUICK else sc.horizon
 SEEDS = [0] if QUICK else [0, 1, 2]
@@ -76,17 +82,19 @@ print(format_table(gaps, floatfmt=".4f"))
 if not QUICK:
     import matplotlib
 
-    matplotlib.use("Agg")
+    if "ipykernel" not in sys.modules:  # a script: no display; Jupyter keeps inline plots
+        matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 3.4))
-    labels = [m.replace("-calibrated-v1", "\n(shipped)") for m in means]
+    labels = [m.replace("han-matd3-", "han-matd3\n") for m in means]
     ax.bar(range(len(means)), list(means.values()), color="0.5")
     ax.set_xticks(range(len(means)), labels, fontsize=8)
     ax.axhline(0.0, color="0.2", lw=0.6)
     ax.set_ylabel("episode cost Σ C(t) (lower is better)")
     ax.set_title(f"{sc.name}, {HORIZON} slots, seeds {SEEDS}", fontsize=9)
     fig.tight_layout()
-    out = Path(__file__).resolve().parent / "optimality_gap.png"
+    OUT.mkdir(parents=True, exist_ok=True)
+    out = OUT / "optimality_gap.png"
     fig.savefig(out, dpi=120)
     print(f"wrote {out}")
