@@ -40,7 +40,7 @@ from uavopt import Scenario, policies
 from uavopt.env import BatchedEnv
 from uavopt.env.actions import FLIGHT_ENCODINGS
 from uavopt.env.observe import obs_dim, state_dim
-from uavopt.io import write_csv
+from uavopt.io import note_saved, write_csv
 
 from .buffer import ReplayBuffer
 from .config import AlgoConfig
@@ -424,6 +424,7 @@ def train(
             },
             ckpt,
         )
+        note_saved("checkpoint", ckpt, f"a checkpoint at {it * b} transitions")
 
     def record(**extra: Any) -> dict[str, Any]:
         return {

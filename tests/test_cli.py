@@ -202,3 +202,36 @@ def test_help_imports_no_heavy_library(cmd):
                          check=True).stdout  # fmt: skip
     assert "usage:" in out
     assert out.rstrip().endswith("HEAVY []"), out[-200:]
+
+
+def test_ctrl_c_during_simulate_names_what_is_kept_and_the_rerun_resumes(
+    tmp_path, monkeypatch, capsys
+):
+    """Issue 15 §3: the interruption says how many episodes are kept and where; the
+    same command then runs only the rest."""
+    from uavopt import io, rollout
+
+    monkeypatch.setattr(io, "SAVED", {})
+    monkeypatch.setattr("uavopt.cli.SAVED", io.SAVED)
+    real, calls = rollout.run_episode, []
+
+    def third_is_interrupted(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(rollout, "run_episode", third_is_interrupted)
+    args = ["simulate", "--policy", "kmeans", "--seeds", "0-3", "--horizon", "3", "--quiet",
+            "--out", str(tmp_path)]  # fmt: skip
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    err = capsys.readouterr().err
+    assert exc.value.code == 130 and "Traceback" not in err
+    assert "kept 2 of 4 episodes in" in err and "rerun the same command" in err
+    monkeypatch.setattr(rollout, "run_episode", real)
+    calls.clear()
+    counted = []
+    monkeypatch.setattr(rollout, "run_episode", lambda *a, **k: counted.append(1) or real(*a, **k))
+    main(args)
+    assert len(counted) == 2  # the two finished episodes were not run again

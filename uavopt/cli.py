@@ -17,7 +17,15 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, NoReturn
 
-from .io import atomic_write_text, format_table, parse_seeds, read_json, write_csv
+from .io import (
+    SAVED,
+    atomic_write_text,
+    format_table,
+    note_saved,
+    parse_seeds,
+    read_json,
+    write_csv,
+)
 from .policies import POLICIES
 from .scenario import (
     DEFAULT_SCENARIO,
@@ -206,6 +214,8 @@ def cached_episodes(
         row = run(seed, bar.update)
         atomic_write_text(cached, json.dumps(row))
         rows.append(row)
+        done = sum((ep_dir / f"seed_{s}.json").exists() for s in seeds)
+        note_saved("episodes", ep_dir, f"{done} of {len(seeds)} episodes")
     bar.close()
     return rows
 
@@ -338,9 +348,12 @@ def main(argv: list[str] | None = None) -> None:
         os.dup2(devnull, sys.stdout.fileno())
         raise SystemExit(1) from None
     except KeyboardInterrupt:
+        kept = "; ".join(f"{amount} in {where}" for amount, where in
+                         ((a, w) for w, a in SAVED.values()))  # fmt: skip
         print(
-            "uavopt: interrupted; results already written are kept (simulate, train "
-            "and solve resume where they stopped when rerun)",
+            "uavopt: interrupted; "
+            + (f"kept {kept}" if kept else "results already written are kept")
+            + " (rerun the same command to resume where it stopped)",
             file=sys.stderr,
         )
         raise SystemExit(130) from None

@@ -11,13 +11,26 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "SAVED",
     "atomic_path",
     "atomic_write_text",
     "format_table",
+    "note_saved",
     "parse_seeds",
     "read_json",
     "write_csv",
 ]
+
+
+#: What a long command has saved so far, for the message of an interruption:
+#: ``{what: (where, how much)}``, filled by :func:`note_saved`.
+SAVED: dict[str, tuple[str, str]] = {}
+
+
+def note_saved(what: str, where: str | Path, amount: str) -> None:
+    """Record that ``amount`` of ``what`` (episodes, a checkpoint) is safely written
+    under ``where``; ``uavopt``'s Ctrl-C message reports it."""
+    SAVED[what] = (str(where), amount)
 
 
 def _umask_mode() -> int:
