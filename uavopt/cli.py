@@ -339,8 +339,8 @@ def main(argv: list[str] | None = None) -> None:
     (exit 1, as Python's documentation recommends), and Ctrl-C with one line on
     stderr (exit 130) instead of a traceback; results already written stay (every
     file is written atomically) and simulate, train and solve resume when rerun."""
-    args = build_parser().parse_args(argv)
-    try:
+    try:  # the plugins load in build_parser: a Ctrl-C there is caught as well
+        args = build_parser().parse_args(argv)
         args.func(args)
     except BrokenPipeError:
         # the reader is gone: point stdout at devnull so the exit's flush is quiet
