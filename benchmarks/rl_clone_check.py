@@ -34,7 +34,7 @@ from rl.config import DEFAULT_PRESET, PRESETS, get_config  # noqa: E402
 from rl.learner import Learner  # noqa: E402
 from rl.nets import squash  # noqa: E402
 from rl.policy import LearnedPolicy, allocate_shares, evaluate_policy  # noqa: E402
-from rl.train import _tensors, dims_of, kmeans_demo, make_env  # noqa: E402
+from rl.train import as_tensors, dims_of, kmeans_demo, make_env  # noqa: E402
 from uavopt.types import Decision  # noqa: E402
 
 KEYS = ("return", "similarity", "sem_ok", "latency")
@@ -85,7 +85,7 @@ def main() -> None:
     for rnd in range(args.rounds):
         for _ in range(200):
             label = env.encode(*kmeans_demo(sc, env.state))
-            o = _tensors(out, cfg, "cpu")["obs"]
+            o = as_tensors(out, cfg, "cpu")["obs"]
             obs.append(o)
             labels.append(torch.as_tensor(label[..., : dims.act_dim], dtype=torch.float32))
             act = label

@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 import uavopt  # noqa: E402
 from rl.config import AlgoConfig  # noqa: E402
 from rl.learner import Learner  # noqa: E402
-from rl.train import _tensors, dims_of, make_env  # noqa: E402
+from rl.train import as_tensors, dims_of, make_env  # noqa: E402
 
 
 def rollout(env, learner, cfg, dims, first: np.ndarray | None, slots: int, gamma: float):
@@ -53,7 +53,7 @@ def rollout(env, learner, cfg, dims, first: np.ndarray | None, slots: int, gamma
         if t == 0 and first is not None:
             a = torch.as_tensor(first, dtype=torch.float32)
         else:
-            a = learner.act(_tensors(out, cfg, learner.device)["obs"], "exec")
+            a = learner.act(as_tensors(out, cfg, learner.device)["obs"], "exec")
         raw = dims.to_env(a).double().numpy()
         out, reward, _, _, _ = env.step(raw)
         g += gamma**t * np.asarray(reward)[:, 0]
@@ -79,9 +79,9 @@ def main() -> None:
     env = make_env(sc, cfg, args.states, args.seed, horizon=args.burn + horizon + 2)
     out = env.reset()
     for _ in range(args.burn):
-        a = learner.act(_tensors(out, cfg, learner.device)["obs"], "exec")
+        a = learner.act(as_tensors(out, cfg, learner.device)["obs"], "exec")
         out = env.step(dims.to_env(a).double().numpy())[0]
-    cur = _tensors(out, cfg, learner.device)
+    cur = as_tensors(out, cfg, learner.device)
     inputs = {k: cur[k] for k in learner.critic_fields}
     saved = env.state_dict()
 

@@ -32,7 +32,7 @@ from benchmarks._timing import best_rate  # noqa: E402
 from rl.buffer import ReplayBuffer  # noqa: E402
 from rl.config import ALGORITHMS  # noqa: E402
 from rl.learner import Learner  # noqa: E402
-from rl.train import _fields, _tensors, dims_of, make_env  # noqa: E402
+from rl.train import as_tensors, buffer_fields, dims_of, make_env  # noqa: E402
 from uavopt.io import format_table  # noqa: E402
 
 TARGET_MS = 15.0
@@ -44,19 +44,19 @@ def bench(name: str, seconds: float, num_envs: int, device: str) -> dict[str, ob
     dims = dims_of(sc, cfg)
     learner = Learner(cfg, dims, device, seed=0)
     env = make_env(sc, cfg, num_envs, 0, None)
-    buf = ReplayBuffer(50_000, _fields(cfg, dims, sc), device)
-    state = {"cur": _tensors(env.reset(), cfg, torch.device(device))}
+    buf = ReplayBuffer(50_000, buffer_fields(cfg, dims, sc), device)
+    state = {"cur": as_tensors(env.reset(), cfg, torch.device(device))}
 
     def act_step() -> None:
         cur = state["cur"]
         a = learner.act(cur["obs"], "explore")
         out, r, term, _tr, info = env.step(dims.to_env(a).double().cpu().numpy())
-        nxt = _tensors(info.get("final", out), cfg, torch.device(device))
+        nxt = as_tensors(info.get("final", out), cfg, torch.device(device))
         tr = {**cur, **{f"next_{k}": v for k, v in nxt.items()}, "action": a}
         tr["reward"] = torch.tensor(np.array(r)[:, 0], dtype=torch.float32, device=device)
         tr["terminated"] = torch.tensor(np.array(term), dtype=torch.float32, device=device)
         buf.add(tr)
-        state["cur"] = _tensors(out, cfg, torch.device(device)) if "final" in info else nxt
+        state["cur"] = as_tensors(out, cfg, torch.device(device)) if "final" in info else nxt
 
     while len(buf) < 2 * cfg.batch_size:
         act_step()

@@ -32,7 +32,7 @@ from benchmarks._timing import load_package  # noqa: E402
 from rl.buffer import ReplayBuffer  # noqa: E402
 from rl.config import ALGORITHMS  # noqa: E402
 from rl.learner import Learner  # noqa: E402
-from rl.train import _fields, _tensors, dims_of, make_env  # noqa: E402
+from rl.train import as_tensors, buffer_fields, dims_of, make_env  # noqa: E402
 from uavopt.io import format_table  # noqa: E402
 
 
@@ -51,17 +51,17 @@ def batches(name: str, n: int = 8, size: int = 256) -> list[dict[str, torch.Tens
     cpu = torch.device("cpu")
     actor = Learner(cfg, dims, "cpu", seed=0)
     env = make_env(sc, cfg, 8, 0, None)
-    buf = ReplayBuffer(4 * size, _fields(cfg, dims, sc), "cpu")
-    cur = _tensors(env.reset(), cfg, cpu)
+    buf = ReplayBuffer(4 * size, buffer_fields(cfg, dims, sc), "cpu")
+    cur = as_tensors(env.reset(), cfg, cpu)
     while len(buf) < 2 * size:
         a = actor.act(cur["obs"], "explore")
         out, r, term, _tr, info = env.step(dims.to_env(a).double().numpy())
-        nxt = _tensors(info.get("final", out), cfg, cpu)
+        nxt = as_tensors(info.get("final", out), cfg, cpu)
         tr = {**cur, **{f"next_{k}": v for k, v in nxt.items()}, "action": a}
         tr["reward"] = torch.tensor(np.array(r)[:, 0], dtype=torch.float32)
         tr["terminated"] = torch.tensor(np.array(term), dtype=torch.float32)
         buf.add(tr)
-        cur = _tensors(out, cfg, cpu) if "final" in info else nxt
+        cur = as_tensors(out, cfg, cpu) if "final" in info else nxt
     gen = torch.Generator().manual_seed(1)
     return [buf.sample(size, gen) for _ in range(n)]
 

@@ -587,16 +587,3 @@ def bc_loss(
     err = err + ce.view(option.shape).sum(-1)  # (B, N)
     w = weight.to(err.dtype)
     return (err.mean(-1) * w).sum() / w.sum().clamp_min(1.0)
-
-
-def count_parameters(module: nn.Module) -> int:
-    """Number of scalar parameters."""
-    return sum(p.numel() for p in module.parameters())
-
-
-def describe(cfg: AlgoConfig, dims: Dims) -> dict[str, Any]:
-    """Parameter counts of an algorithm's actor and critic at these sizes."""
-    return {
-        "actor": count_parameters(Actor(cfg, dims)),
-        "critic": count_parameters(Critic(cfg, dims)),
-    }

@@ -58,7 +58,10 @@ __all__ = [
     "HybridEnv",
     "TrainConfig",
     "TrainResult",
+    "as_tensors",
+    "buffer_fields",
     "dims_of",
+    "kmeans_demo",
     "make_env",
     "placement_potential",
     "train",
@@ -185,7 +188,11 @@ def make_env(
     return env
 
 
-def _fields(cfg: AlgoConfig, dims: Dims, sc: Scenario) -> dict[str, tuple[tuple[int, ...], Any]]:
+def buffer_fields(
+    cfg: AlgoConfig, dims: Dims, sc: Scenario
+) -> dict[str, tuple[tuple[int, ...], Any]]:
+    """The replay buffer's fields of an algorithm: name -> (shape per transition,
+    dtype) (observations, the graph's fields for HAN learners, actions, rewards...)."""
     n, m = dims.n_uav, dims.n_mt
     f32 = torch.float32
     per: dict[str, tuple[tuple[int, ...], Any]] = {"obs": ((n, dims.obs_dim), f32)}
@@ -261,7 +268,7 @@ class NStepWindow:
         return out
 
 
-def _tensors(o: Any, cfg: AlgoConfig, device: torch.device) -> dict[str, torch.Tensor]:
+def as_tensors(o: Any, cfg: AlgoConfig, device: torch.device) -> dict[str, torch.Tensor]:
     """The buffer's fields of one environment output (numpy) as tensors."""
 
     def t(x: Any) -> torch.Tensor:
@@ -351,7 +358,7 @@ def train(
     env = make_env(sc, cfg, tcfg.num_envs, seed, tcfg.horizon)
     learner = Learner(cfg, dims, device, seed)
     buffer = ReplayBuffer(
-        min(cfg.buffer_size, max(tcfg.steps, tcfg.num_envs)), _fields(cfg, dims, sc), device
+        min(cfg.buffer_size, max(tcfg.steps, tcfg.num_envs)), buffer_fields(cfg, dims, sc), device
     )
     identity = {
         "algo": cfg.to_dict(),
@@ -470,7 +477,7 @@ def train(
     eval_every_it = max(1, tcfg.eval_every // b)
     ckpt_every_it = max(1, tcfg.checkpoint_every // b)
     stop_it = total_iters if stop_after is None else min(total_iters, math.ceil(stop_after / b))
-    cur = _tensors(obs_out, cfg, device)
+    cur = as_tensors(obs_out, cfg, device)
     phi = cfg.shaping * placement_potential(sc, env.state) if cfg.shaping else 0.0
     while it < stop_it:
         if it * b < tcfg.warmup:
@@ -493,7 +500,7 @@ def train(
             learn_reward = learn_reward + cfg.gamma * phi_next - phi
             phi = phi_next
         final = info.get("final", nxt_out)
-        nxt = _tensors(final, cfg, device)
+        nxt = as_tensors(final, cfg, device)
         trans = {**cur, **{f"next_{k}": v for k, v in nxt.items()}}
         trans["action"] = action
         if cfg.demo is not None:
@@ -512,7 +519,7 @@ def train(
         ep_ret += np.asarray(reward)[:, 0]
         ep_sim += np.asarray(m.similarity)
         ep_lat += np.asarray(m.latency).mean(-1)
-        cur = _tensors(nxt_out, cfg, device) if "final" in info else nxt
+        cur = as_tensors(nxt_out, cfg, device) if "final" in info else nxt
         if cfg.shaping and "final" in info:
             phi = cfg.shaping * placement_potential(sc, env.state)
         it += 1

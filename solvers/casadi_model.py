@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from uavopt import Scenario
-from uavopt.channel import SPEED_OF_LIGHT, _eta, noise_power
+from uavopt.channel import SPEED_OF_LIGHT, eta_linear, noise_power
 
 __all__ = [
     "a2a_sinr",
@@ -59,7 +59,7 @@ def a2g_channel(sc: Scenario, uav_pos: Any, mt_pos: Any, horiz_eps: float = 0.0)
     d = ca.sqrt(rho2 + dz * dz)
     elev = ca.atan2(dz, ca.sqrt(rho2 + horiz_eps**2)) * (180.0 / np.pi)
     plos = 1.0 / (1.0 + sc.los_a * ca.exp(-sc.los_b * (elev - sc.los_a)))
-    eta_los, eta_nlos = _eta(sc)
+    eta_los, eta_nlos = eta_linear(sc)
     fs = (4.0 * np.pi * sc.carrier_freq * d / SPEED_OF_LIGHT) ** sc.path_loss_exp
     gain = 1.0 / (fs * (eta_nlos + plos * (eta_los - eta_nlos)))
     cover = ca.if_else(d <= sc.r_u2m, 1.0, 0.0)

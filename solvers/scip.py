@@ -18,7 +18,7 @@ from uavopt import Scenario, State
 from uavopt.policies import hover
 
 from .allocation import allocate
-from .slot import _flight_energy_term, slot_options
+from .slot import flight_energy_term, slot_options
 
 __all__ = ["ScipResult", "solve_slot_scip"]
 
@@ -115,7 +115,7 @@ def solve_slot_scip(
     model.setObjective(objective, "minimize")
     model.optimize()
     status = model.getStatus()
-    const = _flight_energy_term(sc, hover(sc, state))
+    const = flight_energy_term(sc, hover(sc, state))
     if model.getNSols() == 0:
         nan = float("nan")
         empty = np.full(m, -1)

@@ -304,7 +304,7 @@ def all_options(opts: dict[str, np.ndarray]) -> np.ndarray:
     return np.concatenate([np.ones((m, 1), bool), opts["allowed"].reshape(m, -1)], axis=1)
 
 
-def _flight_energy_term(sc: Scenario, flight: tuple[np.ndarray, ...]) -> float:
+def flight_energy_term(sc: Scenario, flight: tuple[np.ndarray, ...]) -> float:
     """ω_E Σ_n E_fly_n / E_batt: the part of C(t) the flight decision fixes."""
     return float(sc.w_energy * np.sum(sc.dt * C.propulsion_power(sc, flight[0])) / sc.e_batt)
 
@@ -480,7 +480,7 @@ def solve_slot(
     opts = slot_options(sc, state)
     reach = np.maximum(_best_similarity(opts)[1], 0.0).mean()  # local gives δ = 0
     shortfall = max(0.0, sc.delta_th - float(reach))
-    const = _flight_energy_term(sc, flight)
+    const = flight_energy_term(sc, flight)
     budget = _compute_budget(sc, state, flight)  # the battery binds in every relaxation
     root = all_options(opts)
     fallback = time_limit is None  # the clock covers set-up: no cvxpy build under it

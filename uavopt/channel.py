@@ -26,6 +26,7 @@ __all__ = [
     "db_to_linear",
     "dbm_to_watt",
     "elevation_deg",
+    "eta_linear",
     "free_space_loss",
     "los_probability",
     "mt_distances",
@@ -141,7 +142,8 @@ def free_space_loss(sc: Scenario, d: np.ndarray) -> np.ndarray:
     return (4.0 * np.pi * sc.carrier_freq * bk.asfloat(d) / SPEED_OF_LIGHT) ** sc.path_loss_exp
 
 
-def _eta(sc: Scenario) -> tuple[float, float]:
+def eta_linear(sc: Scenario) -> tuple[float, float]:
+    """(η_LoS, η_NLoS) as linear factors (converted from dB where ``eta_unit`` is db)."""
     if sc.eta_unit == "db":
         return float(db_to_linear(sc.eta_los)), float(db_to_linear(sc.eta_nlos))
     return sc.eta_los, sc.eta_nlos
@@ -149,7 +151,7 @@ def _eta(sc: Scenario) -> tuple[float, float]:
 
 def a2g_gain(sc: Scenario, plos: np.ndarray, d_mt: np.ndarray) -> np.ndarray:
     """A2G gain h_{n,m} = 1 / (P_LoS FS η_LoS + (1 - P_LoS) FS η_NLoS), linear."""
-    eta_los, eta_nlos = _eta(sc)
+    eta_los, eta_nlos = eta_linear(sc)
     excess = eta_nlos + plos * (eta_los - eta_nlos)
     return 1.0 / (free_space_loss(sc, d_mt) * excess)
 

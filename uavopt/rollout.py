@@ -1,8 +1,7 @@
 """Episode roll-outs of a policy and their per-episode summary.
 
-The summary columns are shared by every command that runs episodes (``simulate``
-now, the solvers' and learners' evaluations later), so that results compare
-directly.
+The summary columns are shared by every command that runs episodes (``simulate``,
+``solve``, ``evaluate``), so that results compare directly.
 """
 
 from collections.abc import Callable
