@@ -16,7 +16,16 @@ import sys
 import time
 
 HEAVY = ("torch", "cvxpy", "casadi", "pymoo", "clarabel", "matplotlib")
-COMMANDS = ([], ["simulate"], ["solve"], ["solve-slot"], ["train"], ["evaluate"], ["scenario"])
+COMMANDS = (
+    [],
+    ["simulate"],
+    ["solve"],
+    ["solve-slot"],
+    ["gap"],
+    ["train"],
+    ["evaluate"],
+    ["scenario"],
+)
 PROBE = (
     "import sys, runpy\n"
     "sys.argv = ['uavopt'] + sys.argv[1:] + ['--help']\n"

@@ -22,7 +22,7 @@ import numpy as np
 import uavopt
 from uavopt import Decision, Scenario, State
 
-from .slot import solve_slot
+from .slot import max_similarity, solve_slot
 
 __all__ = ["SlotGap", "slot_gaps"]
 
@@ -37,12 +37,17 @@ class SlotGap:
             flight (what the policy could have had in that slot).
         bound: ``(T,)`` certified lower bound on C(t) at that state and flight.
         status: the slot solver's status per slot (``"infeasible"``: proven that
-            δ_th is out of reach at those positions, its decision then maximises
-            δ; ``"limit"``: the time limit came before any decision met δ_th, the
-            bound still holds; :data:`solvers.slot.STATUSES`).
+            δ_th is out of reach at those positions, its decision then the
+            cheapest: the semantic penalty is paid anyway; ``"limit"``: the time
+            limit came before any decision met δ_th, the bound still holds;
+            :data:`solvers.slot.STATUSES`).
         policy_semantic_ok: ``(T,)`` bool, δ(t) ≥ δ_th under the policy.
         policy_feasible: ``(T,)`` bool, the policy's decision broke no constraint
             of SPEC §2, §6 and §9 (battery, coverage, budgets, …) in that slot.
+        policy_similarity: ``(T,)`` δ(t) under the policy.
+        reachable_similarity: ``(T,)`` the largest δ(t) any decision reaches at the
+            policy's positions (:func:`solvers.slot.max_similarity`): where the
+            policy misses δ_th, whether it could have met it there.
     """
 
     policy_cost: np.ndarray
@@ -51,6 +56,8 @@ class SlotGap:
     status: list[str] = field(default_factory=list)
     policy_semantic_ok: np.ndarray | None = None
     policy_feasible: np.ndarray | None = None
+    policy_similarity: np.ndarray | None = None
+    reachable_similarity: np.ndarray | None = None
 
     def summary(self) -> dict[str, Any]:
         """Episode sums over the slots where the policy met δ(t) ≥ δ_th and broke no
@@ -79,7 +86,37 @@ class SlotGap:
             "slots_policy_missed_delta": int((~np.asarray(self.policy_semantic_ok, bool)).sum()),
             "slots_infeasible": int(sum(s == "infeasible" for s in self.status)),
             "slots_limit": int(sum(s == "limit" for s in self.status)),
+            "slots_missed_but_reachable": self._missed_reachable(),
         }
+
+    def _missed_reachable(self) -> int:
+        """Slots where the policy missed δ_th although a decision at its positions
+        would have met it (-1 when the reachable similarity was not recorded)."""
+        if self.reachable_similarity is None or self.policy_semantic_ok is None:
+            return -1
+        missed = ~np.asarray(self.policy_semantic_ok, bool)
+        return int((missed & np.array([s != "infeasible" for s in self.status])).sum())
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One row per slot (the CSV of ``uavopt gap``)."""
+        out = []
+        for t in range(len(self.policy_cost)):
+            row = {
+                "slot": t,
+                "policy_cost": float(self.policy_cost[t]),
+                "best_cost": float(self.best_cost[t]),
+                "bound": float(self.bound[t]),
+                "gap": float(self.policy_cost[t] - self.bound[t]),
+                "status": self.status[t],
+            }
+            if self.policy_semantic_ok is not None:
+                row["policy_delta_ok"] = bool(self.policy_semantic_ok[t])
+            if self.policy_similarity is not None:
+                row["policy_similarity"] = float(self.policy_similarity[t])
+            if self.reachable_similarity is not None:
+                row["reachable_similarity"] = float(self.reachable_similarity[t])
+            out.append(row)
+        return out
 
 
 def slot_gaps(
@@ -99,7 +136,7 @@ def slot_gaps(
     horizon = sc.horizon if horizon is None else int(horizon)
     rng = np.random.default_rng(seed)
     state = uavopt.reset(sc, rng)
-    pol, best, bound, status, ok, feasible = [], [], [], [], [], []
+    pol, best, bound, status, ok, feasible, sim, reach = [], [], [], [], [], [], [], []
     for _ in range(horizon):
         dec = policy(sc, state)
         flight = (dec.speed, dec.heading, dec.pitch)
@@ -107,15 +144,25 @@ def slot_gaps(
         state_next, met = uavopt.step(sc, state, dec, rng)
         pol.append(float(met.cost))
         ok.append(bool(met.similarity >= sc.delta_th))
+        sim.append(float(met.similarity))
+        reach.append(max_similarity(sc, state))
         feasible.append(not any(int(v) for k, v in met.violations.items() if k != "semantic"))
         best.append(sol.cost)
         # δ_th out of reach: no feasible decision, so the bound of the constrained
-        # problem is +inf; compare with the best-δ decision instead (status says so)
+        # problem is +inf; compare with the solver's (cheapest) decision instead
+        # (status says so)
         bound.append(sol.bound if sol.status != "infeasible" else sol.cost)
         status.append(sol.status)
         state = state_next
         if progress is not None:
             progress(1)
     return SlotGap(
-        np.array(pol), np.array(best), np.array(bound), status, np.array(ok), np.array(feasible)
+        np.array(pol),
+        np.array(best),
+        np.array(bound),
+        status,
+        np.array(ok),
+        np.array(feasible),
+        np.array(sim),
+        np.array(reach),
     )

@@ -51,6 +51,7 @@ __all__ = [
     "SlotSolution",
     "all_options",
     "enumerate_slot",
+    "max_similarity",
     "pattern_count",
     "slot_options",
     "solve_slot",
@@ -404,6 +405,12 @@ def _local_search(
         if deadline is not None and time.perf_counter() > deadline:
             break
     return best_cost, best_dec
+
+
+def max_similarity(sc: Scenario, state: State) -> float:
+    """The largest δ(t) any decision reaches at the state's positions: every MT on
+    its best covering link (local: δ = 0). δ_th is reachable iff it is at least δ_th."""
+    return float(np.maximum(_best_similarity(slot_options(sc, state))[1], 0.0).mean())
 
 
 def _max_similarity_y(sc: Scenario, opts: dict[str, np.ndarray]) -> np.ndarray:

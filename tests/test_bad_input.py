@@ -62,6 +62,9 @@ CASES: list[tuple[str, str]] = [
     ("evaluate --policy /etc/passwd", "not a readable"),
     ("evaluate --policy kmeans --seeds 1,1", "appears twice"),
     ("evaluate --policy kmeans --out {tmp}/afile", "is a file, not a folder"),
+    ("gap --references nope", "--references: nope unknown"),
+    ("gap --policy {tmp}/garbage.pt", "not a readable"),
+    ("gap --time-limit 0", "--time-limit must be > 0"),
 ]
 
 

@@ -184,7 +184,7 @@ def test_closed_pipe_and_ctrl_c_end_without_a_traceback(monkeypatch, capsys):
     assert "interrupted" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("cmd", [[], ["simulate"], ["solve"], ["solve-slot"], ["train"],
+@pytest.mark.parametrize("cmd", [[], ["simulate"], ["solve"], ["solve-slot"], ["gap"], ["train"],
                                  ["evaluate"], ["scenario"]])  # fmt: skip
 def test_help_imports_no_heavy_library(cmd):
     """Issue 15 §1: ``--help`` of the command and of every subcommand loads none of

@@ -20,3 +20,36 @@ def test_slot_gaps_of_heuristics_are_certified():
         # the episode follows the policy: its costs are those of run_episode
         ep = run_episode(sc, policy, 1, 4)
         np.testing.assert_allclose(res.policy_cost.sum(), ep.summary["cost"], rtol=1e-12)
+
+
+def test_gap_cli_certified_gaps_table_csv_plot_and_resume(tmp_path, capsys):
+    """Issue 17 §1: ``uavopt gap`` for a heuristic and a shipped learned policy: the
+    horizon bound lies below the policy's Σ C, both gaps are >= 0, the per-slot CSV
+    has every slot, the figure is written, and a rerun reuses the finished episode."""
+    import csv
+
+    from uavopt.cli import main
+
+    out = tmp_path / "g"
+    for policy in ("kmeans", "han-matd3-uavopt-v3"):
+        main(["gap", "--policy", policy, "--seeds", "0", "--horizon", "4", "--time-limit",
+              "0.5", "--out", str(out), "--quiet"])  # fmt: skip
+    printed = capsys.readouterr().out
+    for policy in ("kmeans", "han-matd3-uavopt-v3"):
+        (summary,) = out.glob(f"calibrated-v1_{policy}_*_gap.csv")
+        row = next(csv.DictReader(open(summary)))
+        assert float(row["horizon_bound"]) <= float(row["policy_cost"])
+        assert float(row["optimality_gap"]) >= 0.0
+        if int(row["slots"]):
+            assert float(row["decision_gap"]) >= 0.0
+        stem = summary.name.removesuffix("_gap.csv")
+        slots = list(csv.DictReader(open(out / f"{stem}_slots_seed0.csv")))
+        assert [int(r["slot"]) for r in slots] == [0, 1, 2, 3]
+        assert all(float(r["bound"]) <= float(r["best_cost"]) + 1e-12 for r in slots)
+        assert (out / f"{stem}_gap.png").stat().st_size > 1000
+        assert f"wrote {out / stem}_gap.png" in printed
+    before = (out / "episodes").rglob("seed_0.json")
+    cached = {p: p.read_text() for p in before}
+    main(["gap", "--policy", "kmeans", "--seeds", "0", "--horizon", "4", "--time-limit", "0.5",
+          "--out", str(out), "--quiet"])  # fmt: skip
+    assert all(p.read_text() == text for p, text in cached.items())

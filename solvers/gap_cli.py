@@ -1,0 +1,211 @@
+"""``uavopt gap``: how far a policy is from optimal, with certificates.
+
+    uavopt gap --policy kmeans --scenario calibrated-v1 --seeds 0-2 --out results/
+    uavopt gap --policy han-matd3-uavopt-v3 --seeds 0 --horizon 50 --references mpc
+
+For any policy (a heuristic's name, a shipped learned policy, a run folder or a
+``policy.pt``), per episode:
+
+- **decision gap** (certified): along the policy's own trajectory, each slot's
+  exact optimum and certified lower bound at the policy's positions and flight
+  (:func:`solvers.gap.slot_gaps`); policy Σ C − Σ bound over the slots where the
+  policy met δ_th and broke no other constraint. Slots where it missed δ_th are
+  counted, split by whether δ_th was reachable at its positions.
+- **optimality gap** (certified): policy Σ C(t) against the horizon lower bound over
+  every policy (:func:`solvers.horizon_lower_bound`).
+- **references** (``--references planner,mpc``): their Σ C(t) on the same seed,
+  achieved costs, not bounds.
+
+Writes ``<scenario>_<policy>_<id>_gap.csv`` (one row per episode),
+``..._slots_seed<s>.csv`` (one row per slot) and ``..._gap.png`` (per-slot gap of
+the first seed over time; per episode, the policy, the references and the bound).
+Finished episodes are kept (atomically) and reused by the same command.
+"""
+
+import argparse
+import hashlib
+import json
+from typing import Any
+
+import numpy as np
+
+import uavopt
+
+__all__ = ["register"]
+
+REFERENCES = ("planner", "mpc")
+SCREEN = ["seed", "policy_cost", "horizon_bound", "optimality_gap", "decision_gap",
+          "slots", "missed_delta", "missed_reachable"]  # fmt: skip
+
+
+def _policy(name: str, sc: uavopt.Scenario) -> tuple[Any, str]:
+    """(policy, tag) of ``--policy``: a heuristic, or a learned policy (torch)."""
+    from uavopt.cli import fail
+
+    if name in uavopt.policies.POLICIES:
+        return uavopt.policies.POLICIES[name], name
+    from pathlib import Path
+
+    from rl.policy import load_policy
+
+    try:
+        policy = load_policy(name)
+        policy.check(sc)
+    except (FileNotFoundError, ValueError) as exc:
+        heuristics = ", ".join(sorted(uavopt.policies.POLICIES))
+        fail(f"--policy: {exc} (or a heuristic: {heuristics})")
+    p = Path(name)
+    if p.name in ("policy.pt", "best.pt"):  # a run folder's files: the run's name
+        return policy, p.parent.name
+    return policy, (p.name if p.is_dir() else p.stem)
+
+
+def _episode(sc, policy, seed, horizon, time_limit, refs, options, progress) -> dict[str, Any]:
+    from .episodes import solve_episode
+    from .gap import slot_gaps
+    from .horizon_bound import horizon_lower_bound
+
+    if hasattr(policy, "reset"):
+        policy.reset()
+    gaps = slot_gaps(sc, policy, seed, horizon, time_limit=time_limit, progress=progress)
+    s = gaps.summary()
+    hb = horizon_lower_bound(sc, seed, horizon)
+    cost = float(np.sum(gaps.policy_cost))
+    row: dict[str, Any] = {
+        "seed": seed,
+        "policy_cost": cost,
+        "horizon_bound": hb.bound,
+        "optimality_gap": (cost - hb.bound) / abs(cost) if cost else float("nan"),
+        "decision_gap": s["relative_gap"],
+        "slots": s["slots"],
+        "missed_delta": s["slots_policy_missed_delta"],
+        "missed_reachable": s["slots_missed_but_reachable"],
+        "delta_out_of_reach": s["slots_infeasible"],
+        "slot_limit_hit": s["slots_limit"],
+        "slots_policy_cost": s["policy_cost"],
+        "slots_bound": s["bound"],
+    }
+    for ref in refs:
+        ref_row, *_ = solve_episode(sc, ref, seed, horizon, options)
+        row[f"{ref}_cost"] = float(ref_row["cost"])
+    return {"row": row, "slots": gaps.rows()}
+
+
+def _plot(path, sc, name, horizon, episodes, refs) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.4))
+    slots = episodes[0]["slots"]
+    t = [r["slot"] for r in slots]
+    ok = np.array([r.get("policy_delta_ok", True) and r["status"] != "infeasible" for r in slots])
+    gap = np.array([r["gap"] for r in slots])
+    a.plot(t, np.where(ok, gap, np.nan), lw=1, label="policy C(t) − certified bound")
+    missed = np.flatnonzero(~ok)
+    if len(missed):
+        a.scatter(missed, np.zeros(len(missed)), marker="|", color="C3", s=30,
+                  label="δ_th missed (not counted)")  # fmt: skip
+    a.set_xlabel("slot")
+    a.set_ylabel("decision gap per slot")
+    a.set_title(f"seed {episodes[0]['row']['seed']}", fontsize=9)
+    a.legend(fontsize=7)
+    seeds = [e["row"]["seed"] for e in episodes]
+    series = [("policy", "policy_cost")] + [(r + " (reference)", f"{r}_cost") for r in refs]
+    series.append(("horizon bound (certified)", "horizon_bound"))
+    width = 0.8 / len(series)
+    for i, (label, key) in enumerate(series):
+        b.bar(np.arange(len(seeds)) + i * width, [e["row"][key] for e in episodes], width,
+              label=label)  # fmt: skip
+    b.set_xticks(np.arange(len(seeds)) + 0.4 - width / 2, [f"seed {s}" for s in seeds])
+    b.set_ylabel("Σ C(t) (lower is better)")
+    b.legend(fontsize=7)
+    fig.suptitle(f"{sc.name}, {name}, {horizon} slots", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _cmd(args: argparse.Namespace) -> None:
+    from uavopt.cli import (
+        cached_episodes,
+        episodes_from_args,
+        fail,
+        output_dir,
+        report_episodes,
+        run_name,
+        scenario_from_args,
+    )
+    from uavopt.io import atomic_write_text, write_csv
+
+    sc = scenario_from_args(args)
+    seeds, horizon = episodes_from_args(args, sc)
+    if args.time_limit <= 0:
+        fail(f"--time-limit must be > 0, got {args.time_limit}")
+    refs = [r for r in (args.references or "").split(",") if r]
+    bad = [r for r in refs if r not in REFERENCES]
+    if bad:
+        fail(f"--references: {', '.join(bad)} unknown; choose among {', '.join(REFERENCES)}")
+    out = output_dir(args.out)
+    policy, name = _policy(args.policy, sc)
+    options: dict[str, Any] = {}
+    if refs:  # CasADi only when a reference is asked for
+        from .planner import PlannerConfig
+
+        options["planner"] = PlannerConfig()
+    identity = [sc.to_dict(), args.policy, horizon, args.time_limit, refs]
+    key = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
+    tag = f"{sc.name}_{name}"
+    ep_dir = out / "episodes" / f"{tag}_gap_{key}"
+    stem = run_name(tag, *identity, seeds)
+
+    def one(seed: int, progress: Any) -> dict[str, Any]:
+        ep = _episode(sc, policy, seed, horizon, args.time_limit, refs, options, progress)
+        write_csv(out / f"{stem}_slots_seed{seed}.csv", ep["slots"])
+        atomic_write_text(ep_dir / f"seed_{seed}_slots.json", json.dumps(ep["slots"]))
+        return ep["row"]
+
+    rows = cached_episodes(ep_dir, seeds, horizon, one, desc=f"gap {name}", quiet=args.quiet)
+    episodes = [
+        {"row": r, "slots": json.loads((ep_dir / f"seed_{r['seed']}_slots.json").read_text())}
+        for r in rows
+    ]
+    report_episodes(
+        rows,
+        out / f"{stem}_gap.csv",
+        f"scenario {sc.name}, policy {name}, {horizon} slots per episode\n"
+        "optimality_gap = (Σ C − horizon bound) / |Σ C| and decision_gap (over the\n"
+        "slots counted) are certified; missed_delta: slots below δ_th, missed_reachable:\n"
+        "of those, where a decision at the policy's positions would have met it",
+        SCREEN + [f"{r}_cost" for r in refs],
+        args.quiet,
+    )
+    png = out / f"{stem}_gap.png"
+    _plot(png, sc, name, horizon, episodes, refs)
+    print(f"wrote {png}")
+
+
+def register(sub: Any) -> None:
+    """Add ``gap`` to the ``uavopt`` command's subparsers."""
+    p = sub.add_parser(
+        "gap",
+        help="certified decision and optimality gaps of a policy (slot and horizon bounds)",
+        description=__doc__.split("\n\n")[2],
+    )
+    p.add_argument("--policy", default="kmeans",
+                   help="a heuristic (all-local, greedy, kmeans), a shipped learned policy, a "
+                   "run folder or a policy.pt (default kmeans)")  # fmt: skip
+    p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    p.add_argument("--seeds", default="0-2", help="N, A-B or a comma list (default 0-2)")
+    p.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
+    p.add_argument("--time-limit", type=float, default=1.0,
+                   help="per-slot limit [s] of the exact slot solve (default 1; the bound "
+                   "stays certified where it is hit)")  # fmt: skip
+    p.add_argument("--references", default="",
+                   help="comma list of planner, mpc: their Σ C(t) beside (references, "
+                   "not bounds; default none)")  # fmt: skip
+    p.add_argument("--out", default="results", help="output folder (default results/)")
+    p.add_argument("--quiet", action="store_true", help="no table, no progress bar")
+    p.set_defaults(func=_cmd)
