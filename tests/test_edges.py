@@ -97,19 +97,26 @@ def test_mt_reflects_off_the_wall():
     np.testing.assert_allclose(mean, [0.0], atol=1e-12)
 
 
+def _mirror_one_at_a_time(x, side):
+    """The loop reference: one mirror per crossed wall until inside; (positions,
+    whether the direction flipped)."""
+    want, want_flip = [], []
+    for v in x:
+        f = False
+        while v < 0 or v > side:
+            v = -v if v < 0 else 2 * side - v
+            f = not f
+        want.append(v)
+        want_flip.append(f)
+    return want, want_flip
+
+
 def test_reflection_matches_the_reference_at_exact_wall_multiples():
     """Landing exactly on a wall after bounces: the same position and direction as the
     loop reference (one mirror per crossed wall)."""
     x = np.array([20.0, -10.0, 10.0, 0.0, 35.0, -25.0, 5.0])
     folded, flip = uavopt.mobility.reflect(x, 10.0)
-    want, want_flip = [], []
-    for v in x:
-        f = False
-        while v < 0 or v > 10.0:
-            v = -v if v < 0 else 20.0 - v
-            f = not f
-        want.append(v)
-        want_flip.append(f)
+    want, want_flip = _mirror_one_at_a_time(x, 10.0)
     np.testing.assert_array_equal(folded, want)
     np.testing.assert_array_equal(flip, want_flip)
 
@@ -120,14 +127,7 @@ def test_reflection_in_closed_form_equals_one_mirror_at_a_time(backend):
     fold is closed-form now, equal to that loop at any distance."""
     rng = np.random.default_rng(0)
     x = np.concatenate([rng.uniform(-s, s, 3000) for s in (15.0, 100.0, 1e4)])
-    want, want_flip = [], []
-    for v in x:
-        f = False
-        while v < 0 or v > 10.0:
-            v = -v if v < 0 else 20.0 - v
-            f = not f
-        want.append(v)
-        want_flip.append(f)
+    want, want_flip = _mirror_one_at_a_time(x, 10.0)
     arr = x if backend == "numpy" else __import__("torch").tensor(x)
     folded, flip = uavopt.mobility.reflect(arr, 10.0)
     np.testing.assert_array_equal(np.asarray(folded), want)
