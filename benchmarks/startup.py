@@ -22,6 +22,7 @@ COMMANDS = (
     ["solve"],
     ["solve-slot"],
     ["gap"],
+    ["compare"],
     ["train"],
     ["evaluate"],
     ["scenario"],

@@ -65,6 +65,9 @@ CASES: list[tuple[str, str]] = [
     ("gap --references nope", "--references: nope unknown"),
     ("gap --policy {tmp}/garbage.pt", "not a readable"),
     ("gap --time-limit 0", "--time-limit must be > 0"),
+    ("compare --methods nope", "--methods: nope unknown"),
+    ("compare --seeds 2-1", "--seeds"),
+    ("compare --out {tmp}/afile", "is a file, not a folder"),
 ]
 
 

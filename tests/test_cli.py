@@ -184,8 +184,11 @@ def test_closed_pipe_and_ctrl_c_end_without_a_traceback(monkeypatch, capsys):
     assert "interrupted" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("cmd", [[], ["simulate"], ["solve"], ["solve-slot"], ["gap"], ["train"],
-                                 ["evaluate"], ["scenario"]])  # fmt: skip
+HELP_COMMANDS = [[], ["simulate"], ["solve"], ["solve-slot"], ["gap"], ["compare"], ["train"],
+                 ["evaluate"], ["scenario"]]  # fmt: skip
+
+
+@pytest.mark.parametrize("cmd", HELP_COMMANDS)
 def test_help_imports_no_heavy_library(cmd):
     """Issue 15 §1: ``--help`` of the command and of every subcommand loads none of
     torch, cvxpy, casadi, pymoo (they made start-up take 4-12 s); the time itself is

@@ -1,0 +1,195 @@
+"""``uavopt compare``: every policy and reference on the same seeds, one table.
+
+    uavopt compare --scenario calibrated-v1 --seeds 0-2 --out results/
+    uavopt compare --quick                 # 30 slots, seeds 0-1, no planner: ~2 min
+
+Runs the heuristics (all-local, greedy, k-means), per-slot NSGA-II, MPC, the
+clairvoyant planner, the shipped learned policies and the certified horizon lower
+bound (:func:`solvers.horizon_lower_bound`) on the same seeds, and prints one row per
+policy: mean ± 95 % confidence half-width (Student t over seeds) of the return, Σ C(t),
+latency, energy, δ, sem_ok, violations, the gap to the bound ((Σ C − bound) / |Σ C|,
+certified) and the wall time. The planner and MPC are references (achieved costs),
+the bound the only certified number. Writes ``<scenario>_compare_<id>.csv`` (one row
+per policy and seed), ``..._summary.csv`` and ``..._compare.png``; finished
+episodes are kept and reused by the same command.
+"""
+
+import argparse
+import hashlib
+import json
+import time
+from typing import Any
+
+import numpy as np
+
+import uavopt
+
+__all__ = ["register"]
+
+HEURISTICS = ("all-local", "greedy", "kmeans")
+SOLVERS = ("nsga2", "mpc", "planner")
+COLUMNS = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violations")
+
+
+def _ci95(x: np.ndarray) -> float:
+    """Half-width of the 95 % confidence interval of the mean (Student t; 0 for one)."""
+    x = np.asarray(x, float)
+    if len(x) < 2:
+        return 0.0
+    from scipy import stats
+
+    return float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
+
+
+def _methods(args: argparse.Namespace) -> list[str]:
+    from rl.policy import shipped_policies
+
+    learned = [p for p in shipped_policies() if p.endswith(("uavopt-v3", "uavopt-v4"))]
+    learned = learned or shipped_policies()[:1]
+    default = [*HEURISTICS, *SOLVERS, *learned]
+    if args.quick:
+        default = [m for m in default if m != "planner"]
+    if not args.methods:
+        return default
+    chosen = [m for m in args.methods.split(",") if m]
+    allowed = [*HEURISTICS, *SOLVERS, *shipped_policies()]
+    bad = [m for m in chosen if m not in allowed]
+    if bad:
+        from uavopt.cli import fail
+
+        fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(allowed)}")
+    return chosen
+
+
+def _run(sc, method, seed, horizon, options, progress) -> dict[str, Any]:
+    start = time.perf_counter()
+    if method in HEURISTICS or method in SOLVERS:
+        from .episodes import solve_episode
+
+        row, *_ = solve_episode(sc, method, seed, horizon, options, progress=progress)
+    else:
+        from rl.policy import load_policy
+        from uavopt.rollout import run_episode
+
+        row = run_episode(sc, load_policy(method), seed, horizon, progress=progress).summary
+    out = {"method": method, "seed": seed, **{k: float(row[k]) for k in COLUMNS}}
+    out["time"] = time.perf_counter() - start
+    return out
+
+
+def _plot(path, sc, horizon, summary, bound) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    names = [r["method"] for r in summary]
+    ax.bar(range(len(names)), [r["cost"] for r in summary],
+           yerr=[r["cost_ci95"] for r in summary], color="0.55", capsize=3)  # fmt: skip
+    ax.axhline(bound, color="C3", lw=1.2, ls="--", label="horizon lower bound (certified)")
+    ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("Σ C(t), mean ± 95 % CI (lower is better)")
+    ax.set_title(f"{sc.name}, {horizon} slots", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _cmd(args: argparse.Namespace) -> None:
+    from uavopt.cli import (
+        cached_episodes,
+        episodes_from_args,
+        output_dir,
+        run_name,
+        scenario_from_args,
+    )
+    from uavopt.io import format_table, write_csv
+
+    from .horizon_bound import horizon_lower_bound
+
+    sc = scenario_from_args(args)
+    if args.quick:
+        args.seeds = args.seeds or "0-1"
+        args.horizon = args.horizon or 30
+    args.seeds = args.seeds or "0-2"
+    seeds, horizon = episodes_from_args(args, sc)
+    methods = _methods(args)
+    out = output_dir(args.out)
+    from .nsga2 import NSGA2Config
+    from .planner import PlannerConfig
+
+    options = {"nsga2": NSGA2Config(pop_size=20, n_gen=10) if args.quick else NSGA2Config(),
+               "planner": PlannerConfig()}  # fmt: skip
+    if not args.quiet:
+        print(f"compare on {sc.name}: {horizon} slots, seeds {args.seeds}; "
+              f"{', '.join(methods)}" + (" (--quick: short horizon, no planner, "
+              "small NSGA-II)" if args.quick else ""))  # fmt: skip
+    rows: list[dict[str, Any]] = []
+    opts = {k: repr(v) for k, v in options.items()}
+    for method in methods:
+        key = hashlib.sha256(
+            json.dumps([sc.to_dict(), method, horizon, opts], sort_keys=True).encode()
+        ).hexdigest()[:16]
+        ep_dir = out / "episodes" / f"{sc.name}_compare_{method}_{key}"
+
+        def one(seed: int, progress: Any, method: str = method) -> dict[str, Any]:
+            return _run(sc, method, seed, horizon, options, progress)
+
+        rows += cached_episodes(ep_dir, seeds, horizon, one, desc=method, quiet=args.quiet)
+    bounds = {s: horizon_lower_bound(sc, s, horizon).bound for s in seeds}
+    for r in rows:
+        b = bounds[r["seed"]]
+        r["horizon_bound"] = b
+        r["gap_to_bound"] = (r["cost"] - b) / abs(r["cost"]) if r["cost"] else float("nan")
+    summary = []
+    for method in methods:
+        mine = [r for r in rows if r["method"] == method]
+        entry: dict[str, Any] = {"method": method, "seeds": len(mine)}
+        for col in (*COLUMNS, "gap_to_bound", "time"):
+            vals = np.array([r[col] for r in mine])
+            entry[col] = float(vals.mean())
+            entry[f"{col}_ci95"] = _ci95(vals)
+        summary.append(entry)
+    bound_mean = float(np.mean(list(bounds.values())))
+    stem = run_name(f"{sc.name}_compare", sc.to_dict(), methods, horizon, seeds, opts)
+    write_csv(out / f"{stem}.csv", rows)
+    write_csv(out / f"{stem}_summary.csv", summary)
+    png = out / f"{stem}_compare.png"
+    _plot(png, sc, horizon, summary, bound_mean)
+    if not args.quiet:
+        shown = []
+        for e in summary:
+            cell = {"policy": e["method"]}
+            for col in (*COLUMNS, "gap_to_bound", "time"):
+                fmt = ".1%" if col in ("gap_to_bound", "sem_ok") else ".4g"
+                cell[col] = f"{format(e[col], fmt)} ± {format(e[col + '_ci95'], fmt)}"
+            shown.append(cell)
+        print(format_table(shown))
+        print(f"horizon lower bound (certified, every policy is above it): Σ C = "
+              f"{bound_mean:.4g} (mean over seeds); planner and MPC are references")  # fmt: skip
+    for path in (out / f"{stem}.csv", out / f"{stem}_summary.csv", png):
+        print(f"wrote {path}")
+
+
+def register(sub: Any) -> None:
+    """Add ``compare`` to the ``uavopt`` command's subparsers."""
+    p = sub.add_parser(
+        "compare",
+        help="every heuristic, solver, learned policy and the certified bound, one table",
+        description=__doc__.split("\n\n")[2],
+    )
+    p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    p.add_argument("--seeds", help="N, A-B or a comma list (default 0-2; --quick 0-1)")
+    p.add_argument("--horizon", type=int, help="slots per episode (default T; --quick 30)")
+    p.add_argument("--methods", help="comma list (default: all; see the description)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="30 slots, seeds 0-1, no planner, a small NSGA-II (stated on screen)",
+    )
+    p.add_argument("--out", default="results", help="output folder (default results/)")
+    p.add_argument("--quiet", action="store_true", help="no table, no progress bar")
+    p.set_defaults(func=_cmd)
