@@ -50,6 +50,7 @@ from pymoo.optimize import minimize
 import uavopt
 from uavopt import Decision, Scenario, SlotMetrics, State
 from uavopt.channel import channel_state, uav_distances
+from uavopt.mobility import pitch_in_range
 
 __all__ = ["NSGA2Config", "NSGA2Result", "SlotProblem", "nsga2_policy", "nsga2_slot", "slot_seed"]
 
@@ -240,11 +241,7 @@ class SlotProblem(Problem):
         heading = -np.pi + 2.0 * np.pi * g_h
         heading = np.where(heading >= np.pi, -np.pi, heading)  # the range is [-π, π)
         step = speed * sc.dt
-        safe = np.where(step > 0, step, 1.0)
-        down = np.where(step > 0, np.clip((z - sc.z_min) / safe, 0.0, 1.0), 1.0)
-        up = np.where(step > 0, np.clip((sc.z_max - z) / safe, 0.0, 1.0), 1.0)
-        a = 2.0 * g_p - 1.0
-        pitch = np.arcsin(np.where(a >= 0, a * up, a * down))
+        pitch = pitch_in_range(sc, z, speed, 2.0 * g_p - 1.0)
         # shorten the move along its own direction until x, y stay in [0, L]
         horiz = step * np.cos(pitch)
         scale = np.ones_like(step)

@@ -12,6 +12,7 @@ __all__ = [
     "initial_mts",
     "initial_uav_positions",
     "move_mts",
+    "pitch_in_range",
     "reflect",
 ]
 
@@ -72,6 +73,20 @@ def clip_to_box(sc: Scenario, pos: np.ndarray) -> np.ndarray:
     for k in range(3):
         np.clip(pos[..., k], lo[k], hi[k], out=out[..., k])
     return out
+
+
+def pitch_in_range(sc: Scenario, uav_z: np.ndarray, speed: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Pitch θV [rad] from ``a`` in [-1, 1]: sin θV = a · hi for a ≥ 0 and a · |lo| for
+    a < 0, where [lo, hi] ⊆ [-1, 1] is the range of sin θV that keeps the altitude in
+    [z_min, z_max] after a move of ``speed · dt`` from ``uav_z`` (SPEC §2): a = 0 is
+    level flight, ±1 the steepest climb or descent allowed. Shapes broadcast; numpy
+    or torch (the learners' action decoding and NSGA-II's genes share it)."""
+    xp = bk.namespace(a)
+    step = speed * sc.dt
+    safe = xp.where(step > 0, step, 1.0)
+    down = xp.where(step > 0, xp.clip((uav_z - sc.z_min) / safe, 0.0, 1.0), 1.0)
+    up = xp.where(step > 0, xp.clip((sc.z_max - uav_z) / safe, 0.0, 1.0), 1.0)
+    return xp.arcsin(xp.where(a >= 0, a * up, a * down))
 
 
 def reflect(x: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:

@@ -71,7 +71,7 @@ import numpy as np
 
 from .. import backend as bk
 from ..channel import Channel
-from ..mobility import clip_to_box, fly
+from ..mobility import clip_to_box, fly, pitch_in_range
 from ..policies import kmeans_centroids, nearest_centre, weighted_centres
 from ..scenario import Scenario
 from ..semantic import abg_similarity
@@ -227,13 +227,7 @@ def _flight(sc: Scenario, uav_z: Any, raw: Any) -> tuple[Any, Any, Any]:
     speed = sc.v_max * 0.5 * (raw[..., 0] + 1.0)
     heading = np.pi * raw[..., 1]
     heading = xp.where(heading >= np.pi, -np.pi, heading)
-    step = speed * sc.dt
-    safe = xp.where(step > 0, step, 1.0)
-    down = xp.where(step > 0, xp.clip((uav_z - sc.z_min) / safe, 0.0, 1.0), 1.0)
-    up = xp.where(step > 0, xp.clip((sc.z_max - uav_z) / safe, 0.0, 1.0), 1.0)
-    a = raw[..., 2]
-    pitch = xp.arcsin(xp.where(a >= 0, a * up, a * down))
-    return speed, heading, pitch
+    return speed, heading, pitch_in_range(sc, uav_z, speed, raw[..., 2])
 
 
 def waypoint_target(sc: Scenario, raw: Any) -> Any:
