@@ -38,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 from rl.config import ALGORITHMS, DEFAULT_PRESET, PRESETS  # noqa: E402
 from rl.curves import plateau  # noqa: E402
 from uavopt.io import parse_seeds, write_csv  # noqa: E402
+from uavopt.rollout import ci95  # noqa: E402
 
 COLS = ["return", "latency", "energy", "similarity", "sem_ok", "violations"]
 #: the test table adds Σ_t C(t) per episode (the planners' objective)
@@ -165,16 +166,6 @@ def _read(p: Path) -> list[dict[str, float]]:
     with open(p) as f:
         rows = [{k: num(v) for k, v in r.items()} for r in csv.DictReader(f)]
     return [{k: v for k, v in r.items() if v is not None} for r in rows]
-
-
-def ci95(x: np.ndarray) -> float:
-    """Half-width of the 95 % confidence interval of the mean (Student t)."""
-    from scipy import stats
-
-    x = np.asarray(x, float)
-    if len(x) < 2:
-        return float("nan")
-    return float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
 
 
 def _cell(x: np.ndarray) -> str:

@@ -23,22 +23,13 @@ from typing import Any
 import numpy as np
 
 import uavopt
+from uavopt.rollout import ci95
 
 __all__ = ["register"]
 
 HEURISTICS = ("all-local", "greedy", "kmeans")
 SOLVERS = ("nsga2", "mpc", "planner")
 COLUMNS = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violations")
-
-
-def _ci95(x: np.ndarray) -> float:
-    """Half-width of the 95 % confidence interval of the mean (Student t; 0 for one)."""
-    x = np.asarray(x, float)
-    if len(x) < 2:
-        return 0.0
-    from scipy import stats
-
-    return float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
 
 
 def _methods(args: argparse.Namespace) -> list[str]:
@@ -150,7 +141,7 @@ def _cmd(args: argparse.Namespace) -> None:
         for col in (*COLUMNS, "gap_to_bound", "time"):
             vals = np.array([r[col] for r in mine])
             entry[col] = float(vals.mean())
-            entry[f"{col}_ci95"] = _ci95(vals)
+            entry[f"{col}_ci95"] = ci95(vals)
         summary.append(entry)
     bound_mean = float(np.mean(list(bounds.values())))
     stem = run_name(f"{sc.name}_compare", sc.to_dict(), methods, horizon, seeds, opts)

@@ -61,7 +61,7 @@ from uavopt import cost as C
 from uavopt.channel import Channel, a2g_gain, free_space_loss, los_probability, noise_power
 
 from .relaxation import conic_relaxation
-from .slot import RELAXATION_LEVELS, all_options, slot_options, solve_slot
+from .slot import RELAXATION_LEVELS, all_options, flight_energy_term, slot_options, solve_slot
 
 __all__ = ["HorizonBound", "horizon_lower_bound", "min_propulsion_power", "slot_lower_bound"]
 
@@ -177,8 +177,7 @@ def _incumbent(sc: Scenario, slot: _Slot, lo: np.ndarray, hi: np.ndarray, object
     scale = np.where(dist > slot.radius, slot.radius / np.maximum(dist, 1e-300), 1.0)
     xy = np.clip(slot.centre + off * scale[:, None], 0.0, sc.area_side)
     state = _state(sc, slot, xy)
-    hover = uavopt.policies.hover(sc, state)
-    fly = float(sc.w_energy * np.sum(sc.dt * C.propulsion_power(sc, hover[0])) / sc.e_batt)
+    fly = flight_energy_term(sc, uavopt.policies.hover(sc, state))
     free = solve_slot(replace(sc, delta_th=0.0), state, method="greedy").cost - fly
     if objective == "cost":
         return free

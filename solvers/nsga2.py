@@ -52,6 +52,8 @@ from uavopt import Decision, Scenario, SlotMetrics, State
 from uavopt.channel import channel_state, uav_distances
 from uavopt.mobility import pitch_in_range
 
+from .slot import max_similarity
+
 __all__ = ["NSGA2Config", "NSGA2Result", "SlotProblem", "nsga2_policy", "nsga2_slot", "slot_seed"]
 
 
@@ -183,10 +185,9 @@ class SlotProblem(Problem):
         links = np.asarray(ch.links) & ~np.eye(n, dtype=bool)
         self.link_order, self.link_count = _ranked(links)  # (N, N), (N,)
         self._tiled: dict[int, State] = {}
-        # δ_th out of reach whatever is decided: best covering δ per MT, local 0
-        best = np.where(np.asarray(ch.cover).T, uavopt.abg_similarity(sc, np.asarray(ch.sinr).T),
-                        0.0).max(axis=1)  # fmt: skip
-        self.reachable = bool(best.mean() >= sc.delta_th)
+        # δ_th out of reach whatever is decided (the flight does not change this
+        # slot's channel)
+        self.reachable = max_similarity(sc, state) >= sc.delta_th
         self.delta_th = sc.delta_th
         if not self.reachable and self.config.unreachable == "cheapest":
             self.delta_th = 0.0

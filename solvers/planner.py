@@ -451,7 +451,7 @@ def _solve_window(
     )
 
 
-def _kmeans_guess(
+def _heuristic_guess(
     sc: Scenario,
     q0: np.ndarray,
     mt_pos: np.ndarray,
@@ -658,10 +658,10 @@ def plan(
         weights = (start + np.arange(length) < horizon).astype(float)
         mt_pos, bits = exo.mt_pos[idx], exo.task_bits[idx]
         if prev is None:
-            guess_q, guess_i = _kmeans_guess(sc, q, mt_pos, bits, guide)
+            guess_q, guess_i = _heuristic_guess(sc, q, mt_pos, bits, guide)
         else:  # the previous window's look-ahead, then the guiding heuristic from its end
             tail_q, tail_i = prev.positions[seg:], prev.serve[seg:]
-            more_q, more_i = _kmeans_guess(
+            more_q, more_i = _heuristic_guess(
                 sc, tail_q[-1], mt_pos[len(tail_i) :], bits[len(tail_i) :], guide
             )
             guess_q = np.concatenate([tail_q, more_q[1:]])
@@ -757,7 +757,7 @@ def mpc(
             mt_pos, bits = predict_mts(sc, state, h)
             weights = (t + np.arange(h) < horizon).astype(float)
             if wp is None:
-                guess_q, guess_i = _kmeans_guess(sc, state.uav_pos, mt_pos, bits)
+                guess_q, guess_i = _heuristic_guess(sc, state.uav_pos, mt_pos, bits)
             else:  # shift the previous window by k slots, repeat its end
                 idx = np.minimum(np.arange(h + 1) + k, h)
                 guess_q = wp.positions[idx]

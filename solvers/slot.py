@@ -407,10 +407,16 @@ def _local_search(
     return best_cost, best_dec
 
 
+def _reach(opts: dict[str, np.ndarray]) -> float:
+    """The largest δ(t) of the slot's options: every MT on its best covering link
+    (local gives δ = 0)."""
+    return float(np.maximum(_best_similarity(opts)[1], 0.0).mean())
+
+
 def max_similarity(sc: Scenario, state: State) -> float:
     """The largest δ(t) any decision reaches at the state's positions: every MT on
     its best covering link (local: δ = 0). δ_th is reachable iff it is at least δ_th."""
-    return float(np.maximum(_best_similarity(slot_options(sc, state))[1], 0.0).mean())
+    return _reach(slot_options(sc, state))
 
 
 def _max_similarity_y(sc: Scenario, opts: dict[str, np.ndarray]) -> np.ndarray:
@@ -485,8 +491,7 @@ def solve_slot(
     flight = uavopt.policies.hover(sc, state) if flight is None else flight
     flight = tuple(np.asarray(f, float) for f in flight)
     opts = slot_options(sc, state)
-    reach = np.maximum(_best_similarity(opts)[1], 0.0).mean()  # local gives δ = 0
-    shortfall = max(0.0, sc.delta_th - float(reach))
+    shortfall = max(0.0, sc.delta_th - _reach(opts))
     const = flight_energy_term(sc, flight)
     budget = _compute_budget(sc, state, flight)  # the battery binds in every relaxation
     root = all_options(opts)
@@ -501,7 +506,7 @@ def solve_slot(
     def elapsed() -> float:
         return time.perf_counter() - start
 
-    def most_similar() -> tuple[float, Decision]:
+    def unreachable_decision() -> tuple[float, Decision]:
         """The decision returned where δ_th is out of reach (``unreachable``)."""
         if unreachable == "cheapest" and sc.delta_th > 0:
             left = None if time_limit is None else max(1e-3, time_limit - elapsed())
@@ -517,7 +522,7 @@ def solve_slot(
         st = "bound" if status != "infeasible" else "infeasible"
         return SlotSolution(None, np.nan, bound, np.nan, 1, elapsed(), st, shortfall)
     if status == "infeasible":  # δ_th out of reach: the ``unreachable`` decision
-        cost, dec = most_similar()
+        cost, dec = unreachable_decision()
         return SlotSolution(dec, cost, np.inf, np.nan, 1, elapsed(), "infeasible", shortfall)
     count = pattern_count(opts)
 
@@ -529,7 +534,7 @@ def solve_slot(
             if prior.decision is not None and prior.status != "limit" and prior.cost < best:
                 best, dec = prior.cost, prior.decision
         if dec is None:  # every pattern tried: none meets δ_th within the batteries
-            c, d = most_similar()
+            c, d = unreachable_decision()
             return SlotSolution(d, c, np.inf, np.nan, nodes, elapsed(), "infeasible", shortfall)
         g = max(0.0, (best - lb) / abs(best))
         st = "optimal" if g <= gap else "feasible"
@@ -685,7 +690,7 @@ def solve_slot(
         # proven only if every node ended infeasible (no limit, no unexplored node)
         st = "infeasible" if not heap and floor == np.inf else "limit"
         if st == "infeasible":
-            cost, dec = most_similar()
+            cost, dec = unreachable_decision()
         else:
             cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
         out = SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), st, shortfall)

@@ -348,8 +348,7 @@ def main(argv: list[str] | None = None) -> None:
         os.dup2(devnull, sys.stdout.fileno())
         raise SystemExit(1) from None
     except KeyboardInterrupt:
-        kept = "; ".join(f"{amount} in {where}" for amount, where in
-                         ((a, w) for w, a in SAVED.values()))  # fmt: skip
+        kept = "; ".join(f"{amount} in {where}" for where, amount in SAVED.values())
         print(
             "uavopt: interrupted; "
             + (f"kept {kept}" if kept else "results already written are kept")

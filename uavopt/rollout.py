@@ -6,6 +6,7 @@ The summary columns are shared by every command that runs episodes (``simulate``
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -13,7 +14,15 @@ from .scenario import Scenario
 from .slot import reset, step
 from .types import VIOLATION_NAMES, Decision, SlotMetrics, State
 
-__all__ = ["EPISODE_COLUMNS", "Episode", "run_episode", "slot_row", "state_after", "summarize"]
+__all__ = [
+    "EPISODE_COLUMNS",
+    "Episode",
+    "ci95",
+    "run_episode",
+    "slot_row",
+    "state_after",
+    "summarize",
+]
 
 #: Per-episode summary columns with their meaning (units in brackets).
 EPISODE_COLUMNS: dict[str, str] = {
@@ -57,6 +66,17 @@ def slot_row(t: int, m: SlotMetrics) -> dict[str, float]:
         "latency_total": float(m.latency_total),
         "energy_total": float(m.energy_total),
     }
+
+
+def ci95(x: Any) -> float:
+    """Half-width of the 95 % confidence interval of the mean of ``x`` over episodes
+    or seeds (Student t); nan for fewer than two values (no interval from one)."""
+    from scipy import stats
+
+    x = np.asarray(x, float)
+    if len(x) < 2:
+        return float("nan")
+    return float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
 
 
 def summarize(sc: Scenario, metrics: list[SlotMetrics]) -> dict[str, float]:
