@@ -169,6 +169,13 @@ class AlgoConfig:
             10 dB, clipped at 1). A zero action then offloads every MT to its
             best-SINR UAV, as k-means does, and the actor learns a residual around
             it; in [0, 1 - local_score). 0 turns it off.
+        flight_reach: the offset encodings' horizontal range as a fraction of R_U2M
+            (:attr:`uavopt.env.ActionLayout.flight_reach`), in (0, 1]: the target is
+            the encoding's centroid + (a0, a1) · flight_reach · R_U2M. Below 1 the
+            flight becomes a local correction of the centroid: the same raw step of
+            the actor or the same exploration noise moves the UAV less, and
+            ``flight_prior`` holds it closer in metres. Needs ``"centroid"``,
+            ``"voronoi"`` or ``"kmeans"`` flight when not 1.
         offload_prior: weight λ of ``λ · Σ_m a_offload,m²`` in the actor's loss (the
             deterministic offloading scores, summed over the M MTs, averaged over
             agents; :func:`rl.nets.offload_prior_loss`): pulls the residual around
@@ -239,6 +246,7 @@ class AlgoConfig:
     link_prior: float = 0.0
     offload_prior: float = 0.0
     share_prior: float = 0.0
+    flight_reach: float = 1.0
     n_step: int = 1
     preset: str = "paper"
 
@@ -291,6 +299,13 @@ class AlgoConfig:
             raise ConfigError(
                 f"link_prior must lie in [0, 1 - local_score) = [0, {1.0 - self.local_score:g}) "
                 f"(every decision stays representable), got {self.link_prior!r}"
+            )
+        if not 0.0 < self.flight_reach <= 1.0:
+            raise ConfigError(f"flight_reach must lie in (0, 1], got {self.flight_reach!r}")
+        if self.flight_reach != 1.0 and self.flight not in ("centroid", "voronoi", "kmeans"):
+            raise ConfigError(
+                f"flight_reach needs flight='centroid', 'voronoi' or 'kmeans' (it scales "
+                f"their offset), not {self.flight!r}"
             )
         if self.offload_prior and not self.link_prior:
             raise ConfigError(

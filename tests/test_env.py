@@ -221,6 +221,38 @@ def test_kmeans_flight_target_is_the_same_on_torch():
     np.testing.assert_allclose(got.numpy(), want, rtol=1e-12, atol=1e-9)
 
 
+@pytest.mark.parametrize("flight", ["centroid", "voronoi", "kmeans"])
+def test_flight_reach_scales_the_offset_and_round_trips(flight):
+    from uavopt.env import encode_decision
+    from uavopt.env.actions import flight_target
+
+    sc, state, ch, raw = _setup("calibrated-v1", 9, batch=(16,))
+    full = ActionLayout(sc.n_uav, sc.n_mt, flight=flight)
+    near = ActionLayout(sc.n_uav, sc.n_mt, flight=flight, flight_reach=0.1)
+    fl = raw[..., :3]
+    zero = np.zeros_like(fl)
+    base = flight_target(sc, full, state.uav_pos, state.mt_pos, ch.cover, zero)
+    # unclipped, the target moves by a · 0.1 · R_U2M from the encoding's centroid
+    got = flight_target(sc, near, state.uav_pos, state.mt_pos, ch.cover, fl)
+    inside = (got[..., :2] > 0) & (got[..., :2] < sc.area_side)
+    want = base[..., :2] + 0.1 * sc.r_u2m * fl[..., :2]
+    np.testing.assert_allclose(got[..., :2][inside], want[inside], atol=1e-9)
+    # the same as the full reach fed a tenth of the offset; the altitude unscaled
+    scaled = fl * np.array([0.1, 0.1, 1.0])
+    np.testing.assert_allclose(
+        got, flight_target(sc, full, state.uav_pos, state.mt_pos, ch.cover, scaled), atol=1e-9
+    )
+    # a target within reach is written back as the raw offset that decodes to it
+    d = decode_actions(sc, state, raw, ch, near)
+    back = encode_decision(sc, state, d, ch, near, target=got)
+    both = inside.all(-1)
+    np.testing.assert_allclose(back[..., :2][both], fl[..., :2][both], atol=1e-9)
+    with pytest.raises(ValueError, match="flight_reach must lie in"):
+        ActionLayout(sc.n_uav, sc.n_mt, flight=flight, flight_reach=0.0)
+    with pytest.raises(ValueError, match="offset encodings"):
+        ActionLayout(sc.n_uav, sc.n_mt, flight="waypoint", flight_reach=0.5)
+
+
 def encode_decision_zero_flight(sc, state, ch, layout):
     """k-means hover's offloading and shares with the voronoi flight a = (0, 0, -1)."""
     from uavopt.env import encode_decision

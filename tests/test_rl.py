@@ -321,6 +321,16 @@ def test_link_prior_reaches_the_policy_decoding():
     np.testing.assert_array_equal(dec.offload, uavopt.policies.best_sinr_offload(SC, st))
 
 
+def test_flight_reach_reaches_the_policy_decoding_and_is_checked():
+    cfg = get_config("han-matd3", preset="uavopt-v4", flight_reach=0.2)
+    assert layout_of(SC.n_uav, SC.n_mt, cfg).flight_reach == 0.2
+    assert layout_of(SC.n_uav, SC.n_mt, get_config("han-matd3")).flight_reach == 1.0
+    with pytest.raises(ConfigError, match="flight_reach must lie in"):
+        get_config("han-matd3", preset="uavopt-v4", flight_reach=1.5)
+    with pytest.raises(ConfigError, match="flight_reach needs"):
+        get_config("han-matd3", preset="uavopt-v1", flight_reach=0.5)  # waypoint
+
+
 def test_local_score_makes_serving_the_default_and_the_prior_pulls_to_kmeans_flight():
     from rl.nets import FLIGHT_PRIOR, flight_prior_loss
 

@@ -41,6 +41,8 @@ constraint of SPEC §2 and §6:
   k-means hover heuristic's own target: a = (0, 0, -1) in every slot is that
   heuristic's flight (one Lloyd step per slot, ``"voronoi"``, can settle in
   another clustering: 35.0 against 36.2 on seeds 0-4, RESULTS.md §8.8).
+  The three offset encodings scale (a0, a1) by :attr:`ActionLayout.flight_reach`
+  (1 by default: offsets up to R_U2M).
 - flight ``"velocity"`` (the paper's encoding, kept as a named option): speed =
   v_max (a + 1)/2 ∈ [0, v_max]; heading = π a (π itself maps to -π); sin(pitch) = a
   scaled into the range that keeps the altitude in [z_min, z_max] after the move
@@ -95,6 +97,8 @@ __all__ = [
 
 #: The flight encodings of :attr:`ActionLayout.flight`.
 FLIGHT_ENCODINGS = ("waypoint", "centroid", "velocity", "voronoi", "kmeans")
+#: the flight encodings whose target is an offset from a centroid
+OFFSET_FLIGHTS = ("centroid", "voronoi", "kmeans")
 
 #: [dB] the SINR shortfall below an MT's best covering link at which
 #: :func:`link_bias` reaches its full -β (MTs covered twice on k-means' flight have
@@ -127,6 +131,13 @@ class ActionLayout:
             in [0, 1 - local_score), so that a score of 1 on any covering UAV
             still beats -1 on the others and the local option (every decision
             stays representable, :func:`encode_decision`).
+        flight_reach: the offset encodings' (``"centroid"``, ``"voronoi"``,
+            ``"kmeans"``) horizontal range as a fraction of R_U2M, in (0, 1]: a raw
+            (a0, a1) moves the target by (a0, a1) · flight_reach · R_U2M from the
+            encoding's centroid (1: up to R_U2M, the default). Smaller values make
+            the flight a local correction of the centroid: a raw action of the
+            same size, a critic's step or an exploration draw, moves the UAV less.
+            Ignored by ``"waypoint"`` and ``"velocity"`` (1 required there).
     """
 
     n_uav: int
@@ -136,10 +147,18 @@ class ActionLayout:
     offload_scale: float = 4.0
     flight: str = "waypoint"
     link_prior: float = 0.0
+    flight_reach: float = 1.0
 
     def __post_init__(self) -> None:
         if self.flight not in FLIGHT_ENCODINGS:
             raise ValueError(f"flight must be one of {FLIGHT_ENCODINGS}, got {self.flight!r}")
+        if not 0.0 < self.flight_reach <= 1.0:
+            raise ValueError(f"flight_reach must lie in (0, 1], got {self.flight_reach!r}")
+        if self.flight_reach != 1.0 and self.flight not in OFFSET_FLIGHTS:
+            raise ValueError(
+                f"flight_reach scales the offset encodings {OFFSET_FLIGHTS}; the flight "
+                f"{self.flight!r} needs flight_reach = 1, got {self.flight_reach!r}"
+            )
         if not -1.0 <= self.local_score < 1.0:
             raise ValueError(
                 f"local_score must lie in [-1, 1) (scores do), got {self.local_score!r}"
@@ -315,8 +334,13 @@ def _fly_to(sc: Scenario, uav_pos: Any, target: Any) -> tuple[Any, Any, Any]:
 def flight_target(
     sc: Scenario, layout: "ActionLayout", uav_pos: Any, mt_pos: Any, cover: Any, raw: Any
 ) -> Any:
-    """``(..., N, 3)`` [m] the target point of raw ``"waypoint"``, ``"centroid"`` or
-    ``"voronoi"`` or ``"kmeans"`` flight actions ``(..., N, 3)``."""
+    """``(..., N, 3)`` [m] the target point of raw ``"waypoint"``, ``"centroid"``,
+    ``"voronoi"`` or ``"kmeans"`` flight actions ``(..., N, 3)`` (the offsets scaled
+    by :attr:`ActionLayout.flight_reach`)."""
+    if layout.flight_reach != 1.0:
+        xp = bk.namespace(raw)
+        r = layout.flight_reach
+        raw = xp.stack([raw[..., 0] * r, raw[..., 1] * r, raw[..., 2]], axis=-1)
     if layout.flight == "centroid":
         return centroid_target(sc, uav_pos, mt_pos, cover, raw)
     if layout.flight == "voronoi":
@@ -569,8 +593,8 @@ def encode_decision(
       decision that flies straight towards it at min(v_max, distance / dt) is heading
       for (the same move, written as the demonstrator's intent: a hovering
       demonstrator's target stays put while the UAV travels); under the offset
-      encodings a target more than R_U2M from the encoding's centroid is not
-      representable and comes out clipped at R_U2M;
+      encodings a target more than R_U2M · flight_reach from the encoding's centroid
+      is not representable and comes out clipped at that range;
     - offloading: an MT served by its best-similarity covering UAV gets scores
       0.05 + 0.95 δ_nm / g1 from every covering UAV (-1 from the others), so the
       argmax is the server and each score follows from the UAV's own link; any other
@@ -602,10 +626,10 @@ def encode_decision(
     if target is not None:
         nxt = np.asarray(target, float)
     fl = np.empty((*batch, n, 3))
-    if layout.flight in ("centroid", "voronoi", "kmeans"):
+    if layout.flight in OFFSET_FLIGHTS:
         zero = np.zeros((*batch, n, 3))
         base = flight_target(sc, layout, q, state.mt_pos, channel.cover, zero)[..., :2]
-        fl[..., :2] = (nxt[..., :2] - base) / sc.r_u2m
+        fl[..., :2] = (nxt[..., :2] - base) / (sc.r_u2m * layout.flight_reach)
     else:
         fl[..., :2] = 2.0 * nxt[..., :2] / sc.area_side - 1.0
     fl[..., 2] = 2.0 * (nxt[..., 2] - sc.z_min) / (sc.z_max - sc.z_min) - 1.0
