@@ -22,6 +22,15 @@ rollout, so the rollouts share their random numbers):
   against the Monte-Carlo one (mostly the slot's own reward: offloading has no
   effect on later slots except through the batteries).
 
+- the learned flight: π's action against the same with every UAV's flight replaced by
+  the k-means target (the offset encodings' zero offset), the critic's difference
+  against the Monte-Carlo one: does the critic know what π's offsets are worth?
+- the slot's other decisions: π's action against the same with the offloading,
+  migration and shares replaced by the exact per-slot optimum at π's flight
+  (:func:`solvers.solve_slot`, the cheapest decision where δ_th is out of reach),
+  which migrates and offloads off the best link to balance the UAVs' loads: does
+  the critic see the value of that balancing?
+
 The numbers say whether a learner's trouble is its critic (bad values or no sense
 of direction) or its actor (a critic that knows, an actor that does not follow).
 """
@@ -140,6 +149,39 @@ def main() -> None:
         env.load_state_dict(saved)
         res[name] = (q_of(a), rollout(env, learner, cfg, dims, a, horizon, cfg.gamma))
     _compare("offloading to the best-SINR UAV minus the worst", res["best"], res["worst"])
+
+    # the learned flight against the k-means target (π's flight minus k-means')
+    env.load_state_dict(saved)
+    res["pi"] = (q_pi, g_pi)
+    _compare("π's flight minus the k-means target's (the rest π's)", res["pi"], res["toward"])
+
+    # the exact per-slot decision at π's flight against π's own offloading,
+    # migration and shares
+    if dims.act_dim != env.layout.dim:
+        print("exact-slot check: needs the shares in the actor's action (no allocation)")
+        return
+    from solvers import solve_slot
+    from uavopt.env.actions import decode_actions
+
+    st = env.state
+    d_pi = decode_actions(sc, st, dims.to_env(torch.as_tensor(a_pi)).double().numpy(),
+                          env._channel, env.layout)  # fmt: skip
+    rows = []
+    for i in range(args.states):
+        di = d_pi.index(i)
+        sol = solve_slot(sc, st.index(i), flight=(di.speed, di.heading, di.pitch), gap=1e-4)
+        rows.append(sol.decision)
+    exact = type(d_pi)(**{
+        f.name: np.stack([getattr(r, f.name) for r in rows]) for f in dataclasses.fields(d_pi)
+    })  # fmt: skip
+    a_exact = a_pi.copy()
+    a_exact[..., 3:] = env.encode(exact)[..., 3:]
+    env.load_state_dict(saved)
+    res["exact"] = (q_of(a_exact), rollout(env, learner, cfg, dims, a_exact, horizon, cfg.gamma))
+    mig = float((exact.migrate >= 0).mean())
+    print(f"exact slot decisions at π's flight: {mig:.1%} of tasks migrated "
+          f"(π: {float((d_pi.migrate >= 0).mean()):.1%})")  # fmt: skip
+    _compare("the exact slot decision minus π's (π's flight)", res["exact"], res["pi"])
 
 
 def _compare(what: str, a: tuple, b: tuple) -> None:

@@ -231,7 +231,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
 def register(sub: Any) -> None:
     """Add ``train`` and ``evaluate`` to the ``uavopt`` command's subparsers."""
-    from .config import ALGORITHMS, DEFAULT_PRESET, PRESETS, train_overrides
+    from uavopt.io import format_seeds
+
+    from .config import ALGORITHMS, DEFAULT_PRESET, PRESETS, TrainConfig, train_overrides
+
+    tc = TrainConfig()  # the defaults below are the config's own
 
     def scenario_flags(q: argparse.ArgumentParser) -> None:
         q.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
@@ -242,9 +246,8 @@ def register(sub: Any) -> None:
     scenario_flags(t)
     t.add_argument("--algo", choices=sorted(ALGORITHMS), default="han-matd3")
     t.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
-    t.add_argument(
-        "--steps", type=int, default=200_000, help="environment transitions (default 200000)"
-    )
+    t.add_argument("--steps", type=int, default=tc.steps,
+                   help=f"environment transitions (default {tc.steps})")  # fmt: skip
     t.add_argument("--out", default="runs", help="parent folder of the run folder (default runs/)")
     t.add_argument(
         "--preset",
@@ -277,13 +280,16 @@ def register(sub: Any) -> None:
         metavar="KEY=VALUE",
         help="override any AlgoConfig field (e.g. gamma=0.99); the preset is then 'custom'",
     )
-    t.add_argument("--eval-every", type=int, default=20_000,
-                   help="transitions between evals (default 20000)")  # fmt: skip
-    t.add_argument("--eval-seeds", default="1000-1002",
-                   help="evaluation episode seeds (default 1000-1002)")  # fmt: skip
+    t.add_argument("--eval-every", type=int, default=tc.eval_every,
+                   help=f"transitions between evals (default {tc.eval_every})")  # fmt: skip
+    eval_seeds = format_seeds(tc.eval_seeds)
+    t.add_argument("--eval-seeds", default=eval_seeds,
+                   help=f"evaluation episode seeds (default {eval_seeds})")  # fmt: skip
     t.add_argument("--eval-horizon", type=int, help="slots per evaluation episode (default T)")
-    t.add_argument("--checkpoint-every", type=int, default=20_000, help="transitions")
-    t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    t.add_argument("--checkpoint-every", type=int, default=tc.checkpoint_every,
+                   help=f"transitions per checkpoint (default {tc.checkpoint_every})")  # fmt: skip
+    t.add_argument("--threads", type=int, default=tc.threads,
+                   help=f"torch CPU threads (default {tc.threads})")  # fmt: skip
     t.add_argument("--tensorboard", action="store_true", help="also TensorBoard events in RUN/tb/")
     t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")

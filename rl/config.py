@@ -14,7 +14,8 @@ run and saved policy:
 - ``"uavopt-v1"`` (the default): the project's preset, see :data:`PRESETS` for
   every value and the reason for it in ``docs/rl.md``.
 
-A preset also sets training fields (:class:`rl.train.TrainConfig`: environments,
+A preset also sets training fields (:class:`TrainConfig`, re-exported by
+:mod:`rl.train`: environments,
 updates per iteration, warm-up); :func:`train_overrides` returns them.
 """
 
@@ -34,6 +35,7 @@ __all__ = [
     "PRESETS",
     "AlgoConfig",
     "ConfigError",
+    "TrainConfig",
     "get_config",
     "train_overrides",
 ]
@@ -476,3 +478,48 @@ def get_config(name: str, preset: str = DEFAULT_PRESET, **overrides: Any) -> Alg
 def train_overrides(preset: str = DEFAULT_PRESET) -> dict[str, Any]:
     """The :class:`rl.train.TrainConfig` fields a preset sets."""
     return dict(_preset(preset)["train"])
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How long and how a run trains (the algorithm is an :class:`AlgoConfig`).
+
+    Attributes:
+        steps: environment transitions in total (rounded up to whole iterations).
+        num_envs: environments stepped together (B).
+        warmup: transitions of uniform random actions before the first update.
+        updates_per_iter: gradient updates per iteration (per B transitions).
+        eval_every: transitions between evaluations (and one at the end).
+        eval_seeds: episode seeds of every evaluation (fixed, disjoint from training).
+        eval_horizon: slots per evaluation episode (default the scenario's T).
+        horizon: slots per training episode (default T).
+        checkpoint_every: transitions between checkpoints (and one at the end).
+        device: torch device of the learner (``"cpu"``, ``"cuda"``).
+        threads: torch CPU threads (0 leaves torch's default).
+        tensorboard: also write TensorBoard events to ``out/tb`` (needs the
+            ``tensorboard`` extra; without it, an error before training).
+    """
+
+    steps: int = 200_000
+    num_envs: int = 8
+    warmup: int = 5_000
+    updates_per_iter: int = 1
+    eval_every: int = 20_000
+    eval_seeds: tuple[int, ...] = (1000, 1001, 1002)
+    eval_horizon: int | None = None
+    horizon: int | None = None
+    checkpoint_every: int = 20_000
+    device: str = "cpu"
+    threads: int = 1
+    tensorboard: bool = False
+
+    def __post_init__(self) -> None:
+        for key in ("steps", "num_envs", "updates_per_iter", "eval_every", "checkpoint_every"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+        if self.warmup < 0:
+            raise ValueError(f"warmup must be >= 0, got {self.warmup}")
+        for key in ("eval_horizon", "horizon"):
+            if getattr(self, key) is not None and getattr(self, key) < 1:
+                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+        object.__setattr__(self, "eval_seeds", tuple(int(s) for s in self.eval_seeds))

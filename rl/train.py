@@ -43,7 +43,7 @@ from uavopt.env.observe import obs_dim, state_dim
 from uavopt.io import note_saved, write_csv
 
 from .buffer import ReplayBuffer
-from .config import AlgoConfig
+from .config import AlgoConfig, TrainConfig
 from .learner import Learner
 from .nets import GRAPH_FIELDS, Dims, layout_of, warmup_actions
 from .policy import (
@@ -81,51 +81,6 @@ def kmeans_demo(sc: Scenario, state: Any) -> tuple[Any, np.ndarray]:
 #: The demonstrators of ``AlgoConfig.demo``: ``demo(sc, state) -> (Decision, flight
 #: target (..., N, 3) [m] or None)``.
 DEMONSTRATORS = {"kmeans": kmeans_demo}
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """How long and how a run trains (the algorithm is an :class:`AlgoConfig`).
-
-    Attributes:
-        steps: environment transitions in total (rounded up to whole iterations).
-        num_envs: environments stepped together (B).
-        warmup: transitions of uniform random actions before the first update.
-        updates_per_iter: gradient updates per iteration (per B transitions).
-        eval_every: transitions between evaluations (and one at the end).
-        eval_seeds: episode seeds of every evaluation (fixed, disjoint from training).
-        eval_horizon: slots per evaluation episode (default the scenario's T).
-        horizon: slots per training episode (default T).
-        checkpoint_every: transitions between checkpoints (and one at the end).
-        device: torch device of the learner (``"cpu"``, ``"cuda"``).
-        threads: torch CPU threads (0 leaves torch's default).
-        tensorboard: also write TensorBoard events to ``out/tb`` (needs the
-            ``tensorboard`` extra; without it, an error before training).
-    """
-
-    steps: int = 200_000
-    num_envs: int = 8
-    warmup: int = 5_000
-    updates_per_iter: int = 1
-    eval_every: int = 20_000
-    eval_seeds: tuple[int, ...] = (1000, 1001, 1002)
-    eval_horizon: int | None = None
-    horizon: int | None = None
-    checkpoint_every: int = 20_000
-    device: str = "cpu"
-    threads: int = 1
-    tensorboard: bool = False
-
-    def __post_init__(self) -> None:
-        for key in ("steps", "num_envs", "updates_per_iter", "eval_every", "checkpoint_every"):
-            if getattr(self, key) < 1:
-                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
-        if self.warmup < 0:
-            raise ValueError(f"warmup must be >= 0, got {self.warmup}")
-        for key in ("eval_horizon", "horizon"):
-            if getattr(self, key) is not None and getattr(self, key) < 1:
-                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
-        object.__setattr__(self, "eval_seeds", tuple(int(s) for s in self.eval_seeds))
 
 
 @dataclass

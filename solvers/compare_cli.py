@@ -108,8 +108,7 @@ def _cmd(args: argparse.Namespace) -> None:
     seeds, horizon = episodes_from_args(args, sc)
     methods = _methods(args)
     out = output_dir(args.out)
-    from .nsga2 import NSGA2Config
-    from .planner import PlannerConfig
+    from .config import NSGA2Config, PlannerConfig
 
     options = {"nsga2": NSGA2Config(pop_size=20, n_gen=10) if args.quick else NSGA2Config(),
                "planner": PlannerConfig()}  # fmt: skip

@@ -45,8 +45,7 @@ SCREEN = ["seed", "cost", "latency", "energy", "similarity", "sem_ok", "violatio
 def _options(args: argparse.Namespace) -> dict[str, Any]:
     from uavopt.cli import fail
 
-    from .nsga2 import NSGA2Config
-    from .planner import PlannerConfig
+    from .config import NSGA2Config, PlannerConfig
 
     completion = args.completion
     if completion == "auto":  # the reference completes exactly; MPC fast enough for 10x real time
@@ -151,13 +150,18 @@ def register(sub: Any) -> None:
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.add_argument("--quiet", action="store_true", help="no table, no progress bar")
     g = p.add_argument_group("nsga2")
-    g.add_argument("--pop-size", type=int, default=40, help="population (default 40)")
-    g.add_argument("--generations", type=int, default=30, help="generations (default 30)")
+    from .config import NSGA2Config, PlannerConfig
+
+    nsga, plan = NSGA2Config(), PlannerConfig()  # the defaults are the configs' own
+    g.add_argument("--pop-size", type=int, default=nsga.pop_size,
+                   help=f"population (default {nsga.pop_size})")  # fmt: skip
+    g.add_argument("--generations", type=int, default=nsga.n_gen,
+                   help=f"generations (default {nsga.n_gen})")  # fmt: skip
     g = p.add_argument_group("planner and mpc")
-    g.add_argument("--window", type=int, default=10, help="MPC window H [slots] (default 10)")
-    g.add_argument(
-        "--replan-every", type=int, default=5, help="MPC re-planning period [slots] (default 5)"
-    )
+    g.add_argument("--window", type=int, default=plan.window,
+                   help=f"MPC window H [slots] (default {plan.window})")  # fmt: skip
+    g.add_argument("--replan-every", type=int, default=plan.replan_every,
+                   help=f"MPC re-planning period (default {plan.replan_every} slots)")  # fmt: skip
     g.add_argument(
         "--completion",
         choices=["auto", "exact", "greedy"],
@@ -165,7 +169,6 @@ def register(sub: Any) -> None:
         help="slot completion by solve_slot: exact or greedy (default auto: exact for "
         "planner, greedy for mpc)",
     )
-    g.add_argument(
-        "--max-iter", type=int, default=150, help="IPOPT iterations per solve (default 150)"
-    )
+    g.add_argument("--max-iter", type=int, default=plan.max_iter,
+                   help=f"IPOPT iterations per solve (default {plan.max_iter})")  # fmt: skip
     p.set_defaults(func=_cmd)

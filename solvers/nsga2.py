@@ -52,64 +52,10 @@ from uavopt import Decision, Scenario, SlotMetrics, State
 from uavopt.channel import channel_state, uav_distances
 from uavopt.mobility import pitch_in_range
 
+from .config import NSGA2Config
 from .slot import max_similarity
 
 __all__ = ["NSGA2Config", "NSGA2Result", "SlotProblem", "nsga2_policy", "nsga2_slot", "slot_seed"]
-
-
-@dataclass(frozen=True)
-class NSGA2Config:
-    """Hyper-parameters of the per-slot NSGA-II (the seed is an argument of
-    :func:`nsga2_slot` / :func:`nsga2_policy`, not part of the configuration).
-
-    Attributes:
-        pop_size: population size P.
-        n_gen: generations (the initial population counts as the first).
-        share_floor: added to every share gene before normalising, so a share is at
-            least ``share_floor / (1 + share_floor)`` of an equal split's weight and
-            never 0 (the ratio of largest to smallest weight is ≤ 1 + 1/share_floor).
-        sbx_prob: SBX crossover probability.
-        sbx_eta: SBX distribution index.
-        pm_eta: polynomial-mutation distribution index.
-        seed_hover: put the hover members (greedy offloading, all local; equal shares)
-            into the initial population.
-        eliminate_duplicates: pymoo's duplicate elimination of offspring.
-        unreachable: where δ_th is out of reach in the slot (no offloading reaches
-            it: the best-SINR one has the largest δ(t), and the flight does not
-            change this slot's channel), ``"cheapest"`` drops the constraint
-            δ(t) ≥ δ_th, so the search returns the front member of least C(t) that
-            flies safely (the semantic penalty is a step: every decision pays it
-            alike); ``"most_similar"`` keeps it, and pymoo's least violation then
-            returns the member of largest δ(t), the seeded greedy hover member
-            (what every slot of paper-v1 at M = 14 returned before, issue 14 §5).
-    """
-
-    pop_size: int = 40
-    n_gen: int = 30
-    share_floor: float = 0.01
-    sbx_prob: float = 0.9
-    sbx_eta: float = 15.0
-    pm_eta: float = 20.0
-    seed_hover: bool = True
-    eliminate_duplicates: bool = True
-    unreachable: str = "cheapest"
-
-    def __post_init__(self) -> None:
-        if self.unreachable not in ("cheapest", "most_similar"):
-            raise ValueError(
-                f"unreachable must be 'cheapest' or 'most_similar', got {self.unreachable!r}"
-            )
-        if int(self.pop_size) != self.pop_size or self.pop_size < 2:
-            raise ValueError(f"pop_size must be an integer >= 2, got {self.pop_size}")
-        if int(self.n_gen) != self.n_gen or self.n_gen < 1:
-            raise ValueError(f"n_gen must be an integer >= 1, got {self.n_gen}")
-        if not self.share_floor > 0:
-            raise ValueError(f"share_floor must be > 0 (shares must stay positive), got "
-                             f"{self.share_floor}")  # fmt: skip
-        if not 0 <= self.sbx_prob <= 1:
-            raise ValueError(f"sbx_prob must lie in [0, 1], got {self.sbx_prob}")
-        if not (self.sbx_eta > 0 and self.pm_eta > 0):
-            raise ValueError(f"sbx_eta and pm_eta must be > 0, got {self.sbx_eta}, {self.pm_eta}")
 
 
 @dataclass(frozen=True)

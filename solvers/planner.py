@@ -59,6 +59,7 @@ from uavopt.policies import POLICIES, fly_towards, kmeans_hover
 from uavopt.rollout import slot_row, summarize
 
 from . import casadi_model as cm
+from .config import PlannerConfig
 from .slot import solve_slot
 
 __all__ = [
@@ -71,120 +72,6 @@ __all__ = [
     "plan",
     "window_nlp",
 ]
-
-COMPLETIONS = ("exact", "greedy")
-#: IPOPT linear solvers; only MUMPS ships with every CasADi wheel (SPRAL with some,
-#: the HSL ones need a separately installed library).
-LINEAR_SOLVERS = ("mumps", "spral", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso")
-
-
-@dataclass(frozen=True)
-class PlannerConfig:
-    """Options of the planners (documented defaults).
-
-    Attributes:
-        slack_weight: cost ρ_s per unit of δ(t) shortfall per slot in the relaxed
-            program (a slot's whole C(t) is O(0.1), so 10 makes the slack a last
-            resort).
-        max_iter: IPOPT iteration limit.
-        tol: IPOPT's relative convergence tolerance (``acceptable_tol`` is 100×).
-        linear_solver: IPOPT's sparse linear solver; ``"mumps"`` ships with CasADi.
-        separation_margin: extra metres added to d_min in the program, so that the
-            completed flight keeps d_min after IPOPT's constraint tolerance.
-        speed_eps: smoothing [m/s] of v³ at hover (:func:`casadi_model.propulsion_power`).
-        completion: ``"exact"`` (:func:`solvers.solve_slot` branch and bound) or
-            ``"greedy"`` (its rounding + exact allocation, no search).
-        completion_time_limit: per-slot wall-time limit [s] of the exact completion
-            (``None``: none); when hit, the best decision so far is used. A time
-            limit makes results depend on the machine's load, hence the default
-            node limit instead.
-        completion_node_limit: per-slot limit on the relaxations of the exact
-            completion (deterministic; ``None``: none). The slot's status then says
-            ``"feasible"`` rather than ``"optimal"`` where it stopped the search.
-        segment: the clairvoyant planner solves the horizon in consecutive segments
-            of this many slots [slots], each planned together with the next
-            ``lookahead`` slots (whose plan is then redone by the next segment);
-            ``None``: one program over the whole horizon (slow beyond ~50 slots on
-            a laptop-class CPU, see ``benchmarks/horizon_solvers.py``).
-        lookahead: slots planned beyond each segment [slots].
-        window: MPC window H [slots].
-        replan_every: MPC re-planning period k [slots].
-        horiz_eps: smoothing [m] of the elevation angle right below a UAV
-            (:func:`casadi_model.a2g_channel`): θ moves by < 1° at ρ = 0, z = 60 m.
-        position_scale: the program's position unit [m]; positions enter IPOPT as
-            q / position_scale so that they and the offloading variables are O(1).
-        objective_scale: IPOPT's ``obj_scaling_factor`` (> 0).
-        acceptable_iter: IPOPT's ``acceptable_iter``: stop after this many
-            consecutive iterations within ``acceptable_tol``.
-        baselines: heuristics of :data:`uavopt.policies.POLICIES` that guard the
-            clairvoyant planner (:func:`plan`): the best of them on the episode (by
-            return) warm-starts its windows, and its episode, as run and with its
-            trajectory completed like the plan, compete with the completed plan;
-            the planner returns the best of the three, so it is never worse than
-            these heuristics on the episode. ``()``: plan alone, k-means warm start.
-    """
-
-    slack_weight: float = 10.0
-    max_iter: int = 150
-    tol: float = 1e-6
-    linear_solver: str = "mumps"
-    separation_margin: float = 0.5
-    speed_eps: float = 1e-3
-    completion: str = "exact"
-    completion_time_limit: float | None = None
-    completion_node_limit: int | None = 30
-    window: int = 10
-    replan_every: int = 5
-    segment: int | None = 5
-    lookahead: int = 5
-    position_scale: float = 100.0
-    objective_scale: float = 1.0
-    acceptable_iter: int = 15
-    horiz_eps: float = 1.0
-    baselines: tuple[str, ...] = ("kmeans", "all-local", "greedy")
-
-    def __post_init__(self) -> None:
-        checks = {
-            "slack_weight": self.slack_weight > 0,
-            "max_iter": self.max_iter >= 1,
-            "tol": self.tol > 0,
-            "separation_margin": self.separation_margin >= 0,
-            "speed_eps": self.speed_eps >= 0,
-            "horiz_eps": self.horiz_eps >= 0,
-            "window": self.window >= 1,
-            "replan_every": 1 <= self.replan_every,
-            "segment": self.segment is None or self.segment >= 1,
-            "lookahead": self.lookahead >= 0,
-            "position_scale": self.position_scale > 0,
-            "objective_scale": self.objective_scale > 0,
-            "acceptable_iter": self.acceptable_iter >= 1,
-            "replan_every (must be <= window)": self.replan_every <= self.window,
-            "completion_node_limit": self.completion_node_limit is None
-            or self.completion_node_limit >= 1,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                field_name = name.split(" ")[0]
-                raise ValueError(
-                    f"PlannerConfig.{name} is out of range: {getattr(self, field_name)}"
-                )
-        if self.linear_solver not in LINEAR_SOLVERS:
-            raise ValueError(
-                f"PlannerConfig.linear_solver must be one of {LINEAR_SOLVERS}, "
-                f"got {self.linear_solver!r}"
-            )
-        if self.completion not in COMPLETIONS:
-            raise ValueError(
-                f"PlannerConfig.completion must be one of {COMPLETIONS}, got {self.completion!r}"
-            )
-        if self.completion_time_limit is not None and not self.completion_time_limit > 0:
-            raise ValueError("PlannerConfig.completion_time_limit must be > 0 or None")
-        unknown = [b for b in self.baselines if b not in POLICIES]
-        if unknown or isinstance(self.baselines, str):
-            raise ValueError(
-                f"PlannerConfig.baselines must be a tuple of {tuple(POLICIES)}, "
-                f"got {self.baselines!r}"
-            )
 
 
 @dataclass(frozen=True)

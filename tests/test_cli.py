@@ -238,3 +238,30 @@ def test_ctrl_c_during_simulate_names_what_is_kept_and_the_rerun_resumes(
     monkeypatch.setattr(rollout, "run_episode", lambda *a, **k: counted.append(1) or real(*a, **k))
     main(args)
     assert len(counted) == 2  # the two finished episodes were not run again
+
+
+def test_command_line_defaults_are_the_config_fields():
+    from rl.config import TrainConfig
+    from solvers.config import NSGA2Config, PlannerConfig
+    from uavopt import cli
+    from uavopt.io import parse_seeds
+
+    parser = cli.build_parser()
+    t = parser.parse_args(["train"])
+    tc = TrainConfig()
+    assert (t.steps, t.eval_every, t.checkpoint_every, t.threads) == (
+        tc.steps, tc.eval_every, tc.checkpoint_every, tc.threads
+    )  # fmt: skip
+    assert tuple(parse_seeds(t.eval_seeds)) == tc.eval_seeds
+    s = parser.parse_args(["solve"])
+    nsga, plan = NSGA2Config(), PlannerConfig()
+    assert (s.pop_size, s.generations) == (nsga.pop_size, nsga.n_gen)
+    assert (s.window, s.replan_every, s.max_iter) == (plan.window, plan.replan_every, plan.max_iter)
+
+
+@pytest.mark.parametrize("seeds", ["0-4", "1000-1002", "0,2,5", "0-2,9", "7", "3,1"])
+def test_format_seeds_inverts_parse_seeds(seeds):
+    from uavopt.io import format_seeds, parse_seeds
+
+    assert parse_seeds(format_seeds(parse_seeds(seeds))) == parse_seeds(seeds)
+    assert format_seeds(parse_seeds(seeds)) == seeds

@@ -6,7 +6,7 @@ import io
 import json
 import os
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +14,7 @@ __all__ = [
     "SAVED",
     "atomic_path",
     "atomic_write_text",
+    "format_seeds",
     "format_table",
     "note_saved",
     "parse_seeds",
@@ -84,6 +85,20 @@ def write_csv(path: str | Path, rows: Sequence[dict[str, Any]]) -> None:
 
 #: The most seeds one list may name (a run per seed; more is a typo or a sweep).
 MAX_SEEDS = 10_000
+
+
+def format_seeds(seeds: Iterable[int]) -> str:
+    """The inverse of :func:`parse_seeds`: runs of consecutive seeds as ``A-B``,
+    the rest as a comma list (``(1000, 1001, 1002)`` -> ``"1000-1002"``)."""
+    parts: list[str] = []
+    run: list[int] = []
+    for s in [int(x) for x in seeds] + [None]:  # type: ignore[list-item]
+        if run and (s is None or s != run[-1] + 1):
+            parts.append(str(run[0]) if len(run) == 1 else f"{run[0]}-{run[-1]}")
+            run = []
+        if s is not None:
+            run.append(s)
+    return ",".join(parts)
 
 
 def parse_seeds(text: str) -> list[int]:
