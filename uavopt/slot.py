@@ -6,8 +6,6 @@ MTs move -> new tasks for t+1.
 """
 
 import math
-import os
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -18,6 +16,7 @@ from .channel import served_links, uav_distances
 from .mobility import box_violation, clip_to_box, fly, initial_mts, initial_uav_positions, move_mts
 from .scenario import Scenario
 from .semantic import abg_similarity
+from .threads import THREAD_MIN_ROWS, default_threads, run_chunks
 from .types import VIOLATION_NAMES, Decision, SlotMetrics, State
 
 __all__ = [
@@ -321,35 +320,6 @@ def reset(
     return state if device is None else state.to(device)
 
 
-#: Batch rows from which :func:`step` (numpy) splits its batch over threads when
-#: ``threads`` is left at ``None``. Below, the threads lose more to the GIL (held
-#: between numpy's calls, which are short at small chunks) than they gain: on the
-#: 2-core machine, ``python benchmarks/model_ab.py . . --step-kw threads=1 --batches
-#: 2048,4096,8192,16384,32768`` measured 2 threads at 0.73, 0.96, 1.12, 1.44 and 1.63
-#: times the speed of 1.
-THREAD_MIN_ROWS = 8192
-
-_POOLS: dict[tuple[int, int], ThreadPoolExecutor] = {}
-
-
-def _pool(threads: int) -> ThreadPoolExecutor:
-    """A process-wide pool of ``threads`` workers, started on first use. Keyed by
-    the process id too: a forked child inherits the dict but not the threads."""
-    key = (os.getpid(), threads)
-    if key not in _POOLS:
-        _POOLS[key] = ThreadPoolExecutor(threads, thread_name_prefix="uavopt-step")
-    return _POOLS[key]
-
-
-def default_threads(rows: int) -> int:
-    """Threads :func:`step` uses for a numpy batch of ``rows`` entries by default:
-    up to 2 (the CPUs this process may use) from :data:`THREAD_MIN_ROWS` rows on."""
-    if rows < THREAD_MIN_ROWS:
-        return 1
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, min(2, cpus or 1))
-
-
 def _draw(sc: Scenario, rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[Any, ...]:
     """The draws of one step, in their documented order: w, w', next tasks."""
     w_v, w_h = rng.standard_normal(shape), rng.standard_normal(shape)
@@ -404,19 +374,13 @@ def _evaluate_chunked(
     _check_structure(sc, decision, _check_state(sc, state, finite=False), values=False)
     flat_s = {k: _flat(v, rows, nb) for k, v in state._items()}
     flat_d = {k: _flat(v, rows, nb) for k, v in decision._items()}
-    edges = np.linspace(0, rows, threads + 1).astype(int)
 
-    def run(i: int) -> SlotMetrics:
-        sl = slice(edges[i], edges[i + 1])
+    def run(sl: slice) -> SlotMetrics:
         part_s = State(**{k: v[sl] for k, v in flat_s.items()})
         part_d = Decision(**{k: v[sl] for k, v in flat_d.items()})
         return evaluate_slot(sc, part_s, part_d)
 
-    futures = [_pool(threads).submit(run, i) for i in range(threads)]
-    try:
-        extra = meanwhile()
-    finally:
-        parts = [f.result() for f in futures]  # re-raises a chunk's error
+    parts, extra = run_chunks(run, rows, threads, meanwhile)
 
     def join(arrays: list[np.ndarray]) -> np.ndarray:
         out = np.concatenate(arrays)
