@@ -54,7 +54,7 @@ import uavopt
 from uavopt import Decision, Scenario, State
 from uavopt.mobility import clip_to_box, reflect
 from uavopt.policies import POLICIES, fly_towards, kmeans_hover
-from uavopt.rollout import slot_row, summarize
+from uavopt.rollout import run_episode, slot_row, summarize
 
 from .config import PlannerConfig
 from .slot import solve_slot
@@ -98,17 +98,18 @@ def exogenous(sc: Scenario, seed: int, horizon: int | None = None) -> Exogenous:
     episode forward with any policy gives the same MTs and tasks (tested).
     """
     horizon = sc.horizon if horizon is None else int(horizon)
-    rng = np.random.default_rng(seed)
-    state = uavopt.reset(sc, rng)
-    state0 = state
-    pos, vel, head, bits = [], [], [], []
-    for _ in range(horizon):
-        pos.append(state.mt_pos)
-        vel.append(state.mt_vel)
-        head.append(state.mt_heading)
-        bits.append(state.task_bits)
-        state, _ = uavopt.step(sc, state, uavopt.policies.all_local(sc, state), rng)
-    return Exogenous(state0, np.array(pos), np.array(vel), np.array(head), np.array(bits))
+    seen: list[State] = []  # the state of every slot, before its step
+    if horizon:
+        run_episode(sc, uavopt.policies.all_local, seed, horizon,
+                    on_slot=lambda t, state, d, m, nxt: seen.append(state))  # fmt: skip
+    state0 = seen[0] if seen else uavopt.reset(sc, np.random.default_rng(seed))
+    m = sc.n_mt
+
+    def stack(key: str, shape: tuple[int, ...]) -> np.ndarray:
+        return np.array([getattr(st, key) for st in seen]).reshape(horizon, *shape)
+
+    return Exogenous(state0, stack("mt_pos", (m, 3)), stack("mt_vel", (m,)),
+                     stack("mt_heading", (m,)), stack("task_bits", (m,)))  # fmt: skip
 
 
 def predict_mts(sc: Scenario, state: State, window: int) -> tuple[np.ndarray, np.ndarray]:

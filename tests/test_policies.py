@@ -1,6 +1,9 @@
 """Heuristic policies do what their docs say."""
 
+import itertools
+
 import numpy as np
+import pytest
 
 import uavopt
 from tests.helpers import random_state
@@ -71,3 +74,26 @@ def test_state_where_and_index():
     np.testing.assert_array_equal(c.uav_pos[0], b.uav_pos[0])
     np.testing.assert_array_equal(c.uav_pos[1], a.uav_pos[1])
     assert c.index(2).batch_shape == ()
+
+
+def test_run_episode_hook_sees_every_slot_and_state_after_follows_it():
+    from uavopt.rollout import run_episode, state_after
+
+    sc = uavopt.load_scenario("calibrated-v1")
+    seen = []
+    ep = run_episode(sc, uavopt.policies.kmeans_hover, 3, 12,
+                     on_slot=lambda t, s, d, m, nxt: seen.append((t, s, d, m, nxt)))  # fmt: skip
+    assert [t for t, *_ in seen] == list(range(12))
+    assert sum(float(m.reward) for *_, m, _n in seen) == pytest.approx(ep.summary["return"])
+    for (_t, _s, _d, _m, nxt), (_t2, s2, *_rest) in itertools.pairwise(seen):
+        np.testing.assert_array_equal(nxt.uav_pos, s2.uav_pos)
+    # by hand: the same draws in the same order
+    rng = np.random.default_rng(3)
+    st = uavopt.reset(sc, rng)
+    for _ in range(12):
+        st, _m = uavopt.step(sc, st, uavopt.policies.kmeans_hover(sc, st), rng)
+    got = state_after(sc, uavopt.policies.kmeans_hover, 3, 12)
+    np.testing.assert_array_equal(got.uav_pos, st.uav_pos)
+    np.testing.assert_array_equal(got.task_bits, st.task_bits)
+    np.testing.assert_array_equal(state_after(sc, uavopt.policies.kmeans_hover, 3, 0).mt_pos,
+                                  uavopt.reset(sc, np.random.default_rng(3)).mt_pos)  # fmt: skip

@@ -105,6 +105,7 @@ def run_episode(
     horizon: int | None = None,
     record: bool = False,
     progress: Callable[[int], None] | None = None,
+    on_slot: Callable[[int, State, Decision, SlotMetrics, State], None] | None = None,
 ) -> Episode:
     """Roll ``policy`` out for one episode from ``reset(sc, default_rng(seed))``.
 
@@ -115,6 +116,10 @@ def run_episode(
         horizon: number of slots, default ``sc.horizon``.
         record: keep the UAV and MT paths and the per-slot rows.
         progress: called with 1 after every slot (a progress bar's update).
+        on_slot: called after every slot with ``(t, state, decision, metrics,
+            next_state)``: the slot's state, what the policy decided there, its
+            metrics and the state of slot t + 1 (for loops that need more than the
+            summary: :func:`state_after`, :func:`solvers.planner.exogenous`).
     """
     rng = np.random.default_rng(seed)
     state = reset(sc, rng)
@@ -123,7 +128,10 @@ def run_episode(
     uav, mt, slots = [state.uav_pos], [state.mt_pos], []
     for t in range(horizon):
         decision = policy(sc, state)
+        before = state
         state, m = step(sc, state, decision, rng)
+        if on_slot is not None:
+            on_slot(t, before, decision, m, state)
         metrics.append(m)
         if record:
             uav.append(state.uav_pos)
@@ -142,8 +150,8 @@ def state_after(
 ) -> State:
     """The state of slot ``slots`` of the episode ``reset(sc, default_rng(seed))``
     when ``policy`` decides every slot before it (slot 0 is the reset state)."""
-    rng = np.random.default_rng(seed)
-    state = reset(sc, rng)
-    for _ in range(slots):
-        state, _m = step(sc, state, policy(sc, state), rng)
-    return state
+    if slots == 0:
+        return reset(sc, np.random.default_rng(seed))
+    last: list[State] = []
+    run_episode(sc, policy, seed, slots, on_slot=lambda t, s, d, m, nxt: last.append(nxt))
+    return last[-1]
