@@ -34,7 +34,14 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from uavopt.env.observe import HeteroGraph
+from uavopt.env.observe import (
+    EDGE_FEATURES,
+    MT_FEATURES,
+    OBS_MT_FEATURES,
+    OBS_NEIGHBOUR_FEATURES,
+    UAV_FEATURES,
+    HeteroGraph,
+)
 
 # defined beside the configs, which must not import torch (the CLI loads them at
 # start-up); re-exported here, where the variants are built
@@ -89,6 +96,26 @@ def global_neighbourhood(graph: HeteroGraph) -> Neighbourhood:
     )
 
 
+def _at(names: tuple[str, ...], *keys: str) -> list[int]:
+    return [names.index(k) for k in keys]
+
+
+# the ego graph's entries, by name, in the observation's blocks
+_NB_MASK = OBS_NEIGHBOUR_FEATURES.index("mask")
+_NB_NODE = _at(OBS_NEIGHBOUR_FEATURES, "mask")  # a neighbour's node feature: its link
+_NB_EDGE = _at(OBS_NEIGHBOUR_FEATURES, "dx", "dy", "dz")
+_MT_MASK = OBS_MT_FEATURES.index("mask")
+_MT_NODE = _at(OBS_MT_FEATURES, "task")
+_MT_EDGE = _at(OBS_MT_FEATURES, "dx", "dy", "dz", "gain", "p_los")
+#: (self, UAV node, MT node, UAV edge, MT edge) feature sizes of the ego graph: the
+#: actor's :class:`HANEncoder` sizes
+EGO_DIMS = (len(UAV_FEATURES), len(_NB_NODE), len(_MT_NODE), len(_NB_EDGE), len(_MT_EDGE))
+#: the same sizes of the slot's global graph (:class:`uavopt.env.observe.HeteroGraph`):
+#: the critic's :class:`HANEncoder` sizes
+GRAPH_DIMS = (len(UAV_FEATURES), len(UAV_FEATURES), len(MT_FEATURES),
+              len(EDGE_FEATURES), len(EDGE_FEATURES))  # fmt: skip
+
+
 def local_neighbourhood(obs: torch.Tensor, n_uav: int, n_mt: int) -> Neighbourhood:
     """The ego graph of each agent built from its own observation only.
 
@@ -103,17 +130,18 @@ def local_neighbourhood(obs: torch.Tensor, n_uav: int, n_mt: int) -> Neighbourho
         graph depends on ``obs[..., i, :]`` alone.
     """
     k1 = n_uav - 1
-    own = obs[..., :8]
-    nb = obs[..., 8 : 8 + 4 * k1].reshape(*obs.shape[:-1], k1, 4)
-    mt = obs[..., 8 + 4 * k1 :].reshape(*obs.shape[:-1], n_mt, 7)
+    u, b, c = len(UAV_FEATURES), len(OBS_NEIGHBOUR_FEATURES), len(OBS_MT_FEATURES)
+    own = obs[..., :u]
+    nb = obs[..., u : u + b * k1].reshape(*obs.shape[:-1], k1, b)
+    mt = obs[..., u + b * k1 :].reshape(*obs.shape[:-1], n_mt, c)
     return Neighbourhood(
         self_x=own.unsqueeze(-2),
-        uav_x=nb[..., :1],
-        uav_e=nb[..., 1:4].unsqueeze(-3),
-        uav_mask=(nb[..., 0] > 0.5).unsqueeze(-2),
-        mt_x=mt[..., 4:5],
-        mt_e=torch.cat([mt[..., 1:4], mt[..., 5:7]], dim=-1).unsqueeze(-3),
-        mt_mask=(mt[..., 0] > 0.5).unsqueeze(-2),
+        uav_x=nb[..., _NB_NODE],
+        uav_e=nb[..., _NB_EDGE].unsqueeze(-3),
+        uav_mask=(nb[..., _NB_MASK] > 0.5).unsqueeze(-2),
+        mt_x=mt[..., _MT_NODE],
+        mt_e=mt[..., _MT_EDGE].unsqueeze(-3),
+        mt_mask=(mt[..., _MT_MASK] > 0.5).unsqueeze(-2),
     )
 
 

@@ -27,7 +27,7 @@ from uavopt.env.actions import FLIGHT_ENCODINGS, ActionLayout, flight_target
 from uavopt.env.observe import HeteroGraph
 
 from .config import AlgoConfig
-from .han import HANEncoder, global_neighbourhood, local_neighbourhood
+from .han import EGO_DIMS, GRAPH_DIMS, HANEncoder, global_neighbourhood, local_neighbourhood
 
 __all__ = [
     "GRAPH_FIELDS",
@@ -172,7 +172,7 @@ class Actor(nn.Module):
         self.enc: HANEncoder | None = None
         feat = dims.obs_dim
         if cfg.encoder == "han":
-            self.enc = HANEncoder(8, 1, 1, 3, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant)
+            self.enc = HANEncoder(*EGO_DIMS, cfg.han_dim, cfg.han_heads, cfg.han_variant)
             feat = cfg.han_dim + (dims.obs_dim if cfg.han_skip else 0)
         out = dims.act_dim * (2 if cfg.update == "sac" else 1)
         groups = 1 if cfg.share_params else dims.n_uav
@@ -207,7 +207,7 @@ class Critic(nn.Module):
         self.enc: HANEncoder | None = None
         feat = dims.state_dim
         if cfg.encoder == "han":
-            self.enc = HANEncoder(8, 8, 3, 5, 5, cfg.han_dim, cfg.han_heads, cfg.han_variant)
+            self.enc = HANEncoder(*GRAPH_DIMS, cfg.han_dim, cfg.han_heads, cfg.han_variant)
             feat = dims.n_uav * cfg.han_dim + (dims.state_dim if cfg.han_skip else 0)
         self.ensemble = 2 if cfg.twin else 1
         if cfg.afterstate:

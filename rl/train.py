@@ -39,7 +39,7 @@ import torch
 from uavopt import Scenario, policies
 from uavopt.env import BatchedEnv
 from uavopt.env.actions import FLIGHT_ENCODINGS
-from uavopt.env.observe import obs_dim, state_dim
+from uavopt.env.observe import graph_spec, obs_dim, state_dim
 from uavopt.io import note_saved, write_csv
 
 from .buffer import ReplayBuffer
@@ -152,16 +152,9 @@ def buffer_fields(
     f32 = torch.float32
     per: dict[str, tuple[tuple[int, ...], Any]] = {"obs": ((n, dims.obs_dim), f32)}
     if cfg.encoder == "han":
-        shapes = {
-            "uav_x": ((n, 8), f32),
-            "mt_x": ((m, 3), f32),
-            "mt_mask": ((m,), torch.bool),
-            "adj_uu": ((n, n), torch.bool),
-            "adj_mu": ((n, m), torch.bool),
-            "edge_uu": ((n, n, 5), f32),
-            "edge_mu": ((n, m, 5), f32),
-        }
-        per.update({k: shapes[k] for k in GRAPH_FIELDS})
+        kinds = {"float": f32, "bool": torch.bool}
+        spec = graph_spec(n, m)
+        per.update({k: (spec[k][0], kinds[spec[k][1]]) for k in GRAPH_FIELDS})
         if cfg.han_skip:
             per["state"] = ((dims.state_dim,), f32)
     else:

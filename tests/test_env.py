@@ -458,3 +458,36 @@ def test_graph_pads_to_m_max(n_mt):
     np.testing.assert_allclose(g.edge_mu[..., :n_mt, 3][ch.cover], ch.plos[ch.cover])
     with pytest.raises(ValueError, match="m_max=4 is smaller"):
         build_graph(sc, env.state, ch, np.zeros((4, 3, 3)), m_max=4)
+
+
+@pytest.mark.parametrize("m_max", [None, 14])
+def test_graph_spec_and_observation_blocks_match_what_is_built(m_max):
+    from uavopt.env.observe import (
+        OBS_MT_FEATURES,
+        OBS_NEIGHBOUR_FEATURES,
+        UAV_FEATURES,
+        HeteroGraph,
+        build_graph,
+        graph_spec,
+        obs_dim,
+        observe,
+    )
+
+    sc, state, ch, _raw = _setup("calibrated-v1", 5, batch=(4,))
+    vel = np.zeros((4, sc.n_uav, 3))
+    g = build_graph(sc, state, ch, vel, m_max=m_max)
+    spec = graph_spec(sc.n_uav, m_max or sc.n_mt)
+    assert tuple(spec) == HeteroGraph._fields
+    for name, (shape, kind) in spec.items():
+        x = getattr(g, name)
+        assert x.shape == (4, *shape), name
+        assert (x.dtype == bool) == (kind == "bool"), name
+    obs = observe(sc, state, ch, vel)
+    assert obs.shape == (4, sc.n_uav, obs_dim(sc))
+    # the MT blocks: mask first, then the named entries, zero where not covered
+    u, b, c = len(UAV_FEATURES), len(OBS_NEIGHBOUR_FEATURES), len(OBS_MT_FEATURES)
+    mt = obs[..., u + b * (sc.n_uav - 1) :].reshape(4, sc.n_uav, sc.n_mt, c)
+    np.testing.assert_array_equal(mt[..., OBS_MT_FEATURES.index("mask")], ch.cover)
+    task = mt[..., OBS_MT_FEATURES.index("task")]
+    want = np.where(ch.cover, state.task_bits[:, None, :] / sc.task_bits_max, 0.0)
+    np.testing.assert_allclose(task, want)

@@ -43,10 +43,13 @@ __all__ = [
     "EDGE_FEATURES",
     "GAIN_REF_DB",
     "MT_FEATURES",
+    "OBS_MT_FEATURES",
+    "OBS_NEIGHBOUR_FEATURES",
     "UAV_FEATURES",
     "HeteroGraph",
     "build_graph",
     "global_state",
+    "graph_spec",
     "obs_dim",
     "observe",
     "state_dim",
@@ -60,11 +63,19 @@ GAIN_REF_DB = -100.0
 UAV_FEATURES = ("x", "y", "z", "vx", "vy", "vz", "battery", "cpu")
 MT_FEATURES = ("x", "y", "task")
 EDGE_FEATURES = ("dx", "dy", "dz", "p_los", "gain")
+#: The entries of each other UAV's block in an agent's observation (index order).
+OBS_NEIGHBOUR_FEATURES = ("mask", "dx", "dy", "dz")
+#: The entries of each MT's block in an agent's observation (index order).
+OBS_MT_FEATURES = ("mask", "dx", "dy", "dz", "task", "gain", "p_los")
 
 
 def obs_dim(sc: Scenario) -> int:
     """Length of one agent's observation: 8 + 4 (N-1) + 7 M."""
-    return len(UAV_FEATURES) + 4 * (sc.n_uav - 1) + 7 * sc.n_mt
+    return (
+        len(UAV_FEATURES)
+        + len(OBS_NEIGHBOUR_FEATURES) * (sc.n_uav - 1)
+        + len(OBS_MT_FEATURES) * sc.n_mt
+    )
 
 
 def state_dim(sc: Scenario) -> int:
@@ -196,6 +207,22 @@ class HeteroGraph(NamedTuple):
     def to(self, device: Any = None) -> "HeteroGraph":
         """Every tensor on a backend (``None`` numpy, else a torch device)."""
         return HeteroGraph(*(bk.to_backend(x, device) for x in self))
+
+
+def graph_spec(n_uav: int, n_mt: int) -> dict[str, tuple[tuple[int, ...], str]]:
+    """The shape of each :class:`HeteroGraph` field for one sample (no batch axes)
+    and its kind, ``"float"`` or ``"bool"``, in field order: what a learner's replay
+    buffer and encoder are sized from (``n_mt`` is M_max where the graph is padded)."""
+    u, m, e = len(UAV_FEATURES), len(MT_FEATURES), len(EDGE_FEATURES)
+    return {
+        "uav_x": ((n_uav, u), "float"),
+        "mt_x": ((n_mt, m), "float"),
+        "mt_mask": ((n_mt,), "bool"),
+        "adj_uu": ((n_uav, n_uav), "bool"),
+        "adj_mu": ((n_uav, n_mt), "bool"),
+        "edge_uu": ((n_uav, n_uav, e), "float"),
+        "edge_mu": ((n_uav, n_mt, e), "float"),
+    }
 
 
 def build_graph(
