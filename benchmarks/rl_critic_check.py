@@ -56,7 +56,7 @@ from rl.train import as_tensors, dims_of, make_env  # noqa: E402
 def rollout(env, learner, cfg, dims, first: np.ndarray | None, slots: int, gamma: float):
     """Discounted return ``(B,)`` of ``slots`` slots from the environment's current
     state: ``first`` (actor-space actions) in the first slot if given, then π."""
-    out = env._output()
+    out = env.output()
     g = np.zeros(env.batch[0])
     for t in range(slots):
         if t == 0 and first is not None:
@@ -165,7 +165,7 @@ def main() -> None:
 
     st = env.state
     d_pi = decode_actions(sc, st, dims.to_env(torch.as_tensor(a_pi)).double().numpy(),
-                          env._channel, env.layout)  # fmt: skip
+                          env.channel, env.layout)  # fmt: skip
     rows = []
     for i in range(args.states):
         di = d_pi.index(i)

@@ -491,3 +491,21 @@ def test_graph_spec_and_observation_blocks_match_what_is_built(m_max):
     task = mt[..., OBS_MT_FEATURES.index("task")]
     want = np.where(ch.cover, state.task_bits[:, None, :] / sc.task_bits_max, 0.0)
     np.testing.assert_allclose(task, want)
+
+
+def test_batched_env_output_and_channel_are_the_current_slots():
+    from uavopt.env import BatchedEnv
+
+    sc = uavopt.load_scenario("calibrated-v1")
+    env = BatchedEnv(sc, num_envs=3, seed=4)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.output()
+    first = env.reset()
+    again = env.output()
+    np.testing.assert_array_equal(again.obs, first.obs)
+    np.testing.assert_array_equal(again.state, first.state)
+    raw = np.zeros((3, sc.n_uav, env.layout.dim))
+    stepped = env.step(raw)[0]
+    np.testing.assert_array_equal(env.output().obs, stepped.obs)
+    ch = uavopt.channel_state(sc, env.state.uav_pos, env.state.mt_pos)
+    np.testing.assert_array_equal(env.channel.cover, ch.cover)

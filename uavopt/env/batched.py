@@ -108,6 +108,18 @@ class BatchedEnv:
         self._velocity = bk.asfloat(np.zeros((*self.batch, self.n_agents, 3)), self._state.uav_pos)
         return self._output()
 
+    @property
+    def channel(self) -> Any:
+        """The current slot's :class:`uavopt.Channel` (after :meth:`reset`)."""
+        self.state  # noqa: B018 (raises before reset)
+        return self._channel
+
+    def output(self) -> EnvOutput:
+        """The current slot's :class:`EnvOutput` (observations, global state, graph),
+        as :meth:`reset` and :meth:`step` returned it; nothing advances."""
+        self.state  # noqa: B018 (raises before reset)
+        return self._output()
+
     def _output(self) -> EnvOutput:
         sc, st = self.scenario, self._state
         self._channel = channel_state(sc, st.uav_pos, st.mt_pos)
