@@ -18,12 +18,12 @@ from uavopt.env import (
     UavSemComEnv,
     action_dim,
     build_graph,
+    check_env,
     decode_actions,
     make,
     obs_dim,
     relaxed_actions,
 )
-from uavopt.testing import check_env
 
 torch = pytest.importorskip("torch")
 PRESETS = ["calibrated-v1", "paper-v1"]

@@ -13,6 +13,7 @@ from .actions import (
 from .batched import BatchedEnv, EnvOutput
 from .observe import HeteroGraph, build_graph, global_state, obs_dim, observe, state_dim
 from .parallel import ENVIRONMENTS, UavSemComEnv, make
+from .testing import check_env
 
 __all__ = [
     "ENVIRONMENTS",
@@ -25,6 +26,7 @@ __all__ = [
     "UavSemComEnv",
     "action_dim",
     "build_graph",
+    "check_env",
     "decode_actions",
     "encode_decision",
     "global_state",

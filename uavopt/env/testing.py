@@ -4,8 +4,8 @@ from typing import Any
 
 import numpy as np
 
-from . import backend as bk
-from .slot import check_decision
+from .. import backend as bk
+from ..slot import check_decision
 
 __all__ = ["check_env"]
 
@@ -61,8 +61,8 @@ def _check_parallel(env: Any, steps: int, seed: int) -> None:
 
 
 def _check_batched(env: Any, steps: int, seed: int) -> None:
-    from .env.observe import obs_dim, state_dim
-    from .env.parallel import OBS_BOUND
+    from .observe import obs_dim, state_dim
+    from .parallel import OBS_BOUND
 
     sc = env.scenario
     twin = env.fresh()
@@ -101,8 +101,8 @@ def check_env(env: Any, steps: int = 50, seed: int = 0) -> None:
     identical episodes over ``steps`` slots (the second one is ``env.fresh()``, a new
     environment of the same configuration). The environment is left reset.
     """
-    from .env.batched import BatchedEnv
-    from .env.parallel import UavSemComEnv
+    from .batched import BatchedEnv
+    from .parallel import UavSemComEnv
 
     if isinstance(env, UavSemComEnv):
         _check_parallel(env, steps, seed)
