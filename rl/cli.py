@@ -38,7 +38,7 @@ def _git_commit() -> str:
 
 
 def _device(flag: str) -> str:
-    from uavopt.cli import fail
+    from uavopt.clitools import fail
 
     if flag not in ("cpu", "cuda") and not flag.startswith("cuda:"):
         fail(f"--device must be cpu, cuda or cuda:N, got {flag!r}")
@@ -54,7 +54,7 @@ def _config_item(item: str) -> tuple[str, Any]:
     """``KEY=VALUE`` of ``--algo-set`` parsed with the type of the AlgoConfig field."""
     import dataclasses
 
-    from uavopt.cli import fail
+    from uavopt.clitools import fail
 
     from .config import AlgoConfig
 
@@ -78,7 +78,7 @@ def _config_item(item: str) -> tuple[str, Any]:
 
 
 def _cmd_train(args: argparse.Namespace) -> None:
-    from uavopt.cli import fail, output_dir, scenario_from_args
+    from uavopt.clitools import fail, output_dir, scenario_from_args
     from uavopt.io import parse_seeds
 
     from .config import ConfigError, get_config, train_overrides
@@ -166,7 +166,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     import torch
     from tqdm import tqdm
 
-    from uavopt.cli import (
+    from uavopt.clitools import (
         SCREEN_COLUMNS,
         episodes_from_args,
         fail,

@@ -41,7 +41,7 @@ def _table(sc: uavopt.Scenario, state: uavopt.State, dec: uavopt.Decision) -> li
 
 
 def _cmd(args: argparse.Namespace) -> None:
-    from uavopt.cli import fail, output_file, scenario_from_args
+    from uavopt.clitools import fail, output_file, scenario_from_args
 
     sc = scenario_from_args(args)
     if args.json:  # before the work: a bad path must not cost a solve

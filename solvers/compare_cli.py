@@ -46,7 +46,7 @@ def _methods(args: argparse.Namespace) -> list[str]:
     allowed = [*HEURISTICS, *SOLVERS, *shipped_policies()]
     bad = [m for m in chosen if m not in allowed]
     if bad:
-        from uavopt.cli import fail
+        from uavopt.clitools import fail
 
         fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(allowed)}")
     return chosen
@@ -89,7 +89,7 @@ def _plot(path, sc, horizon, summary, bound) -> None:
 
 
 def _cmd(args: argparse.Namespace) -> None:
-    from uavopt.cli import (
+    from uavopt.clitools import (
         cached_episodes,
         episodes_from_args,
         output_dir,

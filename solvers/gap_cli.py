@@ -40,7 +40,7 @@ SCREEN = ["seed", "policy_cost", "horizon_bound", "optimality_gap", "decision_ga
 
 def _policy(name: str, sc: uavopt.Scenario) -> tuple[Any, str]:
     """(policy, tag) of ``--policy``: a heuristic, or a learned policy (torch)."""
-    from uavopt.cli import fail
+    from uavopt.clitools import fail
 
     if name in uavopt.policies.POLICIES:
         return uavopt.policies.POLICIES[name], name
@@ -128,7 +128,7 @@ def _plot(path, sc, name, horizon, episodes, refs) -> None:
 
 
 def _cmd(args: argparse.Namespace) -> None:
-    from uavopt.cli import (
+    from uavopt.clitools import (
         cached_episodes,
         episodes_from_args,
         fail,

@@ -43,7 +43,7 @@ SCREEN = ["seed", "cost", "latency", "energy", "similarity", "sem_ok", "violatio
 
 
 def _options(args: argparse.Namespace) -> dict[str, Any]:
-    from uavopt.cli import fail
+    from uavopt.clitools import fail
 
     from .config import NSGA2Config, PlannerConfig
 
@@ -77,7 +77,7 @@ _FLAGS = {
 
 
 def _cmd(args: argparse.Namespace) -> None:
-    from uavopt.cli import (
+    from uavopt.clitools import (
         cached_episodes,
         episodes_from_args,
         output_dir,
