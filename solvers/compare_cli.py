@@ -17,7 +17,6 @@ episodes are kept and reused by the same command.
 import argparse
 import hashlib
 import json
-import time
 from typing import Any
 
 import numpy as np
@@ -25,11 +24,13 @@ import numpy as np
 import uavopt
 from uavopt.rollout import ci95
 
+from .episodes import SUMMARY_COLUMNS as COLUMNS
+from .episodes import episode_summary
+
 __all__ = ["register"]
 
 HEURISTICS = ("all-local", "greedy", "kmeans")
 SOLVERS = ("nsga2", "mpc", "planner")
-COLUMNS = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violations")
 
 
 def _methods(args: argparse.Namespace) -> list[str]:
@@ -50,22 +51,6 @@ def _methods(args: argparse.Namespace) -> list[str]:
 
         fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(allowed)}")
     return chosen
-
-
-def _run(sc, method, seed, horizon, options, progress) -> dict[str, Any]:
-    start = time.perf_counter()
-    if method in HEURISTICS or method in SOLVERS:
-        from .episodes import solve_episode
-
-        row, *_ = solve_episode(sc, method, seed, horizon, options, progress=progress)
-    else:
-        from rl.policy import load_policy
-        from uavopt.rollout import run_episode
-
-        row = run_episode(sc, load_policy(method), seed, horizon, progress=progress).summary
-    out = {"method": method, "seed": seed, **{k: float(row[k]) for k in COLUMNS}}
-    out["time"] = time.perf_counter() - start
-    return out
 
 
 def _plot(path, sc, horizon, summary, bound) -> None:
@@ -125,7 +110,7 @@ def _cmd(args: argparse.Namespace) -> None:
         ep_dir = out / "episodes" / f"{sc.name}_compare_{method}_{key}"
 
         def one(seed: int, progress: Any, method: str = method) -> dict[str, Any]:
-            return _run(sc, method, seed, horizon, options, progress)
+            return episode_summary(sc, method, seed, horizon, options, progress)
 
         rows += cached_episodes(ep_dir, seeds, horizon, one, desc=method, quiet=args.quiet)
     bounds = {s: horizon_lower_bound(sc, s, horizon).bound for s in seeds}

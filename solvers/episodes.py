@@ -13,7 +13,7 @@ from typing import Any
 import uavopt
 from uavopt.rollout import run_episode
 
-__all__ = ["METHODS", "solve_episode"]
+__all__ = ["METHODS", "SUMMARY_COLUMNS", "episode_summary", "solve_episode"]
 
 #: ``--method`` choices and what each is.
 METHODS = {
@@ -25,6 +25,41 @@ METHODS = {
     "mpc": "causal receding-horizon CasADi planner (MTs at constant velocity, mean "
     "tasks), completed slot by slot with solve_slot",
 }
+
+
+#: The per-episode numbers :func:`episode_summary` returns (besides method and seed).
+SUMMARY_COLUMNS = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violations")
+
+
+def episode_summary(
+    sc: uavopt.Scenario,
+    method: str,
+    seed: int,
+    horizon: int,
+    options: dict[str, Any],
+    progress: Any = None,
+) -> dict[str, Any]:
+    """One episode of a heuristic, a solver of :data:`METHODS` (with ``options`` as
+    :func:`solve_episode` takes them) or a learned policy (a shipped name or a
+    policy file, :func:`rl.policy.load_policy`), as ``{"method", "seed",
+    *SUMMARY_COLUMNS, "time" [s]}``: what ``uavopt compare`` and ``uavopt sweep``
+    tabulate.
+
+    Raises:
+        ValueError: a learned policy trained for another N or M than ``sc``'s.
+    """
+    start = time.perf_counter()
+    if method in METHODS or method in uavopt.policies.POLICIES:
+        row, *_ = solve_episode(sc, method, seed, horizon, options, progress=progress)
+    else:
+        from rl.policy import load_policy
+
+        policy = load_policy(method)
+        policy.check(sc)
+        row = run_episode(sc, policy, seed, horizon, progress=progress).summary
+    out = {"method": method, "seed": seed, **{k: float(row[k]) for k in SUMMARY_COLUMNS}}
+    out["time"] = time.perf_counter() - start
+    return out
 
 
 def solve_episode(

@@ -1,0 +1,240 @@
+"""Sweeps over scenario parameters: every method on every point and seed, resumable.
+
+A sweep varies one scenario parameter at a time around a base scenario (``n_mt`` over
+6, 8, …, 14; then ``bw_uav`` over its values; …). Each job, one (point, method,
+seed), is one episode of :func:`solvers.episodes.episode_summary`; its row is written
+atomically to its own JSON file under the sweep's folder, named by a hash of
+everything that determines it (the point's scenario, the method, the horizon, the
+solver options), so that a killed sweep resumes where it stopped, finished jobs are
+never recomputed, and two sweeps that differ in anything never write the same file.
+
+Backends run the same job function: ``"local"`` (a pool of ``workers`` processes on
+this machine; 1 runs in this process) and ``"ray"`` (tasks on a Ray cluster,
+``address`` or a local instance started for the sweep; the ``sweep`` extra,
+``pip install -e ".[sweep]"``). Rows are written by the calling process only.
+
+Learned policies are trained for one (N, M); a point whose scenario has another N or
+M is skipped for them (the skip is reported, never silent).
+"""
+
+import hashlib
+import json
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import uavopt
+from uavopt.io import atomic_write_text, read_json
+from uavopt.rollout import ci95
+
+from .episodes import SUMMARY_COLUMNS, episode_summary
+
+__all__ = ["BACKENDS", "Job", "SweepSpec", "run_sweep", "summarize_sweep", "sweep_jobs"]
+
+BACKENDS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """What a sweep runs.
+
+    Attributes:
+        base: the base scenario (every parameter not swept keeps its value).
+        params: ``{name: values}``, each a :class:`uavopt.Scenario` field swept on
+            its own around ``base`` (values as the field takes them).
+        methods: heuristics and solvers of :data:`solvers.episodes.METHODS` and
+            :data:`uavopt.policies.POLICIES`, or learned policies (shipped names or
+            policy files).
+        seeds: episode seeds of every point.
+        horizon: slots per episode (``None``: each point's scenario horizon).
+        options: the solvers' options (``nsga2``, ``planner``), as
+            :func:`solvers.episodes.solve_episode` takes them.
+    """
+
+    base: uavopt.Scenario
+    params: dict[str, tuple[Any, ...]]
+    methods: tuple[str, ...]
+    seeds: tuple[int, ...]
+    horizon: int | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def point(self, param: str, value: Any) -> uavopt.Scenario:
+        """The scenario of one point (raises :class:`uavopt.ScenarioError` naming the
+        field for a bad value)."""
+        return self.base.replace(**{param: value})
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode of a sweep: the point (``param`` = ``value``), method and seed."""
+
+    param: str
+    value: Any
+    method: str
+    seed: int
+    scenario: uavopt.Scenario
+    horizon: int
+    key: str  # hash of everything that determines the row
+
+    @property
+    def file(self) -> str:
+        """The job's file, relative to the sweep's folder."""
+        return f"jobs/{self.param}={self.value}/{self.method.replace('/', '_')}_{self.key}.json"
+
+
+def _learned_dims(method: str) -> tuple[int, int] | None:
+    """(N, M) a learned policy was trained for; None for heuristics and solvers."""
+    from .episodes import METHODS
+
+    if method in METHODS or method in uavopt.policies.POLICIES:
+        return None
+    from rl.policy import load_policy
+
+    pol = load_policy(method)
+    return pol.dims.n_uav, pol.dims.n_mt
+
+
+def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
+    """Every job of ``spec`` and the notes on what was skipped (learned policies at
+    points whose N or M they were not trained for)."""
+    opts = {k: repr(v) for k, v in sorted(spec.options.items())}
+    dims = {m: _learned_dims(m) for m in spec.methods}
+    jobs, notes = [], []
+    for param, values in spec.params.items():
+        for value in values:
+            sc = spec.point(param, value)
+            horizon = sc.horizon if spec.horizon is None else int(spec.horizon)
+            for method in spec.methods:
+                want = dims[method]
+                if want is not None and want != (sc.n_uav, sc.n_mt):
+                    notes.append(f"{method} skipped at {param}={value}: trained for "
+                                 f"N={want[0]}, M={want[1]}")  # fmt: skip
+                    continue
+                for seed in spec.seeds:
+                    ident = [sc.to_dict(), method, int(seed), horizon, opts]
+                    key = hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()
+                    key = f"seed{int(seed)}_{key[:12]}"
+                    jobs.append(Job(param, value, method, int(seed), sc, horizon, key))
+    return jobs, notes
+
+
+def _run_job(sc: uavopt.Scenario, method: str, seed: int, horizon: int, options: dict) -> dict:
+    """The job function every backend runs (module level: picklable)."""
+    return episode_summary(sc, method, seed, horizon, options)
+
+
+def _write(out: Path, job: Job, row: dict[str, Any]) -> dict[str, Any]:
+    row = {"param": job.param, "value": job.value, **row, "scenario": job.scenario.name}
+    path = out / job.file
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(row, sort_keys=True))
+    return row
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out: Path,
+    backend: str = "local",
+    workers: int = 1,
+    address: str | None = None,
+    progress: Callable[[Job, dict[str, Any]], None] | None = None,
+) -> tuple[list[dict[str, Any]], list[str]]:
+    """Run every job of ``spec`` not finished yet under ``out``; returns every job's
+    row (finished before or now, in job order) and the skip notes.
+
+    Args:
+        out: the sweep's folder (created); each finished job has its file there.
+        backend: ``"local"`` or ``"ray"`` (:data:`BACKENDS`).
+        workers: local processes (1: in this process), or the CPUs of the local
+            Ray instance started when ``address`` is None.
+        address: a running Ray cluster's address (``ray.init(address=...)``).
+        progress: called in this process after each job that ran now.
+
+    Raises:
+        ValueError: an unknown backend or workers < 1; ImportError (with the pip
+            command) for ``"ray"`` without Ray.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    out = Path(out)
+    jobs, notes = sweep_jobs(spec)
+    done: dict[str, dict[str, Any]] = {}
+    todo = []
+    for job in jobs:
+        path = out / job.file
+        if path.exists():
+            done[job.key + job.file] = read_json(path)
+        else:
+            todo.append(job)
+
+    def finish(job: Job, row: dict[str, Any]) -> None:
+        done[job.key + job.file] = _write(out, job, row)
+        if progress is not None:
+            progress(job, done[job.key + job.file])
+
+    args = [(j.scenario, j.method, j.seed, j.horizon, spec.options) for j in todo]
+    if backend == "ray":
+        _run_ray(todo, args, finish, workers, address)
+    elif workers == 1 or len(todo) <= 1:
+        for job, a in zip(todo, args, strict=True):
+            finish(job, _run_job(*a))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        # spawn: the workers start clean (no forked torch or thread-pool state)
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_run_job, *a): job for job, a in zip(todo, args, strict=True)}
+            for fut in as_completed(futures):
+                finish(futures[fut], fut.result())
+    return [done[j.key + j.file] for j in jobs], notes
+
+
+def _run_ray(todo: list[Job], args: list[tuple], finish: Callable, workers: int,
+             address: str | None) -> None:  # fmt: skip
+    try:
+        import ray
+    except ImportError:
+        raise ImportError(
+            "--backend ray needs Ray: pip install -e '.[sweep]' (or pip install ray)"
+        ) from None
+    started = not ray.is_initialized()
+    if started:
+        if address is None:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(_run_job)
+        pending = {remote.remote(*a): job for job, a in zip(todo, args, strict=True)}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                finish(pending.pop(ref), ray.get(ref))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def summarize_sweep(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean and 95 % confidence half-width (Student t over seeds) of every
+    :data:`~solvers.episodes.SUMMARY_COLUMNS` entry and the wall time, per (param,
+    value, method), in the order first seen."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["param"], r["value"], r["method"]), []).append(r)
+    out = []
+    for (param, value, method), mine in groups.items():
+        entry: dict[str, Any] = {"param": param, "value": value, "method": method,
+                                 "seeds": len(mine)}  # fmt: skip
+        for col in (*SUMMARY_COLUMNS, "time"):
+            vals = np.array([r[col] for r in mine], float)
+            entry[col] = float(vals.mean())
+            entry[f"{col}_ci95"] = ci95(vals)
+        out.append(entry)
+    return out

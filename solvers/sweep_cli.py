@@ -1,0 +1,182 @@
+"""``uavopt sweep``: every method over scenario parameters, one figure per parameter.
+
+    uavopt sweep --param n_mt=6,8,10,12,14 --param bw_uav=5e6,1e7,2e7 --seeds 0-2 \\
+        --methods all-local,greedy,kmeans --out results/
+    uavopt sweep --quick                     # n_mt 6,10,14, 30 slots, seeds 0-2
+
+Each ``--param NAME=V1,V2,...`` is swept on its own around the scenario (``--scenario``,
+``--set``); every (point, method, seed) is one episode (:mod:`solvers.sweep`), written
+to its own file as soon as it ends, so an interrupted sweep resumes with the same
+command. ``--backend ray`` runs the episodes as Ray tasks (``--address`` of a cluster,
+else a local instance of ``--workers`` CPUs). Writes ``<scenario>_sweep_<id>.csv`` (one
+row per episode), ``..._summary.csv`` (mean ± 95 % CI per point and method) and one
+``..._<param>.png`` per swept parameter.
+"""
+
+import argparse
+import time
+from typing import Any
+
+import uavopt
+
+__all__ = ["register"]
+
+#: What ``--quick`` sweeps: M over three values, 30 slots, two seeds, the heuristics.
+QUICK = {"params": "n_mt=6,10,14", "seeds": "0-2", "horizon": 30,
+         "methods": "all-local,greedy,kmeans"}  # fmt: skip
+METRICS = ("return", "latency", "similarity", "energy")
+
+
+def _values(text: str) -> tuple[str, tuple[Any, ...]]:
+    """``"n_mt=6,8,10"`` -> ("n_mt", (6, 8, 10)), each value read as TOML."""
+    from uavopt.clitools import _parse_set, fail
+
+    name, sep, raw = text.partition("=")
+    if not sep or not name.strip() or not raw.strip():
+        fail(f"--param takes NAME=V1,V2,..., got {text!r}")
+    vals = tuple(_parse_set([f"{name}={v}"])[name.strip()] for v in raw.split(",") if v.strip())
+    return name.strip(), vals
+
+
+def _plot(path, param: str, summary: list[dict[str, Any]], title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.2 * len(METRICS), 3.0))
+    methods = list(dict.fromkeys(e["method"] for e in summary))
+    for ax, col in zip(axes, METRICS, strict=True):
+        for i, method in enumerate(methods):
+            mine = [e for e in summary if e["method"] == method]
+            x = [e["value"] for e in mine]
+            ax.errorbar(x, [e[col] for e in mine], yerr=[e[f"{col}_ci95"] for e in mine],
+                        marker="o", ms=3, capsize=2, label=method, color=f"C{i}")  # fmt: skip
+        ax.set_xlabel(param)
+        ax.set_title(col, fontsize=9)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _cmd(args: argparse.Namespace) -> None:
+    from uavopt.clitools import fail, output_dir, run_name, scenario_from_args
+    from uavopt.io import format_table, parse_seeds, write_csv
+    from uavopt.scenario import ScenarioError
+
+    from .config import NSGA2Config, PlannerConfig
+    from .episodes import METHODS
+    from .sweep import SweepSpec, run_sweep, summarize_sweep
+
+    if args.quick:
+        args.param = args.param or [QUICK["params"]]
+        args.seeds = args.seeds or QUICK["seeds"]
+        args.horizon = args.horizon or QUICK["horizon"]
+        args.methods = args.methods or QUICK["methods"]
+    if not args.param:
+        fail("--param NAME=V1,V2,... is required (or --quick)")
+    base = scenario_from_args(args)
+    params = dict(_values(p) for p in args.param)
+    try:
+        seeds = tuple(parse_seeds(args.seeds or "0-2"))
+    except ValueError as exc:
+        fail(f"--seeds: {exc}")
+    methods = tuple(m for m in (args.methods or "all-local,greedy,kmeans").split(",") if m)
+    from rl.policy import shipped_policies
+
+    known = [*METHODS, *uavopt.policies.POLICIES, *shipped_policies()]
+    bad = [m for m in methods if m not in known and not m.endswith(".pt")]
+    if bad:
+        fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)} "
+             "or a policy .pt file")  # fmt: skip
+    if args.horizon is not None and args.horizon < 1:
+        fail(f"--horizon must be >= 1, got {args.horizon}")
+    if args.workers < 1:
+        fail(f"--workers must be >= 1, got {args.workers}")
+    options = {"nsga2": NSGA2Config(pop_size=20, n_gen=10) if args.quick else NSGA2Config(),
+               "planner": PlannerConfig()}  # fmt: skip
+    spec = SweepSpec(base, params, methods, seeds, args.horizon, options)
+    try:
+        for name, vals in params.items():
+            for v in vals:
+                spec.point(name, v)
+    except ScenarioError as exc:
+        fail(f"--param: {exc}")
+    out = output_dir(args.out)
+    stem = run_name(f"{base.name}_sweep", base.to_dict(), params, methods, seeds, args.horizon)
+    folder = out / "sweeps" / stem
+    start = time.perf_counter()
+    count = [0]
+
+    def progress(job: Any, row: dict[str, Any]) -> None:
+        count[0] += 1
+        if not args.quiet:
+            print(f"  {job.param}={job.value} {job.method} seed {job.seed}: return "
+                  f"{row['return']:.4g} ({row['time']:.1f} s)", flush=True)  # fmt: skip
+
+    if not args.quiet:
+        print(f"sweep of {sc_text(base, params)}: {', '.join(methods)}; seeds "
+              f"{args.seeds or '0-2'}; backend {args.backend}, {args.workers} worker(s); "
+              f"files in {folder}")  # fmt: skip
+    try:
+        rows, notes = run_sweep(spec, folder, args.backend, args.workers, args.address, progress)
+    except ImportError as exc:
+        fail(str(exc))
+    for note in notes:
+        print(f"note: {note}")
+    summary = summarize_sweep(rows)
+    write_csv(out / f"{stem}.csv", rows)
+    write_csv(out / f"{stem}_summary.csv", summary)
+    pngs = []
+    for name in params:
+        png = out / f"{stem}_{name}.png"
+        horizon = args.horizon or base.horizon
+        title = f"{base.name}: {name} swept, {horizon} slots, {len(seeds)} seeds, mean ± 95 % CI"
+        _plot(png, name, [e for e in summary if e["param"] == name], title)
+        pngs.append(png)
+    if not args.quiet:
+        shown = [{"param": e["param"], "value": e["value"], "method": e["method"],
+                  **{c: f"{e[c]:.4g} ± {e[c + '_ci95']:.2g}" for c in METRICS}}
+                 for e in summary]  # fmt: skip
+        print(format_table(shown))
+        print(f"{count[0]} episodes run now, {len(rows) - count[0]} reused; "
+              f"{time.perf_counter() - start:.1f} s")  # fmt: skip
+    for path in (out / f"{stem}.csv", out / f"{stem}_summary.csv", *pngs):
+        print(f"wrote {path}")
+
+
+def sc_text(base: uavopt.Scenario, params: dict[str, tuple[Any, ...]]) -> str:
+    """``calibrated-v1 (n_mt: 6, 10, 14)``."""
+    swept = "; ".join(f"{k}: {', '.join(map(str, v))}" for k, v in params.items())
+    return f"{base.name} ({swept})"
+
+
+def register(sub: Any) -> None:
+    """Add ``sweep`` to the ``uavopt`` command's subparsers."""
+    from .sweep import BACKENDS
+
+    p = sub.add_parser(
+        "sweep",
+        help="every method over scenario parameters (resumable; local processes or Ray)",
+        description=__doc__.split("\n\n")[2],
+    )
+    p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    p.add_argument("--param", action="append", metavar="NAME=V1,V2,...",
+                   help="a parameter and its values, swept on its own (repeatable)")  # fmt: skip
+    p.add_argument("--seeds", help="N, A-B or a comma list (default 0-2)")
+    p.add_argument("--horizon", type=int, help="slots per episode (default T; --quick 30)")
+    p.add_argument("--methods", help="comma list of heuristics, solvers and learned "
+                   "policies (default all-local,greedy,kmeans)")  # fmt: skip
+    p.add_argument("--backend", choices=BACKENDS, default="local",
+                   help="local processes (default) or Ray tasks")  # fmt: skip
+    p.add_argument("--workers", type=int, default=2,
+                   help="local processes or a local Ray instance's CPUs (default 2)")  # fmt: skip
+    p.add_argument("--address", help="a running Ray cluster's address (--backend ray)")
+    p.add_argument("--quick", action="store_true",
+                   help="n_mt 6,10,14, 30 slots, seeds 0-2, the heuristics")  # fmt: skip
+    p.add_argument("--out", default="results", help="output folder (default results/)")
+    p.add_argument("--quiet", action="store_true", help="no table, no per-episode lines")
+    p.set_defaults(func=_cmd)

@@ -1,0 +1,110 @@
+"""Sweeps (solvers/sweep.py, ``uavopt sweep``): rows, resumption, identity, backends."""
+
+import json
+
+import numpy as np
+import pytest
+
+import uavopt
+from solvers.episodes import episode_summary
+from solvers.sweep import SweepSpec, run_sweep, summarize_sweep, sweep_jobs
+from uavopt.cli import main
+
+SC = uavopt.load_scenario("calibrated-v1")
+
+
+def _spec(**kw):
+    base = dict(base=SC, params={"n_mt": (6, 8)}, methods=("greedy", "kmeans"), seeds=(0, 1),
+                horizon=5)  # fmt: skip
+    return SweepSpec(**{**base, **kw})
+
+
+def test_sweep_rows_are_the_episodes_and_the_summary_their_mean(tmp_path):
+    rows, notes = run_sweep(_spec(), tmp_path, workers=2)
+    assert notes == [] and len(rows) == 2 * 2 * 2
+    for r in rows:
+        sc = SC.replace(n_mt=r["value"])
+        want = episode_summary(sc, r["method"], r["seed"], 5, {})
+        assert r["return"] == want["return"] and r["latency"] == want["latency"]
+    summary = summarize_sweep(rows)
+    assert len(summary) == 4 and all(e["seeds"] == 2 for e in summary)
+    e = next(e for e in summary if e["value"] == 8 and e["method"] == "kmeans")
+    mine = [r["return"] for r in rows if r["value"] == 8 and r["method"] == "kmeans"]
+    assert e["return"] == pytest.approx(np.mean(mine)) and e["return_ci95"] > 0
+
+
+def test_a_sweep_resumes_and_different_sweeps_never_share_a_file(tmp_path):
+    spec = _spec()
+    rows, _ = run_sweep(spec, tmp_path)
+    jobs, _ = sweep_jobs(spec)
+    files = [tmp_path / j.file for j in jobs]
+    assert all(f.exists() for f in files)
+    stamps = {f: f.stat().st_mtime_ns for f in files}
+    files[3].unlink()  # as if killed before this job ended
+    ran = []
+    again, _ = run_sweep(spec, tmp_path, progress=lambda job, row: ran.append(job))
+    assert [j.file for j in ran] == [jobs[3].file]
+    assert all(f.stat().st_mtime_ns == stamps[f] for f in files if f != files[3])
+
+    def no_time(rs):
+        return [{k: v for k, v in r.items() if k != "time"} for r in rs]
+
+    assert no_time(again) == no_time(rows)  # nothing finished is lost or changed
+    assert json.loads(files[3].read_text())["return"] == rows[3]["return"]
+    # anything that changes a row changes its file: the horizon, the scenario
+    for other in (_spec(horizon=6), _spec(base=SC.replace(bw_uav=2 * SC.bw_uav))):
+        theirs = {j.file for j in sweep_jobs(other)[0]}
+        assert not theirs & {j.file for j in jobs}
+
+
+def test_learned_policies_are_skipped_where_their_m_differs(tmp_path):
+    from rl.policy import shipped_policies
+
+    name = shipped_policies()[0]
+    spec = _spec(params={"n_mt": (6, 10)}, methods=("kmeans", name), seeds=(0,), horizon=3)
+    rows, notes = run_sweep(spec, tmp_path)
+    assert notes == [f"{name} skipped at n_mt=6: trained for N=3, M=10"]
+    assert sorted((r["value"], r["method"]) for r in rows) == sorted(
+        [(6, "kmeans"), (10, "kmeans"), (10, name)]
+    )
+
+
+def test_the_ray_backend_gives_the_local_rows(tmp_path):
+    pytest.importorskip("ray")
+    spec = _spec(params={"n_mt": (6,)}, seeds=(0, 1), horizon=4)
+    local, _ = run_sweep(spec, tmp_path / "local")
+    remote, _ = run_sweep(spec, tmp_path / "ray", backend="ray", workers=2)
+    strip = [{k: v for k, v in r.items() if k != "time"} for r in local]
+    assert [{k: v for k, v in r.items() if k != "time"} for r in remote] == strip
+
+
+def test_cli_sweep_writes_tables_and_a_figure_per_parameter(tmp_path, capsys):
+    main(["sweep", "--param", "n_mt=6,8", "--param", "delta_th=0.7,0.8", "--seeds", "0",
+          "--horizon", "3", "--methods", "kmeans", "--workers", "1",
+          "--out", str(tmp_path)])  # fmt: skip
+    out = capsys.readouterr().out
+    assert "4 episodes run now, 0 reused" in out
+    assert len(list(tmp_path.glob("*_n_mt.png"))) == 1
+    assert len(list(tmp_path.glob("*_delta_th.png"))) == 1
+    assert len(list(tmp_path.glob("*_summary.csv"))) == 1
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["--param", "n_mtt=6,8"], ["n_mtt", "unknown"]),
+        (["--param", "n_mt=0,8"], ["n_mt"]),
+        (["--param", "n_mt"], ["--param takes NAME=V1,V2"]),
+        (["--param", "n_mt=6", "--methods", "kmeanz"], ["--methods", "kmeanz"]),
+        (["--param", "n_mt=6", "--workers", "0"], ["--workers"]),
+        ([], ["--param"]),
+    ],
+)
+def test_cli_sweep_bad_input_is_a_one_line_error(argv, words, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["sweep", *argv, "--out", str(tmp_path)])
+    assert exc.value.code != 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    for w in words:
+        assert w in err
