@@ -9,8 +9,9 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.p
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
-def test_notebook_runs_quick(path, monkeypatch, capsys):
+def test_notebook_runs_quick(path, monkeypatch, capsys, tmp_path):
     monkeypatch.setenv("UAVOPT_QUICK", "1")
+    monkeypatch.setenv("UAVOPT_OUT", str(tmp_path))
     runpy.run_path(str(path), run_name="__main__")
     assert "cost" in capsys.readouterr().out
 
@@ -33,3 +34,40 @@ def test_notebook_runs_as_jupyter_runs_it(path, monkeypatch, capsys, tmp_path):
     for source in code:
         exec(compile(source, str(path), "exec"), scope)
     assert "cost" in capsys.readouterr().out
+
+
+IPYNB = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
+
+
+def test_every_notebook_source_has_its_paired_ipynb_in_sync():
+    """Each ``.py`` source has its ``.ipynb`` beside it with the same cells (jupytext
+    pairing; ``jupytext --sync notebooks/*.ipynb`` after editing either)."""
+    jupytext = pytest.importorskip("jupytext")
+    assert [p.stem for p in IPYNB] == [p.stem for p in NOTEBOOKS]
+    for py, nb in zip(NOTEBOOKS, IPYNB, strict=True):
+        a, b = jupytext.read(str(py)), jupytext.read(str(nb))
+        assert [(c.cell_type, c.source) for c in a.cells] == [
+            (c.cell_type, c.source) for c in b.cells
+        ], py.name
+
+
+@pytest.mark.parametrize("path", IPYNB, ids=lambda p: p.name)
+def test_ipynb_executes_in_a_kernel(path, monkeypatch, tmp_path):
+    """The notebook as Jupyter runs it: every cell in a fresh IPython kernel (nbclient),
+    on the quick budget, writing nothing into the repository; a cell that raises
+    fails the test."""
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    monkeypatch.setenv("UAVOPT_QUICK", "1")
+    monkeypatch.setenv("UAVOPT_OUT", str(tmp_path))
+    nb = nbformat.read(str(path), as_version=4)
+    before = sorted(path.parent.iterdir())
+    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                                     resources={"metadata": {"path": str(tmp_path)}})  # fmt: skip
+    client.execute()
+    text = "".join(
+        o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
+    )
+    assert "cost" in text
+    assert sorted(path.parent.iterdir()) == before, "the notebook wrote into notebooks/"

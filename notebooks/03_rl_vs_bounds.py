@@ -1,12 +1,24 @@
+# ---
+# jupyter:
+#   jupytext:
+#     cell_metadata_filter: -all
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+# ---
+
 # %% [markdown]
-# # How far is a learned policy from optimal?
+# # 03 · RL against the bounds: how far is a learned policy from optimal?
 #
 # A paired notebook source (percent format: open it in Jupyter with jupytext, which
-# the `dev` extra installs, or run it as a script: `python notebooks/optimality_gap.py`).
+# the `dev` extra installs, or run it as a script: `python notebooks/03_rl_vs_bounds.py`).
 # With `UAVOPT_QUICK=1` it runs on a tiny budget (the test suite runs it that way);
 # without, at paper scale (calibrated-v1, 200 slots, seeds 0-2, several minutes on a
 # laptop). Its figure goes to `$UAVOPT_OUT` (default `results/`), never over the
-# tracked `notebooks/optimality_gap.png`.
+# tracked `notebooks/03_rl_vs_bounds.png`.
 #
 # Two measurements, both from `uavopt.step` only:
 #
@@ -17,6 +29,8 @@
 #    slot, the exact slot solver's optimum and lower bound at the policy's positions
 #    and flight (`solvers.gap.slot_gaps`). The gap says how much of the policy's cost
 #    is offloading and allocation that a solver would have done better.
+# 3. **What the HAN attends to**: the learned policy's attention weights over the
+#    MTs and the other UAVs, and its meta-path weights β, in one slot.
 
 # %%
 import os
@@ -95,6 +109,49 @@ if not QUICK:
     ax.set_title(f"{sc.name}, {HORIZON} slots, seeds {SEEDS}", fontsize=9)
     fig.tight_layout()
     OUT.mkdir(parents=True, exist_ok=True)
-    out = OUT / "optimality_gap.png"
+    out = OUT / "03_rl_vs_bounds.png"
     fig.savefig(out, dpi=120)
     print(f"wrote {out}")
+
+
+# %% [markdown]
+# ## 3. The HAN's attention in one slot
+#
+# Each agent encodes its ego graph (its covered MTs and linked UAVs, from its own
+# observation) with node-level attention per meta-path and semantic attention β over
+# the two meta-paths (MT-UAV, UAV-UAV). The heatmap shows, per agent, the weight of
+# each MT (mean over heads; 0 where not covered).
+
+# %%
+import torch  # noqa: E402
+
+from rl.han import local_neighbourhood  # noqa: E402
+from uavopt.env.observe import observe  # noqa: E402
+from uavopt.rollout import state_after  # noqa: E402
+
+pol = load_policy(POLICY)
+st = state_after(sc, uavopt.policies.kmeans_hover, 0, 10)
+ch = uavopt.channel_state(sc, st.uav_pos, st.mt_pos)
+obs = torch.as_tensor(observe(sc, st, ch, np.zeros((sc.n_uav, 3))), dtype=torch.float32)
+with torch.no_grad():
+    _, att = pol.actor.enc(local_neighbourhood(obs, sc.n_uav, sc.n_mt), return_attention=True)
+mt_att = att["node"]["mu"][:, 0, :-1, :].mean(-1).numpy()  # (N agents, M MTs)
+beta = att["semantic"].reshape(sc.n_uav, -1).numpy()
+print("meta-path weights β per agent (UAV-UAV, MT-UAV):")
+print(np.round(beta, 3))
+import matplotlib  # noqa: E402
+
+if "ipykernel" not in sys.modules:
+    matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+fig, ax = plt.subplots(figsize=(6.4, 2.2))
+im = ax.imshow(mt_att, cmap="viridis", aspect="auto")
+ax.set_xlabel("MT")
+ax.set_ylabel("agent (UAV)")
+ax.set_yticks(range(sc.n_uav))
+fig.colorbar(im, ax=ax, label="attention")
+fig.tight_layout()
+OUT.mkdir(parents=True, exist_ok=True)
+fig.savefig(OUT / "03_attention.png", dpi=110)
+print(f"wrote {OUT / '03_attention.png'}")
