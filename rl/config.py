@@ -17,6 +17,9 @@ run and saved policy:
 A preset also sets training fields (:class:`TrainConfig`, re-exported by
 :mod:`rl.train`: environments,
 updates per iteration, warm-up); :func:`train_overrides` returns them.
+
+Most of this module's 520 lines are the documented fields and the reasons of the
+presets' values.
 """
 
 import dataclasses

@@ -26,6 +26,9 @@ Variants (:data:`VARIANTS`), configurations of the same module:
   zero-padded to a common width), UAV and MT neighbours as one node type and one
   relation (a single attention over their union), hence nothing to fuse.
 - ``"no-fusion"`` (w/o semantic fusion): as ``"full"`` but β fixed to 1/P.
+
+The encoder, its ablations and the packing of its inputs stay together (about 440
+lines): they share one batched attention.
 """
 
 from typing import Any, NamedTuple

@@ -10,6 +10,9 @@ output depends on ``obs[..., i, :]`` alone); :class:`Critic` reads the global st
 (or the slot graph) and the joint action. With one team reward for every agent
 (SPEC §9) the agents' centralised critics estimate the same value, so one (twin)
 critic serves all of them.
+
+About 590 lines: the actors, the critics, the squashing of actions and the
+priors' losses all read the same action layout.
 """
 
 import itertools

@@ -23,6 +23,9 @@ With ``TrainConfig.tensorboard`` (``uavopt train --tensorboard``; the optional e
 ``tensorboard``), TensorBoard events go to ``tb/`` beside the CSV files: ``train/*``
 per finished training episode (return, similarity, latency and the losses) and
 ``eval/*`` per evaluation (every column of ``eval.csv``), at the environment step.
+
+About 520 lines: the training loop, its evaluations and its exact-resume
+checkpoints read the same run state.
 """
 
 import dataclasses

@@ -24,6 +24,9 @@ Two exact methods:
 
 The returned cost is C(t) evaluated by :func:`uavopt.evaluate_slot` at the resulting
 decision; no physics is re-typed here.
+
+About 570 lines: the KKT solution, its battery variant and the Clarabel
+cross-check stay together; the tests compare them entry by entry.
 """
 
 import warnings

@@ -40,6 +40,9 @@ scaled to O(1): without that scaling MUMPS' pivoting made each iteration ~15× s
 Migration is not part of the relaxed program (it would add N²M variables per slot
 for a term that the completion step optimises exactly anyway); the completion
 chooses it.
+
+The drivers stay together (about 480 lines): the clairvoyant plan, MPC and the
+guard share the completion and the exogenous draws.
 """
 
 import json

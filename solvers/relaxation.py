@@ -1,6 +1,6 @@
 """The perspective relaxation of one slot as a conic program handed to Clarabel directly.
 
-The relaxation is the one :func:`solvers.slot._relaxation` states in cvxpy (the
+The relaxation is the one :func:`relaxation_cvxpy` states in cvxpy (the
 reference the tests compare with, and the fallback): relaxed options y ∈ [0, 1] per MT
 (local, or served by s and executed at k), the uplink, A2A and CPU shares x, z, φ, and
 every share-dependent term of C(t) in perspective form,
@@ -24,23 +24,46 @@ after making ``z`` exactly dual feasible, in the manner of Neumaier and Shcherbi
 (2004, "Safe bounds in linear and mixed-integer linear programming"), extended to the
 second-order cones (:func:`certified_bound`). Infeasibility is decided exactly by a
 linear test, never from a solver status (:func:`similarity_reachable`).
+
+:func:`solve_relaxation` is what :func:`solvers.solve_slot` calls (the conic form,
+with the cvxpy statement :func:`relaxation_cvxpy` as its uncertified fallback). The
+module holds both forms and the certificate together (about 550 lines) because the
+tests compare them with each other.
 """
 
 import time
 import warnings
+from functools import lru_cache
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from uavopt import Scenario
+
+from .allocation import CLARABEL_LEVELS
+from .slot_problem import all_options
+
 __all__ = [
+    "RELAXATION_LEVELS",
     "Relaxed",
     "certified_bound",
     "certified_costs",
     "conic_relaxation",
+    "relaxation_cvxpy",
     "similarity_reachable",
+    "solve_relaxation",
+    "solve_relaxation_cvxpy",
 ]
 
 _EPS = np.finfo(float).eps
+
+#: Clarabel tolerances of the relaxations, tried in turn: a bound accurate to 1e-9
+#: (absolute, C(t) is O(0.1)) is ample for the solver's default gap of 1e-6, and
+#: saves interior-point iterations over the allocation's 1e-10.
+RELAXATION_LEVELS = tuple(
+    {**level, "tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol}
+    for level, tol in zip(CLARABEL_LEVELS, (1e-9, 1e-8, 1e-7), strict=True)
+)
 
 _STATUS = {
     "Solved": "optimal",
@@ -402,3 +425,147 @@ def conic_relaxation(
     reduced = np.where(asked, np.inf, np.nan)  # asked for, yet left out: infeasible
     reduced[mt, col] = lo[:n_w]
     return Relaxed(status, bound, y, reduced)
+
+
+# -- the relaxation as the solvers call it, and its cvxpy statement ----------------
+
+
+@lru_cache(maxsize=8)
+def relaxation_cvxpy(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    """The perspective relaxation as a DPP problem, built once per (N, M)."""
+    import cvxpy as cp
+
+    y = cp.Variable((m, n * n), nonneg=True, name="y")  # option (n, k) at column n*N + k
+    y_loc = cp.Variable(m, nonneg=True, name="y_loc")
+    x = cp.Variable((m, n), nonneg=True, name="x")
+    z = cp.Variable((m, n), nonneg=True, name="z")
+    phi = cp.Variable((m, n), nonneg=True, name="phi")
+    p = {
+        "allowed": cp.Parameter((m, n * n), nonneg=True),
+        "allow_loc": cp.Parameter(m, nonneg=True),
+        "sqrt_a": cp.Parameter((m, n), nonneg=True),
+        "sqrt_b": cp.Parameter((m, n * n), nonneg=True),
+        "sqrt_c": cp.Parameter(m, nonneg=True),
+        "sqrt_e": cp.Parameter(m, nonneg=True),
+        "lin_loc": cp.Parameter(m),
+        "lin_off": cp.Parameter((m, n)),
+        "delta": cp.Parameter((m, n), nonneg=True),
+        "delta_th": cp.Parameter(nonneg=True),
+    }
+    serve = np.zeros((n * n, n))  # y @ serve -> I (M, N): served by n
+    execute = np.zeros((n * n, n))  # y @ execute -> E (M, N): executed at k
+    for s in range(n):
+        for k in range(n):
+            serve[s * n + k, s] = 1.0
+            execute[s * n + k, k] = 1.0
+    big_i = y @ serve
+    big_e = y @ execute
+    terms = [p["lin_loc"] @ y_loc, cp.sum(cp.multiply(p["lin_off"], big_i))]
+    for i in range(m):
+        for s in range(n):
+            terms.append(cp.quad_over_lin(p["sqrt_a"][i, s] * big_i[i, s], x[i, s]))
+            mig = [p["sqrt_b"][i, s * n + k] * y[i, s * n + k] for k in range(n) if k != s]
+            if mig:
+                terms.append(cp.quad_over_lin(cp.sum(cp.hstack(mig)), z[i, s]))
+        for k in range(n):
+            terms.append(cp.quad_over_lin(p["sqrt_c"][i] * big_e[i, k], phi[i, k]))
+            terms.append(cp.quad_over_lin(p["sqrt_e"][i] * phi[i, k], big_e[i, k]))
+    cons = [
+        y <= p["allowed"],
+        y_loc <= p["allow_loc"],
+        cp.sum(y, axis=1) + y_loc == 1,
+        cp.sum(x, axis=0) <= 1,
+        cp.sum(z, axis=0) <= 1,
+        cp.sum(phi, axis=0) <= 1,
+        x <= big_i,
+        phi <= big_e,
+        cp.sum(cp.multiply(p["delta"], big_i)) >= m * p["delta_th"],
+    ]
+    prob = cp.Problem(cp.Minimize(cp.sum(cp.hstack(terms))), cons)
+    assert prob.is_dpp()
+    # cvxpy compiles a DPP problem at its first solve: do it here, once, on a
+    # trivial instance, so that no timed solve pays for it.
+    for par in p.values():
+        par.value = np.ones(par.shape) if par.shape else 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prob.solve(solver="CLARABEL")
+    return prob, {"y": y, "y_loc": y_loc}, p
+
+
+def solve_relaxation(
+    sc: Scenario,
+    opts: dict[str, np.ndarray],
+    allowed: np.ndarray | None = None,
+    budget: np.ndarray | None = None,
+    fallback: bool = True,
+    time_limit: float | None = None,
+) -> Relaxed:
+    """The relaxation with the options ``allowed (M, 1 + N²)`` (column 0 local, then
+    (s, k) at 1 + s N + k); returns :class:`solvers.relaxation.Relaxed` (status,
+    value, y (M, 1 + N²), reduced costs or None).
+
+    Solved by :func:`solvers.relaxation.conic_relaxation` (Clarabel on the conic
+    program built directly, forbidden options left out), whose value is a certified
+    lower bound; only when no tolerance level ends with a certificate there does the
+    cvxpy statement of the same program (:func:`relaxation_cvxpy`) get solved instead, for
+    its y, with the bound -inf (uncertified) and no reduced costs, unless
+    ``fallback`` is False; status
+    ``"failed"`` (bound -inf, y None) when neither gives a solution. ``budget (N,)``
+    [J]: the batteries left for computing (:func:`solvers.relaxation.
+    conic_relaxation`); ``time_limit`` [s]: Clarabel's, over all its levels.
+    """
+    if allowed is None:
+        allowed = all_options(opts)
+    res = conic_relaxation(
+        opts, allowed, sc.delta_th, RELAXATION_LEVELS, budget=budget, time_limit=time_limit
+    )
+    if res.status is not None:
+        return res
+    if not fallback:  # under a time limit: cvxpy's first build can take seconds
+        return Relaxed("failed", -np.inf, None, None)
+    try:
+        status, _value, y = solve_relaxation_cvxpy(sc, opts, allowed)
+    except RuntimeError:
+        return Relaxed("failed", -np.inf, None, None)
+    if status == "infeasible":  # the exact test said reachable: numerical, not proof
+        return Relaxed("failed", -np.inf, None, None)
+    # cvxpy's optimum is not certified (the direct form's is): no bound from it
+    return Relaxed(status, -np.inf, y, None)
+
+
+def solve_relaxation_cvxpy(
+    sc: Scenario, opts: dict[str, np.ndarray], allowed: np.ndarray
+) -> tuple[str, float, Any]:
+    """The relaxation through cvxpy's DPP problem (the reference form): (status,
+    solver's optimum, y); the optimum is as accurate as Clarabel's tolerances, not
+    certified."""
+    import cvxpy as cp
+
+    n, m = sc.n_uav, sc.n_mt
+    prob, v, p = relaxation_cvxpy(n, m)
+    p["allowed"].value = allowed[:, 1:].astype(float)
+    p["allow_loc"].value = allowed[:, 0].astype(float)
+    p["sqrt_a"].value = np.sqrt(opts["a"])
+    p["sqrt_b"].value = np.sqrt(opts["b"]).reshape(m, n * n)
+    p["sqrt_c"].value = np.sqrt(opts["c"])
+    p["sqrt_e"].value = np.sqrt(opts["e"])
+    p["lin_loc"].value = opts["lin_loc"]
+    p["lin_off"].value = opts["lin_off"]
+    p["delta"].value = opts["delta"]
+    p["delta_th"].value = sc.delta_th
+    for level in RELAXATION_LEVELS:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                prob.solve(solver="CLARABEL", max_iter=400, **level)
+        except cp.error.SolverError:
+            continue
+        if prob.status in ("optimal", "infeasible"):
+            break
+    if prob.status not in ("optimal", "optimal_inaccurate", "infeasible"):
+        raise RuntimeError(f"the relaxation ended with status {prob.status!r}")
+    if prob.status == "infeasible":
+        return "infeasible", np.inf, None
+    y = np.concatenate([v["y_loc"].value[:, None], v["y"].value], axis=1)
+    return prob.status, float(prob.value), np.where(allowed, y, 0.0)

@@ -30,27 +30,34 @@ options with these bounds and incumbents.
 
 import dataclasses
 import heapq
-import math
 import time
-import warnings
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
 import uavopt
 from uavopt import Decision, Scenario, State
-from uavopt import cost as C
-from uavopt.channel import channel_state
 
-from .allocation import CLARABEL_LEVELS, _compute_budget, allocate
-from .relaxation import Relaxed, conic_relaxation
+from .allocation import _compute_budget
+from .enumeration import enumerate_best, enumerate_slot, pattern_count
+from .relaxation import RELAXATION_LEVELS, solve_relaxation
+from .rounding import complete_pattern, local_search, round_relaxed
+from .slot_problem import (
+    all_options,
+    flight_energy_term,
+    max_similarity,
+    most_similar_y,
+    reach_of,
+    slot_options,
+)
 
 __all__ = [
+    "RELAXATION_LEVELS",
     "SlotSolution",
     "all_options",
     "enumerate_slot",
+    "flight_energy_term",
     "max_similarity",
     "pattern_count",
     "slot_options",
@@ -60,13 +67,6 @@ __all__ = [
 METHODS = ("exact", "relaxed", "greedy")
 #: What :func:`solve_slot` returns where δ_th is out of reach (see there).
 UNREACHABLE = ("cheapest", "most_similar")
-#: Clarabel tolerances of the relaxations, tried in turn: a bound accurate to 1e-9
-#: (absolute, C(t) is O(0.1)) is ample for the solver's default gap of 1e-6, and
-#: saves interior-point iterations over the allocation's 1e-10.
-RELAXATION_LEVELS = tuple(
-    {**level, "tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol}
-    for level, tol in zip(CLARABEL_LEVELS, (1e-9, 1e-8, 1e-7), strict=True)
-)
 #: A relaxed option above 1 - this counts as chosen (integral).
 INTEGRAL_TOL = 1e-6
 #: ``solve_slot(method="exact")`` enumerates every pattern (each completed by the
@@ -118,315 +118,6 @@ class SlotSolution:
     time: float
     status: str
     shortfall: float
-
-
-def slot_options(sc: Scenario, state: State, channel: Any = None) -> dict[str, np.ndarray]:
-    """Allowed options and cost coefficients of one slot, from the model's terms.
-
-    ``channel``: the :class:`uavopt.channel.Channel` to use instead of the one at the
-    state's positions (its ``cover``, ``links``, ``sinr`` and ``sinr_a2a`` are read;
-    :mod:`solvers.horizon_bound` passes optimistic ones).
-
-    Returns arrays for M MTs and N UAVs: ``allowed (M, N, N)`` (served by n, executed
-    at k), ``a (M, N)``, ``b (M, N, N)``, ``c (M,)``, ``e (M,)`` (shares as fractions
-    of each pool), ``lin_loc (M,)``, ``lin_off (M, N)``, ``delta (M, N)``, and the
-    scalar ``w_energy`` = ω_E / E_batt [1/J] (``e`` / w_energy is a task's computing
-    energy at a whole CPU [J]).
-    """
-    if state.batch_shape != ():
-        raise ValueError(f"solve_slot takes one slot (batch shape ()), got {state.batch_shape}")
-    ch = channel_state(sc, state.uav_pos, state.mt_pos) if channel is None else channel
-    n, m = sc.n_uav, sc.n_mt
-    u = np.asarray(state.task_bits, float)
-    w_lat = sc.w_latency / (sc.horizon * sc.dt)
-    w_en = sc.w_energy / sc.e_batt
-    cover = ch.cover.T  # (M, N)
-    links = ch.links | np.eye(n, dtype=bool)  # k = n: no migration
-    allowed = cover[:, :, None] & links[None, :, :]
-    one = np.ones((m, n))
-    a = w_lat * C.uplink_latency(sc, u[:, None] * one, 1.0, ch.sinr.T) / sc.bw_uav
-    sinr_a2a = np.where(np.eye(n, dtype=bool), 1.0, ch.sinr_a2a)  # diagonal unused
-    b = w_lat * C.migration_latency(sc, u[:, None, None], 1.0, sinr_a2a[None]) / sc.bw_a2a
-    b = np.where(np.eye(n, dtype=bool)[None], 0.0, b)
-    c = w_lat * C.compute_latency(sc, u, 1.0) / sc.f_uav
-    e = w_en * C.compute_energy(sc, u, 1.0) * sc.f_uav**2
-    delta = uavopt.abg_similarity(sc, ch.sinr.T)
-    lin_loc = w_lat * C.local_latency(sc, u) + w_en * C.local_energy(sc, u)
-    lin_enc = w_lat * C.encode_latency(sc, u) + w_en * C.encode_energy(sc, u)
-    lin_off = lin_enc[:, None] - sc.w_similarity * delta / m
-    return dict(allowed=allowed, a=a, b=b, c=c, e=e, lin_loc=lin_loc, lin_off=lin_off,
-                delta=delta, w_energy=w_en)  # fmt: skip
-
-
-@lru_cache(maxsize=8)
-def _relaxation(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
-    """The perspective relaxation as a DPP problem, built once per (N, M)."""
-    import cvxpy as cp
-
-    y = cp.Variable((m, n * n), nonneg=True, name="y")  # option (n, k) at column n*N + k
-    y_loc = cp.Variable(m, nonneg=True, name="y_loc")
-    x = cp.Variable((m, n), nonneg=True, name="x")
-    z = cp.Variable((m, n), nonneg=True, name="z")
-    phi = cp.Variable((m, n), nonneg=True, name="phi")
-    p = {
-        "allowed": cp.Parameter((m, n * n), nonneg=True),
-        "allow_loc": cp.Parameter(m, nonneg=True),
-        "sqrt_a": cp.Parameter((m, n), nonneg=True),
-        "sqrt_b": cp.Parameter((m, n * n), nonneg=True),
-        "sqrt_c": cp.Parameter(m, nonneg=True),
-        "sqrt_e": cp.Parameter(m, nonneg=True),
-        "lin_loc": cp.Parameter(m),
-        "lin_off": cp.Parameter((m, n)),
-        "delta": cp.Parameter((m, n), nonneg=True),
-        "delta_th": cp.Parameter(nonneg=True),
-    }
-    serve = np.zeros((n * n, n))  # y @ serve -> I (M, N): served by n
-    execute = np.zeros((n * n, n))  # y @ execute -> E (M, N): executed at k
-    for s in range(n):
-        for k in range(n):
-            serve[s * n + k, s] = 1.0
-            execute[s * n + k, k] = 1.0
-    big_i = y @ serve
-    big_e = y @ execute
-    terms = [p["lin_loc"] @ y_loc, cp.sum(cp.multiply(p["lin_off"], big_i))]
-    for i in range(m):
-        for s in range(n):
-            terms.append(cp.quad_over_lin(p["sqrt_a"][i, s] * big_i[i, s], x[i, s]))
-            mig = [p["sqrt_b"][i, s * n + k] * y[i, s * n + k] for k in range(n) if k != s]
-            if mig:
-                terms.append(cp.quad_over_lin(cp.sum(cp.hstack(mig)), z[i, s]))
-        for k in range(n):
-            terms.append(cp.quad_over_lin(p["sqrt_c"][i] * big_e[i, k], phi[i, k]))
-            terms.append(cp.quad_over_lin(p["sqrt_e"][i] * phi[i, k], big_e[i, k]))
-    cons = [
-        y <= p["allowed"],
-        y_loc <= p["allow_loc"],
-        cp.sum(y, axis=1) + y_loc == 1,
-        cp.sum(x, axis=0) <= 1,
-        cp.sum(z, axis=0) <= 1,
-        cp.sum(phi, axis=0) <= 1,
-        x <= big_i,
-        phi <= big_e,
-        cp.sum(cp.multiply(p["delta"], big_i)) >= m * p["delta_th"],
-    ]
-    prob = cp.Problem(cp.Minimize(cp.sum(cp.hstack(terms))), cons)
-    assert prob.is_dpp()
-    # cvxpy compiles a DPP problem at its first solve: do it here, once, on a
-    # trivial instance, so that no timed solve pays for it.
-    for par in p.values():
-        par.value = np.ones(par.shape) if par.shape else 0.0
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        prob.solve(solver="CLARABEL")
-    return prob, {"y": y, "y_loc": y_loc}, p
-
-
-def _solve_relaxation(
-    sc: Scenario,
-    opts: dict[str, np.ndarray],
-    allowed: np.ndarray | None = None,
-    budget: np.ndarray | None = None,
-    fallback: bool = True,
-    time_limit: float | None = None,
-) -> Relaxed:
-    """The relaxation with the options ``allowed (M, 1 + N²)`` (column 0 local, then
-    (s, k) at 1 + s N + k); returns :class:`solvers.relaxation.Relaxed` (status,
-    value, y (M, 1 + N²), reduced costs or None).
-
-    Solved by :func:`solvers.relaxation.conic_relaxation` (Clarabel on the conic
-    program built directly, forbidden options left out), whose value is a certified
-    lower bound; only when no tolerance level ends with a certificate there does the
-    cvxpy statement of the same program (:func:`_relaxation`) get solved instead, for
-    its y, with the bound -inf (uncertified) and no reduced costs, unless
-    ``fallback`` is False; status
-    ``"failed"`` (bound -inf, y None) when neither gives a solution. ``budget (N,)``
-    [J]: the batteries left for computing (:func:`solvers.relaxation.
-    conic_relaxation`); ``time_limit`` [s]: Clarabel's, over all its levels.
-    """
-    if allowed is None:
-        allowed = all_options(opts)
-    res = conic_relaxation(
-        opts, allowed, sc.delta_th, RELAXATION_LEVELS, budget=budget, time_limit=time_limit
-    )
-    if res.status is not None:
-        return res
-    if not fallback:  # under a time limit: cvxpy's first build can take seconds
-        return Relaxed("failed", -np.inf, None, None)
-    try:
-        status, _value, y = _solve_relaxation_cvxpy(sc, opts, allowed)
-    except RuntimeError:
-        return Relaxed("failed", -np.inf, None, None)
-    if status == "infeasible":  # the exact test said reachable: numerical, not proof
-        return Relaxed("failed", -np.inf, None, None)
-    # cvxpy's optimum is not certified (the direct form's is): no bound from it
-    return Relaxed(status, -np.inf, y, None)
-
-
-def _solve_relaxation_cvxpy(
-    sc: Scenario, opts: dict[str, np.ndarray], allowed: np.ndarray
-) -> tuple[str, float, Any]:
-    """The relaxation through cvxpy's DPP problem (the reference form): (status,
-    solver's optimum, y); the optimum is as accurate as Clarabel's tolerances, not
-    certified."""
-    import cvxpy as cp
-
-    n, m = sc.n_uav, sc.n_mt
-    prob, v, p = _relaxation(n, m)
-    p["allowed"].value = allowed[:, 1:].astype(float)
-    p["allow_loc"].value = allowed[:, 0].astype(float)
-    p["sqrt_a"].value = np.sqrt(opts["a"])
-    p["sqrt_b"].value = np.sqrt(opts["b"]).reshape(m, n * n)
-    p["sqrt_c"].value = np.sqrt(opts["c"])
-    p["sqrt_e"].value = np.sqrt(opts["e"])
-    p["lin_loc"].value = opts["lin_loc"]
-    p["lin_off"].value = opts["lin_off"]
-    p["delta"].value = opts["delta"]
-    p["delta_th"].value = sc.delta_th
-    for level in RELAXATION_LEVELS:
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                prob.solve(solver="CLARABEL", max_iter=400, **level)
-        except cp.error.SolverError:
-            continue
-        if prob.status in ("optimal", "infeasible"):
-            break
-    if prob.status not in ("optimal", "optimal_inaccurate", "infeasible"):
-        raise RuntimeError(f"the relaxation ended with status {prob.status!r}")
-    if prob.status == "infeasible":
-        return "infeasible", np.inf, None
-    y = np.concatenate([v["y_loc"].value[:, None], v["y"].value], axis=1)
-    return prob.status, float(prob.value), np.where(allowed, y, 0.0)
-
-
-def all_options(opts: dict[str, np.ndarray]) -> np.ndarray:
-    """``(M, 1 + N²)`` bool: local, then every (serving s, executing k) allowed."""
-    m = opts["allowed"].shape[0]
-    return np.concatenate([np.ones((m, 1), bool), opts["allowed"].reshape(m, -1)], axis=1)
-
-
-def flight_energy_term(sc: Scenario, flight: tuple[np.ndarray, ...]) -> float:
-    """ω_E Σ_n E_fly_n / E_batt: the part of C(t) the flight decision fixes."""
-    return float(sc.w_energy * np.sum(sc.dt * C.propulsion_power(sc, flight[0])) / sc.e_batt)
-
-
-def _best_similarity(opts: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Per MT, the covering UAV of largest δ and that δ (0 where nobody covers)."""
-    delta = np.where(opts["allowed"].any(axis=2), opts["delta"], -np.inf)  # (M, N)
-    top = delta.max(axis=1)
-    return delta.argmax(axis=1), np.where(np.isfinite(top), top, 0.0)
-
-
-def _meets(sc: Scenario, metrics: uavopt.SlotMetrics) -> np.ndarray:
-    """``(...)`` bool: δ(t) ≥ δ_th and no battery runs out."""
-    return (metrics.similarity >= sc.delta_th) & (metrics.violations["battery"] == 0)
-
-
-def _round(sc: Scenario, opts: dict[str, np.ndarray], y: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Each MT takes its largest relaxed option; while δ(t) < δ_th, the MT that gains
-    most similarity by moving to its best-δ UAV (without migration) moves."""
-    n, m = sc.n_uav, sc.n_mt
-    pick = np.argmax(np.where(all_options(opts), y, -np.inf), axis=1)  # 0 local, else 1+sN+k
-    serv = np.where(pick > 0, (pick - 1) // n, -1)
-    exe = np.where(pick > 0, (pick - 1) % n, -1)
-    best, best_delta = _best_similarity(opts)
-    for _ in range(m):
-        got = np.where(serv >= 0, opts["delta"][np.arange(m), np.maximum(serv, 0)], 0.0)
-        if got.mean() >= sc.delta_th:
-            break
-        gain = best_delta - got
-        if gain.max() <= 0:
-            break
-        i = int(np.argmax(gain))
-        serv[i], exe[i] = best[i], best[i]
-    migrate = np.where((serv >= 0) & (exe != serv), exe, -1)
-    return serv.astype(np.int64), migrate.astype(np.int64)
-
-
-def _complete(sc, state, offload, migrate, flight) -> tuple[float, Decision, bool]:
-    """Exact shares of a pattern; (C(t), decision, meets δ_th and the battery)."""
-    res = allocate(sc, state, offload, migrate, flight=flight)
-    return float(res.cost), res.decision, bool(_meets(sc, res.metrics))
-
-
-def _local_search(
-    sc: Scenario,
-    state: State,
-    opts: dict[str, np.ndarray],
-    offload: np.ndarray,
-    migrate: np.ndarray,
-    flight: tuple[np.ndarray, ...],
-    rounds: int = 20,
-    deadline: float | None = None,
-    chunk: int | None = None,
-) -> tuple[float, Decision | None]:
-    """Best-improvement 1-opt search from a pattern: every single-MT change of option
-    is completed by batched :func:`allocate` calls (``chunk`` patterns each) per
-    round. Returns the best (C(t), decision) meeting δ_th and the battery, or (inf,
-    None). Stops at ``deadline`` (``time.perf_counter()`` value) between chunks
-    (default size: about 2e5 MT entries a chunk, so that one takes well under 0.1 s)."""
-    m, n = sc.n_mt, sc.n_uav
-    chunk = max(16, min(2048, 200_000 // m)) if chunk is None else chunk
-    moves = [(-1, -1)] + [(s, k) for s in range(n) for k in range(n)]
-    best_cost, best_dec = np.inf, None
-    cur = (offload.copy(), migrate.copy())
-    for _ in range(rounds):
-        cand_off, cand_mig = [cur[0]], [cur[1]]
-        for i in range(m):
-            for s, k in moves:
-                if s >= 0 and not opts["allowed"][i, s, k]:
-                    continue
-                mig = -1 if (s < 0 or k == s) else k
-                if cur[0][i] == s and cur[1][i] == mig:
-                    continue
-                o, g = cur[0].copy(), cur[1].copy()
-                o[i], g[i] = s, mig
-                cand_off.append(o)
-                cand_mig.append(g)
-        offs, migs = np.array(cand_off), np.array(cand_mig)
-        round_cost, round_dec, round_pat = np.inf, None, None
-        for lo in range(0, len(offs), chunk):
-            if deadline is not None and time.perf_counter() > deadline:
-                break
-            o, g = offs[lo : lo + chunk], migs[lo : lo + chunk]
-            batch = (len(o),)
-            fl = tuple(np.broadcast_to(f, (*batch, n)).copy() for f in flight)
-            res = allocate(sc, state.tile(batch), o, g, flight=fl)
-            ok = _meets(sc, res.metrics)
-            if not ok.any():
-                continue
-            j = int(np.argmin(np.where(ok, res.cost, np.inf)))
-            if res.cost[j] < round_cost:
-                round_cost, round_dec = float(res.cost[j]), res.decision.index(j)
-                round_pat = (o[j], g[j])
-        if round_dec is None or round_cost >= best_cost:
-            break
-        best_cost, best_dec, cur = round_cost, round_dec, round_pat
-        if deadline is not None and time.perf_counter() > deadline:
-            break
-    return best_cost, best_dec
-
-
-def _reach(opts: dict[str, np.ndarray]) -> float:
-    """The largest δ(t) of the slot's options: every MT on its best covering link
-    (local gives δ = 0)."""
-    return float(np.maximum(_best_similarity(opts)[1], 0.0).mean())
-
-
-def max_similarity(sc: Scenario, state: State) -> float:
-    """The largest δ(t) any decision reaches at the state's positions: every MT on
-    its best covering link (local: δ = 0). δ_th is reachable iff it is at least δ_th."""
-    return _reach(slot_options(sc, state))
-
-
-def _max_similarity_y(sc: Scenario, opts: dict[str, np.ndarray]) -> np.ndarray:
-    """Relaxed-option weights that send every MT to its best-similarity UAV."""
-    m, n = sc.n_mt, sc.n_uav
-    y = np.zeros((m, 1 + n * n))
-    best, _delta = _best_similarity(opts)
-    y[np.arange(m), 1 + best * n + best] = 1.0
-    y[~opts["allowed"].any(axis=(1, 2)), 0] = 2.0  # covered by nobody: local
-    return y
 
 
 def solve_slot(
@@ -491,17 +182,17 @@ def solve_slot(
     flight = uavopt.policies.hover(sc, state) if flight is None else flight
     flight = tuple(np.asarray(f, float) for f in flight)
     opts = slot_options(sc, state)
-    shortfall = max(0.0, sc.delta_th - _reach(opts))
+    shortfall = max(0.0, sc.delta_th - reach_of(opts))
     const = flight_energy_term(sc, flight)
     budget = _compute_budget(sc, state, flight)  # the battery binds in every relaxation
     root = all_options(opts)
     fallback = time_limit is None  # the clock covers set-up: no cvxpy build under it
     left = None if time_limit is None else max(1e-3, time_limit - (time.perf_counter() - start))
-    rel = _solve_relaxation(sc, opts, root, budget, fallback, left)
+    rel = solve_relaxation(sc, opts, root, budget, fallback, left)
     status, value, y = rel.status, rel.value, rel.y
     bound = value + const if status != "infeasible" else np.inf
     if status == "failed":  # no relaxation solved: no bound, round the best-δ options
-        y = _max_similarity_y(sc, opts)
+        y = most_similar_y(sc, opts)
 
     def elapsed() -> float:
         return time.perf_counter() - start
@@ -514,8 +205,8 @@ def solve_slot(
                               flight, node_limit, enumerate_below, "most_similar")  # fmt: skip
             if free.status != "infeasible":  # else a battery breaks whatever is done
                 return free.cost, free.decision
-        cost, dec, _ok = _complete(sc, state, *_round(sc, opts, _max_similarity_y(sc, opts)),
-                                   flight)  # fmt: skip
+        pattern = round_relaxed(sc, opts, most_similar_y(sc, opts))
+        cost, dec, _ok = complete_pattern(sc, state, *pattern, flight)
         return cost, dec
 
     if method == "relaxed":
@@ -527,7 +218,7 @@ def solve_slot(
     count = pattern_count(opts)
 
     def enumerated(prior: SlotSolution | None) -> SlotSolution:
-        best, dec, _count, lb = _enumerate(sc, state, flight, opts=opts)
+        best, dec, _count, lb = enumerate_best(sc, state, flight, opts=opts)
         nodes = 1 if prior is None else prior.nodes
         if prior is not None:
             lb = max(lb, prior.bound)  # both certified: the larger holds
@@ -558,12 +249,12 @@ def solve_slot(
 
     def consider(y_node: np.ndarray) -> None:
         nonlocal best_cost, best_dec
-        pattern = _round(sc, opts, y_node)
+        pattern = round_relaxed(sc, opts, y_node)
         key = np.concatenate(pattern).tobytes()
         if key in seen:  # deeper nodes often round to a pattern met before
             return
         seen.add(key)
-        cost, dec, ok = _complete(sc, state, *pattern, flight)
+        cost, dec, ok = complete_pattern(sc, state, *pattern, flight)
         if ok and cost < best_cost:
             best_cost, best_dec = cost, dec
 
@@ -571,13 +262,13 @@ def solve_slot(
     nodes = 1
     if best_dec is not None and method == "exact":  # polish the first incumbent
         deadline = None if time_limit is None else start + time_limit
-        ls_cost, ls_dec = _local_search(sc, state, opts, best_dec.offload, best_dec.migrate,
+        ls_cost, ls_dec = local_search(sc, state, opts, best_dec.offload, best_dec.migrate,
                                         flight, deadline=deadline)  # fmt: skip
         if ls_cost < best_cost:
             best_cost, best_dec = ls_cost, ls_dec
     if method == "greedy":
         if best_dec is None:
-            cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
+            cost, dec, _ok = complete_pattern(sc, state, *round_relaxed(sc, opts, y), flight)
             return SlotSolution(dec, cost, bound, np.nan, 1, elapsed(), "limit", shortfall)
         g = max(0.0, (best_cost - bound) / abs(best_cost))
         return SlotSolution(best_dec, best_cost, bound, g, 1, elapsed(), "feasible", shortfall)
@@ -645,7 +336,7 @@ def solve_slot(
             if allowed is None:
                 continue
             left = None if search_time is None else max(1e-3, search_time - elapsed())
-            rel_c = _solve_relaxation(sc, opts, allowed, budget, fallback, left)
+            rel_c = solve_relaxation(sc, opts, allowed, budget, fallback, left)
             y_node = rel_c.y
             nodes += 1
             if rel_c.status == "infeasible":
@@ -692,7 +383,7 @@ def solve_slot(
         if st == "infeasible":
             cost, dec = unreachable_decision()
         else:
-            cost, dec, _ok = _complete(sc, state, *_round(sc, opts, y), flight)
+            cost, dec, _ok = complete_pattern(sc, state, *round_relaxed(sc, opts, y), flight)
         out = SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), st, shortfall)
         return out if st == "infeasible" else maybe_enumerate(out)
     g = max(0.0, (best_cost - lower) / abs(best_cost))
@@ -701,69 +392,3 @@ def solve_slot(
     st = "optimal" if g <= gap else "feasible"
     out = SlotSolution(best_dec, best_cost, lower, g, nodes, elapsed(), st, shortfall)
     return maybe_enumerate(out)
-
-
-def _pattern_choices(opts: dict[str, np.ndarray]) -> list[list[tuple[int, int]]]:
-    """Per MT, its (serving UAV, migration target) options, local (-1, -1) first."""
-    per_mt = []
-    for m in range(opts["allowed"].shape[0]):
-        choices = [(-1, -1)]
-        for s, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
-            choices.append((int(s), -1 if k == s else int(k)))
-        per_mt.append(choices)
-    return per_mt
-
-
-def pattern_count(opts: dict[str, np.ndarray]) -> int:
-    """The number of offloading/migration patterns of a slot (local counts)."""
-    m = opts["allowed"].shape[0]
-    # exact (a Python int): a float product overflows to inf beyond M ~ 500
-    return math.prod(1 + int(k) for k in opts["allowed"].reshape(m, -1).sum(1))
-
-
-def _enumerate(
-    sc: Scenario,
-    state: State,
-    flight: tuple[np.ndarray, ...],
-    chunk: int = 100_000,
-    opts: dict[str, np.ndarray] | None = None,
-) -> tuple[float, Decision | None, int, float]:
-    """Every pattern completed by :func:`allocate` at ``flight``: (best C(t) meeting
-    δ_th and the battery, its decision, patterns, certified bound). The bound is the
-    least :attr:`Allocation.lower` (weak duality per pattern) over the patterns that
-    reach δ_th (an exact test: δ(t) depends on the pattern only); inf when none.
-    ``opts``: the slot's :func:`slot_options`, when the caller has them."""
-    import itertools
-
-    opts = slot_options(sc, state) if opts is None else opts
-    best, best_dec, count, bound = np.inf, None, 0, np.inf
-    patterns = itertools.product(*_pattern_choices(opts))
-    fl = tuple(np.broadcast_to(f, (chunk, sc.n_uav)) for f in flight)
-    while block := list(itertools.islice(patterns, chunk)):
-        combos = np.array(block)  # (P, M, 2)
-        p = len(combos)
-        count += p
-        tiled = state.tile((p,))
-        res = allocate(sc, tiled, combos[..., 0], combos[..., 1], flight=tuple(f[:p] for f in fl))
-        reach = res.metrics.similarity >= sc.delta_th
-        if reach.any():
-            bound = min(bound, float(np.min(res.lower[reach])))
-        ok = _meets(sc, res.metrics)
-        if ok.any():
-            j = int(np.argmin(np.where(ok, res.cost, np.inf)))
-            if res.cost[j] < best:
-                best, best_dec = float(res.cost[j]), res.decision.index(j)
-    return best, best_dec, count, bound
-
-
-def enumerate_slot(
-    sc: Scenario, state: State, chunk: int = 100_000
-) -> tuple[float, Decision | None, int]:
-    """Exhaustive search: the best C(t) (hover flight) over every offloading/migration
-    pattern meeting δ_th and the battery, each completed by :func:`allocate`, in
-    batches of ``chunk`` patterns. Returns (cost, decision, number of patterns); cost
-    is inf and decision None when no pattern meets δ_th. Exponential in M: a
-    reference for small instances."""
-    flight = tuple(np.asarray(f, float) for f in uavopt.policies.hover(sc, state))
-    best, dec, count, _bound = _enumerate(sc, state, flight, chunk)
-    return best, dec, count

@@ -131,14 +131,14 @@ def test_no_decision_found_is_a_limit_not_a_proof(monkeypatch):
     from solvers.gap import SlotGap
 
     sc, state = _instance("calibrated-v1", 3, n_uav=3, n_mt=5, area_side=350.0, delta_th=0.75)
-    real = S._complete
+    real = S.complete_pattern
 
     def failing(*a):
         cost, dec, _ok = real(*a)
         return cost, dec, False
 
-    monkeypatch.setattr(S, "_complete", failing)
-    monkeypatch.setattr(S, "_local_search", lambda *a, **k: (np.inf, None))
+    monkeypatch.setattr(S, "complete_pattern", failing)
+    monkeypatch.setattr(S, "local_search", lambda *a, **k: (np.inf, None))
     for kw in ({"method": "greedy"}, {"node_limit": 1}, {"node_limit": 5}, {}):
         sol = S.solve_slot(sc, state, enumerate_below=0, **kw)
         assert sol.status == "limit", kw
@@ -205,19 +205,13 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
     has the optimum of the cvxpy DPP statement (forbidden options bounded at 0), at
     the root and at random branch-and-bound nodes, and its y is a valid relaxed
     pattern: zero where forbidden, summing to one per MT."""
-    from solvers.relaxation import conic_relaxation
-    from solvers.slot import (
-        RELAXATION_LEVELS,
-        _best_similarity,
-        _solve_relaxation_cvxpy,
-        all_options,
-        slot_options,
-    )
+    from solvers.relaxation import RELAXATION_LEVELS, conic_relaxation, solve_relaxation_cvxpy
+    from solvers.slot_problem import all_options, best_similarity, slot_options
 
     sc = uavopt.load_scenario(preset, n_uav=n_uav, n_mt=n_mt)
     states = [state_after(sc, policies.kmeans_hover, seed, 20) for seed in range(4)]
     # δ_th at 80 % of the least reachable mean δ (paper-v1's own is out of reach)
-    reach = min(_best_similarity(slot_options(sc, st))[1].mean() for st in states)
+    reach = min(best_similarity(slot_options(sc, st))[1].mean() for st in states)
     sc = uavopt.load_scenario(preset, n_uav=n_uav, n_mt=n_mt, delta_th=0.8 * reach)
     rng = np.random.default_rng(7)
     compared = 0
@@ -226,7 +220,7 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
         root = all_options(opts)
         for trial in range(4):
             allowed = root & (rng.random(root.shape) < (1.0 if trial == 0 else 0.75))
-            ref = _solve_relaxation_cvxpy(sc, opts, allowed)
+            ref = solve_relaxation_cvxpy(sc, opts, allowed)
             got = conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)
             assert got[0] is not None
             assert (got[0] == "infeasible") == (ref[0] == "infeasible"), trial
@@ -260,7 +254,7 @@ def test_direct_conic_relaxation_with_an_mt_left_without_options():
 def _bound_instances(count, seed0):
     """Random small instances (N 2-4, M 3-6, both presets, δ_th at 85 % of the
     reachable mean similarity) whose patterns enumerate in well under a second."""
-    from solvers.slot import _best_similarity, slot_options
+    from solvers.slot_problem import best_similarity, slot_options
 
     rng = np.random.default_rng(seed0)
     made = 0
@@ -273,7 +267,7 @@ def _bound_instances(count, seed0):
         opts = slot_options(sc, state)
         if np.prod(1 + opts["allowed"].reshape(n_mt, -1).sum(1)) > 20_000:
             continue
-        reach = float(np.maximum(_best_similarity(opts)[1], 0).mean())
+        reach = float(np.maximum(best_similarity(opts)[1], 0).mean())
         frac = float(rng.choice([0.5, 0.85, 0.97]))
         sc = uavopt.load_scenario(preset, n_uav=n_uav, n_mt=n_mt, area_side=side,
                                   delta_th=max(frac * reach, 0.01))  # fmt: skip
@@ -488,17 +482,18 @@ def test_an_open_search_falls_back_to_enumeration(monkeypatch):
     """A search that cannot close its gap (simulated: every node after the root fails)
     ends in the enumeration when the slot has few enough patterns."""
     import solvers.slot as S
+    from solvers.relaxation import Relaxed
 
     sc, state = _clustered(1, 5)
     opt, count = enumerate_optimum(sc, state)
     assert np.isfinite(opt) and S.ENUM_PATTERNS < count <= S.ENUM_FALLBACK
-    real, calls = S._solve_relaxation, []
+    real, calls = S.solve_relaxation, []
 
     def weak(*a, **k):
         calls.append(1)
-        return real(*a, **k) if len(calls) == 1 else S.Relaxed("failed", -np.inf, None, None)
+        return real(*a, **k) if len(calls) == 1 else Relaxed("failed", -np.inf, None, None)
 
-    monkeypatch.setattr(S, "_solve_relaxation", weak)
+    monkeypatch.setattr(S, "solve_relaxation", weak)
     sol = S.solve_slot(sc, state)
     assert sol.status == "optimal" and sol.bound <= opt
     np.testing.assert_allclose(sol.cost, opt, rtol=1e-9)

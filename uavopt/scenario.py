@@ -10,6 +10,9 @@ Scenario files are flat TOML tables of ``key = value`` with the field names belo
 optional ``base = "<preset>"`` naming the preset they start from (default
 ``calibrated-v1``). :func:`dump_scenario` writes such a file and
 :func:`load_scenario` reads it back to an identical :class:`Scenario`.
+
+Most of this module's 450 lines are the parameter table itself: one documented
+field per parameter, with unit, range and SPEC section.
 """
 
 import dataclasses

@@ -3,6 +3,9 @@
 Order of events inside slot t (SPEC §1): observe q(t), u(t) -> decide -> channels,
 latency, energy and similarity at q(t) -> UAVs fly (flight energy of slot t) ->
 MTs move -> new tasks for t+1.
+
+One slot of the model (check, evaluate, reset, step) stays in one module, about
+440 lines, so that it reads in the SPEC's order of events.
 """
 
 import math

@@ -64,6 +64,9 @@ The relaxed path (:func:`relaxed_actions`, torch) replaces every argmax by a
 gumbel-softmax with temperature ``tau`` and every share by its expectation under
 those probabilities, so gradients reach every action component; the learners train
 through it and execute the argmax path.
+
+About 680 lines: the decoding, its differentiable relaxation and its inverse
+(:func:`encode_decision`) must agree entry by entry, so they live together.
 """
 
 from dataclasses import dataclass

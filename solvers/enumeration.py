@@ -1,0 +1,86 @@
+"""Exhaustive search over a slot's offloading/migration patterns (small instances).
+
+Every pattern completed by the exact allocation, with each pattern's weak-duality
+bound: :func:`solvers.solve_slot`'s method on slots with few patterns and its
+fallback after a search that left the gap open; :func:`enumerate_slot` is the
+reference the tests compare the branch and bound with.
+"""
+
+import itertools
+import math
+
+import numpy as np
+
+import uavopt
+from uavopt import Decision, Scenario, State
+
+from .allocation import allocate
+from .rounding import meets
+from .slot_problem import slot_options
+
+__all__ = ["enumerate_best", "enumerate_slot", "pattern_count"]
+
+
+def _pattern_choices(opts: dict[str, np.ndarray]) -> list[list[tuple[int, int]]]:
+    """Per MT, its (serving UAV, migration target) options, local (-1, -1) first."""
+    per_mt = []
+    for m in range(opts["allowed"].shape[0]):
+        choices = [(-1, -1)]
+        for s, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
+            choices.append((int(s), -1 if k == s else int(k)))
+        per_mt.append(choices)
+    return per_mt
+
+
+def pattern_count(opts: dict[str, np.ndarray]) -> int:
+    """The number of offloading/migration patterns of a slot (local counts)."""
+    m = opts["allowed"].shape[0]
+    # exact (a Python int): a float product overflows to inf beyond M ~ 500
+    return math.prod(1 + int(k) for k in opts["allowed"].reshape(m, -1).sum(1))
+
+
+def enumerate_best(
+    sc: Scenario,
+    state: State,
+    flight: tuple[np.ndarray, ...],
+    chunk: int = 100_000,
+    opts: dict[str, np.ndarray] | None = None,
+) -> tuple[float, Decision | None, int, float]:
+    """Every pattern completed by :func:`allocate` at ``flight``: (best C(t) meeting
+    δ_th and the battery, its decision, patterns, certified bound). The bound is the
+    least :attr:`Allocation.lower` (weak duality per pattern) over the patterns that
+    reach δ_th (an exact test: δ(t) depends on the pattern only); inf when none.
+    ``opts``: the slot's :func:`slot_options`, when the caller has them."""
+
+    opts = slot_options(sc, state) if opts is None else opts
+    best, best_dec, count, bound = np.inf, None, 0, np.inf
+    patterns = itertools.product(*_pattern_choices(opts))
+    fl = tuple(np.broadcast_to(f, (chunk, sc.n_uav)) for f in flight)
+    while block := list(itertools.islice(patterns, chunk)):
+        combos = np.array(block)  # (P, M, 2)
+        p = len(combos)
+        count += p
+        tiled = state.tile((p,))
+        res = allocate(sc, tiled, combos[..., 0], combos[..., 1], flight=tuple(f[:p] for f in fl))
+        reach = res.metrics.similarity >= sc.delta_th
+        if reach.any():
+            bound = min(bound, float(np.min(res.lower[reach])))
+        ok = meets(sc, res.metrics)
+        if ok.any():
+            j = int(np.argmin(np.where(ok, res.cost, np.inf)))
+            if res.cost[j] < best:
+                best, best_dec = float(res.cost[j]), res.decision.index(j)
+    return best, best_dec, count, bound
+
+
+def enumerate_slot(
+    sc: Scenario, state: State, chunk: int = 100_000
+) -> tuple[float, Decision | None, int]:
+    """Exhaustive search: the best C(t) (hover flight) over every offloading/migration
+    pattern meeting δ_th and the battery, each completed by :func:`allocate`, in
+    batches of ``chunk`` patterns. Returns (cost, decision, number of patterns); cost
+    is inf and decision None when no pattern meets δ_th. Exponential in M: a
+    reference for small instances."""
+    flight = tuple(np.asarray(f, float) for f in uavopt.policies.hover(sc, state))
+    best, dec, count, _bound = enumerate_best(sc, state, flight, chunk)
+    return best, dec, count

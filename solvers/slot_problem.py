@@ -1,0 +1,105 @@
+"""The data of one slot's offloading/migration problem (docs/model.md §10).
+
+:func:`slot_options` turns a state into the options of every MT (local, or served
+by a covering UAV n and executed at k) and the cost coefficients of each term, from
+the model's own functions; the rest are what the solvers read off them: every
+option (:func:`all_options`), the flight's constant term, the largest similarity
+each MT can reach (:func:`best_similarity`) and whether δ_th is reachable at all.
+"""
+
+from typing import Any
+
+import numpy as np
+
+import uavopt
+from uavopt import Scenario, State
+from uavopt import cost as C
+from uavopt.channel import channel_state
+
+__all__ = [
+    "all_options",
+    "best_similarity",
+    "flight_energy_term",
+    "max_similarity",
+    "most_similar_y",
+    "reach_of",
+    "slot_options",
+]
+
+
+def slot_options(sc: Scenario, state: State, channel: Any = None) -> dict[str, np.ndarray]:
+    """Allowed options and cost coefficients of one slot, from the model's terms.
+
+    ``channel``: the :class:`uavopt.channel.Channel` to use instead of the one at the
+    state's positions (its ``cover``, ``links``, ``sinr`` and ``sinr_a2a`` are read;
+    :mod:`solvers.horizon_bound` passes optimistic ones).
+
+    Returns arrays for M MTs and N UAVs: ``allowed (M, N, N)`` (served by n, executed
+    at k), ``a (M, N)``, ``b (M, N, N)``, ``c (M,)``, ``e (M,)`` (shares as fractions
+    of each pool), ``lin_loc (M,)``, ``lin_off (M, N)``, ``delta (M, N)``, and the
+    scalar ``w_energy`` = ω_E / E_batt [1/J] (``e`` / w_energy is a task's computing
+    energy at a whole CPU [J]).
+    """
+    if state.batch_shape != ():
+        raise ValueError(f"solve_slot takes one slot (batch shape ()), got {state.batch_shape}")
+    ch = channel_state(sc, state.uav_pos, state.mt_pos) if channel is None else channel
+    n, m = sc.n_uav, sc.n_mt
+    u = np.asarray(state.task_bits, float)
+    w_lat = sc.w_latency / (sc.horizon * sc.dt)
+    w_en = sc.w_energy / sc.e_batt
+    cover = ch.cover.T  # (M, N)
+    links = ch.links | np.eye(n, dtype=bool)  # k = n: no migration
+    allowed = cover[:, :, None] & links[None, :, :]
+    one = np.ones((m, n))
+    a = w_lat * C.uplink_latency(sc, u[:, None] * one, 1.0, ch.sinr.T) / sc.bw_uav
+    sinr_a2a = np.where(np.eye(n, dtype=bool), 1.0, ch.sinr_a2a)  # diagonal unused
+    b = w_lat * C.migration_latency(sc, u[:, None, None], 1.0, sinr_a2a[None]) / sc.bw_a2a
+    b = np.where(np.eye(n, dtype=bool)[None], 0.0, b)
+    c = w_lat * C.compute_latency(sc, u, 1.0) / sc.f_uav
+    e = w_en * C.compute_energy(sc, u, 1.0) * sc.f_uav**2
+    delta = uavopt.abg_similarity(sc, ch.sinr.T)
+    lin_loc = w_lat * C.local_latency(sc, u) + w_en * C.local_energy(sc, u)
+    lin_enc = w_lat * C.encode_latency(sc, u) + w_en * C.encode_energy(sc, u)
+    lin_off = lin_enc[:, None] - sc.w_similarity * delta / m
+    return dict(allowed=allowed, a=a, b=b, c=c, e=e, lin_loc=lin_loc, lin_off=lin_off,
+                delta=delta, w_energy=w_en)  # fmt: skip
+
+
+def all_options(opts: dict[str, np.ndarray]) -> np.ndarray:
+    """``(M, 1 + N²)`` bool: local, then every (serving s, executing k) allowed."""
+    m = opts["allowed"].shape[0]
+    return np.concatenate([np.ones((m, 1), bool), opts["allowed"].reshape(m, -1)], axis=1)
+
+
+def flight_energy_term(sc: Scenario, flight: tuple[np.ndarray, ...]) -> float:
+    """ω_E Σ_n E_fly_n / E_batt: the part of C(t) the flight decision fixes."""
+    return float(sc.w_energy * np.sum(sc.dt * C.propulsion_power(sc, flight[0])) / sc.e_batt)
+
+
+def best_similarity(opts: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Per MT, the covering UAV of largest δ and that δ (0 where nobody covers)."""
+    delta = np.where(opts["allowed"].any(axis=2), opts["delta"], -np.inf)  # (M, N)
+    top = delta.max(axis=1)
+    return delta.argmax(axis=1), np.where(np.isfinite(top), top, 0.0)
+
+
+def reach_of(opts: dict[str, np.ndarray]) -> float:
+    """The largest δ(t) of the slot's options: every MT on its best covering link
+    (local gives δ = 0)."""
+    return float(np.maximum(best_similarity(opts)[1], 0.0).mean())
+
+
+def max_similarity(sc: Scenario, state: State) -> float:
+    """The largest δ(t) any decision reaches at the state's positions: every MT on
+    its best covering link (local: δ = 0). δ_th is reachable iff it is at least δ_th."""
+    return reach_of(slot_options(sc, state))
+
+
+def most_similar_y(sc: Scenario, opts: dict[str, np.ndarray]) -> np.ndarray:
+    """Relaxed-option weights that send every MT to its best-similarity UAV."""
+    m, n = sc.n_mt, sc.n_uav
+    y = np.zeros((m, 1 + n * n))
+    best, _delta = best_similarity(opts)
+    y[np.arange(m), 1 + best * n + best] = 1.0
+    y[~opts["allowed"].any(axis=(1, 2)), 0] = 2.0  # covered by nobody: local
+    return y
