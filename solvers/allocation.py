@@ -143,8 +143,7 @@ def allocation_coefficients(
         sc, state.uav_pos, state.mt_pos, s_idx, np.where(off, exe, 0)
     )
     u = np.asarray(state.task_bits, float)
-    w_lat = sc.w_latency / (sc.horizon * sc.dt)
-    w_en = sc.w_energy / sc.e_batt
+    w_lat, w_en, _w_sim = C.cost_weights(sc)
     one = np.ones_like(u)
     with np.errstate(divide="ignore", invalid="ignore"):
         b = w_lat * C.migration_latency(sc, u, one, np.where(migrated, sinr_a2a, 1.0))

@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from uavopt import Scenario
+from uavopt import cost as C
 from uavopt.channel import SPEED_OF_LIGHT, eta_linear, noise_power
 
 __all__ = [
@@ -135,11 +136,8 @@ def _task_constants(sc: Scenario, u: Any) -> dict[str, Any]:
 
 def _cost(sc: Scenario, latency_total: Any, energy_total: Any, sim: Any) -> Any:
     """C(t) (:func:`uavopt.cost.slot_cost`, SPEC §9)."""
-    return (
-        sc.w_latency * latency_total / (sc.horizon * sc.dt)
-        + sc.w_energy * energy_total / sc.e_batt
-        - sc.w_similarity * sim
-    )
+    a, b, c = C.cost_weights(sc)
+    return a * latency_total + b * energy_total - c * sim
 
 
 def slot_terms(

@@ -45,8 +45,7 @@ def slot_options(sc: Scenario, state: State, channel: Any = None) -> dict[str, n
     ch = channel_state(sc, state.uav_pos, state.mt_pos) if channel is None else channel
     n, m = sc.n_uav, sc.n_mt
     u = np.asarray(state.task_bits, float)
-    w_lat = sc.w_latency / (sc.horizon * sc.dt)
-    w_en = sc.w_energy / sc.e_batt
+    w_lat, w_en, w_sim = C.cost_weights(sc)
     cover = ch.cover.T  # (M, N)
     links = ch.links | np.eye(n, dtype=bool)  # k = n: no migration
     allowed = cover[:, :, None] & links[None, :, :]
@@ -60,7 +59,7 @@ def slot_options(sc: Scenario, state: State, channel: Any = None) -> dict[str, n
     delta = uavopt.abg_similarity(sc, ch.sinr.T)
     lin_loc = w_lat * C.local_latency(sc, u) + w_en * C.local_energy(sc, u)
     lin_enc = w_lat * C.encode_latency(sc, u) + w_en * C.encode_energy(sc, u)
-    lin_off = lin_enc[:, None] - sc.w_similarity * delta / m
+    lin_off = lin_enc[:, None] - w_sim * delta / m
     return dict(allowed=allowed, a=a, b=b, c=c, e=e, lin_loc=lin_loc, lin_off=lin_off,
                 delta=delta, w_energy=w_en)  # fmt: skip
 

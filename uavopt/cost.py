@@ -131,6 +131,18 @@ def propulsion_power(sc: Scenario, v: np.ndarray) -> np.ndarray:
     return blade + induced + parasite
 
 
+def cost_weights(sc: Scenario) -> tuple[float, float, float]:
+    """``(a, b, c)`` [1/s, 1/J, -] with C(t) = a L_total + b E_total - c δ(t): a =
+    ω_L / (T dt), b = ω_E / E_batt, c = ω_δ (SPEC §9). The one place the weights
+    are combined; the model, the solvers' coefficient forms and the CasADi program
+    read them here."""
+    return (
+        sc.w_latency / (sc.horizon * sc.dt),
+        sc.w_energy / sc.e_batt,
+        sc.w_similarity,
+    )
+
+
 def slot_cost(
     sc: Scenario,
     latency_total: np.ndarray,
@@ -138,8 +150,5 @@ def slot_cost(
     similarity: np.ndarray,
 ) -> np.ndarray:
     """C(t) = ω_L L_total / (T dt) + ω_E E_total / E_batt - ω_δ δ(t) (SPEC §9)."""
-    return (
-        sc.w_latency * bk.asfloat(latency_total) / (sc.horizon * sc.dt)
-        + sc.w_energy * bk.asfloat(energy_total) / sc.e_batt
-        - sc.w_similarity * bk.asfloat(similarity)
-    )
+    a, b, c = cost_weights(sc)
+    return a * bk.asfloat(latency_total) + b * bk.asfloat(energy_total) - c * bk.asfloat(similarity)
