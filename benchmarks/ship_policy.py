@@ -1,6 +1,6 @@
 """Ship a run's selected policy inside the package, with its record and curve.
 
-    python benchmarks/ship_policy.py RUN_FOLDER NAME [--note "..."]
+    python benchmarks/ship_policy.py RUN_FOLDER NAME [--note "..."] [--as-preset P]
 
 Copies ``RUN_FOLDER/best.pt`` (the actor of the run's best evaluation on its
 evaluation seeds) to ``rl/policies/NAME.pt`` and writes beside it ``NAME.json``
@@ -8,6 +8,10 @@ evaluation seeds) to ``rl/policies/NAME.pt`` and writes beside it ``NAME.json``
 evaluation; the run's ``test.csv`` episodes on the unseen test seeds with their
 mean, and the command that reproduces them), ``NAME.curve.csv`` (the run's
 ``eval.csv``) and ``NAME.curve.png``. ``uavopt evaluate --policy NAME`` then loads it.
+
+``--as-preset P``: a run trained with ``--algo-set`` overrides records the preset
+``"custom"``; when its configuration equals preset P's in every field (checked), the
+shipped copy records P instead. Nothing else of the file changes.
 """
 
 import argparse
@@ -28,12 +32,26 @@ def main() -> None:
     p.add_argument("run")
     p.add_argument("name")
     p.add_argument("--note", default="")
+    p.add_argument("--as-preset", help="record this preset (the config must equal it)")
     args = p.parse_args()
     run, dest = Path(args.run), ROOT / "rl" / "policies"
     for f in ("best.pt", "eval.csv", "test.csv"):
         if not (run / f).exists():
             sys.exit(f"ship_policy: {run / f} is missing (train and test the run first)")
     pol = load_policy(run / "best.pt")
+    if args.as_preset:
+        import dataclasses
+
+        import torch
+
+        from rl.config import get_config
+
+        want = get_config(pol.cfg.name, preset=args.as_preset).to_dict()
+        have = pol.cfg.to_dict()
+        diff = sorted(k for k in want if k != "preset" and want[k] != have.get(k))
+        if diff:
+            sys.exit(f"ship_policy: the run's config differs from {args.as_preset} in {diff}")
+        pol.cfg = dataclasses.replace(pol.cfg, preset=args.as_preset)
     with open(run / "test.csv") as f:
         episodes = list(csv.DictReader(f))
     keys = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violations")
@@ -58,7 +76,12 @@ def main() -> None:
             "mean": {k: sum(float(e[k]) for e in episodes) / len(episodes) for k in keys},
         },
     }
-    shutil.copyfile(run / "best.pt", dest / f"{args.name}.pt")
+    if args.as_preset:
+        blob = torch.load(run / "best.pt", weights_only=True)
+        blob["config"] = pol.cfg.to_dict()
+        torch.save(blob, dest / f"{args.name}.pt")
+    else:
+        shutil.copyfile(run / "best.pt", dest / f"{args.name}.pt")
     shutil.copyfile(run / "eval.csv", dest / f"{args.name}.curve.csv")
     if (run / "curve.png").exists():
         shutil.copyfile(run / "curve.png", dest / f"{args.name}.curve.png")

@@ -435,6 +435,12 @@ PRESETS["uavopt-v4"] = {
     "algo": {**PRESETS["uavopt-v3"]["algo"], "share_prior": 1.0},
     "train": dict(PRESETS["uavopt-v3"]["train"]),
 }
+# uavopt-v4 with the offset flight a local correction: offsets up to 0.1 R_U2M (50 m on
+# calibrated-v1) instead of R_U2M (RESULTS.md §8.11)
+PRESETS["uavopt-v5"] = {
+    "algo": {**PRESETS["uavopt-v4"]["algo"], "flight_reach": 0.1},
+    "train": dict(PRESETS["uavopt-v4"]["train"]),
+}
 DEFAULT_PRESET = "uavopt-v1"
 
 

@@ -36,7 +36,7 @@ SOLVERS = ("nsga2", "mpc", "planner")
 def _methods(args: argparse.Namespace) -> list[str]:
     from rl.policy import shipped_policies
 
-    learned = [p for p in shipped_policies() if p.endswith(("uavopt-v3", "uavopt-v4"))]
+    learned = [p for p in shipped_policies() if p.endswith(("uavopt-v3", "uavopt-v5"))]
     learned = learned or shipped_policies()[:1]
     default = [*HEURISTICS, *SOLVERS, *learned]
     if args.quick:

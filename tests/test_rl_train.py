@@ -280,7 +280,13 @@ def test_afterstate_features_are_the_environments_next_geometry(flight):
 
 
 @pytest.mark.parametrize(
-    "name", ["han-matd3-uavopt-v1", "taught-han-matd3-uavopt-v1", "han-matd3-uavopt-v3"]
+    "name",
+    [
+        "han-matd3-uavopt-v1",
+        "taught-han-matd3-uavopt-v1",
+        "han-matd3-uavopt-v3",
+        "han-matd3-uavopt-v5",
+    ],
 )
 def test_shipped_preset_policies_reproduce_their_recorded_test_episode(name):
     import json
