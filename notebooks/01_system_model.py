@@ -88,11 +88,11 @@ print(format_table(rows, floatfmt=".4f"))
 
 # %%
 ep = run_episode(sc, policies.kmeans_hover, 0, horizon, record=True)
-import matplotlib  # noqa: E402
+import matplotlib
 
 if "ipykernel" not in sys.modules:  # a script: no display; Jupyter keeps inline plots
     matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 fig, (ax, bx) = plt.subplots(1, 2, figsize=(9, 3.6))
 for n in range(sc.n_uav):

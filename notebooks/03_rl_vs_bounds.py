@@ -123,11 +123,11 @@ if not QUICK:
 # each MT (mean over heads; 0 where not covered).
 
 # %%
-import torch  # noqa: E402
+import torch
 
-from rl.han import local_neighbourhood  # noqa: E402
-from uavopt.env.observe import observe  # noqa: E402
-from uavopt.rollout import state_after  # noqa: E402
+from rl.han import local_neighbourhood
+from uavopt.env.observe import observe
+from uavopt.rollout import state_after
 
 pol = load_policy(POLICY)
 st = state_after(sc, uavopt.policies.kmeans_hover, 0, 10)
@@ -139,11 +139,11 @@ mt_att = att["node"]["mu"][:, 0, :-1, :].mean(-1).numpy()  # (N agents, M MTs)
 beta = att["semantic"].reshape(sc.n_uav, -1).numpy()
 print("meta-path weights β per agent (UAV-UAV, MT-UAV):")
 print(np.round(beta, 3))
-import matplotlib  # noqa: E402
+import matplotlib
 
 if "ipykernel" not in sys.modules:
     matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 fig, ax = plt.subplots(figsize=(6.4, 2.2))
 im = ax.imshow(mt_att, cmap="viridis", aspect="auto")
