@@ -214,8 +214,6 @@ def evaluate_policy(
     ``seeds``, one :func:`uavopt.rollout.run_episode` each, with a ``seed`` key."""
     rows = []
     for seed in seeds:
-        if isinstance(policy, LearnedPolicy):
-            policy.reset()
-        ep = run_episode(sc, policy, seed, horizon, progress=progress)
+        ep = run_episode(sc, policy, seed, horizon, progress=progress)  # resets it first
         rows.append({"seed": seed, **ep.summary})
     return rows

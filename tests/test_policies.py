@@ -97,3 +97,25 @@ def test_run_episode_hook_sees_every_slot_and_state_after_follows_it():
     np.testing.assert_array_equal(got.task_bits, st.task_bits)
     np.testing.assert_array_equal(state_after(sc, uavopt.policies.kmeans_hover, 3, 0).mt_pos,
                                   uavopt.reset(sc, np.random.default_rng(3)).mt_pos)  # fmt: skip
+
+
+def test_run_episode_resets_a_policy_with_memory_first():
+    from uavopt.rollout import run_episode
+
+    class Counting:
+        def __init__(self):
+            self.slots, self.resets = 0, 0
+
+        def reset(self):
+            self.resets += 1
+            self.slots = 0
+
+        def __call__(self, sc, state):
+            self.slots += 1
+            return uavopt.policies.kmeans_hover(sc, state)
+
+    sc = uavopt.load_scenario("calibrated-v1")
+    pol = Counting()
+    a = run_episode(sc, pol, 0, 4).summary
+    b = run_episode(sc, pol, 0, 4).summary
+    assert pol.resets == 2 and pol.slots == 4 and a == b

@@ -111,7 +111,9 @@ def run_episode(
 
     Args:
         sc: the scenario (unbatched episode).
-        policy: ``policy(sc, state) -> Decision``.
+        policy: ``policy(sc, state) -> Decision``; a policy with a ``reset()``
+            method (one that keeps memory between slots, e.g.
+            :class:`rl.policy.LearnedPolicy`'s last positions) has it called first.
         seed: the episode's seed; the same seed gives the same numbers.
         horizon: number of slots, default ``sc.horizon``.
         record: keep the UAV and MT paths and the per-slot rows.
@@ -123,6 +125,8 @@ def run_episode(
     """
     rng = np.random.default_rng(seed)
     state = reset(sc, rng)
+    if callable(getattr(policy, "reset", None)):  # memory from an earlier episode goes
+        policy.reset()
     horizon = sc.horizon if horizon is None else int(horizon)
     metrics: list[SlotMetrics] = []
     uav, mt, slots = [state.uav_pos], [state.mt_pos], []
