@@ -40,15 +40,18 @@ def episode_summary(
     progress: Any = None,
 ) -> dict[str, Any]:
     """One episode of a heuristic, a solver of :data:`METHODS` (with ``options`` as
-    :func:`solve_episode` takes them) or a learned policy (a shipped name or a
-    policy file, :func:`rl.policy.load_policy`), as ``{"method", "seed",
-    *SUMMARY_COLUMNS, "time" [s]}``: what ``uavopt compare`` and ``uavopt sweep``
-    tabulate.
+    :func:`solve_episode` takes them; a missing one is its config's default) or a
+    learned policy (a shipped name or a policy file, :func:`rl.policy.load_policy`),
+    as ``{"method", "seed", *SUMMARY_COLUMNS, "time" [s]}``: what ``uavopt compare``
+    and ``uavopt sweep`` tabulate.
 
     Raises:
         ValueError: a learned policy trained for another N or M than ``sc``'s.
     """
+    from .config import NSGA2Config, PlannerConfig
+
     start = time.perf_counter()
+    options = {"nsga2": NSGA2Config(), "planner": PlannerConfig(), **(options or {})}
     if method in METHODS or method in uavopt.policies.POLICIES:
         row, *_ = solve_episode(sc, method, seed, horizon, options, progress=progress)
     else:
