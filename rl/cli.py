@@ -18,8 +18,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import uavopt
-
 __all__ = ["register"]
 
 
@@ -238,8 +236,9 @@ def register(sub: Any) -> None:
     tc = TrainConfig()  # the defaults below are the config's own
 
     def scenario_flags(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
-        q.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+        from uavopt.clitools import scenario_flags
+
+        scenario_flags(q)
         q.add_argument("--device", default="cpu", help="cpu (default), cuda or cuda:N")
 
     t = sub.add_parser("train", help="train a learner (HAN-MATD3 and baselines)")

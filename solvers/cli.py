@@ -92,8 +92,9 @@ def _cmd(args: argparse.Namespace) -> None:
 def register(sub: Any) -> None:
     """Add ``solve-slot`` to the ``uavopt`` command's subparsers."""
     p = sub.add_parser("solve-slot", help="solve one slot exactly (or bound / round it)")
-    p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    from uavopt.clitools import scenario_flags
+
+    scenario_flags(p)
     p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
     p.add_argument(
         "--slot", type=int, default=0, help="slot index, reached by k-means hover (default 0)"

@@ -21,7 +21,6 @@ from typing import Any
 
 import numpy as np
 
-import uavopt
 from uavopt.rollout import ci95
 
 from .episodes import SUMMARY_COLUMNS as COLUMNS
@@ -155,8 +154,9 @@ def register(sub: Any) -> None:
         help="every heuristic, solver, learned policy and the certified bound, one table",
         description=__doc__.split("\n\n")[2],
     )
-    p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    from uavopt.clitools import scenario_flags
+
+    scenario_flags(p)
     p.add_argument("--seeds", help="N, A-B or a comma list (default 0-2; --quick 0-1)")
     p.add_argument("--horizon", type=int, help="slots per episode (default T; --quick 30)")
     p.add_argument("--methods", help="comma list (default: all; see the description)")

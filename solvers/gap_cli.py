@@ -196,8 +196,9 @@ def register(sub: Any) -> None:
     p.add_argument("--policy", default="kmeans",
                    help="a heuristic (all-local, greedy, kmeans), a shipped learned policy, a "
                    "run folder or a policy.pt (default kmeans)")  # fmt: skip
-    p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    from uavopt.clitools import scenario_flags
+
+    scenario_flags(p)
     p.add_argument("--seeds", default="0-2", help="N, A-B or a comma list (default 0-2)")
     p.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
     p.add_argument("--time-limit", type=float, default=1.0,

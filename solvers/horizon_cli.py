@@ -142,8 +142,9 @@ def register(sub: Any) -> None:
         description="methods (--method):\n" + "\n".join(f"  {k}: {v}" for k, v in METHODS.items()),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    from uavopt.clitools import scenario_flags
+
+    scenario_flags(p)
     p.add_argument("--method", choices=list(METHODS), default="planner")
     p.add_argument("--seeds", default="0-2", help="N, A-B or a comma list (default 0-2)")
     p.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")

@@ -29,13 +29,12 @@ METRICS = ("return", "latency", "similarity", "energy")
 
 def _values(text: str) -> tuple[str, tuple[Any, ...]]:
     """``"n_mt=6,8,10"`` -> ("n_mt", (6, 8, 10)), each value read as TOML."""
-    from uavopt.clitools import _parse_set, fail
+    from uavopt.clitools import fail, parse_value
 
     name, sep, raw = text.partition("=")
     if not sep or not name.strip() or not raw.strip():
         fail(f"--param takes NAME=V1,V2,..., got {text!r}")
-    vals = tuple(_parse_set([f"{name}={v}"])[name.strip()] for v in raw.split(",") if v.strip())
-    return name.strip(), vals
+    return name.strip(), tuple(parse_value(v) for v in raw.split(",") if v.strip())
 
 
 def _plot(path, param: str, summary: list[dict[str, Any]], title: str) -> None:
@@ -62,8 +61,8 @@ def _plot(path, param: str, summary: list[dict[str, Any]], title: str) -> None:
 
 
 def _cmd(args: argparse.Namespace) -> None:
-    from uavopt.clitools import fail, output_dir, run_name, scenario_from_args
-    from uavopt.io import format_table, parse_seeds, write_csv
+    from uavopt.clitools import episodes_from_args, fail, output_dir, run_name, scenario_from_args
+    from uavopt.io import format_table, write_csv
     from uavopt.scenario import ScenarioError
 
     from .config import NSGA2Config, PlannerConfig
@@ -79,10 +78,8 @@ def _cmd(args: argparse.Namespace) -> None:
         fail("--param NAME=V1,V2,... is required (or --quick)")
     base = scenario_from_args(args)
     params = dict(_values(p) for p in args.param)
-    try:
-        seeds = tuple(parse_seeds(args.seeds or "0-2"))
-    except ValueError as exc:
-        fail(f"--seeds: {exc}")
+    args.seeds = args.seeds or "0-2"
+    seeds = tuple(episodes_from_args(args, base)[0])  # checks --seeds and --horizon
     methods = tuple(m for m in (args.methods or "all-local,greedy,kmeans").split(",") if m)
     from rl.policy import shipped_policies
 
@@ -91,8 +88,6 @@ def _cmd(args: argparse.Namespace) -> None:
     if bad:
         fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)} "
              "or a policy .pt file")  # fmt: skip
-    if args.horizon is not None and args.horizon < 1:
-        fail(f"--horizon must be >= 1, got {args.horizon}")
     if args.workers < 1:
         fail(f"--workers must be >= 1, got {args.workers}")
     options = {"nsga2": NSGA2Config(pop_size=20, n_gen=10) if args.quick else NSGA2Config(),
@@ -118,7 +113,7 @@ def _cmd(args: argparse.Namespace) -> None:
 
     if not args.quiet:
         print(f"sweep of {sc_text(base, params)}: {', '.join(methods)}; seeds "
-              f"{args.seeds or '0-2'}; backend {args.backend}, {args.workers} worker(s); "
+              f"{args.seeds}; backend {args.backend}, {args.workers} worker(s); "
               f"files in {folder}")  # fmt: skip
     try:
         rows, notes = run_sweep(spec, folder, args.backend, args.workers, args.address, progress)
@@ -162,8 +157,9 @@ def register(sub: Any) -> None:
         help="every method over scenario parameters (resumable; local processes or Ray)",
         description=__doc__.split("\n\n")[2],
     )
-    p.add_argument("--scenario", default=uavopt.DEFAULT_SCENARIO, help="preset or TOML file")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    from uavopt.clitools import scenario_flags
+
+    scenario_flags(p)
     p.add_argument("--param", action="append", metavar="NAME=V1,V2,...",
                    help="a parameter and its values, swept on its own (repeatable)")  # fmt: skip
     p.add_argument("--seeds", help="N, A-B or a comma list (default 0-2)")

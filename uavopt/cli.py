@@ -22,6 +22,7 @@ from .clitools import (
     plot_paths,
     report_episodes,
     run_name,
+    scenario_flags,
     scenario_from_args,
 )
 from .io import (
@@ -33,7 +34,6 @@ from .policies import POLICIES
 from .scenario import (
     DEFAULT_SCENARIO,
     FIELDS,
-    PRESETS,
     dump_scenario,
     parameter_table,
 )
@@ -121,19 +121,6 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="uavopt", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
-    def scenario_flags(q: argparse.ArgumentParser) -> None:
-        q.add_argument(
-            "--scenario",
-            default=DEFAULT_SCENARIO,
-            help=f"preset ({', '.join(PRESETS)}) or a TOML file (default {DEFAULT_SCENARIO})",
-        )
-        q.add_argument(
-            "--set",
-            action="append",
-            metavar="KEY=VALUE",
-            help="override a scenario parameter (repeatable), e.g. --set n_mt=14",
-        )
 
     s = sub.add_parser("simulate", help="roll heuristic policies out over episodes")
     scenario_flags(s)

@@ -26,7 +26,7 @@ from .io import (
     read_json,
     write_csv,
 )
-from .scenario import Scenario, ScenarioError, load_scenario
+from .scenario import DEFAULT_SCENARIO, PRESETS, Scenario, ScenarioError, load_scenario
 
 __all__ = [
     "SCREEN_COLUMNS",
@@ -35,9 +35,11 @@ __all__ = [
     "fail",
     "output_dir",
     "output_file",
+    "parse_value",
     "plot_paths",
     "report_episodes",
     "run_name",
+    "scenario_flags",
     "scenario_from_args",
 ]
 
@@ -80,20 +82,39 @@ def output_file(path: str | Path, flag: str) -> Path:
     return p
 
 
+def parse_value(raw: str) -> Any:
+    """A parameter value typed on the command line, read as TOML (``14``, ``5e6``,
+    ``true``); a bare word such as ``db`` or ``coverage`` stays a string."""
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
 def _parse_set(items: list[str]) -> dict[str, Any]:
-    """``["n_mt=14", "eta_unit=db"]`` -> overrides, values read as TOML (bare words
-    as strings)."""
+    """``["n_mt=14", "eta_unit=db"]`` -> overrides (:func:`parse_value`)."""
     out: dict[str, Any] = {}
     for item in items:
         key, sep, raw = item.partition("=")
         if not sep or not key:
             fail(f"--set takes KEY=VALUE, got {item!r}")
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw  # a bare word such as db or coverage
-        out[key.strip()] = value
+        out[key.strip()] = parse_value(raw)
     return out
+
+
+def scenario_flags(p: argparse.ArgumentParser) -> None:
+    """Add ``--scenario`` and ``--set``, the flags :func:`scenario_from_args` reads."""
+    p.add_argument(
+        "--scenario",
+        default=DEFAULT_SCENARIO,
+        help=f"preset ({', '.join(PRESETS)}) or a TOML file (default {DEFAULT_SCENARIO})",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a scenario parameter (repeatable), e.g. --set n_mt=14",
+    )
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
