@@ -17,7 +17,6 @@ Learned policies are trained for one (N, M); a point whose scenario has another 
 M is skipped for them (the skip is reported, never silent).
 """
 
-import hashlib
 import json
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ from typing import Any
 import numpy as np
 
 import uavopt
+from uavopt.clitools import run_name
 from uavopt.io import atomic_write_text, read_json
 from uavopt.rollout import ci95
 
@@ -77,7 +77,7 @@ class Job:
     seed: int
     scenario: uavopt.Scenario
     horizon: int
-    key: str  # hash of everything that determines the row
+    key: str  # the seed and a hash of everything that determines the row
 
     @property
     def file(self) -> str:
@@ -113,11 +113,9 @@ def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
                     notes.append(f"{method} skipped at {param}={value}: trained for "
                                  f"N={want[0]}, M={want[1]}")  # fmt: skip
                     continue
-                for seed in spec.seeds:
-                    ident = [sc.to_dict(), method, int(seed), horizon, opts]
-                    key = hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()
-                    key = f"seed{int(seed)}_{key[:12]}"
-                    jobs.append(Job(param, value, method, int(seed), sc, horizon, key))
+                for seed in map(int, spec.seeds):
+                    key = run_name(f"seed{seed}", sc.to_dict(), method, seed, horizon, opts)
+                    jobs.append(Job(param, value, method, seed, sc, horizon, key))
     return jobs, notes
 
 
@@ -163,19 +161,13 @@ def run_sweep(
         raise ValueError(f"workers must be >= 1, got {workers}")
     out = Path(out)
     jobs, notes = sweep_jobs(spec)
-    done: dict[str, dict[str, Any]] = {}
-    todo = []
-    for job in jobs:
-        path = out / job.file
-        if path.exists():
-            done[job.key + job.file] = read_json(path)
-        else:
-            todo.append(job)
+    done = {j.file: read_json(out / j.file) for j in jobs if (out / j.file).exists()}
+    todo = [j for j in jobs if j.file not in done]
 
     def finish(job: Job, row: dict[str, Any]) -> None:
-        done[job.key + job.file] = _write(out, job, row)
+        done[job.file] = _write(out, job, row)
         if progress is not None:
-            progress(job, done[job.key + job.file])
+            progress(job, done[job.file])
 
     args = [(j.scenario, j.method, j.seed, j.horizon, spec.options) for j in todo]
     if backend == "ray":
@@ -192,7 +184,7 @@ def run_sweep(
             futures = {pool.submit(_run_job, *a): job for job, a in zip(todo, args, strict=True)}
             for fut in as_completed(futures):
                 finish(futures[fut], fut.result())
-    return [done[j.key + j.file] for j in jobs], notes
+    return [done[j.file] for j in jobs], notes
 
 
 def _run_ray(todo: list[Job], args: list[tuple], finish: Callable, workers: int,
