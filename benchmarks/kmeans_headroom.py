@@ -35,6 +35,7 @@ import uavopt  # noqa: E402
 from solvers import allocate, solve_slot  # noqa: E402
 from uavopt import policies  # noqa: E402
 from uavopt.io import parse_seeds  # noqa: E402
+from uavopt.rollout import run_episode  # noqa: E402
 
 
 def _kmeans(sc, st, gap):
@@ -59,6 +60,27 @@ ROWS = {
 }
 
 
+def _row(sc, act, seeds, gap):
+    """Per-episode return, latency, penalty and per-slot migrated share, off-best-link
+    share and load spread of one policy of :data:`ROWS` over ``seeds``."""
+    mig, other, spread = [], [], []
+
+    def pattern(t, st, d, m, nxt):
+        served = d.offload >= 0
+        best = policies.best_sinr_offload(sc, st)
+        mig.append(float((d.migrate >= 0).mean()))
+        other.append(float((served & (d.offload != best)).mean()))
+        executor = np.where(d.migrate >= 0, d.migrate, d.offload)[served]
+        spread.append(float(np.bincount(executor, minlength=sc.n_uav).std()))
+
+    def policy(sc, st):
+        return act(sc, st, gap)
+
+    eps = [run_episode(sc, policy, seed, on_slot=pattern).summary for seed in seeds]
+    ret, lat, pen = ([e[k] for e in eps] for k in ("return", "latency", "penalty"))
+    return ret, lat, pen, mig, other, spread
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", default="0-4")
@@ -72,25 +94,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for name, act in ROWS.items():
         t0 = time.perf_counter()
-        ret, lat, pen, mig, other, spread = [], [], [], [], [], []
-        for seed in seeds:
-            rng = np.random.default_rng(seed)
-            st = uavopt.reset(sc, rng)
-            total = penalty = 0.0
-            for _ in range(sc.horizon):
-                d = act(sc, st, args.gap)
-                served = d.offload >= 0
-                best = policies.best_sinr_offload(sc, st)
-                mig.append(float((d.migrate >= 0).mean()))
-                other.append(float((served & (d.offload != best)).mean()))
-                executor = np.where(d.migrate >= 0, d.migrate, d.offload)[served]
-                spread.append(float(np.bincount(executor, minlength=sc.n_uav).std()))
-                st, m = uavopt.step(sc, st, d, rng)
-                total += float(m.reward)
-                penalty += float(m.penalty)
-                lat.append(float(np.mean(m.latency)))
-            ret.append(total)
-            pen.append(penalty)
+        ret, lat, pen, mig, other, spread = _row(sc, act, seeds, args.gap)
         print(
             f"| {name} | {np.mean(ret):.2f} | {np.mean(lat):.3f} | {np.mean(pen):.1f} | "
             f"{np.mean(mig):.3f} | {np.mean(other):.3f} | {np.mean(spread):.2f} | "
