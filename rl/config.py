@@ -26,7 +26,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from uavopt.env.actions import FLIGHT_ENCODINGS
+from uavopt.env.actions import FLIGHT_ENCODINGS, OFFSET_FLIGHTS
 
 #: The HAN encoder's variants (:class:`rl.han.HANEncoder`): the full encoder and the
 #: two ablations of the paper.
@@ -307,7 +307,7 @@ class AlgoConfig:
             )
         if not 0.0 < self.flight_reach <= 1.0:
             raise ConfigError(f"flight_reach must lie in (0, 1], got {self.flight_reach!r}")
-        if self.flight_reach != 1.0 and self.flight not in ("centroid", "voronoi", "kmeans"):
+        if self.flight_reach != 1.0 and self.flight not in OFFSET_FLIGHTS:
             raise ConfigError(
                 f"flight_reach needs flight='centroid', 'voronoi' or 'kmeans' (it scales "
                 f"their offset), not {self.flight!r}"
