@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rl.policy import load_policy  # noqa: E402
+from rl.policy import atomic_torch_save, load_policy  # noqa: E402
 
 
 def main() -> None:
@@ -79,7 +79,7 @@ def main() -> None:
     if args.as_preset:
         blob = torch.load(run / "best.pt", weights_only=True)
         blob["config"] = pol.cfg.to_dict()
-        torch.save(blob, dest / f"{args.name}.pt")
+        atomic_torch_save(blob, dest / f"{args.name}.pt")
     else:
         shutil.copyfile(run / "best.pt", dest / f"{args.name}.pt")
     shutil.copyfile(run / "eval.csv", dest / f"{args.name}.curve.csv")
