@@ -67,7 +67,11 @@ class AlgoConfig:
             hybrid: the actor decides flight, offloading and migration and
             ``solvers.allocate(method="kkt")`` sets bandwidth and CPU exactly) or
             ``"equal"`` (the same, with equal shares: a diagnostic of how much of a
-            learner's trouble are its shares).
+            learner's trouble are its shares) or ``"slot"`` (the slot hybrid: the
+            actor decides the flight only; offloading, migration and shares come
+            from ``solvers.solve_slot(method="greedy")`` at that flight, as in MPC's
+            slot completion, :func:`rl.policy.solve_slots`; the actor still emits
+            offloading and migration entries, which the environment ignores).
         actor_lr, critic_lr: Adam learning rates.
         gamma: discount factor γ per slot.
         tau: soft target update rate τ.
@@ -260,7 +264,7 @@ class AlgoConfig:
             "update": ("td3", "ddpg", "sac"),
             "encoder": ("han", "mlp"),
             "han_variant": VARIANTS,
-            "allocation": (None, "kkt", "equal"),
+            "allocation": (None, "kkt", "equal", "slot"),
             "flight": FLIGHT_ENCODINGS,
             "warmup_shares": ("uniform", "equal"),
             "demo": DEMOS,
@@ -365,6 +369,9 @@ ALGORITHMS: dict[str, AlgoConfig] = {
         AlgoConfig("han-matd3-no-het", han_variant="no-het"),
         AlgoConfig("han-matd3-no-fusion", han_variant="no-fusion"),
         AlgoConfig("hybrid-han-matd3", allocation="kkt"),
+        # the slot hybrid: HAN-MATD3 flies, the slot solver decides each slot (MPC's
+        # per-slot completion under a learned trajectory)
+        AlgoConfig("slot-han-matd3", allocation="slot"),
         # the solver-taught variant: the hybrid (exact KKT shares) with k-means
         # demonstrations in the replay buffer and a decaying behaviour-cloning term
         AlgoConfig(

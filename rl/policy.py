@@ -39,6 +39,7 @@ __all__ = [
     "save_policy",
     "set_shares",
     "shipped_policies",
+    "solve_slots",
 ]
 
 POLICY_FORMAT = "uavopt-rl-policy-v1"
@@ -52,11 +53,45 @@ def allocate_shares(sc: Scenario, state: State, d: Decision) -> Decision:
     return allocate(sc, state, d.offload, d.migrate, "kkt", (d.speed, d.heading, d.pitch)).decision
 
 
+def solve_slots(sc: Scenario, state: State, d: Decision) -> Decision:
+    """The slot hybrid's decision (``allocation = "slot"``): ``d``'s flight with the
+    offloading, migration and shares of ``solvers.solve_slot(method="greedy")`` at
+    that flight (the rounded perspective relaxation, then the exact allocation; the
+    battery and δ_th enter as in MPC's slot completion), one solve per batch entry
+    (numpy state, any batch shape)."""
+    import dataclasses
+
+    from solvers import solve_slot
+
+    shape = state.batch_shape
+    if not shape:
+        flight = (d.speed, d.heading, d.pitch)
+        return solve_slot(sc, state, method="greedy", flight=flight).decision
+    out = [
+        solve_slot(
+            sc, state.index(i), method="greedy", flight=(d.speed[i], d.heading[i], d.pitch[i])
+        ).decision
+        for i in np.ndindex(shape)
+    ]
+    return Decision(
+        **{
+            f.name: np.stack([getattr(o, f.name) for o in out]).reshape(
+                shape + np.shape(getattr(out[0], f.name))
+            )
+            for f in dataclasses.fields(Decision)
+        }
+    )
+
+
 def set_shares(allocation: str | None, sc: Scenario, state: State, d: Decision) -> Decision:
-    """``d`` with the shares of an ``AlgoConfig.allocation``: the exact KKT ones
-    (``"kkt"``), equal ones (``"equal"``), or ``d`` itself (``None``)."""
+    """``d`` with the per-slot decisions of an ``AlgoConfig.allocation``: the exact
+    KKT shares (``"kkt"``), equal shares (``"equal"``), the slot solver's
+    offloading, migration and shares at ``d``'s flight (``"slot"``,
+    :func:`solve_slots`), or ``d`` itself (``None``)."""
     if allocation == "kkt":
         return allocate_shares(sc, state, d)
+    if allocation == "slot":
+        return solve_slots(sc, state, d)
     if allocation == "equal":
         from uavopt.policies import equal_shares
 

@@ -101,7 +101,8 @@ class TrainResult:
 class HybridEnv(BatchedEnv):
     """:class:`BatchedEnv` whose shares come from ``solvers.allocate(method="kkt")``
     (or are equal, ``allocation="equal"``): the raw actions set flight, offloading
-    and migration only."""
+    and migration only; with ``allocation="slot"`` they set the flight only, and
+    ``solvers.solve_slot`` the rest (:func:`rl.policy.set_shares`)."""
 
     allocation = "kkt"
 

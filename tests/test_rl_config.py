@@ -44,6 +44,7 @@ def test_registry_holds_every_algorithm_and_the_paper_defaults():
         "han-matd3-no-het",
         "han-matd3-no-fusion",
         "hybrid-han-matd3",
+        "slot-han-matd3",
         "taught-han-matd3",
     }
     c = ALGORITHMS["han-matd3"]
@@ -51,11 +52,14 @@ def test_registry_holds_every_algorithm_and_the_paper_defaults():
     assert (c.batch_size, c.buffer_size, c.policy_delay) == (256, 1_000_000, 2)
 
 
-@pytest.mark.parametrize("name", ["han-matd3-no-het", "han-matd3-no-fusion", "hybrid-han-matd3"])
+@pytest.mark.parametrize(
+    "name", ["han-matd3-no-het", "han-matd3-no-fusion", "hybrid-han-matd3", "slot-han-matd3"]
+)
 def test_variants_differ_from_the_full_model_only_in_their_field(name):
     full, var = ALGORITHMS["han-matd3"].to_dict(), ALGORITHMS[name].to_dict()
     diff = {k for k in full if full[k] != var[k]}
-    want = {"hybrid-han-matd3": {"name", "allocation"}}.get(name, {"name", "han_variant"})
+    hybrids = ("hybrid-han-matd3", "slot-han-matd3")
+    want = {"name", "allocation"} if name in hybrids else {"name", "han_variant"}
     assert diff == want
 
 

@@ -121,7 +121,7 @@ def test_seeds_reproduce_and_differ(tmp_path):
     assert torch.equal(state, torch.random.get_rng_state())  # no global seeding
 
 
-@pytest.mark.parametrize("name", ["han-matd3", "hybrid-han-matd3"])
+@pytest.mark.parametrize("name", ["han-matd3", "hybrid-han-matd3", "slot-han-matd3"])
 def test_policy_wrapper_sees_what_the_environment_shows(name):
     """Slot rewards of run_episode(policy) equal those of the batched environment
     stepped with the same actor on the environment's own observations."""
@@ -139,6 +139,29 @@ def test_policy_wrapper_sees_what_the_environment_shows(name):
         out, r, *_ = env.step(pol.raw_actions(out.obs))
         rewards.append(float(r[0]))
     np.testing.assert_allclose([s["reward"] for s in ep.slots], rewards, rtol=1e-12)
+
+
+def test_slot_hybrid_executes_the_slot_solver_at_its_own_flight():
+    """allocation="slot": per batch entry, the executed decision is solve_slot's
+    (greedy) at the actor's flight; offloading entries of the raw action are ignored."""
+    from rl.train import make_env
+    from solvers import solve_slot
+
+    cfg = tiny("slot-han-matd3")
+    env = make_env(SC, cfg, 3, 5, None)
+    env.reset()
+    raw = np.random.default_rng(2).uniform(-1, 1, (3, SC.n_uav, dims_of(SC, cfg).env_dim))
+    plain = decode_actions(SC, env.state, raw, env.channel, layout_of(SC.n_uav, SC.n_mt, cfg))
+    d = env.decode(raw)
+    flipped = raw.copy()
+    flipped[..., 3:] *= -1  # other offloading and migration scores, the same flight
+    d2 = env.decode(flipped)
+    for b in range(3):
+        flight = (plain.speed[b], plain.heading[b], plain.pitch[b])
+        want = solve_slot(SC, env.state.index(b), method="greedy", flight=flight).decision
+        for f in dataclasses.fields(want):
+            np.testing.assert_array_equal(getattr(d, f.name)[b], getattr(want, f.name))
+            np.testing.assert_array_equal(getattr(d2, f.name)[b], getattr(want, f.name))
 
 
 # -- CLI ---------------------------------------------------------------------
