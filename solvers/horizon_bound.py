@@ -60,8 +60,8 @@ from uavopt import Scenario, State
 from uavopt import cost as C
 from uavopt.channel import Channel, a2g_gain, free_space_loss, los_probability, noise_power
 
-from .relaxation import conic_relaxation
-from .slot import RELAXATION_LEVELS, all_options, flight_energy_term, slot_options, solve_slot
+from .relaxation import CONIC_LEVELS, conic_relaxation
+from .slot import all_options, flight_energy_term, slot_options, solve_slot
 
 __all__ = ["HorizonBound", "horizon_lower_bound", "min_propulsion_power", "slot_lower_bound"]
 
@@ -157,7 +157,7 @@ def _box_value(sc: Scenario, slot: _Slot, lo: np.ndarray, hi: np.ndarray, object
     def relaxed(delta_th: float) -> float:
         s = replace(sc, delta_th=delta_th)
         opts = slot_options(s, state, channel=ch)
-        res = conic_relaxation(opts, all_options(opts), delta_th, RELAXATION_LEVELS)
+        res = conic_relaxation(opts, all_options(opts), delta_th, CONIC_LEVELS)
         if res.status == "infeasible":
             return np.inf
         return res.value if res.status is not None else -np.inf

@@ -44,6 +44,7 @@ from .allocation import CLARABEL_LEVELS
 from .slot_problem import all_options
 
 __all__ = [
+    "CONIC_LEVELS",
     "RELAXATION_LEVELS",
     "Relaxed",
     "certified_bound",
@@ -63,6 +64,18 @@ _EPS = np.finfo(float).eps
 RELAXATION_LEVELS = tuple(
     {**level, "tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol}
     for level, tol in zip(CLARABEL_LEVELS, (1e-9, 1e-8, 1e-7), strict=True)
+)
+
+#: The levels of the directly built cone program (:func:`solve_relaxation`): the
+#: first two without Clarabel's equilibration, then :data:`RELAXATION_LEVELS`' last
+#: two with it. These programs are small and well scaled (the battery rows are
+#: scaled to O(1)); equilibration cost about 7 more interior-point iterations on
+#: them (21 against 15 on the M = 10 roots of benchmarks/slot_solvers.py's with-link
+#: states), and every bound is certified from the dual point whatever the solver's
+#: accuracy. (cvxpy's statement, with forbidden options bounded at 0, needs it.)
+CONIC_LEVELS = (
+    *({**level, "equilibrate_enable": False} for level in RELAXATION_LEVELS[:2]),
+    *RELAXATION_LEVELS[1:],
 )
 
 _STATUS = {
@@ -179,6 +192,11 @@ def certified_costs(
     norm = np.hypot(soc[:, 1], soc[:, 2])
     soc[:, 0] = np.maximum(soc[:, 0], norm * (1.0 + 4 * _EPS))
     a_mat = a_mat.tocsc()  # no copy when already CSC (as built here)
+    # the nonzeros as (row, column, value) triplets in column order: every product
+    # below is a bincount over them (no sparse-matrix objects built per call)
+    cnt = np.diff(a_mat.indptr)
+    a_row, a_val = a_mat.indices, a_mat.data
+    a_col = np.repeat(np.arange(n_var), cnt)
     free = ~np.isfinite(upper)
     # the rows x_i ≥ 0 come first in the nonnegative cone (b = 0): every column's own
     # row gets the dual 0. That only raises its residual r_i, so it never lowers the
@@ -188,26 +206,28 @@ def certified_costs(
     # each unbounded column's residual: scale the cones in its rows (b = 0 there)
     # until q_i + Σ A_ri z_r > 0; an epigraph sits in one cone
     first = n_zero + n_nonneg
-    cols = np.flatnonzero(free)
-    if len(cols):
-        sub = a_mat[:, cols]
-        lin, con = sub[:first], sub[first:].tocoo()
-        if np.any(b_vec[first + con.row] != 0.0):
+    if free.any():
+        in_free = free[a_col]
+        lin_nz = in_free & (a_row < first)
+        con_nz = in_free & (a_row >= first)
+        if np.any(b_vec[a_row[con_nz]] != 0.0):
             return none
-        other = q[cols] + lin.T @ z[:first]
-        neg = -(con.T @ z[first:])  # the cones' share of each residual
-        need = neg > other * (1.0 - 1e-10)
+        prod = a_val * z[a_row]
+        other = q + np.bincount(a_col[lin_nz], prod[lin_nz], minlength=n_var)
+        neg = -np.bincount(a_col[con_nz], prod[con_nz], minlength=n_var)  # the cones' share
+        need = free & (neg > other * (1.0 - 1e-10))
         if np.any(need & (other <= 0.0)):
             return none
         factor = np.where(need, other * (1.0 - 1e-10) / np.where(need, neg, 1.0), 1.0)
         cone_factor = np.ones(len(soc))
-        np.minimum.at(cone_factor, con.row // 3, factor[con.col])
+        np.minimum.at(cone_factor, (a_row[con_nz] - first) // 3, factor[a_col[con_nz]])
         soc *= cone_factor[:, None]
-    r = q + a_mat.T @ z
-    # γ_k bound of the rounding in each computed r_i = q_i + Σ_r A_ri z_r
-    k = np.diff(a_mat.indptr) + 2
+    r = q + np.bincount(a_col, a_val * z[a_row], minlength=n_var)
+    # γ_k bound of the rounding in each computed r_i = q_i + Σ_r A_ri z_r (any order
+    # of the k terms' summation)
+    k = cnt + 2
     gamma = k * _EPS / (1.0 - k * _EPS)
-    err = gamma * (np.abs(q) + abs(a_mat).T @ np.abs(z))
+    err = gamma * (np.abs(q) + np.bincount(a_col, np.abs(a_val * z[a_row]), minlength=n_var))
     if np.any(r[free] - err[free] < 0.0):
         return none
     lin = np.where(free, 0.0, np.minimum(0.0, r - err) * np.where(free, 0.0, upper))
@@ -217,6 +237,21 @@ def certified_costs(
     total = dual + float(np.sum(lin))
     total_err = (len(lin) + 2) * _EPS * (abs(dual) + float(np.abs(lin).sum()))
     return total - dual_err - total_err, r - err
+
+
+def _csc(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]) -> Any:
+    """The CSC matrix of the triplets (no two with the same (row, column), as
+    :func:`conic_relaxation` builds them; checked), sorted by column, then row,
+    without scipy's COO conversion (a third of a node's set-up time)."""
+    from scipy import sparse
+
+    order = np.lexsort((rows, cols))
+    r, c = rows[order], cols[order]
+    if len(r) > 1 and np.any((np.diff(c) == 0) & (np.diff(r) == 0)):
+        raise ValueError("duplicate entries in the relaxation's constraint matrix")
+    indptr = np.zeros(shape[1] + 1, np.int64)
+    np.cumsum(np.bincount(c, minlength=shape[1]), out=indptr[1:])
+    return sparse.csc_matrix((vals[order], r, indptr), shape=shape)
 
 
 def conic_relaxation(
@@ -312,9 +347,10 @@ def conic_relaxation(
     row = 0
 
     def put(r: np.ndarray, c: np.ndarray, v: np.ndarray | float) -> None:
-        rows.append(np.asarray(r, np.int64))
+        r = np.asarray(r, np.int64)
+        rows.append(r)
         cols_.append(np.asarray(c, np.int64))
-        vals.append(np.broadcast_to(np.asarray(v, float), np.shape(r)))
+        vals.append(np.full(r.shape, v) if np.ndim(v) == 0 else np.asarray(v, float))
 
     # zero cone: Σ_options y = 1 per MT
     put(mt, np.arange(n_w), 1.0)
@@ -378,9 +414,7 @@ def conic_relaxation(
     soc(t_e, (p_of, j_off, 1.0), (own(nphi), v_p, sq_e))  # e φ² / E
     n_soc = nx + nz + 2 * nphi
 
-    a_mat = sparse.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols_))), shape=(row, n_var)
-    )
+    a_mat = _csc(np.concatenate(rows), np.concatenate(cols_), np.concatenate(vals), (row, n_var))
     p_mat = sparse.csc_matrix((n_var, n_var))
     b_vec = np.concatenate(b)
     cones = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
@@ -518,7 +552,7 @@ def solve_relaxation(
     if allowed is None:
         allowed = all_options(opts)
     res = conic_relaxation(
-        opts, allowed, sc.delta_th, RELAXATION_LEVELS, budget=budget, time_limit=time_limit
+        opts, allowed, sc.delta_th, CONIC_LEVELS, budget=budget, time_limit=time_limit
     )
     if res.status is not None:
         return res

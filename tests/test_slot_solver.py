@@ -205,7 +205,7 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
     has the optimum of the cvxpy DPP statement (forbidden options bounded at 0), at
     the root and at random branch-and-bound nodes, and its y is a valid relaxed
     pattern: zero where forbidden, summing to one per MT."""
-    from solvers.relaxation import RELAXATION_LEVELS, conic_relaxation, solve_relaxation_cvxpy
+    from solvers.relaxation import CONIC_LEVELS, conic_relaxation, solve_relaxation_cvxpy
     from solvers.slot_problem import all_options, best_similarity, slot_options
 
     sc = uavopt.load_scenario(preset, n_uav=n_uav, n_mt=n_mt)
@@ -221,7 +221,7 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
         for trial in range(4):
             allowed = root & (rng.random(root.shape) < (1.0 if trial == 0 else 0.75))
             ref = solve_relaxation_cvxpy(sc, opts, allowed)
-            got = conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)
+            got = conic_relaxation(opts, allowed, sc.delta_th, CONIC_LEVELS)
             assert got[0] is not None
             assert (got[0] == "infeasible") == (ref[0] == "infeasible"), trial
             if ref[0] == "infeasible":
@@ -238,14 +238,14 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
 
 
 def test_direct_conic_relaxation_with_an_mt_left_without_options():
-    from solvers.relaxation import conic_relaxation
-    from solvers.slot import RELAXATION_LEVELS, all_options, slot_options
+    from solvers.relaxation import CONIC_LEVELS, conic_relaxation
+    from solvers.slot import all_options, slot_options
 
     sc = uavopt.load_scenario("calibrated-v1")
     opts = slot_options(sc, state_after(sc, policies.kmeans_hover, 0, 5))
     allowed = all_options(opts)
     allowed[3] = False
-    assert conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)[0] == "infeasible"
+    assert conic_relaxation(opts, allowed, sc.delta_th, CONIC_LEVELS)[0] == "infeasible"
 
 
 # --- the certified bound (issue 14 §1) ---------------------------------------------
@@ -279,14 +279,14 @@ def test_reduced_costs_bound_every_fixed_option():
     """The certified reduced costs that reduced-cost fixing reads: with the option o
     of MT m forced (the MT's only option) the relaxation's optimum is at least
     value + max(r, 0); with o forbidden, at least value + max(-r, 0)."""
-    from solvers.relaxation import conic_relaxation
-    from solvers.slot import RELAXATION_LEVELS, all_options, slot_options
+    from solvers.relaxation import CONIC_LEVELS, conic_relaxation
+    from solvers.slot import all_options, slot_options
 
     checked = 0
     for sc, state in _bound_instances(6, 11):
         opts = slot_options(sc, state)
         root = all_options(opts)
-        rel = conic_relaxation(opts, root, sc.delta_th, RELAXATION_LEVELS)
+        rel = conic_relaxation(opts, root, sc.delta_th, CONIC_LEVELS)
         if rel.status not in ("optimal", "optimal_inaccurate"):
             continue
         assert np.all(np.isnan(rel.reduced[~root]))
@@ -295,7 +295,7 @@ def test_reduced_costs_bound_every_fixed_option():
                 allowed = root.copy()
                 allowed[m] = False if keep else root[m]
                 allowed[m, o] = keep
-                sub = conic_relaxation(opts, allowed, sc.delta_th, RELAXATION_LEVELS)
+                sub = conic_relaxation(opts, allowed, sc.delta_th, CONIC_LEVELS)
                 gain = max(rel.reduced[m, o], 0.0) if keep else max(-rel.reduced[m, o], 0.0)
                 # the sub-problem's own certificate sits up to ~1e-7 below its optimum
                 # (Clarabel's looser levels); the gains tested are far above that
@@ -347,7 +347,8 @@ def test_certified_bound_holds_for_any_dual_point():
     """Weak duality after the repair: even a perturbed or random dual point gives a
     value at most the exact cost of a feasible decision (here the enumerated one)."""
     import solvers.relaxation as R
-    from solvers.slot import RELAXATION_LEVELS, all_options, slot_options
+    from solvers.relaxation import CONIC_LEVELS
+    from solvers.slot import all_options, slot_options
 
     sc, state = _instance("calibrated-v1", 3, n_uav=3, n_mt=4, area_side=350.0, delta_th=0.7)
     opt, _ = enumerate_optimum(sc, state)
@@ -366,7 +367,7 @@ def test_certified_bound_holds_for_any_dual_point():
     R.certified_costs = spy
     try:
         status, value, _y, _reduced = R.conic_relaxation(opts, all_options(opts), sc.delta_th,
-                                                         RELAXATION_LEVELS)  # fmt: skip
+                                                         CONIC_LEVELS)  # fmt: skip
     finally:
         R.certified_costs = orig
     flight = solve_slot(sc, state, method="relaxed").bound - value  # the constant term
@@ -499,3 +500,22 @@ def test_an_open_search_falls_back_to_enumeration(monkeypatch):
     np.testing.assert_allclose(sol.cost, opt, rtol=1e-9)
     limited = S.solve_slot(sc, state, node_limit=3)  # a node limit: no enumeration
     assert limited.status in ("feasible", "limit") and limited.nodes <= 3
+
+
+def test_relaxation_matrix_builder_equals_scipy_and_rejects_duplicates():
+    """solvers.relaxation._csc (the cone program's constraint matrix without scipy's
+    COO path) holds the same matrix as scipy's conversion, in canonical CSC form."""
+    from scipy import sparse
+
+    from solvers.relaxation import _csc
+
+    rng = np.random.default_rng(3)
+    flat = rng.choice(40 * 25, size=120, replace=False)
+    rows, cols = flat // 25, flat % 25
+    vals = rng.normal(size=120)
+    got = _csc(rows, cols, vals, (40, 25))
+    want = sparse.csc_matrix((vals, (rows, cols)), shape=(40, 25))
+    assert got.has_canonical_format
+    np.testing.assert_array_equal(got.toarray(), want.toarray())
+    with pytest.raises(ValueError, match="duplicate"):
+        _csc(np.r_[rows, rows[:1]], np.r_[cols, cols[:1]], np.r_[vals, 1.0], (40, 25))
