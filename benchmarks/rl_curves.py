@@ -24,7 +24,6 @@ min-max band over seeds).
 """
 
 import argparse
-import csv
 import os
 import subprocess
 import sys
@@ -36,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rl.config import ALGORITHMS, DEFAULT_PRESET, PRESETS  # noqa: E402
-from rl.curves import plateau  # noqa: E402
+from rl.curves import plateau, plot_curves, read_numbers, run_curves  # noqa: E402
 from uavopt.io import parse_seeds, write_csv  # noqa: E402
 from uavopt.rollout import ci95  # noqa: E402
 
@@ -153,21 +152,6 @@ def run(args: argparse.Namespace) -> None:
                 (folder / LOCK).unlink(missing_ok=True)
 
 
-def _read(p: Path) -> list[dict[str, float]]:
-    """A CSV's numeric columns as floats (text columns such as the scenario or the
-    policy name are left out; empty cells are NaN)."""
-
-    def num(v: str) -> float | None:
-        try:
-            return float(v) if v else float("nan")
-        except ValueError:
-            return None
-
-    with open(p) as f:
-        rows = [{k: num(v) for k, v in r.items()} for r in csv.DictReader(f)]
-    return [{k: v for k, v in r.items() if v is not None} for r in rows]
-
-
 def _cell(x: np.ndarray) -> str:
     return f"{np.mean(x):.4g} ± {ci95(x):.2g}"
 
@@ -193,7 +177,7 @@ def references(folder: str | None, seeds: list[int]) -> dict[str, dict[str, floa
     if folder is None:
         return out
     for path in sorted(Path(folder).glob(f"{SCENARIO}_*.csv")):
-        rows = [r for r in _read(path) if int(r["seed"]) in seeds]
+        rows = [r for r in read_numbers(path) if int(r["seed"]) in seeds]
         if sorted(int(r["seed"]) for r in rows) == sorted(seeds):
             name = rows[0].get("method") or rows[0].get("policy") or path.stem
             out[name] = {c: float(np.mean([r[c] for r in rows])) for c in TEST_COLS}
@@ -207,16 +191,15 @@ def table(args: argparse.Namespace) -> None:
     curves: dict[str, list[list[dict[str, float]]]] = {}
     tests: dict[str, list[list[dict[str, float]]]] = {}
     for algo in ALGORITHMS:
+        rows = run_curves(out, algo, args.preset, SCENARIO)
         runs = sorted(out.glob(f"{algo}_{args.preset}_{SCENARIO}_seed*"))
-        # finished: trained (policy.pt) or, in a folder of committed outputs, tested
         done = [r for r in runs if (r / "policy.pt").exists() or (r / "test.csv").exists()]
-        rows = [_read(r / "eval.csv") for r in done]
         if args.at is not None:  # the same runs cut at a common budget
             rows = [[e for e in r if e["env_steps"] <= args.at] for r in rows]
             rows = [r for r in rows if r and r[-1]["env_steps"] == args.at]
         if rows:
             curves[algo] = rows
-        tested = [_read(r / "test.csv") for r in done if (r / "test.csv").exists()]
+        tested = [read_numbers(r / "test.csv") for r in done if (r / "test.csv").exists()]
         if tested and args.at is None:
             tests[algo] = tested
     seeds = sorted({int(r["seed"]) for t in tests.values() for run in t for r in run})
@@ -275,15 +258,8 @@ def table(args: argparse.Namespace) -> None:
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(7.5, 4.5))
-        for algo, rows in curves.items():
-            n = min(len(r) for r in rows)
-            x = [r["env_steps"] for r in rows[0][:n]]
-            y = np.array([[r["return"] for r in run[:n]] for run in rows])
-            (line,) = ax.plot(x, y.mean(0), label=f"{algo} ({len(rows)} seeds)")
-            ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.15)
-        ax.set(xlabel="transitions", ylabel="evaluation return (mean, min-max band)")
+        plot_curves(ax, curves)
         ax.set_title(f"calibrated-v1, preset {args.preset}", fontsize=9)
-        ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(args.png, dpi=110)

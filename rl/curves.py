@@ -13,12 +13,15 @@ The level says nothing about how good the plateau is: compare it with the
 heuristics' returns (``uavopt simulate``) for that.
 """
 
+import csv
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-__all__ = ["Plateau", "plateau"]
+__all__ = ["Plateau", "plateau", "plot_curves", "read_numbers", "run_curves"]
 
 
 @dataclass(frozen=True)
@@ -80,3 +83,44 @@ def plateau(rows: Sequence[dict[str, float]], frac: float = 0.9, last: int = 3) 
         stable=stable,
         improved=bool(improved),
     )
+
+
+def read_numbers(path: str | Path) -> list[dict[str, float]]:
+    """A CSV's numeric columns as floats, one dict per row (text columns such as the
+    scenario or the policy name are left out; empty cells are NaN)."""
+
+    def num(v: str) -> float | None:
+        try:
+            return float(v) if v else float("nan")
+        except ValueError:
+            return None
+
+    with open(path) as f:
+        rows = [{k: num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    return [{k: v for k, v in r.items() if v is not None} for r in rows]
+
+
+def run_curves(
+    folder: str | Path, algo: str, preset: str, scenario: str = "calibrated-v1"
+) -> list[list[dict[str, float]]]:
+    """The learning curves (``eval.csv`` rows) of the finished runs
+    ``<algo>_<preset>_<scenario>_seed*`` in ``folder`` (finished: trained, with a
+    ``policy.pt``, or tested, with a ``test.csv``, as committed outputs are), one
+    list per training seed, in seed order."""
+    runs = sorted(Path(folder).glob(f"{algo}_{preset}_{scenario}_seed*"))
+    done = [r for r in runs if (r / "policy.pt").exists() or (r / "test.csv").exists()]
+    return [read_numbers(r / "eval.csv") for r in done]
+
+
+def plot_curves(ax: Any, curves: dict[str, list[list[dict[str, float]]]]) -> None:
+    """Evaluation return against transitions on the matplotlib axes ``ax``: per
+    algorithm the mean over its seeds and the min-max band (curves cut to the
+    shortest run's evaluations)."""
+    for algo, rows in curves.items():
+        n = min(len(r) for r in rows)
+        x = [r["env_steps"] for r in rows[0][:n]]
+        y = np.array([[r["return"] for r in run[:n]] for run in rows])
+        (line,) = ax.plot(x, y.mean(0), label=f"{algo} ({len(rows)} seeds)")
+        ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.15)
+    ax.set(xlabel="transitions", ylabel="evaluation return (mean, min-max band)")
+    ax.grid(alpha=0.3)

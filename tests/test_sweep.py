@@ -108,3 +108,44 @@ def test_cli_sweep_bad_input_is_a_one_line_error(argv, words, tmp_path, capsys):
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     for w in words:
         assert w in err
+
+
+# -- uavopt reproduce (solvers/reproduce.py) ----------------------------------
+
+
+def test_reproduce_writes_every_figure_resumes_and_the_bound_lies_below(tmp_path):
+    """A tiny profile: every file is written, the certified horizon bound lies below
+    every method's Σ C(t) at every point, and a second call runs no episode again."""
+    from pathlib import Path
+
+    from solvers.reproduce import POLICY, Profile, reproduce
+
+    profile = Profile(horizon=3, seeds=(0,), methods=("all-local", "kmeans", POLICY),
+                      sweeps={"n_mt": (6, 10), "f_uav": (5e9,)})  # fmt: skip
+    outputs = Path(__file__).resolve().parents[1] / "benchmarks/rl_outputs/cmp60k"
+    said: list[str] = []
+    files = reproduce(profile, tmp_path, outputs, workers=1, progress=said.append)
+    names = {p.name for p in files}
+    assert {"n_mt.png", "f_uav.png", "convergence.png", "attention.png", "reproduce.csv",
+            "reproduce.md"} <= names  # fmt: skip
+    assert all(p.stat().st_size > 0 for p in files)
+    episodes = [s for s in said if " seed " in s and "return" in s]
+    assert len(episodes) == 2 + 3 + 3  # the policy only at M = 10 (n_mt 10, f_uav)
+    assert any("skipped at n_mt=6" in s for s in said)
+    with open(tmp_path / "reproduce.csv") as f:
+        import csv
+
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        assert float(r["horizon_bound"]) <= float(r["cost"]) + 1e-9, r
+    again: list[str] = []
+    reproduce(profile, tmp_path, outputs, workers=1, progress=again.append)
+    assert not [s for s in again if "return" in s or "horizon lower bound" in s]
+
+
+def test_cli_reproduce_needs_one_profile(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--out", str(tmp_path)])
+    assert exc.value.code != 0
+    err = capsys.readouterr().err
+    assert "--quick" in err and "Traceback" not in err

@@ -1,0 +1,280 @@
+"""The paper's evaluation figures, regenerated: ``uavopt reproduce``.
+
+One call writes, under one folder:
+
+- ``convergence.png``: the evaluation return of every registered algorithm and
+  ablation against transitions, mean and min-max band over training seeds, from
+  the committed training outputs of ``benchmarks/rl_curves.py run`` (the paper's
+  Fig. of reward convergence). Training is not part of this call: the runs take
+  about 30 min each here; ``benchmarks/rl_curves.py run`` trains the missing ones
+  (resumable) and the figure is redrawn from whatever has finished.
+- ``n_mt.png``, ``bw_uav.png``, ``f_uav.png``: latency, similarity, energy and
+  Σ C(t) against the number of MTs, the UAV bandwidth and the UAV CPU (the paper's
+  sweeps), every method of the profile on the same seeds, mean ± 95 % CI, with the
+  certified horizon lower bound (:func:`solvers.horizon_lower_bound`) drawn in the
+  Σ C(t) panel. The sweeps run through :func:`solvers.sweep.run_sweep` (one file per
+  episode: a killed run resumes); the bounds are cached the same way.
+- ``attention.png``: the shipped HAN-MATD3 policy's attention over MTs per agent and
+  its meta-path weights β, in one slot.
+- ``reproduce.csv`` (every point's summary) and ``reproduce.md`` (the numbers of each
+  figure, as a table).
+
+Profiles: ``quick`` (minutes: 30 slots, 2 seeds, three points per parameter, the
+heuristics and the learned policy) and ``full`` (hours: the scenario's horizon, 5
+seeds, five points per parameter, MPC and NSGA-II as well). Learned policies are
+trained for one (N, M): at other M they are skipped, and the skip is reported.
+"""
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import uavopt
+from uavopt.clitools import run_name
+from uavopt.io import atomic_write_text, read_json, write_csv
+
+from .sweep import SweepSpec, run_sweep, summarize_sweep
+
+__all__ = ["PROFILES", "Profile", "attention_figure", "convergence_figure", "reproduce"]
+
+#: The shipped learned policy the sweeps and the attention figure use.
+POLICY = "han-matd3-uavopt-v5"
+
+
+@dataclass(frozen=True)
+class Profile:
+    """What ``uavopt reproduce`` runs.
+
+    Attributes:
+        horizon: slots per episode (``None``: the scenario's T).
+        seeds: episode seeds of every point.
+        methods: heuristics, solvers and learned policies of every sweep.
+        sweeps: ``{parameter: values}``, each swept on its own around the scenario.
+    """
+
+    horizon: int | None
+    seeds: tuple[int, ...]
+    methods: tuple[str, ...]
+    sweeps: dict[str, tuple[Any, ...]]
+
+
+PROFILES = {
+    "quick": Profile(
+        horizon=30,
+        seeds=(0, 1),
+        methods=("all-local", "greedy", "kmeans", POLICY),
+        sweeps={"n_mt": (6, 10, 14), "bw_uav": (1e7, 2e7, 4e7), "f_uav": (2.5e9, 5e9, 1e10)},
+    ),
+    "full": Profile(
+        horizon=None,
+        seeds=(0, 1, 2, 3, 4),
+        methods=("all-local", "greedy", "kmeans", "nsga2", "mpc", POLICY),
+        sweeps={
+            "n_mt": (6, 8, 10, 12, 14),
+            "bw_uav": (5e6, 1e7, 2e7, 3e7, 4e7),
+            "f_uav": (2.5e9, 3.75e9, 5e9, 7.5e9, 1e10),
+        },
+    ),
+}
+
+PANELS = ("latency", "similarity", "energy", "cost")
+
+
+def _bounds(
+    spec: SweepSpec, folder: Path, progress: Callable[[str], None] | None
+) -> dict[tuple[str, Any], float]:
+    """Mean over seeds of the certified horizon lower bound on Σ C(t) per point,
+    each (point, seed) cached in its own file (atomic; reused when present)."""
+    from .horizon_bound import horizon_lower_bound
+
+    out = {}
+    for param, values in spec.params.items():
+        for value in values:
+            sc = spec.point(param, value)
+            horizon = sc.horizon if spec.horizon is None else spec.horizon
+            got = []
+            for seed in spec.seeds:
+                key = run_name(f"seed{seed}", sc.to_dict(), "horizon-bound", seed, horizon)
+                path = folder / "bounds" / f"{param}={value}" / f"{key}.json"
+                if path.exists():
+                    got.append(read_json(path)["bound"])
+                    continue
+                b = float(horizon_lower_bound(sc, seed, horizon).bound)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write_text(path, json.dumps({"bound": b, "seed": seed}))
+                got.append(b)
+                if progress is not None:
+                    progress(f"  {param}={value} horizon lower bound, seed {seed}: {b:.4g}")
+            out[param, value] = float(np.mean(got))
+    return out
+
+
+def _sweep_figure(
+    path: Path,
+    param: str,
+    summary: list[dict[str, Any]],
+    bounds: dict[tuple[str, Any], float],
+    title: str,
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mine = [e for e in summary if e["param"] == param]
+    methods = list(dict.fromkeys(e["method"] for e in mine))
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(3.3 * len(PANELS), 3.1))
+    for ax, col in zip(axes, PANELS, strict=True):
+        for i, method in enumerate(methods):
+            rows = [e for e in mine if e["method"] == method]
+            ax.errorbar([e["value"] for e in rows], [e[col] for e in rows],
+                        yerr=[e[f"{col}_ci95"] for e in rows], marker="o", ms=3,
+                        capsize=2, label=method, color=f"C{i}")  # fmt: skip
+        if col == "cost":
+            xs = sorted({e["value"] for e in mine})
+            ax.plot(xs, [bounds[param, x] for x in xs], "k--", lw=1.2,
+                    label="horizon lower bound (certified)")  # fmt: skip
+            ax.set_title("Σ C(t) (lower is better)", fontsize=9)
+        else:
+            ax.set_title(f"{col} (episode mean)", fontsize=9)
+        ax.set_xlabel(param)
+        ax.grid(alpha=0.3)
+    axes[-1].legend(fontsize=6)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def convergence_figure(path: Path, rl_outputs: Path, preset: str) -> dict[str, int]:
+    """``path``: the learning curves of every registered algorithm under ``preset``
+    in the committed outputs ``rl_outputs`` (see the module doc). Returns the number
+    of finished training seeds per algorithm (0: none finished, left out)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rl.config import ALGORITHMS
+    from rl.curves import plot_curves, run_curves
+
+    curves = {a: run_curves(rl_outputs, a, preset) for a in ALGORITHMS}
+    counts = {a: len(c) for a, c in curves.items()}
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    plot_curves(ax, {a: c for a, c in curves.items() if c})
+    ax.set_title(f"calibrated-v1, preset {preset}: evaluation seeds 1000-1002", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return counts
+
+
+def attention_figure(path: Path, policy: str = POLICY, seed: int = 0, slot: int = 10) -> dict:
+    """``path``: the policy's node-level attention over MTs per agent (mean over
+    heads; 0 where an MT is not covered) and its meta-path weights β, at the state
+    after ``slot`` slots of k-means hover from ``reset(seed)``. Returns β per agent
+    (UAV-UAV, MT-UAV)."""
+    import matplotlib
+    import torch
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rl.han import local_neighbourhood
+    from rl.policy import load_policy
+    from uavopt.env.observe import observe
+    from uavopt.rollout import state_after
+
+    pol = load_policy(policy)
+    sc = uavopt.load_scenario("calibrated-v1")
+    st = state_after(sc, uavopt.policies.kmeans_hover, seed, slot)
+    ch = uavopt.channel_state(sc, st.uav_pos, st.mt_pos)
+    obs = torch.as_tensor(observe(sc, st, ch, np.zeros((sc.n_uav, 3))), dtype=torch.float32)
+    with torch.no_grad():
+        _, att = pol.actor.enc(local_neighbourhood(obs, sc.n_uav, sc.n_mt), return_attention=True)
+    mt_att = att["node"]["mu"][:, 0, :-1, :].mean(-1).numpy()  # (N agents, M MTs)
+    beta = att["semantic"].reshape(sc.n_uav, -1).numpy()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(9.0, 2.4), width_ratios=(3, 1))
+    im = ax.imshow(mt_att, cmap="viridis", aspect="auto")
+    ax.set(xlabel="MT", ylabel="agent (UAV)", yticks=range(sc.n_uav))
+    ax.set_title(f"{policy}: attention over MTs (seed {seed}, slot {slot})", fontsize=8)
+    fig.colorbar(im, ax=ax)
+    bx.imshow(beta, cmap="magma", vmin=0, vmax=1, aspect="auto")
+    bx.set(xticks=(0, 1), xticklabels=("UAV-UAV", "MT-UAV"), yticks=range(sc.n_uav))
+    for (i, j), v in np.ndenumerate(beta):
+        bx.text(j, i, f"{v:.2f}", ha="center", va="center", color="w", fontsize=8)
+    bx.set_title("meta-path weights β", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {"beta": beta.round(4).tolist()}
+
+
+def reproduce(
+    profile: Profile,
+    out: Path,
+    rl_outputs: Path,
+    preset: str = "uavopt-v5",
+    backend: str = "local",
+    workers: int = 2,
+    address: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[Path]:
+    """Every figure of the module doc under ``out``; returns the files written."""
+    from .config import NSGA2Config, PlannerConfig
+
+    out.mkdir(parents=True, exist_ok=True)
+    base = uavopt.load_scenario("calibrated-v1")
+    options = {"nsga2": NSGA2Config(), "planner": PlannerConfig()}
+    spec = SweepSpec(base, profile.sweeps, profile.methods, profile.seeds, profile.horizon,
+                     options)  # fmt: skip
+    folder = out / "episodes"
+
+    def row_done(job: Any, row: dict[str, Any]) -> None:
+        if progress is not None:
+            progress(f"  {job.param}={job.value} {job.method} seed {job.seed}: "
+                     f"return {row['return']:.4g} ({row['time']:.1f} s)")  # fmt: skip
+
+    rows, notes = run_sweep(spec, folder, backend, workers, address, row_done)
+    for note in notes:
+        if progress is not None:
+            progress(f"note: {note}")
+    bounds = _bounds(spec, folder, progress)
+    summary = summarize_sweep(rows)
+    for e in summary:
+        e["horizon_bound"] = bounds[e["param"], e["value"]]
+    written = [out / "reproduce.csv"]
+    write_csv(written[0], summary)
+    horizon = profile.horizon or base.horizon
+    for param in profile.sweeps:
+        png = out / f"{param}.png"
+        title = (f"calibrated-v1: {param} swept, {horizon} slots, seeds "
+                 f"{list(profile.seeds)}, mean ± 95 % CI")  # fmt: skip
+        _sweep_figure(png, param, summary, bounds, title)
+        written.append(png)
+    counts = convergence_figure(out / "convergence.png", rl_outputs, preset)
+    written.append(out / "convergence.png")
+    beta = attention_figure(out / "attention.png")
+    written.append(out / "attention.png")
+    written.append(out / "reproduce.md")
+    atomic_write_text(written[-1], _markdown(summary, counts, preset, beta, notes))
+    return written
+
+
+def _markdown(summary, counts, preset, beta, notes) -> str:
+    lines = ["# uavopt reproduce", "", f"Learning curves (preset {preset}): finished "
+             "training seeds per algorithm: " + ", ".join(f"{a} {n}" for a, n in counts.items()),
+             "", "| param | value | method | seeds | latency | similarity | energy | Σ C | "
+             "horizon lower bound |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for e in summary:
+        cells = [f"{e[c]:.4g} ± {e[c + '_ci95']:.2g}" for c in PANELS]
+        lines.append(f"| {e['param']} | {e['value']:g} | {e['method']} | {e['seeds']} | "
+                     + " | ".join(cells) + f" | {e['horizon_bound']:.4g} |")  # fmt: skip
+    lines += ["", f"Meta-path weights β of {POLICY} per agent (UAV-UAV, MT-UAV): {beta['beta']}"]
+    lines += [f"- {n}" for n in dict.fromkeys(notes)]
+    return "\n".join(lines) + "\n"
