@@ -14,8 +14,9 @@ One call writes, under one folder:
   certified horizon lower bound (:func:`solvers.horizon_lower_bound`) drawn in the
   Σ C(t) panel. The sweeps run through :func:`solvers.sweep.run_sweep` (one file per
   episode: a killed run resumes); the bounds are cached the same way.
-- ``attention.png``: the shipped HAN-MATD3 policy's attention over MTs per agent and
-  its meta-path weights β, in one slot.
+- ``attention.png``: the shipped HAN-MATD3 policy's UAV-to-UAV attention, averaged
+  over the slots of its own episode with a link (the paper's attention figure), and
+  its meta-path weights β.
 - ``reproduce.csv`` (every point's summary) and ``reproduce.md`` (the numbers of each
   figure, as a table).
 
@@ -174,11 +175,15 @@ def convergence_figure(path: Path, rl_outputs: Path, preset: str) -> dict[str, i
     return counts
 
 
-def attention_figure(path: Path, policy: str = POLICY, seed: int = 0, slot: int = 10) -> dict:
-    """``path``: the policy's node-level attention over MTs per agent (mean over
-    heads; 0 where an MT is not covered) and its meta-path weights β, at the state
-    after ``slot`` slots of k-means hover from ``reset(seed)``. Returns β per agent
-    (UAV-UAV, MT-UAV)."""
+def attention_figure(
+    path: Path, policy: str = POLICY, seed: int = 0, horizon: int | None = None
+) -> dict:
+    """``path``: the policy's UAV-to-UAV node-level attention (the paper's attention
+    figure): row i is what agent i gives each other UAV, averaged over the slots of
+    its own episode ``seed`` where it has at least one UAV-UAV link, the self-loop
+    left out and the rest renormalised (mean over heads); beside it the meta-path
+    weights β (UAV-UAV, MT-UAV) averaged over every slot. Returns both matrices and
+    the number of slots each row averages."""
     import matplotlib
     import torch
 
@@ -188,31 +193,51 @@ def attention_figure(path: Path, policy: str = POLICY, seed: int = 0, slot: int 
     from rl.han import local_neighbourhood
     from rl.policy import load_policy
     from uavopt.env.observe import observe
-    from uavopt.rollout import state_after
+    from uavopt.rollout import run_episode
 
     pol = load_policy(policy)
     sc = uavopt.load_scenario("calibrated-v1")
-    st = state_after(sc, uavopt.policies.kmeans_hover, seed, slot)
-    ch = uavopt.channel_state(sc, st.uav_pos, st.mt_pos)
-    obs = torch.as_tensor(observe(sc, st, ch, np.zeros((sc.n_uav, 3))), dtype=torch.float32)
-    with torch.no_grad():
-        _, att = pol.actor.enc(local_neighbourhood(obs, sc.n_uav, sc.n_mt), return_attention=True)
-    mt_att = att["node"]["mu"][:, 0, :-1, :].mean(-1).numpy()  # (N agents, M MTs)
-    beta = att["semantic"].reshape(sc.n_uav, -1).numpy()
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(9.0, 2.4), width_ratios=(3, 1))
-    im = ax.imshow(mt_att, cmap="viridis", aspect="auto")
-    ax.set(xlabel="MT", ylabel="agent (UAV)", yticks=range(sc.n_uav))
-    ax.set_title(f"{policy}: attention over MTs (seed {seed}, slot {slot})", fontsize=8)
+    n = sc.n_uav
+    states: list[uavopt.State] = []
+    run_episode(sc, pol, seed, horizon, on_slot=lambda _t, st, *_: states.append(st))
+    uu, counts, betas = np.zeros((n, n)), np.zeros(n), []
+    prev = None
+    for st in states:
+        vel = np.zeros((n, 3)) if prev is None else (st.uav_pos - prev) / sc.dt
+        prev = st.uav_pos
+        ch = uavopt.channel_state(sc, st.uav_pos, st.mt_pos)
+        obs = torch.as_tensor(observe(sc, st, ch, vel), dtype=torch.float32)
+        with torch.no_grad():
+            _, att = pol.actor.enc(local_neighbourhood(obs, n, sc.n_mt), return_attention=True)
+        w = att["node"]["uu"][:, 0, :-1, :].mean(-1).numpy()  # (N agents, N-1 others)
+        betas.append(att["semantic"].reshape(n, -1).numpy())
+        for i in range(n):
+            if w[i].sum() > 1e-9:  # some link: the weights over the linked UAVs
+                others = [j for j in range(n) if j != i]
+                uu[i, others] += w[i] / w[i].sum()
+                counts[i] += 1
+    uu = np.where(counts[:, None] > 0, uu / np.maximum(counts, 1)[:, None], np.nan)
+    np.fill_diagonal(uu, np.nan)
+    beta = np.mean(betas, axis=0)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(7.5, 2.8))
+    im = ax.imshow(uu, cmap="viridis", vmin=0, vmax=1)
+    for (i, j), v in np.ndenumerate(uu):
+        if np.isfinite(v):
+            ax.text(j, i, f"{v:.2f}", ha="center", va="center", color="w", fontsize=8)
+    ax.set(xlabel="neighbour UAV", ylabel="agent (UAV)", xticks=range(n), yticks=range(n))
+    ax.set_title(f"{policy}: UAV-UAV attention, episode {seed}\n(slots with a link: "
+                 f"{', '.join(str(int(c)) for c in counts)})", fontsize=8)  # fmt: skip
     fig.colorbar(im, ax=ax)
     bx.imshow(beta, cmap="magma", vmin=0, vmax=1, aspect="auto")
-    bx.set(xticks=(0, 1), xticklabels=("UAV-UAV", "MT-UAV"), yticks=range(sc.n_uav))
+    bx.set(xticks=(0, 1), xticklabels=("UAV-UAV", "MT-UAV"), yticks=range(n))
     for (i, j), v in np.ndenumerate(beta):
         bx.text(j, i, f"{v:.2f}", ha="center", va="center", color="w", fontsize=8)
-    bx.set_title("meta-path weights β", fontsize=8)
+    bx.set_title("meta-path weights β (mean over slots)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return {"beta": beta.round(4).tolist()}
+    return {"uu": np.round(uu, 4).tolist(), "beta": np.round(beta, 4).tolist(),
+            "slots": counts.astype(int).tolist()}  # fmt: skip
 
 
 def reproduce(
@@ -259,7 +284,7 @@ def reproduce(
         written.append(png)
     counts = convergence_figure(out / "convergence.png", rl_outputs, preset)
     written.append(out / "convergence.png")
-    beta = attention_figure(out / "attention.png")
+    beta = attention_figure(out / "attention.png", horizon=profile.horizon)
     written.append(out / "attention.png")
     written.append(out / "reproduce.md")
     atomic_write_text(written[-1], _markdown(summary, counts, preset, beta, notes))
@@ -275,6 +300,8 @@ def _markdown(summary, counts, preset, beta, notes) -> str:
         cells = [f"{e[c]:.4g} ± {e[c + '_ci95']:.2g}" for c in PANELS]
         lines.append(f"| {e['param']} | {e['value']:g} | {e['method']} | {e['seeds']} | "
                      + " | ".join(cells) + f" | {e['horizon_bound']:.4g} |")  # fmt: skip
-    lines += ["", f"Meta-path weights β of {POLICY} per agent (UAV-UAV, MT-UAV): {beta['beta']}"]
+    lines += ["", f"UAV-UAV attention of {POLICY} (row: agent, column: neighbour; slots "
+              f"with a link per row {beta['slots']}): {beta['uu']}",
+              f"Meta-path weights β per agent (UAV-UAV, MT-UAV): {beta['beta']}"]  # fmt: skip
     lines += [f"- {n}" for n in dict.fromkeys(notes)]
     return "\n".join(lines) + "\n"
