@@ -321,8 +321,12 @@ def test_shipped_preset_policies_reproduce_their_recorded_test_episode(name):
     assert pol.cfg.preset == preset and record["preset"] == preset
     ep = record["test"]["episodes"][0]
     row = evaluate_policy(SC, pol, [ep["seed"]])[0]
-    assert row["return"] == pytest.approx(ep["return"], rel=1e-9)
-    assert row["similarity"] == pytest.approx(ep["similarity"], rel=1e-9)
+    # rel 1e-6, not 1e-9: a 200-slot closed loop carries the float rounding of the
+    # machine's CPU kernels (session 6's machine: 2.6e-8 relative on two of the
+    # policies recorded on another); a change of the policy or the physics moves
+    # the return by far more
+    assert row["return"] == pytest.approx(ep["return"], rel=1e-6)
+    assert row["similarity"] == pytest.approx(ep["similarity"], rel=1e-6)
 
 
 def test_n_step_window_sums_discounted_rewards_and_flushes_at_the_episode_end():
