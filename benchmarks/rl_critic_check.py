@@ -171,9 +171,7 @@ def main() -> None:
         di = d_pi.index(i)
         sol = solve_slot(sc, st.index(i), flight=(di.speed, di.heading, di.pitch), gap=1e-4)
         rows.append(sol.decision)
-    exact = type(d_pi)(**{
-        f.name: np.stack([getattr(r, f.name) for r in rows]) for f in dataclasses.fields(d_pi)
-    })  # fmt: skip
+    exact = type(d_pi).stack(rows)
     a_exact = a_pi.copy()
     a_exact[..., 3:] = env.encode(exact)[..., 3:]
     env.load_state_dict(saved)

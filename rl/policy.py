@@ -59,28 +59,14 @@ def solve_slots(sc: Scenario, state: State, d: Decision) -> Decision:
     that flight (the rounded perspective relaxation, then the exact allocation; the
     battery and δ_th enter as in MPC's slot completion), one solve per batch entry
     (numpy state, any batch shape)."""
-    import dataclasses
-
     from solvers import solve_slot
 
-    shape = state.batch_shape
-    if not shape:
-        flight = (d.speed, d.heading, d.pitch)
-        return solve_slot(sc, state, method="greedy", flight=flight).decision
-    out = [
-        solve_slot(
-            sc, state.index(i), method="greedy", flight=(d.speed[i], d.heading[i], d.pitch[i])
-        ).decision
-        for i in np.ndindex(shape)
-    ]
-    return Decision(
-        **{
-            f.name: np.stack([getattr(o, f.name) for o in out]).reshape(
-                shape + np.shape(getattr(out[0], f.name))
-            )
-            for f in dataclasses.fields(Decision)
-        }
-    )
+    out = []
+    for i in np.ndindex(state.batch_shape):
+        di = d.index(i)
+        flight = (di.speed, di.heading, di.pitch)
+        out.append(solve_slot(sc, state.index(i), method="greedy", flight=flight).decision)
+    return Decision.stack(out, state.batch_shape)
 
 
 def set_shares(allocation: str | None, sc: Scenario, state: State, d: Decision) -> Decision:
@@ -144,7 +130,10 @@ class LearnedPolicy:
         a, _ = squash(self.cfg, self.dims, self.actor(x), "exec")
         return self.dims.to_env(a).double().cpu().numpy()
 
-    def __call__(self, sc: Scenario, state: State) -> Decision:
+    def observation(self, sc: Scenario, state: State) -> tuple[np.ndarray, Any]:
+        """The observation ``(..., N, obs_dim)`` the actor sees at ``state`` (the
+        velocity from the previous call's positions, see the module doc) and the
+        slot's channel; remembers the positions for the next call."""
         pos = np.asarray(state.uav_pos, dtype=float)
         start = np.asarray(state.t) == 0
         vel = np.zeros_like(pos)
@@ -152,7 +141,10 @@ class LearnedPolicy:
             vel = np.where(start[..., None, None], 0.0, (pos - self._prev) / sc.dt)
         self._prev = pos.copy()
         channel = channel_state(sc, state.uav_pos, state.mt_pos)
-        obs = observe(sc, state, channel, vel)
+        return observe(sc, state, channel, vel), channel
+
+    def __call__(self, sc: Scenario, state: State) -> Decision:
+        obs, channel = self.observation(sc, state)
         d = decode_actions(sc, state, self.raw_actions(obs), channel, self.layout)
         return set_shares(self.cfg.allocation, sc, state, d)
 

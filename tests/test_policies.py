@@ -74,6 +74,12 @@ def test_state_where_and_index():
     np.testing.assert_array_equal(c.uav_pos[0], b.uav_pos[0])
     np.testing.assert_array_equal(c.uav_pos[1], a.uav_pos[1])
     assert c.index(2).batch_shape == ()
+    # stack is index's inverse, over any batch shape
+    d = uavopt.State.stack([c.index(i) for i in range(4)], (2, 2))
+    assert d.batch_shape == (2, 2)
+    for (i, j), k in zip(np.ndindex(2, 2), range(4), strict=True):
+        for f in ("uav_pos", "task_bits", "battery", "t"):
+            np.testing.assert_array_equal(getattr(d.index((i, j)), f), getattr(c.index(k), f))
 
 
 def test_run_episode_hook_sees_every_slot_and_state_after_follows_it():

@@ -41,6 +41,15 @@ class _Arrays:
 
         return type(self)(**{k: _map(v, rep) for k, v in self._items()})
 
+    @classmethod
+    def stack(cls, items: "list[Self]", batch: tuple[int, ...] | None = None) -> Self:
+        """Unbatched (numpy) ``items`` stacked over a new leading batch shape:
+        ``batch`` (its size the number of items; default ``(len(items),)``)."""
+        batch = (len(items),) if batch is None else tuple(batch)
+        fields = [f.name for f in dataclasses.fields(cls)]
+        stacked = {k: np.stack([np.asarray(getattr(o, k)) for o in items]) for k in fields}
+        return cls(**{k: v.reshape(batch + v.shape[1:]) for k, v in stacked.items()})
+
     def where(self, mask: np.ndarray, other: Self) -> Self:
         """Entries of ``other`` where ``mask`` (shape ``batch_shape``) is true."""
         out = {}
