@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rl.config import ALGORITHMS, DEFAULT_PRESET, PRESETS  # noqa: E402
-from rl.curves import plateau, plot_curves, read_numbers, run_curves  # noqa: E402
+from rl.curves import finished_runs, plateau, plot_curves, read_numbers  # noqa: E402
 from uavopt.io import parse_seeds, write_csv  # noqa: E402
 from uavopt.rollout import ci95  # noqa: E402
 
@@ -191,9 +191,8 @@ def table(args: argparse.Namespace) -> None:
     curves: dict[str, list[list[dict[str, float]]]] = {}
     tests: dict[str, list[list[dict[str, float]]]] = {}
     for algo in ALGORITHMS:
-        rows = run_curves(out, algo, args.preset, SCENARIO)
-        runs = sorted(out.glob(f"{algo}_{args.preset}_{SCENARIO}_seed*"))
-        done = [r for r in runs if (r / "policy.pt").exists() or (r / "test.csv").exists()]
+        done = finished_runs(out, algo, args.preset, SCENARIO)
+        rows = [read_numbers(r / "eval.csv") for r in done]
         if args.at is not None:  # the same runs cut at a common budget
             rows = [[e for e in r if e["env_steps"] <= args.at] for r in rows]
             rows = [r for r in rows if r and r[-1]["env_steps"] == args.at]

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Plateau", "plateau", "plot_curves", "read_numbers", "run_curves"]
+__all__ = ["Plateau", "finished_runs", "plateau", "plot_curves", "read_numbers", "run_curves"]
 
 
 @dataclass(frozen=True)
@@ -100,16 +100,22 @@ def read_numbers(path: str | Path) -> list[dict[str, float]]:
     return [{k: v for k, v in r.items() if v is not None} for r in rows]
 
 
+def finished_runs(
+    folder: str | Path, algo: str, preset: str, scenario: str = "calibrated-v1"
+) -> list[Path]:
+    """The finished run folders ``<algo>_<preset>_<scenario>_seed*`` in ``folder``
+    (finished: trained, with a ``policy.pt``, or tested, with a ``test.csv``, as
+    committed outputs are), in seed order."""
+    runs = sorted(Path(folder).glob(f"{algo}_{preset}_{scenario}_seed*"))
+    return [r for r in runs if (r / "policy.pt").exists() or (r / "test.csv").exists()]
+
+
 def run_curves(
     folder: str | Path, algo: str, preset: str, scenario: str = "calibrated-v1"
 ) -> list[list[dict[str, float]]]:
-    """The learning curves (``eval.csv`` rows) of the finished runs
-    ``<algo>_<preset>_<scenario>_seed*`` in ``folder`` (finished: trained, with a
-    ``policy.pt``, or tested, with a ``test.csv``, as committed outputs are), one
-    list per training seed, in seed order."""
-    runs = sorted(Path(folder).glob(f"{algo}_{preset}_{scenario}_seed*"))
-    done = [r for r in runs if (r / "policy.pt").exists() or (r / "test.csv").exists()]
-    return [read_numbers(r / "eval.csv") for r in done]
+    """The learning curves (``eval.csv`` rows) of :func:`finished_runs`, one list per
+    training seed."""
+    return [read_numbers(r / "eval.csv") for r in finished_runs(folder, algo, preset, scenario)]
 
 
 def plot_curves(ax: Any, curves: dict[str, list[list[dict[str, float]]]]) -> None:
