@@ -38,7 +38,7 @@ import uavopt
 from uavopt.clitools import run_name
 from uavopt.io import atomic_write_text, read_json, write_csv
 
-from .sweep import SweepSpec, run_sweep, summarize_sweep
+from .sweep import SweepSpec, plot_sweep, run_sweep, summarize_sweep
 
 __all__ = ["PROFILES", "Profile", "attention_figure", "convergence_figure", "reproduce"]
 
@@ -114,43 +114,6 @@ def _bounds(
     return out
 
 
-def _sweep_figure(
-    path: Path,
-    param: str,
-    summary: list[dict[str, Any]],
-    bounds: dict[tuple[str, Any], float],
-    title: str,
-) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    mine = [e for e in summary if e["param"] == param]
-    methods = list(dict.fromkeys(e["method"] for e in mine))
-    fig, axes = plt.subplots(1, len(PANELS), figsize=(3.3 * len(PANELS), 3.1))
-    for ax, col in zip(axes, PANELS, strict=True):
-        for i, method in enumerate(methods):
-            rows = [e for e in mine if e["method"] == method]
-            ax.errorbar([e["value"] for e in rows], [e[col] for e in rows],
-                        yerr=[e[f"{col}_ci95"] for e in rows], marker="o", ms=3,
-                        capsize=2, label=method, color=f"C{i}")  # fmt: skip
-        if col == "cost":
-            xs = sorted({e["value"] for e in mine})
-            ax.plot(xs, [bounds[param, x] for x in xs], "k--", lw=1.2,
-                    label="horizon lower bound (certified)")  # fmt: skip
-            ax.set_title("Σ C(t) (lower is better)", fontsize=9)
-        else:
-            ax.set_title(f"{col} (episode mean)", fontsize=9)
-        ax.set_xlabel(param)
-        ax.grid(alpha=0.3)
-    axes[-1].legend(fontsize=6)
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def convergence_figure(path: Path, rl_outputs: Path, preset: str) -> dict[str, int]:
     """``path``: the learning curves of every registered algorithm under ``preset``
     in the committed outputs ``rl_outputs`` (see the module doc). Returns the number
@@ -192,7 +155,6 @@ def attention_figure(
 
     from rl.han import local_neighbourhood
     from rl.policy import load_policy
-    from uavopt.env.observe import observe
     from uavopt.rollout import run_episode
 
     pol = load_policy(policy)
@@ -201,12 +163,9 @@ def attention_figure(
     states: list[uavopt.State] = []
     run_episode(sc, pol, seed, horizon, on_slot=lambda _t, st, *_: states.append(st))
     uu, counts, betas = np.zeros((n, n)), np.zeros(n), []
-    prev = None
+    pol.reset()  # the episode's observations again, in order, as the policy saw them
     for st in states:
-        vel = np.zeros((n, 3)) if prev is None else (st.uav_pos - prev) / sc.dt
-        prev = st.uav_pos
-        ch = uavopt.channel_state(sc, st.uav_pos, st.mt_pos)
-        obs = torch.as_tensor(observe(sc, st, ch, vel), dtype=torch.float32)
+        obs = torch.as_tensor(pol.observation(sc, st)[0], dtype=torch.float32)
         with torch.no_grad():
             _, att = pol.actor.enc(local_neighbourhood(obs, n, sc.n_mt), return_attention=True)
         w = att["node"]["uu"][:, 0, :-1, :].mean(-1).numpy()  # (N agents, N-1 others)
@@ -280,7 +239,8 @@ def reproduce(
         png = out / f"{param}.png"
         title = (f"calibrated-v1: {param} swept, {horizon} slots, seeds "
                  f"{list(profile.seeds)}, mean ± 95 % CI")  # fmt: skip
-        _sweep_figure(png, param, summary, bounds, title)
+        mine = {v: b for (p, v), b in bounds.items() if p == param}
+        plot_sweep(png, param, summary, title, PANELS, mine)
         written.append(png)
     counts = convergence_figure(out / "convergence.png", rl_outputs, preset)
     written.append(out / "convergence.png")

@@ -32,7 +32,15 @@ from uavopt.rollout import ci95
 
 from .episodes import SUMMARY_COLUMNS, episode_summary
 
-__all__ = ["BACKENDS", "Job", "SweepSpec", "run_sweep", "summarize_sweep", "sweep_jobs"]
+__all__ = [
+    "BACKENDS",
+    "Job",
+    "SweepSpec",
+    "plot_sweep",
+    "run_sweep",
+    "summarize_sweep",
+    "sweep_jobs",
+]
 
 BACKENDS = ("local", "ray")
 
@@ -230,3 +238,44 @@ def summarize_sweep(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             entry[f"{col}_ci95"] = ci95(vals)
         out.append(entry)
     return out
+
+
+def plot_sweep(
+    path: str | Path,
+    param: str,
+    summary: list[dict[str, Any]],
+    title: str,
+    panels: tuple[str, ...],
+    bounds: dict[Any, float] | None = None,
+) -> None:
+    """One figure of a swept parameter: a panel per summary column of ``panels``,
+    each method's mean ± 95 % CI against the value (the entries of
+    :func:`summarize_sweep` with this ``param``); ``bounds`` (value -> Σ C(t) lower
+    bound) is drawn as a dashed line in the ``"cost"`` panel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mine = [e for e in summary if e["param"] == param]
+    methods = list(dict.fromkeys(e["method"] for e in mine))
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels), 3.1))
+    for ax, col in zip(axes, panels, strict=True):
+        for i, method in enumerate(methods):
+            rows = [e for e in mine if e["method"] == method]
+            ax.errorbar([e["value"] for e in rows], [e[col] for e in rows],
+                        yerr=[e[f"{col}_ci95"] for e in rows], marker="o", ms=3,
+                        capsize=2, label=method, color=f"C{i}")  # fmt: skip
+        if col == "cost" and bounds is not None:
+            xs = sorted({e["value"] for e in mine})
+            ax.plot(xs, [bounds[x] for x in xs], "k--", lw=1.2,
+                    label="horizon lower bound (certified)")  # fmt: skip
+        ax.set_title("Σ C(t) (lower is better)" if col == "cost" else f"{col} (episode mean)",
+                     fontsize=9)  # fmt: skip
+        ax.set_xlabel(param)
+        ax.grid(alpha=0.3)
+    axes[-1].legend(fontsize=6)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

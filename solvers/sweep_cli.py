@@ -37,29 +37,6 @@ def _values(text: str) -> tuple[str, tuple[Any, ...]]:
     return name.strip(), tuple(parse_value(v) for v in raw.split(",") if v.strip())
 
 
-def _plot(path, param: str, summary: list[dict[str, Any]], title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.2 * len(METRICS), 3.0))
-    methods = list(dict.fromkeys(e["method"] for e in summary))
-    for ax, col in zip(axes, METRICS, strict=True):
-        for i, method in enumerate(methods):
-            mine = [e for e in summary if e["method"] == method]
-            x = [e["value"] for e in mine]
-            ax.errorbar(x, [e[col] for e in mine], yerr=[e[f"{col}_ci95"] for e in mine],
-                        marker="o", ms=3, capsize=2, label=method, color=f"C{i}")  # fmt: skip
-        ax.set_xlabel(param)
-        ax.set_title(col, fontsize=9)
-    axes[0].legend(fontsize=7)
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def _cmd(args: argparse.Namespace) -> None:
     from uavopt.clitools import episodes_from_args, fail, output_dir, run_name, scenario_from_args
     from uavopt.io import format_table, write_csv
@@ -67,7 +44,7 @@ def _cmd(args: argparse.Namespace) -> None:
 
     from .config import NSGA2Config, PlannerConfig
     from .episodes import METHODS
-    from .sweep import SweepSpec, run_sweep, summarize_sweep
+    from .sweep import SweepSpec, plot_sweep, run_sweep, summarize_sweep
 
     if args.quick:
         args.param = args.param or [QUICK["params"]]
@@ -129,7 +106,7 @@ def _cmd(args: argparse.Namespace) -> None:
         png = out / f"{stem}_{name}.png"
         horizon = args.horizon or base.horizon
         title = f"{base.name}: {name} swept, {horizon} slots, {len(seeds)} seeds, mean ± 95 % CI"
-        _plot(png, name, [e for e in summary if e["param"] == name], title)
+        plot_sweep(png, name, summary, title, METRICS)
         pngs.append(png)
     if not args.quiet:
         shown = [{"param": e["param"], "value": e["value"], "method": e["method"],
