@@ -222,12 +222,13 @@ def certified_costs(
         cone_factor = np.ones(len(soc))
         np.minimum.at(cone_factor, (a_row[con_nz] - first) // 3, factor[a_col[con_nz]])
         soc *= cone_factor[:, None]
-    r = q + np.bincount(a_col, a_val * z[a_row], minlength=n_var)
+    prod = a_val * z[a_row]  # after the scaling of the cones
+    r = q + np.bincount(a_col, prod, minlength=n_var)
     # γ_k bound of the rounding in each computed r_i = q_i + Σ_r A_ri z_r (any order
     # of the k terms' summation)
     k = cnt + 2
     gamma = k * _EPS / (1.0 - k * _EPS)
-    err = gamma * (np.abs(q) + np.bincount(a_col, np.abs(a_val * z[a_row]), minlength=n_var))
+    err = gamma * (np.abs(q) + np.bincount(a_col, np.abs(prod), minlength=n_var))
     if np.any(r[free] - err[free] < 0.0):
         return none
     lin = np.where(free, 0.0, np.minimum(0.0, r - err) * np.where(free, 0.0, upper))

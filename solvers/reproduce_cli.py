@@ -24,14 +24,11 @@ def _cmd(args: argparse.Namespace) -> None:
     from uavopt.clitools import fail, output_dir
 
     from .reproduce import PROFILES, reproduce
-    from .sweep import BACKENDS
 
     if args.quick == args.full:
         fail("choose one of --quick (minutes) and --full (hours, resumable)")
     if args.workers < 1:
         fail(f"--workers must be >= 1, got {args.workers}")
-    if args.backend not in BACKENDS:
-        fail(f"--backend must be one of {BACKENDS}, got {args.backend!r}")
     rl_outputs = Path(args.rl_outputs)
     if not rl_outputs.is_dir():
         fail(f"--rl-outputs: {rl_outputs} is not a folder of training outputs "
@@ -68,7 +65,10 @@ def register(sub: Any) -> None:
                    help="committed training outputs of benchmarks/rl_curves.py "
                    "(default benchmarks/rl_outputs/cmp60k)")  # fmt: skip
     p.add_argument("--preset", default="uavopt-v5", help="the training preset of the curves")
-    p.add_argument("--backend", default="local", help="local processes (default) or ray")
+    from .sweep import BACKENDS
+
+    p.add_argument("--backend", choices=BACKENDS, default="local",
+                   help="local processes (default) or Ray tasks")  # fmt: skip
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     p.add_argument("--address", help="a running Ray cluster's address (--backend ray)")
     p.add_argument("--out", default="results", help="output folder (default results/)")
