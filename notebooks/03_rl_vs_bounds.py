@@ -50,7 +50,7 @@ from uavopt.rollout import run_episode
 
 QUICK = os.environ.get("UAVOPT_QUICK") == "1"
 # a shipped policy that meets δ_th in most slots (or a run folder / policy.pt); the
-# older han-matd3-calibrated-v1 misses it everywhere, which leaves section 2 empty
+# han-matd3-paper (the `paper` preset) misses it everywhere, which leaves section 2 empty
 POLICY = "han-matd3-uavopt-v3"
 OUT = Path(os.environ.get("UAVOPT_OUT", "results"))
 sc = uavopt.load_scenario("calibrated-v1")

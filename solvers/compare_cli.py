@@ -30,13 +30,15 @@ __all__ = ["register"]
 
 HEURISTICS = ("all-local", "greedy", "kmeans")
 SOLVERS = ("nsga2", "mpc", "planner")
+# the shipped learned policies compared by default: the best pure HAN-MATD3 and the
+# previous preset's (the other shipped ones stay choosable with --methods)
+LEARNED = ("han-matd3-calibrated-v1", "han-matd3-uavopt-v3")
 
 
 def _methods(args: argparse.Namespace) -> list[str]:
     from rl.policy import shipped_policies
 
-    learned = [p for p in shipped_policies() if p.endswith(("uavopt-v3", "uavopt-v5"))]
-    learned = learned or shipped_policies()[:1]
+    learned = [p for p in LEARNED if p in shipped_policies()] or shipped_policies()[:1]
     default = [*HEURISTICS, *SOLVERS, *learned]
     if args.quick:
         default = [m for m in default if m != "planner"]

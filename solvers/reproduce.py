@@ -43,7 +43,7 @@ from .sweep import SweepSpec, plot_sweep, run_sweep, summarize_sweep
 __all__ = ["PROFILES", "Profile", "attention_figure", "convergence_figure", "reproduce"]
 
 #: The shipped learned policy the sweeps and the attention figure use.
-POLICY = "han-matd3-uavopt-v5"
+POLICY = "han-matd3-calibrated-v1"
 
 
 @dataclass(frozen=True)

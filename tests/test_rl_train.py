@@ -308,7 +308,7 @@ def test_afterstate_features_are_the_environments_next_geometry(flight):
         "han-matd3-uavopt-v1",
         "taught-han-matd3-uavopt-v1",
         "han-matd3-uavopt-v3",
-        "han-matd3-uavopt-v5",
+        "han-matd3-calibrated-v1",
     ],
 )
 def test_shipped_preset_policies_reproduce_their_recorded_test_episode(name):
@@ -317,8 +317,7 @@ def test_shipped_preset_policies_reproduce_their_recorded_test_episode(name):
 
     record = json.loads((resources.files("rl") / "policies" / f"{name}.json").read_text())
     pol = load_policy(name)
-    preset = name.rsplit("-", 2)[-2] + "-" + name.rsplit("-", 1)[-1]  # uavopt-vN
-    assert pol.cfg.preset == preset and record["preset"] == preset
+    assert pol.cfg.preset == record["preset"] and record["preset"].startswith("uavopt-v")
     ep = record["test"]["episodes"][0]
     row = evaluate_policy(SC, pol, [ep["seed"]])[0]
     # rel 1e-6, not 1e-9: a 200-slot closed loop carries the float rounding of the
