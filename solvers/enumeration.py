@@ -18,7 +18,7 @@ from .allocation import allocate
 from .rounding import meets
 from .slot_problem import slot_options
 
-__all__ = ["enumerate_best", "enumerate_slot", "pattern_count"]
+__all__ = ["allowed_choices", "enumerate_best", "enumerate_slot", "pattern_count"]
 
 
 def _pattern_choices(opts: dict[str, np.ndarray]) -> list[list[tuple[int, int]]]:
@@ -29,6 +29,19 @@ def _pattern_choices(opts: dict[str, np.ndarray]) -> list[list[tuple[int, int]]]
         for s, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
             choices.append((int(s), -1 if k == s else int(k)))
         per_mt.append(choices)
+    return per_mt
+
+
+def allowed_choices(allowed: np.ndarray) -> list[list[tuple[int, int]]]:
+    """Per MT, its (serving UAV, migration target) options among ``allowed (M, 1 +
+    N²)`` (column 0 local, then (s, k) at 1 + s N + k)."""
+    n = math.isqrt(allowed.shape[1] - 1)
+    per_mt = []
+    for row in allowed:
+        cols = np.flatnonzero(row)
+        s, k = (cols - 1) // n, (cols - 1) % n
+        per_mt.append([(-1, -1) if c == 0 else (int(a), -1 if a == b else int(b))
+                       for c, a, b in zip(cols, s, k, strict=True)])  # fmt: skip
     return per_mt
 
 
@@ -45,16 +58,20 @@ def enumerate_best(
     flight: tuple[np.ndarray, ...],
     chunk: int = 100_000,
     opts: dict[str, np.ndarray] | None = None,
+    allowed: np.ndarray | None = None,
 ) -> tuple[float, Decision | None, int, float]:
     """Every pattern completed by :func:`allocate` at ``flight``: (best C(t) meeting
     δ_th and the battery, its decision, patterns, certified bound). The bound is the
     least :attr:`Allocation.lower` (weak duality per pattern) over the patterns that
     reach δ_th (an exact test: δ(t) depends on the pattern only); inf when none.
-    ``opts``: the slot's :func:`slot_options`, when the caller has them."""
+    ``opts``: the slot's :func:`slot_options`, when the caller has them;
+    ``allowed``: ``(M, 1 + N²)`` bool (:func:`solvers.slot_problem.all_options`'
+    layout), only the patterns it allows (default: every pattern)."""
 
     opts = slot_options(sc, state) if opts is None else opts
     best, best_dec, count, bound = np.inf, None, 0, np.inf
-    patterns = itertools.product(*_pattern_choices(opts))
+    choices = _pattern_choices(opts) if allowed is None else allowed_choices(allowed)
+    patterns = itertools.product(*choices)
     fl = tuple(np.broadcast_to(f, (chunk, sc.n_uav)) for f in flight)
     while block := list(itertools.islice(patterns, chunk)):
         combos = np.array(block)  # (P, M, 2)

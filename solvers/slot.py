@@ -24,12 +24,24 @@ certified_bound`), so solver tolerances cannot put it above the optimum.
 
 ``method="relaxed"`` returns that bound; ``method="greedy"`` rounds the relaxation
 (each MT takes its largest y, repaired towards δ_th if needed) and completes it with
-:func:`solvers.allocate`; ``method="exact"`` is best-first branch and bound on the
-options with these bounds and incumbents.
+:func:`solvers.allocate`; ``method="exact"`` is best-first branch and bound with these
+bounds and incumbents. It branches on the serving first (``branching="serving"``):
+on the MT whose serving (local, or which UAV receives its task: Σ_k y_{m,n,k}) is
+most fractional, "served by its top choice" against "not". A node whose relaxation
+serves every MT integrally (its tasks' executions may still be split, the load
+balance that migration makes) is partitioned into that serving, solved exactly by
+listing every execution choice (:func:`solvers.enumeration.enumerate_best`, at most
+``leaf_patterns`` of them, each with its exact shares and weak-duality bound), and
+the rest (MT i served otherwise, the MTs before it as in the serving; one child per
+MT). The relaxation is tight on the serving and loose on the executions, so this
+closes most slots at M = 10 in a few relaxations (RESULTS.md §6.1), where branching on
+single options (``branching="option"``, the previous rule, kept as an option) solves
+tens to hundreds.
 """
 
 import dataclasses
 import heapq
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -65,6 +77,11 @@ __all__ = [
 ]
 
 METHODS = ("exact", "relaxed", "greedy")
+#: The branching rules of ``solve_slot(method="exact")`` (module docstring).
+BRANCHINGS = ("serving", "option")
+#: A serving-fixed node lists its execution choices when it has at most this many
+#: (about 80 ms at 2e-5 s a pattern); larger ones are branched on their options.
+LEAF_PATTERNS = 4096
 #: What :func:`solve_slot` returns where δ_th is out of reach (see there).
 UNREACHABLE = ("cheapest", "most_similar")
 #: A relaxed option above 1 - this counts as chosen (integral).
@@ -130,6 +147,8 @@ def solve_slot(
     node_limit: int | None = None,
     enumerate_below: int = ENUM_PATTERNS,
     unreachable: str = "cheapest",
+    branching: str = "serving",
+    leaf_patterns: int = LEAF_PATTERNS,
 ) -> SlotSolution:
     """Solve the offloading/migration/allocation problem of one slot.
 
@@ -163,6 +182,10 @@ def solve_slot(
             penalty and the least C(t) is the best reward; ``"most_similar"`` the
             decision of largest similarity (every MT to its best-δ UAV), completed
             with the exact shares.
+        branching: ``"serving"`` (default) or ``"option"``, the search's rule (see
+            the module docstring); both are exact.
+        leaf_patterns: the largest serving-fixed node ``"serving"`` solves by
+            listing its execution choices (:data:`LEAF_PATTERNS`).
 
     Returns:
         :class:`SlotSolution` (its ``status`` says what is proven: ``"optimal"``,
@@ -176,6 +199,10 @@ def solve_slot(
         raise ValueError(f"unreachable must be one of {UNREACHABLE}, got {unreachable!r}")
     if not gap >= 0:
         raise ValueError(f"gap must be >= 0, got {gap}")
+    if branching not in BRANCHINGS:
+        raise ValueError(f"branching must be one of {BRANCHINGS}, got {branching!r}")
+    if leaf_patterns < 1:
+        raise ValueError(f"leaf_patterns must be >= 1, got {leaf_patterns}")
     if node_limit is not None and node_limit < 1:
         raise ValueError(f"node_limit must be >= 1 or None, got {node_limit}")
     start = time.perf_counter()
@@ -202,7 +229,8 @@ def solve_slot(
         if unreachable == "cheapest" and sc.delta_th > 0:
             left = None if time_limit is None else max(1e-3, time_limit - elapsed())
             free = solve_slot(dataclasses.replace(sc, delta_th=0.0), state, method, gap, left,
-                              flight, node_limit, enumerate_below, "most_similar")  # fmt: skip
+                              flight, node_limit, enumerate_below, "most_similar",
+                              branching, leaf_patterns)  # fmt: skip
             if free.status != "infeasible":  # else a battery breaks whatever is done
                 return free.cost, free.decision
         pattern = round_relaxed(sc, opts, most_similar_y(sc, opts))
@@ -320,6 +348,43 @@ def solve_slot(
     ]
     floor = np.inf  # the smallest bound of every node closed by the gap test
     made = 0
+    leaves = 0
+    m_mt, n_uav = sc.n_mt, sc.n_uav
+    col_serv = np.concatenate([[0], 1 + np.repeat(np.arange(n_uav), n_uav)])  # 0 local
+
+    def solve_node(allowed: np.ndarray, lb: float, dual: Any) -> tuple[float, Any, Any] | None:
+        """Solve a node on what the incumbent leaves of ``allowed`` (reduced-cost
+        fixing with ``dual``, its parent's); None when it is pruned (infeasible,
+        unexplored, or closed by the incumbent), else (bound, options, (y, dual))."""
+        nonlocal floor, nodes
+        allowed, cut = fixed(allowed, *dual)
+        floor = min(floor, cut)
+        if allowed is None:
+            return None
+        left = None if search_time is None else max(1e-3, search_time - elapsed())
+        rel_c = solve_relaxation(sc, opts, allowed, budget, fallback, left)
+        nodes += 1
+        if rel_c.status == "infeasible":
+            return None
+        if rel_c.status == "failed":  # unexplored: its parent's bound stays in the result
+            floor = min(floor, lb)
+            return None
+        lb = max(lb, rel_c.value + const)
+        consider(np.where(allowed, rel_c.y, 0.0))
+        if closed(lb):
+            floor = min(floor, lb)
+            return None
+        return lb, allowed, (rel_c.y, (rel_c.value + const, rel_c.reduced))
+
+    def children(allowed: np.ndarray, i: int, o: int) -> tuple[np.ndarray, np.ndarray]:
+        """MT ``i`` takes option ``o``; MT ``i`` does not."""
+        fix = allowed.copy()
+        fix[i] = False
+        fix[i, o] = True
+        drop = allowed.copy()
+        drop[i, o] = False
+        return fix, drop
+
     while heap:
         lb, _, allowed, y_node, dual = heapq.heappop(heap)
         if closed(lb):  # every open node is at least lb: done
@@ -330,26 +395,11 @@ def solve_slot(
         if out_of_time or (search_nodes is not None and nodes >= search_nodes):
             heapq.heappush(heap, (lb, -1, allowed, y_node, dual))
             break
-        if y_node is None:  # solve the node now, on what the incumbent leaves of it
-            allowed, cut = fixed(allowed, *dual)
-            floor = min(floor, cut)
-            if allowed is None:
+        if y_node is None:  # solve the node now
+            solved = solve_node(allowed, lb, dual)
+            if solved is None:
                 continue
-            left = None if search_time is None else max(1e-3, search_time - elapsed())
-            rel_c = solve_relaxation(sc, opts, allowed, budget, fallback, left)
-            y_node = rel_c.y
-            nodes += 1
-            if rel_c.status == "infeasible":
-                continue
-            if rel_c.status == "failed":  # unexplored: its parent's bound stays in the result
-                floor = min(floor, lb)
-                continue
-            lb = max(lb, rel_c.value + const)
-            dual = (rel_c.value + const, rel_c.reduced)
-            consider(np.where(allowed, y_node, 0.0))
-            if closed(lb):
-                floor = min(floor, lb)
-                continue
+            lb, allowed, (y_node, dual) = solved
         narrowed, cut = fixed(allowed, *dual)
         floor = min(floor, cut)
         if narrowed is None:
@@ -366,14 +416,49 @@ def solve_slot(
             # stays in the reported one (the completion may be dearer: the battery)
             floor = min(floor, lb)
             continue
-        i = int(np.argmin(np.where(fractional, top, np.inf)))
-        o = int(np.argmax(weight[i]))
-        fix = allowed.copy()
-        fix[i] = False
-        fix[i, o] = True
-        drop = allowed.copy()
-        drop[i, o] = False
-        for child in (fix, drop):
+        if branching == "serving":
+            w = np.where(allowed, y_node, 0.0)
+            serve_w = np.concatenate([w[:, :1], w[:, 1:].reshape(m_mt, n_uav, n_uav).sum(2)], 1)
+            s_top, s_arg = serve_w.max(axis=1), serve_w.argmax(axis=1)
+            same = col_serv[None, :] == s_arg[:, None]  # (M, 1 + N²): the top serving's
+            region = allowed & same
+            small = math.prod(int(k) for k in region.sum(axis=1)) <= leaf_patterns
+            served = bool((s_top >= 1.0 - INTEGRAL_TOL).all())  # every MT's serving integral
+            if served and (small or (region != allowed).any()):
+                if small:  # every execution choice of this serving, exactly (a leaf) ...
+                    best_l, dec_l, _count, lb_l = enumerate_best(
+                        sc, state, flight, opts=opts, allowed=region
+                    )
+                    leaves += 1
+                    if dec_l is not None and best_l < best_cost:
+                        best_cost, best_dec = best_l, dec_l
+                    floor = min(floor, lb_l)
+                else:  # ... or a node of its own, searched on the execution options
+                    made += 1
+                    heapq.heappush(heap, (lb, made, region, y_node, dual))
+                # ... and the rest of the node: MT i served otherwise, the MTs before
+                # it as here (a partition)
+                prefix = allowed.copy()
+                for i in range(m_mt):
+                    others = allowed[i] & ~same[i]
+                    if others.any():
+                        child = prefix.copy()
+                        child[i] = others
+                        made += 1
+                        heapq.heappush(heap, (lb, made, child, None, dual))
+                    prefix[i] &= same[i]
+                continue
+            if not served:  # the most fractional serving: MT i served by its top choice or not
+                i = int(np.argmin(np.where(s_top < 1.0 - INTEGRAL_TOL, s_top, np.inf)))
+                for keep in (same[i], ~same[i]):
+                    child = allowed.copy()
+                    child[i] &= keep
+                    made += 1
+                    heapq.heappush(heap, (lb, made, child, None, dual))
+                continue
+            # a serving fixed with too many executions to list: on its options below
+        i = int(np.argmin(np.where(fractional, top, np.inf)))  # the most fractional MT
+        for child in children(allowed, i, int(np.argmax(weight[i]))):
             made += 1
             heapq.heappush(heap, (lb, made, child, None, dual))
     lower = min([best_cost, floor] + [h[0] for h in heap])

@@ -35,8 +35,11 @@ def test_exact_equals_enumeration(preset, seed, n_uav, n_mt):
     sc, state = _instance(preset, seed, n_uav=n_uav, n_mt=n_mt, area_side=350.0,
                           delta_th=delta_th)  # fmt: skip
     opt, _patterns = enumerate_optimum(sc, state)
-    for enum in (0, None):  # the search, and the default (enumeration at this size)
-        kw = {} if enum is None else {"enumerate_below": enum}
+    # the default (enumeration at this size), the search with its serving leaves, the
+    # search with no leaf small enough (serving-fixed nodes branched on options), and
+    # the option branching alone
+    for kw in ({}, {"enumerate_below": 0}, {"enumerate_below": 0, "leaf_patterns": 1},
+               {"enumerate_below": 0, "branching": "option"}):  # fmt: skip
         sol = solve_slot(sc, state, method="exact", gap=1e-7, **kw)  # certificates ~1e-8
         _check_exact(sc, state, sol, opt)
 
@@ -113,6 +116,10 @@ def test_unreachable_threshold_returns_the_cheapest_decision(enum):
     assert metrics.similarity >= uavopt.evaluate_slot(sc, state, sol.decision).similarity
     with pytest.raises(ValueError, match="unreachable"):
         solve_slot(sc, state, unreachable="nearest")
+    with pytest.raises(ValueError, match="branching"):
+        solve_slot(sc, state, branching="depth")
+    with pytest.raises(ValueError, match="leaf_patterns"):
+        solve_slot(sc, state, leaf_patterns=0)
 
 
 def test_time_limit_returns_the_best_so_far():
@@ -139,7 +146,10 @@ def test_no_decision_found_is_a_limit_not_a_proof(monkeypatch):
 
     monkeypatch.setattr(S, "complete_pattern", failing)
     monkeypatch.setattr(S, "local_search", lambda *a, **k: (np.inf, None))
-    for kw in ({"method": "greedy"}, {"node_limit": 1}, {"node_limit": 5}, {}):
+    # the serving branching's leaves enumerate their patterns: none found, nothing proven
+    monkeypatch.setattr(S, "enumerate_best", lambda *a, **k: (np.inf, None, 0, -np.inf))
+    for kw in ({"method": "greedy"}, {"node_limit": 1}, {"node_limit": 5}, {},
+               {"branching": "option", "node_limit": 50}):  # fmt: skip
         sol = S.solve_slot(sc, state, enumerate_below=0, **kw)
         assert sol.status == "limit", kw
         assert sol.decision is not None and sol.bound < np.inf
@@ -310,8 +320,11 @@ def _check_bounds(instances):
         opt, _count = enumerate_optimum(sc, state)
         runs = [("relaxed", None, 0), ("greedy", None, 0), ("exact", None, None)]
         runs += [("exact", limit, 0) for limit in (1, 3, 10, None)]  # the search itself
+        runs += [("exact", limit, "option") for limit in (3, None)]  # the other branching
         for method, limit, enum in runs:
             kw = {} if enum is None else {"enumerate_below": enum}
+            if enum == "option":
+                kw = {"enumerate_below": 0, "branching": "option"}
             sol = solve_slot(sc, state, method=method, node_limit=limit, **kw)
             # no tolerance: the certificate holds in exact arithmetic, and opt is the
             # exactly evaluated cost of a feasible decision
@@ -519,3 +532,23 @@ def test_relaxation_matrix_builder_equals_scipy_and_rejects_duplicates():
     np.testing.assert_array_equal(got.toarray(), want.toarray())
     with pytest.raises(ValueError, match="duplicate"):
         _csc(np.r_[rows, rows[:1]], np.r_[cols, cols[:1]], np.r_[vals, 1.0], (40, 25))
+
+
+def test_serving_and_option_branching_agree_where_migration_balances_loads():
+    """M = 10 after 30 slots of k-means hover, UAV-UAV links present: the root
+    relaxation splits the migrated tasks' executions (seed 11: every MT fractional);
+    both branching rules prove the same optimum, the serving rule in far fewer
+    relaxations."""
+    from uavopt.channel import channel_state
+    from uavopt.rollout import state_after
+
+    sc = uavopt.load_scenario("calibrated-v1", n_mt=10)
+    state = state_after(sc, policies.kmeans_hover, 11, 30)
+    assert channel_state(sc, state.uav_pos, state.mt_pos).links.any()
+    serving = solve_slot(sc, state, enumerate_below=0)
+    option = solve_slot(sc, state, enumerate_below=0, branching="option")
+    assert serving.status == option.status == "optimal"
+    assert serving.decision.migrate.max() >= 0  # a task migrates at the optimum
+    np.testing.assert_allclose(serving.cost, option.cost, rtol=2e-6)
+    assert max(serving.bound, option.bound) <= min(serving.cost, option.cost)
+    assert serving.nodes < option.nodes
