@@ -6,8 +6,9 @@ transitions of uniform random actions are in the buffer. Every ``eval_every``
 transitions the deterministic policy is evaluated on fixed episode seeds with
 :func:`uavopt.rollout.run_episode` (the numbers ``uavopt evaluate`` reports).
 
-A checkpoint holds the networks, optimisers, replay buffer, step counters, the
-environments' state and every RNG state (the environments' numpy Generator, the
+:class:`Trainer` is the run; :func:`train` builds and runs one. A checkpoint
+(:mod:`rl.checkpoint`) holds the networks, optimisers, replay buffer, step counters,
+the environments' state and every RNG state (the environments' numpy Generator, the
 learner's torch.Generator) plus the logs, so a run resumed from its last checkpoint
 continues to exactly the numbers of an uninterrupted one. Files under the run folder:
 
@@ -24,12 +25,11 @@ With ``TrainConfig.tensorboard`` (``uavopt train --tensorboard``; the optional e
 per finished training episode (return, similarity, latency and the losses) and
 ``eval/*`` per evaluation (every column of ``eval.csv``), at the environment step.
 
-About 520 lines: the training loop, its evaluations and its exact-resume
-checkpoints read the same run state.
+About 560 lines: the environment and buffer set-up of an algorithm, then the
+:class:`Trainer`, whose steps read one run state.
 """
 
 import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -43,15 +43,15 @@ from uavopt import Scenario, policies
 from uavopt.env import BatchedEnv
 from uavopt.env.actions import FLIGHT_ENCODINGS
 from uavopt.env.observe import graph_spec, obs_dim, state_dim
-from uavopt.io import note_saved, write_csv
+from uavopt.io import write_csv
 
 from .buffer import ReplayBuffer
+from .checkpoint import load_checkpoint, run_identity, save_checkpoint
 from .config import AlgoConfig, TrainConfig
 from .learner import Learner
 from .nets import GRAPH_FIELDS, Dims, layout_of, warmup_actions
 from .policy import (
     LearnedPolicy,
-    atomic_torch_save,
     evaluate_policy,
     save_policy,
     set_shares,
@@ -61,6 +61,7 @@ __all__ = [
     "HybridEnv",
     "TrainConfig",
     "TrainResult",
+    "Trainer",
     "as_tensors",
     "buffer_fields",
     "dims_of",
@@ -69,8 +70,6 @@ __all__ = [
     "placement_potential",
     "train",
 ]
-
-CHECKPOINT_FORMAT = "uavopt-rl-checkpoint-v1"
 
 
 def kmeans_demo(sc: Scenario, state: Any) -> tuple[Any, np.ndarray]:
@@ -275,6 +274,287 @@ def _tensorboard_writer(out: Path) -> Any:
     return SummaryWriter(str(out / "tb"))
 
 
+class Trainer:
+    """One training run: environments, learner, replay buffer and the run's logs.
+
+    :meth:`run` is the loop, one iteration per step of the ``num_envs``
+    environments: :meth:`act` (uniform warm-up actions, then the actor's with
+    exploration noise; demonstrations where ``AlgoConfig.demo`` asks), :meth:`step`
+    (the environments' step, the transition into the buffer), :meth:`learn`
+    (``updates_per_iter`` updates once ``warmup`` transitions are in), then at their
+    times :meth:`end_episode` (a ``train.csv`` row), :meth:`evaluate` (an
+    ``eval.csv`` row, ``best.pt``) and :meth:`checkpoint` (:mod:`rl.checkpoint`).
+    :func:`train` builds one and runs it.
+    """
+
+    def __init__(
+        self,
+        cfg: AlgoConfig,
+        sc: Scenario,
+        seed: int,
+        tcfg: TrainConfig,
+        out: str | Path,
+        meta: dict[str, Any] | None = None,
+    ) -> None:
+        self.cfg, self.sc, self.seed, self.tcfg, self.meta = cfg, sc, int(seed), tcfg, meta
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        if tcfg.threads:
+            torch.set_num_threads(tcfg.threads)
+        self.device = torch.device(tcfg.device)
+        self.dims = dims_of(sc, cfg)
+        self.env = make_env(sc, cfg, tcfg.num_envs, seed, tcfg.horizon)
+        self.learner = Learner(cfg, self.dims, self.device, seed)
+        self.buffer = ReplayBuffer(
+            min(cfg.buffer_size, max(tcfg.steps, tcfg.num_envs)),
+            buffer_fields(cfg, self.dims, sc),
+            self.device,
+        )
+        self.identity = run_identity(cfg, sc, seed, tcfg)
+        self.b = b = tcfg.num_envs
+        self.demo_rows = max(1, round(cfg.demo_fraction * b))
+        self.total_iters = math.ceil(tcfg.steps / b)
+        self.window = None
+        if cfg.n_step > 1:
+            self.window = NStepWindow(cfg.n_step, cfg.gamma, cfg.reward_head)
+        self.ckpt = self.out / "checkpoint.pt"
+        # the run's state (all of it in a checkpoint)
+        self.it, self.wall = 0, 0.0
+        self.train_rows: list[dict[str, Any]] = []
+        self.eval_rows: list[dict[str, Any]] = []
+        self.episode = (np.zeros(b), np.zeros(b), np.zeros(b))  # return, Σ δ, Σ latency
+        self.last_loss: dict[str, float] = {}
+        self.env_out: Any = None  # the environments' output the run starts from
+        self.cur: dict[str, torch.Tensor] = {}  # ... and the latest, as buffer fields
+        self.phi: Any = 0.0
+        self.t0 = time.perf_counter()
+
+    # -- the run's state ---------------------------------------------------------------
+
+    def start(self, resume: bool = True) -> None:
+        """Reset the environments, or continue from ``checkpoint.pt`` when ``resume``
+        and it exists (it must be this run's: :func:`rl.checkpoint.load_checkpoint`)."""
+        if not (resume and self.ckpt.exists()):
+            self.env_out = self.env.reset()
+            return
+        s = load_checkpoint(self.ckpt, self.identity, self.device)
+        self.learner.load_state_dict(s["learner"])
+        self.buffer.load_state_dict(s["buffer"])
+        self.env_out = self.env.load_state_dict(s["env"])
+        self.it, self.wall = s["iteration"], s["wall_s"]
+        self.episode = s["episode"]
+        self.train_rows, self.eval_rows = s["train_rows"], s["eval_rows"]
+        self.last_loss = s["last_loss"]
+        if self.window is not None:
+            self.window.held = s.get("n_step_window", [])
+
+    def checkpoint(self) -> None:
+        state = {
+            "learner": self.learner.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "env": self.env.state_dict(),
+            "iteration": self.it,
+            "wall_s": self.wall_s(),
+            "episode": self.episode,
+            "train_rows": self.train_rows,
+            "eval_rows": self.eval_rows,
+            "last_loss": self.last_loss,
+            **({"n_step_window": self.window.held} if self.window is not None else {}),
+        }
+        save_checkpoint(self.ckpt, self.identity, state, self.it * self.b)
+
+    def wall_s(self) -> float:
+        """[s] the run's wall clock, over every session of it."""
+        return self.wall + time.perf_counter() - self.t0
+
+    def record(self, **extra: Any) -> dict[str, Any]:
+        """The record saved with a policy (:func:`rl.policy.save_policy`)."""
+        return {
+            "algo": self.cfg.name,
+            "preset": self.cfg.preset,
+            "scenario": self.sc.name,
+            "seed": self.seed,
+            "env_steps": self.it * self.b,
+            "updates": self.learner.updates,
+            "wall_s": round(self.wall_s(), 1),
+            "train": dataclasses.asdict(self.tcfg),
+            **(self.meta or {}),
+            **extra,
+        }
+
+    # -- one iteration -----------------------------------------------------------------
+
+    def act(self) -> tuple[torch.Tensor, torch.Tensor | None, bool]:
+        """(actions ``(B, N, act_dim)``, the demonstrator's or None, whether this
+        iteration is labelled by the demonstrator)."""
+        cfg, b = self.cfg, self.b
+        if self.it * b < self.tcfg.warmup:
+            action = warmup_actions(cfg, self.dims, b, self.learner.gen)
+        else:
+            action = self.learner.act(self.cur["obs"], "explore")
+        labelled = cfg.demo is not None and self.it * b < cfg.demo_steps
+        expert = None
+        if labelled:
+            # the demonstrator's action at every environment's state (DAgger labels:
+            # the learner's own states too); the first demo_rows environments execute it
+            decision, target = DEMONSTRATORS[cfg.demo](self.sc, self.env.state)
+            expert = self.env.encode(decision, target)[..., : self.dims.act_dim]
+            expert = torch.as_tensor(expert, dtype=action.dtype, device=self.device)
+            action[: self.demo_rows] = expert[: self.demo_rows]
+        return action, expert, labelled
+
+    def step(self, action: torch.Tensor, expert: torch.Tensor | None, labelled: bool) -> dict:
+        """Step the environments with ``action``, store the transition; the step's info."""
+        cfg, sc, env, device = self.cfg, self.sc, self.env, self.device
+        raw = self.dims.to_env(action).double().cpu().numpy()
+        nxt_out, reward, terminated, _truncated, info = env.step(raw)
+        learn_reward = np.asarray(reward)[:, 0]
+        if cfg.shaping:
+            # potential-based shaping of what the learner sees (not of what is reported)
+            phi_next = cfg.shaping * placement_potential(sc, info.get("final_state", env.state))
+            learn_reward = learn_reward + cfg.gamma * phi_next - self.phi
+            self.phi = phi_next
+        nxt = as_tensors(info.get("final", nxt_out), cfg, device)
+        trans = {**self.cur, **{f"next_{k}": v for k, v in nxt.items()}}
+        trans["action"] = action
+        if cfg.demo is not None:
+            trans["demo"] = torch.full((self.b,), float(labelled), device=device)
+            trans["expert"] = expert if labelled else torch.zeros_like(action)
+        trans["reward"] = torch.tensor(learn_reward, dtype=torch.float32, device=device)
+        trans["terminated"] = torch.as_tensor(
+            np.asarray(terminated), dtype=torch.float32, device=device
+        )
+        if self.window is None:
+            self.buffer.add(trans)
+        else:
+            for t in self.window.push(trans, end="final" in info):
+                self.buffer.add(t)
+        m = info["metrics"]
+        ep_ret, ep_sim, ep_lat = self.episode
+        ep_ret += np.asarray(reward)[:, 0]
+        ep_sim += np.asarray(m.similarity)
+        ep_lat += np.asarray(m.latency).mean(-1)
+        self.cur = as_tensors(nxt_out, cfg, device) if "final" in info else nxt
+        if cfg.shaping and "final" in info:
+            self.phi = cfg.shaping * placement_potential(sc, env.state)
+        return info
+
+    def learn(self, log: bool) -> None:
+        """The behaviour-cloning warm start once, then ``updates_per_iter`` updates
+        (after the warm-up); ``log``: keep this iteration's losses for train.csv."""
+        cfg, learner = self.cfg, self.learner
+        if self.it * self.b < self.tcfg.warmup or len(self.buffer) < cfg.batch_size:
+            return
+        while learner.cloned < cfg.bc_pretrain:
+            batch = self.buffer.sample(cfg.batch_size, learner.gen)
+            self.last_loss["bc_loss"] = float(learner.clone_step(batch))
+        for _ in range(self.tcfg.updates_per_iter):
+            losses = learner.update(self.buffer.sample(cfg.batch_size, learner.gen))
+        if log:
+            self.last_loss = {k: float(v) for k, v in losses.items()}
+
+    def end_episode(self) -> dict[str, Any]:
+        """The finished episodes' ``train.csv`` row (means over the environments)."""
+        horizon = self.env.horizon
+        ep_ret, ep_sim, ep_lat = self.episode
+        row = {
+            "iteration": self.it,
+            "env_steps": self.it * self.b,
+            "updates": self.learner.updates,
+            "wall_s": round(self.wall_s(), 3),
+            "return": float(ep_ret.mean()),
+            "similarity": float(ep_sim.mean() / horizon),
+            "latency": float(ep_lat.mean() / horizon),
+            **{k: self.last_loss.get(k, float("nan")) for k in LOSS_KEYS},
+        }
+        self.train_rows.append(row)
+        self.episode = (np.zeros(self.b), np.zeros(self.b), np.zeros(self.b))
+        return row
+
+    def evaluate(self) -> dict[str, Any]:
+        """Evaluate the deterministic actor on the evaluation seeds: an ``eval.csv``
+        row (means over the seeds), and ``best.pt`` when it is the best so far."""
+        tcfg = self.tcfg
+        pol = LearnedPolicy(self.learner.actor, self.cfg, self.dims, self.device)
+        rows = evaluate_policy(self.sc, pol, list(tcfg.eval_seeds), tcfg.eval_horizon)
+        self.learner.actor.train()
+        best_before = max((r["return"] for r in self.eval_rows), default=-math.inf)
+        row = {
+            "iteration": self.it,
+            "env_steps": self.it * self.b,
+            "updates": self.learner.updates,
+            "wall_s": round(self.wall_s(), 3),
+            **_mean_rows(rows, EVAL_KEYS),
+        }
+        self.eval_rows.append(row)
+        write_csv(self.out / "eval.csv", self.eval_rows)
+        if row["return"] > best_before:
+            # checkpoint selection by evaluation: the actor of the best evaluation
+            selected = {k: row[k] for k in ("env_steps", "return")}
+            selected["eval_seeds"] = list(tcfg.eval_seeds)
+            save_policy(self.out / "best.pt", self.learner.actor, self.cfg, self.dims,
+                        self.record(selected=selected))  # fmt: skip
+        return row
+
+    # -- the loop ----------------------------------------------------------------------
+
+    def run(self, progress: bool = True, stop_after: int | None = None) -> TrainResult:
+        """Train to ``steps`` transitions (or ``stop_after``, after a checkpoint, as if
+        killed there); the last actor goes to ``policy.pt``."""
+        from tqdm import tqdm
+
+        cfg, tcfg, b = self.cfg, self.tcfg, self.b
+        writer = _tensorboard_writer(self.out) if tcfg.tensorboard else None
+        self.t0 = time.perf_counter()
+        bar = tqdm(total=self.total_iters * b, initial=self.it * b, disable=not progress,
+                   unit="step", desc=cfg.name)  # fmt: skip
+        eval_every = max(1, tcfg.eval_every // b)
+        ckpt_every = max(1, tcfg.checkpoint_every // b)
+        stop_it = self.total_iters
+        if stop_after is not None:
+            stop_it = min(stop_it, math.ceil(stop_after / b))
+        self.cur = as_tensors(self.env_out, cfg, self.device)
+        self.phi = 0.0  # the shaping potential of the current state
+        if cfg.shaping:
+            self.phi = cfg.shaping * placement_potential(self.sc, self.env.state)
+        while self.it < stop_it:
+            action, expert, labelled = self.act()
+            info = self.step(action, expert, labelled)
+            ended = "final" in info
+            self.it += 1
+            self.learn(log=self.it % 50 == 0 or ended)
+            if ended:
+                row = self.end_episode()
+                if writer is not None:
+                    for key in ("return", "similarity", "latency", *LOSS_KEYS):
+                        writer.add_scalar(f"train/{key}", row[key], row["env_steps"])
+                last = f"{self.eval_rows[-1]['return']:.2f}" if self.eval_rows else "-"
+                bar.set_postfix(ret=f"{row['return']:.2f}", evalret=last)
+            if self.it % eval_every == 0 or self.it == self.total_iters:
+                row = self.evaluate()
+                if writer is not None:
+                    for key in EVAL_KEYS:
+                        writer.add_scalar(f"eval/{key}", row[key], self.it * b)
+                    writer.flush()
+                bar.set_postfix(evalret=f"{row['return']:.2f}")
+            if self.it % ckpt_every == 0 or self.it == stop_it:
+                if self.train_rows:
+                    write_csv(self.out / "train.csv", self.train_rows)
+                self.checkpoint()
+            bar.update(b)
+        bar.close()
+        if writer is not None:
+            writer.close()
+        policy = self.out / "policy.pt"
+        save_policy(policy, self.learner.actor, cfg, self.dims, self.record())
+        if self.eval_rows:
+            title = f"{cfg.name}, {self.sc.name}, seed {self.seed}"
+            _plot_curve(self.out / "curve.png", self.eval_rows, title)
+        final = {k: self.eval_rows[-1][k] for k in EVAL_KEYS} if self.eval_rows else {}
+        return TrainResult(self.out, policy, final, self.it * b, self.learner.updates,
+                           self.wall_s())  # fmt: skip
+
+
 def train(
     cfg: AlgoConfig,
     sc: Scenario,
@@ -299,231 +579,6 @@ def train(
     Returns:
         A :class:`TrainResult`.
     """
-    from tqdm import tqdm
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if tcfg.threads:
-        torch.set_num_threads(tcfg.threads)
-    device = torch.device(tcfg.device)
-    dims = dims_of(sc, cfg)
-    env = make_env(sc, cfg, tcfg.num_envs, seed, tcfg.horizon)
-    learner = Learner(cfg, dims, device, seed)
-    buffer = ReplayBuffer(
-        min(cfg.buffer_size, max(tcfg.steps, tcfg.num_envs)), buffer_fields(cfg, dims, sc), device
-    )
-    identity = {
-        "algo": cfg.to_dict(),
-        "scenario": sc.to_dict(),
-        "seed": int(seed),
-        "train": {
-            k: v
-            for k, v in dataclasses.asdict(tcfg).items()
-            if k not in ("steps", "device", "threads", "tensorboard")
-        },
-    }
-    b = tcfg.num_envs
-    demo_rows = max(1, round(cfg.demo_fraction * b))
-    total_iters = math.ceil(tcfg.steps / b)
-    it, wall, train_rows, eval_rows = 0, 0.0, [], []
-    ep_ret = np.zeros(b)
-    ep_sim = np.zeros(b)
-    ep_lat = np.zeros(b)
-    last_loss: dict[str, float] = {}
-    ckpt = out / "checkpoint.pt"
-    window = NStepWindow(cfg.n_step, cfg.gamma, cfg.reward_head) if cfg.n_step > 1 else None
-    if resume and ckpt.exists():
-        try:
-            s = torch.load(ckpt, map_location=device, weights_only=False)
-        except Exception as exc:  # truncated or overwritten: torch raises many kinds
-            raise ValueError(
-                f"{ckpt} cannot be read ({type(exc).__name__}); rerun with --fresh (or "
-                "delete it) to start this run again, or use another --out"
-            ) from None
-        if not isinstance(s, dict) or s.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{ckpt} is not a {CHECKPOINT_FORMAT} file")
-        stored = s["identity"]
-        # a checkpoint written before a field existed resumes when the run uses
-        # that field's default
-        defaults = {f.name: f.default for f in dataclasses.fields(AlgoConfig)}
-        added = {k: defaults[k] for k in identity["algo"] if k not in stored["algo"]}
-        stored = {**stored, "algo": {**added, **stored["algo"]}}
-        if stored != json.loads(json.dumps(identity)):
-            raise ValueError(
-                f"{ckpt} belongs to another run (algorithm, scenario, seed or training "
-                "settings differ); use another --out or delete it"
-            )
-        learner.load_state_dict(s["learner"])
-        buffer.load_state_dict(s["buffer"])
-        obs_out = env.load_state_dict(s["env"])
-        it, wall = s["iteration"], s["wall_s"]
-        ep_ret, ep_sim, ep_lat = s["episode"]
-        train_rows, eval_rows = s["train_rows"], s["eval_rows"]
-        last_loss = s["last_loss"]
-        if window is not None:
-            window.held = s.get("n_step_window", [])
-    else:
-        obs_out = env.reset()
-
-    def checkpoint() -> None:
-        atomic_torch_save(
-            {
-                "format": CHECKPOINT_FORMAT,
-                "identity": json.loads(json.dumps(identity)),
-                "learner": learner.state_dict(),
-                "buffer": buffer.state_dict(),
-                "env": env.state_dict(),
-                "iteration": it,
-                "wall_s": wall + time.perf_counter() - t0,
-                "episode": (ep_ret, ep_sim, ep_lat),
-                "train_rows": train_rows,
-                "eval_rows": eval_rows,
-                "last_loss": last_loss,
-                **({"n_step_window": window.held} if window is not None else {}),
-            },
-            ckpt,
-        )
-        note_saved("checkpoint", ckpt, f"a checkpoint at {it * b} transitions")
-
-    def record(**extra: Any) -> dict[str, Any]:
-        return {
-            "algo": cfg.name,
-            "preset": cfg.preset,
-            "scenario": sc.name,
-            "seed": int(seed),
-            "env_steps": it * b,
-            "updates": learner.updates,
-            "wall_s": round(wall + time.perf_counter() - t0, 1),
-            "train": dataclasses.asdict(tcfg),
-            **(meta or {}),
-            **extra,
-        }
-
-    def evaluate_now() -> None:
-        pol = LearnedPolicy(learner.actor, cfg, dims, device)
-        rows = evaluate_policy(sc, pol, list(tcfg.eval_seeds), tcfg.eval_horizon)
-        learner.actor.train()
-        best_before = max((r["return"] for r in eval_rows), default=-math.inf)
-        eval_rows.append(
-            {
-                "iteration": it,
-                "env_steps": it * b,
-                "updates": learner.updates,
-                "wall_s": round(wall + time.perf_counter() - t0, 3),
-                **_mean_rows(rows, EVAL_KEYS),
-            }
-        )
-        write_csv(out / "eval.csv", eval_rows)
-        if eval_rows[-1]["return"] > best_before:
-            # checkpoint selection by evaluation: the actor of the best evaluation
-            selected = {k: eval_rows[-1][k] for k in ("env_steps", "return")}
-            selected["eval_seeds"] = list(tcfg.eval_seeds)
-            save_policy(out / "best.pt", learner.actor, cfg, dims, record(selected=selected))
-
-    writer = _tensorboard_writer(out) if tcfg.tensorboard else None
-
-    t0 = time.perf_counter()
-    bar = tqdm(
-        total=total_iters * b, initial=it * b, disable=not progress, unit="step", desc=cfg.name
-    )
-    eval_every_it = max(1, tcfg.eval_every // b)
-    ckpt_every_it = max(1, tcfg.checkpoint_every // b)
-    stop_it = total_iters if stop_after is None else min(total_iters, math.ceil(stop_after / b))
-    cur = as_tensors(obs_out, cfg, device)
-    phi = cfg.shaping * placement_potential(sc, env.state) if cfg.shaping else 0.0
-    while it < stop_it:
-        if it * b < tcfg.warmup:
-            action = warmup_actions(cfg, dims, b, learner.gen)
-        else:
-            action = learner.act(cur["obs"], "explore")
-        labelled = cfg.demo is not None and it * b < cfg.demo_steps
-        if labelled:
-            # the demonstrator's action at every environment's state (DAgger labels:
-            # the learner's own states too); the first demo_rows environments execute it
-            expert = env.encode(*DEMONSTRATORS[cfg.demo](sc, env.state))[..., : dims.act_dim]
-            expert = torch.as_tensor(expert, dtype=action.dtype, device=device)
-            action[:demo_rows] = expert[:demo_rows]
-        raw = dims.to_env(action).double().cpu().numpy()
-        nxt_out, reward, terminated, _truncated, info = env.step(raw)
-        learn_reward = np.asarray(reward)[:, 0]
-        if cfg.shaping:
-            # potential-based shaping of what the learner sees (not of what is reported)
-            phi_next = cfg.shaping * placement_potential(sc, info.get("final_state", env.state))
-            learn_reward = learn_reward + cfg.gamma * phi_next - phi
-            phi = phi_next
-        final = info.get("final", nxt_out)
-        nxt = as_tensors(final, cfg, device)
-        trans = {**cur, **{f"next_{k}": v for k, v in nxt.items()}}
-        trans["action"] = action
-        if cfg.demo is not None:
-            trans["demo"] = torch.full((b,), float(labelled), device=device)
-            trans["expert"] = expert if labelled else torch.zeros_like(action)
-        trans["reward"] = torch.tensor(learn_reward, dtype=torch.float32, device=device)
-        trans["terminated"] = torch.as_tensor(
-            np.asarray(terminated), dtype=torch.float32, device=device
-        )
-        if window is None:
-            buffer.add(trans)
-        else:
-            for t in window.push(trans, end="final" in info):
-                buffer.add(t)
-        m = info["metrics"]
-        ep_ret += np.asarray(reward)[:, 0]
-        ep_sim += np.asarray(m.similarity)
-        ep_lat += np.asarray(m.latency).mean(-1)
-        cur = as_tensors(nxt_out, cfg, device) if "final" in info else nxt
-        if cfg.shaping and "final" in info:
-            phi = cfg.shaping * placement_potential(sc, env.state)
-        it += 1
-        if (it * b >= tcfg.warmup) and len(buffer) >= cfg.batch_size:
-            while learner.cloned < cfg.bc_pretrain:  # the behaviour-cloning warm start
-                last_loss["bc_loss"] = float(
-                    learner.clone_step(buffer.sample(cfg.batch_size, learner.gen))
-                )
-            for _ in range(tcfg.updates_per_iter):
-                losses = learner.update(buffer.sample(cfg.batch_size, learner.gen))
-            if it % 50 == 0 or "final" in info:
-                last_loss = {k: float(v) for k, v in losses.items()}
-        if "final" in info:
-            horizon = env.horizon
-            row = {
-                "iteration": it,
-                "env_steps": it * b,
-                "updates": learner.updates,
-                "wall_s": round(wall + time.perf_counter() - t0, 3),
-                "return": float(ep_ret.mean()),
-                "similarity": float(ep_sim.mean() / horizon),
-                "latency": float(ep_lat.mean() / horizon),
-                **{k: last_loss.get(k, float("nan")) for k in LOSS_KEYS},
-            }
-            train_rows.append(row)
-            if writer is not None:
-                for key in ("return", "similarity", "latency", *LOSS_KEYS):
-                    writer.add_scalar(f"train/{key}", row[key], row["env_steps"])
-            ep_ret, ep_sim, ep_lat = np.zeros(b), np.zeros(b), np.zeros(b)
-            bar.set_postfix(
-                ret=f"{row['return']:.2f}",
-                evalret=f"{eval_rows[-1]['return']:.2f}" if eval_rows else "-",
-            )
-        if it % eval_every_it == 0 or it == total_iters:
-            evaluate_now()
-            if writer is not None:
-                for key in EVAL_KEYS:
-                    writer.add_scalar(f"eval/{key}", eval_rows[-1][key], it * b)
-                writer.flush()
-            bar.set_postfix(evalret=f"{eval_rows[-1]['return']:.2f}")
-        if it % ckpt_every_it == 0 or it == stop_it:
-            if train_rows:
-                write_csv(out / "train.csv", train_rows)
-            checkpoint()
-        bar.update(b)
-    bar.close()
-    if writer is not None:
-        writer.close()
-    wall_total = wall + time.perf_counter() - t0
-    policy = out / "policy.pt"
-    save_policy(policy, learner.actor, cfg, dims, record())
-    if eval_rows:
-        _plot_curve(out / "curve.png", eval_rows, f"{cfg.name}, {sc.name}, seed {seed}")
-    final = {k: eval_rows[-1][k] for k in EVAL_KEYS} if eval_rows else {}
-    return TrainResult(out, policy, final, it * b, learner.updates, wall_total)
+    trainer = Trainer(cfg, sc, seed, tcfg, out, meta)
+    trainer.start(resume)
+    return trainer.run(progress, stop_after)

@@ -1,0 +1,76 @@
+"""Exact-resume checkpoints of a training run (:class:`rl.train.Trainer`).
+
+A checkpoint is one ``torch.save`` file, written atomically, holding the run's
+identity (algorithm, scenario, seed and training settings other than ``steps``,
+``device``, ``threads``, ``tensorboard``) and its whole state: networks, optimisers,
+replay buffer, the environments' state, every RNG state, counters and logs. A run
+resumed from it continues to exactly the numbers of an uninterrupted one
+(``tests/test_rl_train.py``).
+"""
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from uavopt import Scenario
+from uavopt.io import note_saved
+
+from .config import AlgoConfig, TrainConfig
+from .policy import atomic_torch_save
+
+__all__ = ["CHECKPOINT_FORMAT", "load_checkpoint", "run_identity", "save_checkpoint"]
+
+CHECKPOINT_FORMAT = "uavopt-rl-checkpoint-v1"
+#: TrainConfig fields a resumed run may change (they do not change its numbers)
+FREE_FIELDS = ("steps", "device", "threads", "tensorboard")
+
+
+def run_identity(cfg: AlgoConfig, sc: Scenario, seed: int, tcfg: TrainConfig) -> dict[str, Any]:
+    """What a checkpoint must match to be resumed (JSON-plain: lists, not tuples)."""
+    identity = {
+        "algo": cfg.to_dict(),
+        "scenario": sc.to_dict(),
+        "seed": int(seed),
+        "train": {k: v for k, v in dataclasses.asdict(tcfg).items() if k not in FREE_FIELDS},
+    }
+    return json.loads(json.dumps(identity))
+
+
+def save_checkpoint(
+    path: Path, identity: dict[str, Any], state: dict[str, Any], transitions: int
+) -> None:
+    """Write ``state`` (the run's, see :class:`rl.train.Trainer`) under ``identity``,
+    atomically, and say so on the console (``transitions``: the run's so far)."""
+    atomic_torch_save({"format": CHECKPOINT_FORMAT, "identity": identity, **state}, path)
+    note_saved("checkpoint", path, f"a checkpoint at {transitions} transitions")
+
+
+def load_checkpoint(path: Path, identity: dict[str, Any], device: Any) -> dict[str, Any]:
+    """The checkpoint at ``path``, checked against ``identity``.
+
+    A checkpoint written before an :class:`rl.config.AlgoConfig` field existed
+    resumes when the run uses that field's default. Raises ValueError (naming the
+    file and what to do) when it cannot be read, is not a checkpoint, or belongs to
+    another run."""
+    try:
+        s = torch.load(path, map_location=device, weights_only=False)
+    except Exception as exc:  # truncated or overwritten: torch raises many kinds
+        raise ValueError(
+            f"{path} cannot be read ({type(exc).__name__}); rerun with --fresh (or "
+            "delete it) to start this run again, or use another --out"
+        ) from None
+    if not isinstance(s, dict) or s.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} file")
+    stored = s["identity"]
+    defaults = {f.name: f.default for f in dataclasses.fields(AlgoConfig)}
+    added = {k: defaults[k] for k in identity["algo"] if k not in stored["algo"]}
+    stored = {**stored, "algo": {**added, **stored["algo"]}}
+    if stored != identity:
+        raise ValueError(
+            f"{path} belongs to another run (algorithm, scenario, seed or training "
+            "settings differ); use another --out or delete it"
+        )
+    return s
