@@ -384,6 +384,18 @@ ALGORITHMS: dict[str, AlgoConfig] = {
             bc_decay=20_000,
             flight="centroid",
         ),
+        # the solver-taught slot hybrid: the slot hybrid with the same k-means
+        # demonstrations and behaviour cloning, the preset's flight encoding (the
+        # centroid one above contradicts the flight prior of uavopt-v2 and later)
+        AlgoConfig(
+            "taught-slot-han-matd3",
+            allocation="slot",
+            demo="kmeans",
+            demo_steps=40_000,
+            bc_pretrain=2_000,
+            bc_weight=1.0,
+            bc_decay=20_000,
+        ),
     )
 }
 

@@ -46,6 +46,7 @@ def test_registry_holds_every_algorithm_and_the_paper_defaults():
         "hybrid-han-matd3",
         "slot-han-matd3",
         "taught-han-matd3",
+        "taught-slot-han-matd3",
     }
     c = ALGORITHMS["han-matd3"]
     assert (c.actor_lr, c.critic_lr, c.gamma, c.tau) == (1e-4, 1e-3, 0.99, 0.005)
@@ -322,3 +323,12 @@ def test_local_score_makes_serving_the_default_and_the_prior_pulls_to_kmeans_fli
     loss = flight_prior_loss(cfg, pre)
     assert loss[0].item() == pytest.approx(0.0, abs=1e-5)
     assert loss[1].item() == pytest.approx(1.0)  # tanh(0) = 0: (0 - (-1))² on the altitude
+
+
+def test_the_taught_slot_hybrid_runs_under_the_prior_presets_where_the_taught_one_cannot():
+    with pytest.raises(ConfigError, match="flight_prior"):
+        get_config("taught-han-matd3", "uavopt-v5")
+    cfg = get_config("taught-slot-han-matd3", "uavopt-v5")
+    assert (cfg.allocation, cfg.flight, cfg.demo, cfg.preset) == ("slot", "kmeans", "kmeans",
+                                                                  "uavopt-v5")  # fmt: skip
+    assert cfg.bc_weight > 0 and cfg.share_prior == 0.0
