@@ -16,11 +16,14 @@ Heavy imports (CasADi, pymoo) happen on first use of the last four.
 from typing import Any
 
 from .allocation import Allocation, allocate, allocation_coefficients
+from .result import SolverResult, Status
 from .slot import SlotSolution, solve_slot
 
 __all__ = [
     "Allocation",
     "SlotSolution",
+    "SolverResult",
+    "Status",
     "allocate",
     "allocation_coefficients",
     "horizon_lower_bound",

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 import uavopt
-from uavopt import Decision, DecisionError, Scenario, SlotMetrics, State
+from uavopt import Decision, DecisionError, Flight, Scenario, SlotMetrics, State
 from uavopt import cost as C
 from uavopt.channel import served_links
 
@@ -106,6 +106,19 @@ class Allocation:
     battery_multiplier: np.ndarray | None = None
     lower: np.ndarray | None = None
 
+    @property
+    def bound(self) -> np.ndarray | None:
+        """``lower`` under the result protocol's name (:mod:`solvers.result`)."""
+        return self.lower
+
+    @property
+    def gap(self) -> np.ndarray | None:
+        """``(...)`` (cost - bound) / |cost| per entry (None without a bound)."""
+        if self.lower is None:
+            return None
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (np.asarray(self.cost) - self.lower) / np.abs(self.cost)
+
 
 def _pattern(sc: Scenario, offload: Any, migrate: Any) -> tuple[np.ndarray, ...]:
     offload = np.asarray(offload)
@@ -159,7 +172,7 @@ def allocation_coefficients(
     }
 
 
-def _compute_budget(sc: Scenario, state: State, flight: tuple[Any, Any, Any]) -> np.ndarray:
+def _compute_budget(sc: Scenario, state: State, flight: Flight) -> np.ndarray:
     """``(..., N)`` [J] the battery each UAV has left for computing in this slot: its
     battery less the slot's flight energy dt P(v) (SPEC §8)."""
     speed = np.asarray(flight[0], float)
@@ -514,7 +527,7 @@ def allocate(
     offload: Any,
     migrate: Any,
     method: str = "kkt",
-    flight: tuple[Any, Any, Any] | None = None,
+    flight: Flight | None = None,
 ) -> Allocation:
     """Optimal ``bw``, ``bw_mig``, ``cpu`` and the slot cost C(t) of a pattern.
 
@@ -524,8 +537,8 @@ def allocate(
         offload, migrate: ``(..., M)`` int patterns (-1 local / no migration).
         method: ``"kkt"`` (exact, vectorised) or ``"clarabel"`` (cvxpy DPP, loops
             over batch entries).
-        flight: (speed, heading, pitch) ``(..., N)``; default hover. It only enters
-            the reported cost (flight energy), not the shares.
+        flight: :class:`uavopt.Flight` (speed, heading, pitch) ``(..., N)``; default
+            hover. It only enters the reported cost (flight energy), not the shares.
 
     Raises:
         DecisionError: a malformed pattern, or one that breaks coverage or links.

@@ -12,21 +12,21 @@ import math
 import numpy as np
 
 import uavopt
-from uavopt import Decision, Scenario, State
+from uavopt import Decision, Flight, Scenario, State
 
 from .allocation import allocate
 from .rounding import meets
-from .slot_problem import slot_options
+from .slot_problem import SlotOptions, slot_options
 
 __all__ = ["allowed_choices", "enumerate_best", "enumerate_slot", "pattern_count"]
 
 
-def _pattern_choices(opts: dict[str, np.ndarray]) -> list[list[tuple[int, int]]]:
+def _pattern_choices(opts: SlotOptions) -> list[list[tuple[int, int]]]:
     """Per MT, its (serving UAV, migration target) options, local (-1, -1) first."""
     per_mt = []
-    for m in range(opts["allowed"].shape[0]):
+    for m in range(opts.allowed.shape[0]):
         choices = [(-1, -1)]
-        for s, k in zip(*np.nonzero(opts["allowed"][m]), strict=True):
+        for s, k in zip(*np.nonzero(opts.allowed[m]), strict=True):
             choices.append((int(s), -1 if k == s else int(k)))
         per_mt.append(choices)
     return per_mt
@@ -45,19 +45,19 @@ def allowed_choices(allowed: np.ndarray) -> list[list[tuple[int, int]]]:
     return per_mt
 
 
-def pattern_count(opts: dict[str, np.ndarray]) -> int:
+def pattern_count(opts: SlotOptions) -> int:
     """The number of offloading/migration patterns of a slot (local counts)."""
-    m = opts["allowed"].shape[0]
+    m = opts.allowed.shape[0]
     # exact (a Python int): a float product overflows to inf beyond M ~ 500
-    return math.prod(1 + int(k) for k in opts["allowed"].reshape(m, -1).sum(1))
+    return math.prod(1 + int(k) for k in opts.allowed.reshape(m, -1).sum(1))
 
 
 def enumerate_best(
     sc: Scenario,
     state: State,
-    flight: tuple[np.ndarray, ...],
+    flight: Flight,
     chunk: int = 100_000,
-    opts: dict[str, np.ndarray] | None = None,
+    opts: SlotOptions | None = None,
     allowed: np.ndarray | None = None,
 ) -> tuple[float, Decision | None, int, float]:
     """Every pattern completed by :func:`allocate` at ``flight``: (best C(t) meeting
@@ -98,6 +98,6 @@ def enumerate_slot(
     batches of ``chunk`` patterns. Returns (cost, decision, number of patterns); cost
     is inf and decision None when no pattern meets δ_th. Exponential in M: a
     reference for small instances."""
-    flight = tuple(np.asarray(f, float) for f in uavopt.policies.hover(sc, state))
+    flight = Flight(*(np.asarray(f, float) for f in uavopt.policies.hover(sc, state)))
     best, dec, count, _bound = enumerate_best(sc, state, flight, chunk)
     return best, dec, count

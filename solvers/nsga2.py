@@ -53,6 +53,7 @@ from uavopt.channel import channel_state, uav_distances
 from uavopt.mobility import pitch_in_range
 
 from .config import NSGA2Config
+from .result import Status
 from .slot import max_similarity
 
 __all__ = ["NSGA2Config", "NSGA2Result", "SlotProblem", "nsga2_policy", "nsga2_slot", "slot_seed"]
@@ -91,6 +92,24 @@ class NSGA2Result:
     front: Decision
     front_cost: np.ndarray
     reachable: bool = True
+
+    # the result protocol of :mod:`solvers.result`
+    @property
+    def status(self) -> Status:
+        """``feasible`` (a member met the constraints; NSGA-II certifies nothing),
+        ``infeasible`` (δ_th out of reach: exact test) or ``limit``."""
+        if self.feasible:
+            return Status.FEASIBLE
+        return Status.LIMIT if self.reachable else Status.INFEASIBLE
+
+    @property
+    def bound(self) -> float:
+        """No bound: ``-inf``."""
+        return -float("inf")
+
+    @property
+    def gap(self) -> float:
+        return float("nan")
 
 
 def _ranked(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -60,6 +60,7 @@ from uavopt.policies import POLICIES, fly_towards, kmeans_hover
 from uavopt.rollout import run_episode, slot_row, summarize
 
 from .config import PlannerConfig
+from .result import Status
 from .slot import solve_slot
 from .window_nlp import _solve_window, _WindowPlan, window_nlp
 
@@ -243,6 +244,32 @@ class PlanResult:
             "config": self.config,
         }
         return json.dumps(out)
+
+    # the result protocol of :mod:`solvers.result`: an achieved episode, a reference
+    @property
+    def status(self) -> Status:
+        """``feasible``: every slot executed and evaluated by the model; the planner
+        and MPC are local NLP solves and certify nothing (see ``solver_status``)."""
+        return Status.FEASIBLE
+
+    @property
+    def cost(self) -> float:
+        """Σ_t C(t) of the executed episode."""
+        return float(self.summary["cost"])
+
+    @property
+    def bound(self) -> float:
+        """No bound (:func:`solvers.horizon_lower_bound` gives one): ``-inf``."""
+        return -float("inf")
+
+    @property
+    def gap(self) -> float:
+        return float("nan")
+
+    @property
+    def time(self) -> float:
+        """[s] planning and completion."""
+        return self.plan_time + self.complete_time
 
 
 def _complete_slot(

@@ -41,7 +41,7 @@ import numpy as np
 from uavopt import Scenario
 
 from .allocation import CLARABEL_LEVELS
-from .slot_problem import all_options
+from .slot_problem import SlotOptions, all_options
 
 __all__ = [
     "CONIC_LEVELS",
@@ -104,7 +104,7 @@ def _pairs(mt: np.ndarray, uav: np.ndarray, n: int) -> tuple[np.ndarray, np.ndar
     return uniq, inv
 
 
-def similarity_reachable(opts: dict[str, np.ndarray], allowed: np.ndarray, delta_th: float) -> bool:
+def similarity_reachable(opts: SlotOptions, allowed: np.ndarray, delta_th: float) -> bool:
     """Whether the relaxation with the options ``allowed (M, 1 + N²)`` is feasible:
     Σ_m max over m's allowed options of δ (local: 0) ≥ M δ_th (the similarity
     constraint at its most favourable choice; every other constraint of the
@@ -112,11 +112,11 @@ def similarity_reachable(opts: dict[str, np.ndarray], allowed: np.ndarray, delta
     keeps an option. Exact up to the rounding of one sum of M terms, which is
     resolved towards "reachable" (the bound then stays valid)."""
     m, _cols = allowed.shape
-    n = opts["a"].shape[1]
+    n = opts.a.shape[1]
     if not allowed.any(axis=1).all():
         return False
     sim = np.zeros((m, allowed.shape[1]))
-    sim[:, 1:] = np.repeat(opts["delta"], n, axis=1)  # option (s, k) has δ_{m,s}
+    sim[:, 1:] = np.repeat(opts.delta, n, axis=1)  # option (s, k) has δ_{m,s}
     best = np.where(allowed, sim, -np.inf).max(axis=1)
     total = float(np.sum(best))
     return total >= m * delta_th - 4 * m * _EPS * max(1.0, float(np.abs(best).sum()))
@@ -256,7 +256,7 @@ def _csc(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int,
 
 
 def conic_relaxation(
-    opts: dict[str, np.ndarray],
+    opts: SlotOptions,
     allowed: np.ndarray,
     delta_th: float,
     levels: tuple[dict[str, float], ...],
@@ -306,7 +306,7 @@ def conic_relaxation(
     from scipy import sparse
 
     m, cols = allowed.shape
-    n = opts["a"].shape[1]
+    n = opts.a.shape[1]
     asked = allowed
     if budget is not None:
         budget = np.asarray(budget, float)
@@ -338,7 +338,7 @@ def conic_relaxation(
     n_var = t0 + nx + nz + 2 * nphi
 
     q = np.zeros(n_var)
-    q[:n_w] = np.where(off, opts["lin_off"][mt, s], opts["lin_loc"][mt])
+    q[:n_w] = np.where(off, opts.lin_off[mt, s], opts.lin_loc[mt])
     q[t0:] = 1.0
 
     rows: list[np.ndarray] = []
@@ -371,12 +371,12 @@ def conic_relaxation(
         put(row + of, j_off, -1.0)
         b.append(np.zeros(len(var)))
         row += len(var)
-    put(np.full(len(j_off), row), j_off, -opts["delta"][mt[j_off], s[j_off]])  # similarity
+    put(np.full(len(j_off), row), j_off, -opts.delta[mt[j_off], s[j_off]])  # similarity
     b.append(np.array([-m * delta_th]))
     row += 1
-    w_en = opts.get("w_energy", 0.0)
+    w_en = opts.w_energy
     if budget is not None and w_en > 0:  # batteries that can bind: Σ t_e ≤ w budget
-        e_j = opts["e"][p_keys // n] / w_en  # [J] at the whole CPU, per (MT, executor)
+        e_j = opts.e[p_keys // n] / w_en  # [J] at the whole CPU, per (MT, executor)
         k_p = p_keys % n
         most = np.zeros(n)
         np.maximum.at(most, k_p, e_j)
@@ -404,10 +404,10 @@ def conic_relaxation(
         b.append(np.zeros(3 * len(t)))
         row += 3 * len(t)
 
-    sq_a = np.sqrt(opts["a"])[mt[j_off], s[j_off]]
-    sq_b = np.sqrt(opts["b"])[mt[j_mig], s[j_mig], k[j_mig]]
-    sq_c = np.sqrt(opts["c"])[mt[j_off]]
-    sq_e = np.sqrt(opts["e"])[p_keys // n]
+    sq_a = np.sqrt(opts.a)[mt[j_off], s[j_off]]
+    sq_b = np.sqrt(opts.b)[mt[j_mig], s[j_mig], k[j_mig]]
+    sq_c = np.sqrt(opts.c)[mt[j_off]]
+    sq_e = np.sqrt(opts.e)[p_keys // n]
     own = np.arange  # a share variable is its own cone's v (or u), coefficient 1
     soc(t_a, (own(nx), v_x, 1.0), (x_of, j_off, sq_a))  # a I² / x
     soc(t_b, (own(nz), v_z, 1.0), (z_of, j_mig, sq_b))  # (Σ √b y)² / z
@@ -530,7 +530,7 @@ def relaxation_cvxpy(n: int, m: int) -> tuple[Any, dict[str, Any], dict[str, Any
 
 def solve_relaxation(
     sc: Scenario,
-    opts: dict[str, np.ndarray],
+    opts: SlotOptions,
     allowed: np.ndarray | None = None,
     budget: np.ndarray | None = None,
     fallback: bool = True,
@@ -570,7 +570,7 @@ def solve_relaxation(
 
 
 def solve_relaxation_cvxpy(
-    sc: Scenario, opts: dict[str, np.ndarray], allowed: np.ndarray
+    sc: Scenario, opts: SlotOptions, allowed: np.ndarray
 ) -> tuple[str, float, Any]:
     """The relaxation through cvxpy's DPP problem (the reference form): (status,
     solver's optimum, y); the optimum is as accurate as Clarabel's tolerances, not
@@ -581,13 +581,13 @@ def solve_relaxation_cvxpy(
     prob, v, p = relaxation_cvxpy(n, m)
     p["allowed"].value = allowed[:, 1:].astype(float)
     p["allow_loc"].value = allowed[:, 0].astype(float)
-    p["sqrt_a"].value = np.sqrt(opts["a"])
-    p["sqrt_b"].value = np.sqrt(opts["b"]).reshape(m, n * n)
-    p["sqrt_c"].value = np.sqrt(opts["c"])
-    p["sqrt_e"].value = np.sqrt(opts["e"])
-    p["lin_loc"].value = opts["lin_loc"]
-    p["lin_off"].value = opts["lin_off"]
-    p["delta"].value = opts["delta"]
+    p["sqrt_a"].value = np.sqrt(opts.a)
+    p["sqrt_b"].value = np.sqrt(opts.b).reshape(m, n * n)
+    p["sqrt_c"].value = np.sqrt(opts.c)
+    p["sqrt_e"].value = np.sqrt(opts.e)
+    p["lin_loc"].value = opts.lin_loc
+    p["lin_off"].value = opts.lin_off
+    p["delta"].value = opts.delta
     p["delta_th"].value = sc.delta_th
     for level in RELAXATION_LEVELS:
         try:

@@ -11,10 +11,10 @@ import time
 import numpy as np
 
 import uavopt
-from uavopt import Decision, Scenario, State
+from uavopt import Decision, Flight, Scenario, State
 
 from .allocation import allocate
-from .slot_problem import all_options, best_similarity
+from .slot_problem import SlotOptions, all_options, best_similarity
 
 __all__ = ["complete_pattern", "local_search", "meets", "round_relaxed"]
 
@@ -24,9 +24,7 @@ def meets(sc: Scenario, metrics: uavopt.SlotMetrics) -> np.ndarray:
     return (metrics.similarity >= sc.delta_th) & (metrics.violations["battery"] == 0)
 
 
-def round_relaxed(
-    sc: Scenario, opts: dict[str, np.ndarray], y: np.ndarray
-) -> tuple[np.ndarray, ...]:
+def round_relaxed(sc: Scenario, opts: SlotOptions, y: np.ndarray) -> tuple[np.ndarray, ...]:
     """Each MT takes its largest relaxed option; while δ(t) < δ_th, the MT that gains
     most similarity by moving to its best-δ UAV (without migration) moves."""
     n, m = sc.n_uav, sc.n_mt
@@ -35,7 +33,7 @@ def round_relaxed(
     exe = np.where(pick > 0, (pick - 1) % n, -1)
     best, best_delta = best_similarity(opts)
     for _ in range(m):
-        got = np.where(serv >= 0, opts["delta"][np.arange(m), np.maximum(serv, 0)], 0.0)
+        got = np.where(serv >= 0, opts.delta[np.arange(m), np.maximum(serv, 0)], 0.0)
         if got.mean() >= sc.delta_th:
             break
         gain = best_delta - got
@@ -56,10 +54,10 @@ def complete_pattern(sc, state, offload, migrate, flight) -> tuple[float, Decisi
 def local_search(
     sc: Scenario,
     state: State,
-    opts: dict[str, np.ndarray],
+    opts: SlotOptions,
     offload: np.ndarray,
     migrate: np.ndarray,
-    flight: tuple[np.ndarray, ...],
+    flight: Flight,
     rounds: int = 20,
     deadline: float | None = None,
     chunk: int | None = None,
@@ -78,7 +76,7 @@ def local_search(
         cand_off, cand_mig = [cur[0]], [cur[1]]
         for i in range(m):
             for s, k in moves:
-                if s >= 0 and not opts["allowed"][i, s, k]:
+                if s >= 0 and not opts.allowed[i, s, k]:
                     continue
                 mig = -1 if (s < 0 or k == s) else k
                 if cur[0][i] == s and cur[1][i] == mig:

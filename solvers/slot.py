@@ -49,11 +49,12 @@ from typing import Any
 import numpy as np
 
 import uavopt
-from uavopt import Decision, Scenario, State
+from uavopt import Decision, Flight, Scenario, State
 
 from .allocation import _compute_budget
 from .enumeration import enumerate_best, enumerate_slot, pattern_count
 from .relaxation import RELAXATION_LEVELS, solve_relaxation
+from .result import Status
 from .rounding import complete_pattern, local_search, round_relaxed
 from .slot_problem import (
     all_options,
@@ -97,8 +98,8 @@ ENUM_FALLBACK = 200_000
 ENUM_SECONDS = 2e-5
 #: relaxations a search may spend before that fallback enumeration
 FALLBACK_NODES = 300
-#: The statuses of :class:`SlotSolution` (see there).
-STATUSES = ("optimal", "feasible", "limit", "infeasible", "bound")
+#: The statuses of :class:`SlotSolution` (see there; :class:`solvers.result.Status`).
+STATUSES = tuple(s.value for s in Status)
 
 
 @dataclass(frozen=True)
@@ -114,7 +115,7 @@ class SlotSolution:
         time: wall time [s] of the solve, everything included (the relaxations
             are built per node; cvxpy's form, built once per (N, M), is used only
             as a fallback).
-        status: one of :data:`STATUSES`: ``"optimal"`` (the certified gap reached
+        status: a :class:`solvers.result.Status`: ``"optimal"`` (the certified gap reached
             the request), ``"feasible"`` (a decision meeting δ_th and the battery,
             the gap not certified to the request: a time or node limit, or looser
             certificates), ``"limit"`` (no such decision found and none proven
@@ -133,8 +134,11 @@ class SlotSolution:
     gap: float
     nodes: int
     time: float
-    status: str
+    status: Status
     shortfall: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "status", Status(self.status))  # a clear error if unknown
 
 
 def solve_slot(
@@ -143,7 +147,7 @@ def solve_slot(
     method: str = "exact",
     gap: float = 1e-6,
     time_limit: float | None = None,
-    flight: tuple[Any, Any, Any] | None = None,
+    flight: Flight | None = None,
     node_limit: int | None = None,
     enumerate_below: int = ENUM_PATTERNS,
     unreachable: str = "cheapest",
@@ -163,7 +167,7 @@ def solve_slot(
             returned with status ``"feasible"`` (``"limit"`` if none met δ_th yet)
             when it is reached. The clock covers everything: under a time limit
             the cvxpy fallback (seconds to build at M = 14) is not used.
-        flight: (speed, heading, pitch) ``(N,)`` of the slot; default hover. The
+        flight: :class:`uavopt.Flight` (speed, heading, pitch) ``(N,)``; default hover. The
             reported cost is C(t) at this flight.
         node_limit: at most this many relaxations in ``"exact"`` (the root counts);
             unlike ``time_limit`` the result then does not depend on the machine's
@@ -207,7 +211,7 @@ def solve_slot(
         raise ValueError(f"node_limit must be >= 1 or None, got {node_limit}")
     start = time.perf_counter()
     flight = uavopt.policies.hover(sc, state) if flight is None else flight
-    flight = tuple(np.asarray(f, float) for f in flight)
+    flight = Flight(*(np.asarray(f, float) for f in flight))
     opts = slot_options(sc, state)
     shortfall = max(0.0, sc.delta_th - reach_of(opts))
     const = flight_energy_term(sc, flight)

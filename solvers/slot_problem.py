@@ -7,16 +7,18 @@ option (:func:`all_options`), the flight's constant term, the largest similarity
 each MT can reach (:func:`best_similarity`) and whether δ_th is reachable at all.
 """
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 import uavopt
-from uavopt import Scenario, State
+from uavopt import Flight, Scenario, State
 from uavopt import cost as C
 from uavopt.channel import channel_state
 
 __all__ = [
+    "SlotOptions",
     "all_options",
     "best_similarity",
     "flight_energy_term",
@@ -27,18 +29,44 @@ __all__ = [
 ]
 
 
-def slot_options(sc: Scenario, state: State, channel: Any = None) -> dict[str, np.ndarray]:
+@dataclass(frozen=True)
+class SlotOptions:
+    """The options and cost coefficients of one slot (module docstring of
+    :mod:`solvers.slot` for the cost they make), for M MTs and N UAVs.
+
+    Attributes:
+        allowed: ``(M, N, N)`` bool, MT m may be served by n and executed at k
+            (k = n: no migration; k a neighbour of n: migrated).
+        a: ``(M, N)`` uplink coefficient: the latency term a / x of a task served
+            by n with the fraction x of n's bandwidth.
+        b: ``(M, N, N)`` A2A coefficient (0 on the diagonal).
+        c: ``(M,)`` CPU latency coefficient (c / φ at a fraction φ of a CPU).
+        e: ``(M,)`` CPU energy coefficient (e φ² at a fraction φ of a CPU).
+        lin_loc: ``(M,)`` the cost of computing locally.
+        lin_off: ``(M, N)`` the offloading's linear part (encoding, - ω_S δ / M).
+        delta: ``(M, N)`` similarity δ of MT m's task over UAV n's link.
+        w_energy: ω_E / E_batt [1/J] (``e`` / w_energy is a task's computing energy
+            at a whole CPU [J]).
+    """
+
+    allowed: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    e: np.ndarray
+    lin_loc: np.ndarray
+    lin_off: np.ndarray
+    delta: np.ndarray
+    w_energy: float = 0.0
+
+
+def slot_options(sc: Scenario, state: State, channel: Any = None) -> SlotOptions:
     """Allowed options and cost coefficients of one slot, from the model's terms.
 
     ``channel``: the :class:`uavopt.channel.Channel` to use instead of the one at the
     state's positions (its ``cover``, ``links``, ``sinr`` and ``sinr_a2a`` are read;
-    :mod:`solvers.horizon_bound` passes optimistic ones).
-
-    Returns arrays for M MTs and N UAVs: ``allowed (M, N, N)`` (served by n, executed
-    at k), ``a (M, N)``, ``b (M, N, N)``, ``c (M,)``, ``e (M,)`` (shares as fractions
-    of each pool), ``lin_loc (M,)``, ``lin_off (M, N)``, ``delta (M, N)``, and the
-    scalar ``w_energy`` = ω_E / E_batt [1/J] (``e`` / w_energy is a task's computing
-    energy at a whole CPU [J]).
+    :mod:`solvers.horizon_bound` passes optimistic ones). Shares are fractions of
+    each pool.
     """
     if state.batch_shape != ():
         raise ValueError(f"solve_slot takes one slot (batch shape ()), got {state.batch_shape}")
@@ -60,29 +88,29 @@ def slot_options(sc: Scenario, state: State, channel: Any = None) -> dict[str, n
     lin_loc = w_lat * C.local_latency(sc, u) + w_en * C.local_energy(sc, u)
     lin_enc = w_lat * C.encode_latency(sc, u) + w_en * C.encode_energy(sc, u)
     lin_off = lin_enc[:, None] - w_sim * delta / m
-    return dict(allowed=allowed, a=a, b=b, c=c, e=e, lin_loc=lin_loc, lin_off=lin_off,
-                delta=delta, w_energy=w_en)  # fmt: skip
+    return SlotOptions(allowed=allowed, a=a, b=b, c=c, e=e, lin_loc=lin_loc, lin_off=lin_off,
+                       delta=delta, w_energy=float(w_en))  # fmt: skip
 
 
-def all_options(opts: dict[str, np.ndarray]) -> np.ndarray:
+def all_options(opts: SlotOptions) -> np.ndarray:
     """``(M, 1 + N²)`` bool: local, then every (serving s, executing k) allowed."""
-    m = opts["allowed"].shape[0]
-    return np.concatenate([np.ones((m, 1), bool), opts["allowed"].reshape(m, -1)], axis=1)
+    m = opts.allowed.shape[0]
+    return np.concatenate([np.ones((m, 1), bool), opts.allowed.reshape(m, -1)], axis=1)
 
 
-def flight_energy_term(sc: Scenario, flight: tuple[np.ndarray, ...]) -> float:
+def flight_energy_term(sc: Scenario, flight: Flight) -> float:
     """ω_E Σ_n E_fly_n / E_batt: the part of C(t) the flight decision fixes."""
     return float(sc.w_energy * np.sum(sc.dt * C.propulsion_power(sc, flight[0])) / sc.e_batt)
 
 
-def best_similarity(opts: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def best_similarity(opts: SlotOptions) -> tuple[np.ndarray, np.ndarray]:
     """Per MT, the covering UAV of largest δ and that δ (0 where nobody covers)."""
-    delta = np.where(opts["allowed"].any(axis=2), opts["delta"], -np.inf)  # (M, N)
+    delta = np.where(opts.allowed.any(axis=2), opts.delta, -np.inf)  # (M, N)
     top = delta.max(axis=1)
     return delta.argmax(axis=1), np.where(np.isfinite(top), top, 0.0)
 
 
-def reach_of(opts: dict[str, np.ndarray]) -> float:
+def reach_of(opts: SlotOptions) -> float:
     """The largest δ(t) of the slot's options: every MT on its best covering link
     (local gives δ = 0)."""
     return float(np.maximum(best_similarity(opts)[1], 0.0).mean())
@@ -94,11 +122,11 @@ def max_similarity(sc: Scenario, state: State) -> float:
     return reach_of(slot_options(sc, state))
 
 
-def most_similar_y(sc: Scenario, opts: dict[str, np.ndarray]) -> np.ndarray:
+def most_similar_y(sc: Scenario, opts: SlotOptions) -> np.ndarray:
     """Relaxed-option weights that send every MT to its best-similarity UAV."""
     m, n = sc.n_mt, sc.n_uav
     y = np.zeros((m, 1 + n * n))
     best, _delta = best_similarity(opts)
     y[np.arange(m), 1 + best * n + best] = 1.0
-    y[~opts["allowed"].any(axis=(1, 2)), 0] = 2.0  # covered by nobody: local
+    y[~opts.allowed.any(axis=(1, 2)), 0] = 2.0  # covered by nobody: local
     return y

@@ -180,6 +180,11 @@ def test_planner_feasible_and_no_worse_than_kmeans(seed):
     # the relaxed plan is close to what its completion achieves
     assert abs(res.relaxed_cost - res.summary["cost"]) < 0.05 * abs(res.summary["cost"])
     assert res.uav_path.shape == (horizon + 1, sc.n_uav, 3)
+    # the result protocol: an achieved episode, a reference with no bound
+    from solvers import SolverResult
+
+    assert isinstance(res, SolverResult) and res.status == "feasible" and res.bound == -np.inf
+    assert res.cost == res.summary["cost"] and res.time == res.plan_time + res.complete_time
 
 
 def test_planner_never_worse_than_its_heuristics_where_delta_th_is_out_of_reach():

@@ -1,6 +1,9 @@
 """The perspective-relaxation bound and the rounding solver against exhaustive
 enumeration of every offloading/migration pattern on small instances."""
 
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 
@@ -275,7 +278,7 @@ def _bound_instances(count, seed0):
         sc = uavopt.load_scenario(preset, n_uav=n_uav, n_mt=n_mt, area_side=side)
         state = uavopt.reset(sc, np.random.default_rng(int(rng.integers(2**31))))
         opts = slot_options(sc, state)
-        if np.prod(1 + opts["allowed"].reshape(n_mt, -1).sum(1)) > 20_000:
+        if np.prod(1 + opts.allowed.reshape(n_mt, -1).sum(1)) > 20_000:
             continue
         reach = float(np.maximum(best_similarity(opts)[1], 0).mean())
         frac = float(rng.choice([0.5, 0.85, 0.97]))
@@ -552,3 +555,23 @@ def test_serving_and_option_branching_agree_where_migration_balances_loads():
     np.testing.assert_allclose(serving.cost, option.cost, rtol=2e-6)
     assert max(serving.bound, option.bound) <= min(serving.cost, option.cost)
     assert serving.nodes < option.nodes
+
+
+def test_every_solver_result_speaks_one_protocol():
+    """SlotSolution, NSGA2Result, PlanResult and ScipResult have status (a Status that
+    equals its string), cost, bound, gap and time; Allocation names its bound too."""
+    from solvers import SolverResult, Status, allocate
+    from solvers.nsga2 import NSGA2Config, nsga2_slot
+
+    sc, state = _instance("calibrated-v1", 3, n_uav=3, n_mt=5, area_side=350.0, delta_th=0.75)
+    sol = solve_slot(sc, state)
+    assert isinstance(sol, SolverResult) and isinstance(sol.status, Status)
+    assert sol.status == "optimal" and f"{sol.status}" == "optimal"
+    assert json.dumps({"s": sol.status}) == '{"s": "optimal"}'
+    with pytest.raises(ValueError, match="unknown"):
+        dataclasses.replace(sol, status="unknown")
+    nsga = nsga2_slot(sc, state, NSGA2Config(pop_size=8, n_gen=2), seed=0)
+    assert isinstance(nsga, SolverResult) and nsga.bound == -np.inf and np.isnan(nsga.gap)
+    assert nsga.status == ("feasible" if nsga.feasible else "limit")
+    alloc = allocate(sc, state, sol.decision.offload, sol.decision.migrate)
+    assert alloc.bound == alloc.lower and 0 <= alloc.gap < 1e-9

@@ -27,7 +27,7 @@ from .scenario import (
 )
 from .semantic import abg_similarity
 from .slot import DecisionError, check_decision, evaluate_slot, reset, step
-from .types import VIOLATION_NAMES, Decision, SlotMetrics, State
+from .types import VIOLATION_NAMES, Decision, Flight, SlotMetrics, State
 
 __version__ = "0.1.0"
 
@@ -38,6 +38,7 @@ __all__ = [
     "Channel",
     "Decision",
     "DecisionError",
+    "Flight",
     "Scenario",
     "ScenarioError",
     "SlotMetrics",

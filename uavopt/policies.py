@@ -13,7 +13,7 @@ import numpy as np
 from . import backend as bk
 from .channel import channel_state
 from .scenario import Scenario
-from .types import Decision, State
+from .types import Decision, Flight, State
 
 __all__ = [
     "POLICIES",
@@ -32,10 +32,10 @@ __all__ = [
 Policy = Callable[[Scenario, State], Decision]
 
 
-def hover(sc: Scenario, state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def hover(sc: Scenario, state: State) -> Flight:
     """Flight that stays in place: speed, heading, pitch all 0, ``(..., N)`` each."""
     z = np.zeros(np.shape(state.uav_pos)[:-1])
-    return z, z.copy(), z.copy()
+    return Flight(z, z.copy(), z.copy())
 
 
 def equal_shares(
@@ -71,9 +71,7 @@ def best_sinr_offload(sc: Scenario, state: State) -> np.ndarray:
     return np.where(ch.cover.any(axis=-2), best, -1).astype(np.int64)
 
 
-def _decision(
-    sc: Scenario, offload: np.ndarray, flight: tuple[np.ndarray, np.ndarray, np.ndarray]
-) -> Decision:
+def _decision(sc: Scenario, offload: np.ndarray, flight: Flight) -> Decision:
     migrate = np.full_like(offload, -1)
     bw, bw_mig, cpu = equal_shares(sc, offload, migrate)
     speed, heading, pitch = flight
@@ -126,9 +124,7 @@ def kmeans_centroids(mt_xy: Any, init_xy: Any, iters: int = 20) -> Any:
     return cent
 
 
-def fly_towards(
-    sc: Scenario, uav_pos: np.ndarray, target: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fly_towards(sc: Scenario, uav_pos: np.ndarray, target: np.ndarray) -> Flight:
     """Speed, heading and pitch ``(..., N)`` that move each UAV straight towards
     ``target (..., N, 3)``, at most v_max, stopping on it."""
     delta = np.asarray(target, float) - uav_pos
@@ -138,7 +134,7 @@ def fly_towards(
     heading = np.arctan2(delta[..., 1], delta[..., 0])
     heading = np.where(heading >= np.pi, -np.pi, heading)  # the range is [-π, π)
     pitch = np.arctan2(delta[..., 2], horiz)
-    return speed, heading, pitch
+    return Flight(speed, heading, pitch)
 
 
 def kmeans_hover(sc: Scenario, state: State, altitude: float | None = None) -> Decision:

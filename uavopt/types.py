@@ -6,13 +6,13 @@ UAVs and ``M`` for MTs. Units are SI (SPEC section 1).
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Self
+from typing import Any, NamedTuple, Self
 
 import numpy as np
 
 from .backend import asarray, is_torch, namespace, to_backend
 
-__all__ = ["VIOLATION_NAMES", "Decision", "SlotMetrics", "State"]
+__all__ = ["VIOLATION_NAMES", "Decision", "Flight", "SlotMetrics", "State"]
 
 
 class _Arrays:
@@ -109,6 +109,16 @@ class State(_Arrays):
         return tuple(self.uav_pos.shape[:-2])
 
 
+class Flight(NamedTuple):
+    """The flight part of a slot's decision (SPEC section 2), ``(..., N)`` each: speed
+    [m/s] in [0, v_max], heading θH [rad] in [-π, π), pitch θV [rad] in [-π/2, π/2].
+    A tuple, so ``speed, heading, pitch = flight`` works."""
+
+    speed: Any
+    heading: Any
+    pitch: Any
+
+
 @dataclass(frozen=True)
 class Decision(_Arrays):
     """The decisions of one slot (SPEC section 6).
@@ -141,6 +151,11 @@ class Decision(_Arrays):
     @property
     def batch_shape(self) -> tuple[int, ...]:
         return tuple(np.shape(self.speed) if not is_torch(self.speed) else self.speed.shape)[:-1]
+
+    @property
+    def flight(self) -> Flight:
+        """(speed, heading, pitch)."""
+        return Flight(self.speed, self.heading, self.pitch)
 
 
 #: The constraints of SPEC sections 2, 6 and 9 that ``evaluate_slot`` counts, with

@@ -80,7 +80,7 @@ from ..mobility import clip_to_box, fly, pitch_in_range
 from ..policies import kmeans_centroids, nearest_centre, weighted_centres
 from ..scenario import Scenario
 from ..semantic import abg_similarity
-from ..types import Decision, State
+from ..types import Decision, Flight, State
 
 __all__ = [
     "FLIGHT_ENCODINGS",
@@ -237,7 +237,7 @@ def _check(layout: ActionLayout, actions: Any, batch: tuple[int, ...]) -> None:
         )
 
 
-def _flight(sc: Scenario, uav_z: Any, raw: Any) -> tuple[Any, Any, Any]:
+def _flight(sc: Scenario, uav_z: Any, raw: Any) -> Flight:
     """Speed, heading, pitch from raw flight actions ``(..., N, 3)`` in [-1, 1].
 
     sin(pitch) = a · hi for a ≥ 0 and a · |lo| for a < 0, where [lo, hi] ⊆ [-1, 1] is
@@ -249,7 +249,7 @@ def _flight(sc: Scenario, uav_z: Any, raw: Any) -> tuple[Any, Any, Any]:
     speed = sc.v_max * 0.5 * (raw[..., 0] + 1.0)
     heading = np.pi * raw[..., 1]
     heading = xp.where(heading >= np.pi, -np.pi, heading)
-    return speed, heading, pitch_in_range(sc, uav_z, speed, raw[..., 2])
+    return Flight(speed, heading, pitch_in_range(sc, uav_z, speed, raw[..., 2]))
 
 
 def waypoint_target(sc: Scenario, raw: Any) -> Any:
@@ -316,7 +316,7 @@ def _shifted(sc: Scenario, c: Any, raw: Any) -> Any:
     return xp.stack([x, y, _altitude(sc, raw[..., 2])], axis=-1)
 
 
-def _fly_to(sc: Scenario, uav_pos: Any, target: Any) -> tuple[Any, Any, Any]:
+def _fly_to(sc: Scenario, uav_pos: Any, target: Any) -> Flight:
     """Speed, heading, pitch that fly straight towards ``target``, at most v_max,
     stopping on it (0, 0, 0 on the target itself)."""
     xp = bk.namespace(target)
@@ -331,7 +331,7 @@ def _fly_to(sc: Scenario, uav_pos: Any, target: Any) -> tuple[Any, Any, Any]:
     heading = xp.arctan2(dy, xp.where(h2 > 0, dx, 1.0))
     heading = xp.where(heading >= np.pi, -np.pi, heading)
     pitch = xp.arctan2(dz, xp.where(d2 > 0, horiz, 1.0))
-    return speed, heading, pitch
+    return Flight(speed, heading, pitch)
 
 
 def flight_target(
@@ -355,7 +355,7 @@ def flight_target(
 
 def flight_of(
     sc: Scenario, layout: "ActionLayout", uav_pos: Any, mt_pos: Any, cover: Any, raw: Any
-) -> tuple[Any, Any, Any]:
+) -> Flight:
     """Speed, heading, pitch ``(..., N)`` of raw flight actions ``(..., N, 3)`` under
     the layout's :attr:`~ActionLayout.flight` encoding (numpy or torch; ``mt_pos``
     is read by ``"centroid"``, ``"voronoi"`` and ``"kmeans"``, the coverage ``cover (..., N, M)`` by
