@@ -105,8 +105,9 @@ class HybridEnv(BatchedEnv):
 
     allocation = "kkt"
 
-    def decode(self, actions: Any) -> Any:
-        return set_shares(self.allocation, self.scenario, self.state, super().decode(actions))
+    def decode(self, actions: Any, es: Any = None) -> Any:
+        st = self.state if es is None else es.sim
+        return set_shares(self.allocation, self.scenario, st, super().decode(actions, es))
 
 
 def placement_potential(sc: Scenario, state: Any) -> np.ndarray:

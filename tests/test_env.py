@@ -43,18 +43,18 @@ def test_check_env_batched(preset, device):
 
 def test_check_env_catches_faults(monkeypatch):
     env = BatchedEnv(num_envs=2, horizon=10)
-    real = BatchedEnv._output
+    real = BatchedEnv.observe
 
-    def nan_obs(self):
-        out = real(self)
+    def nan_obs(self, es):
+        out = real(self, es)
         obs = out.obs.copy()
         obs[..., 0] = np.nan
         return out.__class__(obs, out.state, out.graph, out.t)
 
-    monkeypatch.setattr(BatchedEnv, "_output", nan_obs)
+    monkeypatch.setattr(BatchedEnv, "observe", nan_obs)
     with pytest.raises(AssertionError, match="obs holds non-finite"):
         check_env(env, steps=3)
-    monkeypatch.setattr(BatchedEnv, "_output", real)
+    monkeypatch.setattr(BatchedEnv, "observe", real)
     real_reset = BatchedEnv.reset
     monkeypatch.setattr(BatchedEnv, "reset", lambda self, seed=None: real_reset(self, None))
     with pytest.raises(AssertionError, match="differ"):
@@ -67,6 +67,32 @@ def test_registry_and_versioned_names():
     assert isinstance(make("uavopt/SemComMEC-batched-v1", num_envs=2), BatchedEnv)
     with pytest.raises(KeyError, match="registered"):
         make("uavopt/SemComMEC-v0")
+
+
+def test_the_functional_api_is_the_stateful_one_without_state_in_the_env():
+    """init/transition on EnvState values give the outputs reset/step give, and leave
+    the environment object alone: a state can be stepped twice (branching)."""
+    env = BatchedEnv(num_envs=2, seed=3, horizon=4)
+    ref = BatchedEnv(num_envs=2, seed=3, horizon=4)
+    es = env.init(3)
+    out = ref.reset()
+    np.testing.assert_array_equal(env.observe(es).obs, out.obs)
+    rng = np.random.default_rng(0)
+    acts = [rng.uniform(-1, 1, (2, 3, env.layout.dim)) for _ in range(6)]
+    for a in acts:  # across the horizon's automatic reset
+        es2, o2, r2, _term, trunc2, info2 = env.transition(es, a)
+        again = env.transition(es, a)  # es is a value: the same step again
+        np.testing.assert_array_equal(again[1].obs, o2.obs)
+        o, r, _t, trunc, info = ref.step(a)
+        np.testing.assert_array_equal(o2.obs, o.obs)
+        np.testing.assert_array_equal(o2.graph.edge_mu, o.graph.edge_mu)
+        np.testing.assert_array_equal(r2, r)
+        np.testing.assert_array_equal(trunc2, trunc)
+        assert ("final" in info2) == ("final" in info)
+        es = es2
+    assert env._es is None  # the functional calls never touched the stateful API
+    with pytest.raises(RuntimeError, match="reset"):
+        env.state
 
 
 def test_auto_reset_at_the_horizon():

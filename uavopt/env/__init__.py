@@ -10,7 +10,7 @@ from .actions import (
     migration_targets,
     relaxed_actions,
 )
-from .batched import BatchedEnv, EnvOutput
+from .batched import BatchedEnv, EnvOutput, EnvState
 from .observe import HeteroGraph, build_graph, global_state, obs_dim, observe, state_dim
 from .parallel import ENVIRONMENTS, UavSemComEnv, make
 from .testing import check_env
@@ -21,6 +21,7 @@ __all__ = [
     "ActionLayout",
     "BatchedEnv",
     "EnvOutput",
+    "EnvState",
     "HeteroGraph",
     "RelaxedDecision",
     "UavSemComEnv",

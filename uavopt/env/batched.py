@@ -2,7 +2,11 @@
 
 Every physical quantity comes from :func:`uavopt.step`; this module only encodes
 actions (:mod:`uavopt.env.actions`), builds observations and the graph
-(:mod:`uavopt.env.observe`) and keeps the episode clock.
+(:mod:`uavopt.env.observe`) and keeps the episode clock. The environment's whole
+state is one frozen :class:`EnvState`: ``init(seed) -> state``, ``observe(state)``
+and ``transition(state, actions) -> (state, ...)`` leave the environment object
+alone (as Jumanji's ``reset``/``step`` do); ``reset``/``step`` are the stateful
+(Gymnasium-style) API around them.
 """
 
 import dataclasses
@@ -19,7 +23,7 @@ from ..types import Decision, State
 from .actions import ActionLayout, decode_actions, encode_decision
 from .observe import HeteroGraph, build_graph, global_state, observe
 
-__all__ = ["BatchedEnv", "EnvOutput"]
+__all__ = ["BatchedEnv", "EnvOutput", "EnvState"]
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,24 @@ class EnvOutput:
     state: Any
     graph: HeteroGraph
     t: Any
+
+
+@dataclass(frozen=True)
+class EnvState:
+    """The whole state of a :class:`BatchedEnv`, as one value (the env object holds
+    only its configuration besides it): what the next outputs depend on.
+
+    Attributes:
+        sim: the model's :class:`uavopt.State` (positions, tasks, batteries, t).
+        velocity: ``(*batch, N, 3)`` [m/s] the UAVs' velocity over the last slot
+            (observed by the agents; 0 after a reset).
+        rng: the ``bit_generator.state`` of the environment's generator (MT motion,
+            tasks and resets draw from it).
+    """
+
+    sim: State
+    velocity: Any
+    rng: dict[str, Any]
 
 
 class BatchedEnv:
@@ -81,9 +103,8 @@ class BatchedEnv:
         self.layout = layout or ActionLayout(sc.n_uav, sc.n_mt)
         self.rng = np.random.default_rng(seed)
         self._config = dict(num_envs=num_envs, device=device, m_max=m_max, horizon=horizon)
-        self._state: State | None = None
-        self._velocity: Any = None
-        self._channel: Any = None
+        self._es: EnvState | None = None  # the current state (stateful API)
+        self._channel_of: tuple[Any, Any] = (None, None)  # (State, its channel)
 
     def fresh(self) -> "BatchedEnv":
         """A new environment of the same configuration, with an unseeded generator."""
@@ -93,79 +114,127 @@ class BatchedEnv:
     def n_agents(self) -> int:
         return self.scenario.n_uav
 
+    # -- the functional API: EnvState in, EnvState out (nothing in self changes) -------
+
+    def init(self, seed: int | None = None) -> EnvState:
+        """The state of new episodes from a fresh generator seeded with ``seed``."""
+        return self._start(np.random.default_rng(seed))
+
+    def _start(self, rng: np.random.Generator) -> EnvState:
+        sim = reset(self.scenario, rng, self.batch, device=self.device)
+        velocity = bk.asfloat(np.zeros((*self.batch, self.n_agents, 3)), sim.uav_pos)
+        return EnvState(sim, velocity, rng.bit_generator.state)
+
+    def observe(self, es: EnvState) -> EnvOutput:
+        """The :class:`EnvOutput` (observations, global state, graph) of ``es``."""
+        sc, st = self.scenario, es.sim
+        ch = self.channel_of(st)
+        return EnvOutput(
+            obs=observe(sc, st, ch, es.velocity),
+            state=global_state(sc, st, ch, es.velocity),
+            graph=build_graph(sc, st, ch, es.velocity, self.m_max),
+            t=st.t,
+        )
+
+    def channel_of(self, st: State) -> Any:
+        """The :class:`uavopt.Channel` at a state's positions (the last one cached)."""
+        if self._channel_of[0] is not st:
+            self._channel_of = (st, channel_state(self.scenario, st.uav_pos, st.mt_pos))
+        return self._channel_of[1]
+
+    def transition(
+        self, es: EnvState, actions: Any
+    ) -> tuple[EnvState, EnvOutput, Any, Any, Any, dict[str, Any]]:
+        """One slot from ``es``: ``(next state, output, reward, terminated, truncated,
+        info)`` as :meth:`step` describes them; at the horizon the next state is the
+        next episode's start (the finished episode's last output and state are in
+        ``info``)."""
+        decision = self.decode(actions, es)
+        rng = _generator(es.rng)
+        nxt, metrics = step(self.scenario, es.sim, decision, rng)
+        velocity = (nxt.uav_pos - es.sim.uav_pos) / self.scenario.dt
+        es_next = EnvState(nxt, velocity, rng.bit_generator.state)
+        out = self.observe(es_next)
+        xp = bk.namespace(nxt.uav_pos)
+        done = nxt.t >= self.horizon
+        reward = xp.broadcast_to(metrics.reward[..., None], (*self.batch, self.n_agents))
+        info: dict[str, Any] = {"decision": decision, "metrics": metrics}
+        if bool(done.all()):
+            info["final"] = out
+            info["final_state"] = nxt
+            es_next = self._start(rng)
+            out = self.observe(es_next)
+        return es_next, out, reward, xp.zeros_like(done), done, info
+
+    # -- the stateful API around it ----------------------------------------------------
+
+    @property
+    def env_state(self) -> EnvState:
+        """The current :class:`EnvState` (after :meth:`reset`)."""
+        if self._es is None:
+            raise RuntimeError("call reset() before using the environment")
+        return self._es
+
     @property
     def state(self) -> State:
         """The current :class:`uavopt.State` (after :meth:`reset`)."""
-        if self._state is None:
-            raise RuntimeError("call reset() before using the environment")
-        return self._state
+        return self.env_state.sim
 
     def reset(self, seed: int | None = None) -> EnvOutput:
         """Start new episodes (re-seeding the generator when ``seed`` is given)."""
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        self._state = reset(self.scenario, self.rng, self.batch, device=self.device)
-        self._velocity = bk.asfloat(np.zeros((*self.batch, self.n_agents, 3)), self._state.uav_pos)
-        return self._output()
+        self._es = self._start(self.rng)
+        return self.observe(self._es)
 
     @property
     def channel(self) -> Any:
         """The current slot's :class:`uavopt.Channel` (after :meth:`reset`)."""
-        self.state  # noqa: B018 (raises before reset)
-        return self._channel
+        return self.channel_of(self.state)
 
     def output(self) -> EnvOutput:
         """The current slot's :class:`EnvOutput` (observations, global state, graph),
         as :meth:`reset` and :meth:`step` returned it; nothing advances."""
-        self.state  # noqa: B018 (raises before reset)
-        return self._output()
-
-    def _output(self) -> EnvOutput:
-        sc, st = self.scenario, self._state
-        self._channel = channel_state(sc, st.uav_pos, st.mt_pos)
-        return EnvOutput(
-            obs=observe(sc, st, self._channel, self._velocity),
-            state=global_state(sc, st, self._channel, self._velocity),
-            graph=build_graph(sc, st, self._channel, self._velocity, self.m_max),
-            t=st.t,
-        )
+        return self.observe(self.env_state)
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything that determines the next outputs (numpy copies): the model
+        """The current :class:`EnvState` as numpy copies (the model
         :class:`~uavopt.State`, the last slot's UAV velocity and the generator's
-        state. :meth:`load_state_dict` of it continues exactly as this one would."""
-        st = self.state
+        state). :meth:`load_state_dict` of it continues exactly as this one would."""
+        es = self.env_state
         return {
             "state": {
-                f.name: np.asarray(bk.to_numpy(getattr(st, f.name))).copy()
-                for f in dataclasses.fields(st)
+                f.name: np.asarray(bk.to_numpy(getattr(es.sim, f.name))).copy()
+                for f in dataclasses.fields(es.sim)
             },
-            "velocity": np.asarray(bk.to_numpy(self._velocity)).copy(),
-            "rng": self.rng.bit_generator.state,
+            "velocity": np.asarray(bk.to_numpy(es.velocity)).copy(),
+            "rng": es.rng,
         }
 
     def load_state_dict(self, s: dict[str, Any]) -> EnvOutput:
         """Continue from a :meth:`state_dict`; returns the current output."""
         state = State(**{k: np.array(v) for k, v in s["state"].items()})
-        self._state = state if self.device is None else state.to(self.device)
-        self._velocity = bk.asfloat(np.array(s["velocity"]), self._state.uav_pos)
+        sim = state if self.device is None else state.to(self.device)
         self.rng.bit_generator.state = s["rng"]
-        return self._output()
+        self._es = EnvState(sim, bk.asfloat(np.array(s["velocity"]), sim.uav_pos), s["rng"])
+        return self.observe(self._es)
 
-    def decode(self, actions: Any) -> Decision:
-        """The executed decision of raw actions ``(*batch, N, action_dim)``."""
-        return decode_actions(self.scenario, self.state, actions, self._channel, self.layout)
+    def decode(self, actions: Any, es: EnvState | None = None) -> Decision:
+        """The executed decision of raw actions ``(*batch, N, action_dim)`` in ``es``
+        (default the current state)."""
+        st = self.state if es is None else es.sim
+        return decode_actions(self.scenario, st, actions, self.channel_of(st), self.layout)
 
     def encode(self, decision: Decision, target: Any = None) -> Any:
         """Raw actions ``(*batch, N, action_dim)`` that decode to ``decision`` in the
         current slot (:func:`~uavopt.env.actions.encode_decision`, with its flight
         ``target``; numpy): a heuristic's or a solver's decision as a demonstration."""
         return encode_decision(
-            self.scenario, self.state, decision, self._channel, self.layout, target
+            self.scenario, self.state, decision, self.channel, self.layout, target
         )
 
     def step(self, actions: Any) -> tuple[EnvOutput, Any, Any, Any, dict[str, Any]]:
-        """Advance every entry by one slot.
+        """Advance every entry by one slot (:meth:`transition` of the current state).
 
         Args:
             actions: ``(*batch, N, action_dim)`` raw actions in [-1, 1].
@@ -179,18 +248,14 @@ class BatchedEnv:
             horizon, ``final`` (the last :class:`EnvOutput` before the reset) and
             ``final_state`` (its :class:`uavopt.State`).
         """
-        decision = self.decode(actions)
-        prev = self.state.uav_pos
-        nxt, metrics = step(self.scenario, self.state, decision, self.rng)
-        self._velocity = (nxt.uav_pos - prev) / self.scenario.dt
-        self._state = nxt
-        out = self._output()
-        xp = bk.namespace(nxt.uav_pos)
-        done = nxt.t >= self.horizon
-        reward = xp.broadcast_to(metrics.reward[..., None], (*self.batch, self.n_agents))
-        info: dict[str, Any] = {"decision": decision, "metrics": metrics}
-        if bool(done.all()):
-            info["final"] = out
-            info["final_state"] = nxt
-            out = self.reset()
-        return out, reward, xp.zeros_like(done), done, info
+        es, out, reward, terminated, truncated, info = self.transition(self.env_state, actions)
+        self._es = es
+        self.rng.bit_generator.state = es.rng  # the generator continues from the state
+        return out, reward, terminated, truncated, info
+
+
+def _generator(state: dict[str, Any]) -> np.random.Generator:
+    """A generator continuing from a ``bit_generator.state``."""
+    bits = getattr(np.random, state["bit_generator"])()
+    bits.state = state
+    return np.random.Generator(bits)
