@@ -15,6 +15,7 @@ does); create one policy per concurrent episode.
 import json
 from importlib import resources
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -228,6 +229,11 @@ def load_policy(name_or_path: str | Path, device: Any = "cpu") -> LearnedPolicy:
             f"{path}: a {POLICY_FORMAT} file this version cannot load ({type(exc).__name__})"
         ) from None
     return LearnedPolicy(actor.to(device), cfg, dims, device, meta)
+
+
+#: The learned-policy source ``uavopt`` finds through the entry point
+#: :data:`uavopt.policies.POLICY_SOURCES` (``pyproject.toml``).
+SOURCE = SimpleNamespace(names=shipped_policies, load=load_policy)
 
 
 def evaluate_policy(

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+import uavopt
 from uavopt.rollout import ci95
 
 from .episodes import SUMMARY_COLUMNS as COLUMNS
@@ -36,16 +37,15 @@ LEARNED = ("han-matd3-calibrated-v1", "han-matd3-uavopt-v3")
 
 
 def _methods(args: argparse.Namespace) -> list[str]:
-    from rl.policy import shipped_policies
-
-    learned = [p for p in LEARNED if p in shipped_policies()] or shipped_policies()[:1]
+    shipped = uavopt.policies.learned_policy_names()
+    learned = [p for p in LEARNED if p in shipped] or shipped[:1]
     default = [*HEURISTICS, *SOLVERS, *learned]
     if args.quick:
         default = [m for m in default if m != "planner"]
     if not args.methods:
         return default
     chosen = [m for m in args.methods.split(",") if m]
-    allowed = [*HEURISTICS, *SOLVERS, *shipped_policies()]
+    allowed = [*HEURISTICS, *SOLVERS, *shipped]
     bad = [m for m in chosen if m not in allowed]
     if bad:
         from uavopt.clitools import fail

@@ -55,9 +55,7 @@ def episode_summary(
     if method in METHODS or method in uavopt.policies.POLICIES:
         row, *_ = solve_episode(sc, method, seed, horizon, options, progress=progress)
     else:
-        from rl.policy import load_policy
-
-        policy = load_policy(method)
+        policy = uavopt.policies.load_learned_policy(method)
         policy.check(sc)
         row = run_episode(sc, policy, seed, horizon, progress=progress).summary
     out = {"method": method, "seed": seed, **{k: float(row[k]) for k in SUMMARY_COLUMNS}}

@@ -46,10 +46,8 @@ def _policy(name: str, sc: uavopt.Scenario) -> tuple[Any, str]:
         return uavopt.policies.POLICIES[name], name
     from pathlib import Path
 
-    from rl.policy import load_policy
-
     try:
-        policy = load_policy(name)
+        policy = uavopt.policies.load_learned_policy(name)
         policy.check(sc)
     except (FileNotFoundError, ValueError) as exc:
         heuristics = ", ".join(sorted(uavopt.policies.POLICIES))

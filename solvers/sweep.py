@@ -93,34 +93,32 @@ class Job:
         return f"jobs/{self.param}={self.value}/{self.method.replace('/', '_')}_{self.key}.json"
 
 
-def _learned_dims(method: str) -> tuple[int, int] | None:
-    """(N, M) a learned policy was trained for; None for heuristics and solvers."""
+def _learned(method: str) -> Any:
+    """The learned policy ``method`` names; None for heuristics and solvers."""
     from .episodes import METHODS
 
     if method in METHODS or method in uavopt.policies.POLICIES:
         return None
-    from rl.policy import load_policy
-
-    pol = load_policy(method)
-    return pol.dims.n_uav, pol.dims.n_mt
+    return uavopt.policies.load_learned_policy(method)
 
 
 def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
     """Every job of ``spec`` and the notes on what was skipped (learned policies at
     points whose N or M they were not trained for)."""
     opts = {k: repr(v) for k, v in sorted(spec.options.items())}
-    dims = {m: _learned_dims(m) for m in spec.methods}
+    learned = {m: _learned(m) for m in spec.methods}
     jobs, notes = [], []
     for param, values in spec.params.items():
         for value in values:
             sc = spec.point(param, value)
             horizon = sc.horizon if spec.horizon is None else int(spec.horizon)
             for method in spec.methods:
-                want = dims[method]
-                if want is not None and want != (sc.n_uav, sc.n_mt):
-                    notes.append(f"{method} skipped at {param}={value}: trained for "
-                                 f"N={want[0]}, M={want[1]}")  # fmt: skip
-                    continue
+                if learned[method] is not None:
+                    try:
+                        learned[method].check(sc)  # trained for other N or M: skipped
+                    except ValueError as exc:
+                        notes.append(f"{method} skipped at {param}={value}: {exc}")
+                        continue
                 for seed in map(int, spec.seeds):
                     key = run_name(f"seed{seed}", sc.to_dict(), method, seed, horizon, opts)
                     jobs.append(Job(param, value, method, seed, sc, horizon, key))

@@ -58,9 +58,7 @@ def _cmd(args: argparse.Namespace) -> None:
     args.seeds = args.seeds or "0-2"
     seeds = tuple(episodes_from_args(args, base)[0])  # checks --seeds and --horizon
     methods = tuple(m for m in (args.methods or "all-local,greedy,kmeans").split(",") if m)
-    from rl.policy import shipped_policies
-
-    known = [*METHODS, *uavopt.policies.POLICIES, *shipped_policies()]
+    known = [*METHODS, *uavopt.policies.POLICIES, *uavopt.policies.learned_policy_names()]
     bad = [m for m in methods if m not in known and not m.endswith(".pt")]
     if bad:
         fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)} "

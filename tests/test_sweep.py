@@ -63,7 +63,8 @@ def test_learned_policies_are_skipped_where_their_m_differs(tmp_path):
     name = shipped_policies()[0]
     spec = _spec(params={"n_mt": (6, 10)}, methods=("kmeans", name), seeds=(0,), horizon=3)
     rows, notes = run_sweep(spec, tmp_path)
-    assert notes == [f"{name} skipped at n_mt=6: trained for N=3, M=10"]
+    assert notes == [f"{name} skipped at n_mt=6: the policy was trained for N=3, M=10; "
+                     "the scenario has N=3, M=6"]  # fmt: skip
     assert sorted((r["value"], r["method"]) for r in rows) == sorted(
         [(6, "kmeans"), (10, "kmeans"), (10, name)]
     )
@@ -110,7 +111,7 @@ def test_cli_sweep_bad_input_is_a_one_line_error(argv, words, tmp_path, capsys):
         assert w in err
 
 
-# -- uavopt reproduce (solvers/reproduce.py) ----------------------------------
+# -- uavopt reproduce (rl/reproduce.py) -------------------------------------
 
 
 def test_reproduce_writes_every_figure_resumes_and_the_bound_lies_below(tmp_path):
@@ -118,7 +119,7 @@ def test_reproduce_writes_every_figure_resumes_and_the_bound_lies_below(tmp_path
     every method's Σ C(t) at every point, and a second call runs no episode again."""
     from pathlib import Path
 
-    from solvers.reproduce import POLICY, Profile, reproduce
+    from rl.reproduce import POLICY, Profile, reproduce
 
     profile = Profile(horizon=3, seeds=(0,), methods=("all-local", "kmeans", POLICY),
                       sweeps={"n_mt": (6, 10), "f_uav": (5e9,)})  # fmt: skip
@@ -149,3 +150,28 @@ def test_cli_reproduce_needs_one_profile(tmp_path, capsys):
     assert exc.value.code != 0
     err = capsys.readouterr().err
     assert "--quick" in err and "Traceback" not in err
+
+
+def test_solvers_reach_learned_policies_through_uavopt_alone():
+    """The evaluation layer never imports rl: learned policies come through the
+    entry point uavopt.policies.POLICY_SOURCES, which rl registers."""
+    import ast
+    from pathlib import Path
+
+    import uavopt
+    from rl.policy import shipped_policies
+
+    for path in Path(__file__).resolve().parents[1].joinpath("solvers").glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module or ""]
+            assert not any(n == "rl" or n.startswith("rl.") for n in names), path.name
+    assert uavopt.policies.learned_policy_names() == shipped_policies()
+    pol = uavopt.policies.load_learned_policy("han-matd3-calibrated-v1")
+    pol.check(SC)
+    with pytest.raises(FileNotFoundError, match="no policy"):
+        uavopt.policies.load_learned_policy("no-such-policy")

@@ -17,6 +17,7 @@ from .types import Decision, Flight, State
 
 __all__ = [
     "POLICIES",
+    "POLICY_SOURCES",
     "all_local",
     "best_sinr_offload",
     "equal_shares",
@@ -25,6 +26,8 @@ __all__ = [
     "hover",
     "kmeans_centroids",
     "kmeans_hover",
+    "learned_policy_names",
+    "load_learned_policy",
     "nearest_centre",
     "weighted_centres",
 ]
@@ -160,3 +163,49 @@ POLICIES: dict[str, Policy] = {
     "greedy": greedy,
     "kmeans": kmeans_hover,
 }
+
+
+#: The entry-point group through which an installed package supplies learned
+#: policies by name or path to the evaluation commands (``uavopt compare``, ``gap``,
+#: ``sweep``), so that the model and the solvers never import a learner: ``rl``
+#: registers ``rl.policy:SOURCE``. An entry is an object with ``names() ->
+#: list[str]`` (the names it ships) and ``load(name_or_path) -> policy`` (a
+#: :data:`Policy` with ``check(sc)``, which raises ValueError for a scenario it
+#: cannot act in; FileNotFoundError or ValueError when it has no such policy).
+POLICY_SOURCES = "uavopt.policy_sources"
+
+
+def _policy_sources() -> list[Any]:
+    from importlib.metadata import entry_points
+
+    return [ep.load() for ep in entry_points(group=POLICY_SOURCES)]
+
+
+def learned_policy_names() -> list[str]:
+    """The learned policies the installed sources ship, by name (``rl``: those in
+    ``rl/policies/``)."""
+    return sorted({name for source in _policy_sources() for name in source.names()})
+
+
+def load_learned_policy(name_or_path: str) -> Policy:
+    """A learned policy by shipped name, run folder or file, from the first installed
+    source (:data:`POLICY_SOURCES`) that has it.
+
+    Raises:
+        FileNotFoundError: no source has it (each source's reason, or that none is
+            installed).
+        ValueError: a source has the file, but cannot read it.
+    """
+    sources = _policy_sources()
+    if not sources:
+        raise FileNotFoundError(
+            f"no learned policy {name_or_path!r}: no package supplies learned policies "
+            "(install uavopt with its rl package)"
+        )
+    reasons = []
+    for source in sources:
+        try:
+            return source.load(name_or_path)
+        except FileNotFoundError as exc:
+            reasons.append(str(exc))
+    raise FileNotFoundError("; ".join(reasons))

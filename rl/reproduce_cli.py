@@ -65,7 +65,7 @@ def register(sub: Any) -> None:
                    help="committed training outputs of benchmarks/rl_curves.py "
                    "(default benchmarks/rl_outputs/cmp60k)")  # fmt: skip
     p.add_argument("--preset", default="uavopt-v5", help="the training preset of the curves")
-    from .sweep import BACKENDS
+    from solvers.sweep import BACKENDS
 
     p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local processes (default) or Ray tasks")  # fmt: skip

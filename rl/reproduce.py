@@ -35,10 +35,9 @@ from typing import Any
 import numpy as np
 
 import uavopt
+from solvers.sweep import SweepSpec, plot_sweep, run_sweep, summarize_sweep
 from uavopt.clitools import run_name
 from uavopt.io import atomic_write_text, read_json, write_csv
-
-from .sweep import SweepSpec, plot_sweep, run_sweep, summarize_sweep
 
 __all__ = ["PROFILES", "Profile", "attention_figure", "convergence_figure", "reproduce"]
 
@@ -90,7 +89,7 @@ def _bounds(
 ) -> dict[tuple[str, Any], float]:
     """Mean over seeds of the certified horizon lower bound on Σ C(t) per point,
     each (point, seed) cached in its own file (atomic; reused when present)."""
-    from .horizon_bound import horizon_lower_bound
+    from solvers.horizon_bound import horizon_lower_bound
 
     out = {}
     for param, values in spec.params.items():
@@ -123,8 +122,8 @@ def convergence_figure(path: Path, rl_outputs: Path, preset: str) -> dict[str, i
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from rl.config import ALGORITHMS
-    from rl.curves import plot_curves, run_curves
+    from .config import ALGORITHMS
+    from .curves import plot_curves, run_curves
 
     curves = {a: run_curves(rl_outputs, a, preset) for a in ALGORITHMS}
     counts = {a: len(c) for a, c in curves.items()}
@@ -153,9 +152,10 @@ def attention_figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from rl.han import local_neighbourhood
-    from rl.policy import load_policy
     from uavopt.rollout import run_episode
+
+    from .han import local_neighbourhood
+    from .policy import load_policy
 
     pol = load_policy(policy)
     sc = uavopt.load_scenario("calibrated-v1")
@@ -210,7 +210,7 @@ def reproduce(
     progress: Callable[[str], None] | None = None,
 ) -> list[Path]:
     """Every figure of the module doc under ``out``; returns the files written."""
-    from .config import NSGA2Config, PlannerConfig
+    from solvers.config import NSGA2Config, PlannerConfig
 
     out.mkdir(parents=True, exist_ok=True)
     base = uavopt.load_scenario("calibrated-v1")
