@@ -9,7 +9,7 @@ every algorithm from the committed training outputs, ``--rl-outputs``), ``n_mt.p
 number of MTs, the UAV bandwidth and CPU, with the certified horizon lower bound),
 ``attention.png`` (the shipped HAN-MATD3 policy's attention), ``reproduce.csv`` and
 ``reproduce.md``. Every episode and bound is written to its own file as it ends: the
-same command resumes an interrupted run (:mod:`solvers.reproduce`).
+same command resumes an interrupted run (:mod:`rl.reproduce`).
 """
 
 import argparse
