@@ -161,6 +161,8 @@ def _cmd_train(args: argparse.Namespace) -> None:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
+    import dataclasses
+
     import torch
     from tqdm import tqdm
 
@@ -188,6 +190,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     if args.policy in POLICIES:
         policy: Any = POLICIES[args.policy]
         tag = args.policy
+        if args.slot_completion is not None:
+            fail(f"--slot-completion: {args.policy} is a heuristic, not a slot hybrid")
     else:
         try:
             policy = load_policy(args.policy, device)
@@ -199,6 +203,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
             tag = p.parent.name + ("_best" if p.name == "best.pt" else "")
         else:
             tag = p.name if p.is_dir() else p.stem
+        if args.slot_completion is not None:
+            if policy.cfg.allocation != "slot":
+                fail(f"--slot-completion: {tag} is not a slot hybrid "
+                     f"(allocation={policy.cfg.allocation!r}, not 'slot')")  # fmt: skip
+            policy.cfg = dataclasses.replace(policy.cfg, slot_completion=args.slot_completion)
+            tag += f"+{args.slot_completion}"
     bar = tqdm(
         total=len(seeds) * horizon,
         desc=f"evaluate {tag}",
@@ -231,7 +241,14 @@ def register(sub: Any) -> None:
     """Add ``train`` and ``evaluate`` to the ``uavopt`` command's subparsers."""
     from uavopt.io import format_seeds
 
-    from .config import ALGORITHMS, DEFAULT_PRESET, PRESETS, TrainConfig, train_overrides
+    from .config import (
+        ALGORITHMS,
+        DEFAULT_PRESET,
+        PRESETS,
+        SLOT_COMPLETIONS,
+        TrainConfig,
+        train_overrides,
+    )
 
     tc = TrainConfig()  # the defaults below are the config's own
 
@@ -303,5 +320,11 @@ def register(sub: Any) -> None:
     e.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
     e.add_argument("--out", default="results", help="output folder (default results/)")
     e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    e.add_argument(
+        "--slot-completion",
+        choices=SLOT_COMPLETIONS,
+        help="a slot hybrid's per-slot completion for this evaluation (default: the "
+        "policy's own, greedy unless trained otherwise); exact is MPC's",
+    )
     e.add_argument("--quiet", action="store_true", help="no table, no progress bar")
     e.set_defaults(func=_cmd_evaluate)

@@ -45,6 +45,8 @@ __all__ = [
 
 #: Demonstrators of the solver-taught variant (``AlgoConfig.demo``).
 DEMOS = (None, "kmeans")
+#: How the slot hybrid completes a flight (:attr:`AlgoConfig.slot_completion`).
+SLOT_COMPLETIONS = ("greedy", "exact")
 
 
 class ConfigError(ValueError):
@@ -72,6 +74,12 @@ class AlgoConfig:
             from ``solvers.solve_slot(method="greedy")`` at that flight, as in MPC's
             slot completion, :func:`rl.policy.solve_slots`; the actor still emits
             offloading and migration entries, which the environment ignores).
+        slot_completion: how ``allocation = "slot"`` completes a flight:
+            ``"greedy"`` (default: the rounded root relaxation and the exact
+            shares, one relaxation a slot) or ``"exact"`` (``solve_slot``'s branch
+            and bound to a relative gap of 1e-4: MPC's exact completion; about 25
+            ms a slot at M = 10). ``uavopt evaluate --slot-completion`` sets it
+            for an evaluation.
         actor_lr, critic_lr: Adam learning rates.
         gamma: discount factor γ per slot.
         tau: soft target update rate τ.
@@ -215,6 +223,7 @@ class AlgoConfig:
     encoder: str = "han"
     han_variant: str = "full"
     allocation: str | None = None
+    slot_completion: str = "greedy"
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
     gamma: float = 0.99
@@ -265,6 +274,7 @@ class AlgoConfig:
             "encoder": ("han", "mlp"),
             "han_variant": VARIANTS,
             "allocation": (None, "kkt", "equal", "slot"),
+            "slot_completion": SLOT_COMPLETIONS,
             "flight": FLIGHT_ENCODINGS,
             "warmup_shares": ("uniform", "equal"),
             "demo": DEMOS,

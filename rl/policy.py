@@ -54,31 +54,34 @@ def allocate_shares(sc: Scenario, state: State, d: Decision) -> Decision:
     return allocate(sc, state, d.offload, d.migrate, "kkt", (d.speed, d.heading, d.pitch)).decision
 
 
-def solve_slots(sc: Scenario, state: State, d: Decision) -> Decision:
+def solve_slots(sc: Scenario, state: State, d: Decision, completion: str = "greedy") -> Decision:
     """The slot hybrid's decision (``allocation = "slot"``): ``d``'s flight with the
-    offloading, migration and shares of ``solvers.solve_slot(method="greedy")`` at
-    that flight (the rounded perspective relaxation, then the exact allocation; the
-    battery and δ_th enter as in MPC's slot completion), one solve per batch entry
-    (numpy state, any batch shape)."""
+    offloading, migration and shares of ``solvers.solve_slot`` at that flight, one
+    solve per batch entry (numpy state, any batch shape). ``completion``:
+    ``"greedy"`` (``method="greedy"``: the rounded perspective relaxation, then the
+    exact allocation; the battery and δ_th enter as in MPC's slot completion) or
+    ``"exact"`` (branch and bound to a relative gap of 1e-4, MPC's exact completion)."""
     from solvers import solve_slot
 
+    kw = {"method": "greedy"} if completion == "greedy" else {"method": "exact", "gap": 1e-4}
     out = []
     for i in np.ndindex(state.batch_shape):
         di = d.index(i)
-        flight = (di.speed, di.heading, di.pitch)
-        out.append(solve_slot(sc, state.index(i), method="greedy", flight=flight).decision)
+        out.append(solve_slot(sc, state.index(i), flight=di.flight, **kw).decision)
     return Decision.stack(out, state.batch_shape)
 
 
-def set_shares(allocation: str | None, sc: Scenario, state: State, d: Decision) -> Decision:
+def set_shares(
+    allocation: str | None, sc: Scenario, state: State, d: Decision, completion: str = "greedy"
+) -> Decision:
     """``d`` with the per-slot decisions of an ``AlgoConfig.allocation``: the exact
     KKT shares (``"kkt"``), equal shares (``"equal"``), the slot solver's
     offloading, migration and shares at ``d``'s flight (``"slot"``,
-    :func:`solve_slots`), or ``d`` itself (``None``)."""
+    :func:`solve_slots` with ``completion``), or ``d`` itself (``None``)."""
     if allocation == "kkt":
         return allocate_shares(sc, state, d)
     if allocation == "slot":
-        return solve_slots(sc, state, d)
+        return solve_slots(sc, state, d, completion)
     if allocation == "equal":
         from uavopt.policies import equal_shares
 
@@ -147,7 +150,7 @@ class LearnedPolicy:
     def __call__(self, sc: Scenario, state: State) -> Decision:
         obs, channel = self.observation(sc, state)
         d = decode_actions(sc, state, self.raw_actions(obs), channel, self.layout)
-        return set_shares(self.cfg.allocation, sc, state, d)
+        return set_shares(self.cfg.allocation, sc, state, d, self.cfg.slot_completion)
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> None:

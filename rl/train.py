@@ -104,10 +104,12 @@ class HybridEnv(BatchedEnv):
     ``solvers.solve_slot`` the rest (:func:`rl.policy.set_shares`)."""
 
     allocation = "kkt"
+    slot_completion = "greedy"
 
     def decode(self, actions: Any, es: Any = None) -> Any:
         st = self.state if es is None else es.sim
-        return set_shares(self.allocation, self.scenario, st, super().decode(actions, es))
+        d = super().decode(actions, es)
+        return set_shares(self.allocation, self.scenario, st, d, self.slot_completion)
 
 
 def placement_potential(sc: Scenario, state: Any) -> np.ndarray:
@@ -143,7 +145,7 @@ def make_env(
     layout = layout_of(sc.n_uav, sc.n_mt, cfg)
     env = cls(sc, num_envs=num_envs, seed=seed, horizon=horizon, layout=layout)
     if cfg.allocation is not None:
-        env.allocation = cfg.allocation
+        env.allocation, env.slot_completion = cfg.allocation, cfg.slot_completion
     return env
 
 

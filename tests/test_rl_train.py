@@ -162,6 +162,23 @@ def test_slot_hybrid_executes_the_slot_solver_at_its_own_flight():
         for f in dataclasses.fields(want):
             np.testing.assert_array_equal(getattr(d, f.name)[b], getattr(want, f.name))
             np.testing.assert_array_equal(getattr(d2, f.name)[b], getattr(want, f.name))
+    # slot_completion="exact": solve_slot's branch and bound at the same flight
+    exact = make_env(SC, tiny("slot-han-matd3", slot_completion="exact"), 3, 5, None)
+    exact.reset()
+    d3 = exact.decode(raw)
+    for b in range(3):
+        flight = (plain.speed[b], plain.heading[b], plain.pitch[b])
+        want = solve_slot(SC, exact.state.index(b), gap=1e-4, flight=flight)
+        got = uavopt.evaluate_slot(SC, exact.state.index(b), d3.index(b))
+        assert got.cost == pytest.approx(want.cost, rel=1e-12)
+        assert want.cost <= uavopt.evaluate_slot(SC, env.state.index(b), d.index(b)).cost + 1e-12
+
+
+def test_evaluate_slot_completion_only_for_slot_hybrids(capsys):
+    for policy in ("kmeans", "han-matd3-calibrated-v1"):
+        with pytest.raises(SystemExit):
+            _main(["evaluate", "--policy", policy, "--slot-completion", "exact", "--seeds", "0"])
+        assert "--slot-completion" in capsys.readouterr().err
 
 
 # -- CLI ---------------------------------------------------------------------
