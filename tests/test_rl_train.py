@@ -326,6 +326,7 @@ def test_afterstate_features_are_the_environments_next_geometry(flight):
         "taught-han-matd3-uavopt-v1",
         "han-matd3-uavopt-v3",
         "han-matd3-calibrated-v1",
+        "slot-han-matd3-calibrated-v1",
     ],
 )
 def test_shipped_preset_policies_reproduce_their_recorded_test_episode(name):
