@@ -24,6 +24,7 @@ min-max band over seeds).
 """
 
 import argparse
+import csv
 import os
 import subprocess
 import sys
@@ -179,7 +180,11 @@ def references(folder: str | None, seeds: list[int]) -> dict[str, dict[str, floa
     for path in sorted(Path(folder).glob(f"{SCENARIO}_*.csv")):
         rows = [r for r in read_numbers(path) if int(r["seed"]) in seeds]
         if sorted(int(r["seed"]) for r in rows) == sorted(seeds):
-            name = rows[0].get("method") or rows[0].get("policy") or path.stem
+            with open(path) as f:  # the text columns: read_numbers keeps numbers only
+                first = next(csv.DictReader(f))
+            name = first.get("method") or first.get("policy") or path.stem
+            if first.get("completion"):  # solve_slot's completion of the method's flight
+                name = f"{name}, {first['completion']} completion"
             out[name] = {c: float(np.mean([r[c] for r in rows])) for c in TEST_COLS}
     return out
 
@@ -243,10 +248,7 @@ def table(args: argparse.Namespace) -> None:
                 p = f"{stats.ttest_ind(v['return'], ref['return'], equal_var=False).pvalue:.2g}"
             cells = [_cell(v[c]) for c in TEST_COLS]
             print(f"| {algo} | {len(v['return'])} | " + " | ".join(cells) + f" | {p} |")
-        rows = [
-            (f"{k} (uavopt solve, a reference)", h)
-            for k, h in references(args.references, seeds).items()
-        ]
+        rows = [(f"{k} (a reference)", h) for k, h in references(args.references, seeds).items()]
         rows += [(f"{k} (heuristic)", h) for k, h in heuristics(seeds).items()]
         for name, h in rows:
             print(f"| {name} | - | " + " | ".join(f"{h[c]:.4g}" for c in TEST_COLS) + " | - |")

@@ -11,7 +11,7 @@ import time
 from typing import Any
 
 import uavopt
-from uavopt.rollout import run_episode
+from uavopt.rollout import run_episode, summarize
 
 __all__ = ["METHODS", "SUMMARY_COLUMNS", "episode_summary", "solve_episode"]
 
@@ -24,6 +24,8 @@ METHODS = {
     "MT motion and tasks in advance), completed slot by slot with solve_slot",
     "mpc": "causal receding-horizon CasADi planner (MTs at constant velocity, mean "
     "tasks), completed slot by slot with solve_slot",
+    "kmeans-completed": "k-means hover's flight, completed slot by slot with solve_slot "
+    "like mpc (--completion): the per-slot decisions without any planning",
 }
 
 
@@ -80,7 +82,9 @@ def solve_episode(
     ``ipopt_status`` (the set), ``ipopt_windows`` (each window's status, in order),
     ``ipopt_unsolved`` (windows that did not end ``Solve_Succeeded``, e.g. at the
     iteration cap), ``trajectory`` and ``candidates`` (the planner's guard, see
-    :class:`~solvers.planner.PlannerConfig`) and ``clairvoyant``.
+    :class:`~solvers.planner.PlannerConfig`) and ``clairvoyant``; the methods that
+    complete slots with ``solve_slot`` (planner, mpc, kmeans-completed) also
+    ``completion`` (``exact`` or ``greedy``).
     """
     start = time.perf_counter()
     row: dict[str, Any] = {"seed": seed, "scenario": sc.name, "method": method}
@@ -93,6 +97,7 @@ def solve_episode(
         )
         row.update(res.summary)
         row.update(
+            completion=options["planner"].completion,
             clairvoyant=res.clairvoyant,
             relaxed_cost=res.relaxed_cost,
             slack_used=res.slack_used,
@@ -106,6 +111,15 @@ def solve_episode(
             candidates=json.dumps(res.candidates, sort_keys=True),
         )
         slots, uav, mt, planned = res.slots, res.uav_path, res.mt_path, res.planned_path
+    elif method == "kmeans-completed":
+        from .planner import complete
+
+        path = run_episode(sc, uavopt.policies.kmeans_hover, seed, horizon, record=True).uav_path
+        metrics, slots, uav, mt, spent = complete(
+            sc, seed, lambda t, _s: path[t + 1], horizon, options["planner"], progress
+        )
+        row.update(summarize(sc, metrics))
+        row.update(complete_time=spent, completion=options["planner"].completion)
     else:
         if method == "nsga2":
             from .nsga2 import nsga2_policy
