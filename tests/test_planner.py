@@ -367,3 +367,16 @@ def test_kmeans_completed_flies_kmeans_and_completes_each_slot_no_worse():
     for mine, theirs in zip(slots, km.slots, strict=True):
         if theirs["similarity"] >= sc.delta_th:
             assert mine["cost"] <= theirs["cost"] + 1e-9
+
+
+def test_solve_cli_keys_cover_the_completion(tmp_path):
+    """Two kmeans-completed runs that differ only in --completion write (and cache)
+    different files: the run's key covers every option the method reads."""
+    for completion in ("greedy", "exact"):
+        main(["solve", "--method", "kmeans-completed", "--completion", completion, "--seeds",
+              "0", "--horizon", "2", "--out", str(tmp_path), "--quiet"])  # fmt: skip
+    import csv
+
+    files = sorted(tmp_path.glob("*kmeans-completed_*.csv"))
+    rows = [r for f in files for r in csv.DictReader(f.open())]
+    assert sorted(r["completion"] for r in rows) == ["exact", "greedy"]
