@@ -369,6 +369,13 @@ class AlgoConfig:
         return cls(**d)
 
 
+#: What makes a variant solver-taught: k-means demonstrations (DAgger labels) on the
+#: first 40 000 transitions, a behaviour-cloning warm start and a TD3+BC term decaying
+#: over 20 000 actor updates.
+TAUGHT: dict[str, Any] = dict(
+    demo="kmeans", demo_steps=40_000, bc_pretrain=2_000, bc_weight=1.0, bc_decay=20_000
+)
+
 ALGORITHMS: dict[str, AlgoConfig] = {
     c.name: c
     for c in (
@@ -384,28 +391,11 @@ ALGORITHMS: dict[str, AlgoConfig] = {
         AlgoConfig("slot-han-matd3", allocation="slot"),
         # the solver-taught variant: the hybrid (exact KKT shares) with k-means
         # demonstrations in the replay buffer and a decaying behaviour-cloning term
-        AlgoConfig(
-            "taught-han-matd3",
-            allocation="kkt",
-            demo="kmeans",
-            demo_steps=40_000,
-            bc_pretrain=2_000,
-            bc_weight=1.0,
-            bc_decay=20_000,
-            flight="centroid",
-        ),
-        # the solver-taught slot hybrid: the slot hybrid with the same k-means
-        # demonstrations and behaviour cloning, the preset's flight encoding (the
-        # centroid one above contradicts the flight prior of uavopt-v2 and later)
-        AlgoConfig(
-            "taught-slot-han-matd3",
-            allocation="slot",
-            demo="kmeans",
-            demo_steps=40_000,
-            bc_pretrain=2_000,
-            bc_weight=1.0,
-            bc_decay=20_000,
-        ),
+        AlgoConfig("taught-han-matd3", allocation="kkt", flight="centroid", **TAUGHT),
+        # the solver-taught slot hybrid: the slot hybrid taught the same way, under the
+        # preset's flight encoding (the centroid one above contradicts the flight
+        # prior of uavopt-v2 and later)
+        AlgoConfig("taught-slot-han-matd3", allocation="slot", **TAUGHT),
     )
 }
 

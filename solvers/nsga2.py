@@ -53,14 +53,14 @@ from uavopt.channel import channel_state, uav_distances
 from uavopt.mobility import pitch_in_range
 
 from .config import NSGA2Config
-from .result import Status
+from .result import Reference, Status
 from .slot import max_similarity
 
 __all__ = ["NSGA2Config", "NSGA2Result", "SlotProblem", "nsga2_policy", "nsga2_slot", "slot_seed"]
 
 
 @dataclass(frozen=True)
-class NSGA2Result:
+class NSGA2Result(Reference):
     """The result of :func:`nsga2_slot` for one slot.
 
     Attributes:
@@ -101,15 +101,6 @@ class NSGA2Result:
         if self.feasible:
             return Status.FEASIBLE
         return Status.LIMIT if self.reachable else Status.INFEASIBLE
-
-    @property
-    def bound(self) -> float:
-        """No bound: ``-inf``."""
-        return -float("inf")
-
-    @property
-    def gap(self) -> float:
-        return float("nan")
 
 
 def _ranked(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -60,7 +60,7 @@ from uavopt.policies import POLICIES, fly_towards, kmeans_hover
 from uavopt.rollout import run_episode, slot_row, summarize
 
 from .config import PlannerConfig
-from .result import Status
+from .result import Reference, Status
 from .slot import solve_slot
 from .window_nlp import _solve_window, _WindowPlan, window_nlp
 
@@ -180,7 +180,7 @@ def _heuristic_guess(
 
 
 @dataclass
-class PlanResult:
+class PlanResult(Reference):
     """An executed (completed) plan of one episode.
 
     Attributes:
@@ -256,15 +256,6 @@ class PlanResult:
     def cost(self) -> float:
         """Σ_t C(t) of the executed episode."""
         return float(self.summary["cost"])
-
-    @property
-    def bound(self) -> float:
-        """No bound (:func:`solvers.horizon_lower_bound` gives one): ``-inf``."""
-        return -float("inf")
-
-    @property
-    def gap(self) -> float:
-        return float("nan")
 
     @property
     def time(self) -> float:

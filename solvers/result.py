@@ -15,7 +15,7 @@ strings (``Status.OPTIMAL == "optimal"``) and print and serialise as them.
 from enum import StrEnum
 from typing import Protocol, runtime_checkable
 
-__all__ = ["SolverResult", "Status"]
+__all__ = ["Reference", "SolverResult", "Status"]
 
 
 class Status(StrEnum):
@@ -54,3 +54,19 @@ class SolverResult(Protocol):
 
     @property
     def time(self) -> float: ...
+
+
+class Reference:
+    """Mixin of the results that certify nothing (NSGA-II, the planner, MPC): an
+    achieved cost, a reference, never a bound."""
+
+    @property
+    def bound(self) -> float:
+        """No bound: ``-inf`` (:func:`solvers.horizon_lower_bound` gives one over an
+        episode, :func:`solvers.solve_slot` per slot)."""
+        return -float("inf")
+
+    @property
+    def gap(self) -> float:
+        """nan: no bound to measure it against."""
+        return float("nan")
