@@ -40,11 +40,8 @@ tens to hundreds.
 """
 
 import dataclasses
-import heapq
-import math
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -55,7 +52,8 @@ from .allocation import _compute_budget
 from .enumeration import enumerate_best, enumerate_slot, pattern_count
 from .relaxation import RELAXATION_LEVELS, solve_relaxation
 from .result import Status
-from .rounding import complete_pattern, local_search, round_relaxed
+from .rounding import complete_pattern, round_relaxed
+from .search import Search, SlotProblem
 from .slot_problem import (
     all_options,
     flight_energy_term,
@@ -85,8 +83,6 @@ BRANCHINGS = ("serving", "option")
 LEAF_PATTERNS = 4096
 #: What :func:`solve_slot` returns where δ_th is out of reach (see there).
 UNREACHABLE = ("cheapest", "most_similar")
-#: A relaxed option above 1 - this counts as chosen (integral).
-INTEGRAL_TOL = 1e-6
 #: ``solve_slot(method="exact")`` enumerates every pattern (each completed by the
 #: exact allocation, each with its weak-duality bound) when a slot has at most this
 #: many: about 0.2 s here, less than a search on symmetric instances (clustered UAVs)
@@ -276,208 +272,40 @@ def solve_slot(
             return sol
         return enumerated(sol)
 
-    best_cost, best_dec = np.inf, None
-    seen: set[bytes] = set()  # rounded patterns already completed
-
-    def consider(y_node: np.ndarray) -> None:
-        nonlocal best_cost, best_dec
-        pattern = round_relaxed(sc, opts, y_node)
-        key = np.concatenate(pattern).tobytes()
-        if key in seen:  # deeper nodes often round to a pattern met before
-            return
-        seen.add(key)
-        cost, dec, ok = complete_pattern(sc, state, *pattern, flight)
-        if ok and cost < best_cost:
-            best_cost, best_dec = cost, dec
-
-    consider(y)
-    nodes = 1
-    if best_dec is not None and method == "exact":  # polish the first incumbent
-        deadline = None if time_limit is None else start + time_limit
-        ls_cost, ls_dec = local_search(sc, state, opts, best_dec.offload, best_dec.migrate,
-                                        flight, deadline=deadline)  # fmt: skip
-        if ls_cost < best_cost:
-            best_cost, best_dec = ls_cost, ls_dec
-    if method == "greedy":
-        if best_dec is None:
-            cost, dec, _ok = complete_pattern(sc, state, *round_relaxed(sc, opts, y), flight)
-            return SlotSolution(dec, cost, bound, np.nan, 1, elapsed(), "limit", shortfall)
-        g = max(0.0, (best_cost - bound) / abs(best_cost))
-        return SlotSolution(best_dec, best_cost, bound, g, 1, elapsed(), "feasible", shortfall)
-
-    def closed(lb: float) -> bool:
-        return lb >= best_cost - gap * abs(best_cost)
-
-    def fixed(allowed: np.ndarray, base: float, reduced: Any) -> tuple[np.ndarray | None, float]:
-        """Reduced-cost fixing at the incumbent: the options of ``allowed`` whose
-        certified reduced costs (at a relaxation of value ``base``, this node's or an
-        ancestor's) prove that taking them, or leaving them, cannot beat the
-        incumbent are dropped, or made the MT's only option.
-        Returns (the options left, None when none is left for some MT; the least
-        bound of what was cut off)."""
-        if reduced is None or not np.isfinite(best_cost):
-            return allowed, np.inf
-        # the incumbent itself, not less the gap: what is cut off stays at least the
-        # final incumbent's cost however much that improves later, so the gap
-        # reported never widens through the cut
-        threshold = best_cost
-        margin = 8 * np.finfo(float).eps * (abs(base) + np.abs(reduced))  # the sums' rounding
-        with np.errstate(invalid="ignore"):
-            cost_in = base + np.maximum(reduced, 0.0) - margin  # every decision taking it
-            cost_out = base + np.maximum(-reduced, 0.0) - margin  # every one leaving it
-            drop = allowed & (cost_in >= threshold)
-            must = allowed & (cost_out >= threshold)
-        if not drop.any() and not must.any():
-            return allowed, np.inf
-        cut = min(np.min(cost_in[drop], initial=np.inf), np.min(cost_out[must], initial=np.inf))
-        left = allowed & ~drop
-        rows = must.any(axis=1)
-        left[rows] &= must[rows]
-        if not left.any(axis=1).all() or (must.sum(axis=1) > 1).any():
-            return None, cut
-        return left, cut
-
+    problem = SlotProblem(sc, state, opts, flight, budget, const, fallback)
     # where an enumeration can follow, the search stops in time to leave it room
     search_nodes = FALLBACK_NODES if fallback_ok else node_limit
     search_time = time_limit
     if fallback_ok and time_limit is not None:
         search_time = max(0.0, time_limit - ENUM_SECONDS * count)
-
-    # Best-first search. A node enters the heap with its parent's bound and is solved
-    # only when it is popped, so nodes that the incumbent closes are never solved.
-    # A heap entry: (bound, tie-break, options, relaxed y or None, (value, reduced
-    # costs) of the latest relaxation solved on it or an ancestor, for fixing).
-    heap: list[tuple[float, int, np.ndarray, Any, Any]] = [
-        (bound, 0, root, y, (bound, rel.reduced))
-    ]
-    floor = np.inf  # the smallest bound of every node closed by the gap test
-    made = 0
-    leaves = 0
-    m_mt, n_uav = sc.n_mt, sc.n_uav
-    col_serv = np.concatenate([[0], 1 + np.repeat(np.arange(n_uav), n_uav)])  # 0 local
-
-    def solve_node(allowed: np.ndarray, lb: float, dual: Any) -> tuple[float, Any, Any] | None:
-        """Solve a node on what the incumbent leaves of ``allowed`` (reduced-cost
-        fixing with ``dual``, its parent's); None when it is pruned (infeasible,
-        unexplored, or closed by the incumbent), else (bound, options, (y, dual))."""
-        nonlocal floor, nodes
-        allowed, cut = fixed(allowed, *dual)
-        floor = min(floor, cut)
-        if allowed is None:
-            return None
-        left = None if search_time is None else max(1e-3, search_time - elapsed())
-        rel_c = solve_relaxation(sc, opts, allowed, budget, fallback, left)
-        nodes += 1
-        if rel_c.status == "infeasible":
-            return None
-        if rel_c.status == "failed":  # unexplored: its parent's bound stays in the result
-            floor = min(floor, lb)
-            return None
-        lb = max(lb, rel_c.value + const)
-        consider(np.where(allowed, rel_c.y, 0.0))
-        if closed(lb):
-            floor = min(floor, lb)
-            return None
-        return lb, allowed, (rel_c.y, (rel_c.value + const, rel_c.reduced))
-
-    def children(allowed: np.ndarray, i: int, o: int) -> tuple[np.ndarray, np.ndarray]:
-        """MT ``i`` takes option ``o``; MT ``i`` does not."""
-        fix = allowed.copy()
-        fix[i] = False
-        fix[i, o] = True
-        drop = allowed.copy()
-        drop[i, o] = False
-        return fix, drop
-
-    while heap:
-        lb, _, allowed, y_node, dual = heapq.heappop(heap)
-        if closed(lb):  # every open node is at least lb: done
-            floor = min(floor, lb)
-            heap.clear()
-            break
-        out_of_time = search_time is not None and elapsed() > search_time
-        if out_of_time or (search_nodes is not None and nodes >= search_nodes):
-            heapq.heappush(heap, (lb, -1, allowed, y_node, dual))
-            break
-        if y_node is None:  # solve the node now
-            solved = solve_node(allowed, lb, dual)
-            if solved is None:
-                continue
-            lb, allowed, (y_node, dual) = solved
-        narrowed, cut = fixed(allowed, *dual)
-        floor = min(floor, cut)
-        if narrowed is None:
-            continue
-        if narrowed is not allowed:  # fewer options: its own relaxation bounds it better
-            made += 1
-            heapq.heappush(heap, (lb, made, narrowed, None, dual))
-            continue
-        weight = np.where(allowed, y_node, -np.inf)
-        top = weight.max(axis=1)
-        fractional = top < 1.0 - INTEGRAL_TOL
-        if not fractional.any():
-            # integral: its pattern was completed when the node was solved; its bound
-            # stays in the reported one (the completion may be dearer: the battery)
-            floor = min(floor, lb)
-            continue
-        if branching == "serving":
-            w = np.where(allowed, y_node, 0.0)
-            serve_w = np.concatenate([w[:, :1], w[:, 1:].reshape(m_mt, n_uav, n_uav).sum(2)], 1)
-            s_top, s_arg = serve_w.max(axis=1), serve_w.argmax(axis=1)
-            same = col_serv[None, :] == s_arg[:, None]  # (M, 1 + N²): the top serving's
-            region = allowed & same
-            small = math.prod(int(k) for k in region.sum(axis=1)) <= leaf_patterns
-            served = bool((s_top >= 1.0 - INTEGRAL_TOL).all())  # every MT's serving integral
-            if served and (small or (region != allowed).any()):
-                if small:  # every execution choice of this serving, exactly (a leaf) ...
-                    best_l, dec_l, _count, lb_l = enumerate_best(
-                        sc, state, flight, opts=opts, allowed=region
-                    )
-                    leaves += 1
-                    if dec_l is not None and best_l < best_cost:
-                        best_cost, best_dec = best_l, dec_l
-                    floor = min(floor, lb_l)
-                else:  # ... or a node of its own, searched on the execution options
-                    made += 1
-                    heapq.heappush(heap, (lb, made, region, y_node, dual))
-                # ... and the rest of the node: MT i served otherwise, the MTs before
-                # it as here (a partition)
-                prefix = allowed.copy()
-                for i in range(m_mt):
-                    others = allowed[i] & ~same[i]
-                    if others.any():
-                        child = prefix.copy()
-                        child[i] = others
-                        made += 1
-                        heapq.heappush(heap, (lb, made, child, None, dual))
-                    prefix[i] &= same[i]
-                continue
-            if not served:  # the most fractional serving: MT i served by its top choice or not
-                i = int(np.argmin(np.where(s_top < 1.0 - INTEGRAL_TOL, s_top, np.inf)))
-                for keep in (same[i], ~same[i]):
-                    child = allowed.copy()
-                    child[i] &= keep
-                    made += 1
-                    heapq.heappush(heap, (lb, made, child, None, dual))
-                continue
-            # a serving fixed with too many executions to list: on its options below
-        i = int(np.argmin(np.where(fractional, top, np.inf)))  # the most fractional MT
-        for child in children(allowed, i, int(np.argmax(weight[i]))):
-            made += 1
-            heapq.heappush(heap, (lb, made, child, None, dual))
-    lower = min([best_cost, floor] + [h[0] for h in heap])
-    if best_dec is None:  # reachable in the relaxation, yet no pattern met δ_th
+    deadline = None if search_time is None else start + search_time
+    search = Search(problem, gap, branching, leaf_patterns, deadline, search_nodes)
+    search.consider(y)
+    search.nodes = 1
+    if method == "exact":  # polish the first incumbent
+        search.polish(None if time_limit is None else start + time_limit)
+    if method == "greedy":
+        if search.best_dec is None:
+            cost, dec, _ok = complete_pattern(sc, state, *round_relaxed(sc, opts, y), flight)
+            return SlotSolution(dec, cost, bound, np.nan, 1, elapsed(), "limit", shortfall)
+        best = search.best_cost
+        g = max(0.0, (best - bound) / abs(best))
+        return SlotSolution(search.best_dec, best, bound, g, 1, elapsed(), "feasible", shortfall)
+    search.run(bound, root, y, rel.reduced)
+    lower, nodes = search.lower(), search.nodes
+    if search.best_dec is None:  # reachable in the relaxation, yet no pattern met δ_th
         # proven only if every node ended infeasible (no limit, no unexplored node)
-        st = "infeasible" if not heap and floor == np.inf else "limit"
+        st = "infeasible" if not search.heap and search.floor == np.inf else "limit"
         if st == "infeasible":
             cost, dec = unreachable_decision()
         else:
             cost, dec, _ok = complete_pattern(sc, state, *round_relaxed(sc, opts, y), flight)
         out = SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), st, shortfall)
         return out if st == "infeasible" else maybe_enumerate(out)
-    g = max(0.0, (best_cost - lower) / abs(best_cost))
+    best = search.best_cost
+    g = max(0.0, (best - lower) / abs(best))
     # "optimal" only where the certified gap reached the request (an exhausted tree
     # whose certificates stay looser than ``gap`` is reported as feasible)
     st = "optimal" if g <= gap else "feasible"
-    out = SlotSolution(best_dec, best_cost, lower, g, nodes, elapsed(), st, shortfall)
+    out = SlotSolution(search.best_dec, best, lower, g, nodes, elapsed(), st, shortfall)
     return maybe_enumerate(out)

@@ -137,6 +137,7 @@ def test_no_decision_found_is_a_limit_not_a_proof(monkeypatch):
     """Where no completed pattern meets δ_th (simulated: every completion fails) the
     status is "limit", never "infeasible", and the gap tools do not count the slot
     as out of reach; proven infeasibility stays "infeasible"."""
+    import solvers.search as B
     import solvers.slot as S
     from solvers.gap import SlotGap
 
@@ -147,10 +148,11 @@ def test_no_decision_found_is_a_limit_not_a_proof(monkeypatch):
         cost, dec, _ok = real(*a)
         return cost, dec, False
 
-    monkeypatch.setattr(S, "complete_pattern", failing)
-    monkeypatch.setattr(S, "local_search", lambda *a, **k: (np.inf, None))
+    for module in (S, B):  # the slot's own completions and the search's
+        monkeypatch.setattr(module, "complete_pattern", failing)
+    monkeypatch.setattr(B, "local_search", lambda *a, **k: (np.inf, None))
     # the serving branching's leaves enumerate their patterns: none found, nothing proven
-    monkeypatch.setattr(S, "enumerate_best", lambda *a, **k: (np.inf, None, 0, -np.inf))
+    monkeypatch.setattr(B, "enumerate_best", lambda *a, **k: (np.inf, None, 0, -np.inf))
     for kw in ({"method": "greedy"}, {"node_limit": 1}, {"node_limit": 5}, {},
                {"branching": "option", "node_limit": 50}):  # fmt: skip
         sol = S.solve_slot(sc, state, enumerate_below=0, **kw)
