@@ -93,10 +93,17 @@ def _claim(folder: Path) -> bool:
 
 
 def test_policy(folder: Path, seeds: list[int]) -> None:
-    """The run's selected policy (``best.pt``) on unseen seeds -> ``test.csv``."""
+    """The run's selected policy (``best.pt``) on unseen seeds -> ``test.csv``, with
+    one torch thread (``uavopt evaluate``'s default): the slot hybrid's episodes
+    depend on the actor's float rounding through its discrete completions (one
+    decision in 200 slots moved between 1 and 2 threads), so the thread count is
+    fixed rather than the machine's."""
+    import torch
+
     import uavopt
     from rl.policy import evaluate_policy, load_policy
 
+    torch.set_num_threads(1)
     pol = load_policy(folder / "best.pt")
     rows = evaluate_policy(uavopt.load_scenario(SCENARIO), pol, seeds)
     sel = pol.meta.get("selected", {})

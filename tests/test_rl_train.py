@@ -337,7 +337,14 @@ def test_shipped_preset_policies_reproduce_their_recorded_test_episode(name):
     pol = load_policy(name)
     assert pol.cfg.preset == record["preset"] and record["preset"].startswith("uavopt-v")
     ep = record["test"]["episodes"][0]
-    row = evaluate_policy(SC, pol, [ep["seed"]])[0]
+    # one torch thread, as the records are made (benchmarks/rl_curves.py): the slot
+    # hybrid's discrete completions carry the actor's rounding into its episode
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        row = evaluate_policy(SC, pol, [ep["seed"]])[0]
+    finally:
+        torch.set_num_threads(threads)
     # rel 1e-6, not 1e-9: a 200-slot closed loop carries the float rounding of the
     # machine's CPU kernels (session 6's machine: 2.6e-8 relative on two of the
     # policies recorded on another); a change of the policy or the physics moves
