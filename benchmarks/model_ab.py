@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks._timing import load_package  # noqa: E402
-from benchmarks.model_throughput import _decision  # noqa: E402
+from benchmarks.model_throughput import random_decision  # noqa: E402
 from uavopt.io import format_table  # noqa: E402
 
 
@@ -58,7 +58,7 @@ def main() -> None:
             sc = mod.load_scenario("calibrated-v1")
             rng = np.random.default_rng(0)
             state = mod.reset(sc, rng, (batch,))
-            inputs[name] = (sc, state, _decision(sc, state, rng))
+            inputs[name] = (sc, state, random_decision(sc, state, rng))
         outs = {}
         for name, mod in sides.items():
             sc, state, dec = inputs[name]

@@ -29,7 +29,7 @@ from tests import reference as ref  # noqa: E402
 from uavopt import policies  # noqa: E402
 
 
-def _decision(sc, state, rng):
+def random_decision(sc, state, rng):
     dec = policies.kmeans_hover(sc, state)
     off = dec.offload >= 0
     other = (dec.offload + rng.integers(1, sc.n_uav, dec.offload.shape)) % sc.n_uav
@@ -48,7 +48,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
 
     state1 = uavopt.reset(sc, rng)
-    dec1 = _decision(sc, state1, rng)
+    dec1 = random_decision(sc, state1, rng)
 
     def ref_step():
         ref.evaluate(sc, state1, dec1)
@@ -77,7 +77,7 @@ def main() -> None:
     print(f"{'batch':>6}{head}")
     for batch in [1, 64, 1024, 4096, 16384]:
         state = uavopt.reset(sc, rng, (batch,))
-        dec = _decision(sc, state, rng)
+        dec = random_decision(sc, state, rng)
         cells = ""
         for _, b, threads in runs:
             s_b, d_b = state.to(b), dec.to(b)

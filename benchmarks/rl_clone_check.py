@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import uavopt  # noqa: E402
-from rl.cli import _config_item  # noqa: E402  (the parsing of uavopt train --algo-set)
+from rl.cli import config_item  # noqa: E402  (the parsing of uavopt train --algo-set)
 from rl.config import DEFAULT_PRESET, PRESETS, get_config  # noqa: E402
 from rl.learner import Learner  # noqa: E402
 from rl.nets import squash  # noqa: E402
@@ -69,7 +69,7 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     sc = uavopt.load_scenario("calibrated-v1")
-    overrides = dict(_config_item(item) for item in args.set)
+    overrides = dict(config_item(item) for item in args.set)
     cfg = get_config(args.algo, args.preset, **overrides)
     if cfg.allocation is None:  # clone flight, offloading and migration; KKT shares
         cfg = get_config(args.algo, args.preset, **overrides, allocation="kkt")

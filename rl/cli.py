@@ -48,7 +48,7 @@ def _device(flag: str) -> str:
     return flag
 
 
-def _config_item(item: str) -> tuple[str, Any]:
+def config_item(item: str) -> tuple[str, Any]:
     """``KEY=VALUE`` of ``--algo-set`` parsed with the type of the AlgoConfig field."""
     import dataclasses
 
@@ -106,7 +106,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
     if args.share_params:
         overrides["share_params"] = True
     for item in args.algo_set or []:
-        key, value = _config_item(item)
+        key, value = config_item(item)
         overrides[key] = value
     try:
         cfg = get_config(args.algo, args.preset, **overrides)

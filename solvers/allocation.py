@@ -47,6 +47,7 @@ __all__ = [
     "allocation_coefficients",
     "allocation_lower_bound",
     "allocation_objective",
+    "compute_budget",
     "cpu_kkt",
     "cpu_kkt_battery",
     "inverse_share_kkt",
@@ -172,7 +173,7 @@ def allocation_coefficients(
     }
 
 
-def _compute_budget(sc: Scenario, state: State, flight: Flight) -> np.ndarray:
+def compute_budget(sc: Scenario, state: State, flight: Flight) -> np.ndarray:
     """``(..., N)`` [J] the battery each UAV has left for computing in this slot: its
     battery less the slot's flight energy dt P(v) (SPEC §8)."""
     speed = np.asarray(flight[0], float)
@@ -440,7 +441,7 @@ def _solve_clarabel(
     sc: Scenario, coef: dict[str, np.ndarray], budget: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One unbatched instance through the cached DPP problem; ``budget (N,)`` [J] the
-    battery left for computing (:func:`_compute_budget`)."""
+    battery left for computing (:func:`compute_budget`)."""
     n, m = sc.n_uav, sc.n_mt
     prob, v, p = _clarabel_problem(n, m)
 
@@ -550,7 +551,7 @@ def allocate(
     n = sc.n_uav
     if flight is None:
         flight = uavopt.policies.hover(sc, state)
-    budget = _compute_budget(sc, state, flight)
+    budget = compute_budget(sc, state, flight)
     if method == "kkt":
         bw = inverse_share_kkt(coef["a"], coef["serv"], n, sc.bw_uav)
         bw_mig = inverse_share_kkt(coef["b"], coef["src"], n, sc.bw_a2a)

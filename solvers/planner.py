@@ -62,7 +62,7 @@ from uavopt.rollout import run_episode, slot_row, summarize
 from .config import PlannerConfig
 from .result import Reference, Status
 from .slot import solve_slot
-from .window_nlp import _solve_window, _WindowPlan, window_nlp
+from .window_nlp import WindowPlan, solve_window, window_nlp
 
 __all__ = [
     "Exogenous",
@@ -359,7 +359,7 @@ def plan(
     q = exo.state0.uav_pos
     battery = np.array(exo.state0.battery, float)
     path, relaxed, slack, status, iters, spent_plan = [q], 0.0, 0.0, [], [], 0.0
-    prev: _WindowPlan | None = None
+    prev: WindowPlan | None = None
     for start in range(0, horizon, seg):
         idx = np.minimum(start + np.arange(length), horizon - 1)  # pad past the end
         weights = (start + np.arange(length) < horizon).astype(float)
@@ -373,7 +373,7 @@ def plan(
             )
             guess_q = np.concatenate([tail_q, more_q[1:]])
             guess_i = np.concatenate([tail_i, more_i])
-        wp = _solve_window(sc, config, q, battery, mt_pos, bits, weights, guess_q, guess_i)
+        wp = solve_window(sc, config, q, battery, mt_pos, bits, weights, guess_q, guess_i)
         prev = wp
         keep = min(seg, horizon - start)
         path.extend(wp.positions[1 : keep + 1])
@@ -469,7 +469,7 @@ def mpc(
                 idx = np.minimum(np.arange(h + 1) + k, h)
                 guess_q = wp.positions[idx]
                 guess_i = wp.serve[np.minimum(np.arange(h) + k, h - 1)]
-            wp = _solve_window(
+            wp = solve_window(
                 sc, config, state.uav_pos, state.battery, mt_pos, bits, weights, guess_q, guess_i
             )
             cache["plan"], cache["since"], k = wp, t, 0

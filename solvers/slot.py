@@ -48,7 +48,7 @@ import numpy as np
 import uavopt
 from uavopt import Decision, Flight, Scenario, State
 
-from .allocation import _compute_budget
+from .allocation import compute_budget
 from .enumeration import enumerate_best, enumerate_slot, pattern_count
 from .relaxation import RELAXATION_LEVELS, solve_relaxation
 from .result import Status
@@ -211,7 +211,7 @@ def solve_slot(
     opts = slot_options(sc, state)
     shortfall = max(0.0, sc.delta_th - reach_of(opts))
     const = flight_energy_term(sc, flight)
-    budget = _compute_budget(sc, state, flight)  # the battery binds in every relaxation
+    budget = compute_budget(sc, state, flight)  # the battery binds in every relaxation
     root = all_options(opts)
     fallback = time_limit is None  # the clock covers set-up: no cvxpy build under it
     left = None if time_limit is None else max(1e-3, time_limit - (time.perf_counter() - start))

@@ -4,7 +4,7 @@
 offloading I(t) ∈ [0, 1] and a semantic slack s(t) ≥ 0, the shares in closed form,
 :func:`solvers.casadi_model.planner_slot_cost`; the formulation is written out in
 :mod:`solvers.planner`'s docstring), once per (scenario, H, config);
-:func:`_solve_window` solves it for one window's parameters and warm start. The
+:func:`solve_window` solves it for one window's parameters and warm start. The
 drivers (the clairvoyant :func:`solvers.plan`, the causal :func:`solvers.mpc`, the
 completion) stay in :mod:`solvers.planner`.
 """
@@ -22,7 +22,7 @@ from uavopt import Scenario
 from . import casadi_model as cm
 from .config import PlannerConfig
 
-__all__ = ["window_nlp"]
+__all__ = ["WindowPlan", "solve_window", "window_nlp"]
 
 
 @dataclass(frozen=True)
@@ -142,7 +142,7 @@ def window_nlp(sc: Scenario, horizon: int, config: PlannerConfig) -> _NLP:
 
 
 @dataclass
-class _WindowPlan:
+class WindowPlan:
     positions: np.ndarray  # (H+1, N, 3)
     serve: np.ndarray  # (H, N, M)
     slack: np.ndarray  # (H,)
@@ -154,7 +154,7 @@ class _WindowPlan:
     time: float
 
 
-def _solve_window(
+def solve_window(
     sc: Scenario,
     config: PlannerConfig,
     q0: np.ndarray,
@@ -164,7 +164,7 @@ def _solve_window(
     weights: np.ndarray,
     guess_q: np.ndarray,
     guess_i: np.ndarray,
-) -> _WindowPlan:
+) -> WindowPlan:
     """Solve the window NLP from ``q0 (N, 3)``; guesses ``(H+1, N, 3)``, ``(H, N, M)``."""
     h = mt_pos.shape[0]
     nlp = window_nlp(sc, h, config)
@@ -212,7 +212,7 @@ def _solve_window(
     ]
     costs = np.array([float(rep[0]) for rep in reports])
     energy = np.array([np.asarray(rep[2]).ravel() for rep in reports])
-    return _WindowPlan(
+    return WindowPlan(
         positions=positions,
         serve=serve,
         slack=slack,

@@ -213,7 +213,7 @@ def test_planner_guard_takes_the_better_heuristic_episode(monkeypatch):
 
     import solvers.planner as P
 
-    real = P._solve_window
+    real = P.solve_window
 
     def to_the_corner(*args, **kwargs):
         wp = real(*args, **kwargs)
@@ -221,7 +221,7 @@ def test_planner_guard_takes_the_better_heuristic_episode(monkeypatch):
         pos[1:, :, :2] = 0.0
         return dataclasses.replace(wp, positions=pos)
 
-    monkeypatch.setattr(P, "_solve_window", to_the_corner)
+    monkeypatch.setattr(P, "solve_window", to_the_corner)
     sc = uavopt.load_scenario("calibrated-v1", n_mt=6)
     cfg = PlannerConfig(completion="greedy", max_iter=20, baselines=("kmeans",))
     res = plan(sc, 1, 5, cfg)
