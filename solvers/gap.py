@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-import uavopt
 from uavopt import Decision, Scenario, State
+from uavopt.rollout import run_episode
 
 from .slot import max_similarity, solve_slot
 
@@ -133,15 +133,10 @@ def slot_gaps(
     ``time_limit`` [s] per slot; where it is hit the bound stays certified and the
     gap is wider. The episode itself follows the policy's decisions only.
     """
-    horizon = sc.horizon if horizon is None else int(horizon)
-    rng = np.random.default_rng(seed)
-    state = uavopt.reset(sc, rng)
     pol, best, bound, status, ok, feasible, sim, reach = [], [], [], [], [], [], [], []
-    for _ in range(horizon):
-        dec = policy(sc, state)
-        flight = (dec.speed, dec.heading, dec.pitch)
-        sol = solve_slot(sc, state, method="exact", time_limit=time_limit, flight=flight)
-        state_next, met = uavopt.step(sc, state, dec, rng)
+
+    def solve_at(_t: int, state: State, dec: Decision, met: Any, _next: State) -> None:
+        sol = solve_slot(sc, state, method="exact", time_limit=time_limit, flight=dec.flight)
         pol.append(float(met.cost))
         ok.append(bool(met.similarity >= sc.delta_th))
         sim.append(float(met.similarity))
@@ -153,9 +148,8 @@ def slot_gaps(
         # (status says so)
         bound.append(sol.bound if sol.status != "infeasible" else sol.cost)
         status.append(sol.status)
-        state = state_next
-        if progress is not None:
-            progress(1)
+
+    run_episode(sc, policy, seed, horizon, progress=progress, on_slot=solve_at)
     return SlotGap(
         np.array(pol),
         np.array(best),

@@ -57,7 +57,7 @@ import uavopt
 from uavopt import Decision, Scenario, State
 from uavopt.mobility import clip_to_box, reflect
 from uavopt.policies import POLICIES, fly_towards, kmeans_hover
-from uavopt.rollout import run_episode, slot_row, summarize
+from uavopt.rollout import run_episode, summarize
 
 from .config import PlannerConfig
 from .result import Reference, Status
@@ -298,32 +298,33 @@ def complete(
     Returns the slot metrics, per-slot rows, the UAV and MT paths and the time [s]
     spent in the slot solver.
     """
-    rng = np.random.default_rng(seed)
-    state = uavopt.reset(sc, rng)
-    metrics, rows, uav, mt = [], [], [state.uav_pos], [state.mt_pos]
+    metrics: list[uavopt.SlotMetrics] = []
+    done: list[tuple[Any, float]] = []  # each slot's (status, shortfall)
     spent = 0.0
-    for t in range(horizon):
+
+    def decide(_sc: Scenario, state: State) -> Decision:
+        nonlocal spent
         start = time.perf_counter()
         if policy is None:
-            dec, status, shortfall = _complete_slot(sc, state, targets(t, state), config)
+            dec, status, shortfall = _complete_slot(sc, state, targets(len(done), state), config)
         else:
             dec, status, shortfall = policy[1](sc, state), policy[0], np.nan
         spent += time.perf_counter() - start
-        state, met = uavopt.step(sc, state, dec, rng)
-        metrics.append(met)
-        uav.append(state.uav_pos)
-        mt.append(state.mt_pos)
-        rows.append(
-            {
-                **slot_row(t, met),
-                "violations": int(sum(int(v) for v in met.violations.values())),
-                "status": status,
-                "shortfall": float(shortfall),
-            }
-        )
-        if progress is not None:
-            progress(1)
-    return metrics, rows, np.array(uav), np.array(mt), spent
+        done.append((status, shortfall))
+        return dec
+
+    ep = run_episode(sc, decide, seed, horizon, record=True, progress=progress,
+                     on_slot=lambda _t, _s, _d, met, _n: metrics.append(met))  # fmt: skip
+    rows = [
+        {
+            **row,
+            "violations": int(sum(int(v) for v in met.violations.values())),
+            "status": status,
+            "shortfall": float(shortfall),
+        }
+        for row, met, (status, shortfall) in zip(ep.slots, metrics, done, strict=True)
+    ]
+    return metrics, rows, ep.uav_path, ep.mt_path, spent
 
 
 def plan(

@@ -121,7 +121,8 @@ def run_episode(
         on_slot: called after every slot with ``(t, state, decision, metrics,
             next_state)``: the slot's state, what the policy decided there, its
             metrics and the state of slot t + 1 (for loops that need more than the
-            summary: :func:`state_after`, :func:`solvers.planner.exogenous`).
+            summary: :func:`state_after`, :func:`solvers.planner.exogenous`,
+            :func:`solvers.planner.complete`, :func:`solvers.gap.slot_gaps`).
     """
     rng = np.random.default_rng(seed)
     state = reset(sc, rng)
