@@ -507,6 +507,8 @@ class Trainer:
         from tqdm import tqdm
 
         cfg, tcfg, b = self.cfg, self.tcfg, self.b
+        if self.env_out is None:  # start() not called: resume or reset, as train() does
+            self.start()
         writer = _tensorboard_writer(self.out) if tcfg.tensorboard else None
         self.t0 = time.perf_counter()
         bar = tqdm(total=self.total_iters * b, initial=self.it * b, disable=not progress,
@@ -546,6 +548,7 @@ class Trainer:
                 self.checkpoint()
             bar.update(b)
         bar.close()
+        self.env_out = self.env.output()  # where a further run() continues from
         if writer is not None:
             writer.close()
         policy = self.out / "policy.pt"

@@ -151,6 +151,8 @@ class Search:
         left[rows] &= must[rows]
         if not left.any(axis=1).all() or (must.sum(axis=1) > 1).any():
             return None, cut
+        if np.array_equal(left, allowed):  # nothing removed: the node itself (no re-push)
+            return allowed, cut
         return left, cut
 
     # -- nodes -------------------------------------------------------------------------

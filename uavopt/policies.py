@@ -176,9 +176,22 @@ POLICY_SOURCES = "uavopt.policy_sources"
 
 
 def _policy_sources() -> list[Any]:
+    """The installed sources; one that fails to import is skipped with a warning (the
+    heuristics and solvers keep working without it)."""
+    import warnings
     from importlib.metadata import entry_points
 
-    return [ep.load() for ep in entry_points(group=POLICY_SOURCES)]
+    sources = []
+    for ep in entry_points(group=POLICY_SOURCES):
+        try:
+            sources.append(ep.load())
+        except Exception as exc:  # e.g. torch missing: the learner cannot load
+            warnings.warn(
+                f"learned-policy source {ep.name!r} ({ep.value}) could not be loaded "
+                f"({type(exc).__name__}: {exc}); learned policies are unavailable",
+                stacklevel=2,
+            )
+    return sources
 
 
 def learned_policy_names() -> list[str]:
@@ -200,7 +213,8 @@ def load_learned_policy(name_or_path: str) -> Policy:
     if not sources:
         raise FileNotFoundError(
             f"no learned policy {name_or_path!r}: no package supplies learned policies "
-            "(install uavopt with its rl package)"
+            "(the install's metadata has no uavopt.policy_sources entry point: reinstall, "
+            "pip install -e .)"
         )
     reasons = []
     for source in sources:

@@ -9,6 +9,7 @@ alone (as Jumanji's ``reset``/``step`` do); ``reset``/``step`` are the stateful
 (Gymnasium-style) API around them.
 """
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 from typing import Any
@@ -208,7 +209,7 @@ class BatchedEnv:
                 for f in dataclasses.fields(es.sim)
             },
             "velocity": np.asarray(bk.to_numpy(es.velocity)).copy(),
-            "rng": es.rng,
+            "rng": copy.deepcopy(es.rng),
         }
 
     def load_state_dict(self, s: dict[str, Any]) -> EnvOutput:
@@ -216,7 +217,8 @@ class BatchedEnv:
         state = State(**{k: np.array(v) for k, v in s["state"].items()})
         sim = state if self.device is None else state.to(self.device)
         self.rng.bit_generator.state = s["rng"]
-        self._es = EnvState(sim, bk.asfloat(np.array(s["velocity"]), sim.uav_pos), s["rng"])
+        rng = self.rng.bit_generator.state  # a copy: the caller's dict stays theirs
+        self._es = EnvState(sim, bk.asfloat(np.array(s["velocity"]), sim.uav_pos), rng)
         return self.observe(self._es)
 
     def decode(self, actions: Any, es: EnvState | None = None) -> Decision:
