@@ -3,6 +3,7 @@ seeds, and their table.
 
     python benchmarks/rl_curves.py run  --steps 100000 --seeds 0-4 --out runs/cmp
     python benchmarks/rl_curves.py table --out runs/cmp [--png curves.png] [--at 100000]
+    python benchmarks/rl_curves.py test RUN_FOLDER [--test-seeds 0-4]   # redo a test.csv
 
 ``run`` trains each (algorithm, seed) pair in turn (skipping those tested already,
 in ``--out`` or in the committed outputs of ``--done``) with ``python -m rl train`` (the
@@ -131,7 +132,7 @@ def publish(folder: Path, dest: Path) -> None:
 
 def run(args: argparse.Namespace) -> None:
     out = Path(args.out)
-    test_seeds = parse_seeds(args.test_seeds)
+    parse_seeds(args.test_seeds)  # a bad --test-seeds fails before any training
     for seed in parse_seeds(args.seeds):
         for algo in args.algos.split(","):
             folder = _run_dir(out, algo, args.preset, seed)
@@ -151,7 +152,12 @@ def run(args: argparse.Namespace) -> None:
                     cmd += ["--quiet"]
                     print(" ".join(cmd[1:]), flush=True)
                     subprocess.run(cmd, cwd=ROOT, check=True)
-                test_policy(folder, test_seeds)
+                # in a fresh process: a long-lived worker must not mix the modules it
+                # imported at its start with ones edited since (session 7 lost two test
+                # steps to that)
+                test = [sys.executable, str(Path(__file__).resolve()), "test", str(folder)]
+                test += ["--test-seeds", args.test_seeds]
+                subprocess.run(test, cwd=ROOT, check=True)
                 print(f"tested {folder.name} on seeds {args.test_seeds}", flush=True)
                 if args.done:
                     publish(folder, Path(args.done) / folder.name)
@@ -292,6 +298,10 @@ def main() -> None:
         "each run tested now has its CSVs and curve copied there",
     )
     r.set_defaults(func=run)
+    q = sub.add_parser("test", help="a finished run's best.pt on unseen seeds -> test.csv")
+    q.add_argument("folder")
+    q.add_argument("--test-seeds", default="0-4", help="unseen episode seeds of test.csv")
+    q.set_defaults(func=lambda a: test_policy(Path(a.folder), parse_seeds(a.test_seeds)))
     t = sub.add_parser("table")
     t.add_argument("--out", default="runs/cmp")
     t.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET)
