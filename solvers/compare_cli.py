@@ -31,9 +31,10 @@ __all__ = ["register"]
 
 HEURISTICS = ("all-local", "greedy", "kmeans")
 SOLVERS = ("nsga2", "mpc", "planner")
-# the shipped learned policies compared by default: the best pure HAN-MATD3 and the
-# previous preset's (the other shipped ones stay choosable with --methods)
-LEARNED = ("han-matd3-calibrated-v1", "han-matd3-uavopt-v3")
+# the shipped learned policies compared by default: the best pure HAN-MATD3, the
+# previous preset's and the slot hybrid (the other shipped ones stay choosable with
+# --methods)
+LEARNED = ("han-matd3-calibrated-v1", "han-matd3-uavopt-v3", "slot-han-matd3-calibrated-v1")
 
 
 def _methods(args: argparse.Namespace) -> list[str]:
