@@ -112,11 +112,11 @@ def solve_episode(
         )
         slots, uav, mt, planned = res.slots, res.uav_path, res.mt_path, res.planned_path
     elif method == "kmeans-completed":
-        from .planner import complete
+        from .planner import complete_path
 
         path = run_episode(sc, uavopt.policies.kmeans_hover, seed, horizon, record=True).uav_path
-        metrics, slots, uav, mt, spent = complete(
-            sc, seed, lambda t, _s: path[t + 1], horizon, options["planner"], progress
+        metrics, slots, uav, mt, spent = complete_path(
+            sc, seed, path, horizon, options["planner"], progress
         )
         row.update(summarize(sc, metrics))
         row.update(complete_time=spent, completion=options["planner"].completion)

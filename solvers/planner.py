@@ -327,6 +327,19 @@ def complete(
     return metrics, rows, ep.uav_path, ep.mt_path, spent
 
 
+def complete_path(
+    sc: Scenario,
+    seed: int,
+    path: np.ndarray,
+    horizon: int,
+    config: PlannerConfig,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[list[uavopt.SlotMetrics], list[dict[str, Any]], np.ndarray, np.ndarray, float]:
+    """:func:`complete` along a given UAV ``path (T+1, N, 3)``: each slot flies to the
+    next position on it (a heuristic's trajectory completed like the plan)."""
+    return complete(sc, seed, lambda t, _s: path[t + 1], horizon, config, progress)
+
+
 def plan(
     sc: Scenario,
     seed: int,
@@ -423,8 +436,7 @@ def _guarded(
     """The best by return of the completed plan, the heuristic ``name``'s own
     ``episode`` (what :func:`complete` returns) and that heuristic's trajectory
     completed like the plan."""
-    path = episode[2]
-    ran = complete(sc, seed, lambda t, _s: path[t + 1], horizon, config)
+    ran = complete_path(sc, seed, episode[2], horizon, config)
     result.complete_time += ran[4]
     options = {f"{name}+completion": ran, name: episode}
     summaries = {key: summarize(sc, run[0]) for key, run in options.items()}
