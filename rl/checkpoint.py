@@ -36,6 +36,8 @@ def run_identity(cfg: AlgoConfig, sc: Scenario, seed: int, tcfg: TrainConfig) ->
         "seed": int(seed),
         "train": {k: v for k, v in dataclasses.asdict(tcfg).items() if k not in FREE_FIELDS},
     }
+    if tcfg.randomize is None:  # as before the field existed: older checkpoints resume
+        del identity["train"]["randomize"]
     return json.loads(json.dumps(identity))
 
 

@@ -116,6 +116,15 @@ def _cmd_train(args: argparse.Namespace) -> None:
         eval_seeds = tuple(parse_seeds(args.eval_seeds))
     except ValueError as exc:
         fail(f"--eval-seeds: {exc}")
+    randomize = None
+    if args.randomize is not None:
+        from uavopt.randomize import ScenarioRanges, parse_ranges
+        from uavopt.scenario import ScenarioError
+
+        try:  # the names and both ends checked against the scenario before training
+            randomize = ScenarioRanges(sc, parse_ranges(args.randomize)).to_dict()
+        except ScenarioError as exc:
+            fail(f"--randomize: {exc}")
     tcfg = TrainConfig(
         steps=args.steps,
         num_envs=args.num_envs,
@@ -128,10 +137,13 @@ def _cmd_train(args: argparse.Namespace) -> None:
         device=device,
         threads=args.threads,
         tensorboard=args.tensorboard,
+        randomize=randomize,
     )
     # a run with overridden fields gets its own folder (named by them), never the
     # preset's
     tag = args.preset + "".join(f"+{k}={v}" for k, v in sorted(overrides.items()))
+    if randomize is not None:
+        tag += "+randomized-" + "-".join(f"{k}={v[0]:g}:{v[1]:g}" for k, v in randomize.items())
     run = output_dir(Path(args.out) / f"{cfg.name}_{tag}_{sc.name}_seed{args.seed}")
     command = (
         "uavopt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
@@ -287,6 +299,13 @@ def register(sub: Any) -> None:
                    f"the preset's: {by_preset('warmup')})")  # fmt: skip
     t.add_argument("--updates-per-iter", type=int, help="updates per env step (default the "
                    f"preset's: {by_preset('updates_per_iter')})")  # fmt: skip
+    t.add_argument(
+        "--randomize",
+        metavar="NAME=LO:HI,...",
+        help="draw these scenario parameters per training episode, e.g. "
+        "n_mt=6:14,bw_uav=5e6:4e7,f_uav=2.5e9:1e10 (one policy for a sweep's grid; "
+        "n_mt pads the networks to its largest M; evaluations stay on --scenario)",
+    )
     t.add_argument("--batch-size", type=int, help="override the config's batch size")
     t.add_argument("--hidden", type=int, help="override the config's hidden width")
     t.add_argument("--share-params", action="store_true", help="one actor head for all agents")

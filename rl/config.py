@@ -526,6 +526,11 @@ class TrainConfig:
         threads: torch CPU threads (0 leaves torch's default).
         tensorboard: also write TensorBoard events to ``out/tb`` (needs the
             ``tensorboard`` extra; without it, an error before training).
+        randomize: ``{parameter: (lo, hi)}``: each training episode draws these
+            scenario parameters (:class:`uavopt.randomize.ScenarioRanges` around the
+            run's scenario; ``n_mt`` pads the networks to its largest M), so that
+            one policy serves a sweep's grid; ``None`` (default): the scenario as
+            it is. Evaluations stay on the run's scenario itself.
     """
 
     steps: int = 200_000
@@ -540,6 +545,7 @@ class TrainConfig:
     device: str = "cpu"
     threads: int = 1
     tensorboard: bool = False
+    randomize: dict[str, tuple[float, float]] | None = None
 
     def __post_init__(self) -> None:
         for key in ("steps", "num_envs", "updates_per_iter", "eval_every", "checkpoint_every"):
@@ -551,3 +557,7 @@ class TrainConfig:
             if getattr(self, key) is not None and getattr(self, key) < 1:
                 raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
         object.__setattr__(self, "eval_seeds", tuple(int(s) for s in self.eval_seeds))
+        if self.randomize is not None:
+            from uavopt.randomize import parse_ranges
+
+            object.__setattr__(self, "randomize", dict(parse_ranges(self.randomize)))

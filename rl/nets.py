@@ -38,6 +38,7 @@ __all__ = [
     "Critic",
     "Dims",
     "StackedMLP",
+    "action_mask",
     "bc_loss",
     "keep_bias",
     "layout_of",
@@ -63,6 +64,12 @@ class Dims:
             z_min, z_max, v_max dt, R_U2M, flight)`` [m; flight: the index of the
             encoding in :data:`uavopt.env.actions.FLIGHT_ENCODINGS`, 0.0 waypoint,
             1.0 centroid, 3.0 voronoi]; ``None`` without them.
+        padded: trained on randomised scenarios (:class:`uavopt.randomize.
+            ScenarioRanges`): ``n_mt`` is the largest M, observations and states
+            are padded to it (:func:`uavopt.env.observe.pad_obs`, ``pad_state``,
+            whose last M entries say which MTs are real) and the entries of the
+            padding's MTs in an action are zeroed before a critic reads them
+            (:func:`action_mask`).
     """
 
     n_uav: int
@@ -71,6 +78,7 @@ class Dims:
     state_dim: int
     allocate: bool = False
     geometry: tuple[float, ...] | None = None
+    padded: bool = False
 
     @property
     def env_dim(self) -> int:
@@ -270,6 +278,8 @@ class Critic(nn.Module):
         afterstate value ``V (B, E)`` and the slot's reward model ``r̂ (B, E)``, Q =
         r̂ + γ V (the learner fits r̂ to the reward and V to the TD target - r̂)."""
         state = x[:, -self.dims.state_dim :]  # with these features x ends with the state
+        if self.dims.padded:  # the padding's MTs have no action (pad_state's validity)
+            action = action * action_mask(self.dims, state[:, -self.dims.n_mt :])
         value = [x]
         if self.cfg.afterstate:
             value.append(afterstate_features(self.dims, state, action))
@@ -331,6 +341,19 @@ def afterstate_dim(dims: Dims) -> int:
     return 3 * dims.n_uav + 2 * dims.n_uav * dims.n_mt
 
 
+def action_mask(dims: Dims, valid: torch.Tensor) -> torch.Tensor:
+    """``(B, 1, act_dim)`` 1 on the entries of an action that belong to real MTs
+    (and the flight), 0 on the padding's, from ``valid (B, M_max)`` (1 real, 0
+    padding; the last entries of a :func:`uavopt.env.observe.pad_state` state), in
+    the layout of :data:`uavopt.env.actions.ActionLayout.slices`."""
+    n, b = dims.n_uav, valid.shape[0]
+    blocks = [torch.ones(b, 3, dtype=valid.dtype, device=valid.device), valid]
+    blocks.append(valid.repeat_interleave(n, dim=-1))  # migration, MT-major (M, N)
+    if not dims.allocate:
+        blocks += [valid, valid, valid]  # bw, bw_mig, cpu
+    return torch.cat(blocks, -1)[:, None, : dims.act_dim]
+
+
 def afterstate_features(dims: Dims, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     """``(B, 3 N + 2 N M)`` what the flight part of ``action (B, N, A)`` does to the
     geometry, from the global state ``(B, state_dim)`` (:func:`uavopt.env.observe.
@@ -352,18 +375,22 @@ def afterstate_features(dims: Dims, state: torch.Tensor, action: torch.Tensor) -
     mts = state[:, 8 * n : 8 * n + 3 * m].view(b, m, 3)
     p = torch.stack([mts[..., 0] * side, mts[..., 1] * side, torch.zeros_like(mts[..., 0])], -1)
     cover = state[:, 8 * n + 3 * m : 8 * n + 3 * m + n * m].view(b, n, m)
+    valid = state[:, -m:] if dims.padded else None  # padded MTs stay out of the centroids
     # the environment's own decoding of the target (float64 there), not a copy of it
     geo = SimpleNamespace(area_side=side, z_min=z_min, z_max=z_max, r_u2m=reach)
     layout = ActionLayout(n, m, flight=FLIGHT_ENCODINGS[int(flight)])
     raw = action[..., :3]
-    target = flight_target(geo, layout, q, p, cover, raw).to(state.dtype)  # type: ignore[arg-type]
+    target = flight_target(geo, layout, q, p, cover, raw, valid).to(state.dtype)  # type: ignore[arg-type]
     delta = target - q
     dist = delta.pow(2).sum(-1, keepdim=True).clamp_min(1e-12).sqrt()
     nxt = q + delta * (dist.clamp_max(step) / dist)
     rel = nxt.unsqueeze(-2) - p.unsqueeze(-3)  # (B, N, M, 3)
     d = rel.pow(2).sum(-1).clamp_min(1e-12).sqrt()
     norm = torch.stack([nxt[..., 0] / side, nxt[..., 1] / side, (nxt[..., 2] - z_min) / span], -1)
-    return torch.cat([norm.flatten(1), (d / reach).flatten(1), (rel[..., 2] / d).flatten(1)], -1)
+    dist, sine = d / reach, rel[..., 2] / d
+    if valid is not None:  # 0 for the padding's MTs
+        dist, sine = dist * valid[:, None, :], sine * valid[:, None, :]
+    return torch.cat([norm.flatten(1), dist.flatten(1), sine.flatten(1)], -1)
 
 
 def _softmax_last(x: torch.Tensor) -> torch.Tensor:

@@ -23,8 +23,8 @@ import torch
 
 from uavopt import Decision, Scenario, State
 from uavopt.channel import channel_state
-from uavopt.env.actions import decode_actions
-from uavopt.env.observe import observe
+from uavopt.env.actions import decode_actions, slice_actions
+from uavopt.env.observe import observe, pad_obs
 from uavopt.io import atomic_path
 from uavopt.rollout import run_episode
 
@@ -115,10 +115,19 @@ class LearnedPolicy:
         self._prev: np.ndarray | None = None
 
     def check(self, sc: Scenario) -> None:
-        """Raise ValueError when the scenario's N or M differ from the policy's."""
-        if (sc.n_uav, sc.n_mt) != (self.dims.n_uav, self.dims.n_mt):
+        """Raise ValueError when the scenario's N differs from the policy's, or its M
+        does (exceeds the largest M for a policy trained on randomised scenarios,
+        :attr:`rl.nets.Dims.padded`)."""
+        n, m = self.dims.n_uav, self.dims.n_mt
+        if self.dims.padded:
+            if sc.n_uav != n or not 1 <= sc.n_mt <= m:
+                raise ValueError(
+                    f"the policy was trained for N={n} and M up to {m} (randomised "
+                    f"scenarios); the scenario has N={sc.n_uav}, M={sc.n_mt}"
+                )
+        elif (sc.n_uav, sc.n_mt) != (n, m):
             raise ValueError(
-                f"the policy was trained for N={self.dims.n_uav}, M={self.dims.n_mt}; "
+                f"the policy was trained for N={n}, M={m}; "
                 f"the scenario has N={sc.n_uav}, M={sc.n_mt}"
             )
 
@@ -145,11 +154,15 @@ class LearnedPolicy:
             vel = np.where(start[..., None, None], 0.0, (pos - self._prev) / sc.dt)
         self._prev = pos.copy()
         channel = channel_state(sc, state.uav_pos, state.mt_pos)
-        return observe(sc, state, channel, vel), channel
+        obs = observe(sc, state, channel, vel)
+        if self.dims.padded:  # as the randomised training environments showed it
+            obs = pad_obs(obs, sc.n_mt, self.dims.n_mt)
+        return obs, channel
 
     def __call__(self, sc: Scenario, state: State) -> Decision:
         obs, channel = self.observation(sc, state)
-        d = decode_actions(sc, state, self.raw_actions(obs), channel, self.layout)
+        layout, raw = slice_actions(self.layout, self.raw_actions(obs), sc.n_mt)
+        d = decode_actions(sc, state, raw, channel, layout)
         return set_shares(self.cfg.allocation, sc, state, d, self.cfg.slot_completion)
 
 
@@ -167,9 +180,8 @@ def save_policy(path: str | Path, actor: Actor, cfg: AlgoConfig, dims: Dims, met
     blob = {
         "format": POLICY_FORMAT,
         "config": cfg.to_dict(),
-        "dims": {
-            f: getattr(dims, f) for f in ("n_uav", "n_mt", "obs_dim", "state_dim", "allocate")
-        },
+        "dims": {f: getattr(dims, f) for f in ("n_uav", "n_mt", "obs_dim", "state_dim", "allocate")}
+        | ({"padded": True} if dims.padded else {}),  # (files without it load as before)
         "actor": state,
         "meta": json.dumps(meta),
     }

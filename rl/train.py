@@ -42,8 +42,9 @@ import torch
 from uavopt import Scenario, policies
 from uavopt.env import BatchedEnv
 from uavopt.env.actions import FLIGHT_ENCODINGS
-from uavopt.env.observe import graph_spec, obs_dim, state_dim
+from uavopt.env.observe import graph_spec, obs_dim, padded_state_dim, state_dim
 from uavopt.io import write_csv
+from uavopt.randomize import ScenarioRanges
 
 from .buffer import ReplayBuffer
 from .checkpoint import load_checkpoint, run_identity, save_checkpoint
@@ -109,7 +110,7 @@ class HybridEnv(BatchedEnv):
     def decode(self, actions: Any, es: Any = None) -> Any:
         st = self.state if es is None else es.sim
         d = super().decode(actions, es)
-        return set_shares(self.allocation, self.scenario, st, d, self.slot_completion)
+        return set_shares(self.allocation, self.scenario_of(es), st, d, self.slot_completion)
 
 
 def placement_potential(sc: Scenario, state: Any) -> np.ndarray:
@@ -124,8 +125,9 @@ def placement_potential(sc: Scenario, state: Any) -> np.ndarray:
     return best.mean(axis=-1)
 
 
-def dims_of(sc: Scenario, cfg: AlgoConfig) -> Dims:
-    """The network sizes of a scenario for an algorithm."""
+def dims_of(sc: Scenario, cfg: AlgoConfig, ranges: ScenarioRanges | None = None) -> Dims:
+    """The network sizes of a scenario for an algorithm (with ``ranges``: padded to
+    their largest M, :attr:`rl.nets.Dims.padded`)."""
     geometry = (
         float(sc.area_side),
         float(sc.z_min),
@@ -134,16 +136,28 @@ def dims_of(sc: Scenario, cfg: AlgoConfig) -> Dims:
         float(sc.r_u2m),
         float(FLIGHT_ENCODINGS.index(cfg.flight)),
     )
-    return Dims(sc.n_uav, sc.n_mt, obs_dim(sc), state_dim(sc), cfg.allocation is not None, geometry)
+    allocate = cfg.allocation is not None
+    if ranges is None:
+        return Dims(sc.n_uav, sc.n_mt, obs_dim(sc), state_dim(sc), allocate, geometry)
+    m = ranges.m_max
+    big = obs_dim(sc.replace(n_mt=m))
+    return Dims(sc.n_uav, m, big, padded_state_dim(sc.n_uav, m), allocate, geometry, True)
 
 
 def make_env(
-    sc: Scenario, cfg: AlgoConfig, num_envs: int, seed: int, horizon: int | None
+    sc: Scenario,
+    cfg: AlgoConfig,
+    num_envs: int,
+    seed: int,
+    horizon: int | None,
+    ranges: ScenarioRanges | None = None,
 ) -> BatchedEnv:
-    """The (numpy) training environments of an algorithm."""
+    """The (numpy) training environments of an algorithm (``ranges``: each episode
+    draws its scenario, see :class:`uavopt.env.BatchedEnv`)."""
     cls = HybridEnv if cfg.allocation is not None else BatchedEnv
-    layout = layout_of(sc.n_uav, sc.n_mt, cfg)
-    env = cls(sc, num_envs=num_envs, seed=seed, horizon=horizon, layout=layout)
+    m = sc.n_mt if ranges is None else ranges.m_max
+    layout = layout_of(sc.n_uav, m, cfg)
+    env = cls(sc, num_envs=num_envs, seed=seed, horizon=horizon, layout=layout, ranges=ranges)
     if cfg.allocation is not None:
         env.allocation, env.slot_completion = cfg.allocation, cfg.slot_completion
     return env
@@ -305,8 +319,9 @@ class Trainer:
         if tcfg.threads:
             torch.set_num_threads(tcfg.threads)
         self.device = torch.device(tcfg.device)
-        self.dims = dims_of(sc, cfg)
-        self.env = make_env(sc, cfg, tcfg.num_envs, seed, tcfg.horizon)
+        self.ranges = None if tcfg.randomize is None else ScenarioRanges(sc, tcfg.randomize)
+        self.dims = dims_of(sc, cfg, self.ranges)
+        self.env = make_env(sc, cfg, tcfg.num_envs, seed, tcfg.horizon, self.ranges)
         self.learner = Learner(cfg, self.dims, self.device, seed)
         self.buffer = ReplayBuffer(
             min(cfg.buffer_size, max(tcfg.steps, tcfg.num_envs)),
@@ -400,7 +415,7 @@ class Trainer:
         if labelled:
             # the demonstrator's action at every environment's state (DAgger labels:
             # the learner's own states too); the first demo_rows environments execute it
-            decision, target = DEMONSTRATORS[cfg.demo](self.sc, self.env.state)
+            decision, target = DEMONSTRATORS[cfg.demo](self.env.scenario_of(), self.env.state)
             expert = self.env.encode(decision, target)[..., : self.dims.act_dim]
             expert = torch.as_tensor(expert, dtype=action.dtype, device=self.device)
             action[: self.demo_rows] = expert[: self.demo_rows]
@@ -408,7 +423,8 @@ class Trainer:
 
     def step(self, action: torch.Tensor, expert: torch.Tensor | None, labelled: bool) -> dict:
         """Step the environments with ``action``, store the transition; the step's info."""
-        cfg, sc, env, device = self.cfg, self.sc, self.env, self.device
+        cfg, env, device = self.cfg, self.env, self.device
+        sc = env.scenario_of()  # the episode's (drawn with TrainConfig.randomize)
         raw = self.dims.to_env(action).double().cpu().numpy()
         nxt_out, reward, terminated, _truncated, info = env.step(raw)
         learn_reward = np.asarray(reward)[:, 0]
@@ -438,8 +454,8 @@ class Trainer:
         ep_sim += np.asarray(m.similarity)
         ep_lat += np.asarray(m.latency).mean(-1)
         self.cur = as_tensors(nxt_out, cfg, device) if "final" in info else nxt
-        if cfg.shaping and "final" in info:
-            self.phi = cfg.shaping * placement_potential(sc, env.state)
+        if cfg.shaping and "final" in info:  # the next episode's state and scenario
+            self.phi = cfg.shaping * placement_potential(env.scenario_of(), env.state)
         return info
 
     def learn(self, log: bool) -> None:
@@ -521,7 +537,7 @@ class Trainer:
         self.cur = as_tensors(self.env_out, cfg, self.device)
         self.phi = 0.0  # the shaping potential of the current state
         if cfg.shaping:
-            self.phi = cfg.shaping * placement_potential(self.sc, self.env.state)
+            self.phi = cfg.shaping * placement_potential(self.env.scenario_of(), self.env.state)
         while self.it < stop_it:
             action, expert, labelled = self.act()
             info = self.step(action, expert, labelled)

@@ -114,16 +114,19 @@ def weighted_centres(w: Any, mt_xy: Any, own_xy: Any) -> Any:
                     own_xy)  # fmt: skip
 
 
-def kmeans_centroids(mt_xy: Any, init_xy: Any, iters: int = 20) -> Any:
+def kmeans_centroids(mt_xy: Any, init_xy: Any, iters: int = 20, valid: Any = None) -> Any:
     """Lloyd's k-means of MT positions, vectorised over the batch (numpy or torch).
 
     ``mt_xy (..., M, 2)``, ``init_xy (..., K, 2)`` -> centroids ``(..., K, 2)``.
     Initialised at ``init_xy`` (deterministic); an empty cluster keeps its centroid.
+    ``valid (..., M)`` (1 real, 0 padding; default all real) leaves padded MTs out.
     """
     cent = bk.asfloat(init_xy)[..., :2]
     cent = cent.clone() if bk.is_torch(cent) else np.array(cent, float)
+    keep = None if valid is None else bk.asfloat(valid, cent)[..., None, :]
     for _ in range(iters):
-        cent = weighted_centres(nearest_centre(cent, mt_xy), mt_xy, cent)
+        w = nearest_centre(cent, mt_xy)
+        cent = weighted_centres(w if keep is None else w * keep, mt_xy, cent)
     return cent
 
 

@@ -69,6 +69,7 @@ About 680 lines: the decoding, its differentiable relaxation and its inverse
 (:func:`encode_decision`) must agree entry by entry, so they live together.
 """
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -93,7 +94,9 @@ __all__ = [
     "flight_of",
     "link_bias",
     "migration_targets",
+    "pad_actions",
     "relaxed_actions",
+    "slice_actions",
     "waypoint_target",
 ]
 
@@ -185,6 +188,62 @@ class ActionLayout:
             out[name] = slice(start, start + size)
             start += size
         return out
+
+
+def slice_actions(layout: ActionLayout, actions: Any, n_mt: int) -> tuple[ActionLayout, Any]:
+    """Raw actions ``(..., N, layout.dim)`` of a layout padded to ``layout.n_mt`` MTs
+    -> the layout of the first ``n_mt`` MTs and its actions ``(..., N, dim(n_mt))``:
+    each per-MT block (offloading, migration, the three shares) cut to its first
+    ``n_mt`` MTs (the rest, the padding's entries, dropped).
+
+    ``actions=None`` returns the smaller layout alone (``(layout, None)``).
+
+    Raises:
+        ValueError: ``n_mt`` larger than the layout's.
+    """
+    if n_mt == layout.n_mt:
+        return layout, actions
+    if not 1 <= n_mt <= layout.n_mt:
+        raise ValueError(f"n_mt={n_mt} must lie in 1..{layout.n_mt} (the padded layout's M)")
+    small = dataclasses.replace(layout, n_mt=n_mt)
+    if actions is None:
+        return small, None
+    xp = bk.namespace(actions)
+    n = layout.n_uav
+    parts = []
+    for name, sl in layout.slices.items():
+        block = actions[..., sl]
+        if name == "migrate":  # (M, N) options per MT, MT-major
+            block = block.reshape(*block.shape[:-1], layout.n_mt, n)[..., :n_mt, :]
+            block = block.reshape(*block.shape[:-2], n_mt * n)
+        elif name != "flight":
+            block = block[..., :n_mt]
+        parts.append(block)
+    return small, xp.concatenate(parts, axis=-1)
+
+
+def pad_actions(layout: ActionLayout, actions: Any, m_max: int) -> Any:
+    """The inverse of :func:`slice_actions`: actions ``(..., N, layout.dim)`` ->
+    ``(..., N, dim(m_max))`` of the layout padded to ``m_max`` MTs, the padding's
+    entries 0."""
+    if m_max == layout.n_mt:
+        return actions
+    if m_max < layout.n_mt:
+        raise ValueError(f"m_max={m_max} is smaller than the layout's n_mt={layout.n_mt}")
+    xp = bk.namespace(actions)
+    n, m = layout.n_uav, layout.n_mt
+    parts = []
+    for name, sl in layout.slices.items():
+        block = actions[..., sl]
+        if name == "migrate":
+            block = block.reshape(*block.shape[:-1], m, n)
+            zeros = bk.asfloat(np.zeros((*block.shape[:-2], m_max - m, n)), block)
+            block = xp.concatenate([block, zeros], axis=-2).reshape(*block.shape[:-2], m_max * n)
+        elif name != "flight":
+            zeros = bk.asfloat(np.zeros((*block.shape[:-1], m_max - m)), block)
+            block = xp.concatenate([block, zeros], axis=-1)
+        parts.append(block)
+    return xp.concatenate(parts, axis=-1)
 
 
 def action_dim(sc: Scenario) -> int:
@@ -283,22 +342,26 @@ def voronoi_weights(uav_pos: Any, mt_pos: Any) -> Any:
     return nearest_centre(uav_pos, mt_pos)
 
 
-def voronoi_target(sc: Scenario, uav_pos: Any, mt_pos: Any, raw: Any) -> Any:
+def voronoi_target(sc: Scenario, uav_pos: Any, mt_pos: Any, raw: Any, valid: Any = None) -> Any:
     """``(..., N, 3)`` [m] targets of raw ``"voronoi"`` flight actions: the centroid
     of the MTs nearest to the UAV (:func:`voronoi_weights`; its own (x, y) when
-    none) + a R_U2M, clipped to the area; the altitude as for ``"waypoint"``."""
-    return _offset_target(
-        sc, uav_pos, mt_pos, bk.asfloat(voronoi_weights(uav_pos, mt_pos), raw), raw
-    )
+    none) + a R_U2M, clipped to the area; the altitude as for ``"waypoint"``.
+    ``valid (..., M)``: 0 for padded MTs, which are left out (default none)."""
+    w = bk.asfloat(voronoi_weights(uav_pos, mt_pos), raw)
+    if valid is not None:
+        w = w * bk.asfloat(valid, raw)[..., None, :]
+    return _offset_target(sc, uav_pos, mt_pos, w, raw)
 
 
-def kmeans_target(sc: Scenario, uav_pos: Any, mt_pos: Any, raw: Any) -> Any:
+def kmeans_target(sc: Scenario, uav_pos: Any, mt_pos: Any, raw: Any, valid: Any = None) -> Any:
     """``(..., N, 3)`` [m] targets of raw ``"kmeans"`` flight actions: UAV n's centroid
     of Lloyd's k-means of the MTs initialised at the UAVs' (x, y)
     (:func:`uavopt.policies.kmeans_centroids`, the k-means hover heuristic's own
-    target) + a R_U2M, clipped to the area; the altitude as for ``"waypoint"``."""
+    target) + a R_U2M, clipped to the area; the altitude as for ``"waypoint"``.
+    ``valid (..., M)``: 0 for padded MTs, which are left out (default none)."""
     own = bk.asfloat(uav_pos, raw)[..., :2]
-    return _shifted(sc, kmeans_centroids(bk.asfloat(mt_pos, raw)[..., :2], own), raw)
+    mts = bk.asfloat(mt_pos, raw)[..., :2]
+    return _shifted(sc, kmeans_centroids(mts, own, valid=valid), raw)
 
 
 def _offset_target(sc: Scenario, uav_pos: Any, mt_pos: Any, w: Any, raw: Any) -> Any:
@@ -335,11 +398,19 @@ def _fly_to(sc: Scenario, uav_pos: Any, target: Any) -> Flight:
 
 
 def flight_target(
-    sc: Scenario, layout: "ActionLayout", uav_pos: Any, mt_pos: Any, cover: Any, raw: Any
+    sc: Scenario,
+    layout: "ActionLayout",
+    uav_pos: Any,
+    mt_pos: Any,
+    cover: Any,
+    raw: Any,
+    valid: Any = None,
 ) -> Any:
     """``(..., N, 3)`` [m] the target point of raw ``"waypoint"``, ``"centroid"``,
     ``"voronoi"`` or ``"kmeans"`` flight actions ``(..., N, 3)`` (the offsets scaled
-    by :attr:`ActionLayout.flight_reach`)."""
+    by :attr:`ActionLayout.flight_reach`). ``valid (..., M)``: 0 for MTs that are
+    padding (:func:`uavopt.env.observe.pad_state`), left out of the centroids
+    (their coverage is 0 already); default every MT real."""
     if layout.flight_reach != 1.0:
         xp = bk.namespace(raw)
         r = layout.flight_reach
@@ -347,9 +418,9 @@ def flight_target(
     if layout.flight == "centroid":
         return centroid_target(sc, uav_pos, mt_pos, cover, raw)
     if layout.flight == "voronoi":
-        return voronoi_target(sc, uav_pos, mt_pos, raw)
+        return voronoi_target(sc, uav_pos, mt_pos, raw, valid)
     if layout.flight == "kmeans":
-        return kmeans_target(sc, uav_pos, mt_pos, raw)
+        return kmeans_target(sc, uav_pos, mt_pos, raw, valid)
     return waypoint_target(sc, raw)
 
 

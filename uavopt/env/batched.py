@@ -7,6 +7,13 @@ state is one frozen :class:`EnvState`: ``init(seed) -> state``, ``observe(state)
 and ``transition(state, actions) -> (state, ...)`` leave the environment object
 alone (as Jumanji's ``reset``/``step`` do); ``reset``/``step`` are the stateful
 (Gymnasium-style) API around them.
+
+With ``ranges`` (:class:`uavopt.randomize.ScenarioRanges`) every episode draws its
+own scenario (one for all B entries, from the environment's generator), which the
+:class:`EnvState` carries; every output is padded to the ranges' largest M
+(:func:`~uavopt.env.observe.pad_obs`, :func:`~uavopt.env.observe.pad_state`, the
+graph's masks), and actions come in at that padded width
+(:func:`~uavopt.env.actions.slice_actions`).
 """
 
 import copy
@@ -18,11 +25,12 @@ import numpy as np
 
 from .. import backend as bk
 from ..channel import channel_state
+from ..randomize import ScenarioRanges
 from ..scenario import Scenario, load_scenario
 from ..slot import reset, step
 from ..types import Decision, State
-from .actions import ActionLayout, decode_actions, encode_decision
-from .observe import HeteroGraph, build_graph, global_state, observe
+from .actions import ActionLayout, decode_actions, encode_decision, pad_actions, slice_actions
+from .observe import HeteroGraph, build_graph, global_state, observe, pad_obs, pad_state
 
 __all__ = ["BatchedEnv", "EnvOutput", "EnvState"]
 
@@ -55,11 +63,14 @@ class EnvState:
             (observed by the agents; 0 after a reset).
         rng: the ``bit_generator.state`` of the environment's generator (MT motion,
             tasks and resets draw from it).
+        scenario: the episode's drawn scenario (``ranges``); ``None``: the
+            environment's own.
     """
 
     sim: State
     velocity: Any
     rng: dict[str, Any]
+    scenario: Scenario | None = None
 
 
 class BatchedEnv:
@@ -77,8 +88,14 @@ class BatchedEnv:
             (and B) gives the same episodes on every backend.
         device: ``None`` for numpy outputs; a torch device (``"cpu"``, ``"cuda"``)
             runs the model on torch there and returns tensors on it.
-        m_max: pad the graph's MT axis to this many MTs (default M).
+        m_max: pad the graph's MT axis to this many MTs (default M; with
+            ``ranges`` the ranges' largest M, and the observations and the state
+            are padded too).
         horizon: slots per episode (default the scenario's T).
+        layout: the action decoding (default :class:`ActionLayout` of N and M, or
+            M_max with ``ranges``).
+        ranges: draw each episode's scenario (``scenario`` is then ignored in
+            favour of ``ranges.base``).
     """
 
     def __init__(
@@ -90,7 +107,15 @@ class BatchedEnv:
         m_max: int | None = None,
         horizon: int | None = None,
         layout: ActionLayout | None = None,
+        ranges: ScenarioRanges | None = None,
     ) -> None:
+        self.ranges = ranges
+        if ranges is not None:
+            scenario = ranges.base
+            if m_max is not None and m_max != ranges.m_max:
+                raise ValueError(f"m_max={m_max} differs from the ranges' largest n_mt "
+                                 f"{ranges.m_max}")  # fmt: skip
+            m_max = ranges.m_max
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         if num_envs is not None and (not isinstance(num_envs, int) or num_envs < 1):
             raise ValueError(f"num_envs must be a positive integer or None, got {num_envs!r}")
@@ -101,11 +126,15 @@ class BatchedEnv:
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         sc = self.scenario
-        self.layout = layout or ActionLayout(sc.n_uav, sc.n_mt)
+        self.layout = layout or ActionLayout(sc.n_uav, sc.n_mt if ranges is None else m_max)
+        if ranges is not None and self.layout.n_mt != m_max:
+            raise ValueError(f"layout.n_mt={self.layout.n_mt} must be the ranges' largest "
+                             f"n_mt {m_max}")  # fmt: skip
         self.rng = np.random.default_rng(seed)
-        self._config = dict(num_envs=num_envs, device=device, m_max=m_max, horizon=horizon)
+        self._config = dict(num_envs=num_envs, device=device, m_max=m_max, horizon=horizon,
+                            ranges=ranges)  # fmt: skip
         self._es: EnvState | None = None  # the current state (stateful API)
-        self._channel_of: tuple[Any, Any] = (None, None)  # (State, its channel)
+        self._channel_of: tuple[Any, Any, Any] = (None, None, None)  # (State, channel, sc)
 
     def fresh(self) -> "BatchedEnv":
         """A new environment of the same configuration, with an unseeded generator."""
@@ -122,25 +151,35 @@ class BatchedEnv:
         return self._start(np.random.default_rng(seed))
 
     def _start(self, rng: np.random.Generator) -> EnvState:
-        sim = reset(self.scenario, rng, self.batch, device=self.device)
+        drawn = None if self.ranges is None else self.ranges.draw(rng)
+        sim = reset(drawn or self.scenario, rng, self.batch, device=self.device)
         velocity = bk.asfloat(np.zeros((*self.batch, self.n_agents, 3)), sim.uav_pos)
-        return EnvState(sim, velocity, rng.bit_generator.state)
+        return EnvState(sim, velocity, rng.bit_generator.state, drawn)
+
+    def scenario_of(self, es: EnvState | None = None) -> Scenario:
+        """The scenario of ``es``'s episode (default the current one): its drawn
+        scenario with ``ranges``, else the environment's."""
+        es = self.env_state if es is None else es
+        return self.scenario if es.scenario is None else es.scenario
 
     def observe(self, es: EnvState) -> EnvOutput:
         """The :class:`EnvOutput` (observations, global state, graph) of ``es``."""
-        sc, st = self.scenario, es.sim
-        ch = self.channel_of(st)
-        return EnvOutput(
-            obs=observe(sc, st, ch, es.velocity),
-            state=global_state(sc, st, ch, es.velocity),
-            graph=build_graph(sc, st, ch, es.velocity, self.m_max),
-            t=st.t,
-        )
+        sc, st = self.scenario_of(es), es.sim
+        ch = self.channel_of(st, sc)
+        obs = observe(sc, st, ch, es.velocity)
+        state = global_state(sc, st, ch, es.velocity)
+        if self.ranges is not None:
+            obs = pad_obs(obs, sc.n_mt, self.m_max)
+            state = pad_state(state, sc.n_uav, sc.n_mt, self.m_max)
+        graph = build_graph(sc, st, ch, es.velocity, self.m_max)
+        return EnvOutput(obs=obs, state=state, graph=graph, t=st.t)
 
-    def channel_of(self, st: State) -> Any:
-        """The :class:`uavopt.Channel` at a state's positions (the last one cached)."""
-        if self._channel_of[0] is not st:
-            self._channel_of = (st, channel_state(self.scenario, st.uav_pos, st.mt_pos))
+    def channel_of(self, st: State, sc: Scenario | None = None) -> Any:
+        """The :class:`uavopt.Channel` at a state's positions under ``sc`` (default
+        the environment's scenario; the last one cached)."""
+        sc = self.scenario if sc is None else sc
+        if self._channel_of[0] is not st or self._channel_of[2] is not sc:
+            self._channel_of = (st, channel_state(sc, st.uav_pos, st.mt_pos), sc)
         return self._channel_of[1]
 
     def transition(
@@ -152,9 +191,10 @@ class BatchedEnv:
         ``info``)."""
         decision = self.decode(actions, es)
         rng = _generator(es.rng)
-        nxt, metrics = step(self.scenario, es.sim, decision, rng)
-        velocity = (nxt.uav_pos - es.sim.uav_pos) / self.scenario.dt
-        es_next = EnvState(nxt, velocity, rng.bit_generator.state)
+        sc = self.scenario_of(es)
+        nxt, metrics = step(sc, es.sim, decision, rng)
+        velocity = (nxt.uav_pos - es.sim.uav_pos) / sc.dt
+        es_next = EnvState(nxt, velocity, rng.bit_generator.state, es.scenario)
         out = self.observe(es_next)
         xp = bk.namespace(nxt.uav_pos)
         done = nxt.t >= self.horizon
@@ -191,7 +231,7 @@ class BatchedEnv:
     @property
     def channel(self) -> Any:
         """The current slot's :class:`uavopt.Channel` (after :meth:`reset`)."""
-        return self.channel_of(self.state)
+        return self.channel_of(self.state, self.scenario_of())
 
     def output(self) -> EnvOutput:
         """The current slot's :class:`EnvOutput` (observations, global state, graph),
@@ -210,6 +250,7 @@ class BatchedEnv:
             },
             "velocity": np.asarray(bk.to_numpy(es.velocity)).copy(),
             "rng": copy.deepcopy(es.rng),
+            "scenario": None if es.scenario is None else es.scenario.to_dict(),
         }
 
     def load_state_dict(self, s: dict[str, Any]) -> EnvOutput:
@@ -218,22 +259,32 @@ class BatchedEnv:
         sim = state if self.device is None else state.to(self.device)
         self.rng.bit_generator.state = s["rng"]
         rng = self.rng.bit_generator.state  # a copy: the caller's dict stays theirs
-        self._es = EnvState(sim, bk.asfloat(np.array(s["velocity"]), sim.uav_pos), rng)
+        drawn = s.get("scenario")
+        drawn = None if drawn is None else Scenario(**drawn)
+        if (drawn is None) != (self.ranges is None):
+            raise ValueError("the state_dict's drawn scenario and this environment's "
+                             "ranges disagree (one has them, the other not)")  # fmt: skip
+        velocity = bk.asfloat(np.array(s["velocity"]), sim.uav_pos)
+        self._es = EnvState(sim, velocity, rng, drawn)
         return self.observe(self._es)
 
     def decode(self, actions: Any, es: EnvState | None = None) -> Decision:
         """The executed decision of raw actions ``(*batch, N, action_dim)`` in ``es``
         (default the current state)."""
-        st = self.state if es is None else es.sim
-        return decode_actions(self.scenario, st, actions, self.channel_of(st), self.layout)
+        es = self.env_state if es is None else es
+        sc = self.scenario_of(es)
+        layout, actions = slice_actions(self.layout, actions, sc.n_mt)
+        return decode_actions(sc, es.sim, actions, self.channel_of(es.sim, sc), layout)
 
     def encode(self, decision: Decision, target: Any = None) -> Any:
         """Raw actions ``(*batch, N, action_dim)`` that decode to ``decision`` in the
         current slot (:func:`~uavopt.env.actions.encode_decision`, with its flight
-        ``target``; numpy): a heuristic's or a solver's decision as a demonstration."""
-        return encode_decision(
-            self.scenario, self.state, decision, self.channel, self.layout, target
-        )
+        ``target``; numpy): a heuristic's or a solver's decision as a demonstration
+        (padded to M_max with zeros under ``ranges``)."""
+        sc = self.scenario_of()
+        small, _ = slice_actions(self.layout, None, sc.n_mt)
+        raw = encode_decision(sc, self.state, decision, self.channel, small, target)
+        return pad_actions(small, raw, self.layout.n_mt)
 
     def step(self, actions: Any) -> tuple[EnvOutput, Any, Any, Any, dict[str, Any]]:
         """Advance every entry by one slot (:meth:`transition` of the current state).

@@ -30,7 +30,10 @@ node features of the two types, the adjacency of the meta-paths UAV-UAV (N_n) an
 MT-UAV (M_n) of SPEC §3, and edge features (relative position, LoS probability, gain).
 """
 
+import itertools
 from typing import Any, NamedTuple
+
+import numpy as np
 
 from .. import backend as bk
 from ..channel import Channel
@@ -52,6 +55,9 @@ __all__ = [
     "graph_spec",
     "obs_dim",
     "observe",
+    "pad_obs",
+    "pad_state",
+    "padded_state_dim",
     "state_dim",
 ]
 
@@ -179,6 +185,55 @@ def global_state(sc: Scenario, state: State, channel: Channel, velocity: Any) ->
         bk.asfloat(channel.links, q).reshape(*batch, -1),
     ]
     return xp.concatenate(parts, axis=-1)
+
+
+def padded_state_dim(n_uav: int, m_max: int) -> int:
+    """Length of a :func:`pad_state` state: 8 N + 3 M_max + 2 N M_max + N² + M_max."""
+    return len(UAV_FEATURES) * n_uav + 3 * m_max + 2 * n_uav * m_max + n_uav**2 + m_max
+
+
+def _pad_last(x: Any, width: int) -> Any:
+    """``x (..., k)`` with zero columns appended up to ``(..., width)``."""
+    if x.shape[-1] == width:
+        return x
+    zeros = bk.asfloat(np.zeros((*x.shape[:-1], width - x.shape[-1])), x)
+    return bk.namespace(x).concatenate([x, zeros], axis=-1)
+
+
+def pad_obs(obs: Any, n_mt: int, m_max: int) -> Any:
+    """Observations ``(..., N, obs_dim(M))`` -> ``(..., N, obs_dim(M_max))``: the
+    missing MTs' blocks appended as zeros, which is what an MT outside R_U2M looks
+    like (its mask 0), so an actor reads them as MTs it does not cover."""
+    return _pad_last(obs, obs.shape[-1] + len(OBS_MT_FEATURES) * (m_max - n_mt))
+
+
+def pad_state(state: Any, n_uav: int, n_mt: int, m_max: int) -> Any:
+    """Global states ``(..., state_dim(N, M))`` -> ``(..., padded_state_dim(N,
+    M_max))``: each per-MT block (MT features, coverage, gain) padded with zeros to
+    M_max MTs, then the MT validity ``(M_max,)`` (1 for the M real MTs, 0 for the
+    padding) appended, so a critic and the afterstate features can tell padding
+    from an uncovered MT."""
+    n, m, u = n_uav, n_mt, len(UAV_FEATURES)
+    if m_max < m:
+        raise ValueError(f"m_max={m_max} is smaller than the scenario's n_mt={m}")
+    xp = bk.namespace(state)
+    batch = tuple(state.shape[:-1])
+    cuts = [u * n, 3 * m, n * m, n * m, n * n]
+    edges = np.cumsum([0, *cuts])
+    if state.shape[-1] != edges[-1]:
+        raise ValueError(f"a state of N={n}, M={m} has {edges[-1]} entries, got {state.shape[-1]}")
+    part = [state[..., a:b] for a, b in itertools.pairwise(edges)]
+    valid = bk.asfloat(np.arange(m_max) < m, state)
+    valid = xp.broadcast_to(valid, (*batch, m_max)) if batch else valid
+    blocks = [
+        part[0],
+        _pad_last(part[1], 3 * m_max),
+        _pad_last(part[2].reshape(*batch, n, m), m_max).reshape(*batch, n * m_max),
+        _pad_last(part[3].reshape(*batch, n, m), m_max).reshape(*batch, n * m_max),
+        part[4],
+        valid,
+    ]
+    return xp.concatenate(blocks, axis=-1)
 
 
 class HeteroGraph(NamedTuple):
