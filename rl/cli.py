@@ -144,7 +144,11 @@ def _cmd_train(args: argparse.Namespace) -> None:
     tag = args.preset + "".join(f"+{k}={v}" for k, v in sorted(overrides.items()))
     if randomize is not None:
         tag += "+randomized-" + "-".join(f"{k}={v[0]:g}:{v[1]:g}" for k, v in randomize.items())
-    run = output_dir(Path(args.out) / f"{cfg.name}_{tag}_{sc.name}_seed{args.seed}")
+    scen = sc.name
+    if args.set:  # each --set in the folder's name: one run folder per sweep point
+        scen = sc.name.removesuffix("+custom") + "".join(f"+{s.replace(' ', '')}"
+                                                         for s in sorted(args.set))  # fmt: skip
+    run = output_dir(Path(args.out) / f"{cfg.name}_{tag}_{scen}_seed{args.seed}")
     command = (
         "uavopt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         if args.argv is None

@@ -12,6 +12,7 @@ computes as long as the calls follow one episode slot by slot (as ``run_episode`
 does); create one policy per concurrent episode.
 """
 
+import hashlib
 import json
 from importlib import resources
 from pathlib import Path
@@ -130,6 +131,17 @@ class LearnedPolicy:
                 f"the policy was trained for N={n}, M={m}; "
                 f"the scenario has N={sc.n_uav}, M={sc.n_mt}"
             )
+
+    def fingerprint(self) -> str:
+        """A digest (16 hex digits) of the actor's weights, its config and sizes: equal
+        for the same policy, different for a retrained one (``uavopt sweep`` names
+        its result files with it)."""
+        h = hashlib.sha256(json.dumps([self.cfg.to_dict(), repr(self.dims)],
+                                      sort_keys=True).encode())  # fmt: skip
+        for k, v in self.actor.state_dict().items():
+            h.update(k.encode())
+            h.update(v.detach().cpu().contiguous().numpy().tobytes())
+        return h.hexdigest()[:16]
 
     def reset(self) -> None:
         """Forget the previous positions (the next call starts with velocity 0)."""

@@ -13,8 +13,14 @@ this machine; 1 runs in this process) and ``"ray"`` (tasks on a Ray cluster,
 ``address`` or a local instance started for the sweep; the ``sweep`` extra,
 ``pip install -e ".[sweep]"``). Rows are written by the calling process only.
 
-Learned policies are trained for one (N, M); a point whose scenario has another N or
-M is skipped for them (the skip is reported, never silent).
+Learned policies are trained for one (N, M), or for every M up to a largest one
+(trained on randomised scenarios, ``uavopt train --randomize``); a point outside what
+a policy was trained for is skipped for it (the skip is reported, never silent). A
+learned method may be a template with ``{param}`` and ``{value}`` (e.g.
+``runs/han-matd3_uavopt-v5_calibrated-v1+n_mt={value}_seed0/best.pt``): each point
+loads its own policy, one trained per point, and the rows carry the template as the
+method. A job's file name includes the policy's fingerprint (a digest of its
+weights), so a retrained policy file is run again, never read from an older result.
 """
 
 import json
@@ -36,8 +42,10 @@ __all__ = [
     "BACKENDS",
     "Job",
     "SweepSpec",
+    "is_learned",
     "plot_sweep",
     "run_sweep",
+    "source_of",
     "summarize_sweep",
     "sweep_jobs",
 ]
@@ -86,6 +94,7 @@ class Job:
     scenario: uavopt.Scenario
     horizon: int
     key: str  # the seed and a hash of everything that determines the row
+    source: str = ""  # what the episode loads (a template's policy at this point)
 
     @property
     def file(self) -> str:
@@ -93,35 +102,60 @@ class Job:
         return f"jobs/{self.param}={self.value}/{self.method.replace('/', '_')}_{self.key}.json"
 
 
-def _learned(method: str) -> Any:
-    """The learned policy ``method`` names; None for heuristics and solvers."""
+def is_learned(method: str) -> bool:
+    """Whether ``method`` is a learned policy (or a template of one), not a
+    heuristic or solver."""
     from .episodes import METHODS
 
-    if method in METHODS or method in uavopt.policies.POLICIES:
-        return None
-    return uavopt.policies.load_learned_policy(method)
+    return method not in METHODS and method not in uavopt.policies.POLICIES
+
+
+def source_of(method: str, param: str, value: Any) -> str:
+    """The policy a (template) method loads at the point ``param`` = ``value``."""
+    if "{" not in method:
+        return method
+    try:
+        return method.format(param=param, value=value)
+    except (KeyError, IndexError, ValueError):
+        raise ValueError(
+            f"method {method!r}: a template takes {{param}} and {{value}} only"
+        ) from None
 
 
 def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
     """Every job of ``spec`` and the notes on what was skipped (learned policies at
-    points whose N or M they were not trained for)."""
+    points whose N or M they were not trained for, or whose template names no
+    policy there)."""
     opts = {k: repr(v) for k, v in sorted(spec.options.items())}
-    learned = {m: _learned(m) for m in spec.methods}
+    loaded: dict[str, Any] = {}
     jobs, notes = [], []
     for param, values in spec.params.items():
         for value in values:
             sc = spec.point(param, value)
             horizon = sc.horizon if spec.horizon is None else int(spec.horizon)
             for method in spec.methods:
-                if learned[method] is not None:
+                source, tag = method, None
+                if is_learned(method):
+                    source = source_of(method, param, value)
                     try:
-                        learned[method].check(sc)  # trained for other N or M: skipped
+                        if source not in loaded:
+                            loaded[source] = uavopt.policies.load_learned_policy(source)
+                        loaded[source].check(sc)  # trained for other N or M: skipped
+                    except FileNotFoundError as exc:
+                        if source == method:  # a plain name or file must exist
+                            raise
+                        notes.append(f"{method} skipped at {param}={value}: {exc}")
+                        continue
                     except ValueError as exc:
                         notes.append(f"{method} skipped at {param}={value}: {exc}")
                         continue
+                    tag = getattr(loaded[source], "fingerprint", lambda: None)()
                 for seed in map(int, spec.seeds):
-                    key = run_name(f"seed{seed}", sc.to_dict(), method, seed, horizon, opts)
-                    jobs.append(Job(param, value, method, seed, sc, horizon, key))
+                    parts = (sc.to_dict(), method, seed, horizon, opts)
+                    if tag is not None:  # the weights too: a retrained file is rerun
+                        parts = (*parts, source, tag)
+                    key = run_name(f"seed{seed}", *parts)
+                    jobs.append(Job(param, value, method, seed, sc, horizon, key, source))
     return jobs, notes
 
 
@@ -131,7 +165,10 @@ def _run_job(sc: uavopt.Scenario, method: str, seed: int, horizon: int, options:
 
 
 def _write(out: Path, job: Job, row: dict[str, Any]) -> dict[str, Any]:
-    row = {"param": job.param, "value": job.value, **row, "scenario": job.scenario.name}
+    row = {"param": job.param, "value": job.value, **row, "method": job.method,
+           "scenario": job.scenario.name}  # fmt: skip
+    if job.source and job.source != job.method:
+        row["source"] = job.source
     path = out / job.file
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(row, sort_keys=True))
@@ -175,7 +212,7 @@ def run_sweep(
         if progress is not None:
             progress(job, done[job.file])
 
-    args = [(j.scenario, j.method, j.seed, j.horizon, spec.options) for j in todo]
+    args = [(j.scenario, j.source or j.method, j.seed, j.horizon, spec.options) for j in todo]
     if backend == "ray":
         _run_ray(todo, args, finish, workers, address)
     elif workers == 1 or len(todo) <= 1:

@@ -59,10 +59,13 @@ def _cmd(args: argparse.Namespace) -> None:
     seeds = tuple(episodes_from_args(args, base)[0])  # checks --seeds and --horizon
     methods = tuple(m for m in (args.methods or "all-local,greedy,kmeans").split(",") if m)
     known = [*METHODS, *uavopt.policies.POLICIES, *uavopt.policies.learned_policy_names()]
-    bad = [m for m in methods if m not in known and not m.endswith(".pt")]
+    from pathlib import Path
+
+    bad = [m for m in methods if m not in known and not m.endswith(".pt") and "{" not in m
+           and not Path(m).exists()]  # fmt: skip
     if bad:
-        fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)} "
-             "or a policy .pt file")  # fmt: skip
+        fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)}, "
+             "a policy .pt file or run folder, or a template of one with {value}")  # fmt: skip
     if args.workers < 1:
         fail(f"--workers must be >= 1, got {args.workers}")
     options = {"nsga2": NSGA2Config(pop_size=20, n_gen=10) if args.quick else NSGA2Config(),
@@ -140,7 +143,8 @@ def register(sub: Any) -> None:
     p.add_argument("--seeds", help="N, A-B or a comma list (default 0-2)")
     p.add_argument("--horizon", type=int, help="slots per episode (default T; --quick 30)")
     p.add_argument("--methods", help="comma list of heuristics, solvers and learned "
-                   "policies (default all-local,greedy,kmeans)")  # fmt: skip
+                   "policies (default all-local,greedy,kmeans); a policy path may be a "
+                   "template with {value} (and {param}): one policy per point")  # fmt: skip
     p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local processes (default) or Ray tasks")  # fmt: skip
     p.add_argument("--workers", type=int, default=2,

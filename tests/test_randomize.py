@@ -200,11 +200,11 @@ def _padded_inputs(cfg, sc, m_max, seed):
     st, ch, vel = _slot(sc, seed)
     state = pad_state(global_state(sc, st, ch, vel), sc.n_uav, sc.n_mt, m_max)
     g = build_graph(sc, st, ch, vel, m_max)
-    t = lambda x: (
-        torch.as_tensor(np.asarray(x)).float()
-        if np.asarray(x).dtype != bool
-        else torch.as_tensor(x)
-    )  # noqa: E731, E501
+
+    def t(x):
+        x = np.asarray(x)
+        return torch.as_tensor(x) if x.dtype == bool else torch.as_tensor(x).float()
+
     return st, {"state": t(state), **{k: t(getattr(g, k)) for k in g._fields}}
 
 

@@ -220,6 +220,21 @@ def test_cli_train_and_evaluate_share_the_simulate_columns(tmp_path, capsys):
     assert "latency" in capsys.readouterr().out
 
 
+def test_cli_train_names_set_and_randomized_runs_by_them(tmp_path):
+    flags = "--steps 32 --num-envs 4 --warmup 8 --eval-every 32 --eval-seeds 0 --eval-horizon 2"
+    out = str(tmp_path / "runs")
+    _main(["train", *flags.split(), "--set", "n_mt=7", "--randomize", "n_mt=6:8,f_uav=4e9:6e9",
+           "--quiet", "--out", out])  # fmt: skip
+    (run,) = (tmp_path / "runs").iterdir()
+    assert run.name == ("han-matd3_uavopt-v1+randomized-n_mt=6:8-f_uav=4e+09:6e+09_"
+                        "calibrated-v1+n_mt=7_seed0")  # fmt: skip
+    pol = load_policy(run / "best.pt")
+    assert pol.dims.padded
+    assert pol.meta["train"]["randomize"] == {"n_mt": [6, 8], "f_uav": [4e9, 6e9]}
+    rows = evaluate_policy(uavopt.load_scenario("calibrated-v1", n_mt=8), pol, [0], horizon=2)
+    assert np.isfinite(rows[0]["return"])
+
+
 @pytest.mark.parametrize(
     "argv, flag",
     [
@@ -228,6 +243,9 @@ def test_cli_train_and_evaluate_share_the_simulate_columns(tmp_path, capsys):
         (["train", "--eval-seeds", "x"], "--eval-seeds"),
         (["train", "--algo-set", "gamma=x"], "--algo-set"),
         (["train", "--algo-set", "gama=0.9"], "--algo-set"),
+        (["train", "--randomize", "n_uav=2:4"], "--randomize"),
+        (["train", "--randomize", "n_mt=6"], "--randomize"),
+        (["train", "--randomize", "n_mt=6:8"], "--randomize"),  # without the base's M = 10
         (["evaluate", "--policy", "no-such-policy"], "--policy"),
         (["evaluate", "--policy", "greedy", "--seeds", "3-1"], "--seeds"),
     ],

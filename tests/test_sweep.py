@@ -70,6 +70,43 @@ def test_learned_policies_are_skipped_where_their_m_differs(tmp_path):
     )
 
 
+def _tiny_policy(tmp_path, name, sc, seed, **train_kw):
+    """A tiny trained policy file (rl's tiny test run) for ``sc``."""
+    import dataclasses
+
+    from rl.train import train
+    from tests.rl_common import TC, tiny
+
+    tc = dataclasses.replace(TC, **train_kw)
+    out = tmp_path / name
+    return train(tiny("han-matd3"), sc, seed, tc, out, progress=False, resume=False).policy
+
+
+def test_a_template_loads_each_points_own_policy_and_a_padded_one_serves_every_m(tmp_path):
+    from rl.policy import evaluate_policy, load_policy
+
+    for m, seed in ((6, 1), (8, 2)):  # one policy trained per point, different seeds
+        _tiny_policy(tmp_path, f"n_mt={m}", SC.replace(n_mt=m), seed)
+    template = str(tmp_path / "n_mt={value}" / "policy.pt")
+    padded = str(_tiny_policy(tmp_path, "rand", SC.replace(n_mt=6), 3,
+                              randomize={"n_mt": (6, 9)}))  # fmt: skip
+    spec = _spec(params={"n_mt": (6, 8, 10)}, methods=(template, padded), seeds=(0,), horizon=3)
+    rows, notes = run_sweep(spec, tmp_path / "sweep")
+    got = {(r["value"], r["method"]): r for r in rows}
+    for m in (6, 8):  # each point's row is its own policy's episode
+        own = load_policy(tmp_path / f"n_mt={m}" / "policy.pt")
+        want = evaluate_policy(SC.replace(n_mt=m), own, [0], horizon=3)[0]["return"]
+        assert got[m, template]["return"] == want
+        assert got[m, template]["source"].endswith(f"n_mt={m}/policy.pt")
+    assert got[6, template]["return"] != got[8, template]["return"]
+    assert {v for v, meth in got if meth == padded} == {6, 8}  # M = 10 > its largest 9
+    assert len(notes) == 2 and all("n_mt=10" in n for n in notes)  # no file; M too large
+    # a retrained file is a new job (its weights are in the file name), not a reused row
+    jobs = {j.file for j in sweep_jobs(spec)[0]}
+    _tiny_policy(tmp_path, "n_mt=8", SC.replace(n_mt=8), 5, steps=64)
+    assert {j.file for j in sweep_jobs(spec)[0]} - jobs  # the n_mt=8 job's file changed
+
+
 def test_the_ray_backend_gives_the_local_rows(tmp_path):
     pytest.importorskip("ray")
     spec = _spec(params={"n_mt": (6,)}, seeds=(0, 1), horizon=4)
