@@ -108,9 +108,9 @@ class HybridEnv(BatchedEnv):
     slot_completion = "greedy"
 
     def decode(self, actions: Any, es: Any = None) -> Any:
-        st = self.state if es is None else es.sim
+        es = self.env_state if es is None else es
         d = super().decode(actions, es)
-        return set_shares(self.allocation, self.scenario_of(es), st, d, self.slot_completion)
+        return set_shares(self.allocation, self.scenario_of(es), es.sim, d, self.slot_completion)
 
 
 def placement_potential(sc: Scenario, state: Any) -> np.ndarray:

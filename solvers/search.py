@@ -137,7 +137,10 @@ class Search:
         # final incumbent's cost however much that improves later, so the gap
         # reported never widens through the cut
         threshold = self.best_cost
-        margin = 8 * np.finfo(float).eps * (abs(base) + np.abs(reduced))  # the sums' rounding
+        # the sums' rounding; an infinite reduced cost (an option no decision of the
+        # relaxation can take, or leave) is cut without a margin, not turned into NaN
+        finite = np.where(np.isfinite(reduced), np.abs(reduced), 0.0)
+        margin = 8 * np.finfo(float).eps * (abs(base) + finite)
         with np.errstate(invalid="ignore"):
             cost_in = base + np.maximum(reduced, 0.0) - margin  # every decision taking it
             cost_out = base + np.maximum(-reduced, 0.0) - margin  # every one leaving it

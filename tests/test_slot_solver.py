@@ -577,3 +577,16 @@ def test_every_solver_result_speaks_one_protocol():
     assert nsga.status == ("feasible" if nsga.feasible else "limit")
     alloc = allocate(sc, state, sol.decision.offload, sol.decision.migrate)
     assert alloc.bound == alloc.lower and 0 <= alloc.gap < 1e-9
+
+
+def test_reduced_cost_fixing_drops_an_option_of_infinite_reduced_cost():
+    """The relaxation gives +inf to options asked for but infeasible there
+    (solvers.relaxation): fixing must drop them, not read a NaN margin."""
+    from solvers.search import Search
+
+    s = object.__new__(Search)  # fixed() reads the incumbent's cost alone
+    s.best_cost = 1.0
+    allowed = np.ones((2, 3), bool)
+    reduced = np.array([[0.1, 0.2, np.inf], [0.0, 0.3, 0.4]])
+    left, cut = s.fixed(allowed, 0.0, reduced)
+    assert left is not None and not left[0, 2] and left.sum() == 5 and cut == np.inf
