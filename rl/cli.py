@@ -124,7 +124,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
         try:  # the names and both ends checked against the scenario before training
             randomize = ScenarioRanges(sc, parse_ranges(args.randomize)).to_dict()
         except ScenarioError as exc:
-            fail(f"--randomize: {exc}")
+            fail(f"--{exc}")  # "randomize: ..." names the flag itself
     tcfg = TrainConfig(
         steps=args.steps,
         num_envs=args.num_envs,
@@ -145,9 +145,13 @@ def _cmd_train(args: argparse.Namespace) -> None:
     if randomize is not None:
         tag += "+randomized-" + "-".join(f"{k}={v[0]:g}:{v[1]:g}" for k, v in randomize.items())
     scen = sc.name
-    if args.set:  # each --set in the folder's name: one run folder per sweep point
-        scen = sc.name.removesuffix("+custom") + "".join(f"+{s.replace(' ', '')}"
-                                                         for s in sorted(args.set))  # fmt: skip
+    if args.set:  # each --set in the folder's name (its value as read): one run folder
+        # per sweep point, named as uavopt sweep's {value} templates name it
+        from uavopt.clitools import parse_value
+
+        items = (s.partition("=") for s in args.set)
+        pairs = sorted((k.strip(), parse_value(v)) for k, _, v in items)
+        scen = sc.name.removesuffix("+custom") + "".join(f"+{k}={v}" for k, v in pairs)
     run = output_dir(Path(args.out) / f"{cfg.name}_{tag}_{scen}_seed{args.seed}")
     command = (
         "uavopt " + " ".join(shlex.quote(a) for a in sys.argv[1:])

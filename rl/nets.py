@@ -70,6 +70,9 @@ class Dims:
             whose last M entries say which MTs are real) and the entries of the
             padding's MTs in an action are zeroed before a critic reads them
             (:func:`action_mask`).
+        m_min: the least M of a padded policy's training range (``n_mt``'s lower
+            end; ``n_mt`` itself when M was not drawn): the policy serves M in
+            ``m_min..n_mt``.
     """
 
     n_uav: int
@@ -79,6 +82,7 @@ class Dims:
     allocate: bool = False
     geometry: tuple[float, ...] | None = None
     padded: bool = False
+    m_min: int | None = None
 
     @property
     def env_dim(self) -> int:
@@ -220,6 +224,8 @@ class Critic(nn.Module):
         if cfg.encoder == "han":
             self.enc = HANEncoder(*GRAPH_DIMS, cfg.han_dim, cfg.han_heads, cfg.han_variant)
             feat = dims.n_uav * cfg.han_dim + (dims.state_dim if cfg.han_skip else 0)
+            if dims.padded and not cfg.han_skip:  # the MT validity (the state ends with it)
+                feat += dims.n_mt
         self.ensemble = 2 if cfg.twin else 1
         if cfg.afterstate:
             if dims.geometry is None:
@@ -251,15 +257,17 @@ class Critic(nn.Module):
         packed = self.enc.pack(global_neighbourhood(g))
         if self.cfg.han_skip:
             return packed, inputs["state"].reshape(-1, self.dims.state_dim)
+        if self.dims.padded:  # the padding's validity, which the head masks actions by
+            return packed, g.mt_mask.to(g.uav_x.dtype)
         return packed
 
     def embed(self, prepared: Any) -> torch.Tensor:
         """The ``(B, feat)`` features the head reads besides the action."""
         if self.enc is None:
             return prepared
-        if self.cfg.han_skip:  # the global state beside the UAV embeddings
-            packed, state = prepared
-            return torch.cat([self.enc(packed).flatten(-2), state], dim=-1)
+        if self.cfg.han_skip or self.dims.padded:  # the global state (or the MT
+            packed, tail = prepared  # validity) beside the UAV embeddings
+            return torch.cat([self.enc(packed).flatten(-2), tail], dim=-1)
         return self.enc(prepared).flatten(-2)
 
     def value(
@@ -278,8 +286,9 @@ class Critic(nn.Module):
         afterstate value ``V (B, E)`` and the slot's reward model ``r̂ (B, E)``, Q =
         r̂ + γ V (the learner fits r̂ to the reward and V to the TD target - r̂)."""
         state = x[:, -self.dims.state_dim :]  # with these features x ends with the state
-        if self.dims.padded:  # the padding's MTs have no action (pad_state's validity)
-            action = action * action_mask(self.dims, state[:, -self.dims.n_mt :])
+        if self.dims.padded:  # the padding's MTs have no action: x ends with the MT
+            # validity (pad_state's last block, or the graph's mt_mask without a state)
+            action = action * action_mask(self.dims, x[:, -self.dims.n_mt :])
         value = [x]
         if self.cfg.afterstate:
             value.append(afterstate_features(self.dims, state, action))

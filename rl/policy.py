@@ -12,6 +12,7 @@ computes as long as the calls follow one episode slot by slot (as ``run_episode`
 does); create one policy per concurrent episode.
 """
 
+import dataclasses
 import hashlib
 import json
 from importlib import resources
@@ -117,13 +118,14 @@ class LearnedPolicy:
 
     def check(self, sc: Scenario) -> None:
         """Raise ValueError when the scenario's N differs from the policy's, or its M
-        does (exceeds the largest M for a policy trained on randomised scenarios,
-        :attr:`rl.nets.Dims.padded`)."""
+        does (lies outside the training range ``m_min..n_mt`` for a policy trained on
+        randomised scenarios, :attr:`rl.nets.Dims.padded`)."""
         n, m = self.dims.n_uav, self.dims.n_mt
         if self.dims.padded:
-            if sc.n_uav != n or not 1 <= sc.n_mt <= m:
+            lo = m if self.dims.m_min is None else self.dims.m_min
+            if sc.n_uav != n or not lo <= sc.n_mt <= m:
                 raise ValueError(
-                    f"the policy was trained for N={n} and M up to {m} (randomised "
+                    f"the policy was trained for N={n} and M in {lo}..{m} (randomised "
                     f"scenarios); the scenario has N={sc.n_uav}, M={sc.n_mt}"
                 )
         elif (sc.n_uav, sc.n_mt) != (n, m):
@@ -193,7 +195,8 @@ def save_policy(path: str | Path, actor: Actor, cfg: AlgoConfig, dims: Dims, met
         "format": POLICY_FORMAT,
         "config": cfg.to_dict(),
         "dims": {f: getattr(dims, f) for f in ("n_uav", "n_mt", "obs_dim", "state_dim", "allocate")}
-        | ({"padded": True} if dims.padded else {}),  # (files without it load as before)
+        | ({"padded": True, "m_min": dims.m_min} if dims.padded else {}),  # (files
+        # without them load as before)
         "actor": state,
         "meta": json.dumps(meta),
     }
@@ -248,9 +251,12 @@ def load_policy(name_or_path: str | Path, device: Any = "cpu") -> LearnedPolicy:
     try:
         cfg = AlgoConfig.from_dict(blob["config"])
         dims = Dims(**blob["dims"])
+        meta = json.loads(blob["meta"])
+        if dims.padded and dims.m_min is None:  # saved before m_min: the recorded range
+            span = ((meta.get("train") or {}).get("randomize") or {}).get("n_mt")
+            dims = dataclasses.replace(dims, m_min=int(span[0]) if span else dims.n_mt)
         actor = Actor(cfg, dims)
         actor.load_state_dict(blob["actor"])
-        meta = json.loads(blob["meta"])
     except Exception as exc:  # a field missing or of another version's shape
         raise ValueError(
             f"{path}: a {POLICY_FORMAT} file this version cannot load ({type(exc).__name__})"

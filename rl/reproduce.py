@@ -159,6 +159,7 @@ def attention_figure(
 
     pol = load_policy(policy)
     sc = uavopt.load_scenario("calibrated-v1")
+    pol.check(sc)
     n = sc.n_uav
     states: list[uavopt.State] = []
     run_episode(sc, pol, seed, horizon, on_slot=lambda _t, st, *_: states.append(st))
@@ -167,7 +168,8 @@ def attention_figure(
     for st in states:
         obs = torch.as_tensor(pol.observation(sc, st)[0], dtype=torch.float32)
         with torch.no_grad():
-            _, att = pol.actor.enc(local_neighbourhood(obs, n, sc.n_mt), return_attention=True)
+            nb = local_neighbourhood(obs, n, pol.dims.n_mt)  # M_max for a padded policy
+            _, att = pol.actor.enc(nb, return_attention=True)
         w = att["node"]["uu"][:, 0, :-1, :].mean(-1).numpy()  # (N agents, N-1 others)
         betas.append(att["semantic"].reshape(n, -1).numpy())
         for i in range(n):

@@ -48,7 +48,7 @@ from uavopt.randomize import ScenarioRanges
 
 from .buffer import ReplayBuffer
 from .checkpoint import load_checkpoint, run_identity, save_checkpoint
-from .config import AlgoConfig, TrainConfig
+from .config import AlgoConfig, ConfigError, TrainConfig
 from .learner import Learner
 from .nets import GRAPH_FIELDS, Dims, layout_of, warmup_actions
 from .policy import (
@@ -139,9 +139,10 @@ def dims_of(sc: Scenario, cfg: AlgoConfig, ranges: ScenarioRanges | None = None)
     allocate = cfg.allocation is not None
     if ranges is None:
         return Dims(sc.n_uav, sc.n_mt, obs_dim(sc), state_dim(sc), allocate, geometry)
-    m = ranges.m_max
+    m, lo = ranges.m_max, int(ranges.ranges.get("n_mt", (sc.n_mt,))[0])
     big = obs_dim(sc.replace(n_mt=m))
-    return Dims(sc.n_uav, m, big, padded_state_dim(sc.n_uav, m), allocate, geometry, True)
+    sd = padded_state_dim(sc.n_uav, m)
+    return Dims(sc.n_uav, m, big, sd, allocate, geometry, padded=True, m_min=lo)
 
 
 def make_env(
@@ -320,6 +321,12 @@ class Trainer:
             torch.set_num_threads(tcfg.threads)
         self.device = torch.device(tcfg.device)
         self.ranges = None if tcfg.randomize is None else ScenarioRanges(sc, tcfg.randomize)
+        if self.ranges is not None and cfg.update == "sac":
+            raise ConfigError(
+                f"{cfg.name}: randomised scenarios are not supported for SAC learners (the "
+                "entropy term would count the padding's action entries); use a TD3 or "
+                "DDPG algorithm"
+            )
         self.dims = dims_of(sc, cfg, self.ranges)
         self.env = make_env(sc, cfg, tcfg.num_envs, seed, tcfg.horizon, self.ranges)
         self.learner = Learner(cfg, self.dims, self.device, seed)

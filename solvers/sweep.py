@@ -128,6 +128,7 @@ def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
     policy there)."""
     opts = {k: repr(v) for k, v in sorted(spec.options.items())}
     loaded: dict[str, Any] = {}
+    found: dict[str, int] = {m: 0 for m in spec.methods if "{" in m}  # points with a file
     jobs, notes = [], []
     for param, values in spec.params.items():
         for value in values:
@@ -137,15 +138,18 @@ def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
                 source, tag = method, None
                 if is_learned(method):
                     source = source_of(method, param, value)
-                    try:
-                        if source not in loaded:
+                    if source not in loaded:
+                        try:  # an unreadable file is an error (ValueError), not a skip
                             loaded[source] = uavopt.policies.load_learned_policy(source)
+                        except FileNotFoundError as exc:
+                            if source == method:  # a plain name or file must exist
+                                raise
+                            notes.append(f"{method} skipped at {param}={value}: {exc}")
+                            continue
+                    if method in found:
+                        found[method] += 1
+                    try:
                         loaded[source].check(sc)  # trained for other N or M: skipped
-                    except FileNotFoundError as exc:
-                        if source == method:  # a plain name or file must exist
-                            raise
-                        notes.append(f"{method} skipped at {param}={value}: {exc}")
-                        continue
                     except ValueError as exc:
                         notes.append(f"{method} skipped at {param}={value}: {exc}")
                         continue
@@ -156,6 +160,13 @@ def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
                         parts = (*parts, source, tag)
                     key = run_name(f"seed{seed}", *parts)
                     jobs.append(Job(param, value, method, seed, sc, horizon, key, source))
+    missing = [m for m, count in found.items() if count == 0]
+    if missing:
+        raise FileNotFoundError(
+            f"the template {missing[0]!r} names no policy file at any point (its {{value}} "
+            "is each value as read, e.g. 10000000.0 for 1e7, as uavopt train --set names "
+            "its run folders)"
+        )
     return jobs, notes
 
 

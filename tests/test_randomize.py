@@ -20,12 +20,13 @@ from tests.rl_common import SC, TC, TINY
 from uavopt.channel import channel_state
 from uavopt.env import BatchedEnv
 from uavopt.env.actions import (
+    ActionError,
     ActionLayout,
-    decode_actions,
     flight_target,
     pad_actions,
     slice_actions,
 )
+from uavopt.env.batched import EnvState
 from uavopt.env.observe import (
     OBS_MT_FEATURES,
     build_graph,
@@ -142,6 +143,8 @@ def test_slice_and_pad_actions_invert_each_other_block_by_block():
     assert not back[..., big.slices["bw"]][..., 6:].any()
     with pytest.raises(ValueError, match=r"1\.\.9"):
         slice_actions(big, a, 10)
+    with pytest.raises(ActionError, match="M_max=9"):  # actions of the drawn M's width
+        slice_actions(big, cut, 6)
 
 
 # -- the environment ---------------------------------------------------------------
@@ -160,8 +163,10 @@ def test_the_environment_draws_a_scenario_per_episode_and_pads_its_outputs():
         # their first n_mt MTs
         own = BatchedEnv(sc, num_envs=2, horizon=2)
         small, cut = slice_actions(env.layout, a, sc.n_mt)
+        assert small == own.layout
         d_pad = env.decode(a)
-        d_own = decode_actions(sc, env.state, cut, own.channel_of(env.state, sc), small)
+        es = env.env_state
+        d_own = own.decode(cut, EnvState(es.sim, es.velocity, es.rng))
         for f in dataclasses.fields(d_pad):
             assert np.array_equal(getattr(d_pad, f.name), getattr(d_own, f.name)), f.name
         out = env.step(a)[0]
@@ -208,9 +213,18 @@ def _padded_inputs(cfg, sc, m_max, seed):
     return st, {"state": t(state), **{k: t(getattr(g, k)) for k in g._fields}}
 
 
-@pytest.mark.parametrize("name", ["han-matd3", "hybrid-han-matd3"])
-def test_the_critic_ignores_the_paddings_action_entries(name):
-    cfg = get_config(name, "uavopt-v5", **TINY)
+@pytest.mark.parametrize(
+    "name, preset",
+    [
+        ("han-matd3", "uavopt-v5"),  # HAN critic with the state (han_skip)
+        ("han-matd3", "paper"),  # HAN critic without it: the graph's mt_mask
+        ("hybrid-han-matd3", "uavopt-v5"),  # no share entries
+        ("matd3", "uavopt-v5"),  # MLP critic
+        ("maddpg", "paper"),
+    ],
+)
+def test_the_critic_ignores_the_paddings_action_entries(name, preset):
+    cfg = get_config(name, preset, **TINY)
     r = ScenarioRanges(SC7, {"n_mt": (6, 9)})
     dims = dims_of(SC7, cfg, r)
     assert dims.padded and dims.n_mt == 9
@@ -228,8 +242,11 @@ def test_the_critic_ignores_the_paddings_action_entries(name):
         per = width // 9
         b[..., sl.start + 6 * per : sl.stop] = torch.rand(3, 3, 3 * per, generator=g) * 2 - 1
     assert not torch.equal(a, b)
+    c = a.clone()
+    c[..., 3 + 5] = -c[..., 3 + 5]  # a real MT's offloading score (MT 5 of 6)
     with torch.no_grad():
         assert torch.equal(critic(inp, a), critic(inp, b))
+        assert not torch.equal(critic(inp, a), critic(inp, c))  # real entries count
 
 
 def test_padded_afterstate_features_are_the_real_mts_ones():
@@ -280,9 +297,18 @@ def test_a_randomised_run_resumes_exactly_and_serves_every_m(tmp_path):
     for m in (6, 7, 9):  # one policy, every M of its range (and the base's M = 10 not)
         rows = evaluate_policy(SC.replace(n_mt=m), a, [0], horizon=2)
         assert np.isfinite(rows[0]["return"])
-    with pytest.raises(ValueError, match="M up to 9"):
-        a.check(SC)
+    for m in (5, 10):  # outside its training range 6..9
+        with pytest.raises(ValueError, match=r"M in 6\.\.9"):
+            a.check(SC.replace(n_mt=m))
     # a checkpoint of another randomisation is another run's
     other = dataclasses.replace(tc, randomize={"n_mt": (6, 8)})
     with pytest.raises(ValueError, match="another run"):
         train(cfg, SC7, 2, other, tmp_path / "b", progress=False)
+
+
+def test_sac_learners_are_refused_with_randomisation(tmp_path):
+    from rl.config import ConfigError
+
+    tc = dataclasses.replace(TC, randomize={"n_mt": (6, 9)})
+    with pytest.raises(ConfigError, match="SAC"):
+        train(get_config("masac", **TINY), SC7, 0, tc, tmp_path / "m", progress=False)

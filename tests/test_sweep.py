@@ -105,6 +105,8 @@ def test_a_template_loads_each_points_own_policy_and_a_padded_one_serves_every_m
     jobs = {j.file for j in sweep_jobs(spec)[0]}
     _tiny_policy(tmp_path, "n_mt=8", SC.replace(n_mt=8), 5, steps=64)
     assert {j.file for j in sweep_jobs(spec)[0]} - jobs  # the n_mt=8 job's file changed
+    with pytest.raises(FileNotFoundError, match="no policy file at any point"):
+        sweep_jobs(_spec(methods=(str(tmp_path / "nowhere={value}.pt"),)))
 
 
 def test_the_ray_backend_gives_the_local_rows(tmp_path):

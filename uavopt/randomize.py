@@ -118,7 +118,12 @@ def parse_ranges(text: str | Mapping[str, Any]) -> dict[str, tuple[float, float]
         ScenarioError: an entry that is not ``name=lo:hi`` with two numbers.
     """
     if isinstance(text, Mapping):
-        return {str(k): tuple(v) for k, v in text.items()}  # type: ignore[misc]
+        try:
+            return {str(k): (float(v[0]), float(v[1])) for k, v in text.items()}
+        except (TypeError, ValueError, IndexError, KeyError):
+            raise ScenarioError(
+                f"randomize: {dict(text)!r} is not {{name: (lo, hi)}} with two numbers each"
+            ) from None
     out: dict[str, tuple[float, float]] = {}
     for item in filter(None, (s.strip() for s in text.split(","))):
         name, sep, span = item.partition("=")

@@ -201,6 +201,11 @@ def slice_actions(layout: ActionLayout, actions: Any, n_mt: int) -> tuple[Action
     Raises:
         ValueError: ``n_mt`` larger than the layout's.
     """
+    if actions is not None and actions.shape[-1] != layout.dim:
+        raise ActionError(
+            f"actions have width {actions.shape[-1]}, expected {layout.dim}: the layout "
+            f"padded to M_max={layout.n_mt} MTs (3 + M_max (4 + N)), whatever the drawn M"
+        )
     if n_mt == layout.n_mt:
         return layout, actions
     if not 1 <= n_mt <= layout.n_mt:
@@ -226,6 +231,8 @@ def pad_actions(layout: ActionLayout, actions: Any, m_max: int) -> Any:
     """The inverse of :func:`slice_actions`: actions ``(..., N, layout.dim)`` ->
     ``(..., N, dim(m_max))`` of the layout padded to ``m_max`` MTs, the padding's
     entries 0."""
+    if actions.shape[-1] != layout.dim:
+        raise ActionError(f"actions have width {actions.shape[-1]}, expected {layout.dim}")
     if m_max == layout.n_mt:
         return actions
     if m_max < layout.n_mt:

@@ -204,6 +204,8 @@ def pad_obs(obs: Any, n_mt: int, m_max: int) -> Any:
     """Observations ``(..., N, obs_dim(M))`` -> ``(..., N, obs_dim(M_max))``: the
     missing MTs' blocks appended as zeros, which is what an MT outside R_U2M looks
     like (its mask 0), so an actor reads them as MTs it does not cover."""
+    if m_max < n_mt:
+        raise ValueError(f"m_max={m_max} is smaller than the scenario's n_mt={n_mt}")
     return _pad_last(obs, obs.shape[-1] + len(OBS_MT_FEATURES) * (m_max - n_mt))
 
 
