@@ -49,6 +49,15 @@ class PlannerConfig:
         lookahead: slots planned beyond each segment [slots].
         window: MPC window H [slots].
         replan_every: MPC re-planning period k [slots].
+        mpc_starts: the warm starts of each MPC re-plan after the first: ``"shift"``
+            (the previous window's solution shifted by k slots) and ``"heuristic"``
+            (k-means hover's path and offloading on the predicted MTs, as the first
+            re-plan uses); each start is solved and the plan with the lower relaxed
+            objective plus slack penalty is kept. Both is the default: the window NLP
+            is local, and the shifted start alone can stay in a poor optimum for the
+            whole episode (calibrated-v1 with M = 8, seed 1: return -150 against
+            k-means' -69, +31 with both starts; RESULTS.md §10). ``("shift",)``
+            is the single-start MPC of earlier versions, about half the time.
         horiz_eps: smoothing [m] of the elevation angle right below a UAV
             (:func:`casadi_model.a2g_channel`): θ moves by < 1° at ρ = 0, z = 60 m.
         position_scale: the program's position unit [m]; positions enter IPOPT as
@@ -75,6 +84,7 @@ class PlannerConfig:
     completion_node_limit: int | None = 30
     window: int = 10
     replan_every: int = 5
+    mpc_starts: tuple[str, ...] = ("shift", "heuristic")
     segment: int | None = 5
     lookahead: int = 5
     position_scale: float = 100.0
@@ -101,6 +111,8 @@ class PlannerConfig:
             "replan_every (must be <= window)": self.replan_every <= self.window,
             "completion_node_limit": self.completion_node_limit is None
             or self.completion_node_limit >= 1,
+            "mpc_starts (a non-empty subset of shift, heuristic)": bool(self.mpc_starts)
+            and set(self.mpc_starts) <= {"shift", "heuristic"},
         }
         for name, ok in checks.items():
             if not ok:

@@ -57,6 +57,7 @@ def _options(args: argparse.Namespace) -> dict[str, Any]:
             replan_every=args.replan_every,
             completion=completion,
             max_iter=args.max_iter,
+            mpc_starts=tuple(s.strip() for s in args.mpc_starts.split(",") if s.strip()),
         )
     except ValueError as exc:
         message = str(exc)
@@ -71,6 +72,7 @@ _FLAGS = {
     "PlannerConfig.replan_every": "--replan-every",
     "PlannerConfig.window": "--window",
     "PlannerConfig.max_iter": "--max-iter",
+    "PlannerConfig.mpc_starts": "--mpc-starts",
     "pop_size": "--pop-size",
     "n_gen": "--generations",
 }
@@ -171,6 +173,10 @@ def register(sub: Any) -> None:
         help="slot completion by solve_slot: exact or greedy (default auto: exact for "
         "planner, greedy for mpc)",
     )
+    g.add_argument("--mpc-starts", default=",".join(plan.mpc_starts),
+                   help="warm starts of each MPC re-plan, the better plan kept: shift "
+                   "(the previous plan), heuristic (k-means' path), or both (default "
+                   f"{','.join(plan.mpc_starts)})")  # fmt: skip
     g.add_argument("--max-iter", type=int, default=plan.max_iter,
                    help=f"IPOPT iterations per solve (default {plan.max_iter})")  # fmt: skip
     p.set_defaults(func=_cmd)

@@ -450,6 +450,13 @@ def _guarded(
     return result
 
 
+def _window_score(wp: WindowPlan, config: PlannerConfig) -> float:
+    """What an MPC re-plan minimises: the window's relaxed objective plus the slack
+    penalty (a failed solve, non-finite, loses to any finite one)."""
+    score = wp.objective + config.slack_weight * float(np.maximum(wp.slack, 0.0).sum())
+    return score if np.isfinite(score) else np.inf
+
+
 def mpc(
     sc: Scenario,
     seed: int,
@@ -462,7 +469,10 @@ def mpc(
     Every ``config.replan_every`` slots it solves the window NLP over
     ``config.window`` slots from the current state, with MTs predicted at constant
     velocity and future tasks at their mean size (:func:`predict_mts`); it never
-    reads the future. The previous window's solution, shifted, warm-starts the next.
+    reads the future. Each re-plan is solved from the starts of
+    ``config.mpc_starts`` (the previous window's solution shifted, k-means' path on
+    the predicted MTs) and keeps the plan of the lower relaxed objective plus slack
+    penalty (a choice made on the prediction alone, so still causal).
     """
     config = PlannerConfig() if config is None else config
     horizon = sc.horizon if horizon is None else int(horizon)
@@ -476,19 +486,21 @@ def mpc(
         if wp is None or k >= config.replan_every:
             mt_pos, bits = predict_mts(sc, state, h)
             weights = (t + np.arange(h) < horizon).astype(float)
-            if wp is None:
-                guess_q, guess_i = _heuristic_guess(sc, state.uav_pos, mt_pos, bits)
-            else:  # shift the previous window by k slots, repeat its end
-                idx = np.minimum(np.arange(h + 1) + k, h)
-                guess_q = wp.positions[idx]
-                guess_i = wp.serve[np.minimum(np.arange(h) + k, h - 1)]
-            wp = solve_window(
-                sc, config, state.uav_pos, state.battery, mt_pos, bits, weights, guess_q, guess_i
-            )
+            starts = []
+            if wp is not None and "shift" in config.mpc_starts:
+                idx = np.minimum(np.arange(h + 1) + k, h)  # shift by k slots, repeat the end
+                starts.append((wp.positions[idx], wp.serve[np.minimum(np.arange(h) + k, h - 1)]))
+            if wp is None or "heuristic" in config.mpc_starts:
+                starts.append(_heuristic_guess(sc, state.uav_pos, mt_pos, bits))
+            plans = [
+                solve_window(sc, config, state.uav_pos, state.battery, mt_pos, bits, weights, *g)
+                for g in starts
+            ]
+            wp = min(plans, key=lambda p: _window_score(p, config))  # ties: the first
             cache["plan"], cache["since"], k = wp, t, 0
             log["status"].append(wp.status)
-            log["iters"].append(wp.iterations)
-            log["time"] += wp.time
+            log["iters"].append(sum(p.iterations for p in plans))
+            log["time"] += sum(p.time for p in plans)
         log["slack"] += max(0.0, float(wp.slack[k]))  # the slot executed now
         log["relaxed"] += float(wp.slot_costs[k])
         return wp.positions[k + 1]

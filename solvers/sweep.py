@@ -122,11 +122,22 @@ def source_of(method: str, param: str, value: Any) -> str:
         ) from None
 
 
+#: the solver options each method reads (the rest leave its rows alone)
+OPTIONS_READ = {"nsga2": ("nsga2",), "mpc": ("planner",), "planner": ("planner",),
+                "kmeans-completed": ("planner",)}  # fmt: skip
+
+
+def _options_of(spec: SweepSpec, method: str) -> dict[str, str]:
+    """The options of ``spec`` that ``method``'s rows depend on, as their reprs (in a
+    job's key: a change of the planner's options reruns MPC, not the heuristics)."""
+    keys = OPTIONS_READ.get(method, ())
+    return {k: repr(v) for k, v in sorted(spec.options.items()) if k in keys}
+
+
 def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
     """Every job of ``spec`` and the notes on what was skipped (learned policies at
     points whose N or M they were not trained for, or whose template names no
     policy there)."""
-    opts = {k: repr(v) for k, v in sorted(spec.options.items())}
     loaded: dict[str, Any] = {}
     found: dict[str, int] = {m: 0 for m in spec.methods if "{" in m}  # points with a file
     jobs, notes = [], []
@@ -155,7 +166,7 @@ def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
                         continue
                     tag = getattr(loaded[source], "fingerprint", lambda: None)()
                 for seed in map(int, spec.seeds):
-                    parts = (sc.to_dict(), method, seed, horizon, opts)
+                    parts = (sc.to_dict(), method, seed, horizon, _options_of(spec, method))
                     if tag is not None:  # the weights too: a retrained file is rerun
                         parts = (*parts, source, tag)
                     key = run_name(f"seed{seed}", *parts)

@@ -380,3 +380,53 @@ def test_solve_cli_keys_cover_the_completion(tmp_path):
     files = sorted(tmp_path.glob("*kmeans-completed_*.csv"))
     rows = [r for f in files for r in csv.DictReader(f.open())]
     assert sorted(r["completion"] for r in rows) == ["exact", "greedy"]
+
+
+@pytest.mark.parametrize("better", ["shift", "heuristic"])
+def test_mpc_keeps_the_start_with_the_better_window_score(monkeypatch, better):
+    """With both warm starts, each re-plan executes the plan of the lower relaxed
+    objective + slack penalty: with a window solver that returns its start as the
+    plan and scores the preferred start lower, the episode is that start's alone."""
+    import solvers.planner
+    from solvers.window_nlp import WindowPlan
+
+    kinds = []
+
+    def fake(sc, config, q0, battery, mt_pos, bits, weights, guess_q, guess_i):
+        h = mt_pos.shape[0]
+        heur_q, _ = solvers.planner._heuristic_guess(sc, q0, mt_pos, bits)
+        kind = "heuristic" if np.array_equal(guess_q, heur_q) else "shift"
+        kinds.append(kind)
+        score = 1.0 if kind == better else 2.0
+        return WindowPlan(np.array(guess_q), np.array(guess_i), np.zeros(h), score,
+                          np.zeros(h), np.zeros((h, sc.n_uav)), "fake", 1, 0.0)  # fmt: skip
+
+    monkeypatch.setattr(solvers.planner, "solve_window", fake)
+    sc = uavopt.load_scenario("calibrated-v1")
+
+    def run(starts):
+        kinds.clear()
+        cfg = PlannerConfig(completion="greedy", window=4, replan_every=2, mpc_starts=starts)
+        return mpc(sc, 1, 7, cfg)
+
+    both = run(("shift", "heuristic"))
+    # re-plans at slots 0, 2, 4, 6: the first from k-means alone, then both starts
+    assert kinds == ["heuristic"] + ["shift", "heuristic"] * 3
+    assert both.iterations == [1, 2, 2, 2]
+    alone = run((better,))
+    assert np.array_equal(both.uav_path, alone.uav_path)
+    other = run(("heuristic",) if better == "shift" else ("shift",))
+    assert not np.array_equal(both.uav_path, other.uav_path)  # the choice mattered
+    with pytest.raises(ValueError, match="mpc_starts"):
+        PlannerConfig(mpc_starts=("shifted",))
+
+
+@pytest.mark.slow
+def test_mpc_with_both_starts_beats_kmeans_where_the_shifted_start_alone_lost():
+    """calibrated-v1, M = 8, seed 1 (RESULTS.md §10): single-start MPC -150, k-means
+    -68.6, both starts +31."""
+    sc = uavopt.load_scenario("calibrated-v1", n_mt=8)
+    km = run_episode(sc, uavopt.policies.kmeans_hover, 1).summary
+    res = mpc(sc, 1, None, PlannerConfig())
+    assert res.summary["return"] > km["return"] + 50
+    assert res.summary["cost"] < km["cost"]

@@ -57,6 +57,22 @@ def test_a_sweep_resumes_and_different_sweeps_never_share_a_file(tmp_path):
         assert not theirs & {j.file for j in jobs}
 
 
+def test_a_solvers_options_name_its_own_jobs_only():
+    from solvers.config import NSGA2Config, PlannerConfig
+
+    def files(options):
+        spec = _spec(methods=("greedy", "mpc", "nsga2"), options=options)
+        jobs = sweep_jobs(spec)[0]
+        return {m: {j.file for j in jobs if j.method == m} for m in ("greedy", "mpc", "nsga2")}
+
+    a = files({"planner": PlannerConfig(), "nsga2": NSGA2Config()})
+    b = files({"planner": PlannerConfig(mpc_starts=("shift",)), "nsga2": NSGA2Config()})
+    c = files({"planner": PlannerConfig(), "nsga2": NSGA2Config(pop_size=8)})
+    assert a["greedy"] == b["greedy"] == c["greedy"]  # no solver options read
+    assert a["mpc"] != b["mpc"] and a["mpc"] == c["mpc"]
+    assert a["nsga2"] == b["nsga2"] and a["nsga2"] != c["nsga2"]
+
+
 def test_learned_policies_are_skipped_where_their_m_differs(tmp_path):
     from rl.policy import shipped_policies
 
