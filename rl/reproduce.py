@@ -21,9 +21,11 @@ One call writes, under one folder:
   figure, as a table).
 
 Profiles: ``quick`` (minutes: 30 slots, 2 seeds, three points per parameter, the
-heuristics and the learned policy) and ``full`` (hours: the scenario's horizon, 5
-seeds, five points per parameter, MPC and NSGA-II as well). Learned policies are
-trained for one (N, M): at other M they are skipped, and the skip is reported.
+heuristics and the learned policies) and ``full`` (hours: the scenario's horizon, 5
+seeds, five points per parameter, MPC and NSGA-II as well). The learned policies are
+``han-matd3-calibrated-v1``, trained for M = 10 (skipped at other M, the skip
+reported), and ``han-matd3-randomized-v1``, trained on randomised scenarios covering
+every point (``uavopt train --randomize``).
 """
 
 import json
@@ -41,8 +43,11 @@ from uavopt.io import atomic_write_text, read_json, write_csv
 
 __all__ = ["PROFILES", "Profile", "attention_figure", "convergence_figure", "reproduce"]
 
-#: The shipped learned policy the sweeps and the attention figure use.
+#: The shipped learned policy the attention figure uses (trained for M = 10).
 POLICY = "han-matd3-calibrated-v1"
+#: The shipped policy trained on randomised scenarios (M 6-14, the UAV bandwidth and
+#: CPU, δ_th drawn per episode): the learned curve at every point of the sweeps.
+RANDOMIZED = "han-matd3-randomized-v1"
 
 
 @dataclass(frozen=True)
@@ -66,13 +71,13 @@ PROFILES = {
     "quick": Profile(
         horizon=30,
         seeds=(0, 1),
-        methods=("all-local", "greedy", "kmeans", POLICY),
+        methods=("all-local", "greedy", "kmeans", POLICY, RANDOMIZED),
         sweeps={"n_mt": (6, 10, 14), "bw_uav": (1e7, 2e7, 4e7), "f_uav": (2.5e9, 5e9, 1e10)},
     ),
     "full": Profile(
         horizon=None,
         seeds=(0, 1, 2, 3, 4),
-        methods=("all-local", "greedy", "kmeans", "nsga2", "mpc", POLICY),
+        methods=("all-local", "greedy", "kmeans", "nsga2", "mpc", POLICY, RANDOMIZED),
         sweeps={
             "n_mt": (6, 8, 10, 12, 14),
             "bw_uav": (5e6, 1e7, 2e7, 3e7, 4e7),
