@@ -312,3 +312,14 @@ def test_sac_learners_are_refused_with_randomisation(tmp_path):
     tc = dataclasses.replace(TC, randomize={"n_mt": (6, 9)})
     with pytest.raises(ConfigError, match="SAC"):
         train(get_config("masac", **TINY), SC7, 0, tc, tmp_path / "m", progress=False)
+
+
+def test_the_attention_figure_reads_the_shipped_randomised_policy(tmp_path):
+    from rl.reproduce import RANDOMIZED, attention_figure
+
+    pol = load_policy(RANDOMIZED)
+    assert pol.dims.padded and (pol.dims.m_min, pol.dims.n_mt) == (6, 14)
+    got = attention_figure(tmp_path / "a.png", policy=RANDOMIZED, horizon=20)
+    assert (tmp_path / "a.png").stat().st_size > 0
+    beta = np.array(got["beta"])
+    assert beta.shape == (3, 2) and np.allclose(beta.sum(-1), 1.0, atol=1e-3)
