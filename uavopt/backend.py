@@ -28,6 +28,7 @@ __all__ = [
     "is_integer",
     "is_torch",
     "namespace",
+    "pad_last",
     "take_along",
     "take_rows",
     "to_backend",
@@ -94,6 +95,15 @@ def clip_min(x: Any, lo: float) -> Any:
     if is_torch(x):
         return x.clamp(min=lo)
     return np.maximum(x, lo)
+
+
+def pad_last(x: Any, width: int) -> Any:
+    """``x (..., k)`` with zero columns appended up to ``(..., width)`` (numpy or torch,
+    ``x``'s dtype and device; ``x`` itself when it is that wide already)."""
+    if x.shape[-1] == width:
+        return x
+    zeros = asfloat(np.zeros((*x.shape[:-1], width - x.shape[-1])), x)
+    return namespace(x).concatenate([x, zeros], axis=-1)
 
 
 def eye(n: int, like: Any) -> Any:

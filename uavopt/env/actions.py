@@ -238,17 +238,14 @@ def pad_actions(layout: ActionLayout, actions: Any, m_max: int) -> Any:
     if m_max < layout.n_mt:
         raise ValueError(f"m_max={m_max} is smaller than the layout's n_mt={layout.n_mt}")
     xp = bk.namespace(actions)
-    n, m = layout.n_uav, layout.n_mt
+    n = layout.n_uav
     parts = []
     for name, sl in layout.slices.items():
         block = actions[..., sl]
-        if name == "migrate":
-            block = block.reshape(*block.shape[:-1], m, n)
-            zeros = bk.asfloat(np.zeros((*block.shape[:-2], m_max - m, n)), block)
-            block = xp.concatenate([block, zeros], axis=-2).reshape(*block.shape[:-2], m_max * n)
+        if name == "migrate":  # (M, N) MT-major: pad the MT axis
+            block = bk.pad_last(block, m_max * n)
         elif name != "flight":
-            zeros = bk.asfloat(np.zeros((*block.shape[:-1], m_max - m)), block)
-            block = xp.concatenate([block, zeros], axis=-1)
+            block = bk.pad_last(block, m_max)
         parts.append(block)
     return xp.concatenate(parts, axis=-1)
 

@@ -192,21 +192,13 @@ def padded_state_dim(n_uav: int, m_max: int) -> int:
     return len(UAV_FEATURES) * n_uav + 3 * m_max + 2 * n_uav * m_max + n_uav**2 + m_max
 
 
-def _pad_last(x: Any, width: int) -> Any:
-    """``x (..., k)`` with zero columns appended up to ``(..., width)``."""
-    if x.shape[-1] == width:
-        return x
-    zeros = bk.asfloat(np.zeros((*x.shape[:-1], width - x.shape[-1])), x)
-    return bk.namespace(x).concatenate([x, zeros], axis=-1)
-
-
 def pad_obs(obs: Any, n_mt: int, m_max: int) -> Any:
     """Observations ``(..., N, obs_dim(M))`` -> ``(..., N, obs_dim(M_max))``: the
     missing MTs' blocks appended as zeros, which is what an MT outside R_U2M looks
     like (its mask 0), so an actor reads them as MTs it does not cover."""
     if m_max < n_mt:
         raise ValueError(f"m_max={m_max} is smaller than the scenario's n_mt={n_mt}")
-    return _pad_last(obs, obs.shape[-1] + len(OBS_MT_FEATURES) * (m_max - n_mt))
+    return bk.pad_last(obs, obs.shape[-1] + len(OBS_MT_FEATURES) * (m_max - n_mt))
 
 
 def pad_state(state: Any, n_uav: int, n_mt: int, m_max: int) -> Any:
@@ -229,9 +221,9 @@ def pad_state(state: Any, n_uav: int, n_mt: int, m_max: int) -> Any:
     valid = xp.broadcast_to(valid, (*batch, m_max)) if batch else valid
     blocks = [
         part[0],
-        _pad_last(part[1], 3 * m_max),
-        _pad_last(part[2].reshape(*batch, n, m), m_max).reshape(*batch, n * m_max),
-        _pad_last(part[3].reshape(*batch, n, m), m_max).reshape(*batch, n * m_max),
+        bk.pad_last(part[1], 3 * m_max),
+        bk.pad_last(part[2].reshape(*batch, n, m), m_max).reshape(*batch, n * m_max),
+        bk.pad_last(part[3].reshape(*batch, n, m), m_max).reshape(*batch, n * m_max),
         part[4],
         valid,
     ]
