@@ -179,6 +179,13 @@ class AlgoConfig:
             k-means hover flight, so the actor leaves it only where the critic's
             gradient outweighs the pull (residual learning around a prior). Needs
             the ``"voronoi"`` encoding; 0 turns it off.
+        prior_altitude: the altitude entry of a0 in [-1, 1] (-1: z_min, 1: z_max,
+            the encodings' linear altitude map), or ``None``: ``flight_prior`` pulls
+            the two horizontal entries only and leaves the altitude to the critic.
+            -1 up to ``uavopt-v5``: there the pull holds tanh(u) at its saturated
+            end, where the critic's gradient through tanh vanishes, so those
+            learners fly at z_min, which is not the best altitude on calibrated-v1
+            (RESULTS.md §12).
         link_prior: β of the offloading scores' link bias in the action decoding
             (:attr:`uavopt.env.ActionLayout.link_prior`, :func:`uavopt.env.
             actions.link_bias`): a UAV's score is its action plus β times its
@@ -261,6 +268,7 @@ class AlgoConfig:
     reward_head: bool = False
     local_score: float = 0.0
     flight_prior: float = 0.0
+    prior_altitude: float | None = -1.0
     link_prior: float = 0.0
     offload_prior: float = 0.0
     share_prior: float = 0.0
@@ -296,6 +304,10 @@ class AlgoConfig:
         for key in non_negative:
             if getattr(self, key) < 0:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
+        if self.prior_altitude is not None and not -1.0 <= self.prior_altitude <= 1.0:
+            raise ConfigError(
+                f"prior_altitude must lie in [-1, 1] or be None, got {self.prior_altitude!r}"
+            )
         if not 0 < self.demo_fraction <= 1:
             raise ConfigError(f"demo_fraction must lie in (0, 1], got {self.demo_fraction!r}")
         if self.demo is None and (self.demo_steps or self.bc_weight or self.bc_pretrain):
@@ -459,6 +471,13 @@ PRESETS["uavopt-v4"] = {
 PRESETS["uavopt-v5"] = {
     "algo": {**PRESETS["uavopt-v4"]["algo"], "flight_reach": 0.1},
     "train": dict(PRESETS["uavopt-v4"]["train"]),
+}
+# uavopt-v5 with the altitude out of the flight prior: the k-means prior pulls the
+# horizontal offset only; v5's pull to z_min held the altitude action saturated
+# (RESULTS.md §12)
+PRESETS["uavopt-v6"] = {
+    "algo": {**PRESETS["uavopt-v5"]["algo"], "prior_altitude": None},
+    "train": dict(PRESETS["uavopt-v5"]["train"]),
 }
 DEFAULT_PRESET = "uavopt-v1"
 

@@ -447,15 +447,20 @@ def keep_bias(cfg: AlgoConfig, n_uav: int, like: torch.Tensor) -> torch.Tensor:
     return b
 
 
-#: the flight action ``flight_prior`` pulls towards: no offset from the encoding's
-#: centroid, the lowest altitude (for ``"voronoi"``: the k-means hover flight)
+#: the flight action ``flight_prior`` pulls towards by default: no offset from the
+#: encoding's centroid, the lowest altitude (for ``"voronoi"``: the k-means hover
+#: flight); ``AlgoConfig.prior_altitude`` sets or drops the altitude entry
 FLIGHT_PRIOR = (0.0, 0.0, -1.0)
 
 
 def flight_prior_loss(cfg: AlgoConfig, pre: torch.Tensor) -> torch.Tensor:
     """``(B,)`` per transition, the mean over agents of ``Σ (tanh(u) - a0)²`` over the
-    deterministic flight entries ``u = pre[..., :3]`` and :data:`FLIGHT_PRIOR` a0."""
-    a0 = torch.tensor(FLIGHT_PRIOR, dtype=pre.dtype, device=pre.device)
+    deterministic flight entries ``u = pre[..., :3]``, a0 = (0, 0,
+    ``cfg.prior_altitude``); with ``prior_altitude=None`` over the two horizontal
+    entries only."""
+    if cfg.prior_altitude is None:
+        return torch.tanh(pre[..., :2]).pow(2).sum(-1).mean(-1)
+    a0 = torch.tensor((0.0, 0.0, cfg.prior_altitude), dtype=pre.dtype, device=pre.device)
     return (torch.tanh(pre[..., :3]) - a0).pow(2).sum(-1).mean(-1)
 
 

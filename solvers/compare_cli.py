@@ -3,8 +3,8 @@
     uavopt compare --scenario calibrated-v1 --seeds 0-2 --out results/
     uavopt compare --quick                 # 30 slots, seeds 0-1, no planner: ~2 min
 
-Runs the heuristics (all-local, greedy, k-means), per-slot NSGA-II, MPC, the
-clairvoyant planner, the shipped learned policies and the certified horizon lower
+Runs the heuristics (all-local, greedy, k-means hover at z_min and at z_max), per-slot
+NSGA-II, MPC, the clairvoyant planner, the shipped learned policies and the certified horizon lower
 bound (:func:`solvers.horizon_lower_bound`) on the same seeds, and prints one row per
 policy: mean ± 95 % confidence half-width (Student t over seeds) of the return, Σ C(t),
 latency, energy, δ, sem_ok, violations, the gap to the bound ((Σ C − bound) / |Σ C|,
@@ -29,7 +29,7 @@ from .episodes import episode_summary
 
 __all__ = ["register"]
 
-HEURISTICS = ("all-local", "greedy", "kmeans")
+HEURISTICS = ("all-local", "greedy", "kmeans", "kmeans-high")
 SOLVERS = ("nsga2", "mpc", "planner")
 # the shipped learned policies compared by default: the best pure HAN-MATD3, the
 # previous preset's and the slot hybrid (the other shipped ones stay choosable with

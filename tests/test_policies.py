@@ -125,3 +125,27 @@ def test_run_episode_resets_a_policy_with_memory_first():
     a = run_episode(sc, pol, 0, 4).summary
     b = run_episode(sc, pol, 0, 4).summary
     assert pol.resets == 2 and pol.slots == 4 and a == b
+
+
+def test_kmeans_high_is_kmeans_hover_at_z_max():
+    """The same horizontal targets as k-means hover, at z_max; on calibrated-v1 the
+    higher altitude raises the uplink SINR along k-means' own path (RESULTS.md §12)."""
+    from uavopt.channel import channel_state
+    from uavopt.rollout import run_episode
+
+    sc = uavopt.load_scenario("calibrated-v1")
+    rng = np.random.default_rng(3)
+    state = uavopt.reset(sc, rng)
+    for _ in range(40):
+        dec = policies.kmeans_high(sc, state)
+        low = policies.kmeans_hover(sc, state)
+        np.testing.assert_array_equal(dec.offload, low.offload)
+        state, _m = uavopt.step(sc, state, dec, rng)
+    np.testing.assert_allclose(state.uav_pos[:, 2], sc.z_max)
+    ep = run_episode(sc, policies.kmeans_hover, 0, horizon=40, record=True)
+    up, mt = ep.uav_path[1:].copy(), ep.mt_path[1:]
+    low = channel_state(sc, up, mt)
+    up[..., 2] = sc.z_max
+    high = channel_state(sc, up, mt)
+    assert (high.plos > low.plos).all()
+    assert np.median(high.sinr[high.cover]) > np.median(low.sinr[low.cover])

@@ -325,6 +325,29 @@ def test_local_score_makes_serving_the_default_and_the_prior_pulls_to_kmeans_fli
     assert loss[1].item() == pytest.approx(1.0)  # tanh(0) = 0: (0 - (-1))² on the altitude
 
 
+def test_prior_altitude_sets_or_drops_the_priors_altitude_entry():
+    """uavopt-v6 pulls the horizontal offset only: moving the altitude entry leaves its
+    prior loss unchanged, while v5's pull to z_min (-1) grows with it."""
+    from rl.nets import flight_prior_loss
+
+    v5 = get_config("han-matd3", "uavopt-v5")
+    v6 = get_config("han-matd3", "uavopt-v6")
+    assert v5.prior_altitude == -1.0 and v6.prior_altitude is None
+    assert dataclasses.replace(v6, prior_altitude=-1.0, preset="uavopt-v5") == v5
+    pre = torch.randn(4, SC.n_uav, 3)
+    up = pre.clone()
+    up[..., 2] += 1.0
+    torch.testing.assert_close(flight_prior_loss(v6, up), flight_prior_loss(v6, pre))
+    assert (flight_prior_loss(v5, up) != flight_prior_loss(v5, pre)).all()
+    expect = torch.tanh(pre[..., :2]).pow(2).sum(-1).mean(-1)
+    torch.testing.assert_close(flight_prior_loss(v6, pre), expect)
+    mid = get_config("han-matd3", "uavopt-v5", prior_altitude=0.0)
+    expect = (torch.tanh(pre).pow(2)).sum(-1).mean(-1)
+    torch.testing.assert_close(flight_prior_loss(mid, pre), expect)
+    with pytest.raises(ConfigError, match="prior_altitude must lie in"):
+        get_config("han-matd3", "uavopt-v5", prior_altitude=1.5)
+
+
 def test_the_taught_slot_hybrid_runs_under_the_prior_presets_where_the_taught_one_cannot():
     with pytest.raises(ConfigError, match="flight_prior"):
         get_config("taught-han-matd3", "uavopt-v5")

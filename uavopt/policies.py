@@ -25,6 +25,7 @@ __all__ = [
     "greedy",
     "hover",
     "kmeans_centroids",
+    "kmeans_high",
     "kmeans_hover",
     "learned_policy_names",
     "load_learned_policy",
@@ -160,11 +161,24 @@ def kmeans_hover(sc: Scenario, state: State, altitude: float | None = None) -> D
     return _decision(sc, best_sinr_offload(sc, state), flight)
 
 
+def kmeans_high(sc: Scenario, state: State) -> Decision:
+    """:func:`kmeans_hover` at ``z_max`` instead of ``z_min``.
+
+    Under SPEC §3's channel the LoS probability rises with the elevation angle faster
+    than the path loss grows with the distance, at UAV-MT ranges like calibrated-v1's.
+    There, hovering at 120 m instead of 60 m raises the median uplink SINR by about
+    3.6 dB and the episode's similarity by about 0.007 (RESULTS.md §12). It is a
+    stronger reference than :func:`kmeans_hover` for any flight learner.
+    """
+    return kmeans_hover(sc, state, altitude=sc.z_max)
+
+
 #: Heuristic policies by name (the CLI's ``--policy``).
 POLICIES: dict[str, Policy] = {
     "all-local": all_local,
     "greedy": greedy,
     "kmeans": kmeans_hover,
+    "kmeans-high": kmeans_high,
 }
 
 
