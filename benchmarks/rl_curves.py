@@ -191,10 +191,11 @@ def references(folder: str | None, seeds: list[int]) -> dict[str, dict[str, floa
     if folder is None:
         return out
     for path in sorted(Path(folder).glob(f"{SCENARIO}_*.csv")):
-        rows = [r for r in read_numbers(path) if int(r["seed"]) in seeds]
-        if sorted(int(r["seed"]) for r in rows) == sorted(seeds):
-            with open(path) as f:  # the text columns: read_numbers keeps numbers only
-                first = next(csv.DictReader(f))
+        with open(path) as f:
+            text = [r for r in csv.DictReader(f) if int(r["seed"]) in seeds]
+        rows = [{c: float(r[c]) if r[c] else float("nan") for c in TEST_COLS} for r in text]
+        if sorted(int(r["seed"]) for r in text) == sorted(seeds):
+            first = text[0]
             name = first.get("method") or first.get("policy") or path.stem
             if first.get("completion"):  # solve_slot's completion of the method's flight
                 name = f"{name}, {first['completion']} completion"
