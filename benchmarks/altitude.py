@@ -5,6 +5,11 @@ own path lifted to each z (LoS probability, median uplink SINR, best-link simila
 
     python benchmarks/altitude.py --z 60,90,120 --seeds 1000-1002 --completion greedy
     python benchmarks/altitude.py --z 60,120 --seeds 0-4 --completion exact
+    python benchmarks/altitude.py --seeds 0,3 --completion none --policies han-matd3-calibrated-v1
+
+``--policies`` (learned policies, shipped names or ``best.pt`` paths): the altitudes
+each flies on the seeds, after the first 20 slots (the climb or descent from the
+initial positions).
 
 The Σ C column is the episode's Σ C(t); the share of it that each term carries is
 printed beside the z_min row's difference (latency a·L, energy b·E, similarity c·δ,
@@ -50,6 +55,7 @@ def main() -> None:
     p.add_argument("--seeds", default="1000-1002")
     p.add_argument("--completion", default="greedy", choices=("greedy", "exact", "none"),
                    help="none: the heuristic's own decisions only")  # fmt: skip
+    p.add_argument("--policies", default="", help="learned policies whose altitudes to print")
     args = p.parse_args()
     sc = uavopt.load_scenario(args.scenario)
     seeds = parse_seeds(args.seeds)
@@ -99,6 +105,23 @@ def main() -> None:
         best = np.where(ch.cover, abg_similarity(sc, ch.sinr), 0.0).max(axis=-2).mean()
         sinr_db = 10 * np.log10(np.median(ch.sinr[ch.cover]))
         print(f"| {z:g} | {ch.plos.mean():.3f} | {sinr_db:.2f} | {best:.4f} |")
+    names = [n for n in args.policies.split(",") if n]
+    if names:
+        import torch
+
+        from rl.policy import load_policy
+
+        torch.set_num_threads(1)
+        print("\n| policy | seed | return | altitude after slot 20: mean, min, max [m] |")
+        print("|---|---|---|---|")
+    for name in names:
+        pol = load_policy(name)
+        for s in seeds:
+            pol.reset()
+            run = run_episode(sc, pol, s, record=True)
+            z = run.uav_path[21:, :, 2]
+            print(f"| {name} | {s} | {run.summary['return']:.2f} | "
+                  f"{z.mean():.1f}, {z.min():.1f}, {z.max():.1f} |")  # fmt: skip
 
 
 if __name__ == "__main__":
