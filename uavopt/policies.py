@@ -150,7 +150,8 @@ def kmeans_hover(sc: Scenario, state: State, altitude: float | None = None) -> D
     Centroids come from Lloyd's k-means of the current MT positions initialised at
     the UAVs' own (x, y), so centroid n belongs to UAV n and the policy needs no
     memory; as MTs move slowly the centroids barely drift and the UAVs hover.
-    ``altitude`` defaults to ``z_min`` (the shortest links).
+    ``altitude`` defaults to ``z_min`` (the shortest links), which is not the best
+    altitude on calibrated-v1: see :func:`kmeans_high`.
     """
     z = sc.z_min if altitude is None else altitude
     if not sc.z_min <= z <= sc.z_max:
@@ -166,8 +167,9 @@ def kmeans_high(sc: Scenario, state: State) -> Decision:
 
     Under SPEC §3's channel the LoS probability rises with the elevation angle faster
     than the path loss grows with the distance, at UAV-MT ranges like calibrated-v1's.
-    There, hovering at 120 m instead of 60 m raises the median uplink SINR by about
-    3.6 dB and the episode's similarity by about 0.007 (RESULTS.md §12). It is a
+    There, hovering at 120 m instead of 60 m raises the median uplink SINR along the
+    heuristic's path by 1.6-3.6 dB (seeds 1000 and 0) and the episode's similarity by
+    about 0.007 (RESULTS.md §12). It is a
     stronger reference than :func:`kmeans_hover` for any flight learner.
     """
     return kmeans_hover(sc, state, altitude=sc.z_max)
