@@ -39,9 +39,8 @@ COLS = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violatio
 
 
 def kmeans_target(sc: uavopt.Scenario, z: float, _t: int, state: uavopt.State) -> np.ndarray:
-    """k-means hover's target, the UAV's k-means centroid, at altitude ``z`` [m]."""
-    cent = uavopt.policies.kmeans_centroids(state.mt_pos[..., :2], state.uav_pos[..., :2])
-    return np.concatenate([cent, np.full((sc.n_uav, 1), z)], axis=-1)
+    """k-means hover's target at altitude ``z`` [m], as ``complete``'s ``targets``."""
+    return uavopt.policies.kmeans_target(sc, state, z)
 
 
 def mean_row(rows: list[dict[str, float]]) -> dict[str, float]:

@@ -116,8 +116,7 @@ def main() -> None:
         return
     env.load_state_dict(saved)
     # the k-means targets (centroids at z_min) and their mirror images through each UAV
-    cent = uavopt.policies.kmeans_centroids(env.state.mt_pos[..., :2], env.state.uav_pos[..., :2])
-    toward = np.concatenate([cent, np.full((*cent.shape[:-1], 1), sc.z_min)], axis=-1)
+    toward = uavopt.policies.kmeans_target(sc, env.state)
     q = env.state.uav_pos
     away = np.clip(2 * q - toward, [0, 0, sc.z_min], [sc.area_side, sc.area_side, sc.z_max])
     away[..., 2] = sc.z_min  # same altitude: only the direction differs

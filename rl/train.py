@@ -76,9 +76,7 @@ __all__ = [
 def kmeans_demo(sc: Scenario, state: Any) -> tuple[Any, np.ndarray]:
     """The k-means hover heuristic's decision and its flight target (the centroid at
     z_min, which the heuristic flies straight to at min(v_max, distance / dt))."""
-    cent = policies.kmeans_centroids(state.mt_pos[..., :2], state.uav_pos[..., :2])
-    target = np.concatenate([cent, np.full((*cent.shape[:-1], 1), sc.z_min)], axis=-1)
-    return policies.kmeans_hover(sc, state), target
+    return policies.kmeans_hover(sc, state), policies.kmeans_target(sc, state)
 
 
 #: The demonstrators of ``AlgoConfig.demo``: ``demo(sc, state) -> (Decision, flight

@@ -6,13 +6,12 @@
 Runs the heuristics (all-local, greedy, k-means hover at z_min and at z_max), per-slot
 NSGA-II, MPC, the clairvoyant planner, the shipped learned policies and the certified
 horizon lower bound (:func:`solvers.horizon_lower_bound`) on the same seeds, and prints
-one row per
-policy: mean ± 95 % confidence half-width (Student t over seeds) of the return, Σ C(t),
-latency, energy, δ, sem_ok, violations, the gap to the bound ((Σ C − bound) / |Σ C|,
-certified) and the wall time. The planner and MPC are references (achieved costs),
-the bound the only certified number. Writes ``<scenario>_compare_<id>.csv`` (one row
-per policy and seed), ``..._summary.csv`` and ``..._compare.png``; finished
-episodes are kept and reused by the same command.
+one row per policy: mean ± 95 % confidence half-width (Student t over seeds) of the
+return, Σ C(t), latency, energy, δ, sem_ok, violations, the gap to the bound ((Σ C −
+bound) / |Σ C|, certified) and the wall time. The planner and MPC are references
+(achieved costs), the bound the only certified number. Writes
+``<scenario>_compare_<id>.csv`` (one row per policy and seed), ``..._summary.csv`` and
+``..._compare.png``; finished episodes are kept and reused by the same command.
 """
 
 import argparse

@@ -27,6 +27,7 @@ __all__ = [
     "kmeans_centroids",
     "kmeans_high",
     "kmeans_hover",
+    "kmeans_target",
     "learned_policy_names",
     "load_learned_policy",
     "nearest_centre",
@@ -153,13 +154,23 @@ def kmeans_hover(sc: Scenario, state: State, altitude: float | None = None) -> D
     ``altitude`` defaults to ``z_min`` (the shortest links), which is not the best
     altitude on calibrated-v1: see :func:`kmeans_high`.
     """
+    flight = fly_towards(sc, state.uav_pos, kmeans_target(sc, state, altitude))
+    return _decision(sc, best_sinr_offload(sc, state), flight)
+
+
+def kmeans_target(sc: Scenario, state: State, altitude: float | None = None) -> np.ndarray:
+    """``(..., N, 3)`` [m] k-means hover's flight target: UAV n's k-means centroid of
+    the MTs (:func:`kmeans_centroids` from the UAVs' (x, y)) at ``altitude``, default
+    ``z_min``.
+
+    Raises:
+        ValueError: ``altitude`` outside [z_min, z_max].
+    """
     z = sc.z_min if altitude is None else altitude
     if not sc.z_min <= z <= sc.z_max:
         raise ValueError(f"altitude must lie in [z_min, z_max] = [{sc.z_min}, {sc.z_max}]")
     cent = kmeans_centroids(state.mt_pos[..., :2], state.uav_pos[..., :2])
-    target = np.concatenate([cent, np.full((*cent.shape[:-1], 1), z)], axis=-1)
-    flight = fly_towards(sc, state.uav_pos, target)
-    return _decision(sc, best_sinr_offload(sc, state), flight)
+    return np.concatenate([cent, np.full((*cent.shape[:-1], 1), z)], axis=-1)
 
 
 def kmeans_high(sc: Scenario, state: State) -> Decision:
@@ -169,8 +180,8 @@ def kmeans_high(sc: Scenario, state: State) -> Decision:
     than the path loss grows with the distance, at UAV-MT ranges like calibrated-v1's.
     There, hovering at 120 m instead of 60 m raises the median uplink SINR along the
     heuristic's path by 1.6-3.6 dB (seeds 1000 and 0) and the episode's similarity by
-    about 0.007 (RESULTS.md §12). It is a
-    stronger reference than :func:`kmeans_hover` for any flight learner.
+    about 0.007 (RESULTS.md §12). It is a stronger reference than :func:`kmeans_hover`
+    for any flight learner.
     """
     return kmeans_hover(sc, state, altitude=sc.z_max)
 
