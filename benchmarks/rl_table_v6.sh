@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The uavopt-v6 comparison table of RESULTS.md §12 (issue 13): every registered
+# algorithm x 5 training seeds, 60 000 transitions each, tested on seeds 0-4.
+#
+#   bash benchmarks/rl_table_v6.sh            # one worker; start a second one
+#                                             # 15 s later to use both cores
+#
+# Runs train into runs/cmp60k (checkpoints; lost with a fresh checkout) and each
+# finished run's CSVs and curve are copied to benchmarks/rl_outputs/cmp60k, which
+# is committed: runs found there are skipped, so a fresh checkout resumes the rest.
+# RUNS= and DONE= move those two folders (e.g. when the script runs from a frozen
+# worktree: DONE=/work/main/benchmarks/rl_outputs/cmp60k).
+# Two workers split the list by run-folder locks (benchmarks/rl_curves.py).
+# Order: the seeds that complete the comparisons of record first.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
+RUNS=${RUNS:-runs/cmp60k}
+DONE=${DONE:-benchmarks/rl_outputs/cmp60k}
+run() {  # ALGOS SEEDS
+  python benchmarks/rl_curves.py run --steps 60000 --eval-every 10000 \
+    --preset uavopt-v6 --algos "$1" --seeds "$2" --test-seeds 0-4 \
+    --out "$RUNS" --done "$DONE"
+}
+run han-matd3 0-4
+run matd3,slot-han-matd3 0-2
+run maddpg,masac,han-matd3-no-het,han-matd3-no-fusion,hybrid-han-matd3 0-2
+run taught-han-matd3,taught-slot-han-matd3 0-2
+run matd3,slot-han-matd3,maddpg,masac,han-matd3-no-het,han-matd3-no-fusion,hybrid-han-matd3,taught-han-matd3,taught-slot-han-matd3 3-4
