@@ -27,4 +27,5 @@ run() {  # ALGOS SEEDS
 }
 run han-matd3 0-4
 run matd3,slot-han-matd3,maddpg,masac,han-matd3-no-het,han-matd3-no-fusion,hybrid-han-matd3 0-4
-run taught-han-matd3,taught-slot-han-matd3 0-4
+# taught-han-matd3 has no v6 form (its centroid flight contradicts the flight prior)
+run taught-slot-han-matd3 0-4

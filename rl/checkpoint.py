@@ -38,6 +38,11 @@ def run_identity(cfg: AlgoConfig, sc: Scenario, seed: int, tcfg: TrainConfig) ->
     }
     if tcfg.randomize is None:  # as before the field existed: older checkpoints resume
         del identity["train"]["randomize"]
+    if cfg.demo is None:
+        # the demonstrator's altitude acts only with demonstrations: a v6 run started
+        # before uavopt-v6 set it (to 1) resumes, and a run without demo does not
+        # depend on it
+        del identity["algo"]["demo_altitude"]
     return json.loads(json.dumps(identity))
 
 

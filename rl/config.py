@@ -117,6 +117,12 @@ class AlgoConfig:
             variant's demonstrations, from :func:`uavopt.policies.kmeans_hover`
             (flight and offloading; with ``allocation = "kkt"`` the shares of the
             executed demonstration are the exact KKT allocation).
+        demo_altitude: the demonstrator's hover altitude in [-1, 1] (-1: z_min, as
+            :func:`uavopt.policies.kmeans_hover`; 1: z_max, as
+            :func:`uavopt.policies.kmeans_high`; linear between). -1 up to
+            ``uavopt-v5``, whose flight prior holds the altitude at z_min too; 1 from
+            ``uavopt-v6``, whose learners are left to find the altitude and find
+            z_max (RESULTS.md §12), where a z_min demonstration would pull them down.
         demo_steps: transitions at the start during which every transition is
             labelled with the demonstrator's action at its state (DAgger-style: the
             learner's own states too, against the covariate shift of cloning) and a
@@ -254,6 +260,7 @@ class AlgoConfig:
     keep_bias: float = 0.0
     share_scale: float = 4.0
     demo: str | None = None
+    demo_altitude: float = -1.0
     demo_steps: int = 0
     demo_fraction: float = 0.5
     bc_weight: float = 0.0
@@ -308,6 +315,8 @@ class AlgoConfig:
             raise ConfigError(
                 f"prior_altitude must lie in [-1, 1] or be None, got {self.prior_altitude!r}"
             )
+        if not -1.0 <= self.demo_altitude <= 1.0:
+            raise ConfigError(f"demo_altitude must lie in [-1, 1], got {self.demo_altitude!r}")
         if not 0 < self.demo_fraction <= 1:
             raise ConfigError(f"demo_fraction must lie in (0, 1], got {self.demo_fraction!r}")
         if self.demo is None and (self.demo_steps or self.bc_weight or self.bc_pretrain):
@@ -474,9 +483,11 @@ PRESETS["uavopt-v5"] = {
 }
 # uavopt-v5 with the altitude out of the flight prior: the k-means prior pulls the
 # horizontal offset only; v5's pull to z_min held the altitude action saturated
-# (RESULTS.md §12)
+# (RESULTS.md §12). The solver-taught variants' demonstrator hovers at z_max
+# (kmeans-high), where the v6 learners go (demo_altitude only acts with demo set;
+# added before any taught v6 run)
 PRESETS["uavopt-v6"] = {
-    "algo": {**PRESETS["uavopt-v5"]["algo"], "prior_altitude": None},
+    "algo": {**PRESETS["uavopt-v5"]["algo"], "prior_altitude": None, "demo_altitude": 1.0},
     "train": dict(PRESETS["uavopt-v5"]["train"]),
 }
 DEFAULT_PRESET = "uavopt-v1"

@@ -65,6 +65,7 @@ __all__ = [
     "Trainer",
     "as_tensors",
     "buffer_fields",
+    "demo_altitude",
     "dims_of",
     "kmeans_demo",
     "make_env",
@@ -73,14 +74,23 @@ __all__ = [
 ]
 
 
-def kmeans_demo(sc: Scenario, state: Any) -> tuple[Any, np.ndarray]:
+def kmeans_demo(sc: Scenario, state: Any, altitude: float | None = None) -> tuple[Any, np.ndarray]:
     """The k-means hover heuristic's decision and its flight target (the centroid at
-    z_min, which the heuristic flies straight to at min(v_max, distance / dt))."""
-    return policies.kmeans_hover(sc, state), policies.kmeans_target(sc, state)
+    ``altitude`` [m], default z_min, which the heuristic flies straight to at
+    min(v_max, distance / dt))."""
+    return (
+        policies.kmeans_hover(sc, state, altitude),
+        policies.kmeans_target(sc, state, altitude),
+    )
 
 
-#: The demonstrators of ``AlgoConfig.demo``: ``demo(sc, state) -> (Decision, flight
-#: target (..., N, 3) [m] or None)``.
+def demo_altitude(sc: Scenario, cfg: AlgoConfig) -> float:
+    """``AlgoConfig.demo_altitude`` in metres: -1 is z_min, 1 is z_max, linear between."""
+    return sc.z_min + (cfg.demo_altitude + 1.0) / 2.0 * (sc.z_max - sc.z_min)
+
+
+#: The demonstrators of ``AlgoConfig.demo``: ``demo(sc, state, altitude [m]) ->
+#: (Decision, flight target (..., N, 3) [m] or None)``.
 DEMONSTRATORS = {"kmeans": kmeans_demo}
 
 
@@ -420,7 +430,8 @@ class Trainer:
         if labelled:
             # the demonstrator's action at every environment's state (DAgger labels:
             # the learner's own states too); the first demo_rows environments execute it
-            decision, target = DEMONSTRATORS[cfg.demo](self.env.scenario_of(), self.env.state)
+            sc = self.env.scenario_of()
+            decision, target = DEMONSTRATORS[cfg.demo](sc, self.env.state, demo_altitude(sc, cfg))
             expert = self.env.encode(decision, target)[..., : self.dims.act_dim]
             expert = torch.as_tensor(expert, dtype=action.dtype, device=self.device)
             action[: self.demo_rows] = expert[: self.demo_rows]

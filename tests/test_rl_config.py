@@ -28,7 +28,7 @@ from rl.nets import (
     warmup_actions,
 )
 from rl.train import dims_of, train
-from tests.rl_common import NAMES, SC, TC, inputs, random_batch, tiny
+from tests.rl_common import NAMES, SC, TC, TINY, inputs, random_batch, tiny
 from uavopt.channel import channel_state
 from uavopt.env.actions import decode_actions
 
@@ -193,6 +193,40 @@ def test_taught_learner_stores_flagged_demonstrations_and_decays_bc(tmp_path):
         get_config("matd3", bc_weight=1.0)
 
 
+def test_demo_altitude_moves_the_demonstration_to_z_max_under_v6(tmp_path):
+    """uavopt-v6's taught variants are shown kmeans-high (z_max), v5's kmeans (z_min):
+    the labels the trainer stores are the encoding of that demonstrator's decision."""
+    from rl.train import Trainer, demo_altitude, kmeans_demo
+
+    v5 = get_config("taught-slot-han-matd3", "uavopt-v5")
+    v6 = get_config("taught-slot-han-matd3", "uavopt-v6")
+    assert (v5.demo_altitude, v6.demo_altitude) == (-1.0, 1.0)
+    assert (demo_altitude(SC, v5), demo_altitude(SC, v6)) == (SC.z_min, SC.z_max)
+    assert demo_altitude(SC, dataclasses.replace(v6, demo_altitude=0.0)) == pytest.approx(
+        (SC.z_min + SC.z_max) / 2
+    )
+    st = uavopt.reset(SC, np.random.default_rng(3), (2,))
+    high, target = kmeans_demo(SC, st, SC.z_max)
+    np.testing.assert_array_equal(target[..., 2], SC.z_max)
+    from uavopt.policies import kmeans_high
+
+    ref = kmeans_high(SC, st)
+    for f in ("offload", "speed", "heading", "pitch"):
+        np.testing.assert_array_equal(getattr(high, f), getattr(ref, f))
+    low = kmeans_demo(SC, st)[0]
+    assert (high.pitch > low.pitch).all()  # climbs towards z_max, not down to z_min
+    cfg = dataclasses.replace(v6, **TINY, demo_steps=8)
+    tr = Trainer(cfg, SC, 0, TC, tmp_path / "run")
+    tr.start(resume=False)
+    _, expert, labelled = tr.act()
+    assert labelled
+    d, tgt = kmeans_demo(SC, tr.env.state, SC.z_max)
+    want = tr.env.encode(d, tgt)[..., : tr.dims.act_dim]
+    np.testing.assert_allclose(expert.numpy(), want, rtol=1e-6, atol=1e-6)
+    with pytest.raises(ConfigError, match="demo_altitude must lie in"):
+        get_config("taught-han-matd3", demo_altitude=2.0)
+
+
 def test_bad_config_values_name_the_key():
     with pytest.raises(ConfigError, match="gamma"):
         get_config("han-matd3", gamma=1.5)
@@ -333,7 +367,8 @@ def test_prior_altitude_sets_or_drops_the_priors_altitude_entry():
     v5 = get_config("han-matd3", "uavopt-v5")
     v6 = get_config("han-matd3", "uavopt-v6")
     assert v5.prior_altitude == -1.0 and v6.prior_altitude is None
-    assert dataclasses.replace(v6, prior_altitude=-1.0, preset="uavopt-v5") == v5
+    back = dataclasses.replace(v6, prior_altitude=-1.0, demo_altitude=-1.0, preset="uavopt-v5")
+    assert back == v5
     pre = torch.randn(4, SC.n_uav, 3)
     up = pre.clone()
     up[..., 2] += 1.0

@@ -12,6 +12,7 @@ import torch
 import uavopt
 from rl.config import (
     ConfigError,
+    get_config,
 )
 from rl.han import (
     global_neighbourhood,
@@ -417,6 +418,19 @@ def test_a_checkpoint_older_than_a_field_resumes_under_its_default(tmp_path):
     torch.save(s, ckpt)
     with pytest.raises(ValueError, match="another run"):
         train(dataclasses.replace(cfg, n_step=2), SC, 5, tc, tmp_path / "a", progress=False)
+
+
+def test_demo_altitude_is_in_a_runs_identity_only_with_demonstrations():
+    """A run without demonstrations resumes whatever demo_altitude says (v6 runs
+    started before uavopt-v6 set it); a taught run does not."""
+    from rl.checkpoint import run_identity
+
+    pure = get_config("han-matd3", "uavopt-v6")
+    other = dataclasses.replace(pure, demo_altitude=-1.0)
+    assert run_identity(pure, SC, 0, TC) == run_identity(other, SC, 0, TC)
+    taught = get_config("taught-slot-han-matd3", "uavopt-v6")
+    low = dataclasses.replace(taught, demo_altitude=-1.0)
+    assert run_identity(taught, SC, 0, TC) != run_identity(low, SC, 0, TC)
 
 
 @pytest.mark.parametrize("local_score", [0.0, -1.0])
