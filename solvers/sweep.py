@@ -13,6 +13,11 @@ this machine; 1 runs in this process) and ``"ray"`` (tasks on a Ray cluster,
 ``address`` or a local instance started for the sweep; the ``sweep`` extra,
 ``pip install -e ".[sweep]"``). Rows are written by the calling process only.
 
+Each local worker process runs with one BLAS/OpenMP thread (``OMP_NUM_THREADS``,
+``OPENBLAS_NUM_THREADS``, ``MKL_NUM_THREADS`` = ``threads_per_worker``, unless set
+already): ``workers`` processes each with as many threads as cores oversubscribe the
+machine (Ray sets ``OMP_NUM_THREADS`` to a task's CPUs itself).
+
 Learned policies are trained for one (N, M), or for every M up to a largest one
 (trained on randomised scenarios, ``uavopt train --randomize``); a point outside what
 a policy was trained for is skipped for it (the skip is reported, never silent). A
@@ -23,8 +28,10 @@ method. A job's file name includes the policy's fingerprint (a digest of its
 weights), so a retrained policy file is run again, never read from an older result.
 """
 
+import contextlib
 import json
-from collections.abc import Callable, Iterable
+import os
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -181,6 +188,30 @@ def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
     return jobs, notes
 
 
+#: the thread-count variables :func:`worker_threads` sets for the worker processes
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def worker_threads(threads: int | None) -> Iterator[None]:
+    """While open, :data:`THREAD_VARS` say ``threads`` where they are unset, so that
+    processes spawned meanwhile start with that many BLAS/OpenMP threads (the
+    variables are read when numpy and torch load); restored on exit. ``None``
+    changes nothing."""
+    if threads is None:
+        yield
+        return
+    if threads < 1:
+        raise ValueError(f"threads_per_worker must be >= 1 or None, got {threads}")
+    added = [k for k in THREAD_VARS if k not in os.environ]
+    os.environ.update({k: str(threads) for k in added})
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
 def _run_job(sc: uavopt.Scenario, method: str, seed: int, horizon: int, options: dict) -> dict:
     """The job function every backend runs (module level: picklable)."""
     return episode_summary(sc, method, seed, horizon, options)
@@ -204,6 +235,7 @@ def run_sweep(
     workers: int = 1,
     address: str | None = None,
     progress: Callable[[Job, dict[str, Any]], None] | None = None,
+    threads_per_worker: int | None = 1,
 ) -> tuple[list[dict[str, Any]], list[str]]:
     """Run every job of ``spec`` not finished yet under ``out``; returns every job's
     row (finished before or now, in job order) and the skip notes.
@@ -215,6 +247,9 @@ def run_sweep(
             Ray instance started when ``address`` is None.
         address: a running Ray cluster's address (``ray.init(address=...)``).
         progress: called in this process after each job that ran now.
+        threads_per_worker: BLAS/OpenMP threads of each local worker process
+            (:func:`worker_threads`; where the variables are unset); ``None`` leaves
+            them to the libraries (as many as cores, each).
 
     Raises:
         ValueError: an unknown backend or workers < 1; ImportError (with the pip
@@ -244,8 +279,10 @@ def run_sweep(
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        # spawn: the workers start clean (no forked torch or thread-pool state)
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        # spawn: the workers start clean (no forked torch or thread-pool state), and
+        # are spawned at submit, while the thread variables say threads_per_worker
+        ctx = mp.get_context("spawn")
+        with worker_threads(threads_per_worker), ProcessPoolExecutor(workers, ctx) as pool:
             futures = {pool.submit(_run_job, *a): job for job, a in zip(todo, args, strict=True)}
             for fut in as_completed(futures):
                 finish(futures[fut], fut.result())

@@ -230,3 +230,25 @@ def test_solvers_reach_learned_policies_through_uavopt_alone():
     pol.check(SC)
     with pytest.raises(FileNotFoundError, match="no policy"):
         uavopt.policies.load_learned_policy("no-such-policy")
+
+
+def test_local_workers_start_with_one_blas_thread_unless_the_user_set_it(monkeypatch):
+    """Workers spawned under worker_threads see the thread variables; a value the user
+    set is kept, and the parent's environment is restored afterwards."""
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from solvers.sweep import THREAD_VARS, worker_threads
+
+    for k in THREAD_VARS:
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")
+    with worker_threads(1), ProcessPoolExecutor(1, mp.get_context("spawn")) as pool:
+        seen = [pool.submit(os.getenv, k).result() for k in THREAD_VARS]
+    assert seen == ["1", "1", "3"]
+    assert "OMP_NUM_THREADS" not in os.environ and os.environ["MKL_NUM_THREADS"] == "3"
+    with worker_threads(None):
+        assert "OMP_NUM_THREADS" not in os.environ
+    with pytest.raises(ValueError, match="threads_per_worker"), worker_threads(0):
+        pass
