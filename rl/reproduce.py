@@ -23,8 +23,8 @@ One call writes, under one folder:
 Profiles: ``quick`` (minutes: 30 slots, 2 seeds, three points per parameter, the
 heuristics and the learned policies) and ``full`` (hours: the scenario's horizon, 5
 seeds, five points per parameter, MPC and NSGA-II as well). The learned policies are
-``han-matd3-calibrated-v1``, trained for M = 10 (skipped at other M, the skip
-reported), and ``han-matd3-randomized-v1``, trained on randomised scenarios covering
+``han-matd3-calibrated-v2`` (``uavopt-v6``), trained for M = 10 (skipped at other M,
+the skip reported), and ``han-matd3-randomized-v1``, trained on randomised scenarios covering
 every point (``uavopt train --randomize``).
 """
 
@@ -44,7 +44,7 @@ from uavopt.io import atomic_write_text, read_json, write_csv
 __all__ = ["PROFILES", "Profile", "attention_figure", "convergence_figure", "reproduce"]
 
 #: The shipped learned policy the attention figure uses (trained for M = 10).
-POLICY = "han-matd3-calibrated-v1"
+POLICY = "han-matd3-calibrated-v2"
 #: The shipped policy trained on randomised scenarios (M 6-14, the UAV bandwidth and
 #: CPU, δ_th drawn per episode): the learned curve at every point of the sweeps.
 RANDOMIZED = "han-matd3-randomized-v1"
@@ -71,13 +71,14 @@ PROFILES = {
     "quick": Profile(
         horizon=30,
         seeds=(0, 1),
-        methods=("all-local", "greedy", "kmeans", POLICY, RANDOMIZED),
+        methods=("all-local", "greedy", "kmeans", "kmeans-high", POLICY, RANDOMIZED),
         sweeps={"n_mt": (6, 10, 14), "bw_uav": (1e7, 2e7, 4e7), "f_uav": (2.5e9, 5e9, 1e10)},
     ),
     "full": Profile(
         horizon=None,
         seeds=(0, 1, 2, 3, 4),
-        methods=("all-local", "greedy", "kmeans", "nsga2", "mpc", POLICY, RANDOMIZED),
+        methods=("all-local", "greedy", "kmeans", "kmeans-high", "nsga2", "mpc", POLICY,
+                 RANDOMIZED),
         sweeps={
             "n_mt": (6, 8, 10, 12, 14),
             "bw_uav": (5e6, 1e7, 2e7, 3e7, 4e7),
@@ -210,7 +211,7 @@ def reproduce(
     profile: Profile,
     out: Path,
     rl_outputs: Path,
-    preset: str = "uavopt-v5",
+    preset: str = "uavopt-v6",
     backend: str = "local",
     workers: int = 2,
     address: str | None = None,

@@ -61,10 +61,10 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--quick", action="store_true", help="minutes: 30 slots, seeds 0-1")
     p.add_argument("--full", action="store_true", help="hours, resumable: T slots, seeds 0-4")
-    p.add_argument("--rl-outputs", default="benchmarks/rl_outputs/cmp60k",
+    p.add_argument("--rl-outputs", default="benchmarks/rl_outputs/cmp20k",
                    help="committed training outputs of benchmarks/rl_curves.py "
-                   "(default benchmarks/rl_outputs/cmp60k)")  # fmt: skip
-    p.add_argument("--preset", default="uavopt-v5", help="the training preset of the curves")
+                   "(default benchmarks/rl_outputs/cmp20k)")  # fmt: skip
+    p.add_argument("--preset", default="uavopt-v6", help="the training preset of the curves")
     from solvers.sweep import BACKENDS
 
     p.add_argument("--backend", choices=BACKENDS, default="local",
