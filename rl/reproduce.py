@@ -77,8 +77,16 @@ PROFILES = {
     "full": Profile(
         horizon=None,
         seeds=(0, 1, 2, 3, 4),
-        methods=("all-local", "greedy", "kmeans", "kmeans-high", "nsga2", "mpc", POLICY,
-                 RANDOMIZED),
+        methods=(
+            "all-local",
+            "greedy",
+            "kmeans",
+            "kmeans-high",
+            "nsga2",
+            "mpc",
+            POLICY,
+            RANDOMIZED,
+        ),
         sweeps={
             "n_mt": (6, 8, 10, 12, 14),
             "bw_uav": (5e6, 1e7, 2e7, 3e7, 4e7),

@@ -13,7 +13,7 @@ from typing import Any
 import uavopt
 from uavopt.rollout import run_episode, summarize
 
-__all__ = ["METHODS", "SUMMARY_COLUMNS", "episode_summary", "solve_episode"]
+__all__ = ["COMPLETED_FLIGHTS", "METHODS", "SUMMARY_COLUMNS", "episode_summary", "solve_episode"]
 
 #: ``--method`` choices and what each is.
 METHODS = {
@@ -26,6 +26,14 @@ METHODS = {
     "tasks), completed slot by slot with solve_slot",
     "kmeans-completed": "k-means hover's flight, completed slot by slot with solve_slot "
     "like mpc (--completion): the per-slot decisions without any planning",
+    "kmeans-high-completed": "kmeans-high's flight (k-means hover at z_max), completed "
+    "slot by slot with solve_slot like kmeans-completed",
+}
+
+#: the heuristic whose recorded path each ``*-completed`` method completes
+COMPLETED_FLIGHTS = {
+    "kmeans-completed": uavopt.policies.kmeans_hover,
+    "kmeans-high-completed": uavopt.policies.kmeans_high,
 }
 
 
@@ -111,10 +119,11 @@ def solve_episode(
             candidates=json.dumps(res.candidates, sort_keys=True),
         )
         slots, uav, mt, planned = res.slots, res.uav_path, res.mt_path, res.planned_path
-    elif method == "kmeans-completed":
+    elif method in COMPLETED_FLIGHTS:
         from .planner import complete_path
 
-        path = run_episode(sc, uavopt.policies.kmeans_hover, seed, horizon, record=True).uav_path
+        flight = COMPLETED_FLIGHTS[method]
+        path = run_episode(sc, flight, seed, horizon, record=True).uav_path
         metrics, slots, uav, mt, spent = complete_path(
             sc, seed, path, horizon, options["planner"], progress
         )

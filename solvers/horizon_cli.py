@@ -93,7 +93,7 @@ def _cmd(args: argparse.Namespace) -> None:
     seeds, horizon = episodes_from_args(args, sc)
     options = _options(args)
     relevant = {"nsga2": ["nsga2"], "planner": ["planner"], "mpc": ["planner"],
-                "kmeans-completed": ["planner"]}  # fmt: skip
+                "kmeans-completed": ["planner"], "kmeans-high-completed": ["planner"]}  # fmt: skip
     used = {k: asdict(options[k]) for k in relevant.get(args.method, [])}
     # the key covers the scenario, method, horizon, the method's options and the
     # package version (a new version recomputes rather than reuse older results)

@@ -131,7 +131,8 @@ def source_of(method: str, param: str, value: Any) -> str:
 
 #: the solver options each method reads (the rest leave its rows alone)
 OPTIONS_READ = {"nsga2": ("nsga2",), "mpc": ("planner",), "planner": ("planner",),
-                "kmeans-completed": ("planner",)}  # fmt: skip
+                "kmeans-completed": ("planner",),
+                "kmeans-high-completed": ("planner",)}  # fmt: skip
 
 
 def _options_of(spec: SweepSpec, method: str) -> dict[str, str]:

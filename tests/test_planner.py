@@ -353,15 +353,20 @@ def test_solve_cli_bad_flags(capsys):
     assert "--replan-every (must be <= window)" in capsys.readouterr().err
 
 
-def test_kmeans_completed_flies_kmeans_and_completes_each_slot_no_worse():
-    """kmeans-completed: k-means hover's path, each slot completed by solve_slot; with
-    the exact completion every slot costs at most k-means' own decision there."""
+@pytest.mark.parametrize(
+    "method, flight",
+    [("kmeans-completed", "kmeans"), ("kmeans-high-completed", "kmeans-high")],
+)
+def test_kmeans_completed_flies_kmeans_and_completes_each_slot_no_worse(method, flight):
+    """kmeans(-high)-completed: the heuristic's path, each slot completed by
+    solve_slot; with the exact completion every slot costs at most the heuristic's
+    own decision there."""
     from solvers.episodes import solve_episode
 
     sc = uavopt.load_scenario("calibrated-v1")
     cfg = PlannerConfig(completion="exact")
-    row, slots, uav, _mt, _planned = solve_episode(sc, "kmeans-completed", 1, 4, {"planner": cfg})
-    km = run_episode(sc, uavopt.policies.kmeans_hover, 1, 4, record=True)
+    row, slots, uav, _mt, _planned = solve_episode(sc, method, 1, 4, {"planner": cfg})
+    km = run_episode(sc, uavopt.policies.POLICIES[flight], 1, 4, record=True)
     np.testing.assert_allclose(uav, km.uav_path, atol=1e-9)
     assert row["completion"] == "exact"
     for mine, theirs in zip(slots, km.slots, strict=True):
