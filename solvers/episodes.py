@@ -13,7 +13,14 @@ from typing import Any
 import uavopt
 from uavopt.rollout import run_episode, summarize
 
-__all__ = ["COMPLETED_FLIGHTS", "METHODS", "SUMMARY_COLUMNS", "episode_summary", "solve_episode"]
+__all__ = [
+    "COMPLETED_FLIGHTS",
+    "METHODS",
+    "OPTIONS_READ",
+    "SUMMARY_COLUMNS",
+    "episode_summary",
+    "solve_episode",
+]
 
 #: ``--method`` choices and what each is.
 METHODS = {
@@ -29,6 +36,12 @@ METHODS = {
     "kmeans-high-completed": "kmeans-high's flight (k-means hover at z_max), completed "
     "slot by slot with solve_slot like kmeans-completed",
 }
+
+#: the solver options each method reads (``uavopt solve``'s file keys and a sweep's
+#: job files name only these, so that other options leave its rows alone)
+OPTIONS_READ = {"nsga2": ("nsga2",), "mpc": ("planner",), "planner": ("planner",),
+                "kmeans-completed": ("planner",),
+                "kmeans-high-completed": ("planner",)}  # fmt: skip
 
 #: the heuristic whose recorded path each ``*-completed`` method completes
 COMPLETED_FLIGHTS = {

@@ -35,7 +35,7 @@ from typing import Any
 import uavopt
 from uavopt.io import atomic_write_text, write_csv
 
-from .episodes import METHODS, solve_episode
+from .episodes import METHODS, OPTIONS_READ, solve_episode
 
 __all__ = ["METHODS", "register", "solve_episode"]  # the last re-exported from .episodes
 
@@ -92,9 +92,7 @@ def _cmd(args: argparse.Namespace) -> None:
     sc = scenario_from_args(args)
     seeds, horizon = episodes_from_args(args, sc)
     options = _options(args)
-    relevant = {"nsga2": ["nsga2"], "planner": ["planner"], "mpc": ["planner"],
-                "kmeans-completed": ["planner"], "kmeans-high-completed": ["planner"]}  # fmt: skip
-    used = {k: asdict(options[k]) for k in relevant.get(args.method, [])}
+    used = {k: asdict(options[k]) for k in OPTIONS_READ.get(args.method, ())}
     # the key covers the scenario, method, horizon, the method's options and the
     # package version (a new version recomputes rather than reuse older results)
     version = importlib.metadata.version("uavopt")

@@ -43,7 +43,7 @@ from uavopt.clitools import run_name
 from uavopt.io import atomic_write_text, read_json
 from uavopt.rollout import ci95
 
-from .episodes import SUMMARY_COLUMNS, episode_summary
+from .episodes import OPTIONS_READ, SUMMARY_COLUMNS, episode_summary
 
 __all__ = [
     "BACKENDS",
@@ -127,12 +127,6 @@ def source_of(method: str, param: str, value: Any) -> str:
         raise ValueError(
             f"method {method!r}: a template takes {{param}} and {{value}} only"
         ) from None
-
-
-#: the solver options each method reads (the rest leave its rows alone)
-OPTIONS_READ = {"nsga2": ("nsga2",), "mpc": ("planner",), "planner": ("planner",),
-                "kmeans-completed": ("planner",),
-                "kmeans-high-completed": ("planner",)}  # fmt: skip
 
 
 def _options_of(spec: SweepSpec, method: str) -> dict[str, str]:
