@@ -13,7 +13,7 @@ initial positions).
 
 The Σ C column is the episode's Σ C(t); the share of it that each term carries is
 printed beside the z_min row's difference (latency a·L, energy b·E, similarity c·δ,
-:func:`uavopt.cost.cost_weights`).
+:func:`uavopt.rollout.cost_terms`).
 """
 
 import argparse
@@ -30,9 +30,8 @@ import uavopt
 from solvers.config import PlannerConfig
 from solvers.planner import complete
 from uavopt.channel import channel_state
-from uavopt.cost import cost_weights
 from uavopt.io import parse_seeds
-from uavopt.rollout import run_episode, summarize
+from uavopt.rollout import cost_terms, run_episode, summarize
 from uavopt.semantic import abg_similarity
 
 COLS = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violations")
@@ -62,7 +61,6 @@ def main() -> None:
     for z in zs:
         if not sc.z_min <= z <= sc.z_max:
             sys.exit(f"--z: {z} m is outside [z_min, z_max] = [{sc.z_min}, {sc.z_max}]")
-    a, b, c = cost_weights(sc)
     print(f"{args.scenario}, seeds {args.seeds}, {sc.horizon} slots; means over seeds")
     print("\n| z [m] | decisions | " + " | ".join(COLS) + " | wall [s] |")
     print("|---" * (len(COLS) + 3) + "|")
@@ -82,15 +80,10 @@ def main() -> None:
             base.setdefault(kind, m)
             cells = " | ".join(f"{m[k]:.4f}" for k in COLS)
             print(f"| {z:g} | {kind} | {cells} | {time.perf_counter() - t0:.0f} |", flush=True)
-        ref, last = base[kind], m
-        n_mt, t_slots = sc.n_mt, sc.horizon
-        parts = {  # Σ C = Σ_t (a L_total + b E_total - c δ); latency is per task, energy per slot
-            "latency": a * n_mt * t_slots * (last["latency"] - ref["latency"]),
-            "energy": b * t_slots * (last["energy"] - ref["energy"]),
-            "similarity": -c * t_slots * (last["similarity"] - ref["similarity"]),
-        }
+        ref, last = cost_terms(sc, base[kind]), cost_terms(sc, m)
+        parts = {k: last[k] - ref[k] for k in ref}
         print(f"\n{kind}: Σ C at z = {zs[-1]:g} minus z = {zs[0]:g}: "
-              f"{last['cost'] - ref['cost']:+.4f}, of which "
+              f"{m['cost'] - base[kind]['cost']:+.4f}, of which "
               + ", ".join(f"{k} {v:+.4f}" for k, v in parts.items()) + "\n")  # fmt: skip
     ep = run_episode(sc, uavopt.policies.kmeans_hover, seeds[0], record=True)
     uav, mt = ep.uav_path[1:], ep.mt_path[1:]

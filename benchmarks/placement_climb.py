@@ -19,7 +19,6 @@ next slot with this slot's tasks.
 """
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -33,9 +32,8 @@ import uavopt  # noqa: E402
 from solvers.config import PlannerConfig  # noqa: E402
 from solvers.planner import complete  # noqa: E402
 from uavopt import policies  # noqa: E402
-from uavopt.cost import cost_weights  # noqa: E402
 from uavopt.io import parse_seeds  # noqa: E402
-from uavopt.rollout import run_episode, summarize  # noqa: E402
+from uavopt.rollout import cost_terms, run_episode, summarize  # noqa: E402
 from uavopt.slot import evaluate_slot  # noqa: E402
 
 HEADINGS = np.linspace(-np.pi, np.pi, 12, endpoint=False)
@@ -44,10 +42,7 @@ COLS = ("return", "cost", "latency", "energy", "similarity", "violations")
 
 def greedy_cost(sc: uavopt.Scenario, state: uavopt.State, cand: np.ndarray) -> np.ndarray:
     """``(K,)`` C(t) of the greedy decision with the UAVs at ``cand (K, N, 3)`` [m]."""
-    k = cand.shape[0]
-    fields = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
-    batched = {n: np.broadcast_to(v, (k, *np.shape(v))).copy() for n, v in fields.items()}
-    st = dataclasses.replace(state, **{**batched, "uav_pos": cand})
+    st = state.tile((cand.shape[0],)).replace(uav_pos=cand)
     return np.asarray(evaluate_slot(sc, st, policies.greedy(sc, st)).cost)
 
 
@@ -72,9 +67,7 @@ def climb_target(sc: uavopt.Scenario, state: uavopt.State, sweeps: int = 2) -> n
 def climb(sc: uavopt.Scenario, state: uavopt.State) -> uavopt.Decision:
     """Best-SINR offloading, equal shares, flying to :func:`climb_target`."""
     fl = policies.fly_towards(sc, state.uav_pos, climb_target(sc, state))
-    return dataclasses.replace(
-        policies.greedy(sc, state), speed=fl.speed, heading=fl.heading, pitch=fl.pitch
-    )
+    return policies.greedy(sc, state).replace(speed=fl.speed, heading=fl.heading, pitch=fl.pitch)
 
 
 def main() -> None:
@@ -85,40 +78,35 @@ def main() -> None:
     args = p.parse_args()
     sc = uavopt.load_scenario(args.scenario)
     seeds = parse_seeds(args.seeds)
-    a, b, c = cost_weights(sc)
     print(f"{args.scenario}, {sc.horizon} slots, {args.completion} completion")
     print("\n| flight | seed | " + " | ".join(COLS) + " | wall [s] |")
     print("|---" * (len(COLS) + 3) + "|")
+
+    def high(_t: int, st: uavopt.State) -> np.ndarray:
+        return policies.kmeans_target(sc, st, sc.z_max)
+
+    # each flight as a policy and as complete()'s target(t, state)
+    flights = {
+        "kmeans-high": (policies.kmeans_high, high),
+        "climb": (climb, lambda _t, st: climb_target(sc, st)),
+    }
+    cfg = PlannerConfig(completion="exact")
     means = {}
-    for name, target in (("kmeans-high", None), ("climb", climb_target)):
+    for name, (pol, target) in flights.items():
         rows = []
         for s in seeds:
             t0 = time.perf_counter()
             if args.completion == "greedy":
-                pol = policies.kmeans_high if target is None else climb
                 r = run_episode(sc, pol, s).summary
             else:
-                if target is None:
-
-                    def f(_t, st):
-                        return policies.kmeans_target(sc, st, sc.z_max)
-                else:
-
-                    def f(_t, st):
-                        return climb_target(sc, st)
-
-                cfg = PlannerConfig(completion="exact")
-                r = summarize(sc, complete(sc, s, f, sc.horizon, cfg)[0])
+                r = summarize(sc, complete(sc, s, target, sc.horizon, cfg)[0])
             rows.append(r)
             cells = " | ".join(f"{r[k]:.4f}" for k in COLS)
             print(f"| {name} | {s} | {cells} | {time.perf_counter() - t0:.0f} |", flush=True)
         means[name] = {k: float(np.mean([r[k] for r in rows])) for k in COLS}
     ref, new = means["kmeans-high"], means["climb"]
-    parts = {  # Σ C = Σ_t (a L_total + b E_total - c δ); latency per task, energy per slot
-        "latency": a * sc.n_mt * sc.horizon * (new["latency"] - ref["latency"]),
-        "energy": b * sc.horizon * (new["energy"] - ref["energy"]),
-        "similarity": -c * sc.horizon * (new["similarity"] - ref["similarity"]),
-    }
+    ref_terms, new_terms = cost_terms(sc, ref), cost_terms(sc, new)
+    parts = {k: new_terms[k] - ref_terms[k] for k in ref_terms}
     print(f"\nmeans: kmeans-high return {ref['return']:.3f}, Σ C {ref['cost']:.3f}; climb "
           f"return {new['return']:.3f}, Σ C {new['cost']:.3f}; Σ C climb minus kmeans-high "
           f"{new['cost'] - ref['cost']:+.4f}, of which "

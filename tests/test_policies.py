@@ -149,3 +149,21 @@ def test_kmeans_high_is_kmeans_hover_at_z_max():
     high = channel_state(sc, up, mt)
     assert (high.plos > low.plos).all()
     assert np.median(high.sinr[high.cover]) > np.median(low.sinr[low.cover])
+
+
+@pytest.mark.parametrize("policy", ["kmeans", "greedy"])
+def test_cost_terms_split_an_episodes_cost_by_its_slots(policy):
+    """cost_terms: the latency, energy and similarity parts of Σ_t C(t) from the
+    summary sum to the episode's cost, and each equals the sum over its slots of
+    that term of C(t) (a L_total, b E_total, -c δ)."""
+    from uavopt.cost import cost_weights
+    from uavopt.rollout import cost_terms, run_episode
+
+    sc = uavopt.load_scenario("calibrated-v1")
+    ep = run_episode(sc, policies.POLICIES[policy], 2, horizon=7, record=True)
+    terms = cost_terms(sc, ep.summary, slots=7)
+    assert sum(terms.values()) == pytest.approx(ep.summary["cost"], rel=1e-12, abs=1e-12)
+    a, b, c = cost_weights(sc)
+    assert terms["latency"] == pytest.approx(a * sum(r["latency_total"] for r in ep.slots))
+    assert terms["energy"] == pytest.approx(b * sum(r["energy_total"] for r in ep.slots))
+    assert terms["similarity"] == pytest.approx(-c * sum(r["similarity"] for r in ep.slots))

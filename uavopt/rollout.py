@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from .cost import cost_weights
 from .scenario import Scenario
 from .slot import reset, step
 from .types import VIOLATION_NAMES, Decision, SlotMetrics, State
@@ -18,6 +19,7 @@ __all__ = [
     "EPISODE_COLUMNS",
     "Episode",
     "ci95",
+    "cost_terms",
     "run_episode",
     "slot_row",
     "state_after",
@@ -77,6 +79,24 @@ def ci95(x: Any) -> float:
     if len(x) < 2:
         return float("nan")
     return float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
+
+
+def cost_terms(
+    sc: Scenario, summary: dict[str, float], slots: int | None = None
+) -> dict[str, float]:
+    """Σ_t C(t) of an episode split by the terms of C(t) (SPEC §9), from its
+    :func:`summarize` row: ``latency`` a · M · T · (mean latency per task),
+    ``energy`` b · T · (mean E_total per slot), ``similarity`` -c · T · (mean δ), with
+    (a, b, c) of :func:`uavopt.cost.cost_weights` and T = ``slots`` (default the
+    scenario's horizon). They sum to ``summary["cost"]``; being linear in the
+    summary, the terms of a mean of rows are the mean of their terms."""
+    a, b, c = cost_weights(sc)
+    t = sc.horizon if slots is None else slots
+    return {
+        "latency": a * sc.n_mt * t * summary["latency"],
+        "energy": b * t * summary["energy"],
+        "similarity": -c * t * summary["similarity"],
+    }
 
 
 def summarize(sc: Scenario, metrics: list[SlotMetrics]) -> dict[str, float]:
