@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# The uavopt-v6 comparison table of RESULTS.md §12 (issue 13): every registered
+# The uavopt-v6 comparison table of RESULTS.md §13 (issue 13): every registered
 # algorithm x 5 training seeds, 20 000 transitions each (evaluated every 5 000),
-# tested on seeds 0-4. 20 000, not the earlier tables' 60 000: under v5 and v6 every
-# 60 000-transition run was within 0.1 of its best evaluation by 20 000 (RESULTS.md
-# §12), and 50 runs of 60 000 do not fit this machine in a session or two.
+# tested on seeds 0-4. 20 000, not the earlier tables' 60 000: in all 25 v5 and v6
+# 60 000-transition runs the best evaluation by 20 000 was within 0.092 of the run's
+# best (RESULTS.md §13), and 50 runs of 60 000 do not fit this machine in a session or two.
 #
 #   bash benchmarks/rl_table_v6.sh            # one worker; start a second one
 #                                             # 15 s later to use both cores
