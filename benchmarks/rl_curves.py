@@ -4,6 +4,7 @@ seeds, and their table.
     python benchmarks/rl_curves.py run  --steps 100000 --seeds 0-4 --out runs/cmp
     python benchmarks/rl_curves.py table --out runs/cmp [--png curves.png] [--at 100000]
     python benchmarks/rl_curves.py test RUN_FOLDER [--test-seeds 0-4]   # redo a test.csv
+    python benchmarks/rl_curves.py test RUN_FOLDER --completion exact [--done DIR]
 
 ``run`` trains each (algorithm, seed) pair in turn (skipping those tested already,
 in ``--out`` or in the committed outputs of ``--done``) with ``python -m rl train`` (the
@@ -22,6 +23,12 @@ test seeds, the heuristics on the same test seeds, the plateau of
 :mod:`rl.curves`, and Welch's t-test of each algorithm's test return against
 HAN-MATD3's; it plots the evaluation return against transitions (mean and the
 min-max band over seeds).
+
+``test --completion exact`` evaluates a slot hybrid's ``best.pt`` with MPC's exact
+per-slot completion instead of its training (greedy) one and writes
+``test_exact.csv`` (with ``--done``, also into that folder's copy of the run);
+``table`` adds an "ALGO, exact completion" row for an algorithm whose every tested
+run has one.
 """
 
 import argparse
@@ -93,24 +100,57 @@ def _claim(folder: Path) -> bool:
     return False
 
 
-def test_policy(folder: Path, seeds: list[int]) -> None:
+#: the test CSV of each completion a slot hybrid is tested with
+TEST_CSV = {None: "test.csv", "exact": "test_exact.csv"}
+
+
+def test_policy(
+    folder: Path, seeds: list[int], completion: str | None = None, done: Path | None = None
+) -> Path:
     """The run's selected policy (``best.pt``) on unseen seeds -> ``test.csv``, with
     one torch thread (``uavopt evaluate``'s default): the slot hybrid's episodes
     depend on the actor's float rounding through its discrete completions (one
     decision in 200 slots moved between 1 and 2 threads), so the thread count is
-    fixed rather than the machine's."""
+    fixed rather than the machine's.
+
+    ``completion="exact"``: a slot hybrid (``allocation = "slot"``) completed by MPC's
+    exact slot solve instead of its own -> ``test_exact.csv``; any other policy is
+    refused (``SystemExit`` naming the run). ``done``: the folder of committed
+    outputs, which gets a copy (atomically) in its folder of the run. Returns the
+    CSV written in ``folder``."""
+    import dataclasses
+
     import torch
 
     import uavopt
     from rl.policy import evaluate_policy, load_policy
 
+    if completion not in TEST_CSV:
+        sys.exit(f"--completion: {completion!r}; allowed: exact (or none: the policy's own)")
     torch.set_num_threads(1)
     pol = load_policy(folder / "best.pt")
+    if completion is not None:
+        if pol.cfg.allocation != "slot":
+            sys.exit(
+                f"--completion: {folder.name} is not a slot hybrid "
+                f"(allocation={pol.cfg.allocation!r}, not 'slot')"
+            )
+        pol.cfg = dataclasses.replace(pol.cfg, slot_completion=completion)
     rows = evaluate_policy(uavopt.load_scenario(SCENARIO), pol, seeds)
     sel = pol.meta.get("selected", {})
     for r in rows:
         r["selected_env_steps"] = sel.get("env_steps")
-    write_csv(folder / "test.csv", rows)
+        if completion is not None:
+            r["completion"] = completion
+    path = folder / TEST_CSV[completion]
+    write_csv(path, rows)
+    if done is not None:
+        dest = done / folder.name
+        dest.mkdir(parents=True, exist_ok=True)
+        tmp = dest / (path.name + ".tmp")
+        tmp.write_bytes(path.read_bytes())
+        os.replace(tmp, dest / path.name)
+    return path
 
 
 #: the outputs of a finished run that are committed (checkpoints are not)
@@ -203,6 +243,21 @@ def references(folder: str | None, seeds: list[int]) -> dict[str, dict[str, floa
     return out
 
 
+def tested_runs(done: list[Path], algo: str) -> dict[str, list[list[dict[str, float]]]]:
+    """The test rows of an algorithm's finished runs ``done``: ``{algo: [rows of
+    each tested run]}``, and ``"<algo>, exact completion"`` beside it where every
+    tested run also has a ``test_exact.csv`` (a row from some seeds only would not
+    compare with the others); ``{}`` when none is tested."""
+    tested = [r for r in done if (r / "test.csv").exists()]
+    if not tested:
+        return {}
+    out = {algo: [read_numbers(r / "test.csv") for r in tested]}
+    exact = [r / TEST_CSV["exact"] for r in tested]
+    if all(e.exists() for e in exact):
+        out[f"{algo}, exact completion"] = [read_numbers(e) for e in exact]
+    return out
+
+
 def table(args: argparse.Namespace) -> None:
     from scipy import stats
 
@@ -217,9 +272,8 @@ def table(args: argparse.Namespace) -> None:
             rows = [r for r in rows if r and r[-1]["env_steps"] == args.at]
         if rows:
             curves[algo] = rows
-        tested = [read_numbers(r / "test.csv") for r in done if (r / "test.csv").exists()]
-        if tested and args.at is None:
-            tests[algo] = tested
+        if args.at is None:
+            tests.update(tested_runs(done, algo))
     seeds = sorted({int(r["seed"]) for t in tests.values() for run in t for r in run})
     print(
         f"preset {args.preset}; last evaluation on the training evaluation seeds "
@@ -302,7 +356,22 @@ def main() -> None:
     q = sub.add_parser("test", help="a finished run's best.pt on unseen seeds -> test.csv")
     q.add_argument("folder")
     q.add_argument("--test-seeds", default="0-4", help="unseen episode seeds of test.csv")
-    q.set_defaults(func=lambda a: test_policy(Path(a.folder), parse_seeds(a.test_seeds)))
+    q.add_argument(
+        "--completion",
+        choices=["exact"],
+        help="a slot hybrid completed by MPC's exact slot solve -> test_exact.csv",
+    )
+    q.add_argument("--done", help="also copy the CSV into this folder's copy of the run")
+    q.set_defaults(
+        func=lambda a: print(
+            test_policy(
+                Path(a.folder),
+                parse_seeds(a.test_seeds),
+                a.completion,
+                Path(a.done) if a.done else None,
+            )
+        )
+    )
     t = sub.add_parser("table")
     t.add_argument("--out", default="runs/cmp")
     t.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET)

@@ -76,3 +76,39 @@ def test_a_tested_run_is_published_whole_and_checkpoints_stay_behind(tmp_path):
     publish(run, dest)
     assert sorted(p.name for p in dest.iterdir()) == sorted(PUBLISHED)
     assert (dest / "test.csv").read_text() == "test.csv"
+
+
+def test_the_exact_completion_row_needs_every_tested_run(tmp_path):
+    from benchmarks.rl_curves import tested_runs
+
+    runs = []
+    for seed in range(2):
+        run = tmp_path / f"slot-han-matd3_uavopt-v6_calibrated-v1_seed{seed}"
+        run.mkdir()
+        (run / "test.csv").write_text(f"seed,return\n0,{seed}\n")
+        runs.append(run)
+    (runs[0] / "test_exact.csv").write_text("seed,return,completion\n0,5,exact\n")
+    assert list(tested_runs(runs, "slot-han-matd3")) == ["slot-han-matd3"]
+    (runs[1] / "test_exact.csv").write_text("seed,return,completion\n0,7,exact\n")
+    rows = tested_runs(runs, "slot-han-matd3")
+    assert [[r["return"] for r in run] for run in rows["slot-han-matd3, exact completion"]] == [
+        [5.0],
+        [7.0],
+    ]
+    assert tested_runs([tmp_path / "untested"], "slot-han-matd3") == {}
+
+
+def test_only_a_slot_hybrid_is_tested_with_the_exact_completion(tmp_path):
+    import shutil
+    from importlib import resources
+
+    from benchmarks.rl_curves import test_policy
+
+    run = tmp_path / "han-matd3_uavopt-v6_calibrated-v1_seed0"
+    run.mkdir()
+    shutil.copy(resources.files("rl") / "policies" / "han-matd3-calibrated-v2.pt", run / "best.pt")
+    with pytest.raises(SystemExit, match=r"not a slot hybrid.*allocation="):
+        test_policy(run, [0], "exact")
+    with pytest.raises(SystemExit, match="--completion: 'greedy'; allowed: exact"):
+        test_policy(run, [0], "greedy")
+    assert not (run / "test_exact.csv").exists()
