@@ -5,6 +5,7 @@ seeds, and their table.
     python benchmarks/rl_curves.py table --out runs/cmp [--png curves.png] [--at 100000]
     python benchmarks/rl_curves.py test RUN_FOLDER [--test-seeds 0-4]   # redo a test.csv
     python benchmarks/rl_curves.py test RUN_FOLDER --completion exact [--done DIR]
+    python benchmarks/rl_curves.py exact --algos slot-han-matd3 --seeds 0-4 --out runs/cmp
 
 ``run`` trains each (algorithm, seed) pair in turn (skipping those tested already,
 in ``--out`` or in the committed outputs of ``--done``) with ``python -m rl train`` (the
@@ -28,7 +29,8 @@ min-max band over seeds).
 per-slot completion instead of its training (greedy) one and writes
 ``test_exact.csv`` (with ``--done``, also into that folder's copy of the run);
 ``table`` adds an "ALGO, exact completion" row for an algorithm whose every tested
-run has one.
+run has one. ``exact`` does that for each of ``run``'s finished slot-hybrid runs,
+shared between workers as ``run`` is.
 """
 
 import argparse
@@ -206,6 +208,48 @@ def run(args: argparse.Namespace) -> None:
                 (folder / LOCK).unlink(missing_ok=True)
 
 
+def exact(args: argparse.Namespace) -> None:
+    """``run``'s tested runs of the slot hybrids among ``--algos`` (the others are
+    skipped, said on screen) completed exactly -> ``test_exact.csv``, each in a fresh
+    process, shared between workers by the same locks; runs with a
+    ``test_exact.csv`` in ``--out`` or ``--done`` are skipped, and a run whose
+    ``best.pt`` is gone (a fresh checkout) is named and skipped."""
+    from rl.config import ConfigError, get_config
+
+    out = Path(args.out)
+    algos = []
+    for algo in args.algos.split(","):
+        try:
+            slot = get_config(algo, args.preset).allocation == "slot"
+        except ConfigError as exc:
+            sys.exit(f"--algos: {algo}: {exc}")
+        if slot:
+            algos.append(algo)
+        else:
+            print(f"skip {algo}: not a slot hybrid", flush=True)
+    for seed in parse_seeds(args.seeds):
+        for algo in algos:
+            folder = _run_dir(out, algo, args.preset, seed)
+            done = Path(args.done) / folder.name if args.done else None
+            if any((f / TEST_CSV["exact"]).exists() for f in (folder, done) if f):
+                continue
+            if not (folder / "best.pt").exists():
+                print(f"skip {folder.name}: no best.pt (not trained here yet)", flush=True)
+                continue
+            if not _claim(folder):
+                print(f"skip {folder.name}: another worker is on it", flush=True)
+                continue
+            try:
+                test = [sys.executable, str(Path(__file__).resolve()), "test", str(folder)]
+                test += ["--test-seeds", args.test_seeds, "--completion", "exact"]
+                if args.done:
+                    test += ["--done", args.done]
+                subprocess.run(test, cwd=ROOT, check=True)
+                print(f"tested {folder.name} with the exact completion", flush=True)
+            finally:
+                (folder / LOCK).unlink(missing_ok=True)
+
+
 def _cell(x: np.ndarray) -> str:
     return f"{np.mean(x):.4g} ± {ci95(x):.2g}"
 
@@ -353,6 +397,14 @@ def main() -> None:
         "each run tested now has its CSVs and curve copied there",
     )
     r.set_defaults(func=run)
+    x = sub.add_parser("exact", help="run's slot hybrids completed exactly -> test_exact.csv")
+    x.add_argument("--seeds", default="0-4")
+    x.add_argument("--test-seeds", default="0-4", help="unseen episode seeds of test.csv")
+    x.add_argument("--algos", default=",".join(ALGORITHMS))
+    x.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET)
+    x.add_argument("--out", default="runs/cmp")
+    x.add_argument("--done", help="the committed outputs, as for run")
+    x.set_defaults(func=exact)
     q = sub.add_parser("test", help="a finished run's best.pt on unseen seeds -> test.csv")
     q.add_argument("folder")
     q.add_argument("--test-seeds", default="0-4", help="unseen episode seeds of test.csv")

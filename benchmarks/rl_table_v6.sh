@@ -29,3 +29,7 @@ run han-matd3 0-4
 run matd3,slot-han-matd3,maddpg,masac,han-matd3-no-het,han-matd3-no-fusion,hybrid-han-matd3 0-4
 # taught-han-matd3 has no v6 form (its centroid flight contradicts the flight prior)
 run taught-slot-han-matd3 0-4
+# the slot hybrids completed exactly, as MPC is (test_exact.csv; 5 min a run beside
+# two other jobs): issue 13's 2 % target is measured against MPC's exact completion
+python benchmarks/rl_curves.py exact --algos slot-han-matd3,taught-slot-han-matd3 \
+  --preset uavopt-v6 --seeds 0-4 --test-seeds 0-4 --out "$RUNS" --done "$DONE"

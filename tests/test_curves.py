@@ -112,3 +112,24 @@ def test_only_a_slot_hybrid_is_tested_with_the_exact_completion(tmp_path):
     with pytest.raises(SystemExit, match="--completion: 'greedy'; allowed: exact"):
         test_policy(run, [0], "greedy")
     assert not (run / "test_exact.csv").exists()
+
+
+def test_the_exact_pass_skips_what_it_cannot_or_need_not_test(tmp_path, capsys):
+    import argparse
+
+    from benchmarks.rl_curves import exact
+
+    out, done = tmp_path / "runs", tmp_path / "done"
+    name = "slot-han-matd3_uavopt-v6_calibrated-v1_seed{}"
+    (done / name.format(0)).mkdir(parents=True)
+    (done / name.format(0) / "test_exact.csv").write_text("seed\n0\n")
+    args = argparse.Namespace(
+        algos="han-matd3,slot-han-matd3", preset="uavopt-v6", seeds="0-1", test_seeds="0",
+        out=str(out), done=str(done),
+    )  # fmt: skip
+    exact(args)  # seed 0 is done, seed 1 has no best.pt: nothing runs
+    said = capsys.readouterr().out
+    assert "skip han-matd3: not a slot hybrid" in said
+    assert name.format(0) not in said and f"skip {name.format(1)}: no best.pt" in said
+    with pytest.raises(SystemExit, match="--algos: taught-han-matd3: "):
+        exact(argparse.Namespace(**{**vars(args), "algos": "taught-han-matd3"}))
