@@ -346,6 +346,8 @@ def test_afterstate_features_are_the_environments_next_geometry(flight):
         "han-matd3-uavopt-v3",
         "han-matd3-calibrated-v1",
         "slot-han-matd3-calibrated-v1",
+        "han-matd3-calibrated-v2",
+        "taught-slot-han-matd3-calibrated-v1",
     ],
 )
 def test_shipped_preset_policies_reproduce_their_recorded_test_episode(name):
