@@ -24,8 +24,8 @@ Profiles: ``quick`` (minutes: 30 slots, 2 seeds, three points per parameter, the
 heuristics and the learned policies) and ``full`` (hours: the scenario's horizon, 5
 seeds, five points per parameter, MPC and NSGA-II as well). The learned policies are
 ``han-matd3-calibrated-v2`` (``uavopt-v6``), trained for M = 10 (skipped at other M,
-the skip reported), and ``han-matd3-randomized-v1``, trained on randomised scenarios covering
-every point (``uavopt train --randomize``).
+the skip reported), and ``han-matd3-randomized-v2`` (``uavopt-v6``), trained on randomised
+scenarios covering every point (``uavopt train --randomize``).
 """
 
 import json
@@ -47,7 +47,7 @@ __all__ = ["PROFILES", "Profile", "attention_figure", "convergence_figure", "rep
 POLICY = "han-matd3-calibrated-v2"
 #: The shipped policy trained on randomised scenarios (M 6-14, the UAV bandwidth and
 #: CPU, δ_th drawn per episode): the learned curve at every point of the sweeps.
-RANDOMIZED = "han-matd3-randomized-v1"
+RANDOMIZED = "han-matd3-randomized-v2"
 
 
 @dataclass(frozen=True)

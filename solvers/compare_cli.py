@@ -34,7 +34,7 @@ SOLVERS = ("nsga2", "mpc", "planner")
 # the shipped learned policies compared by default: the best pure HAN-MATD3 (uavopt-v6),
 # the previous presets' (v5, v3), the randomised one, the slot hybrid (v5) and the
 # solver-taught slot hybrid (v6) (the other shipped ones stay choosable with --methods)
-LEARNED = ("han-matd3-calibrated-v2", "han-matd3-calibrated-v1", "han-matd3-randomized-v1",
+LEARNED = ("han-matd3-calibrated-v2", "han-matd3-calibrated-v1", "han-matd3-randomized-v2",
            "han-matd3-uavopt-v3", "slot-han-matd3-calibrated-v1",
            "taught-slot-han-matd3-calibrated-v1")  # fmt: skip
 
