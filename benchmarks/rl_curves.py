@@ -147,12 +147,17 @@ def test_policy(
     path = folder / TEST_CSV[completion]
     write_csv(path, rows)
     if done is not None:
-        dest = done / folder.name
-        dest.mkdir(parents=True, exist_ok=True)
-        tmp = dest / (path.name + ".tmp")
-        tmp.write_bytes(path.read_bytes())
-        os.replace(tmp, dest / path.name)
+        _copy(path, done / folder.name)
     return path
+
+
+def _copy(src: Path, dest: Path) -> None:
+    """Copy the file ``src`` into the folder ``dest`` atomically (written beside, then
+    renamed), creating ``dest``."""
+    dest.mkdir(parents=True, exist_ok=True)
+    tmp = dest / (src.name + ".tmp")
+    tmp.write_bytes(src.read_bytes())
+    os.replace(tmp, dest / src.name)
 
 
 #: the outputs of a finished run that are committed (checkpoints are not)
@@ -165,11 +170,8 @@ def publish(folder: Path, dest: Path) -> None:
     ``test.csv`` holds the whole run."""
     dest.mkdir(parents=True, exist_ok=True)
     for name in sorted(PUBLISHED, key=lambda n: n == "test.csv"):
-        src = folder / name
-        if src.exists():
-            tmp = dest / (name + ".tmp")
-            tmp.write_bytes(src.read_bytes())
-            os.replace(tmp, dest / name)
+        if (folder / name).exists():
+            _copy(folder / name, dest)
 
 
 def run(args: argparse.Namespace) -> None:
@@ -209,11 +211,12 @@ def run(args: argparse.Namespace) -> None:
 
 
 def exact(args: argparse.Namespace) -> None:
-    """``run``'s tested runs of the slot hybrids among ``--algos`` (the others are
-    skipped, said on screen) completed exactly -> ``test_exact.csv``, each in a fresh
-    process, shared between workers by the same locks; runs with a
-    ``test_exact.csv`` in ``--out`` or ``--done`` are skipped, and a run whose
-    ``best.pt`` is gone (a fresh checkout) is named and skipped."""
+    """``run``'s finished and tested runs (a ``test.csv`` in ``--out`` or ``--done``)
+    of the slot hybrids among ``--algos`` (the others are skipped, said on screen)
+    completed exactly -> ``test_exact.csv``, each in a fresh process, shared between
+    workers by the same locks; runs with a ``test_exact.csv`` in ``--out`` or
+    ``--done`` are skipped, and a run not finished yet, or whose ``best.pt`` is gone
+    (a fresh checkout), is named and skipped."""
     from rl.config import ConfigError, get_config
 
     out = Path(args.out)
@@ -233,8 +236,11 @@ def exact(args: argparse.Namespace) -> None:
             done = Path(args.done) / folder.name if args.done else None
             if any((f / TEST_CSV["exact"]).exists() for f in (folder, done) if f):
                 continue
+            if not any((f / "test.csv").exists() for f in (folder, done) if f):
+                print(f"skip {folder.name}: not finished and tested yet", flush=True)
+                continue
             if not (folder / "best.pt").exists():
-                print(f"skip {folder.name}: no best.pt (not trained here yet)", flush=True)
+                print(f"skip {folder.name}: no best.pt (not trained here)", flush=True)
                 continue
             if not _claim(folder):
                 print(f"skip {folder.name}: another worker is on it", flush=True)

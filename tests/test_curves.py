@@ -127,9 +127,13 @@ def test_the_exact_pass_skips_what_it_cannot_or_need_not_test(tmp_path, capsys):
         algos="han-matd3,slot-han-matd3", preset="uavopt-v6", seeds="0-1", test_seeds="0",
         out=str(out), done=str(done),
     )  # fmt: skip
-    exact(args)  # seed 0 is done, seed 1 has no best.pt: nothing runs
+    exact(args)  # seed 0 is done, seed 1 is not finished: nothing runs
     said = capsys.readouterr().out
     assert "skip han-matd3: not a slot hybrid" in said
-    assert name.format(0) not in said and f"skip {name.format(1)}: no best.pt" in said
+    assert name.format(0) not in said and f"skip {name.format(1)}: not finished" in said
+    (done / name.format(1)).mkdir()
+    (done / name.format(1) / "test.csv").write_text("seed\n0\n")
+    exact(args)  # seed 1 tested, its checkpoints not here (a fresh checkout)
+    assert f"skip {name.format(1)}: no best.pt" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="--algos: taught-han-matd3: "):
         exact(argparse.Namespace(**{**vars(args), "algos": "taught-han-matd3"}))
