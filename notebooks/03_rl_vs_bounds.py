@@ -20,11 +20,11 @@
 # laptop). Its figure goes to `$UAVOPT_OUT` (default `results/`), never over the
 # tracked `notebooks/03_rl_vs_bounds.png`.
 #
-# Two measurements, both from `uavopt.step` only:
+# Three measurements, all from `uavopt.step` only:
 #
-# 1. **Episode cost against achievable references** on the same seeds: k-means hover,
-#    NSGA-II, causal MPC and the clairvoyant planner (which knows the future: a
-#    reference, not a competitor).
+# 1. **Episode cost against achievable references** on the same seeds: k-means hover
+#    at z_min and at z_max (`kmeans-high`), NSGA-II, causal MPC and the clairvoyant
+#    planner (which knows the future: a reference, not a competitor).
 # 2. **Certified per-slot gap** along the learned policy's own trajectory: at each
 #    slot, the exact slot solver's optimum and lower bound at the policy's positions
 #    and flight (`solvers.gap.slot_gaps`). The gap says how much of the policy's cost
@@ -49,9 +49,10 @@ from uavopt.io import format_table
 from uavopt.rollout import run_episode
 
 QUICK = os.environ.get("UAVOPT_QUICK") == "1"
-# a shipped policy that meets δ_th in most slots (or a run folder / policy.pt); the
-# han-matd3-paper (the `paper` preset) misses it everywhere, which leaves section 2 empty
-POLICY = "han-matd3-uavopt-v3"
+# a shipped policy that meets δ_th in most slots (or a run folder / policy.pt): the
+# best pure HAN-MATD3 (`uavopt-v6`, RESULTS §12-13); the han-matd3-paper (the `paper`
+# preset) misses δ_th everywhere, which leaves section 2 empty
+POLICY = "han-matd3-calibrated-v2"
 OUT = Path(os.environ.get("UAVOPT_OUT", "results"))
 sc = uavopt.load_scenario("calibrated-v1")
 HORIZON = 6 if QUICK else sc.horizon
@@ -66,7 +67,7 @@ OPTIONS = {
 
 # %%
 rows = []
-for method in ["kmeans", "nsga2", "mpc", "planner"]:
+for method in ["kmeans", "kmeans-high", "nsga2", "mpc", "planner"]:
     for seed in SEEDS:
         row, *_ = solve_episode(sc, method, seed, HORIZON, OPTIONS)
         keep = ("seed", "cost", "similarity", "violations")
