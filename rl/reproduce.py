@@ -102,7 +102,8 @@ def _bounds(
     spec: SweepSpec, folder: Path, progress: Callable[[str], None] | None
 ) -> dict[tuple[str, Any], float]:
     """Mean over seeds of the certified horizon lower bound on Σ C(t) per point,
-    each (point, seed) cached in its own file (atomic; reused when present)."""
+    each (point, seed) cached in its own file (atomic; reused when present, and
+    copied from another point's file of the same scenario, e.g. the base one)."""
     from solvers.horizon_bound import horizon_lower_bound
 
     out = {}
@@ -116,6 +117,14 @@ def _bounds(
                 path = folder / "bounds" / f"{param}={value}" / f"{key}.json"
                 if path.exists():
                     got.append(read_json(path)["bound"])
+                    continue
+                # the same scenario at another parameter's point (the base scenario)
+                twin = next(iter(sorted((folder / "bounds").glob(f"*/{key}.json"))), None)
+                if twin is not None:
+                    b = float(read_json(twin)["bound"])
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    atomic_write_text(path, json.dumps({"bound": b, "seed": seed}))
+                    got.append(b)
                     continue
                 b = float(horizon_lower_bound(sc, seed, horizon).bound)
                 path.parent.mkdir(parents=True, exist_ok=True)

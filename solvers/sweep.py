@@ -223,6 +223,12 @@ def _write(out: Path, job: Job, row: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
+def _episode_row(row: dict[str, Any]) -> dict[str, Any]:
+    """A job file's row without its point (``param``, ``value``) and what
+    :func:`_write` sets again: the episode's own numbers, to write under a twin job."""
+    return {k: v for k, v in row.items() if k not in ("param", "value", "source")}
+
+
 def run_sweep(
     spec: SweepSpec,
     out: Path,
@@ -257,10 +263,27 @@ def run_sweep(
     out = Path(out)
     jobs, notes = sweep_jobs(spec)
     done = {j.file: read_json(out / j.file) for j in jobs if (out / j.file).exists()}
-    todo = [j for j in jobs if j.file not in done]
+    # Jobs with one key are one episode (the same scenario, method, seed, horizon,
+    # options and weights; e.g. the base scenario, a point of every parameter's
+    # sweep): run once, its row written under each job's own point.
+    ran = {j.key: done[j.file] for j in jobs if j.file in done}
+    for j in jobs:
+        if j.file not in done and j.key in ran:
+            done[j.file] = _write(out, j, _episode_row(ran[j.key]))
+    todo: list[Job] = []
+    twins: dict[str, list[Job]] = {}
+    for j in jobs:
+        if j.file not in done:
+            if j.key in twins:
+                twins[j.key].append(j)
+            else:
+                twins[j.key] = []
+                todo.append(j)
 
     def finish(job: Job, row: dict[str, Any]) -> None:
         done[job.file] = _write(out, job, row)
+        for twin in twins[job.key]:
+            done[twin.file] = _write(out, twin, row)
         if progress is not None:
             progress(job, done[job.file])
 

@@ -186,14 +186,20 @@ def test_reproduce_writes_every_figure_resumes_and_the_bound_lies_below(tmp_path
             "reproduce.md"} <= names  # fmt: skip
     assert all(p.stat().st_size > 0 for p in files)
     episodes = [s for s in said if " seed " in s and "return" in s]
-    assert len(episodes) == 2 + 3 + 3  # the policy only at M = 10 (n_mt 10, f_uav)
+    # the policy only at M = 10; f_uav = 5e9 is n_mt = 10's scenario: run once, both rows
+    assert len(episodes) == 2 + 3
     assert any("skipped at n_mt=6" in s for s in said)
     with open(tmp_path / "reproduce.csv") as f:
         import csv
 
         rows = list(csv.DictReader(f))
+    assert {r["method"] for r in rows if r["param"] == "f_uav"} == set(profile.methods)
     for r in rows:
         assert float(r["horizon_bound"]) <= float(r["cost"]) + 1e-9, r
+    bounds = [s for s in said if "horizon lower bound" in s]
+    assert len(bounds) == 2  # n_mt 6 and 10; f_uav = 5e9's is n_mt = 10's
+    base = {(r["param"], r["horizon_bound"]) for r in rows if r["value"] in ("10", "5000000000.0")}
+    assert len({b for _, b in base}) == 1 and len(base) == 2
     again: list[str] = []
     reproduce(profile, tmp_path, outputs, workers=1, progress=again.append)
     assert not [s for s in again if "return" in s or "horizon lower bound" in s]
@@ -252,3 +258,39 @@ def test_local_workers_start_with_one_blas_thread_unless_the_user_set_it(monkeyp
         assert "OMP_NUM_THREADS" not in os.environ
     with pytest.raises(ValueError, match="threads_per_worker"), worker_threads(0):
         pass
+
+
+def test_a_point_shared_by_two_parameters_runs_once_and_is_written_under_both(
+    tmp_path, monkeypatch
+):
+    import solvers.sweep as sweep
+
+    calls = []
+    real = sweep._run_job
+
+    def counted(*a):
+        calls.append(a[:3])
+        return real(*a)
+
+    monkeypatch.setattr(sweep, "_run_job", counted)
+    # n_mt = 10 and bw_uav = 2e7 are both calibrated-v1 itself
+    spec = _spec(params={"n_mt": (8, SC.n_mt), "bw_uav": (SC.bw_uav,)}, methods=("kmeans",))
+    rows, _ = run_sweep(spec, tmp_path)
+    assert len(rows) == 3 * 2 and len(calls) == 2 * 2  # the shared point ran once a seed
+    base = [r for r in rows if r["value"] in (SC.n_mt, SC.bw_uav)]
+    assert {(r["param"], r["value"]) for r in base} == {("n_mt", SC.n_mt), ("bw_uav", SC.bw_uav)}
+    for seed in (0, 1):
+        a, b = (
+            {k: v for k, v in r.items() if k not in ("param", "value")}
+            for r in base
+            if r["seed"] == seed
+        )
+        assert a == b
+    # a file of one of them found on disk serves the other: delete bw_uav's, nothing runs
+    jobs, _ = sweep_jobs(spec)
+    for j in jobs:
+        if j.param == "bw_uav":
+            (tmp_path / j.file).unlink()
+    calls.clear()
+    again, _ = run_sweep(spec, tmp_path)
+    assert calls == [] and again == rows
