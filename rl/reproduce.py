@@ -122,16 +122,13 @@ def _bounds(
                 twin = next(iter(sorted((folder / "bounds").glob(f"*/{key}.json"))), None)
                 if twin is not None:
                     b = float(read_json(twin)["bound"])
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    atomic_write_text(path, json.dumps({"bound": b, "seed": seed}))
-                    got.append(b)
-                    continue
-                b = float(horizon_lower_bound(sc, seed, horizon).bound)
+                else:
+                    b = float(horizon_lower_bound(sc, seed, horizon).bound)
+                    if progress is not None:
+                        progress(f"  {param}={value} horizon lower bound, seed {seed}: {b:.4g}")
                 path.parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_text(path, json.dumps({"bound": b, "seed": seed}))
                 got.append(b)
-                if progress is not None:
-                    progress(f"  {param}={value} horizon lower bound, seed {seed}: {b:.4g}")
             out[param, value] = float(np.mean(got))
     return out
 
