@@ -12,11 +12,14 @@ One call writes, under one folder:
   Σ C(t) against the number of MTs, the UAV bandwidth and the UAV CPU (the paper's
   sweeps), every method of the profile on the same seeds, mean ± 95 % CI, with the
   certified horizon lower bound (:func:`solvers.horizon_lower_bound`) drawn in the
-  Σ C(t) panel. The sweeps run through :func:`solvers.sweep.run_sweep` (one file per
-  episode: a killed run resumes); the bounds are cached the same way.
-- ``attention.png``: the shipped HAN-MATD3 policy's UAV-to-UAV attention, averaged
-  over the slots of its own episode with a link (the paper's attention figure), and
-  its meta-path weights β.
+  Σ C(t) panel, and a panel of each method's gap to that bound in % (per seed,
+  against the seed's own bound; log axis). The sweeps run through
+  :func:`solvers.sweep.run_sweep` (one file per episode: a killed run resumes); the
+  bounds are cached the same way.
+- ``attention.png``: the shipped HAN-MATD3 policy's UAV-to-UAV attention on its own
+  episodes of the profile's seeds (the paper's attention figure): per pair, averaged
+  over the slots where the agent has two or more UAV neighbours, and over every slot
+  with the link; and its meta-path weights β.
 - ``reproduce.csv`` (every point's summary) and ``reproduce.md`` (the numbers of each
   figure, as a table).
 
@@ -95,15 +98,15 @@ PROFILES = {
     ),
 }
 
-PANELS = ("latency", "similarity", "energy", "cost")
+PANELS = ("latency", "similarity", "energy", "cost", "gap")
 
 
 def _bounds(
     spec: SweepSpec, folder: Path, progress: Callable[[str], None] | None
-) -> dict[tuple[str, Any], float]:
-    """Mean over seeds of the certified horizon lower bound on Σ C(t) per point,
-    each (point, seed) cached in its own file (atomic; reused when present, and
-    copied from another point's file of the same scenario, e.g. the base one)."""
+) -> dict[tuple[str, Any, int], float]:
+    """The certified horizon lower bound on Σ C(t) per (param, value, seed), each
+    cached in its own file (atomic; reused when present, and copied from another
+    point's file of the same scenario, e.g. the base one)."""
     from solvers.horizon_bound import horizon_lower_bound
 
     out = {}
@@ -111,12 +114,11 @@ def _bounds(
         for value in values:
             sc = spec.point(param, value)
             horizon = sc.horizon if spec.horizon is None else spec.horizon
-            got = []
             for seed in spec.seeds:
                 key = run_name(f"seed{seed}", sc.to_dict(), "horizon-bound", seed, horizon)
                 path = folder / "bounds" / f"{param}={value}" / f"{key}.json"
                 if path.exists():
-                    got.append(read_json(path)["bound"])
+                    out[param, value, seed] = float(read_json(path)["bound"])
                     continue
                 # the same scenario at another parameter's point (the base scenario)
                 twin = next(iter(sorted((folder / "bounds").glob(f"*/{key}.json"))), None)
@@ -128,9 +130,14 @@ def _bounds(
                         progress(f"  {param}={value} horizon lower bound, seed {seed}: {b:.4g}")
                 path.parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_text(path, json.dumps({"bound": b, "seed": seed}))
-                got.append(b)
-            out[param, value] = float(np.mean(got))
+                out[param, value, seed] = b
     return out
+
+
+def _gap_percent(cost: float, bound: float) -> float:
+    """The certified optimality gap of one episode, in %: (Σ C - LB) / |LB| · 100,
+    as ``uavopt compare`` reports it (LB < 0 on every scenario of the profiles)."""
+    return 100.0 * (cost - bound) / abs(bound)
 
 
 def convergence_figure(path: Path, rl_outputs: Path, preset: str) -> dict[str, int]:
@@ -157,68 +164,107 @@ def convergence_figure(path: Path, rl_outputs: Path, preset: str) -> dict[str, i
     return counts
 
 
+def _attend(pol: Any, sc: uavopt.Scenario, st: uavopt.State, sums: np.ndarray,
+            counts: np.ndarray, betas: list) -> None:  # fmt: skip
+    """Add one slot's UAV-UAV attention to ``sums``/``counts`` (``(2, N, N)``: [any
+    link, two or more links]) and its meta-path weights to ``betas``."""
+    import torch
+
+    from .han import local_neighbourhood
+
+    n = sc.n_uav
+    obs = torch.as_tensor(pol.observation(sc, st)[0], dtype=torch.float32)
+    with torch.no_grad():
+        nb = local_neighbourhood(obs, n, pol.dims.n_mt)  # M_max for a padded policy
+        _, att = pol.actor.enc(nb, return_attention=True)
+    w = att["node"]["uu"][:, 0, :-1, :].mean(-1).numpy()  # (N agents, N-1 others)
+    linked = nb.uav_mask[:, 0, :].numpy()  # (N, N-1): the agent's own link mask
+    betas.append(att["semantic"].reshape(n, -1).numpy())
+    for i in range(n):
+        if not linked[i].any():
+            continue
+        others = np.array([j for j in range(n) if j != i])[linked[i]]
+        share = w[i][linked[i]] / w[i][linked[i]].sum()
+        for k in (0, 1) if linked[i].sum() >= 2 else (0,):
+            sums[k, i, others] += share
+            counts[k, i, others] += 1
+
+
 def attention_figure(
-    path: Path, policy: str = POLICY, seed: int = 0, horizon: int | None = None
+    path: Path,
+    policy: str = POLICY,
+    seeds: tuple[int, ...] = (0,),
+    horizon: int | None = None,
 ) -> dict:
     """``path``: the policy's UAV-to-UAV node-level attention (the paper's attention
-    figure): row i is what agent i gives each other UAV, averaged over the slots of
-    its own episode ``seed`` where it has at least one UAV-UAV link, the self-loop
-    left out and the rest renormalised (mean over heads); beside it the meta-path
-    weights β (UAV-UAV, MT-UAV) averaged over every slot. Returns both matrices and
-    the number of slots each row averages."""
+    figure): entry (i, j) is what agent i gives UAV j, averaged over the slots of the
+    policy's own episodes ``seeds`` where i sees a link to j and at least one other
+    UAV, so that the weight is a choice between neighbours (mean over heads, the
+    self-loop left out and the rest renormalised); beside it the same average over
+    every slot where i sees j at all (with one neighbour its weight is 1 by
+    construction), and the meta-path weights β (UAV-UAV, MT-UAV) averaged over every
+    slot. Pairs that never link are blank. Returns the matrices and the per-pair slot
+    counts."""
     import matplotlib
-    import torch
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from uavopt.rollout import run_episode
 
-    from .han import local_neighbourhood
     from .policy import load_policy
 
     pol = load_policy(policy)
     sc = uavopt.load_scenario("calibrated-v1")
     pol.check(sc)
     n = sc.n_uav
-    states: list[uavopt.State] = []
-    run_episode(sc, pol, seed, horizon, on_slot=lambda _t, st, *_: states.append(st))
-    uu, counts, betas = np.zeros((n, n)), np.zeros(n), []
-    pol.reset()  # the episode's observations again, in order, as the policy saw them
-    for st in states:
-        obs = torch.as_tensor(pol.observation(sc, st)[0], dtype=torch.float32)
-        with torch.no_grad():
-            nb = local_neighbourhood(obs, n, pol.dims.n_mt)  # M_max for a padded policy
-            _, att = pol.actor.enc(nb, return_attention=True)
-        w = att["node"]["uu"][:, 0, :-1, :].mean(-1).numpy()  # (N agents, N-1 others)
-        betas.append(att["semantic"].reshape(n, -1).numpy())
-        for i in range(n):
-            if w[i].sum() > 1e-9:  # some link: the weights over the linked UAVs
-                others = [j for j in range(n) if j != i]
-                uu[i, others] += w[i] / w[i].sum()
-                counts[i] += 1
-    uu = np.where(counts[:, None] > 0, uu / np.maximum(counts, 1)[:, None], np.nan)
-    np.fill_diagonal(uu, np.nan)
+    # [any link, two or more links]: summed weights and slot counts per pair
+    sums, counts, betas = np.zeros((2, n, n)), np.zeros((2, n, n)), []
+    for seed in seeds:
+        states: list[uavopt.State] = []
+        run_episode(sc, pol, seed, horizon, on_slot=lambda _t, st, *_, s=states: s.append(st))
+        pol.reset()  # the episode's observations again, in order, as the policy saw them
+        for st in states:
+            _attend(pol, sc, st, sums, counts, betas)
+    mean = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
     beta = np.mean(betas, axis=0)
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(7.5, 2.8))
-    im = ax.imshow(uu, cmap="viridis", vmin=0, vmax=1)
-    for (i, j), v in np.ndenumerate(uu):
-        if np.isfinite(v):
-            ax.text(j, i, f"{v:.2f}", ha="center", va="center", color="w", fontsize=8)
-    ax.set(xlabel="neighbour UAV", ylabel="agent (UAV)", xticks=range(n), yticks=range(n))
-    ax.set_title(f"{policy}: UAV-UAV attention, episode {seed}\n(slots with a link: "
-                 f"{', '.join(str(int(c)) for c in counts)})", fontsize=8)  # fmt: skip
-    fig.colorbar(im, ax=ax)
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.0))
+    titles = (
+        "UAV-UAV attention, slots with\n2+ neighbours (slots per pair)",
+        "UAV-UAV attention, every slot with\nthe link (1 with one neighbour)",
+    )
+    for k, ax in enumerate(axes[:2]):
+        im = ax.imshow(mean[1 - k], cmap="viridis", vmin=0, vmax=1)
+        for (i, j), v in np.ndenumerate(mean[1 - k]):
+            if np.isfinite(v):
+                ax.text(
+                    j,
+                    i,
+                    f"{v:.2f}\n({int(counts[1 - k, i, j])})",
+                    ha="center",
+                    va="center",
+                    color="k" if v > 0.6 else "w",
+                    fontsize=8,
+                )
+        ax.set(xlabel="neighbour UAV", ylabel="agent (UAV)", xticks=range(n),
+               yticks=range(n))  # fmt: skip
+        ax.set_title(titles[k], fontsize=8)
+    fig.colorbar(im, ax=axes[1])
+    bx = axes[2]
     bx.imshow(beta, cmap="magma", vmin=0, vmax=1, aspect="auto")
     bx.set(xticks=(0, 1), xticklabels=("UAV-UAV", "MT-UAV"), yticks=range(n))
     for (i, j), v in np.ndenumerate(beta):
-        bx.text(j, i, f"{v:.2f}", ha="center", va="center", color="w", fontsize=8)
+        bx.text(j, i, f"{v:.2f}", ha="center", va="center", color="k" if v > 0.6 else "w",
+                fontsize=8)  # fmt: skip
     bx.set_title("meta-path weights β (mean over slots)", fontsize=8)
+    fig.suptitle(f"{policy}, calibrated-v1, episodes {list(seeds)} ({len(betas)} slots); "
+                 "blank: never linked", fontsize=9)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return {"uu": np.round(uu, 4).tolist(), "beta": np.round(beta, 4).tolist(),
-            "slots": counts.astype(int).tolist()}  # fmt: skip
+    return {"uu": np.round(mean[1], 4).tolist(), "uu_any": np.round(mean[0], 4).tolist(),
+            "slots": counts[1].astype(int).tolist(), "slots_any": counts[0].astype(int).tolist(),
+            "beta": np.round(beta, 4).tolist()}  # fmt: skip
 
 
 def reproduce(
@@ -250,8 +296,13 @@ def reproduce(
     for note in notes:
         if progress is not None:
             progress(f"note: {note}")
-    bounds = _bounds(spec, folder, progress)
-    summary = summarize_sweep(rows)
+    seed_bounds = _bounds(spec, folder, progress)
+    for r in rows:  # each episode's gap to its own seed's bound
+        r["gap"] = _gap_percent(r["cost"], seed_bounds[r["param"], r["value"], r["seed"]])
+    bounds = {(p, v): float(np.mean([b for (p2, v2, _), b in seed_bounds.items()
+                                     if (p2, v2) == (p, v)]))
+              for p, v, _ in seed_bounds}  # fmt: skip
+    summary = summarize_sweep(rows, extra=("gap",))
     for e in summary:
         e["horizon_bound"] = bounds[e["param"], e["value"]]
     written = [out / "reproduce.csv"]
@@ -266,7 +317,7 @@ def reproduce(
         written.append(png)
     counts = convergence_figure(out / "convergence.png", rl_outputs, preset)
     written.append(out / "convergence.png")
-    beta = attention_figure(out / "attention.png", horizon=profile.horizon)
+    beta = attention_figure(out / "attention.png", seeds=profile.seeds, horizon=profile.horizon)
     written.append(out / "attention.png")
     written.append(out / "reproduce.md")
     atomic_write_text(written[-1], _markdown(summary, counts, preset, beta, notes))
@@ -276,14 +327,19 @@ def reproduce(
 def _markdown(summary, counts, preset, beta, notes) -> str:
     lines = ["# uavopt reproduce", "", f"Learning curves (preset {preset}): finished "
              "training seeds per algorithm: " + ", ".join(f"{a} {n}" for a, n in counts.items()),
-             "", "| param | value | method | seeds | latency | similarity | energy | Σ C | "
-             "horizon lower bound |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "", "Each cell: mean ± 95 % half-width over the seeds; gap: (Σ C - LB) / |LB| "
+             "per seed against that seed's certified horizon lower bound LB, in %.", "",
+             "| param | value | method | seeds | latency | similarity | energy | Σ C | "
+             "gap to the bound [%] | horizon lower bound |",
+             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for e in summary:
         cells = [f"{e[c]:.4g} ± {e[c + '_ci95']:.2g}" for c in PANELS]
         lines.append(f"| {e['param']} | {e['value']:g} | {e['method']} | {e['seeds']} | "
                      + " | ".join(cells) + f" | {e['horizon_bound']:.4g} |")  # fmt: skip
-    lines += ["", f"UAV-UAV attention of {POLICY} (row: agent, column: neighbour; slots "
-              f"with a link per row {beta['slots']}): {beta['uu']}",
+    lines += ["", f"UAV-UAV attention of {POLICY} (row: agent, column: neighbour; NaN: "
+              "never linked), averaged over the slots where the agent sees the neighbour "
+              f"and another UAV (slots per pair {beta['slots']}): {beta['uu']}; over every "
+              f"slot with the link (slots per pair {beta['slots_any']}): {beta['uu_any']}",
               f"Meta-path weights β per agent (UAV-UAV, MT-UAV): {beta['beta']}"]  # fmt: skip
     lines += [f"- {n}" for n in dict.fromkeys(notes)]
     return "\n".join(lines) + "\n"

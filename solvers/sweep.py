@@ -333,10 +333,13 @@ def _run_ray(todo: list[Job], args: list[tuple], finish: Callable, workers: int,
             ray.shutdown()
 
 
-def summarize_sweep(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+def summarize_sweep(
+    rows: Iterable[dict[str, Any]], extra: tuple[str, ...] = ()
+) -> list[dict[str, Any]]:
     """Mean and 95 % confidence half-width (Student t over seeds) of every
-    :data:`~solvers.episodes.SUMMARY_COLUMNS` entry and the wall time, per (param,
-    value, method), in the order first seen."""
+    :data:`~solvers.episodes.SUMMARY_COLUMNS` entry, the wall time and the ``extra``
+    columns the caller added to each row, per (param, value, method), in the order
+    first seen."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault((r["param"], r["value"], r["method"]), []).append(r)
@@ -344,7 +347,7 @@ def summarize_sweep(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     for (param, value, method), mine in groups.items():
         entry: dict[str, Any] = {"param": param, "value": value, "method": method,
                                  "seeds": len(mine)}  # fmt: skip
-        for col in (*SUMMARY_COLUMNS, "time"):
+        for col in (*SUMMARY_COLUMNS, "time", *extra):
             vals = np.array([r[col] for r in mine], float)
             entry[col] = float(vals.mean())
             entry[f"{col}_ci95"] = ci95(vals)
@@ -363,7 +366,9 @@ def plot_sweep(
     """One figure of a swept parameter: a panel per summary column of ``panels``,
     each method's mean ± 95 % CI against the value (the entries of
     :func:`summarize_sweep` with this ``param``); ``bounds`` (value -> Σ C(t) lower
-    bound) is drawn as a dashed line in the ``"cost"`` panel."""
+    bound) is drawn as a dashed line in the ``"cost"`` panel. A ``"gap"`` panel (the
+    per-episode gap to the certified bound in %, positive) has a log axis, so that a
+    gap of 2 % and one of 400 % can be read off the same panel."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -382,11 +387,14 @@ def plot_sweep(
             xs = sorted({e["value"] for e in mine})
             ax.plot(xs, [bounds[x] for x in xs], "k--", lw=1.2,
                     label="horizon lower bound (certified)")  # fmt: skip
-        ax.set_title("Σ C(t) (lower is better)" if col == "cost" else f"{col} (episode mean)",
-                     fontsize=9)  # fmt: skip
+        titles = {"cost": "Σ C(t) (lower is better)",
+                  "gap": "gap to the certified bound [%]"}  # fmt: skip
+        ax.set_title(titles.get(col, f"{col} (episode mean)"), fontsize=9)
+        if col == "gap":
+            ax.set_yscale("log")
         ax.set_xlabel(param)
         ax.grid(alpha=0.3)
-    axes[-1].legend(fontsize=6)
+    axes[panels.index("cost") if "cost" in panels else -1].legend(fontsize=6)  # the bound's
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -319,7 +319,14 @@ def test_the_attention_figure_reads_the_shipped_randomised_policy(tmp_path):
 
     pol = load_policy(RANDOMIZED)
     assert pol.dims.padded and (pol.dims.m_min, pol.dims.n_mt) == (6, 14)
-    got = attention_figure(tmp_path / "a.png", policy=RANDOMIZED, horizon=20)
+    got = attention_figure(tmp_path / "a.png", policy=RANDOMIZED, seeds=(2, 4), horizon=20)
     assert (tmp_path / "a.png").stat().st_size > 0
     beta = np.array(got["beta"])
     assert beta.shape == (3, 2) and np.allclose(beta.sum(-1), 1.0, atol=1e-3)
+    uu, uu_any = np.array(got["uu"]), np.array(got["uu_any"])
+    slots, slots_any = np.array(got["slots"]), np.array(got["slots_any"])
+    assert np.all(slots <= slots_any) and slots.sum() > 0  # seeds 2 and 4 link 3 UAVs
+    assert np.array_equal(np.isnan(uu), slots == 0)  # blank exactly where never linked
+    assert np.array_equal(np.isnan(uu_any), slots_any == 0)
+    for i in np.flatnonzero(slots.sum(1)):  # N = 3: two neighbours are both of them
+        assert np.nansum(uu[i]) == pytest.approx(1.0, abs=1e-4)
