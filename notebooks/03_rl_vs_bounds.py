@@ -22,9 +22,11 @@
 #
 # Three measurements, all from `uavopt.step` only:
 #
-# 1. **Episode cost against achievable references** on the same seeds: k-means hover
-#    at z_min and at z_max (`kmeans-high`), NSGA-II, causal MPC and the clairvoyant
-#    planner (which knows the future: a reference, not a competitor).
+# 1. **Episode cost against achievable references and the certified bound** on the
+#    same seeds: k-means hover at z_min and at z_max (`kmeans-high`), NSGA-II, causal
+#    MPC and the clairvoyant planner (which knows the future: a reference, not a
+#    competitor), each as its gap to the certified horizon lower bound
+#    (`solvers.horizon_lower_bound`: no policy's Σ C(t) is below it on that seed).
 # 2. **Certified per-slot gap** along the learned policy's own trajectory: at each
 #    slot, the exact slot solver's optimum and lower bound at the policy's positions
 #    and flight (`solvers.gap.slot_gaps`). The gap says how much of the policy's cost
@@ -43,6 +45,7 @@ import uavopt
 from rl.policy import load_policy
 from solvers.episodes import solve_episode
 from solvers.gap import slot_gaps
+from solvers.horizon_bound import horizon_lower_bound
 from solvers.nsga2 import NSGA2Config
 from solvers.planner import PlannerConfig
 from uavopt.io import format_table
@@ -82,37 +85,65 @@ means = {
     for m in dict.fromkeys(r["method"] for r in rows)
 }
 print({m: round(c, 4) for m, c in means.items()})
+bounds = {seed: horizon_lower_bound(sc, seed, HORIZON).bound for seed in SEEDS}
+for r in rows:  # the optimality gap against the seed's certified bound, in %
+    r["gap_to_bound_%"] = 100 * (r["cost"] - bounds[r["seed"]]) / abs(bounds[r["seed"]])
+    assert r["cost"] >= bounds[r["seed"]] - 1e-9, r  # a bound: below every policy
+print("certified horizon lower bound per seed:", {k: round(v, 4) for k, v in bounds.items()})
+print(format_table([{"method": m, "gap_to_bound_%": np.mean([r["gap_to_bound_%"] for r in rows
+                                                            if r["method"] == m])}
+                    for m in means], floatfmt=".2f"))  # fmt: skip
 
 # %% [markdown]
 # ## 2. Certified per-slot gap of the learned policy
 
 # %%
-gaps = []
+gaps, per_slot = [], {}
 for seed in SEEDS:
     g = slot_gaps(sc, load_policy(POLICY), seed, HORIZON, time_limit=0.25 if not QUICK else 0.1)
     gaps.append({"seed": seed, **g.summary()})
+    per_slot[seed] = g
 print(format_table(gaps, floatfmt=".4f"))
 
+# %% [markdown]
+# Left: each method's optimality gap to the certified horizon lower bound (bars: mean
+# over the seeds, dots: the seeds; MPC and the planner are references, not bounds).
+# Right: along the learned policy's own trajectory (first seed), its slot cost above
+# the certified slot bound at its positions (the decision gap: better offloading and
+# shares alone would gain at most this), with the slots where it missed δ_th marked.
+
 # %%
-if not QUICK:
-    import matplotlib
+import matplotlib
 
-    if "ipykernel" not in sys.modules:  # a script: no display; Jupyter keeps inline plots
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+if "ipykernel" not in sys.modules:  # a script: no display; Jupyter keeps inline plots
+    matplotlib.use("Agg")
+import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 3.4))
-    labels = [m.replace("han-matd3-", "han-matd3\n") for m in means]
-    ax.bar(range(len(means)), list(means.values()), color="0.5")
-    ax.set_xticks(range(len(means)), labels, fontsize=8)
-    ax.axhline(0.0, color="0.2", lw=0.6)
-    ax.set_ylabel("episode cost Σ C(t) (lower is better)")
-    ax.set_title(f"{sc.name}, {HORIZON} slots, seeds {SEEDS}", fontsize=9)
-    fig.tight_layout()
-    OUT.mkdir(parents=True, exist_ok=True)
-    out = OUT / "03_rl_vs_bounds.png"
-    fig.savefig(out, dpi=120)
-    print(f"wrote {out}")
+fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 3.6))
+for i, m in enumerate(means):
+    mine = [r["gap_to_bound_%"] for r in rows if r["method"] == m]
+    ax.bar(i, np.mean(mine), color="0.6")
+    ax.plot([i] * len(mine), mine, "k.", ms=5)
+labels = [m.replace("han-matd3-", "han-matd3\n") for m in means]
+ax.set_xticks(range(len(means)), labels, fontsize=8)
+ax.set_yscale("log")
+ax.set_ylabel("Σ C(t) above the certified bound [%]")
+ax.set_title(f"{sc.name}, {HORIZON} slots, seeds {SEEDS}", fontsize=9)
+ax.grid(axis="y", alpha=0.3)
+g0 = per_slot[SEEDS[0]]
+t = np.arange(len(g0.policy_cost))
+ok = np.asarray(g0.policy_semantic_ok, bool) & np.asarray(g0.policy_feasible, bool)
+bx.plot(t[ok], (g0.policy_cost - g0.bound)[ok], ".", ms=3, label="met δ_th: C(t) - slot bound")
+bx.plot(t[~ok], np.zeros((~ok).sum()), "rx", ms=4, label="missed δ_th (no statistic)")
+bx.set(xlabel="slot t", ylabel="decision gap C(t) - bound")
+bx.set_title(f"{POLICY}, seed {SEEDS[0]}: certified per-slot decision gap", fontsize=9)
+bx.legend(fontsize=7)
+bx.grid(alpha=0.3)
+fig.tight_layout()
+OUT.mkdir(parents=True, exist_ok=True)
+out = OUT / "03_rl_vs_bounds.png"
+fig.savefig(out, dpi=120)
+print(f"wrote {out}")
 
 
 # %% [markdown]

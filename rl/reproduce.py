@@ -7,7 +7,10 @@ One call writes, under one folder:
   the committed training outputs of ``benchmarks/rl_curves.py run`` (the paper's
   Fig. of reward convergence). Training is not part of this call: the runs take
   about 30 min each here; ``benchmarks/rl_curves.py run`` trains the missing ones
-  (resumable) and the figure is redrawn from whatever has finished.
+  (resumable) and the figure is redrawn from whatever has finished. The profile's
+  references (k-means at both altitudes; MPC in ``full``) are run on the learners'
+  evaluation seeds and drawn as lines, with the certified upper bound on the return
+  (:func:`solvers.horizon_lower_bound`, ``objective="return"``).
 - ``n_mt.png``, ``bw_uav.png``, ``f_uav.png``: latency, similarity, energy and
   Σ C(t) against the number of MTs, the UAV bandwidth and the UAV CPU (the paper's
   sweeps), every method of the profile on the same seeds, mean ± 95 % CI, with the
@@ -44,7 +47,14 @@ from solvers.sweep import SweepSpec, plot_sweep, run_sweep, summarize_sweep
 from uavopt.clitools import run_name
 from uavopt.io import atomic_write_text, read_json, write_csv
 
-__all__ = ["PROFILES", "Profile", "attention_figure", "convergence_figure", "reproduce"]
+__all__ = [
+    "PROFILES",
+    "Profile",
+    "attention_figure",
+    "convergence_figure",
+    "curve_references",
+    "reproduce",
+]
 
 #: The shipped learned policy the attention figure uses (trained for M = 10).
 POLICY = "han-matd3-calibrated-v2"
@@ -62,12 +72,16 @@ class Profile:
         seeds: episode seeds of every point.
         methods: heuristics, solvers and learned policies of every sweep.
         sweeps: ``{parameter: values}``, each swept on its own around the scenario.
+        curve_references: methods whose return on the learners' evaluation seeds
+            (whole episodes, as the learners are evaluated) is drawn into the
+            convergence figure, beside the certified upper bound on the return.
     """
 
     horizon: int | None
     seeds: tuple[int, ...]
     methods: tuple[str, ...]
     sweeps: dict[str, tuple[Any, ...]]
+    curve_references: tuple[str, ...] = ("kmeans", "kmeans-high")
 
 
 PROFILES = {
@@ -95,6 +109,7 @@ PROFILES = {
             "bw_uav": (5e6, 1e7, 2e7, 3e7, 4e7),
             "f_uav": (2.5e9, 3.75e9, 5e9, 7.5e9, 1e10),
         },
+        curve_references=("kmeans", "kmeans-high", "mpc"),
     ),
 }
 
@@ -102,11 +117,15 @@ PANELS = ("latency", "similarity", "energy", "cost", "gap")
 
 
 def _bounds(
-    spec: SweepSpec, folder: Path, progress: Callable[[str], None] | None
+    spec: SweepSpec,
+    folder: Path,
+    progress: Callable[[str], None] | None,
+    objective: str = "cost",
 ) -> dict[tuple[str, Any, int], float]:
-    """The certified horizon lower bound on Σ C(t) per (param, value, seed), each
-    cached in its own file (atomic; reused when present, and copied from another
-    point's file of the same scenario, e.g. the base one)."""
+    """The certified horizon lower bound on Σ C(t) (``objective="cost"``; on -Σ r(t)
+    for ``"return"``) per (param, value, seed), each cached in its own file (atomic;
+    reused when present, and copied from another point's file of the same scenario,
+    e.g. the base one)."""
     from solvers.horizon_bound import horizon_lower_bound
 
     out = {}
@@ -115,7 +134,8 @@ def _bounds(
             sc = spec.point(param, value)
             horizon = sc.horizon if spec.horizon is None else spec.horizon
             for seed in spec.seeds:
-                key = run_name(f"seed{seed}", sc.to_dict(), "horizon-bound", seed, horizon)
+                name = "horizon-bound" if objective == "cost" else f"horizon-bound-{objective}"
+                key = run_name(f"seed{seed}", sc.to_dict(), name, seed, horizon)
                 path = folder / "bounds" / f"{param}={value}" / f"{key}.json"
                 if path.exists():
                     out[param, value, seed] = float(read_json(path)["bound"])
@@ -125,9 +145,10 @@ def _bounds(
                 if twin is not None:
                     b = float(read_json(twin)["bound"])
                 else:
-                    b = float(horizon_lower_bound(sc, seed, horizon).bound)
+                    b = float(horizon_lower_bound(sc, seed, horizon, objective).bound)
                     if progress is not None:
-                        progress(f"  {param}={value} horizon lower bound, seed {seed}: {b:.4g}")
+                        progress(f"  {param}={value} horizon lower bound ({objective}), "
+                                 f"seed {seed}: {b:.4g}")  # fmt: skip
                 path.parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_text(path, json.dumps({"bound": b, "seed": seed}))
                 out[param, value, seed] = b
@@ -140,10 +161,50 @@ def _gap_percent(cost: float, bound: float) -> float:
     return 100.0 * (cost - bound) / abs(bound)
 
 
-def convergence_figure(path: Path, rl_outputs: Path, preset: str) -> dict[str, int]:
+def curve_references(
+    methods: tuple[str, ...],
+    folder: Path,
+    backend: str = "local",
+    workers: int = 2,
+    address: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict[str, float], float, tuple[int, ...]]:
+    """The references of the convergence figure: the mean return of each of
+    ``methods`` over the learners' evaluation seeds (:class:`rl.config.TrainConfig`'s
+    ``eval_seeds``, whole episodes of calibrated-v1, as training evaluates), and the
+    certified upper bound on that mean return (minus the mean of
+    :func:`solvers.horizon_lower_bound` with ``objective="return"``: no policy's return
+    exceeds it on any seed). Episodes and bounds are cached under ``folder`` the way
+    the sweeps are. Returns ``({method: return}, upper bound, seeds)``."""
+    from solvers.config import NSGA2Config, PlannerConfig
+
+    from .config import TrainConfig
+
+    seeds = TrainConfig().eval_seeds
+    base = uavopt.load_scenario("calibrated-v1")
+    options = {"nsga2": NSGA2Config(), "planner": PlannerConfig()}
+    spec = SweepSpec(base, {"n_mt": (base.n_mt,)}, methods, seeds, None, options)
+    rows, _ = run_sweep(spec, folder, backend, workers, address)
+    refs = {m: float(np.mean([r["return"] for r in rows if r["method"] == m])) for m in methods}
+    bounds = _bounds(spec, folder, progress, objective="return")
+    return refs, -float(np.mean(list(bounds.values()))), seeds
+
+
+def convergence_figure(
+    path: Path,
+    rl_outputs: Path,
+    preset: str,
+    references: dict[str, float] | None = None,
+    upper: float | None = None,
+    seeds: tuple[int, ...] = (1000, 1001, 1002),
+) -> dict[str, int]:
     """``path``: the learning curves of every registered algorithm under ``preset``
-    in the committed outputs ``rl_outputs`` (see the module doc). Returns the number
-    of finished training seeds per algorithm (0: none finished, left out)."""
+    in the committed outputs ``rl_outputs`` (see the module doc), with the
+    ``references`` (method -> mean return on the same evaluation ``seeds``) as
+    horizontal lines and ``upper``, the certified upper bound on the return, as a
+    dashed one: on the left at full scale, on the right zoomed to the curves and
+    references. Returns the number of finished training seeds per algorithm (0: none
+    finished, left out)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -154,12 +215,32 @@ def convergence_figure(path: Path, rl_outputs: Path, preset: str) -> dict[str, i
 
     curves = {a: run_curves(rl_outputs, a, preset) for a in ALGORITHMS}
     counts = {a: len(c) for a, c in curves.items()}
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    plot_curves(ax, {a: c for a, c in curves.items() if c})
-    ax.set_title(f"calibrated-v1, preset {preset}: evaluation seeds 1000-1002", fontsize=9)
-    ax.legend(fontsize=7)
+    references = references or {}
+    fig, axes = plt.subplots(1, 2 if upper is not None else 1, figsize=(12, 4.6),
+                             squeeze=False)  # fmt: skip
+    styles = (":", "-.", (0, (5, 2)), (0, (1, 3)))
+    for k, ax in enumerate(axes[0]):
+        plot_curves(ax, {a: c for a, c in curves.items() if c})
+        x_right = ax.get_xlim()[1]
+        for j, (m, v) in enumerate(references.items()):
+            ax.axhline(v, color="k", ls=styles[j % len(styles)], lw=1.1,
+                       label=f"{m}: {v:.2f} (reference)")  # fmt: skip
+            ax.text(x_right, v, f"{m} ", ha="right", va="bottom", fontsize=7)
+        if k == 0 and upper is not None:
+            ax.axhline(upper, color="k", ls="-", lw=1.8,
+                       label=f"certified upper bound: {upper:.2f}")  # fmt: skip
+            ax.text(x_right, upper, "certified upper bound ", ha="right", va="bottom",
+                    fontsize=7)  # fmt: skip
+    span = ", ".join(map(str, seeds))
+    axes[0, 0].set_title(f"calibrated-v1, preset {preset}: evaluation seeds {span}", fontsize=9)
+    if upper is not None:
+        lo, hi = axes[0, 1].get_ylim()
+        axes[0, 1].set_ylim(lo, max([hi, *references.values()]) + 0.1)
+        axes[0, 1].set_title("the same, zoomed (the bound is above the axis)", fontsize=9)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return counts
 
@@ -315,18 +396,26 @@ def reproduce(
         mine = {v: b for (p, v), b in bounds.items() if p == param}
         plot_sweep(png, param, summary, title, PANELS, mine)
         written.append(png)
-    counts = convergence_figure(out / "convergence.png", rl_outputs, preset)
+    refs, upper, eval_seeds = curve_references(profile.curve_references, out / "curve_references",
+                                               backend, workers, address, progress)  # fmt: skip
+    counts = convergence_figure(out / "convergence.png", rl_outputs, preset, refs, upper,
+                                eval_seeds)  # fmt: skip
     written.append(out / "convergence.png")
     beta = attention_figure(out / "attention.png", seeds=profile.seeds, horizon=profile.horizon)
     written.append(out / "attention.png")
     written.append(out / "reproduce.md")
-    atomic_write_text(written[-1], _markdown(summary, counts, preset, beta, notes))
+    atomic_write_text(written[-1], _markdown(summary, counts, preset, beta, notes,
+                                             (refs, upper, eval_seeds)))  # fmt: skip
     return written
 
 
-def _markdown(summary, counts, preset, beta, notes) -> str:
+def _markdown(summary, counts, preset, beta, notes, curve_refs) -> str:
+    refs, upper, eval_seeds = curve_refs
     lines = ["# uavopt reproduce", "", f"Learning curves (preset {preset}): finished "
              "training seeds per algorithm: " + ", ".join(f"{a} {n}" for a, n in counts.items()),
+             "", f"References on the evaluation seeds {list(eval_seeds)} (mean return): "
+             + ", ".join(f"{m} {v:.4g}" for m, v in refs.items())
+             + f"; certified upper bound on the return {upper:.4g}.",
              "", "Each cell: mean ± 95 % half-width over the seeds; gap: (Σ C - LB) / |LB| "
              "per seed against that seed's certified horizon lower bound LB, in %.", "",
              "| param | value | method | seeds | latency | similarity | energy | Σ C | "

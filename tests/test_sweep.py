@@ -185,7 +185,7 @@ def test_reproduce_writes_every_figure_resumes_and_the_bound_lies_below(tmp_path
     assert {"n_mt.png", "f_uav.png", "convergence.png", "attention.png", "reproduce.csv",
             "reproduce.md"} <= names  # fmt: skip
     assert all(p.stat().st_size > 0 for p in files)
-    episodes = [s for s in said if " seed " in s and "return" in s]
+    episodes = [s for s in said if " seed " in s and "return " in s]
     # the policy only at M = 10; f_uav = 5e9 is n_mt = 10's scenario: run once, both rows
     assert len(episodes) == 2 + 3
     assert any("skipped at n_mt=6" in s for s in said)
@@ -199,13 +199,22 @@ def test_reproduce_writes_every_figure_resumes_and_the_bound_lies_below(tmp_path
         # one seed: the gap is that episode's, against that seed's bound, in %
         hb, cost = float(r["horizon_bound"]), float(r["cost"])
         assert float(r["gap"]) == pytest.approx(100 * (cost - hb) / abs(hb), rel=1e-9), r
-    bounds = [s for s in said if "horizon lower bound" in s]
+    bounds = [s for s in said if "horizon lower bound (cost)" in s]
     assert len(bounds) == 2  # n_mt 6 and 10; f_uav = 5e9's is n_mt = 10's
+    # the convergence figure's references: whole episodes on the evaluation seeds, the
+    # certified upper bound on the return above each (one bound per evaluation seed)
+    assert len([s for s in said if "horizon lower bound (return)" in s]) == 3
+    md = (tmp_path / "reproduce.md").read_text()
+    refs = md.split("References on the evaluation seeds [1000, 1001, 1002] (mean return): ")[1]
+    refs, upper = refs.split("; certified upper bound on the return ")
+    values = {m: float(v) for m, v in (x.rsplit(" ", 1) for x in refs.split(", "))}
+    assert set(values) == set(profile.curve_references)
+    assert all(v < float(upper.split(".\n")[0].rstrip(".")) for v in values.values())
     base = {(r["param"], r["horizon_bound"]) for r in rows if r["value"] in ("10", "5000000000.0")}
     assert len({b for _, b in base}) == 1 and len(base) == 2
     again: list[str] = []
     reproduce(profile, tmp_path, outputs, workers=1, progress=again.append)
-    assert not [s for s in again if "return" in s or "horizon lower bound" in s]
+    assert not [s for s in again if "return " in s or "horizon lower bound" in s]
 
 
 def test_cli_reproduce_needs_one_profile(tmp_path, capsys):
