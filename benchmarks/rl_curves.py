@@ -34,6 +34,7 @@ shared between workers as ``run`` is.
 """
 
 import argparse
+import contextlib
 import csv
 import os
 import subprocess
@@ -174,6 +175,21 @@ def publish(folder: Path, dest: Path) -> None:
             _copy(folder / name, dest)
 
 
+@contextlib.contextmanager
+def _claimed(folder: Path):
+    """``with _claimed(folder) as mine``: ``mine`` is whether this worker holds the
+    run (:func:`_claim`; when not, it says so on screen), and its lock is released
+    when the block ends, however it ends."""
+    if not _claim(folder):
+        print(f"skip {folder.name}: another worker is on it", flush=True)
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        (folder / LOCK).unlink(missing_ok=True)
+
+
 def run(args: argparse.Namespace) -> None:
     out = Path(args.out)
     parse_seeds(args.test_seeds)  # a bad --test-seeds fails before any training
@@ -184,10 +200,9 @@ def run(args: argparse.Namespace) -> None:
                 continue
             if args.done and (Path(args.done) / folder.name / "test.csv").exists():
                 continue  # finished in an earlier session, its outputs committed there
-            if not _claim(folder):
-                print(f"skip {folder.name}: another worker is on it", flush=True)
-                continue
-            try:
+            with _claimed(folder) as mine:
+                if not mine:
+                    continue
                 if not (folder / "policy.pt").exists():
                     cmd = [sys.executable, "-m", "rl", "train", "--algo", algo]
                     cmd += ["--seed", str(seed), "--preset", args.preset]
@@ -206,8 +221,6 @@ def run(args: argparse.Namespace) -> None:
                 if args.done:
                     publish(folder, Path(args.done) / folder.name)
                     print(f"copied its outputs to {args.done}/{folder.name}", flush=True)
-            finally:
-                (folder / LOCK).unlink(missing_ok=True)
 
 
 def exact(args: argparse.Namespace) -> None:
@@ -242,18 +255,15 @@ def exact(args: argparse.Namespace) -> None:
             if not (folder / "best.pt").exists():
                 print(f"skip {folder.name}: no best.pt (not trained here)", flush=True)
                 continue
-            if not _claim(folder):
-                print(f"skip {folder.name}: another worker is on it", flush=True)
-                continue
-            try:
+            with _claimed(folder) as mine:
+                if not mine:
+                    continue
                 test = [sys.executable, str(Path(__file__).resolve()), "test", str(folder)]
                 test += ["--test-seeds", args.test_seeds, "--completion", "exact"]
                 if args.done:
                     test += ["--done", args.done]
                 subprocess.run(test, cwd=ROOT, check=True)
                 print(f"tested {folder.name} with the exact completion", flush=True)
-            finally:
-                (folder / LOCK).unlink(missing_ok=True)
 
 
 def _cell(x: np.ndarray) -> str:

@@ -56,6 +56,20 @@ def test_workers_claim_a_run_folder_once(tmp_path):
     assert (run / LOCK).read_text() == str(__import__("os").getpid())
 
 
+def test_a_claimed_run_is_released_however_its_block_ends(tmp_path, capsys):
+    from benchmarks.rl_curves import LOCK, _claim, _claimed
+
+    run = tmp_path / "han-matd3_calibrated-v1_seed0"
+    with pytest.raises(RuntimeError), _claimed(run) as mine:
+        assert mine and (run / LOCK).exists()
+        raise RuntimeError("a failed training")
+    assert not (run / LOCK).exists()
+    assert _claim(run)  # held now: a second worker is told so and keeps the lock
+    with _claimed(run) as mine:
+        assert not mine
+    assert (run / LOCK).exists() and "another worker is on it" in capsys.readouterr().out
+
+
 def test_benchmark_ci_is_the_student_t_half_width():
     from benchmarks.rl_curves import ci95
 
