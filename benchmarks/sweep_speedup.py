@@ -1,11 +1,14 @@
 """The sweep on 2 local worker processes against 1, side by side.
 
     python benchmarks/sweep_speedup.py [--workers 2] [--seeds 0-2]
+    python benchmarks/sweep_speedup.py --methods nsga2,mpc --param n_mt=10 --seeds 0-1
 
-The same sweep (calibrated-v1, n_mt 6-14, greedy and k-means, the scenario's
-horizon) runs with 1 worker (in this process) and with ``--workers`` processes, each
-into a fresh folder; prints both wall times and their ratio, and checks that the rows
-agree (everything but the wall time).
+The same sweep (calibrated-v1, by default n_mt 6-14 with greedy and k-means, the
+scenario's horizon) runs with 1 worker (in this process) and with ``--workers``
+processes, each into a fresh folder; prints both wall times and their ratio, and
+checks that the rows agree (everything but the wall time). The default's episodes
+take a fraction of a second each, so it measures the engine's overhead as much as
+its parallelism; ``--methods nsga2,mpc`` measures episodes of a minute or more.
 """
 
 import argparse
@@ -17,17 +20,35 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import uavopt
+from solvers.episodes import METHODS
 from solvers.sweep import SweepSpec, run_sweep
+from uavopt.clitools import parse_value
 from uavopt.io import parse_seeds
+from uavopt.scenario import ScenarioError
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seeds", default="0-2")
+    p.add_argument("--methods", default="greedy,kmeans", help="comma list (uavopt sweep's)")
+    p.add_argument("--param", default="n_mt=6,8,10,12,14", help="NAME=V1,V2,... (one)")
     args = p.parse_args()
-    spec = SweepSpec(uavopt.load_scenario("calibrated-v1"), {"n_mt": (6, 8, 10, 12, 14)},
-                     ("greedy", "kmeans"), tuple(parse_seeds(args.seeds)))  # fmt: skip
+    name, _, values = args.param.partition("=")
+    if not values:
+        p.error(f"--param: expected NAME=V1,V2,..., got {args.param!r}")
+    points = tuple(parse_value(v) for v in values.split(","))
+    base = uavopt.load_scenario("calibrated-v1")
+    methods = tuple(args.methods.split(","))
+    known = [*METHODS, *uavopt.policies.POLICIES, *uavopt.policies.learned_policy_names()]
+    if bad := [m for m in methods if m not in known]:
+        p.error(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)}")
+    spec = SweepSpec(base, {name: points}, methods, tuple(parse_seeds(args.seeds)))
+    try:
+        for v in points:
+            spec.point(name, v)
+    except ScenarioError as exc:
+        p.error(f"--param: {exc}")
     walls, rows = {}, {}
     for w in (1, args.workers):
         with tempfile.TemporaryDirectory() as d:
