@@ -12,6 +12,7 @@ computes as long as the calls follow one episode slot by slot (as ``run_episode`
 does); create one policy per concurrent episode.
 """
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -92,8 +93,33 @@ def set_shares(
     return d
 
 
+@contextlib.contextmanager
+def one_cpu_thread(device: torch.device):
+    """Run the block's torch CPU work on one intra-op thread, then restore the count.
+
+    A float32 forward pass sums in an order that depends on the thread count, so the
+    same policy on the same state gives actions that differ in the last bits between
+    a 1-thread and a 2-thread process (measured: Σ C of one 200-slot episode of
+    ``han-matd3-calibrated-v2`` moved by 8e-9, a slot hybrid's by 0.03 where a rounded
+    offloading flipped). Acting on one thread makes a policy's episode the same in
+    every process: ``uavopt compare`` (torch's default threads), the sweeps' workers
+    (one thread each) and training's evaluations. On CUDA it does nothing.
+    """
+    n = torch.get_num_threads()
+    if device.type != "cpu" or n == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
 class LearnedPolicy:
-    """A trained actor as a ``policy(sc, state) -> Decision`` (numpy states).
+    """A trained actor as a ``policy(sc, state) -> Decision`` (numpy states). It acts
+    on one CPU thread (:func:`one_cpu_thread`), so that its episodes do not depend on
+    the process's torch thread count.
 
     Args:
         actor: the :class:`rl.nets.Actor`.
@@ -154,7 +180,8 @@ class LearnedPolicy:
         """Deterministic environment actions ``(..., N, env_dim)`` of observations
         ``(..., N, obs_dim)``."""
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        a, _ = squash(self.cfg, self.dims, self.actor(x), "exec")
+        with one_cpu_thread(self.device):
+            a, _ = squash(self.cfg, self.dims, self.actor(x), "exec")
         return self.dims.to_env(a).double().cpu().numpy()
 
     def observation(self, sc: Scenario, state: State) -> tuple[np.ndarray, Any]:

@@ -358,20 +358,31 @@ def test_shipped_preset_policies_reproduce_their_recorded_test_episode(name):
     pol = load_policy(name)
     assert pol.cfg.preset == record["preset"] and record["preset"].startswith("uavopt-v")
     ep = record["test"]["episodes"][0]
-    # one torch thread, as the records are made (benchmarks/rl_curves.py): the slot
-    # hybrid's discrete completions carry the actor's rounding into its episode
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        row = evaluate_policy(SC, pol, [ep["seed"]])[0]
-    finally:
-        torch.set_num_threads(threads)
+    # under the process's thread count: the policy acts on one thread itself, as the
+    # records were made (benchmarks/rl_curves.py)
+    row = evaluate_policy(SC, pol, [ep["seed"]])[0]
     # rel 1e-6, not 1e-9: a 200-slot closed loop carries the float rounding of the
     # machine's CPU kernels (session 6's machine: 2.6e-8 relative on two of the
     # policies recorded on another); a change of the policy or the physics moves
     # the return by far more
     assert row["return"] == pytest.approx(ep["return"], rel=1e-6)
     assert row["similarity"] == pytest.approx(ep["similarity"], rel=1e-6)
+
+
+@pytest.mark.parametrize("name", ["han-matd3-calibrated-v2", "slot-han-matd3-calibrated-v1"])
+def test_a_policy_episode_does_not_depend_on_the_torch_thread_count(name):
+    """The same episode under 1, 2 and 3 intra-op threads, to the last bit (the actor
+    acts on one thread: rl.policy.one_cpu_thread), and the count is restored."""
+    threads = torch.get_num_threads()
+    rows = []
+    try:
+        for n in (1, 2, 3):
+            torch.set_num_threads(n)
+            rows.append(evaluate_policy(SC, load_policy(name), [0], horizon=60)[0])
+            assert torch.get_num_threads() == n
+    finally:
+        torch.set_num_threads(threads)
+    assert rows[0] == rows[1] == rows[2]
 
 
 def test_n_step_window_sums_discounted_rewards_and_flushes_at_the_episode_end():
