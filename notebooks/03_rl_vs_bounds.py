@@ -45,7 +45,7 @@ import uavopt
 from rl.policy import load_policy
 from solvers.episodes import solve_episode
 from solvers.gap import slot_gaps
-from solvers.horizon_bound import horizon_lower_bound
+from solvers.horizon_bound import horizon_lower_bound, optimality_gap
 from solvers.nsga2 import NSGA2Config
 from solvers.planner import PlannerConfig
 from uavopt.io import format_table
@@ -60,6 +60,7 @@ OUT = Path(os.environ.get("UAVOPT_OUT", "results"))
 sc = uavopt.load_scenario("calibrated-v1")
 HORIZON = 6 if QUICK else sc.horizon
 SEEDS = [0] if QUICK else [0, 1, 2]
+NODES = 20 if QUICK else 200  # relaxations per slot of the exact slot solve (section 2)
 OPTIONS = {
     "nsga2": NSGA2Config(pop_size=8, n_gen=3) if QUICK else NSGA2Config(),
     "planner": PlannerConfig(max_iter=40) if QUICK else PlannerConfig(),
@@ -86,8 +87,8 @@ means = {
 }
 print({m: round(c, 4) for m, c in means.items()})
 bounds = {seed: horizon_lower_bound(sc, seed, HORIZON).bound for seed in SEEDS}
-for r in rows:  # the optimality gap against the seed's certified bound, in %
-    r["gap_to_bound_%"] = 100 * (r["cost"] - bounds[r["seed"]]) / abs(bounds[r["seed"]])
+for r in rows:  # the optimality gap (Σ C - LB) / |Σ C| against the seed's certified bound
+    r["gap_to_bound_%"] = 100 * optimality_gap(r["cost"], bounds[r["seed"]])
     assert r["cost"] >= bounds[r["seed"]] - 1e-9, r  # a bound: below every policy
 print("certified horizon lower bound per seed:", {k: round(v, 4) for k, v in bounds.items()})
 print(format_table([{"method": m, "gap_to_bound_%": np.mean([r["gap_to_bound_%"] for r in rows
@@ -100,7 +101,8 @@ print(format_table([{"method": m, "gap_to_bound_%": np.mean([r["gap_to_bound_%"]
 # %%
 gaps, per_slot = [], {}
 for seed in SEEDS:
-    g = slot_gaps(sc, load_policy(POLICY), seed, HORIZON, time_limit=0.25 if not QUICK else 0.1)
+    # a node limit, not a time limit: the same numbers on any machine, under any load
+    g = slot_gaps(sc, load_policy(POLICY), seed, HORIZON, time_limit=None, node_limit=NODES)
     gaps.append({"seed": seed, **g.summary()})
     per_slot[seed] = g
 print(format_table(gaps, floatfmt=".4f"))
@@ -114,6 +116,7 @@ print(format_table(gaps, floatfmt=".4f"))
 
 # %%
 import matplotlib
+import matplotlib.ticker
 
 if "ipykernel" not in sys.modules:  # a script: no display; Jupyter keeps inline plots
     matplotlib.use("Agg")
@@ -127,7 +130,9 @@ for i, m in enumerate(means):
 labels = [m.replace("han-matd3-", "han-matd3\n") for m in means]
 ax.set_xticks(range(len(means)), labels, fontsize=8)
 ax.set_yscale("log")
-ax.set_ylabel("Σ C(t) above the certified bound [%]")
+ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+ax.yaxis.set_minor_formatter(matplotlib.ticker.ScalarFormatter())
+ax.set_ylabel("(Σ C - bound) / |Σ C| [%]")
 ax.set_title(f"{sc.name}, {HORIZON} slots, seeds {SEEDS}", fontsize=9)
 ax.grid(axis="y", alpha=0.3)
 g0 = per_slot[SEEDS[0]]

@@ -16,7 +16,8 @@ One call writes, under one folder:
   sweeps), every method of the profile on the same seeds, mean ± 95 % CI, with the
   certified horizon lower bound (:func:`solvers.horizon_lower_bound`) drawn in the
   Σ C(t) panel, and a panel of each method's gap to that bound in % (per seed,
-  against the seed's own bound; log axis). The sweeps run through
+  against the seed's own bound, :func:`solvers.horizon_bound.optimality_gap`; log
+  axis). The sweeps run through
   :func:`solvers.sweep.run_sweep` (one file per episode: a killed run resumes); the
   bounds are cached the same way.
 - ``attention.png``: the shipped HAN-MATD3 policy's UAV-to-UAV attention on its own
@@ -43,6 +44,7 @@ from typing import Any
 import numpy as np
 
 import uavopt
+from solvers.horizon_bound import optimality_gap
 from solvers.sweep import SweepSpec, plot_sweep, run_sweep, summarize_sweep
 from uavopt.clitools import run_name
 from uavopt.io import atomic_write_text, read_json, write_csv
@@ -153,12 +155,6 @@ def _bounds(
                 atomic_write_text(path, json.dumps({"bound": b, "seed": seed}))
                 out[param, value, seed] = b
     return out
-
-
-def _gap_percent(cost: float, bound: float) -> float:
-    """The certified optimality gap of one episode, in %: (Σ C - LB) / |LB| · 100,
-    as ``uavopt compare`` reports it (LB < 0 on every scenario of the profiles)."""
-    return 100.0 * (cost - bound) / abs(bound)
 
 
 def curve_references(
@@ -379,7 +375,7 @@ def reproduce(
             progress(f"note: {note}")
     seed_bounds = _bounds(spec, folder, progress)
     for r in rows:  # each episode's gap to its own seed's bound
-        r["gap"] = _gap_percent(r["cost"], seed_bounds[r["param"], r["value"], r["seed"]])
+        r["gap"] = 100 * optimality_gap(r["cost"], seed_bounds[r["param"], r["value"], r["seed"]])
     bounds = {(p, v): float(np.mean([b for (p2, v2, _), b in seed_bounds.items()
                                      if (p2, v2) == (p, v)]))
               for p, v, _ in seed_bounds}  # fmt: skip
@@ -416,8 +412,9 @@ def _markdown(summary, counts, preset, beta, notes, curve_refs) -> str:
              "", f"References on the evaluation seeds {list(eval_seeds)} (mean return): "
              + ", ".join(f"{m} {v:.4g}" for m, v in refs.items())
              + f"; certified upper bound on the return {upper:.4g}.",
-             "", "Each cell: mean ± 95 % half-width over the seeds; gap: (Σ C - LB) / |LB| "
-             "per seed against that seed's certified horizon lower bound LB, in %.", "",
+             "", "Each cell: mean ± 95 % half-width over the seeds; gap: (Σ C - LB) / |Σ C| "
+             "per seed against that seed's certified horizon lower bound LB, in % (as "
+             "`uavopt compare` and `uavopt gap` report it).", "",
              "| param | value | method | seeds | latency | similarity | energy | Σ C | "
              "gap to the bound [%] | horizon lower bound |",
              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip

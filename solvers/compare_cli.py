@@ -87,7 +87,7 @@ def _cmd(args: argparse.Namespace) -> None:
     )
     from uavopt.io import format_table, write_csv
 
-    from .horizon_bound import horizon_lower_bound
+    from .horizon_bound import horizon_lower_bound, optimality_gap
 
     sc = scenario_from_args(args)
     if args.quick:
@@ -121,7 +121,7 @@ def _cmd(args: argparse.Namespace) -> None:
     for r in rows:
         b = bounds[r["seed"]]
         r["horizon_bound"] = b
-        r["gap_to_bound"] = (r["cost"] - b) / abs(r["cost"]) if r["cost"] else float("nan")
+        r["gap_to_bound"] = optimality_gap(r["cost"], b)
     summary = []
     for method in methods:
         mine = [r for r in rows if r["method"] == method]

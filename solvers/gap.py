@@ -126,17 +126,22 @@ def slot_gaps(
     horizon: int | None = None,
     time_limit: float | None = 5.0,
     progress: Callable[[int], None] | None = None,
+    node_limit: int | None = None,
 ) -> SlotGap:
     """Roll ``policy`` out on episode ``seed`` and solve every slot exactly at its state
     and flight (:func:`solvers.solve_slot`, ``method="exact"``).
 
-    ``time_limit`` [s] per slot; where it is hit the bound stays certified and the
-    gap is wider. The episode itself follows the policy's decisions only.
+    ``time_limit`` [s] and ``node_limit`` (relaxations) per slot, either ``None`` for
+    none; where one is hit the bound stays certified and the gap is wider. A time
+    limit makes the numbers depend on the machine's speed and load; a node limit
+    alone (``time_limit=None``) does not. The episode itself follows the policy's
+    decisions only.
     """
     pol, best, bound, status, ok, feasible, sim, reach = [], [], [], [], [], [], [], []
 
     def solve_at(_t: int, state: State, dec: Decision, met: Any, _next: State) -> None:
-        sol = solve_slot(sc, state, method="exact", time_limit=time_limit, flight=dec.flight)
+        sol = solve_slot(sc, state, method="exact", time_limit=time_limit, flight=dec.flight,
+                         node_limit=node_limit)  # fmt: skip
         pol.append(float(met.cost))
         ok.append(bool(met.similarity >= sc.delta_th))
         sim.append(float(met.similarity))

@@ -58,14 +58,18 @@ def _policy(name: str, sc: uavopt.Scenario) -> tuple[Any, str]:
     return policy, (p.name if p.is_dir() else p.stem)
 
 
-def _episode(sc, policy, seed, horizon, time_limit, refs, options, progress) -> dict[str, Any]:
+def _episode(
+    sc, policy, seed, horizon, limits: tuple[float | None, int | None], refs, options, progress
+) -> dict[str, Any]:
     from .episodes import solve_episode
     from .gap import slot_gaps
-    from .horizon_bound import horizon_lower_bound
+    from .horizon_bound import horizon_lower_bound, optimality_gap
 
     if hasattr(policy, "reset"):
         policy.reset()
-    gaps = slot_gaps(sc, policy, seed, horizon, time_limit=time_limit, progress=progress)
+    time_limit, node_limit = limits
+    gaps = slot_gaps(sc, policy, seed, horizon, time_limit=time_limit, progress=progress,
+                     node_limit=node_limit)  # fmt: skip
     s = gaps.summary()
     hb = horizon_lower_bound(sc, seed, horizon)
     cost = float(np.sum(gaps.policy_cost))
@@ -73,7 +77,7 @@ def _episode(sc, policy, seed, horizon, time_limit, refs, options, progress) -> 
         "seed": seed,
         "policy_cost": cost,
         "horizon_bound": hb.bound,
-        "optimality_gap": (cost - hb.bound) / abs(cost) if cost else float("nan"),
+        "optimality_gap": optimality_gap(cost, hb.bound),
         "decision_gap": s["relative_gap"],
         "slots": s["slots"],
         "missed_delta": s["slots_policy_missed_delta"],
@@ -140,7 +144,11 @@ def _cmd(args: argparse.Namespace) -> None:
     sc = scenario_from_args(args)
     seeds, horizon = episodes_from_args(args, sc)
     if args.time_limit <= 0:
-        fail(f"--time-limit must be > 0, got {args.time_limit}")
+        fail(f"--time-limit must be > 0 (0 and below are not allowed), got {args.time_limit}")
+    if args.node_limit is not None and args.node_limit < 1:
+        fail(f"--node-limit must be an integer >= 1, got {args.node_limit}")
+    # a node limit alone: the numbers do not depend on the machine's speed or load
+    limits = (None, args.node_limit) if args.node_limit is not None else (args.time_limit, None)
     refs = [r for r in (args.references or "").split(",") if r]
     bad = [r for r in refs if r not in REFERENCES]
     if bad:
@@ -153,13 +161,15 @@ def _cmd(args: argparse.Namespace) -> None:
 
         options["planner"] = PlannerConfig()
     identity = [sc.to_dict(), args.policy, horizon, args.time_limit, refs]
+    if args.node_limit is not None:  # (keys without it stay those of earlier runs)
+        identity = [sc.to_dict(), args.policy, horizon, {"node_limit": args.node_limit}, refs]
     key = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
     tag = f"{sc.name}_{name}"
     ep_dir = out / "episodes" / f"{tag}_gap_{key}"
     stem = run_name(tag, *identity, seeds)
 
     def one(seed: int, progress: Any) -> dict[str, Any]:
-        ep = _episode(sc, policy, seed, horizon, args.time_limit, refs, options, progress)
+        ep = _episode(sc, policy, seed, horizon, limits, refs, options, progress)
         write_csv(out / f"{stem}_slots_seed{seed}.csv", ep["slots"])
         atomic_write_text(ep_dir / f"seed_{seed}_slots.json", json.dumps(ep["slots"]))
         return ep["row"]
@@ -202,6 +212,10 @@ def register(sub: Any) -> None:
     p.add_argument("--time-limit", type=float, default=1.0,
                    help="per-slot limit [s] of the exact slot solve (default 1; the bound "
                    "stays certified where it is hit)")  # fmt: skip
+    p.add_argument("--node-limit", type=int,
+                   help="per-slot limit in relaxations instead of --time-limit: the "
+                   "same numbers on any machine and under any load (the bound stays "
+                   "certified)")  # fmt: skip
     p.add_argument("--references", default="",
                    help="comma list of planner, mpc: their Σ C(t) beside (references, "
                    "not bounds; default none)")  # fmt: skip

@@ -63,9 +63,23 @@ from uavopt.channel import Channel, a2g_gain, free_space_loss, los_probability, 
 from .relaxation import CONIC_LEVELS, conic_relaxation
 from .slot import all_options, flight_energy_term, slot_options, solve_slot
 
-__all__ = ["HorizonBound", "horizon_lower_bound", "min_propulsion_power", "slot_lower_bound"]
+__all__ = [
+    "HorizonBound",
+    "horizon_lower_bound",
+    "min_propulsion_power",
+    "optimality_gap",
+    "slot_lower_bound",
+]
 
 OBJECTIVES = ("cost", "return")
+
+
+def optimality_gap(cost: float, bound: float) -> float:
+    """The certified optimality gap of an episode, as a fraction: (Σ C - LB) / |Σ C|,
+    with ``bound`` LB a lower bound on ``cost`` Σ C (:func:`horizon_lower_bound`),
+    the convention of MIP solvers' relative gap (NaN when Σ C = 0). ``uavopt
+    compare``, ``uavopt gap``, ``uavopt reproduce`` and notebook 03 all report it."""
+    return (cost - bound) / abs(cost) if cost else float("nan")
 
 
 def min_propulsion_power(sc: Scenario, pieces: int = 4096) -> float:

@@ -1,6 +1,7 @@
 """Per-slot certified gaps along a policy's own trajectory."""
 
 import numpy as np
+import pytest
 
 import uavopt
 from solvers.gap import slot_gaps
@@ -53,3 +54,26 @@ def test_gap_cli_certified_gaps_table_csv_plot_and_resume(tmp_path, capsys):
     main(["gap", "--policy", "kmeans", "--seeds", "0", "--horizon", "4", "--time-limit", "0.5",
           "--out", str(out), "--quiet"])  # fmt: skip
     assert all(p.read_text() == text for p, text in cached.items())
+
+
+def test_gap_cli_node_limit_gives_its_own_files_and_rejects_bad_values(tmp_path, capsys):
+    """``--node-limit`` runs the slot solves without a clock (its results in their own
+    files, not those of a --time-limit run) and a bad value is named."""
+    import csv
+
+    from uavopt.cli import main
+
+    out = tmp_path / "g"
+    base = ["gap", "--policy", "kmeans", "--seeds", "0", "--horizon", "3", "--out", str(out),
+            "--quiet"]  # fmt: skip
+    main([*base, "--node-limit", "5"])
+    main([*base, "--node-limit", "5"])  # reused, not a second file
+    main([*base, "--time-limit", "0.5"])
+    summaries = sorted(out.glob("calibrated-v1_kmeans_*_gap.csv"))
+    assert len(summaries) == 2
+    for s in summaries:
+        row = next(csv.DictReader(open(s)))
+        assert float(row["horizon_bound"]) <= float(row["policy_cost"])
+    with pytest.raises(SystemExit):
+        main([*base, "--node-limit", "0"])
+    assert "--node-limit must be an integer >= 1" in capsys.readouterr().err

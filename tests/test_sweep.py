@@ -198,7 +198,7 @@ def test_reproduce_writes_every_figure_resumes_and_the_bound_lies_below(tmp_path
         assert float(r["horizon_bound"]) <= float(r["cost"]) + 1e-9, r
         # one seed: the gap is that episode's, against that seed's bound, in %
         hb, cost = float(r["horizon_bound"]), float(r["cost"])
-        assert float(r["gap"]) == pytest.approx(100 * (cost - hb) / abs(hb), rel=1e-9), r
+        assert float(r["gap"]) == pytest.approx(100 * (cost - hb) / abs(cost), rel=1e-9), r
     bounds = [s for s in said if "horizon lower bound (cost)" in s]
     assert len(bounds) == 2  # n_mt 6 and 10; f_uav = 5e9's is n_mt = 10's
     # the convergence figure's references: whole episodes on the evaluation seeds, the
