@@ -103,7 +103,9 @@ def one_cpu_thread(device: torch.device):
     ``han-matd3-calibrated-v2`` moved by 8e-9, a slot hybrid's by 0.03 where a rounded
     offloading flipped). Acting on one thread makes a policy's episode the same in
     every process: ``uavopt compare`` (torch's default threads), the sweeps' workers
-    (one thread each) and training's evaluations. On CUDA it does nothing.
+    (one thread each) and training's evaluations. On CUDA it does nothing. The thread
+    count is the process's: two Python threads acting with policies at once would
+    race on it (nothing in uavopt does).
     """
     n = torch.get_num_threads()
     if device.type != "cpu" or n == 1:

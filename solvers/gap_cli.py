@@ -143,12 +143,16 @@ def _cmd(args: argparse.Namespace) -> None:
 
     sc = scenario_from_args(args)
     seeds, horizon = episodes_from_args(args, sc)
-    if args.time_limit <= 0:
-        fail(f"--time-limit must be > 0 (0 and below are not allowed), got {args.time_limit}")
+    if args.time_limit is not None and args.node_limit is not None:
+        fail("give --time-limit or --node-limit, not both")
     if args.node_limit is not None and args.node_limit < 1:
         fail(f"--node-limit must be an integer >= 1, got {args.node_limit}")
+    if args.node_limit is None:
+        args.time_limit = 1.0 if args.time_limit is None else args.time_limit
+        if args.time_limit <= 0:
+            fail(f"--time-limit must be > 0, got {args.time_limit}")
     # a node limit alone: the numbers do not depend on the machine's speed or load
-    limits = (None, args.node_limit) if args.node_limit is not None else (args.time_limit, None)
+    limits = (args.time_limit, args.node_limit)
     refs = [r for r in (args.references or "").split(",") if r]
     bad = [r for r in refs if r not in REFERENCES]
     if bad:
@@ -209,9 +213,9 @@ def register(sub: Any) -> None:
     scenario_flags(p)
     p.add_argument("--seeds", default="0-2", help="N, A-B or a comma list (default 0-2)")
     p.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
-    p.add_argument("--time-limit", type=float, default=1.0,
-                   help="per-slot limit [s] of the exact slot solve (default 1; the bound "
-                   "stays certified where it is hit)")  # fmt: skip
+    p.add_argument("--time-limit", type=float,
+                   help="per-slot limit [s] of the exact slot solve (default 1 unless "
+                   "--node-limit is given; the bound stays certified where it is hit)")  # fmt: skip
     p.add_argument("--node-limit", type=int,
                    help="per-slot limit in relaxations instead of --time-limit: the "
                    "same numbers on any machine and under any load (the bound stays "

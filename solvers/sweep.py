@@ -338,8 +338,8 @@ def summarize_sweep(
 ) -> list[dict[str, Any]]:
     """Mean and 95 % confidence half-width (Student t over seeds) of every
     :data:`~solvers.episodes.SUMMARY_COLUMNS` entry, the wall time and the ``extra``
-    columns the caller added to each row, per (param, value, method), in the order
-    first seen."""
+    columns the caller added to each row (these also with their ``_min`` and ``_max``
+    over the seeds), per (param, value, method), in the order first seen."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault((r["param"], r["value"], r["method"]), []).append(r)
@@ -351,6 +351,8 @@ def summarize_sweep(
             vals = np.array([r[col] for r in mine], float)
             entry[col] = float(vals.mean())
             entry[f"{col}_ci95"] = ci95(vals)
+            if col in extra:
+                entry[f"{col}_min"], entry[f"{col}_max"] = float(vals.min()), float(vals.max())
         out.append(entry)
     return out
 
@@ -368,7 +370,9 @@ def plot_sweep(
     :func:`summarize_sweep` with this ``param``); ``bounds`` (value -> Σ C(t) lower
     bound) is drawn as a dashed line in the ``"cost"`` panel. A ``"gap"`` panel (the
     per-episode gap to the certified bound in %, positive) has a log axis, so that a
-    gap of 2 % and one of 400 % can be read off the same panel."""
+    gap of 2 % and one of 400 % can be read off the same panel, and its bars are the
+    seeds' min-max (a symmetric interval would reach below 0 where the seeds spread)
+    when the summary has them."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -380,15 +384,19 @@ def plot_sweep(
     for ax, col in zip(axes, panels, strict=True):
         for i, method in enumerate(methods):
             rows = [e for e in mine if e["method"] == method]
-            ax.errorbar([e["value"] for e in rows], [e[col] for e in rows],
-                        yerr=[e[f"{col}_ci95"] for e in rows], marker="o", ms=3,
-                        capsize=2, label=method, color=f"C{i}")  # fmt: skip
+            y = np.array([e[col] for e in rows])
+            if col == "gap" and all(f"{col}_min" in e for e in rows):
+                err = [y - [e[f"{col}_min"] for e in rows], [e[f"{col}_max"] for e in rows] - y]
+            else:
+                err = [e[f"{col}_ci95"] for e in rows]
+            ax.errorbar([e["value"] for e in rows], y, yerr=err, marker="o", ms=3, capsize=2,
+                        label=method, color=f"C{i}")  # fmt: skip
         if col == "cost" and bounds is not None:
             xs = sorted({e["value"] for e in mine})
             ax.plot(xs, [bounds[x] for x in xs], "k--", lw=1.2,
                     label="horizon lower bound (certified)")  # fmt: skip
         titles = {"cost": "Σ C(t) (lower is better)",
-                  "gap": "gap to the certified bound [%]"}  # fmt: skip
+                  "gap": "gap to the certified bound [%]\n(mean, seeds' min-max)"}  # fmt: skip
         ax.set_title(titles.get(col, f"{col} (episode mean)"), fontsize=9)
         if col == "gap":
             ax.set_yscale("log")

@@ -77,3 +77,6 @@ def test_gap_cli_node_limit_gives_its_own_files_and_rejects_bad_values(tmp_path,
     with pytest.raises(SystemExit):
         main([*base, "--node-limit", "0"])
     assert "--node-limit must be an integer >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*base, "--node-limit", "5", "--time-limit", "2"])
+    assert "not both" in capsys.readouterr().err
