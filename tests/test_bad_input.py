@@ -65,6 +65,8 @@ CASES: list[tuple[str, str]] = [
     ("gap --references nope", "--references: nope unknown"),
     ("gap --policy {tmp}/garbage.pt", "not a readable"),
     ("gap --time-limit 0", "--time-limit must be > 0"),
+    ("gap --node-limit 0", "--node-limit must be an integer >= 1"),
+    ("gap --node-limit 5 --time-limit 2", "not both"),
     ("compare --methods nope", "--methods: nope unknown"),
     ("compare --seeds 2-1", "--seeds"),
     ("compare --out {tmp}/afile", "is a file, not a folder"),
