@@ -4,12 +4,14 @@
     uavopt reproduce --full --out results/      # hours, resumable: T slots, 5 seeds, MPC
 
 Writes, under ``OUT/reproduce_<profile>/``: ``convergence.png`` (learning curves of
-every algorithm from the committed training outputs, ``--rl-outputs``), ``n_mt.png``,
-``bw_uav.png``, ``f_uav.png`` (latency, similarity, energy and Σ C(t) against the
-number of MTs, the UAV bandwidth and CPU, with the certified horizon lower bound),
-``attention.png`` (the shipped HAN-MATD3 policy's attention), ``reproduce.csv`` and
-``reproduce.md``. Every episode and bound is written to its own file as it ends: the
-same command resumes an interrupted run (:mod:`rl.reproduce`).
+every algorithm from the committed training outputs, ``--rl-outputs``, with k-means
+and, in --full, MPC run on the learners' evaluation seeds, and the certified upper
+bound on the return), ``n_mt.png``, ``bw_uav.png``, ``f_uav.png`` (latency,
+similarity, energy and Σ C(t) against the number of MTs, the UAV bandwidth and CPU,
+with the certified horizon lower bound, and each method's gap to it),
+``attention.png`` (the shipped HAN-MATD3 policy's UAV-UAV attention per pair),
+``reproduce.csv`` and ``reproduce.md``. Every episode and bound is written to its own
+file as it ends: the same command resumes an interrupted run (:mod:`rl.reproduce`).
 """
 
 import argparse
