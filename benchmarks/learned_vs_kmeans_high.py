@@ -5,6 +5,12 @@ tasks on the busiest UAV (RESULTS.md §9.3).
 
     python benchmarks/learned_vs_kmeans_high.py --policy han-matd3-randomized-v2 --seeds 0-4
     python benchmarks/learned_vs_kmeans_high.py --per-seed --points n_mt=10,n_mt=14
+    python benchmarks/learned_vs_kmeans_high.py --points n_mt=10,n_mt=14 --variant kkt-no-migration
+
+``--variant``: the policy as it is (``as-is``, default); its offloading and migration
+with the exact shares of :func:`solvers.allocate` (``kkt``); or its offloading with
+migration removed and the exact shares (``kkt-no-migration``). The last two differ in
+the migration alone, which isolates what it costs or gains.
 
 Each (point, seed) runs the policy and ``kmeans-high`` on the same episode (200 slots);
 the altitude is the UAVs' mean z after the first 20 slots (the climb from the initial
@@ -49,6 +55,24 @@ class _Load:
         return float(np.mean(self.peaks))
 
 
+class _Reshared:
+    """``policy``'s offloading (and migration, when ``keep_migration``) with the exact
+    shares of :func:`solvers.allocate` (``"kkt"``) and its flight."""
+
+    def __init__(self, policy, keep_migration: bool) -> None:
+        self.policy, self.keep = policy, keep_migration
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def __call__(self, sc, state):
+        from solvers import allocate
+
+        d = self.policy(sc, state)
+        migrate = d.migrate if self.keep else np.full_like(np.asarray(d.migrate), -1)
+        return allocate(sc, state, d.offload, migrate, "kkt", d.flight).decision
+
+
 def _same(text: str, param: str, value: float) -> bool:
     """Whether ``--points`` entry ``text`` (``NAME=VALUE``) names this point."""
     name, _, v = text.partition("=")
@@ -64,10 +88,12 @@ def main() -> None:
     p.add_argument("--seeds", default="0-4")
     p.add_argument("--points", default="", help="only these, e.g. n_mt=10,f_uav=2.5e9")
     p.add_argument("--per-seed", action="store_true", help="one row per seed, not means")
+    p.add_argument("--variant", default="as-is", choices=("as-is", "kkt", "kkt-no-migration"))
     args = p.parse_args()
     only = {x.strip() for x in args.points.split(",") if x.strip()}
     seeds = parse_seeds(args.seeds)
-    pol = load_policy(args.policy)
+    learned = load_policy(args.policy)
+    pol = learned if args.variant == "as-is" else _Reshared(learned, args.variant == "kkt")
     base = uavopt.load_scenario("calibrated-v1")
     rows = []
     for param, values in PROFILES["full"].sweeps.items():
@@ -76,7 +102,7 @@ def main() -> None:
                 continue
             try:
                 sc = base.replace(**{param: value})
-                pol.check(sc)
+                learned.check(sc)
             except (ScenarioError, ValueError) as exc:
                 print(f"skip {param}={value}: {exc}")
                 continue
