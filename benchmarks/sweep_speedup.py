@@ -20,9 +20,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import uavopt
-from solvers.episodes import METHODS
 from solvers.sweep import SweepSpec, run_sweep
-from uavopt.clitools import parse_value
+from solvers.sweep_cli import check_methods, param_values
 from uavopt.io import parse_seeds
 from uavopt.scenario import ScenarioError
 
@@ -34,15 +33,10 @@ def main() -> None:
     p.add_argument("--methods", default="greedy,kmeans", help="comma list (uavopt sweep's)")
     p.add_argument("--param", default="n_mt=6,8,10,12,14", help="NAME=V1,V2,... (one)")
     args = p.parse_args()
-    name, _, values = args.param.partition("=")
-    if not values:
-        p.error(f"--param: expected NAME=V1,V2,..., got {args.param!r}")
-    points = tuple(parse_value(v) for v in values.split(","))
+    name, points = param_values(args.param)
     base = uavopt.load_scenario("calibrated-v1")
     methods = tuple(args.methods.split(","))
-    known = [*METHODS, *uavopt.policies.POLICIES, *uavopt.policies.learned_policy_names()]
-    if bad := [m for m in methods if m not in known]:
-        p.error(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)}")
+    check_methods(methods)
     spec = SweepSpec(base, {name: points}, methods, tuple(parse_seeds(args.seeds)))
     try:
         for v in points:

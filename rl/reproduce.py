@@ -118,6 +118,13 @@ PROFILES = {
 PANELS = ("latency", "similarity", "energy", "cost", "gap")
 
 
+def _solver_options() -> dict[str, Any]:
+    """NSGA-II's and the planner's (MPC's) default configs, as every episode here runs."""
+    from solvers.config import NSGA2Config, PlannerConfig
+
+    return {"nsga2": NSGA2Config(), "planner": PlannerConfig()}
+
+
 def _bounds(
     spec: SweepSpec,
     folder: Path,
@@ -172,14 +179,11 @@ def curve_references(
     :func:`solvers.horizon_lower_bound` with ``objective="return"``: no policy's return
     exceeds it on any seed). Episodes and bounds are cached under ``folder`` the way
     the sweeps are. Returns ``({method: return}, upper bound, seeds)``."""
-    from solvers.config import NSGA2Config, PlannerConfig
-
     from .config import TrainConfig
 
     seeds = TrainConfig().eval_seeds
     base = uavopt.load_scenario("calibrated-v1")
-    options = {"nsga2": NSGA2Config(), "planner": PlannerConfig()}
-    spec = SweepSpec(base, {"n_mt": (base.n_mt,)}, methods, seeds, None, options)
+    spec = SweepSpec(base, {"n_mt": (base.n_mt,)}, methods, seeds, None, _solver_options())
     rows, _ = run_sweep(spec, folder, backend, workers, address)
     refs = {m: float(np.mean([r["return"] for r in rows if r["method"] == m])) for m in methods}
     bounds = _bounds(spec, folder, progress, objective="return")
@@ -355,13 +359,10 @@ def reproduce(
     progress: Callable[[str], None] | None = None,
 ) -> list[Path]:
     """Every figure of the module doc under ``out``; returns the files written."""
-    from solvers.config import NSGA2Config, PlannerConfig
-
     out.mkdir(parents=True, exist_ok=True)
     base = uavopt.load_scenario("calibrated-v1")
-    options = {"nsga2": NSGA2Config(), "planner": PlannerConfig()}
     spec = SweepSpec(base, profile.sweeps, profile.methods, profile.seeds, profile.horizon,
-                     options)  # fmt: skip
+                     _solver_options())  # fmt: skip
     folder = out / "episodes"
 
     def row_done(job: Any, row: dict[str, Any]) -> None:
@@ -376,9 +377,10 @@ def reproduce(
     seed_bounds = _bounds(spec, folder, progress)
     for r in rows:  # each episode's gap to its own seed's bound
         r["gap"] = 100 * optimality_gap(r["cost"], seed_bounds[r["param"], r["value"], r["seed"]])
-    bounds = {(p, v): float(np.mean([b for (p2, v2, _), b in seed_bounds.items()
-                                     if (p2, v2) == (p, v)]))
-              for p, v, _ in seed_bounds}  # fmt: skip
+    per_point: dict[tuple[str, Any], list[float]] = {}
+    for (param, value, _), b in seed_bounds.items():
+        per_point.setdefault((param, value), []).append(b)
+    bounds = {point: float(np.mean(bs)) for point, bs in per_point.items()}
     summary = summarize_sweep(rows, extra=("gap",))
     for e in summary:
         e["horizon_bound"] = bounds[e["param"], e["value"]]

@@ -27,7 +27,7 @@ QUICK = {"params": "n_mt=6,10,14", "seeds": "0-2", "horizon": 30,
 METRICS = ("return", "latency", "similarity", "energy")
 
 
-def _values(text: str) -> tuple[str, tuple[Any, ...]]:
+def param_values(text: str) -> tuple[str, tuple[Any, ...]]:
     """``"n_mt=6,8,10"`` -> ("n_mt", (6, 8, 10)), each value read as TOML."""
     from uavopt.clitools import fail, parse_value
 
@@ -37,13 +37,30 @@ def _values(text: str) -> tuple[str, tuple[Any, ...]]:
     return name.strip(), tuple(parse_value(v) for v in raw.split(",") if v.strip())
 
 
+def check_methods(methods: tuple[str, ...]) -> None:
+    """Exit with the unknown names and the choices unless every one of ``methods`` is a
+    heuristic, a solver, a shipped learned policy, a policy file or run folder, or a
+    template of one with ``{value}``."""
+    from pathlib import Path
+
+    from uavopt.clitools import fail
+
+    from .episodes import METHODS
+
+    known = [*METHODS, *uavopt.policies.POLICIES, *uavopt.policies.learned_policy_names()]
+    bad = [m for m in methods if m not in known and not m.endswith(".pt") and "{" not in m
+           and not Path(m).exists()]  # fmt: skip
+    if bad:
+        fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)}, "
+             "a policy .pt file or run folder, or a template of one with {value}")  # fmt: skip
+
+
 def _cmd(args: argparse.Namespace) -> None:
     from uavopt.clitools import episodes_from_args, fail, output_dir, run_name, scenario_from_args
     from uavopt.io import format_table, write_csv
     from uavopt.scenario import ScenarioError
 
     from .config import NSGA2Config, PlannerConfig
-    from .episodes import METHODS
     from .sweep import SweepSpec, plot_sweep, run_sweep, summarize_sweep
 
     if args.quick:
@@ -54,18 +71,11 @@ def _cmd(args: argparse.Namespace) -> None:
     if not args.param:
         fail("--param NAME=V1,V2,... is required (or --quick)")
     base = scenario_from_args(args)
-    params = dict(_values(p) for p in args.param)
+    params = dict(param_values(p) for p in args.param)
     args.seeds = args.seeds or "0-2"
     seeds = tuple(episodes_from_args(args, base)[0])  # checks --seeds and --horizon
     methods = tuple(m for m in (args.methods or "all-local,greedy,kmeans").split(",") if m)
-    known = [*METHODS, *uavopt.policies.POLICIES, *uavopt.policies.learned_policy_names()]
-    from pathlib import Path
-
-    bad = [m for m in methods if m not in known and not m.endswith(".pt") and "{" not in m
-           and not Path(m).exists()]  # fmt: skip
-    if bad:
-        fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)}, "
-             "a policy .pt file or run folder, or a template of one with {value}")  # fmt: skip
+    check_methods(methods)
     if args.workers < 1:
         fail(f"--workers must be >= 1, got {args.workers}")
     options = {"nsga2": NSGA2Config(pop_size=20, n_gen=10) if args.quick else NSGA2Config(),
