@@ -43,10 +43,12 @@ from uavopt.channel import served_links
 
 __all__ = [
     "Allocation",
+    "CertificateError",
     "allocate",
     "allocation_coefficients",
     "allocation_lower_bound",
     "allocation_objective",
+    "checked_bound",
     "compute_budget",
     "cpu_kkt",
     "cpu_kkt_battery",
@@ -75,6 +77,22 @@ CLARABEL_LEVELS = tuple(
     }
     for full, reduced in ((1e-10, 5e-5), (1e-9, 5e-5), (1e-8, 5e-5))
 )
+
+
+class CertificateError(RuntimeError):
+    """A certified bound came out NaN, or above the cost of a decision it bounds: an
+    error in the certificate, raised where it is found, never skipped (a NaN drops out
+    of ``min``) or clamped away."""
+
+
+def checked_bound(value: Any, what: str) -> Any:
+    """``value`` (a bound, or an array of bounds) unchanged; :class:`CertificateError`
+    naming ``what`` when any entry is NaN. ``±inf`` are valid bounds (``inf``: no
+    decision is feasible; ``-inf``: no bound)."""
+    if np.isnan(value).any():
+        count = int(np.isnan(value).sum())
+        raise CertificateError(f"{what}: {count} NaN value(s), not a bound")
+    return value
 
 
 @dataclass(frozen=True)
@@ -582,8 +600,14 @@ def allocate(
         return Allocation(bw, bw_mig, cpu, metrics.cost, decision, mu, metrics)
     dual = allocation_lower_bound(sc, coef, phi, mu, nu, budget)
     f_hat = allocation_objective(coef, bw, bw_mig, cpu)
-    # C(t) = (terms the shares do not change) + the allocation objective
-    lower = metrics.cost - f_hat + dual
-    # the rounding of these sums (a few hundred terms at most): far below 1e-12
-    lower = lower - 1e-12 * (np.abs(metrics.cost) + np.abs(f_hat) + np.abs(dual))
+    # C(t) = (terms the shares do not change) + the allocation objective; the rounding
+    # of these sums (a few hundred terms at most) is far below 1e-12 of them. Where no
+    # shares meet a battery (dual = inf: a UAV with 0 J left for computing that has a
+    # task to execute) the bound is inf, not inf - 1e-12 · inf = NaN.
+    none = np.isposinf(dual)
+    with np.errstate(invalid="ignore"):
+        finite = np.where(none, 0.0, dual)
+        lower = metrics.cost - f_hat + finite
+        lower = lower - 1e-12 * (np.abs(metrics.cost) + np.abs(f_hat) + np.abs(finite))
+    lower = checked_bound(np.where(none, np.inf, lower), "allocation pattern bound")
     return Allocation(bw, bw_mig, cpu, metrics.cost, decision, mu, metrics, nu, lower)

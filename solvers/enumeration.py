@@ -14,7 +14,7 @@ import numpy as np
 import uavopt
 from uavopt import Decision, Flight, Scenario, State
 
-from .allocation import allocate
+from .allocation import allocate, checked_bound
 from .rounding import meets
 from .slot_problem import SlotOptions, slot_options
 
@@ -66,7 +66,12 @@ def enumerate_best(
     reach δ_th (an exact test: δ(t) depends on the pattern only); inf when none.
     ``opts``: the slot's :func:`slot_options`, when the caller has them;
     ``allowed``: ``(M, 1 + N²)`` bool (:func:`solvers.slot_problem.all_options`'
-    layout), only the patterns it allows (default: every pattern)."""
+    layout), only the patterns it allows (default: every pattern).
+
+    Raises:
+        solvers.allocation.CertificateError: a pattern's bound is NaN (never skipped:
+            ``min`` would drop it, and with it a whole batch of patterns).
+    """
 
     opts = slot_options(sc, state) if opts is None else opts
     best, best_dec, count, bound = np.inf, None, 0, np.inf
@@ -80,6 +85,7 @@ def enumerate_best(
         tiled = state.tile((p,))
         res = allocate(sc, tiled, combos[..., 0], combos[..., 1], flight=tuple(f[:p] for f in fl))
         reach = res.metrics.similarity >= sc.delta_th
+        checked_bound(res.lower, "enumeration: pattern bounds")
         if reach.any():
             bound = min(bound, float(np.min(res.lower[reach])))
         ok = meets(sc, res.metrics)

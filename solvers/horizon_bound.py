@@ -46,12 +46,23 @@ Two objectives: ``"cost"`` bounds Σ_t C(t) of any decisions (δ_th dropped: a p
 may miss it), ``"return"`` bounds -Σ_t r(t) ≥ Σ_t min(B_t(δ_th), B_t(0) + ϑ4): a slot
 either meets δ_th or pays the semantic penalty, and the other penalties are ≥ 0, so
 the return of every policy is at most minus this bound.
+
+**For which episodes it holds.** "Every policy" means every sequence of decisions that
+meets, in every slot, the constraints the relaxation keeps (:data:`BOUND_CONSTRAINTS`:
+coverage, J ≤ I, links, positive shares within the bandwidth and CPU budgets, speed
+and angles in range). An episode that breaks one of them (shares ×4, say) is outside
+the relaxation and may cost less than the bound: it gets no gap
+(:func:`episode_gap`, :func:`bound_note`). The constraints the bound drops (δ_th, the
+batteries, the separation d_min, the area, which the simulator enforces by clipping)
+do not matter: it holds whether or not they are met. docs/bounds.md has the table.
 """
 
 import heapq
+import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -60,11 +71,15 @@ from uavopt import Scenario, State
 from uavopt import cost as C
 from uavopt.channel import Channel, a2g_gain, free_space_loss, los_probability, noise_power
 
+from .allocation import CertificateError, checked_bound
 from .relaxation import CONIC_LEVELS, conic_relaxation
 from .slot import all_options, flight_energy_term, slot_options, solve_slot
 
 __all__ = [
+    "BOUND_CONSTRAINTS",
     "HorizonBound",
+    "bound_note",
+    "episode_gap",
     "horizon_lower_bound",
     "min_propulsion_power",
     "optimality_gap",
@@ -73,13 +88,99 @@ __all__ = [
 
 OBJECTIVES = ("cost", "return")
 
+#: The constraints (names of :data:`uavopt.VIOLATION_NAMES`) that the horizon bound
+#: keeps: the slot problem's of SPEC §6 and the flight ranges of §2 that make the
+#: reachable sets. An episode that breaks none of them is bounded; the others
+#: (boundary, collision, battery, semantic) the bound drops or the simulator enforces.
+BOUND_CONSTRAINTS = (
+    "offload_coverage",
+    "migrate_local",
+    "migrate_link",
+    "bw_positive",
+    "bw_mig_positive",
+    "cpu_positive",
+    "bw_budget",
+    "bw_mig_budget",
+    "cpu_budget",
+    "speed",
+    "heading",
+    "pitch",
+)
+
+#: A bound above the cost of an episode it bounds by more than this (relative to
+#: max(1, |Σ C|)) is a broken certificate (:func:`episode_gap`), not rounding.
+CERTIFICATE_RTOL = 1e-9
+
 
 def optimality_gap(cost: float, bound: float) -> float:
-    """The certified optimality gap of an episode, as a fraction: (Σ C - LB) / |Σ C|,
-    with ``bound`` LB a lower bound on ``cost`` Σ C (:func:`horizon_lower_bound`),
-    the convention of MIP solvers' relative gap (NaN when Σ C = 0). ``uavopt
-    compare``, ``uavopt gap``, ``uavopt reproduce`` and notebook 03 all report it."""
-    return (cost - bound) / abs(cost) if cost else float("nan")
+    """The relative gap (Σ C - LB) / |Σ C| of an episode of cost ``cost`` against a
+    lower bound ``bound`` (:func:`horizon_lower_bound`), the convention of MIP
+    solvers, signed and never clamped: a bound above the cost gives a negative gap,
+    which means the bound does not hold for that episode (use :func:`episode_gap`,
+    which prints no gap where it does not).
+
+    Σ C = 0 (no relative scale): 0 where LB = 0 too, else ±inf (the sign of Σ C - LB),
+    as MIP solvers do; Σ C = inf: inf; Σ C NaN: NaN.
+
+    Raises:
+        CertificateError: ``bound`` is NaN.
+    """
+    cost = float(cost)
+    bound = float(checked_bound(float(bound), "horizon bound"))
+    if math.isnan(cost):
+        return math.nan
+    if cost == 0.0:
+        return 0.0 if bound == 0.0 else math.copysign(math.inf, cost - bound)
+    if math.isinf(cost):
+        return math.inf if cost > 0 and bound < math.inf else math.nan
+    return (cost - bound) / abs(cost)
+
+
+def bound_note(row: Mapping[str, Any]) -> str:
+    """Why the horizon bound does not hold for the episode of summary ``row``, or
+    ``""`` where it does.
+
+    ``row`` is an episode row (:func:`uavopt.rollout.summarize`,
+    :func:`solvers.episodes.episode_summary`) with the counts ``v_<name>`` of each
+    broken constraint; where they are missing (a row written without them) its total
+    ``violations`` decides: any violation, no gap. Returns e.g.
+    ``"constraints broken: 12 violations (bw_budget 8, cpu_budget 4)"``.
+    """
+    keys = [f"v_{k}" for k in BOUND_CONSTRAINTS]
+    if not all(k in row for k in keys):
+        if "violations" not in row:
+            return "constraints not recorded"
+        total = int(row["violations"])
+        return f"constraints broken: {total} violations" if total else ""
+    broken = {k: int(row[f"v_{k}"]) for k in BOUND_CONSTRAINTS if int(row[f"v_{k}"])}
+    if not broken:
+        return ""
+    listed = ", ".join(f"{k} {v}" for k, v in broken.items())
+    return f"constraints broken: {sum(broken.values())} violations ({listed})"
+
+
+def episode_gap(cost: float, bound: float, row: Mapping[str, Any]) -> tuple[float, str]:
+    """``(gap, note)`` of an episode against its seed's horizon bound: the
+    :func:`optimality_gap` and ``""`` where the bound holds for the episode; NaN and
+    :func:`bound_note`'s reason where its decisions broke a constraint the bound keeps
+    (no gap is printed for it). What ``uavopt compare``, ``uavopt gap``, ``uavopt
+    reproduce`` and notebook 03 report.
+
+    Raises:
+        CertificateError: ``bound`` is NaN, or above the cost of an episode it holds
+            for by more than rounding (:data:`CERTIFICATE_RTOL`).
+    """
+    note = bound_note(row)
+    if note:
+        checked_bound(float(bound), "horizon bound")
+        return math.nan, note
+    gap = optimality_gap(cost, bound)
+    if float(bound) - float(cost) > CERTIFICATE_RTOL * max(1.0, abs(float(cost))):
+        raise CertificateError(
+            f"horizon bound {bound!r} above the cost {cost!r} of an episode that meets "
+            "every constraint the bound keeps"
+        )
+    return gap, ""
 
 
 def min_propulsion_power(sc: Scenario, pieces: int = 4096) -> float:
@@ -176,10 +277,11 @@ def _box_value(sc: Scenario, slot: _Slot, lo: np.ndarray, hi: np.ndarray, object
             return np.inf
         return res.value if res.status is not None else -np.inf
 
-    free = relaxed(0.0)
+    free = checked_bound(relaxed(0.0), f"slot {slot.t}: box relaxation")
     if objective == "cost":
         return free
-    return min(relaxed(sc.delta_th), free + sc.pen_semantic)
+    met = checked_bound(relaxed(sc.delta_th), f"slot {slot.t}: box relaxation at δ_th")
+    return min(met, free + sc.pen_semantic)
 
 
 def _incumbent(sc: Scenario, slot: _Slot, lo: np.ndarray, hi: np.ndarray, objective: str) -> float:
@@ -193,11 +295,14 @@ def _incumbent(sc: Scenario, slot: _Slot, lo: np.ndarray, hi: np.ndarray, object
     state = _state(sc, slot, xy)
     fly = flight_energy_term(sc, uavopt.policies.hover(sc, state))
     free = solve_slot(replace(sc, delta_th=0.0), state, method="greedy").cost - fly
+    # an incumbent closes boxes (what is pruned is at least it): a NaN would hide them
+    checked_bound(free, f"slot {slot.t}: incumbent")
     if objective == "cost":
         return free
     met = solve_slot(sc, state, method="greedy")
     meets = met.status in ("feasible", "optimal")
-    return min(met.cost - fly if meets else np.inf, free + sc.pen_semantic)
+    value = checked_bound(met.cost - fly if meets else np.inf, f"slot {slot.t}: incumbent")
+    return min(value, free + sc.pen_semantic)
 
 
 def slot_lower_bound(
@@ -233,7 +338,7 @@ def slot_lower_bound(
             best = min(best, _incumbent(sc, slot, clo, chi, objective))
             made += 1
             heapq.heappush(heap, (v, made, clo, chi))
-    bound = min([best] + [h[0] for h in heap])
+    bound = checked_bound(min([best] + [h[0] for h in heap]), f"slot {slot.t}: bound")
     return bound, best, solved
 
 
@@ -315,11 +420,13 @@ def horizon_lower_bound(
         spent = max(spent, k)
         if progress is not None:
             progress(1)
-    slot_bounds = np.array(bounds)
+    slot_bounds = checked_bound(np.array(bounds), "horizon bound: slot bounds")
+    total = float(np.sum(slot_bounds))
+    if np.isfinite(total):  # the sum's rounding (an infinite sum stays as it is)
+        total -= 4 * horizon * np.finfo(float).eps * float(np.abs(slot_bounds).sum())
     return HorizonBound(
         objective=objective,
-        bound=float(np.sum(slot_bounds))
-        - 4 * horizon * np.finfo(float).eps * float(np.abs(slot_bounds).sum()),
+        bound=float(checked_bound(total, "horizon bound")),
         slot_bounds=slot_bounds,
         slot_incumbents=np.array(incumbents),
         flight=flight,

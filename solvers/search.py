@@ -18,6 +18,7 @@ import numpy as np
 
 from uavopt import Decision, Flight, Scenario, State
 
+from .allocation import checked_bound
 from .enumeration import enumerate_best
 from .relaxation import solve_relaxation
 from .rounding import complete_pattern, local_search, round_relaxed
@@ -183,7 +184,8 @@ class Search:
         if rel.status == "failed":  # unexplored: its parent's bound stays in the result
             self.floor = min(self.floor, lb)
             return None
-        lb = max(lb, rel.value + p.const)
+        # checked: max() would drop a NaN and keep the parent's bound unnoticed
+        lb = max(lb, checked_bound(rel.value + p.const, "node relaxation"))
         self.consider(np.where(allowed, rel.y, 0.0))
         if self.closed(lb):
             self.floor = min(self.floor, lb)
@@ -291,5 +293,7 @@ class Search:
             self.branch_option(lb, allowed, weight, dual)
 
     def lower(self) -> float:
-        """The certified lower bound on the slot's optimum the search proved."""
-        return min([self.best_cost, self.floor] + [h[0] for h in self.heap])
+        """The certified lower bound on the slot's optimum the search proved
+        (:class:`solvers.allocation.CertificateError` where any part is NaN)."""
+        parts = [self.best_cost, self.floor] + [h[0] for h in self.heap]
+        return float(np.min(checked_bound(np.array(parts, float), "search bound")))

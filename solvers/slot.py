@@ -34,7 +34,7 @@ listing every execution choice (:func:`solvers.enumeration.enumerate_best`, at m
 ``leaf_patterns`` of them, each with its exact shares and weak-duality bound), and
 the rest (MT i served otherwise, the MTs before it as in the serving; one child per
 MT). The relaxation is tight on the serving and loose on the executions, so this
-closes most slots at M = 10 in a few relaxations (RESULTS.md §6.1), where branching on
+closes most slots at M = 10 in a few relaxations (docs/history.md), where branching on
 single options (``branching="option"``, the previous rule, kept as an option) solves
 tens to hundreds.
 """
@@ -48,7 +48,7 @@ import numpy as np
 import uavopt
 from uavopt import Decision, Flight, Scenario, State
 
-from .allocation import compute_budget
+from .allocation import CertificateError, checked_bound, compute_budget
 from .enumeration import enumerate_best, enumerate_slot, pattern_count
 from .relaxation import RELAXATION_LEVELS, solve_relaxation
 from .result import Status
@@ -71,6 +71,7 @@ __all__ = [
     "flight_energy_term",
     "max_similarity",
     "pattern_count",
+    "relative_gap",
     "slot_options",
     "solve_slot",
 ]
@@ -96,6 +97,30 @@ ENUM_SECONDS = 2e-5
 FALLBACK_NODES = 300
 #: The statuses of :class:`SlotSolution` (see there; :class:`solvers.result.Status`).
 STATUSES = tuple(s.value for s in Status)
+
+
+#: A slot bound above the cost of a decision it bounds by more than this (relative
+#: to max(1, |C(t)|)) is a broken certificate (:func:`relative_gap`), not rounding.
+CERTIFICATE_RTOL = 1e-9
+
+
+def relative_gap(cost: float, bound: float) -> float:
+    """The certified relative gap (C - LB) / |C| of a decision of cost ``cost``
+    meeting the slot's constraints against the lower bound ``bound``, never clamped
+    (a bound above the cost by rounding gives a gap of about -1e-16, shown as it is).
+
+    C = 0 (no relative scale): 0 where LB = 0 too, else inf, as MIP solvers do.
+
+    Raises:
+        solvers.allocation.CertificateError: ``bound`` is NaN, or above ``cost`` by
+            more than rounding (:data:`CERTIFICATE_RTOL`).
+    """
+    cost, bound = float(cost), float(checked_bound(float(bound), "slot bound"))
+    if bound - cost > CERTIFICATE_RTOL * max(1.0, abs(cost)):
+        raise CertificateError(f"slot bound {bound!r} above the cost {cost!r} of a decision")
+    if cost == 0.0:
+        return 0.0 if bound == 0.0 else np.inf
+    return (cost - bound) / abs(cost)
 
 
 @dataclass(frozen=True)
@@ -193,6 +218,10 @@ def solve_slot(
         ``"feasible"``, ``"limit"``, ``"infeasible"``, ``"bound"``). Where δ_th cannot
         be reached, ``shortfall`` says by how much and the ``unreachable`` decision
         is returned, never an exception.
+
+    Raises:
+        solvers.allocation.CertificateError: a bound came out NaN, or above the cost
+            of a decision it bounds (:func:`relative_gap`): never skipped or clamped.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
@@ -218,7 +247,7 @@ def solve_slot(
     left = None if time_limit is None else max(1e-3, time_limit - (time.perf_counter() - start))
     rel = solve_relaxation(sc, opts, root, budget, fallback, left)
     status, value, y = rel.status, rel.value, rel.y
-    bound = value + const if status != "infeasible" else np.inf
+    bound = checked_bound(value + const if status != "infeasible" else np.inf, "root relaxation")
     if status == "failed":  # no relaxation solved: no bound, round the best-δ options
         y = most_similar_y(sc, opts)
 
@@ -256,9 +285,9 @@ def solve_slot(
         if dec is None:  # every pattern tried: none meets δ_th within the batteries
             c, d = unreachable_decision()
             return SlotSolution(d, c, np.inf, np.nan, nodes, elapsed(), "infeasible", shortfall)
-        g = max(0.0, (best - lb) / abs(best))
+        g = relative_gap(best, lb)
         st = "optimal" if g <= gap else "feasible"
-        return SlotSolution(dec, best, min(lb, best), g, nodes, elapsed(), st, shortfall)
+        return SlotSolution(dec, best, lb, g, nodes, elapsed(), st, shortfall)
 
     if method == "exact" and count <= enumerate_below:
         return enumerated(None)
@@ -290,7 +319,7 @@ def solve_slot(
             cost, dec, _ok = complete_pattern(sc, state, *round_relaxed(sc, opts, y), flight)
             return SlotSolution(dec, cost, bound, np.nan, 1, elapsed(), "limit", shortfall)
         best = search.best_cost
-        g = max(0.0, (best - bound) / abs(best))
+        g = relative_gap(best, bound)
         return SlotSolution(search.best_dec, best, bound, g, 1, elapsed(), "feasible", shortfall)
     search.run(bound, root, y, rel.reduced)
     lower, nodes = search.lower(), search.nodes
@@ -304,7 +333,7 @@ def solve_slot(
         out = SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), st, shortfall)
         return out if st == "infeasible" else maybe_enumerate(out)
     best = search.best_cost
-    g = max(0.0, (best - lower) / abs(best))
+    g = relative_gap(best, lower)
     # "optimal" only where the certified gap reached the request (an exhausted tree
     # whose certificates stay looser than ``gap`` is reported as feasible)
     st = "optimal" if g <= gap else "feasible"

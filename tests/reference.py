@@ -19,11 +19,16 @@ def dist(a, b):
     return math.sqrt(sum((a[k] - b[k]) ** 2 for k in range(3)))
 
 
+def free_space(sc, d):
+    """(4π f_c d / c)^λ, the distance held at d_ref below it (SPEC §4, far field)."""
+    return (4 * math.pi * sc.carrier_freq * max(d, sc.d_ref) / C_LIGHT) ** sc.path_loss_exp
+
+
 def a2g_gain(sc, q_uav, q_mt):
     d = dist(q_uav, q_mt)
     theta = (180 / math.pi) * math.asin(min(q_uav[2] / d, 1.0))
     plos = 1 / (1 + sc.los_a * math.exp(-sc.los_b * (theta - sc.los_a)))
-    fs = (4 * math.pi * sc.carrier_freq * d / C_LIGHT) ** sc.path_loss_exp
+    fs = free_space(sc, d)
     if sc.eta_unit == "db":
         eta_l, eta_n = 10 ** (sc.eta_los / 10), 10 ** (sc.eta_nlos / 10)
     else:
@@ -32,8 +37,7 @@ def a2g_gain(sc, q_uav, q_mt):
 
 
 def a2a_gain(sc, qa, qb):
-    d = dist(qa, qb)
-    return 1 / ((4 * math.pi * sc.carrier_freq * d / C_LIGHT) ** sc.path_loss_exp)
+    return 1 / free_space(sc, dist(qa, qb))
 
 
 def channel(sc, uav_pos, mt_pos):

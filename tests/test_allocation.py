@@ -148,10 +148,11 @@ def test_bad_patterns_are_refused():
         allocate(sc, state, offload, migrate, method="scip")
 
 
-def test_a_migration_of_infinite_sinr_gets_a_positive_share_and_finite_cost():
-    """b = 0 (two UAVs at one point): the KKT share is positive, not 0, so the
-    migration takes no time and C(t) is finite. Alone in its pool it gets the pool;
-    beside others, ZERO_COEF_SHARE of it, and they lose a relative 1e-9."""
+def test_colocated_uavs_and_zero_coefficients_get_positive_shares_and_finite_cost():
+    """Two UAVs at one point: the A2A gain is that of d_ref (SPEC §4), finite, and the
+    migration alone in its pool gets the pool, C(t) finite. A coefficient b = 0 (no
+    model state gives one any more; the KKT rule still covers it) gets a positive
+    share, ZERO_COEF_SHARE of its pool beside others, who lose a relative 1e-9."""
     from solvers.allocation import ZERO_COEF_SHARE, inverse_share_kkt
 
     sc = uavopt.load_scenario(n_uav=2, n_mt=2)
@@ -166,6 +167,8 @@ def test_a_migration_of_infinite_sinr_gets_a_positive_share_and_finite_cost():
         t=np.array(0),
     )
     res = allocate(sc, state, np.array([0, 0]), np.array([1, -1]))
+    b = allocation_coefficients(sc, state, np.array([0, 0]), np.array([1, -1]))["b"]
+    assert 0.0 < b[0] < np.inf  # the migration takes a (short) time
     assert res.bw_mig[0] == sc.bw_a2a  # alone in UAV 0's A2A pool
     assert np.isfinite(res.cost) and res.metrics.violations["bw_mig_positive"] == 0
     x = inverse_share_kkt(np.array([0.0, 1.0, 4.0]), np.array([0, 0, 0]), 1, 1.0)
@@ -175,7 +178,7 @@ def test_a_migration_of_infinite_sinr_gets_a_positive_share_and_finite_cost():
     np.testing.assert_allclose(alone, [0.5, 0.5, 1.0])
 
 
-# --- the battery as a constraint (issue 14 §2) ----------------------------------------
+# --- the battery as a constraint ----------------------------------------------------
 
 
 def _low_battery(sc, state, offload, migrate, frac, rng):
@@ -211,7 +214,7 @@ def test_binding_battery_kkt_equals_clarabel_and_holds(seed, preset):
     assert np.all(kkt.cost[bound] >= free.cost[bound] - 1e-15)
 
 
-def test_the_issue_battery_repro_is_feasible_with_lower_shares():
+def test_a_binding_battery_is_met_with_lower_shares():
     """calibrated-v1 after 30 slots of k-means hover, UAV 0's battery at its flight
     energy + half its computing energy: lowering that UAV's CPU shares meets it."""
     from uavopt.rollout import state_after

@@ -31,7 +31,9 @@ def test_step_on_tensors_equals_numpy(seed, preset, device):
             for name in a:
                 np.testing.assert_array_equal(a[name], b[name], err_msg=name)
         else:
-            np.testing.assert_allclose(b, a, rtol=1e-12, atol=0, err_msg=k)
+            # 1e-11: torch's and numpy's pow/exp differ in the last bits (the semantic
+            # similarity of paper-v1 once reached 2.2e-12 relative)
+            np.testing.assert_allclose(b, a, rtol=1e-11, atol=0, err_msg=k)
     for (k, a), (_, b) in zip(nxt._items(), nxt_t.to()._items(), strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12, err_msg=k)
 

@@ -123,7 +123,7 @@ def test_reflection_matches_the_reference_at_exact_wall_multiples():
 
 @pytest.mark.parametrize("backend", ["numpy", "torch"])
 def test_reflection_in_closed_form_equals_one_mirror_at_a_time(backend):
-    """Issue 15 §4: ``--set dt=1e9`` hung in a loop of one reflection per pass; the
+    """``--set dt=1e9`` hung in a loop of one reflection per pass; the
     fold is closed-form now, equal to that loop at any distance."""
     rng = np.random.default_rng(0)
     x = np.concatenate([rng.uniform(-s, s, 3000) for s in (15.0, 100.0, 1e4)])
@@ -141,13 +141,16 @@ def _colocated(sc):
     """Two UAVs at one point (both clipped into a corner), one MT served by UAV 0."""
     state = _state(sc, [[0, 0, 60], [0, 0, 60]], [[10, 10, 0]])
     ch = uavopt.channel_state(sc, state.uav_pos, state.mt_pos)
-    assert ch.sinr_a2a[0, 1] == np.inf
+    # the free-space loss at d_ref (SPEC §4): a large, finite SINR between them
+    at_ref = uavopt.channel.a2a_gain(sc, np.array([[0.0, sc.d_ref], [sc.d_ref, 0.0]]))
+    assert ch.sinr_a2a[0, 1] == at_ref[0, 1] * sc.p_uav / uavopt.channel.noise_power(sc, "a2a")
+    assert 1e6 < ch.sinr_a2a[0, 1] < np.inf
     return state
 
 
-def test_migration_between_colocated_uavs_is_instant_or_starved_never_nan():
-    """r = inf on the A2A link: a positive share migrates in no time; a zero share is
-    starved (inf s, flagged), not 0 · inf = NaN."""
+def test_migration_between_colocated_uavs_is_finite_or_starved_never_nan():
+    """A2A link at the gain of d_ref: a positive share migrates in a finite time, a
+    zero share is starved (inf s, flagged), not 0 · inf = NaN."""
     sc = uavopt.load_scenario(n_uav=2, n_mt=1)
     state = _colocated(sc)
     dec = policies.greedy(sc, state).replace(offload=np.array([0]), migrate=np.array([1]))
@@ -155,7 +158,10 @@ def test_migration_between_colocated_uavs_is_instant_or_starved_never_nan():
     some = uavopt.evaluate_slot(sc, state, dec.replace(bw_mig=np.array([1e3])))
     none = uavopt.evaluate_slot(sc, state, dec.replace(bw_mig=np.array([0.0])))
     lat_no_mig = uavopt.evaluate_slot(sc, state, dec.replace(migrate=np.array([-1]))).latency
-    np.testing.assert_allclose(some.latency, lat_no_mig, rtol=1e-12)  # L_mig = 0
+    ch = uavopt.channel_state(sc, state.uav_pos, state.mt_pos)
+    l_mig = sc.rho_sem * 4e6 / (1e3 * np.log2(1 + ch.sinr_a2a[0, 1]))
+    np.testing.assert_allclose(some.latency - lat_no_mig, l_mig, rtol=1e-9)
+    assert np.isfinite(some.cost)
     assert none.latency[0] == np.inf and not np.isnan(none.cost)
     assert none.violations["bw_mig_positive"] == 1
     assert uavopt.cost.rate(0.0, np.inf) == 0.0

@@ -10,6 +10,7 @@ from uavopt.rollout import run_episode
 
 def test_slot_gaps_of_heuristics_are_certified():
     sc = uavopt.load_scenario("calibrated-v1", n_mt=6)
+    counted = 0
     for policy in (uavopt.policies.greedy, uavopt.policies.kmeans_hover):
         res = slot_gaps(sc, policy, seed=1, horizon=4)
         ok = res.policy_semantic_ok & np.array([s != "infeasible" for s in res.status])
@@ -17,14 +18,21 @@ def test_slot_gaps_of_heuristics_are_certified():
         assert np.all(res.bound[ok] <= res.best_cost[ok] + 1e-9)
         assert np.all(res.best_cost[ok] <= res.policy_cost[ok] + 1e-9)
         s = res.summary()
-        assert s["gap"] >= -1e-9 and s["slots"] == int(ok.sum())
+        assert s["slots"] == int(ok.sum())
+        assert s["gap"] >= -1e-9 if ok.any() else np.isnan(s["gap"])  # none counted: no gap
+        counted += int(ok.sum())
+        # the per-slot rows: a gap where the slot is counted, none (a note) elsewhere
+        rows = res.rows()
+        assert [not r["gap_note"] for r in rows] == list(ok)
+        assert all(np.isnan(r["gap"]) for r, k in zip(rows, ok, strict=True) if not k)
         # the episode follows the policy: its costs are those of run_episode
         ep = run_episode(sc, policy, 1, 4)
         np.testing.assert_allclose(res.policy_cost.sum(), ep.summary["cost"], rtol=1e-12)
+    assert counted > 0  # k-means meets δ_th in some slots: a gap is checked
 
 
 def test_gap_cli_certified_gaps_table_csv_plot_and_resume(tmp_path, capsys):
-    """Issue 17 §1: ``uavopt gap`` for a heuristic and a shipped learned policy: the
+    """``uavopt gap`` for a heuristic and a shipped learned policy: the
     horizon bound lies below the policy's Σ C, both gaps are >= 0, the per-slot CSV
     has every slot, the figure is written, and a rerun reuses the finished episode."""
     import csv

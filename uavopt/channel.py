@@ -138,8 +138,16 @@ def los_probability(sc: Scenario, elev_deg: np.ndarray) -> np.ndarray:
 
 
 def free_space_loss(sc: Scenario, d: np.ndarray) -> np.ndarray:
-    """FS = (4π f_c d / c)^λ (linear, ≥ 0) for distances ``d`` [m]."""
-    return (4.0 * np.pi * sc.carrier_freq * bk.asfloat(d) / SPEED_OF_LIGHT) ** sc.path_loss_exp
+    """FS = (4π f_c max(d, d_ref) / c)^λ (linear, > 0) for distances ``d`` [m].
+
+    **[decision]** (SPEC §4) The free-space law holds in the far field only: below the
+    reference distance ``sc.d_ref`` (1 m by default, far below d_min and z_min) the
+    loss keeps its value at d_ref. Two UAVs at one point (a collision, counted in
+    §9) then have a large but finite gain, never an infinite one; at every distance
+    ≥ d_ref the value is the printed law's, bit for bit.
+    """
+    d = bk.clip_min(bk.asfloat(d), sc.d_ref)
+    return (4.0 * np.pi * sc.carrier_freq * d / SPEED_OF_LIGHT) ** sc.path_loss_exp
 
 
 def eta_linear(sc: Scenario) -> tuple[float, float]:
@@ -159,12 +167,11 @@ def a2g_gain(sc: Scenario, plos: np.ndarray, d_mt: np.ndarray) -> np.ndarray:
 def a2a_gain(sc: Scenario, d_uav: np.ndarray) -> np.ndarray:
     """A2A gain h_{n,n'} = 1 / FS(d_{n,n'}) (LoS only, no η); 0 on the diagonal.
 
-    Two UAVs at the same point have an infinite gain (a collision the simulator
-    counts); the result is then ``inf``, never NaN.
+    Finite everywhere: two UAVs at the same point (a collision the simulator counts)
+    have the gain at ``sc.d_ref`` (:func:`free_space_loss`).
     """
     n = d_uav.shape[-1]
-    with bk.errstate(divide="ignore"):
-        h = 1.0 / free_space_loss(sc, d_uav)
+    h = 1.0 / free_space_loss(sc, d_uav)
     return namespace(h).where(bk.eye(n, d_uav), 0.0, h)
 
 
@@ -207,19 +214,17 @@ def a2a_sinr(sc: Scenario, gain: np.ndarray, links: np.ndarray) -> np.ndarray:
     (**[decision]** the receiver n' itself is excluded); ``"orthogonal"``: I = 0.
     As printed in SPEC and the paper, the interferers are the *transmitter's*
     neighbours N_n, not the receiver's. The diagonal is 0 (no link of a UAV to
-    itself); two UAVs at one point have an infinite SINR (never NaN), so a migration
-    between them takes no time.
+    itself). The gains are finite (:func:`a2a_gain`), so is every SINR: two UAVs at
+    one point have a large one between them, and a third UAV's link to either of
+    them a small one, the co-located UAV being an interferer at distance d_ref.
     """
     signal = gain * sc.p_uav
     noise = noise_power(sc, "a2a")
     if sc.interference == "orthogonal":
         return signal / noise
     # gain has a zero diagonal, so k = n' drops out; links has one, so k = n does.
-    xp = namespace(signal)
     interf = bk.asfloat(links, signal) @ signal
-    with bk.errstate(invalid="ignore"):
-        out = signal / (interf + noise)
-    return xp.where(xp.isnan(out), np.inf, out)
+    return signal / (interf + noise)
 
 
 class Channel(NamedTuple):

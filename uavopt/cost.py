@@ -47,8 +47,9 @@ def exec_cycles(sc: Scenario, u: np.ndarray) -> np.ndarray:
 def rate(bw: np.ndarray, sinr: np.ndarray) -> np.ndarray:
     """Shannon rate W log2(1 + r) [bit/s] for bandwidth ``bw`` [Hz], linear SINR.
 
-    No bandwidth, no rate: ``bw`` ≤ 0 gives 0 even where r = inf (two UAVs at one
-    point), where the product 0 · inf would be NaN; the latency is then inf.
+    No bandwidth, no rate: ``bw`` ≤ 0 gives 0, even for an SINR of inf (the model's
+    are finite, SPEC §4 ``d_ref``; a caller's may not be), where the product 0 · inf
+    would be NaN; the latency is then inf. ``bw`` and ``sinr`` broadcast together.
     """
     bw = bk.asfloat(bw)
     xp = bk.namespace(bw)
@@ -61,13 +62,19 @@ def rate(bw: np.ndarray, sinr: np.ndarray) -> np.ndarray:
 
 
 def _over(num: np.ndarray, den: np.ndarray) -> np.ndarray:
-    """num / den with den ≤ 0 -> inf (a starved task never finishes)."""
+    """num / den with den ≤ 0 -> inf (a starved task never finishes).
+
+    ``num`` and ``den`` broadcast together (e.g. ``(M, 1, 1)`` task sizes over
+    ``(1, N, N)`` rates); the result has the broadcast shape, and so does the mask
+    of starved entries (a rate of 0 where the bandwidth is positive: an SINR so
+    low that 1 + r rounds to 1).
+    """
     den = bk.asfloat(den)
     with bk.errstate(divide="ignore", invalid="ignore"):
         out = num / den
     bad = den <= 0
-    if bad.any():  # rare: patch the few starved entries instead of a full where
-        out[bad] = np.inf
+    if bad.any():  # rare: only then pay for the where
+        out = bk.namespace(out).where(bk.asarray(bad, out), np.inf, out)
     return out
 
 
