@@ -245,6 +245,10 @@ def policy_path(name_or_path: str | Path) -> Path:
     Raises:
         FileNotFoundError: neither, listing the shipped names.
     """
+    if not str(name_or_path).strip():  # Path("") is the current folder: never meant
+        raise FileNotFoundError(
+            f"no policy {str(name_or_path)!r}: give a shipped name, a policy file or a run folder"
+        )
     p = Path(name_or_path)
     if p.is_dir() and (p / "policy.pt").exists():
         return p / "policy.pt"
@@ -259,13 +263,29 @@ def policy_path(name_or_path: str | Path) -> Path:
     )
 
 
+def _check_finite(path: Path, weights: dict[str, Any]) -> None:
+    """Raise ValueError naming the first tensor of ``weights`` that holds a NaN or an
+    infinity (a diverged training): such an actor cannot act, and would fail at its
+    first slot instead of at load time."""
+    for name, tensor in weights.items():
+        if torch.is_tensor(tensor) and tensor.is_floating_point():
+            bad = ~torch.isfinite(tensor)
+            if bool(bad.any()):
+                raise ValueError(
+                    f"{path}: tensor {name!r} holds {int(bad.sum())} NaN or infinite "
+                    f"value(s) of {tensor.numel()} (a diverged training?); this policy "
+                    "cannot act"
+                )
+
+
 def load_policy(name_or_path: str | Path, device: Any = "cpu") -> LearnedPolicy:
     """Load a policy saved by :func:`save_policy` (a path or a shipped name).
 
     Raises:
         FileNotFoundError: no such shipped name or path.
         ValueError: the file is not a readable uavopt policy (truncated, another
-            format, or saved by an incompatible version), in one line.
+            format, or saved by an incompatible version) or a weight is NaN or
+            infinite (naming the tensor), in one line.
     """
     path = policy_path(name_or_path)
     try:
@@ -290,12 +310,13 @@ def load_policy(name_or_path: str | Path, device: Any = "cpu") -> LearnedPolicy:
         raise ValueError(
             f"{path}: a {POLICY_FORMAT} file this version cannot load ({type(exc).__name__})"
         ) from None
+    _check_finite(path, blob["actor"])
     return LearnedPolicy(actor.to(device), cfg, dims, device, meta)
 
 
 #: The learned-policy source ``uavopt`` finds through the entry point
 #: :data:`uavopt.policies.POLICY_SOURCES` (``pyproject.toml``).
-SOURCE = SimpleNamespace(names=shipped_policies, load=load_policy)
+SOURCE = SimpleNamespace(names=shipped_policies, load=load_policy, path=policy_path)
 
 
 def evaluate_policy(

@@ -19,7 +19,39 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["register"]
+__all__ = ["RL_OUTPUTS", "default_rl_outputs", "register"]
+
+#: The committed training outputs the learning curves come from, relative to the
+#: repository root (``benchmarks/rl_curves.py run --done`` writes such a folder).
+RL_OUTPUTS = "benchmarks/results/learners"
+
+
+def default_rl_outputs() -> Path:
+    """:data:`RL_OUTPUTS` in the repository this package runs from (an editable
+    install or a clone), whatever the current folder."""
+    return Path(__file__).resolve().parents[1] / RL_OUTPUTS
+
+
+def _rl_outputs(flag: str | None) -> Path:
+    """The folder of ``--rl-outputs`` (relative to the current folder), or the
+    repository's committed one when the flag is left out; one line (exit 2) when it
+    is not a folder."""
+    from uavopt.clitools import fail
+
+    if flag is None:
+        path = default_rl_outputs()
+        if not path.is_dir():
+            fail(f"--rl-outputs: the committed training outputs ({RL_OUTPUTS} of the "
+                 f"uavopt repository) are not beside this installation ({path}); give "
+                 "--rl-outputs FOLDER")  # fmt: skip
+        return path
+    if not flag.strip():
+        fail("--rl-outputs is empty; give a folder of training outputs")
+    path = Path(flag)
+    if not path.is_dir():
+        fail(f"--rl-outputs: {path} is not a folder of training outputs "
+             "(benchmarks/rl_curves.py run --done writes one)")  # fmt: skip
+    return path
 
 
 def _cmd(args: argparse.Namespace) -> None:
@@ -31,10 +63,7 @@ def _cmd(args: argparse.Namespace) -> None:
         fail("choose one of --quick (minutes) and --full (hours, resumable)")
     if args.workers < 1:
         fail(f"--workers must be >= 1, got {args.workers}")
-    rl_outputs = Path(args.rl_outputs)
-    if not rl_outputs.is_dir():
-        fail(f"--rl-outputs: {rl_outputs} is not a folder of training outputs "
-             "(benchmarks/rl_curves.py run --done writes one)")  # fmt: skip
+    rl_outputs = _rl_outputs(args.rl_outputs)
     name = "quick" if args.quick else "full"
     profile = PROFILES[name]
     out = output_dir(args.out) / f"reproduce_{name}"
@@ -63,9 +92,9 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--quick", action="store_true", help="minutes: 30 slots, seeds 0-1")
     p.add_argument("--full", action="store_true", help="hours, resumable: T slots, seeds 0-4")
-    p.add_argument("--rl-outputs", default="benchmarks/rl_outputs/cmp20k",
-                   help="committed training outputs of benchmarks/rl_curves.py "
-                   "(default benchmarks/rl_outputs/cmp20k)")  # fmt: skip
+    p.add_argument("--rl-outputs",
+                   help="training outputs of benchmarks/rl_curves.py (default: the "
+                   f"repository's {RL_OUTPUTS}, from any folder)")  # fmt: skip
     p.add_argument("--preset", default="uavopt-v6", help="the training preset of the curves")
     from solvers.sweep import BACKENDS
 

@@ -44,14 +44,12 @@ def _cmd(args: argparse.Namespace) -> None:
     from uavopt.clitools import fail, output_file, scenario_from_args
 
     sc = scenario_from_args(args)
-    if args.json:  # before the work: a bad path must not cost a solve
+    if args.json is not None:  # before the work: a bad path must not cost a solve
         output_file(args.json, "--json")
     if args.seed < 0 or args.slot < 0:
         fail("--seed and --slot must be >= 0")
     if args.slot >= sc.horizon:
         fail(f"--slot must be below the horizon T = {sc.horizon}, got {args.slot}")
-    if args.time_limit is not None and args.time_limit <= 0:
-        fail(f"--time-limit must be > 0, got {args.time_limit}")
     # the state reached by k-means hover (slot 0 is the reset state)
     state = state_after(sc, uavopt.policies.kmeans_hover, args.seed, args.slot)
     sol = solve_slot(sc, state, method=args.method, gap=args.gap, time_limit=args.time_limit)
@@ -84,7 +82,7 @@ def _cmd(args: argparse.Namespace) -> None:
         print(f"δ_th = {sc.delta_th} is out of reach by {sol.shortfall:.4g} (proven)")
     elif sol.status == "limit":
         print("no decision meeting δ_th and the batteries found within the limit (not proven)")
-    if args.json:
+    if args.json is not None:
         atomic_write_text(Path(args.json), json.dumps(out, indent=2) + "\n")
         print(f"wrote {args.json}")
 
@@ -92,7 +90,7 @@ def _cmd(args: argparse.Namespace) -> None:
 def register(sub: Any) -> None:
     """Add ``solve-slot`` to the ``uavopt`` command's subparsers."""
     p = sub.add_parser("solve-slot", help="solve one slot exactly (or bound / round it)")
-    from uavopt.clitools import scenario_flags
+    from uavopt.clitools import nonnegative_number, positive_number, scenario_flags
 
     scenario_flags(p)
     p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
@@ -100,7 +98,12 @@ def register(sub: Any) -> None:
         "--slot", type=int, default=0, help="slot index, reached by k-means hover (default 0)"
     )
     p.add_argument("--method", choices=METHODS, default="exact")
-    p.add_argument("--gap", type=float, default=1e-6, help="relative gap (default 1e-6)")
-    p.add_argument("--time-limit", type=float, help="seconds (default none)")
+    p.add_argument(
+        "--gap",
+        type=nonnegative_number,
+        default=1e-6,
+        help="relative gap at which the search stops, finite, >= 0 (default 1e-6)",
+    )
+    p.add_argument("--time-limit", type=positive_number, help="seconds, finite, > 0 (default none)")
     p.add_argument("--json", metavar="PATH", help="write the result as JSON")
     p.set_defaults(func=_cmd)

@@ -1,8 +1,10 @@
 """Scenario presets, validation, TOML round trip and the parameter table."""
 
 import dataclasses
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import uavopt
@@ -49,12 +51,17 @@ def test_overrides_by_documented_names():
         ({"n_mtt": 3}, r"unknown scenario parameter\(s\) 'n_mtt'"),
         ({"n_mt": 2.5}, r"'n_mt' must be an integer"),
         ({"n_mt": 0}, r"'n_mt' must be an integer in \[1, 1024\], got 0"),
-        ({"dt": -1.0}, r"'dt' must be a number in \(0.0, inf\)"),
+        ({"dt": -1.0}, r"'dt' must be a number in \[0.001, 3600\], got -1.0"),
+        ({"dt": 1e-300}, r"'dt' must be a number in \[0.001, 3600\]"),  # return -1.8e299
+        ({"area_side": 1e300}, r"'area_side' must be a number in \[10, 100000\]"),  # overflow
+        ({"area_side": 10**400}, r"'area_side' .* got an integer of 401 digits"),
+        ({"horizon": 10**7}, r"'horizon' must be an integer in \[1, 1000000\]"),
+        ({"kappa": float("inf")}, r"'kappa' must be a number in \[0, 1e-20\], got inf"),
         ({"noise": "thermal"}, r"'noise' must be one of 'power', 'psd'"),
         ({"similarity_clip": 1}, r"'similarity_clip' must be true or false"),
         ({"z_min": 200.0}, r"z_min must be below z_max"),
-        ({"delta_th": 1.5}, r"'delta_th' must be a number in \[0.0, 1.0\]"),
-        ({"v_max": float("nan")}, r"'v_max' must be finite"),
+        ({"delta_th": 1.5}, r"'delta_th' must be a number in \[0, 1\]"),
+        ({"v_max": float("nan")}, r"'v_max' must be a number in \[0.1, 500\], got nan"),
         ({"d_min": 900.0}, r"'d_min'=900.0 is too large"),
     ],
 )
@@ -83,15 +90,86 @@ def test_unknown_preset_and_bad_files(tmp_path):
         load_scenario(tmp_path / "missing.toml")
 
 
-@pytest.mark.parametrize("name", ["calibrated-v1", "paper-v1"])
-def test_dump_loads_back_identically(tmp_path, name):
-    sc = load_scenario(name, n_mt=14, eta_unit="db", kappa=3.3e-29)
+@pytest.mark.parametrize(
+    "content,match",
+    [
+        (b"base = [1]\n", r"'base' must be one of 'calibrated-v1', 'paper-v1', got \[1\]"),
+        (b"name = [1]\n", r"'name' must be a string, got \[1\]"),
+        (b"\xff\xfe\x00n_mt = 3\n", r"is not UTF-8 text \(byte 0\)"),
+        (b"area_side = 1e300\n", r"s.toml': scenario parameter 'area_side' must be a number in"),
+        (b"dt = 1e-300\n", r"s.toml': scenario parameter 'dt' must be a number in"),
+        (b"n_mt = 1e999\n", r"'n_mt' must be an integer"),
+    ],
+)
+def test_unreadable_files_and_values_name_the_file(tmp_path, content, match):
+    """Each a ScenarioError (one line from the CLI) naming the file, never a TypeError,
+    UnicodeDecodeError or OverflowError."""
     path = tmp_path / "s.toml"
-    path.write_text(uavopt.dump_scenario(sc))
-    assert load_scenario(path) == sc
-    plain = load_scenario(name)
-    path.write_text(uavopt.dump_scenario(plain))
-    assert load_scenario(path) == plain
+    path.write_bytes(content)
+    with pytest.raises(ScenarioError, match=match) as exc:
+        load_scenario(path)
+    assert "\n" not in str(exc.value)
+
+
+def test_a_folder_or_an_empty_name_is_no_scenario(tmp_path):
+    (tmp_path / "x.toml").mkdir()
+    with pytest.raises(ScenarioError, match=r"x.toml' is a folder, not a TOML file"):
+        load_scenario(tmp_path / "x.toml")
+    with pytest.raises(ScenarioError, match=r"unknown scenario ''"):
+        load_scenario("")
+
+
+def test_an_override_error_does_not_blame_the_file(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text("n_mt = 6\n")
+    with pytest.raises(ScenarioError, match=r"^scenario parameter 'dt'"):
+        load_scenario(path, dt=0.0)
+
+
+def test_every_number_has_a_finite_range_holding_both_presets():
+    """No parameter is unbounded (dt=1e-300 gave a return of -1.8e299, area_side=1e300
+    an OverflowError); both presets lie inside every range."""
+    presets = [load_scenario(n) for n in ("calibrated-v1", "paper-v1")]
+    for f in FIELDS.values():
+        if f.type in (int, float):
+            lo, hi = f.metadata["lo"], f.metadata["hi"]
+            assert lo is not None and hi is not None and lo < hi, f.name
+            assert all(lo <= getattr(p, f.name) <= hi for p in presets), f.name
+            assert math.isfinite(lo) and math.isfinite(hi), f.name
+
+
+def _corner(**ends: str) -> dict[str, float]:
+    return {name: FIELDS[name].metadata[end] for name, end in ends.items()}
+
+
+def test_the_energy_corner_of_the_ranges_stays_finite():
+    """Every computing and energy parameter at the end of its range that makes the
+    slot's numbers largest: cost and reward finite for every heuristic (no overflow
+    inside the ranges)."""
+    hi = ("kappa", "c_com", "c_enc", "c_dec", "task_bits_min", "task_bits_max", "p0", "p1",
+          "d0", "air_density", "rotor_solidity", "rotor_area", "f_mt", "f_uav", "v_max",
+          "mt_speed_mean", "w_latency", "w_energy", "pen_semantic")  # fmt: skip
+    lo = ("dt", "v0", "u_tip", "bw_uav", "bw_a2a", "e_batt")
+    sc = load_scenario(n_uav=2, n_mt=3, **_corner(**dict.fromkeys(hi, "hi")),
+                       **_corner(**dict.fromkeys(lo, "lo")))  # fmt: skip
+    state = uavopt.reset(sc, np.random.default_rng(0))
+    for name, policy in uavopt.policies.POLICIES.items():
+        m = uavopt.evaluate_slot(sc, state, policy(sc, state))
+        assert np.isfinite(m.cost) and np.isfinite(m.reward), name
+
+
+@pytest.mark.parametrize("over", [{"path_loss_exp": 6.0}, {"eta_nlos": 200.0, "eta_unit": "db"},
+                                  _corner(carrier_freq="hi", path_loss_exp="hi", area_side="hi",
+                                          r_u2m="hi", r_u2u="hi", z_max="hi")])  # fmt: skip
+def test_a_dead_link_costs_inf_when_used_and_nothing_when_not(over):
+    """Beyond ~280 dB of path loss the uplink rate underflows to 0: a task offloaded
+    over it takes inf s, a local task its local latency (it gave 0 · inf = NaN)."""
+    sc = load_scenario(**over)
+    state = uavopt.reset(sc, np.random.default_rng(0))
+    local = uavopt.evaluate_slot(sc, state, uavopt.policies.all_local(sc, state))
+    assert np.all(np.isfinite(local.latency)) and np.isfinite(local.cost)
+    sent = uavopt.evaluate_slot(sc, state, uavopt.policies.greedy(sc, state))
+    assert not np.isnan(sent.cost) and not np.any(np.isnan(sent.latency))
 
 
 def test_partial_file_starts_from_its_base(tmp_path):

@@ -19,6 +19,7 @@ episodes, and the task-size bounds normalise an observed feature. Every drawn sc
 is validated like a scenario file.
 """
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -72,6 +73,10 @@ class ScenarioRanges:
                 raise ScenarioError(
                     f"randomize: {name} needs a range (lo, hi) of two numbers, got {rng!r}"
                 ) from None
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise ScenarioError(
+                    f"randomize: {name} range {lo:g}:{hi:g} needs two finite numbers"
+                )
             if not lo <= hi:
                 raise ScenarioError(f"randomize: {name} range {lo:g}:{hi:g} has lo > hi")
             if FIELDS[name].type is int:
@@ -88,7 +93,11 @@ class ScenarioRanges:
                 "evaluates on the base scenario)"
             )
         for end in (0, 1):  # both ends are valid scenarios (the errors name the field)
-            self.base.replace(**{k: v[end] for k, v in clean.items()})
+            try:
+                self.base.replace(**{k: v[end] for k, v in clean.items()})
+            except ScenarioError as exc:
+                side = "lower" if end == 0 else "upper"
+                raise ScenarioError(f"randomize: the ranges' {side} ends: {exc}") from None
 
     @property
     def m_max(self) -> int:
@@ -131,11 +140,14 @@ def parse_ranges(text: str | Mapping[str, Any]) -> dict[str, tuple[float, float]
         try:
             if not (sep and colon):
                 raise ValueError
-            out[name.strip()] = (float(lo), float(hi))
+            ends = (float(lo), float(hi))
         except ValueError:
             raise ScenarioError(
                 f"randomize: {item!r} is not name=lo:hi (e.g. n_mt=6:14,bw_uav=5e6:4e7)"
             ) from None
+        if name.strip() in out:
+            raise ScenarioError(f"randomize: {name.strip()} is given twice; one range each")
+        out[name.strip()] = ends
     if not out:
         raise ScenarioError("randomize: no ranges given (e.g. n_mt=6:14,bw_uav=5e6:4e7)")
     return out

@@ -67,9 +67,13 @@ def _p(
     return field(default=default, metadata=meta)
 
 
+# Every number has a finite range: wide enough for any physical reading of the
+# model (the presets' values lie well inside), narrow enough that no product of
+# parameters overflows and no slot length or distance is below what the model can
+# resolve (docs/parameters.md lists them).
 POS = dict(lo=0.0, lo_open=True)  # strictly positive
-NONNEG = dict(lo=0.0)
 UNIT = dict(lo=0.0, hi=1.0)
+WEIGHT = dict(lo=0.0, hi=1000.0)  # cost weights and penalties
 
 
 @dataclass(frozen=True)
@@ -85,22 +89,24 @@ class Scenario:
     # --- entities and time (SPEC §1) ---------------------------------------------
     n_uav: int = _p(3, "-", "Number of UAVs N (agents).", "§1", lo=1, hi=64)
     n_mt: int = _p(10, "-", "Number of mobile terminals M.", "§1", lo=1, hi=1024)
-    area_side: float = _p(1000.0, "m", "Side L of the square area.", "§1", **POS)
-    horizon: int = _p(200, "slot", "Number of slots T of an episode.", "§1", lo=1)
-    dt: float = _p(1.0, "s", "Slot length.", "§1", **POS)
+    area_side: float = _p(1000.0, "m", "Side L of the square area.", "§1", lo=10.0, hi=1e5)
+    horizon: int = _p(200, "slot", "Number of slots T of an episode.", "§1", lo=1, hi=1_000_000)
+    dt: float = _p(1.0, "s", "Slot length.", "§1", lo=1e-3, hi=3600.0)
     # --- UAV mobility (SPEC §2) --------------------------------------------------
-    z_min: float = _p(60.0, "m", "Lowest UAV altitude.", "§2", **POS)
-    z_max: float = _p(120.0, "m", "Highest UAV altitude.", "§2", **POS)
-    v_max: float = _p(50.0, "m/s", "Largest UAV speed.", "§2", **POS)
-    d_min: float = _p(10.0, "m", "Minimum UAV separation.", "§2", **NONNEG)
+    z_min: float = _p(60.0, "m", "Lowest UAV altitude.", "§2", lo=1.0, hi=1e4)
+    z_max: float = _p(120.0, "m", "Highest UAV altitude.", "§2", lo=1.0, hi=1e4)
+    v_max: float = _p(50.0, "m/s", "Largest UAV speed.", "§2", lo=0.1, hi=500.0)
+    d_min: float = _p(10.0, "m", "Minimum UAV separation.", "§2", lo=0.0, hi=1e4)
     # --- MT mobility: Gauss-Markov (SPEC §2) -------------------------------------
     gm_alpha: float = _p(0.8, "-", "Gauss-Markov memory α.", "§2", **UNIT, decision="α = 0.8")
-    mt_speed_mean: float = _p(2.0, "m/s", "Mean MT speed v̄.", "§2", **NONNEG, decision="v̄ = 2 m/s")
+    mt_speed_mean: float = _p(
+        2.0, "m/s", "Mean MT speed v̄.", "§2", lo=0.0, hi=100.0, decision="v̄ = 2 m/s"
+    )
     mt_speed_std: float = _p(
-        0.5, "m/s", "MT speed spread σ_v.", "§2", **NONNEG, decision="σ_v = 0.5 m/s"
+        0.5, "m/s", "MT speed spread σ_v.", "§2", lo=0.0, hi=100.0, decision="σ_v = 0.5 m/s"
     )
     mt_heading_std: float = _p(
-        0.3, "rad", "MT heading spread σ_θ.", "§2", **NONNEG, decision="σ_θ = 0.3 rad"
+        0.3, "rad", "MT heading spread σ_θ.", "§2", lo=0.0, hi=10.0, decision="σ_θ = 0.3 rad"
     )
     reflect_mean_heading: bool = _p(
         True,
@@ -111,15 +117,30 @@ class Scenario:
         "being pulled straight back into the wall",
     )
     # --- coverage (SPEC §3) ------------------------------------------------------
-    r_u2m: float = _p(500.0, "m", "UAV-to-MT coverage radius R_U2M.", "§3", **POS)
-    r_u2u: float = _p(500.0, "m", "UAV-to-UAV link range R_U2U.", "§3", **POS)
+    r_u2m: float = _p(500.0, "m", "UAV-to-MT coverage radius R_U2M.", "§3", lo=1.0, hi=1e6)
+    r_u2u: float = _p(500.0, "m", "UAV-to-UAV link range R_U2U.", "§3", lo=1.0, hi=1e6)
     # --- channels (SPEC §4) ------------------------------------------------------
-    carrier_freq: float = _p(2e9, "Hz", "Carrier frequency f_c.", "§4", **POS)
-    path_loss_exp: float = _p(2.3, "-", "Path-loss exponent λ.", "§4", **POS)
-    los_a: float = _p(9.61, "-", "LoS model parameter κ0 (urban a).", "§4", **POS)
-    los_b: float = _p(0.16, "-", "LoS model parameter κ1 (urban b).", "§4", **POS)
-    eta_los: float = _p(1.0, "-|dB", "Excess path loss η_LoS.", "§4", **NONNEG)
-    eta_nlos: float = _p(20.0, "-|dB", "Excess path loss η_NLoS.", "§4", **NONNEG)
+    carrier_freq: float = _p(2e9, "Hz", "Carrier frequency f_c.", "§4", lo=1e6, hi=1e12)
+    path_loss_exp: float = _p(2.3, "-", "Path-loss exponent λ.", "§4", lo=1.0, hi=10.0)
+    d_ref: float = _p(
+        1.0,
+        "m",
+        "Reference distance of the free-space loss: FS is taken at max(d, d_ref).",
+        "§4",
+        lo=1e-3,
+        hi=100.0,
+        decision="the free-space law holds in the far field only; closer than d_ref "
+        "(two UAVs at one point: a collision) the loss keeps its value at d_ref, so every "
+        "gain is finite",
+    )
+    los_a: float = _p(
+        9.61, "-", "LoS model parameter κ0 (urban a).", "§4", lo=0.0, hi=100.0, lo_open=True
+    )
+    los_b: float = _p(
+        0.16, "-", "LoS model parameter κ1 (urban b).", "§4", lo=0.0, hi=10.0, lo_open=True
+    )
+    eta_los: float = _p(1.0, "-|dB", "Excess path loss η_LoS.", "§4", lo=0.0, hi=200.0)
+    eta_nlos: float = _p(20.0, "-|dB", "Excess path loss η_NLoS.", "§4", lo=0.0, hi=200.0)
     eta_unit: str = _p(
         "linear",
         "-",
@@ -128,8 +149,10 @@ class Scenario:
         choices=("linear", "db"),
         decision="printed values as linear multipliers; the source's dB reading is this option",
     )
-    p_mt: float = _p(0.1, "W", "MT transmit power p_m.", "§4", **POS)
-    p_uav: float = _p(0.5, "W", "UAV transmit power p_n (A2A).", "§4", **POS)
+    p_mt: float = _p(0.1, "W", "MT transmit power p_m.", "§4", lo=0.0, hi=100.0, lo_open=True)
+    p_uav: float = _p(
+        0.5, "W", "UAV transmit power p_n (A2A).", "§4", lo=0.0, hi=100.0, lo_open=True
+    )
     interference: str = _p(
         "orthogonal",
         "-",
@@ -151,20 +174,27 @@ class Scenario:
     noise_dbm_per_hz: float = _p(
         -174.0, "dBm/Hz", "Noise PSD N0 for noise = 'psd'.", "§4", lo=-300, hi=100
     )
-    bw_uav: float = _p(20e6, "Hz", "Uplink bandwidth pool W_n per UAV.", "§6", **POS)
+    bw_uav: float = _p(20e6, "Hz", "Uplink bandwidth pool W_n per UAV.", "§6", lo=1e3, hi=1e11)
     bw_a2a: float = _p(
         10e6,
         "Hz",
         "A2A migration bandwidth pool W^A_n per (source) UAV.",
         "§6",
-        **POS,
+        lo=1e3,
+        hi=1e11,
         decision="W^A_n = 10 MHz, per migrated task out of the source UAV's pool",
     )
     # --- semantics (SPEC §5, §7) -------------------------------------------------
-    abg_g1: float = _p(0.92, "-", "ABG similarity parameter g1 (ceiling).", "§5", **POS)
-    abg_g2: float = _p(2.08, "-", "ABG similarity parameter g2.", "§5", **NONNEG)
-    abg_g3: float = _p(7.28, "-", "ABG similarity parameter g3.", "§5", **POS)
-    abg_g4: float = _p(0.97, "-", "ABG similarity parameter g4.", "§5", **POS)
+    abg_g1: float = _p(
+        0.92, "-", "ABG similarity parameter g1 (ceiling).", "§5", lo=0.0, hi=1.0, lo_open=True
+    )
+    abg_g2: float = _p(2.08, "-", "ABG similarity parameter g2.", "§5", lo=0.0, hi=100.0)
+    abg_g3: float = _p(
+        7.28, "-", "ABG similarity parameter g3.", "§5", lo=0.0, hi=1e4, lo_open=True
+    )
+    abg_g4: float = _p(
+        0.97, "-", "ABG similarity parameter g4.", "§5", lo=0.0, hi=100.0, lo_open=True
+    )
     similarity_clip: bool = _p(
         True,
         "-",
@@ -178,6 +208,7 @@ class Scenario:
         "Semantic compression ratio: feature bits b̂ = ρ_sem · u.",
         "§7",
         lo=0.0,
+        hi=1.0,
         lo_open=True,
         decision="ρ_sem = 0.2",
     )
@@ -186,51 +217,59 @@ class Scenario:
         "-",
         "Reconstructed task size û = recon_ratio · u.",
         "§7",
-        **POS,
+        lo=0.0,
+        hi=10.0,
+        lo_open=True,
         decision="û = u",
     )
     # --- computing (SPEC §7-8) ---------------------------------------------------
-    f_mt: float = _p(1e9, "cycles/s", "MT CPU frequency f_m.", "§7", **POS)
-    f_uav: float = _p(5e9, "cycles/s", "UAV CPU frequency f_n.", "§7", **POS)
-    kappa: float = _p(1e-28, "J·s²/cycle³", "Effective switched capacitance κ.", "§8", **NONNEG)
-    c_com: float = _p(1000.0, "cycles/bit", "Computing intensity C_com.", "§7", **POS)
-    c_enc: float = _p(500.0, "cycles/bit", "Encoding intensity C_enc.", "§7", **NONNEG)
-    c_dec: float = _p(200.0, "cycles/bit", "Decoding intensity C_dec.", "§7", **NONNEG)
+    f_mt: float = _p(1e9, "cycles/s", "MT CPU frequency f_m.", "§7", lo=1e6, hi=1e14)
+    f_uav: float = _p(5e9, "cycles/s", "UAV CPU frequency f_n.", "§7", lo=1e6, hi=1e14)
+    kappa: float = _p(
+        1e-28, "J·s²/cycle³", "Effective switched capacitance κ.", "§8", lo=0.0, hi=1e-20
+    )
+    c_com: float = _p(
+        1000.0, "cycles/bit", "Computing intensity C_com.", "§7", lo=0.0, hi=1e6, lo_open=True
+    )
+    c_enc: float = _p(500.0, "cycles/bit", "Encoding intensity C_enc.", "§7", lo=0.0, hi=1e6)
+    c_dec: float = _p(200.0, "cycles/bit", "Decoding intensity C_dec.", "§7", lo=0.0, hi=1e6)
     task_bits_min: float = _p(
         2e6,
         "bit",
         "Smallest task size (u ~ Uniform).",
         "§1",
-        **POS,
+        lo=1.0,
+        hi=1e10,
         decision="u ~ Uniform[2, 6] Mbit",
     )
-    task_bits_max: float = _p(6e6, "bit", "Largest task size.", "§1", **POS)
+    task_bits_max: float = _p(6e6, "bit", "Largest task size.", "§1", lo=1.0, hi=1e10)
     # --- propulsion (SPEC §8, Zeng-Xu-Zhang 2019) -------------------------------
-    p0: float = _p(79.86, "W", "Blade profile power P0.", "§8", **NONNEG)
-    p1: float = _p(88.63, "W", "Induced power P1.", "§8", **NONNEG)
-    u_tip: float = _p(120.0, "m/s", "Rotor tip speed U_tip.", "§8", **POS)
-    v0: float = _p(4.03, "m/s", "Mean rotor induced velocity v0.", "§8", **POS)
+    p0: float = _p(79.86, "W", "Blade profile power P0.", "§8", lo=0.0, hi=1e4)
+    p1: float = _p(88.63, "W", "Induced power P1.", "§8", lo=0.0, hi=1e4)
+    u_tip: float = _p(120.0, "m/s", "Rotor tip speed U_tip.", "§8", lo=1.0, hi=1000.0)
+    v0: float = _p(4.03, "m/s", "Mean rotor induced velocity v0.", "§8", lo=0.1, hi=100.0)
     d0: float = _p(
         0.6,
         "-",
         "Fuselage drag ratio d0.",
         "§8",
-        **NONNEG,
+        lo=0.0,
+        hi=10.0,
         decision="d0 = 0.6 (missing from the paper's table; Zeng et al. 2019)",
     )
-    air_density: float = _p(1.225, "kg/m³", "Air density ρ.", "§8", **NONNEG)
-    rotor_solidity: float = _p(0.05, "-", "Rotor solidity s.", "§8", **NONNEG)
-    rotor_area: float = _p(0.503, "m²", "Rotor disc area A.", "§8", **NONNEG)
-    e_batt: float = _p(5e5, "J", "Battery energy per UAV E_batt.", "§8", **POS)
+    air_density: float = _p(1.225, "kg/m³", "Air density ρ.", "§8", lo=0.0, hi=10.0)
+    rotor_solidity: float = _p(0.05, "-", "Rotor solidity s.", "§8", **UNIT)
+    rotor_area: float = _p(0.503, "m²", "Rotor disc area A.", "§8", lo=0.0, hi=100.0)
+    e_batt: float = _p(5e5, "J", "Battery energy per UAV E_batt.", "§8", lo=1.0, hi=1e10)
     # --- cost and penalties (SPEC §9) --------------------------------------------
-    w_latency: float = _p(1 / 3, "-", "Cost weight ω_L.", "§9", **NONNEG)
-    w_energy: float = _p(1 / 3, "-", "Cost weight ω_E.", "§9", **NONNEG)
-    w_similarity: float = _p(1 / 3, "-", "Cost weight ω_δ.", "§9", **NONNEG)
+    w_latency: float = _p(1 / 3, "-", "Cost weight ω_L.", "§9", **WEIGHT)
+    w_energy: float = _p(1 / 3, "-", "Cost weight ω_E.", "§9", **WEIGHT)
+    w_similarity: float = _p(1 / 3, "-", "Cost weight ω_δ.", "§9", **WEIGHT)
     delta_th: float = _p(0.8, "-", "Similarity threshold δ_th.", "§9", **UNIT)
-    pen_collision: float = _p(0.5, "-", "Penalty ϑ1 per too-close pair.", "§9", **NONNEG)
-    pen_boundary: float = _p(0.5, "-", "Penalty ϑ2 per UAV leaving the box.", "§9", **NONNEG)
-    pen_battery: float = _p(1.0, "-", "Penalty ϑ3 per depleted UAV.", "§9", **NONNEG)
-    pen_semantic: float = _p(2.0, "-", "Penalty ϑ4 when δ(t) < δ_th.", "§9", **NONNEG)
+    pen_collision: float = _p(0.5, "-", "Penalty ϑ1 per too-close pair.", "§9", **WEIGHT)
+    pen_boundary: float = _p(0.5, "-", "Penalty ϑ2 per UAV leaving the box.", "§9", **WEIGHT)
+    pen_battery: float = _p(1.0, "-", "Penalty ϑ3 per depleted UAV.", "§9", **WEIGHT)
+    pen_semantic: float = _p(2.0, "-", "Penalty ϑ4 when δ(t) < δ_th.", "§9", **WEIGHT)
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -251,7 +290,16 @@ class Scenario:
 FIELDS = {f.name: f for f in dataclasses.fields(Scenario)}
 
 
+def _num(x: float) -> str:
+    """A bound as written in messages and docs: ``1000``, ``0.001``, ``1e+11``."""
+    if isinstance(x, int):
+        return str(x)
+    short = f"{x:g}"
+    return short if float(short) == x else repr(x)
+
+
 def _describe(f: dataclasses.Field) -> str:
+    """What a field allows, as the messages and docs/parameters.md write it."""
     m = f.metadata
     if m["choices"]:
         return "one of " + ", ".join(repr(c) for c in m["choices"])
@@ -263,8 +311,8 @@ def _describe(f: dataclasses.Field) -> str:
     lo, hi = m["lo"], m["hi"]
     if lo is None and hi is None:
         return kind
-    left = "-inf" if lo is None else repr(lo)
-    right = "inf" if hi is None else repr(hi)
+    left = "-inf" if lo is None else _num(lo)
+    right = "inf" if hi is None else _num(hi)
     lb = "(" if (lo is None or m["lo_open"]) else "["
     rb = ")" if (hi is None or m["hi_open"]) else "]"
     return f"{kind} in {lb}{left}, {right}{rb}"
@@ -290,9 +338,14 @@ def _check_field(f: dataclasses.Field, value: Any) -> Any:
         if not isinstance(value, int):
             raise ScenarioError(f"{where} must be an integer, got {value!r}")
     else:
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond any float
+            raise ScenarioError(
+                f"{where} must be {_describe(f)}, got an integer of {len(str(value))} digits"
+            ) from None
         if not math.isfinite(value):
-            raise ScenarioError(f"{where} must be finite, got {value!r}")
+            raise ScenarioError(f"{where} must be {_describe(f)}, got {value!r}")
     lo, hi = m["lo"], m["hi"]
     bad_lo = lo is not None and (value <= lo if m["lo_open"] else value < lo)
     bad_hi = hi is not None and (value >= hi if m["hi_open"] else value > hi)
@@ -351,6 +404,46 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+def _read_file(path: Path, key: str) -> dict[str, Any]:
+    """The parameters of the TOML scenario file ``path`` (``key`` as the user wrote
+    it), on its base preset, each checked; every failure is one ScenarioError that
+    names the file."""
+    where = f"scenario file {key!r}"
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{where} does not exist") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"{where} is a folder, not a TOML file") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"{where} is not UTF-8 text (byte {exc.start}); a scenario file is TOML text "
+            "(uavopt scenario dump writes one)"
+        ) from None
+    except OSError as exc:
+        raise ScenarioError(f"{where} cannot be read ({exc.strerror or exc})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{where} is not valid TOML: {exc}") from None
+    base = data.pop("base", DEFAULT_SCENARIO)
+    if not isinstance(base, str) or base not in PRESETS:
+        raise ScenarioError(
+            f"{where}: 'base' must be one of {', '.join(map(repr, PRESETS))}, got {base!r}"
+        )
+    nested = [k for k, v in data.items() if isinstance(v, dict)]
+    if nested:
+        raise ScenarioError(
+            f"{where}: tables are not allowed ({', '.join(nested)}); write flat 'key = value' lines"
+        )
+    values = {"name": "custom", **PRESETS[base], **data}
+    try:  # the file's own values, before any override, so that errors name the file
+        _build(dict(values))
+    except ScenarioError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    return values
+
+
 def load_scenario(name_or_path: str | Path = DEFAULT_SCENARIO, **overrides: Any) -> Scenario:
     """Load a preset by name or a TOML scenario file, then apply ``overrides``.
 
@@ -370,36 +463,21 @@ def load_scenario(name_or_path: str | Path = DEFAULT_SCENARIO, **overrides: Any)
         values: dict[str, Any] = {"name": key, **PRESETS[key]}
     else:
         path = Path(key)
-        if not path.suffix == ".toml" and not path.exists():
+        if not key.strip() or (not path.suffix == ".toml" and not path.exists()):
             raise ScenarioError(
                 f"unknown scenario {key!r}: not a preset "
                 f"({', '.join(PRESETS)}) and no such TOML file"
             )
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ScenarioError(f"scenario file {key!r} does not exist") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"scenario file {key!r} is not valid TOML: {exc}") from None
-        base = data.pop("base", DEFAULT_SCENARIO)
-        if base not in PRESETS:
-            raise ScenarioError(
-                f"scenario file {key!r}: 'base' must be one of "
-                f"{', '.join(map(repr, PRESETS))}, got {base!r}"
-            )
-        nested = [k for k, v in data.items() if isinstance(v, dict)]
-        if nested:
-            raise ScenarioError(
-                f"scenario file {key!r}: tables are not allowed ({', '.join(nested)}); "
-                "write flat 'key = value' lines"
-            )
-        values = {"name": "custom", **PRESETS[base], **data}
+        values = _read_file(path, key)
         named = values["name"]
         if named in PRESETS and not overrides:
             # a file that names a preset (a dump edited by hand) but differs from it
             # is not that preset: label it as --set does, so results never share its
             # name
-            built, preset = _build(values).to_dict(), _build({"name": named, **PRESETS[named]})
+            built, preset = (
+                _build(dict(values)).to_dict(),
+                _build({"name": named, **PRESETS[named]}),
+            )
             if built != preset.to_dict():
                 values["name"] = named + "+custom"
     if overrides:

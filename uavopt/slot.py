@@ -198,6 +198,9 @@ def evaluate_slot(sc: Scenario, state: State, decision: Decision) -> SlotMetrics
         + C.uplink_latency(sc, u, bw * f_off + f_loc, sinr_up)
         + C.compute_latency(sc, u, cpu * f_off + f_loc)
     )
+    # a local task's unused offload branch is inf where its link's rate underflows to
+    # 0 (beyond ~280 dB of path loss): kept out of the blend, not 0 · inf = NaN
+    lat_off = xp.where(off, lat_off, lat_loc)
     latency = lat_loc + f_off * (lat_off - lat_loc)  # inf stays inf when offloaded
     if migrated.any():
         lat_mig = C.migration_latency(sc, u, bw_mig, sinr_mig)
