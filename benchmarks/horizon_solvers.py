@@ -10,9 +10,9 @@ episode from ``uavopt.step``. Planner rows give IPOPT's time (``plan s``), the s
 completion's time, the relaxed objective and the episode wall time; ``--full T``
 also times the single whole-horizon program (``segment=None``) at those horizons.
 The planner completes exactly (``solve_slot`` branch and bound, at most 30
-relaxations per slot), MPC greedily (the ``uavopt solve`` defaults). Targets
-(issue 5): T = 200 planned in ≤ 30 s; MPC ≥ 10× real time (T dt / wall); the
-planner's cost ≥ 10 % below NSGA-II's.
+relaxations per slot), MPC greedily (the ``uavopt solve`` defaults). Printed
+beside them: whether T = 200 is planned in ≤ 30 s, MPC runs ≥ 10× real time (T dt /
+wall) and the planner's cost is ≥ 10 % below NSGA-II's.
 """
 
 import argparse

@@ -161,8 +161,9 @@ def _copy(src: Path, dest: Path) -> None:
     os.replace(tmp, dest / src.name)
 
 
-#: the outputs of a finished run that are committed (checkpoints are not)
-PUBLISHED = ("eval.csv", "test.csv", "train.csv", "curve.png")
+#: the outputs of a finished run that are committed (the learning curve and the test
+#: episodes; checkpoints and training logs are not)
+PUBLISHED = ("eval.csv", "test.csv")
 
 
 def publish(folder: Path, dest: Path) -> None:
@@ -199,7 +200,7 @@ def run(args: argparse.Namespace) -> None:
             if (folder / "test.csv").exists():
                 continue
             if args.done and (Path(args.done) / folder.name / "test.csv").exists():
-                continue  # finished in an earlier session, its outputs committed there
+                continue  # finished before, its outputs committed there
             with _claimed(folder) as mine:
                 if not mine:
                     continue
@@ -212,8 +213,7 @@ def run(args: argparse.Namespace) -> None:
                     print(" ".join(cmd[1:]), flush=True)
                     subprocess.run(cmd, cwd=ROOT, check=True)
                 # in a fresh process: a long-lived worker must not mix the modules it
-                # imported at its start with ones edited since (session 7 lost two test
-                # steps to that)
+                # imported at its start with ones edited since
                 test = [sys.executable, str(Path(__file__).resolve()), "test", str(folder)]
                 test += ["--test-seeds", args.test_seeds]
                 subprocess.run(test, cwd=ROOT, check=True)
@@ -408,7 +408,7 @@ def main() -> None:
     r.add_argument("--out", default="runs/cmp")
     r.add_argument(
         "--done",
-        help="a folder of committed outputs (e.g. benchmarks/rl_outputs/cmp60k): runs "
+        help="a folder of committed outputs (e.g. benchmarks/results/learners): runs "
         "whose test.csv is there are skipped, so a fresh checkout resumes the rest, and "
         "each run tested now has its CSVs and curve copied there",
     )

@@ -9,6 +9,8 @@ evaluation; the run's ``test.csv`` episodes on the unseen test seeds with their
 mean, and the command that reproduces them), ``NAME.curve.csv`` (the run's
 ``eval.csv``) and ``NAME.curve.png``. ``uavopt evaluate --policy NAME`` then loads it.
 
+``--into DIR`` ships into another folder than ``rl/policies`` (a check of the script).
+
 ``--as-preset P``: a run trained with ``--algo-set`` overrides records the preset
 ``"custom"``; when its configuration equals preset P's in every field (checked), the
 shipped copy records P instead. Nothing else of the file changes.
@@ -33,8 +35,13 @@ def main() -> None:
     p.add_argument("name")
     p.add_argument("--note", default="")
     p.add_argument("--as-preset", help="record this preset (the config must equal it)")
+    p.add_argument("--into", type=Path, default=ROOT / "rl" / "policies",
+                   help="the folder to ship into (default rl/policies, where the package "
+                   "finds it by name)")  # fmt: skip
     args = p.parse_args()
-    run, dest = Path(args.run), ROOT / "rl" / "policies"
+    run, dest = Path(args.run), args.into
+    if not dest.is_dir():
+        sys.exit(f"ship_policy: --into {dest} is not a folder")
     for f in ("best.pt", "eval.csv", "test.csv"):
         if not (run / f).exists():
             sys.exit(f"ship_policy: {run / f} is missing (train and test the run first)")

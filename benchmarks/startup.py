@@ -1,6 +1,6 @@
 """Start-up time of the command line: ``uavopt --help`` and each subcommand's
-``--help``, and which heavy libraries each one imports (issue 15 §1: under 1 s here,
-none of torch, cvxpy, casadi, pymoo).
+``--help``, and which heavy libraries each one imports (the aim: under 1 s, none
+of torch, cvxpy, casadi, pymoo).
 
     python benchmarks/startup.py [--repeats 5]
 

@@ -17,12 +17,13 @@
 # shape): a scenario, a state, a decision, one slot evaluated and stepped. A paired
 # notebook source (percent format): open it in Jupyter with jupytext (the `dev`
 # extra), or run it as a script. `UAVOPT_QUICK=1` runs it on a tiny budget (the test
-# suite does); figures go to `$UAVOPT_OUT` (default `results/`), never into the
-# repository.
+# suite does); figures go to `$UAVOPT_NOTEBOOK_OUT` (default: a `uavopt-nb`
+# folder in the system's temporary folder), never into the repository.
 
 # %%
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,8 @@ from uavopt.io import format_table
 from uavopt.rollout import run_episode
 
 QUICK = os.environ.get("UAVOPT_QUICK") == "1"
-OUT = Path(os.environ.get("UAVOPT_OUT", "results"))
+# figures: $UAVOPT_NOTEBOOK_OUT, else a folder in the system's temporary folder
+OUT = Path(os.environ.get("UAVOPT_NOTEBOOK_OUT") or Path(tempfile.gettempdir()) / "uavopt-nb")
 
 # %% [markdown]
 # ## 1. A scenario and its parameters

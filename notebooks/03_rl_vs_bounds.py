@@ -17,8 +17,9 @@
 # the `dev` extra installs, or run it as a script: `python notebooks/03_rl_vs_bounds.py`).
 # With `UAVOPT_QUICK=1` it runs on a tiny budget (the test suite runs it that way);
 # without, at paper scale (calibrated-v1, 200 slots, seeds 0-2, several minutes on a
-# laptop). Its figure goes to `$UAVOPT_OUT` (default `results/`), never over the
-# tracked `notebooks/03_rl_vs_bounds.png`.
+# laptop; the long cells show a progress bar). Its figures go to `$UAVOPT_NOTEBOOK_OUT`
+# (default: a `uavopt-nb` folder in the system's temporary folder), never into
+# the repository.
 #
 # Three measurements, all from `uavopt.step` only:
 #
@@ -37,15 +38,17 @@
 # %%
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 import uavopt
 from rl.policy import load_policy
 from solvers.episodes import solve_episode
 from solvers.gap import slot_gaps
-from solvers.horizon_bound import horizon_lower_bound, optimality_gap
+from solvers.horizon_bound import episode_gap, horizon_lower_bound
 from solvers.nsga2 import NSGA2Config
 from solvers.planner import PlannerConfig
 from uavopt.io import format_table
@@ -53,10 +56,11 @@ from uavopt.rollout import run_episode
 
 QUICK = os.environ.get("UAVOPT_QUICK") == "1"
 # a shipped policy that meets δ_th in most slots (or a run folder / policy.pt): the
-# best pure HAN-MATD3 (`uavopt-v6`, RESULTS §12-13); the han-matd3-paper (the `paper`
+# best pure HAN-MATD3 (`uavopt-v6`, RESULTS.md §2); the han-matd3-paper (the `paper`
 # preset) misses δ_th everywhere, which leaves section 2 empty
 POLICY = "han-matd3-calibrated-v2"
-OUT = Path(os.environ.get("UAVOPT_OUT", "results"))
+# figures: $UAVOPT_NOTEBOOK_OUT, else a folder in the system's temporary folder
+OUT = Path(os.environ.get("UAVOPT_NOTEBOOK_OUT") or Path(tempfile.gettempdir()) / "uavopt-nb")
 sc = uavopt.load_scenario("calibrated-v1")
 HORIZON = 6 if QUICK else sc.horizon
 SEEDS = [0] if QUICK else [0, 1, 2]
@@ -70,16 +74,25 @@ OPTIONS = {
 # ## 1. Episode cost Σ C(t) on the same seeds
 
 # %%
-rows = []
-for method in ["kmeans", "kmeans-high", "nsga2", "mpc", "planner"]:
+rows, counted = [], []  # counted: each row's full summary (its violations by kind)
+METHODS = ["kmeans", "kmeans-high", "nsga2", "mpc", "planner"]
+bar = tqdm(total=(len(METHODS) + 1) * len(SEEDS) * HORIZON, desc="episodes", unit="slot")
+for method in METHODS:
     for seed in SEEDS:
+        bar.set_postfix_str(f"{method}, seed {seed}")
         row, *_ = solve_episode(sc, method, seed, HORIZON, OPTIONS)
+        bar.update(HORIZON)
         keep = ("seed", "cost", "similarity", "violations")
         rows.append({"method": method, **{k: row[k] for k in keep}})
+        counted.append(row)
 for seed in SEEDS:
+    bar.set_postfix_str(f"{POLICY}, seed {seed}")
     ep = run_episode(sc, load_policy(POLICY), seed, HORIZON)  # one policy per episode
+    bar.update(HORIZON)
     keep = ("cost", "similarity", "violations")
     rows.append({"method": POLICY, "seed": seed, **{k: ep.summary[k] for k in keep}})
+    counted.append(ep.summary)
+bar.close()
 print(format_table(rows, floatfmt=".4f"))
 means = {
     m: float(np.mean([r["cost"] for r in rows if r["method"] == m]))
@@ -87,9 +100,13 @@ means = {
 }
 print({m: round(c, 4) for m, c in means.items()})
 bounds = {seed: horizon_lower_bound(sc, seed, HORIZON).bound for seed in SEEDS}
-for r in rows:  # the optimality gap (Σ C - LB) / |Σ C| against the seed's certified bound
-    r["gap_to_bound_%"] = 100 * optimality_gap(r["cost"], bounds[r["seed"]])
-    assert r["cost"] >= bounds[r["seed"]] - 1e-9, r  # a bound: below every policy
+# the optimality gap (Σ C - LB) / |Σ C| against the seed's certified bound; none (nan)
+# where an episode broke a constraint the bound keeps (docs/bounds.md)
+for r, full in zip(rows, counted, strict=True):
+    gap, r["gap_note"] = episode_gap(r["cost"], bounds[r["seed"]], full)
+    r["gap_to_bound_%"] = 100 * gap
+    if not r["gap_note"]:  # a bound: below every episode meeting its constraints
+        assert r["cost"] >= bounds[r["seed"]] - 1e-9, r
 print("certified horizon lower bound per seed:", {k: round(v, 4) for k, v in bounds.items()})
 print(format_table([{"method": m, "gap_to_bound_%": np.mean([r["gap_to_bound_%"] for r in rows
                                                             if r["method"] == m])}
@@ -100,11 +117,14 @@ print(format_table([{"method": m, "gap_to_bound_%": np.mean([r["gap_to_bound_%"]
 
 # %%
 gaps, per_slot = [], {}
+bar = tqdm(total=len(SEEDS) * HORIZON, desc="slot solves", unit="slot")
 for seed in SEEDS:
     # a node limit, not a time limit: the same numbers on any machine, under any load
-    g = slot_gaps(sc, load_policy(POLICY), seed, HORIZON, time_limit=None, node_limit=NODES)
+    g = slot_gaps(sc, load_policy(POLICY), seed, HORIZON, time_limit=None, node_limit=NODES,
+                  progress=bar.update)  # fmt: skip
     gaps.append({"seed": seed, **g.summary()})
     per_slot[seed] = g
+bar.close()
 print(format_table(gaps, floatfmt=".4f"))
 
 # %% [markdown]

@@ -16,7 +16,7 @@ One call writes, under one folder:
   sweeps), every method of the profile on the same seeds, mean ± 95 % CI, with the
   certified horizon lower bound (:func:`solvers.horizon_lower_bound`) drawn in the
   Σ C(t) panel, and a panel of each method's gap to that bound in % (per seed,
-  against the seed's own bound, :func:`solvers.horizon_bound.optimality_gap`; log
+  against the seed's own bound, :func:`solvers.horizon_bound.episode_gap`; log
   axis). The sweeps run through
   :func:`solvers.sweep.run_sweep` (one file per episode: a killed run resumes); the
   bounds are cached the same way.
@@ -35,7 +35,6 @@ the skip reported), and ``han-matd3-randomized-v2`` (``uavopt-v6``), trained on 
 scenarios covering every point (``uavopt train --randomize``).
 """
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,10 +43,10 @@ from typing import Any
 import numpy as np
 
 import uavopt
-from solvers.horizon_bound import optimality_gap
+from solvers.horizon_bound import episode_gap
 from solvers.sweep import SweepSpec, plot_sweep, run_sweep, summarize_sweep
-from uavopt.clitools import run_name
-from uavopt.io import atomic_write_text, read_json, write_csv
+from uavopt.cache import check_row, load_record, result_key, store_record
+from uavopt.io import atomic_write_text, save_figure, write_csv
 
 __all__ = [
     "PROFILES",
@@ -144,22 +143,28 @@ def _bounds(
             horizon = sc.horizon if spec.horizon is None else spec.horizon
             for seed in spec.seeds:
                 name = "horizon-bound" if objective == "cost" else f"horizon-bound-{objective}"
-                key = run_name(f"seed{seed}", sc.to_dict(), name, seed, horizon)
+                # the cache key of every command (uavopt.cache.result_key)
+                key = f"seed{seed}_{result_key(sc, name, horizon, seed=seed)}"
                 path = folder / "bounds" / f"{param}={value}" / f"{key}.json"
-                if path.exists():
-                    out[param, value, seed] = float(read_json(path)["bound"])
+
+                def check(rec: Any, seed: int = seed) -> None:
+                    check_row(rec, ("bound",), seed=seed, status=False)
+
+                stored = load_record(path, check)  # an unreadable one: named, moved aside
+                if stored is not None:
+                    out[param, value, seed] = float(stored["bound"])
                     continue
                 # the same scenario at another parameter's point (the base scenario)
-                twin = next(iter(sorted((folder / "bounds").glob(f"*/{key}.json"))), None)
-                if twin is not None:
-                    b = float(read_json(twin)["bound"])
+                twins = sorted((folder / "bounds").glob(f"*/{key}.json"))
+                found = next((r for t in twins if (r := load_record(t, check)) is not None), None)
+                if found is not None:
+                    b = float(found["bound"])
                 else:
                     b = float(horizon_lower_bound(sc, seed, horizon, objective).bound)
                     if progress is not None:
                         progress(f"  {param}={value} horizon lower bound ({objective}), "
                                  f"seed {seed}: {b:.4g}")  # fmt: skip
-                path.parent.mkdir(parents=True, exist_ok=True)
-                atomic_write_text(path, json.dumps({"bound": b, "seed": seed}))
+                store_record(path, {"bound": b, "seed": seed})
                 out[param, value, seed] = b
     return out
 
@@ -240,8 +245,10 @@ def convergence_figure(
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=110, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     return counts
 
 
@@ -341,8 +348,10 @@ def attention_figure(
     fig.suptitle(f"{policy}, calibrated-v1, episodes {list(seeds)} ({len(betas)} slots); "
                  "blank: never linked", fontsize=9)  # fmt: skip
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
     return {"uu": np.round(mean[1], 4).tolist(), "uu_any": np.round(mean[0], 4).tolist(),
             "slots": counts[1].astype(int).tolist(), "slots_any": counts[0].astype(int).tolist(),
             "beta": np.round(beta, 4).tolist()}  # fmt: skip
@@ -375,8 +384,10 @@ def reproduce(
         if progress is not None:
             progress(f"note: {note}")
     seed_bounds = _bounds(spec, folder, progress)
-    for r in rows:  # each episode's gap to its own seed's bound
-        r["gap"] = 100 * optimality_gap(r["cost"], seed_bounds[r["param"], r["value"], r["seed"]])
+    for r in rows:  # each episode's gap to its own seed's bound (none where it does not hold)
+        bound = seed_bounds[r["param"], r["value"], r["seed"]]
+        gap, r["gap_note"] = episode_gap(r["cost"], bound, r)
+        r["gap"] = 100 * gap
     per_point: dict[tuple[str, Any], list[float]] = {}
     for (param, value, _), b in seed_bounds.items():
         per_point.setdefault((param, value), []).append(b)
@@ -416,7 +427,8 @@ def _markdown(summary, counts, preset, beta, notes, curve_refs) -> str:
              + f"; certified upper bound on the return {upper:.4g}.",
              "", "Each cell: mean ± 95 % half-width over the seeds; gap: (Σ C - LB) / |Σ C| "
              "per seed against that seed's certified horizon lower bound LB, in % (as "
-             "`uavopt compare` and `uavopt gap` report it).", "",
+             "`uavopt compare` and `uavopt gap` report it; nan where an episode broke a "
+             "constraint the bound keeps, docs/bounds.md).", "",
              "| param | value | method | seeds | latency | similarity | energy | Σ C | "
              "gap to the bound [%] | horizon lower bound |",
              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip

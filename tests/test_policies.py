@@ -129,7 +129,7 @@ def test_run_episode_resets_a_policy_with_memory_first():
 
 def test_kmeans_high_is_kmeans_hover_at_z_max():
     """The same horizontal targets as k-means hover, at z_max; on calibrated-v1 the
-    higher altitude raises the uplink SINR along k-means' own path (RESULTS.md §12)."""
+    higher altitude raises the uplink SINR along k-means' own path (docs/history.md)."""
     from uavopt.channel import channel_state
     from uavopt.rollout import run_episode
 

@@ -14,13 +14,8 @@ from rl.config import (
     ConfigError,
     get_config,
 )
-from rl.han import (
-    global_neighbourhood,
-    local_neighbourhood,
-)
 from rl.learner import Learner
 from rl.nets import (
-    GRAPH_FIELDS,
     Critic,
     afterstate_features,
     layout_of,
@@ -30,7 +25,7 @@ from rl.train import dims_of, train
 from tests.rl_common import NAMES, SC, TC, inputs, tiny
 from uavopt.channel import channel_state
 from uavopt.env.actions import decode_actions
-from uavopt.env.observe import HeteroGraph, global_state
+from uavopt.env.observe import global_state
 from uavopt.rollout import EPISODE_COLUMNS, run_episode
 
 # -- training, resumption, seeding -------------------------------------------
@@ -268,37 +263,6 @@ def test_shipped_policy_loads_and_runs():
     assert np.isfinite(rows[0]["return"])
 
 
-def test_the_benchmarks_attention_free_bound_replaces_the_attention_of_every_encoder():
-    """benchmarks/rl_update_bounds.py's "no attention" learner: each HAN encoder
-    returns other embeddings than the real one (its attention is gone, so the bound
-    measures an update without it), yet the update runs with the real shapes."""
-    from benchmarks.rl_update_bounds import without_attention
-
-    cfg = tiny("han-matd3")
-    dims = dims_of(SC, cfg)
-    real, bound = Learner(cfg, dims, seed=0), without_attention(Learner(cfg, dims, seed=0))
-    x = inputs((4,))
-    for net in ("actor", "actor_t", "critic", "critic_t"):
-        a, b = getattr(real, net).enc, getattr(bound, net).enc
-        nb = (
-            local_neighbourhood(x["obs"], dims.n_uav, dims.n_mt)
-            if "actor" in net
-            else global_neighbourhood(HeteroGraph(*(x[k] for k in GRAPH_FIELDS)))
-        )
-        za, zb = a(nb), b(nb)
-        assert za.shape == zb.shape
-        assert not torch.allclose(za, zb), net
-    batch = {**x, **{f"next_{k}": v for k, v in x.items()}}
-    batch.update(
-        action=torch.zeros(4, dims.n_uav, dims.act_dim),
-        reward=torch.zeros(4),
-        terminated=torch.zeros(4),
-    )
-    for _ in range(2):
-        out = bound.update(batch)
-    assert torch.isfinite(out["critic_loss"]) and torch.isfinite(out["actor_loss"])
-
-
 def _hover_states(rng, batch):
     """Random reset states ``(batch,)``, their channel and global state (velocity 0)."""
     st = uavopt.reset(SC, rng, (batch,))
@@ -362,7 +326,7 @@ def test_shipped_preset_policies_reproduce_their_recorded_test_episode(name):
     # records were made (benchmarks/rl_curves.py)
     row = evaluate_policy(SC, pol, [ep["seed"]])[0]
     # rel 1e-6, not 1e-9: a 200-slot closed loop carries the float rounding of the
-    # machine's CPU kernels (session 6's machine: 2.6e-8 relative on two of the
+    # machine's CPU kernels (one machine gave 2.6e-8 relative on two of the
     # policies recorded on another); a change of the policy or the physics moves
     # the return by far more
     assert row["return"] == pytest.approx(ep["return"], rel=1e-6)

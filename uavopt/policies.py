@@ -180,7 +180,7 @@ def kmeans_high(sc: Scenario, state: State) -> Decision:
     than the path loss grows with the distance, at UAV-MT ranges like calibrated-v1's.
     There, hovering at 120 m instead of 60 m raises the median uplink SINR along the
     heuristic's path by 1.6-3.6 dB (seeds 1000 and 0) and the episode's similarity by
-    about 0.007 (RESULTS.md §12). It is a stronger reference than :func:`kmeans_hover`
+    about 0.007 (docs/history.md). It is a stronger reference than :func:`kmeans_hover`
     for any flight learner.
     """
     return kmeans_hover(sc, state, altitude=sc.z_max)

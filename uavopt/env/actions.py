@@ -40,7 +40,7 @@ constraint of SPEC §2 and §6:
   k-means run to convergence (20 iterations) from the UAVs' positions, the
   k-means hover heuristic's own target: a = (0, 0, -1) in every slot is that
   heuristic's flight (one Lloyd step per slot, ``"voronoi"``, can settle in
-  another clustering: 35.0 against 36.2 on seeds 0-4, RESULTS.md §8.8).
+  another clustering: 35.0 against 36.2 on seeds 0-4, docs/history.md).
   The three offset encodings scale (a0, a1) by :attr:`ActionLayout.flight_reach`
   (1 by default: offsets up to R_U2M).
 - flight ``"velocity"`` (the paper's encoding, kept as a named option): speed =
@@ -108,7 +108,7 @@ OFFSET_FLIGHTS = ("centroid", "voronoi", "kmeans")
 
 #: [dB] the SINR shortfall below an MT's best covering link at which
 #: :func:`link_bias` reaches its full -β (MTs covered twice on k-means' flight have
-#: links 7.5-11.7 dB apart, 10th-90th percentile; RESULTS.md §8.8)
+#: links 7.5-11.7 dB apart, 10th-90th percentile; docs/history.md)
 LINK_SPAN_DB = 10.0
 
 

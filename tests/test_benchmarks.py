@@ -1,0 +1,84 @@
+"""Every script in benchmarks/ runs, on a tiny budget, in a fresh process, and exits 0.
+
+The budgets are each script's own flags set small (a fraction of a second per timing,
+one seed, a few slots or transitions); the figures they print are not checked here,
+only that the scripts that produce RESULTS.md's tables still run.
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+GRID_CSV = "benchmarks/results/sweep_grid/calibrated-v1_sweep_cc76e2a8.csv"
+
+#: script -> its arguments on a tiny budget
+TINY: dict[str, list[str]] = {
+    "env_throughput.py": ["--seconds", "0.05"],
+    "model_throughput.py": ["--seconds", "0.05"],
+    "model_ab.py": [".", ".", "--batches", "64", "--rounds", "1", "--seconds", "0.05"],
+    "slot_solvers.py": ["--instances", "5", "--seeds", "1", "--sizes", "6", "--no-scip"],
+    "horizon_solvers.py": ["--seeds", "0", "--horizons", "3", "--compare-horizon", "3"],
+    "startup.py": ["--repeats", "1"],
+    "sweep_speedup.py": ["--param", "n_mt=6", "--seeds", "0", "--methods", "kmeans"],
+    "grid_table.py": [GRID_CSV, "--policy", "han-matd3-randomized-v2", "--against", "kmeans"],
+    "results_tables.py": ["--check"],
+    "rl_throughput.py": ["--seconds", "1", "--algos", "matd3"],
+}
+#: run by the pipeline test below (they need a trained run)
+PIPELINE = {"rl_table.sh", "rl_curves.py", "ship_policy.py"}
+HELPERS = {"__init__.py", "_timing.py"}
+
+
+def run(cmd: list[str], env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    done = subprocess.run(
+        cmd,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, **(env or {})},
+    )
+    assert done.returncode == 0, f"{' '.join(cmd)} exited {done.returncode}:\n" + (
+        done.stdout[-1500:] + done.stderr[-3000:]
+    )
+    return done
+
+
+def test_every_benchmark_script_has_a_tiny_run():
+    scripts = {p.name for p in BENCH.iterdir() if p.suffix in (".py", ".sh")}
+    assert scripts - HELPERS == set(TINY) | PIPELINE
+
+
+@pytest.mark.parametrize("script", sorted(TINY))
+def test_benchmark_runs_on_a_tiny_budget(script):
+    run([sys.executable, str(BENCH / script), *TINY[script]])
+
+
+def test_the_learners_pipeline_runs_on_a_tiny_budget(tmp_path):
+    """benchmarks/rl_table.sh trains and tests a run (32 transitions, one test seed),
+    ``rl_curves.py table`` tabulates it and ``ship_policy.py`` ships it (into a
+    temporary folder, not rl/policies)."""
+    runs, done, ship = tmp_path / "runs", tmp_path / "done", tmp_path / "ship"
+    budget = {"STEPS": "32", "EVAL_EVERY": "32", "SEEDS": "0", "TEST_SEEDS": "0",
+              "ALGOS": "matd3", "TAUGHT": "", "EXACT": ""}  # fmt: skip
+    budget.update(RUNS=str(runs), DONE=str(done))
+    run(["bash", str(BENCH / "rl_table.sh")], env=budget)
+    name = "matd3_uavopt-v6_calibrated-v1_seed0"
+    assert sorted(p.name for p in (done / name).iterdir()) == ["eval.csv", "test.csv"]
+    table = run([sys.executable, str(BENCH / "rl_curves.py"), "table", "--out", str(done),
+                 "--preset", "uavopt-v6"])  # fmt: skip
+    assert "| matd3 | 1 |" in table.stdout
+    ship.mkdir()
+    run([sys.executable, str(BENCH / "ship_policy.py"), str(runs / name), "tiny", "--into",
+         str(ship)])  # fmt: skip
+    assert sorted(p.name for p in ship.iterdir()) == [
+        "tiny.curve.csv",
+        "tiny.curve.png",
+        "tiny.json",
+        "tiny.pt",
+    ]
