@@ -1,4 +1,4 @@
-"""The horizon lower bound (issue 14 §6): its optimistic channel dominates the model's
+"""The horizon lower bound (docs/bounds.md): its optimistic channel dominates the model's
 at random positions in the boxes, the flight term is below every propulsion power,
 and the bound lies below every achieved episode (heuristics, MPC, the planner)."""
 

@@ -99,7 +99,7 @@ def test_unreachable_threshold_reports_the_shortfall():
 
 @pytest.mark.parametrize("enum", [0, None])
 def test_unreachable_threshold_returns_the_cheapest_decision(enum):
-    """δ_th out of reach (issue 14 §5): the semantic penalty is a step, so the slot's
+    """δ_th out of reach: the semantic penalty is a step, so the slot's
     decision is the least C(t) with δ_th dropped (equal to the enumerated optimum of
     the δ_th = 0 scenario, no dearer than any heuristic); ``unreachable=
     "most_similar"`` keeps the decision of largest similarity."""
@@ -242,7 +242,7 @@ def test_direct_conic_relaxation_equals_the_cvxpy_statement(preset, n_uav, n_mt)
             if ref[0] == "infeasible":
                 continue
             # the certified bound sits at most a little below the solver's optimum
-            # (which itself may lie slightly above the true one: issue 14)
+            # (which itself may lie slightly above the true one)
             np.testing.assert_allclose(got[1], ref[1], rtol=1e-5, atol=1e-9)
             y = got[2]
             assert np.all(y[~allowed] == 0)
@@ -263,7 +263,7 @@ def test_direct_conic_relaxation_with_an_mt_left_without_options():
     assert conic_relaxation(opts, allowed, sc.delta_th, CONIC_LEVELS)[0] == "infeasible"
 
 
-# --- the certified bound (issue 14 §1) ---------------------------------------------
+# --- the certified bound -----------------------------------------------------------
 
 
 def _bound_instances(count, seed0):
@@ -351,7 +351,7 @@ def test_bound_never_exceeds_the_enumerated_optimum_on_200_instances():
     assert _check_bounds(_bound_instances(200, 1)) >= 100
 
 
-def test_the_issue_repro_bound_is_below_the_optimum():
+def test_a_bound_that_lay_above_the_optimum_now_lies_below_it():
     sc = uavopt.load_scenario("paper-v1", n_uav=4, n_mt=3, delta_th=0.3, area_side=400.0)
     state = uavopt.reset(sc, np.random.default_rng(8171))
     opt, _count = enumerate_optimum(sc, state)
@@ -406,7 +406,7 @@ def test_certified_bound_holds_for_any_dual_point():
     assert lb + flight <= opt
 
 
-# --- batteries that bind (issue 14 §2) -----------------------------------------------
+# --- batteries that bind -------------------------------------------------------------
 
 
 def _with_low_battery(sc, state, frac, uav):
@@ -448,7 +448,7 @@ def test_binding_battery_solved_exactly_against_enumeration(preset, seed):
     assert checked >= 1
 
 
-def test_the_issue_battery_repro_solves_fast_and_feasible():
+def test_a_binding_battery_solves_fast_and_feasible():
     """calibrated-v1 after 30 slots of k-means hover, a UAV's battery at its flight
     energy + half its computing energy: was "infeasible" after 2 031 nodes in 30 s."""
     sc = uavopt.load_scenario("calibrated-v1")
@@ -469,11 +469,11 @@ def test_the_issue_battery_repro_solves_fast_and_feasible():
             assert sol.cost <= km.cost + 1e-12
 
 
-# --- clustered UAVs: enumeration where it is cheap (issue 14 §3) ----------------------
+# --- clustered UAVs: enumeration where it is cheap ------------------------------------
 
 
 def _clustered(seed, n_mt):
-    """The issue's kind: calibrated-v1, 3 UAVs within a few metres of one point (their
+    """Clustered UAVs: calibrated-v1, 3 UAVs within a few metres of one point (their
     options are near-symmetric), tasks of 5e7-1e8 bits, δ_th 0.8, a 400 m area."""
     sc = uavopt.load_scenario("calibrated-v1", n_uav=3, n_mt=n_mt, delta_th=0.8,
                               area_side=400.0)  # fmt: skip
