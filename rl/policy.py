@@ -28,7 +28,7 @@ from uavopt import Decision, Scenario, State
 from uavopt.channel import channel_state
 from uavopt.env.actions import decode_actions, slice_actions
 from uavopt.env.observe import observe, pad_obs
-from uavopt.io import atomic_path
+from uavopt.io import WriteError, atomic_path
 from uavopt.rollout import run_episode
 
 from .config import AlgoConfig
@@ -211,9 +211,21 @@ class LearnedPolicy:
 
 def atomic_torch_save(obj: Any, path: str | Path) -> None:
     """``torch.save`` through :func:`uavopt.io.atomic_path` (a temporary file, then
-    an atomic rename, the umask's mode): a reader never sees a half-written file."""
+    an atomic rename, the umask's mode): a reader never sees a half-written file.
+
+    Raises:
+        uavopt.io.WriteError: the write failed (torch reports a full disk or a file
+            size limit as a RuntimeError of its archive writer), naming ``path``.
+    """
     with atomic_path(path) as tmp:
-        torch.save(obj, tmp)
+        try:
+            torch.save(obj, tmp)
+        except RuntimeError as exc:
+            import shutil
+
+            full = shutil.disk_usage(Path(tmp).parent).free < 2**20
+            reason = "No space left on device" if full else f"torch.save failed ({exc})"
+            raise WriteError(path, reason.splitlines()[0]) from None
 
 
 def save_policy(path: str | Path, actor: Actor, cfg: AlgoConfig, dims: Dims, meta: dict) -> None:

@@ -76,7 +76,7 @@ def _cmd(args: argparse.Namespace) -> None:
     try:
         written = reproduce(profile, out, rl_outputs, args.preset, args.backend, args.workers,
                             args.address, say)  # fmt: skip
-    except ImportError as exc:
+    except (ImportError, ConnectionError) as exc:  # no Ray; no cluster at --address
         fail(str(exc))
     say(f"done in {time.perf_counter() - start:.0f} s")
     for path in written:

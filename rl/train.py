@@ -43,7 +43,7 @@ from uavopt import Scenario, policies
 from uavopt.env import BatchedEnv
 from uavopt.env.actions import FLIGHT_ENCODINGS
 from uavopt.env.observe import graph_spec, obs_dim, padded_state_dim, state_dim
-from uavopt.io import write_csv
+from uavopt.io import save_figure, write_csv
 from uavopt.randomize import ScenarioRanges
 
 from .buffer import ReplayBuffer
@@ -274,8 +274,10 @@ def _plot_curve(path: Path, rows: list[dict[str, Any]], title: str) -> None:
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def _mean_rows(rows: list[dict[str, float]], keys: list[str]) -> dict[str, float]:
@@ -397,7 +399,7 @@ class Trainer:
         save_checkpoint(self.ckpt, self.identity, state, self.it * self.b)
 
     def wall_s(self) -> float:
-        """[s] the run's wall clock, over every session of it."""
+        """[s] the run's wall clock, summed over every resumed part of it."""
         return self.wall + time.perf_counter() - self.t0
 
     def record(self, **extra: Any) -> dict[str, Any]:

@@ -15,17 +15,16 @@ bound) / |Σ C|, certified) and the wall time. The planner and MPC are reference
 """
 
 import argparse
-import hashlib
-import json
 from typing import Any
 
 import numpy as np
 
 import uavopt
+from uavopt.io import save_figure
 from uavopt.rollout import ci95
 
 from .episodes import SUMMARY_COLUMNS as COLUMNS
-from .episodes import episode_summary
+from .episodes import episode_key, episode_summary
 
 __all__ = ["register"]
 
@@ -45,16 +44,32 @@ def _methods(args: argparse.Namespace) -> list[str]:
     default = [*HEURISTICS, *SOLVERS, *learned]
     if args.quick:
         default = [m for m in default if m != "planner"]
-    if not args.methods:
+    if args.methods is None:  # (an empty --methods names nothing: refused below)
         return default
     chosen = [m for m in args.methods.split(",") if m]
     allowed = [*HEURISTICS, *SOLVERS, *shipped]
     bad = [m for m in chosen if m not in allowed]
-    if bad:
-        from uavopt.clitools import fail
+    from uavopt.clitools import distinct, fail
 
+    if bad:
         fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(allowed)}")
+    distinct(chosen, "--methods")  # a method twice: one row twice, its spread 0
     return chosen
+
+
+def _quick_note(args: argparse.Namespace, given: dict[str, bool], methods: list[str]) -> str:
+    """What ``--quick`` changed, as the header says it: a flag given explicitly
+    (``given``: --horizon, --seeds, --methods) keeps its value and is named so."""
+    if not args.quick:
+        return ""
+    parts = [text for flag, text in (("--horizon", "30 slots"), ("--seeds", "seeds 0-1"),
+             ("--methods", "no planner")) if not given[flag]]  # fmt: skip
+    if "nsga2" in methods:
+        parts.append("a small NSGA-II")
+    kept = ", ".join(flag for flag, was in given.items() if was)
+    if not parts:
+        return f" (--quick changes nothing here: {kept} as given)"
+    return f" (--quick: {', '.join(parts)}" + (f"; {kept} as given)" if kept else ")")
 
 
 def _plot(path, sc, horizon, summary, bound) -> None:
@@ -73,8 +88,10 @@ def _plot(path, sc, horizon, summary, bound) -> None:
     ax.set_title(f"{sc.name}, {horizon} slots", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def _cmd(args: argparse.Namespace) -> None:
@@ -87,12 +104,14 @@ def _cmd(args: argparse.Namespace) -> None:
     )
     from uavopt.io import format_table, write_csv
 
-    from .horizon_bound import horizon_lower_bound, optimality_gap
+    from .horizon_bound import episode_gap, horizon_lower_bound
 
     sc = scenario_from_args(args)
+    given = {"--horizon": args.horizon is not None, "--seeds": bool(args.seeds),
+             "--methods": args.methods is not None}  # fmt: skip
     if args.quick:
         args.seeds = args.seeds or "0-1"
-        args.horizon = args.horizon or 30
+        args.horizon = 30 if args.horizon is None else args.horizon  # 0 is refused
     args.seeds = args.seeds or "0-2"
     seeds, horizon = episodes_from_args(args, sc)
     methods = _methods(args)
@@ -103,33 +122,41 @@ def _cmd(args: argparse.Namespace) -> None:
                "planner": PlannerConfig()}  # fmt: skip
     if not args.quiet:
         print(f"compare on {sc.name}: {horizon} slots, seeds {args.seeds}; "
-              f"{', '.join(methods)}" + (" (--quick: short horizon, no planner, "
-              "small NSGA-II)" if args.quick else ""))  # fmt: skip
+              f"{', '.join(methods)}" + _quick_note(args, given, methods))  # fmt: skip
     rows: list[dict[str, Any]] = []
-    opts = {k: repr(v) for k, v in options.items()}
+    opts = {k: repr(v) for k, v in options.items()}  # the summary files' name only
     for method in methods:
-        key = hashlib.sha256(
-            json.dumps([sc.to_dict(), method, horizon, opts], sort_keys=True).encode()
-        ).hexdigest()[:16]
+        # the key (uavopt.cache.result_key): scenario, method, horizon, the options
+        # the method reads, a learned policy's file bytes and the code
+        key = episode_key(sc, method, horizon, options)
         ep_dir = out / "episodes" / f"{sc.name}_compare_{method}_{key}"
 
         def one(seed: int, progress: Any, method: str = method) -> dict[str, Any]:
             return episode_summary(sc, method, seed, horizon, options, progress)
 
-        rows += cached_episodes(ep_dir, seeds, horizon, one, desc=method, quiet=args.quiet)
+        rows += cached_episodes(ep_dir, seeds, horizon, one, desc=method, quiet=args.quiet,
+                                numbers=(*COLUMNS, "time"))  # fmt: skip
     bounds = {s: horizon_lower_bound(sc, s, horizon).bound for s in seeds}
     for r in rows:
         b = bounds[r["seed"]]
         r["horizon_bound"] = b
-        r["gap_to_bound"] = optimality_gap(r["cost"], b)
+        # no gap where the episode broke a constraint the bound keeps (docs/bounds.md)
+        r["gap_to_bound"], r["gap_note"] = episode_gap(r["cost"], b, r)
     summary = []
     for method in methods:
         mine = [r for r in rows if r["method"] == method]
-        entry: dict[str, Any] = {"method": method, "seeds": len(mine)}
+        # how the episodes ended (solvers.result.Status values; "limit" or "failed"
+        # on a seed is said on screen below the table)
+        ended = ";".join(sorted({r["status"] for r in mine}))
+        entry: dict[str, Any] = {"method": method, "seeds": len(mine), "status": ended}
         for col in (*COLUMNS, "gap_to_bound", "time"):
             vals = np.array([r[col] for r in mine])
             entry[col] = float(vals.mean())
             entry[f"{col}_ci95"] = ci95(vals)
+        broken = [r["gap_note"] for r in mine if r["gap_note"]]
+        entry["gap_note"] = (f"no gap to the bound: {len(broken)} of {len(mine)} episodes "
+                             f"broke constraints it keeps ({'; '.join(sorted(set(broken)))})"
+                             if broken else "")  # fmt: skip
         summary.append(entry)
     bound_mean = float(np.mean(list(bounds.values())))
     stem = run_name(f"{sc.name}_compare", sc.to_dict(), methods, horizon, seeds, opts)
@@ -146,7 +173,15 @@ def _cmd(args: argparse.Namespace) -> None:
                 cell[col] = f"{format(e[col], fmt)} ± {format(e[col + '_ci95'], fmt)}"
             shown.append(cell)
         print(format_table(shown))
-        print(f"horizon lower bound (certified, every policy is above it): Σ C = "
+        for e in summary:
+            if e["gap_note"]:
+                print(f"{e['method']}: {e['gap_note']}")
+        for e in summary:
+            if set(e["status"].split(";")) - {"optimal", "feasible"}:
+                print(f"{e['method']}: episodes ended {e['status']} (see the status column "
+                      "of the per-seed CSV)")  # fmt: skip
+        print(f"horizon lower bound (certified: every episode meeting the constraints it "
+              f"keeps is above it, docs/bounds.md): Σ C = "
               f"{bound_mean:.4g} (mean over seeds); planner and MPC are references")  # fmt: skip
     for path in (out / f"{stem}.csv", out / f"{stem}_summary.csv", png):
         print(f"wrote {path}")
@@ -168,7 +203,8 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="30 slots, seeds 0-1, no planner, a small NSGA-II (stated on screen)",
+        help="30 slots, seeds 0-1, no planner, a small NSGA-II (stated on screen); "
+        "--horizon, --seeds and --methods given with it keep their values",
     )
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.add_argument("--quiet", action="store_true", help="no table, no progress bar")

@@ -13,12 +13,17 @@ from typing import Any
 import uavopt
 from uavopt.rollout import run_episode, summarize
 
+from .result import Status
+
 __all__ = [
     "COMPLETED_FLIGHTS",
     "METHODS",
     "OPTIONS_READ",
     "SUMMARY_COLUMNS",
+    "episode_key",
     "episode_summary",
+    "is_learned",
+    "options_used",
     "solve_episode",
 ]
 
@@ -54,6 +59,49 @@ COMPLETED_FLIGHTS = {
 SUMMARY_COLUMNS = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violations")
 
 
+def is_learned(method: str) -> bool:
+    """Whether ``method`` is a learned policy (a shipped name, a run folder, a
+    policy file or a template of one), not a heuristic of
+    :data:`uavopt.policies.POLICIES` or a solver of :data:`METHODS`."""
+    return method not in METHODS and method not in uavopt.policies.POLICIES
+
+
+def options_used(method: str, options: dict[str, Any] | None) -> dict[str, Any]:
+    """The options of ``options`` that ``method`` reads (:data:`OPTIONS_READ`), each
+    its config's default where ``options`` has none, as :func:`episode_summary` runs
+    them: what the method's results depend on, for their cache key."""
+    from .config import NSGA2Config, PlannerConfig
+
+    full = {"nsga2": NSGA2Config(), "planner": PlannerConfig(), **(options or {})}
+    return {k: full[k] for k in OPTIONS_READ.get(method, ())}
+
+
+def episode_key(
+    sc: uavopt.Scenario,
+    method: str,
+    horizon: int,
+    options: dict[str, Any] | None,
+    seed: int | None = None,
+    source: str | None = None,
+) -> str:
+    """:func:`uavopt.cache.result_key` of an episode of :func:`episode_summary`: the
+    scenario, ``method``, horizon, the options it reads (:func:`options_used`), the
+    seed (None: a folder of seeds) and, for a learned policy, the bytes of the file
+    loaded (``source``, default ``method``; a template's file at this point)."""
+    from uavopt.cache import result_key
+
+    policy = (source or method) if is_learned(method) else None
+    return result_key(sc, method, horizon, options_used(method, options), seed, policy)
+
+
+def _plan_status(res: Any) -> str:
+    """The row status of a planner's or MPC's result (a :class:`Status` value: its
+    worst IPOPT outcome, :attr:`solvers.planner.PlanResult.status`). An interrupted
+    IPOPT solve raises :class:`KeyboardInterrupt` in :func:`solvers.window_nlp.
+    solve_window`, so an interrupted episode never becomes a row."""
+    return Status(res.status).value
+
+
 def episode_summary(
     sc: uavopt.Scenario,
     method: str,
@@ -65,8 +113,9 @@ def episode_summary(
     """One episode of a heuristic, a solver of :data:`METHODS` (with ``options`` as
     :func:`solve_episode` takes them; a missing one is its config's default) or a
     learned policy (a shipped name or a policy file, :func:`rl.policy.load_policy`),
-    as ``{"method", "seed", *SUMMARY_COLUMNS, "time" [s]}``: what ``uavopt compare``
-    and ``uavopt sweep`` tabulate.
+    as ``{"method", "seed", *SUMMARY_COLUMNS, "time" [s], "status"}``: what
+    ``uavopt compare`` and ``uavopt sweep`` tabulate (``status``: a :class:`Status`
+    value, how the method's solve ended; see :func:`solve_episode`).
 
     Raises:
         ValueError: a learned policy trained for another N or M than ``sc``'s.
@@ -75,7 +124,7 @@ def episode_summary(
 
     start = time.perf_counter()
     options = {"nsga2": NSGA2Config(), "planner": PlannerConfig(), **(options or {})}
-    if method in METHODS or method in uavopt.policies.POLICIES:
+    if not is_learned(method):
         row, *_ = solve_episode(sc, method, seed, horizon, options, progress=progress)
     else:
         policy = uavopt.policies.load_learned_policy(method)
@@ -83,6 +132,10 @@ def episode_summary(
         row = run_episode(sc, policy, seed, horizon, progress=progress).summary
     out = {"method": method, "seed": seed, **{k: float(row[k]) for k in SUMMARY_COLUMNS}}
     out["time"] = time.perf_counter() - start
+    out["status"] = row.get("status", Status.FEASIBLE.value)
+    # the count of each broken constraint (v_<name>): which certified bounds apply
+    # to the episode (solvers.horizon_bound.bound_note)
+    out.update({k: int(v) for k, v in row.items() if k.startswith("v_")})
     return out
 
 
@@ -105,7 +158,11 @@ def solve_episode(
     iteration cap), ``trajectory`` and ``candidates`` (the planner's guard, see
     :class:`~solvers.planner.PlannerConfig`) and ``clairvoyant``; the methods that
     complete slots with ``solve_slot`` (planner, mpc, kmeans-completed) also
-    ``completion`` (``exact`` or ``greedy``).
+    ``completion`` (``exact`` or ``greedy``). ``status`` (a :class:`Status` value)
+    says how the method ended: ``feasible`` (every slot executed and evaluated by
+    the model), or for the planners the result's own (``limit`` where an IPOPT
+    solve stopped at its iteration cap, ``failed`` where one failed). A Ctrl-C
+    raises :class:`KeyboardInterrupt`: no row for an interrupted episode.
     """
     start = time.perf_counter()
     row: dict[str, Any] = {"seed": seed, "scenario": sc.name, "method": method}
@@ -118,6 +175,7 @@ def solve_episode(
         )
         row.update(res.summary)
         row.update(
+            status=_plan_status(res),
             completion=options["planner"].completion,
             clairvoyant=res.clairvoyant,
             relaxed_cost=res.relaxed_cost,
@@ -142,6 +200,7 @@ def solve_episode(
         )
         row.update(summarize(sc, metrics))
         row.update(complete_time=spent, completion=options["planner"].completion)
+        row["status"] = Status.FEASIBLE.value
     else:
         if method == "nsga2":
             from .nsga2 import nsga2_policy
@@ -151,6 +210,7 @@ def solve_episode(
             policy = uavopt.policies.POLICIES[method]
         ep = run_episode(sc, policy, seed, horizon, record=True, progress=progress)
         row.update(ep.summary)
+        row["status"] = Status.FEASIBLE.value
         slots, uav, mt = ep.slots, ep.uav_path, ep.mt_path
     row["time"] = time.perf_counter() - start
     return row, slots, uav, mt, planned

@@ -166,18 +166,18 @@ def slot_gaps(
     policy: Callable[[Scenario, State], Decision],
     seed: int,
     horizon: int | None = None,
-    time_limit: float | None = 5.0,
+    time_limit: float | None = None,
     progress: Callable[[int], None] | None = None,
-    node_limit: int | None = None,
+    node_limit: int | None = 200,
 ) -> SlotGap:
     """Roll ``policy`` out on episode ``seed`` and solve every slot exactly at its state
     and flight (:func:`solvers.solve_slot`, ``method="exact"``).
 
     ``time_limit`` [s] and ``node_limit`` (relaxations) per slot, either ``None`` for
-    none; where one is hit the bound stays certified and the gap is wider. A time
-    limit makes the numbers depend on the machine's speed and load; a node limit
-    alone (``time_limit=None``) does not. The episode itself follows the policy's
-    decisions only.
+    none (default: 200 relaxations, no clock); where one is hit the bound stays
+    certified and the gap is wider. A time limit makes the numbers depend on the
+    machine's speed and load; a node limit alone (``time_limit=None``) does not. The
+    episode itself follows the policy's decisions only.
     """
     pol, best, bound, status, ok, feasible, sim, reach = [], [], [], [], [], [], [], []
     counts: dict[str, int] = {}

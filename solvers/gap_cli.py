@@ -23,19 +23,22 @@ Finished episodes are kept (atomically) and reused by the same command.
 """
 
 import argparse
-import hashlib
 import json
 from typing import Any
 
 import numpy as np
 
 import uavopt
+from uavopt.io import save_figure
 
 __all__ = ["register"]
 
 REFERENCES = ("planner", "mpc")
+#: relaxations per slot solve when neither --node-limit nor --time-limit is given (a
+#: node limit, not a clock: the same numbers under any load; RESULTS.md quotes 200)
+DEFAULT_NODE_LIMIT = 200
 SCREEN = ["seed", "policy_cost", "horizon_bound", "optimality_gap", "decision_gap",
-          "slots", "missed_delta", "missed_reachable"]  # fmt: skip
+          "slots", "missed_delta", "missed_reachable", "gap_note"]  # fmt: skip
 
 
 def _policy(name: str, sc: uavopt.Scenario) -> tuple[Any, str]:
@@ -61,9 +64,12 @@ def _policy(name: str, sc: uavopt.Scenario) -> tuple[Any, str]:
 def _episode(
     sc, policy, seed, horizon, limits: tuple[float | None, int | None], refs, options, progress
 ) -> dict[str, Any]:
+    from uavopt.cache import combined_status
+    from uavopt.io import check_interrupt
+
     from .episodes import solve_episode
     from .gap import slot_gaps
-    from .horizon_bound import horizon_lower_bound, optimality_gap
+    from .horizon_bound import episode_gap, horizon_lower_bound
 
     if hasattr(policy, "reset"):
         policy.reset()
@@ -73,11 +79,14 @@ def _episode(
     s = gaps.summary()
     hb = horizon_lower_bound(sc, seed, horizon)
     cost = float(np.sum(gaps.policy_cost))
+    # no gap where the policy broke a constraint the bound keeps (docs/bounds.md)
+    opt_gap, gap_note = episode_gap(cost, hb.bound, gaps.violations)
     row: dict[str, Any] = {
         "seed": seed,
         "policy_cost": cost,
         "horizon_bound": hb.bound,
-        "optimality_gap": optimality_gap(cost, hb.bound),
+        "optimality_gap": opt_gap,
+        "gap_note": gap_note,
         "decision_gap": s["relative_gap"],
         "slots": s["slots"],
         "missed_delta": s["slots_policy_missed_delta"],
@@ -87,9 +96,15 @@ def _episode(
         "slots_policy_cost": s["policy_cost"],
         "slots_bound": s["bound"],
     }
+    ended = [str(st) for st in gaps.status]
     for ref in refs:
-        ref_row, *_ = solve_episode(sc, ref, seed, horizon, options)
+        # per slot: a Ctrl-C that IPOPT caught stops the reference (uavopt.io)
+        ref_row, *_ = solve_episode(sc, ref, seed, horizon, options,
+                                    progress=lambda _k: check_interrupt())  # fmt: skip
         row[f"{ref}_cost"] = float(ref_row["cost"])
+        ended.append(ref_row["status"])
+    # the worst of the slot solves' and the references' statuses (docs/cache.md)
+    row["status"] = combined_status(*ended) if ended else "optimal"
     return {"row": row, "slots": gaps.rows()}
 
 
@@ -125,8 +140,10 @@ def _plot(path, sc, name, horizon, episodes, refs) -> None:
     b.legend(fontsize=7)
     fig.suptitle(f"{sc.name}, {name}, {horizon} slots", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def _cmd(args: argparse.Namespace) -> None:
@@ -147,16 +164,20 @@ def _cmd(args: argparse.Namespace) -> None:
         fail("give --time-limit or --node-limit, not both")
     if args.node_limit is not None and args.node_limit < 1:
         fail(f"--node-limit must be an integer >= 1, got {args.node_limit}")
-    if args.node_limit is None:
-        args.time_limit = 1.0 if args.time_limit is None else args.time_limit
-        if args.time_limit <= 0:
-            fail(f"--time-limit must be > 0, got {args.time_limit}")
+    if args.node_limit is None and args.time_limit is None:
+        args.node_limit = DEFAULT_NODE_LIMIT
+    if args.node_limit is None and args.time_limit <= 0:
+        fail(f"--time-limit must be > 0, got {args.time_limit}")
     # a node limit alone: the numbers do not depend on the machine's speed or load
     limits = (args.time_limit, args.node_limit)
     refs = [r for r in (args.references or "").split(",") if r]
     bad = [r for r in refs if r not in REFERENCES]
     if bad:
         fail(f"--references: {', '.join(bad)} unknown; choose among {', '.join(REFERENCES)}")
+    if refs:  # a reference named twice would be solved twice for one column
+        from uavopt.clitools import distinct
+
+        distinct(refs, "--references")
     out = output_dir(args.out)
     policy, name = _policy(args.policy, sc)
     options: dict[str, Any] = {}
@@ -165,9 +186,19 @@ def _cmd(args: argparse.Namespace) -> None:
 
         options["planner"] = PlannerConfig()
     identity = [sc.to_dict(), args.policy, horizon, args.time_limit, refs]
-    if args.node_limit is not None:  # (keys without it stay those of earlier runs)
+    if args.node_limit is not None:  # (names without it stay those of earlier runs)
         identity = [sc.to_dict(), args.policy, horizon, {"node_limit": args.node_limit}, refs]
-    key = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
+    # the episodes' key (uavopt.cache.result_key): the scenario, the policy (a learned
+    # one's file bytes), the horizon, the slot solves' limits, the references and
+    # their options, and the code
+    from uavopt.cache import result_key
+
+    from .episodes import is_learned
+
+    gap_options = {"policy": args.policy, "time_limit": args.time_limit,
+                   "node_limit": args.node_limit, "references": refs, **options}  # fmt: skip
+    learned = args.policy if is_learned(args.policy) else None
+    key = result_key(sc, "gap", horizon, gap_options, policy=learned)
     tag = f"{sc.name}_{name}"
     ep_dir = out / "episodes" / f"{tag}_gap_{key}"
     stem = run_name(tag, *identity, seeds)
@@ -178,11 +209,14 @@ def _cmd(args: argparse.Namespace) -> None:
         atomic_write_text(ep_dir / f"seed_{seed}_slots.json", json.dumps(ep["slots"]))
         return ep["row"]
 
-    rows = cached_episodes(ep_dir, seeds, horizon, one, desc=f"gap {name}", quiet=args.quiet)
-    episodes = [
-        {"row": r, "slots": json.loads((ep_dir / f"seed_{r['seed']}_slots.json").read_text())}
-        for r in rows
-    ]
+    def slots_file(seed: int) -> Any:
+        return ep_dir / f"seed_{seed}_slots.json"
+
+    # an episode is reused only with its per-slot file readable as well
+    rows = cached_episodes(ep_dir, seeds, horizon, one, desc=f"gap {name}", quiet=args.quiet,
+                           numbers=("policy_cost", "horizon_bound", "slots"),
+                           companions=lambda seed: [slots_file(seed)])  # fmt: skip
+    episodes = [{"row": r, "slots": json.loads(slots_file(r["seed"]).read_text())} for r in rows]
     report_episodes(
         rows,
         out / f"{stem}_gap.csv",
@@ -208,17 +242,19 @@ def register(sub: Any) -> None:
     p.add_argument("--policy", default="kmeans",
                    help="a heuristic (all-local, greedy, kmeans), a shipped learned policy, a "
                    "run folder or a policy.pt (default kmeans)")  # fmt: skip
-    from uavopt.clitools import scenario_flags
+    from uavopt.clitools import positive_number, scenario_flags
 
     scenario_flags(p)
     p.add_argument("--seeds", default="0-2", help="N, A-B or a comma list (default 0-2)")
     p.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
-    p.add_argument("--time-limit", type=float,
-                   help="per-slot limit [s] of the exact slot solve (default 1 unless "
-                   "--node-limit is given; the bound stays certified where it is hit)")  # fmt: skip
+    p.add_argument("--time-limit", type=positive_number,
+                   help="per-slot limit [s] of the exact slot solve instead of "
+                   "--node-limit (the numbers then depend on the machine's speed and "
+                   "load; the bound stays certified where it is hit)")  # fmt: skip
     p.add_argument("--node-limit", type=int,
-                   help="per-slot limit in relaxations instead of --time-limit: the "
-                   "same numbers on any machine and under any load (the bound stays "
+                   help="per-slot limit in relaxations (default "
+                   f"{DEFAULT_NODE_LIMIT} unless --time-limit is given): the same "
+                   "numbers on any machine and under any load (the bound stays "
                    "certified)")  # fmt: skip
     p.add_argument("--references", default="",
                    help="comma list of planner, mpc: their Σ C(t) beside (references, "

@@ -8,16 +8,17 @@ CasADi planner) and ``mpc`` (the causal receding-horizon planner),
 :mod:`solvers.planner`. Writes, in ``--out``:
 
 - ``<scenario>_<method>_<id>.csv``: one row per episode (``<id>``: 8 hex digits of
-  the run's identity, the options' ``key`` and the seeds, so that two different runs
-  never write the same file), the columns of ``uavopt simulate``
+  the run's identity, the scenario, method, horizon, options and seeds, so that two
+  different runs never write the same file), the columns of ``uavopt simulate``
   (``cost`` = Σ_t C(t); ``latency`` is the mean per task, ``energy`` the mean
-  E_total per slot) plus the method's own (planning time, relaxed cost, …) and
-  ``key``, the options' hash;
+  E_total per slot) plus the method's own (planning time, relaxed cost, …),
+  ``status`` (how the solve ended: feasible, limit, failed; docs/cache.md) and
+  ``key``, the episodes' cache key (:func:`uavopt.cache.result_key`);
 - ``episodes/<scenario>_<method>_<key>/seed_<s>.json`` (the episode) and
   ``seed_<s>_slots.csv`` / ``.json`` (one row per slot: cost, reward, similarity,
   latency, energy, …), written atomically; a rerun of the same command (same scenario,
-  method, options and horizon: ``key``) reuses them, so an interrupted run resumes
-  without recomputing finished seeds;
+  method, options, horizon and code: ``key``) reuses them, so an interrupted run
+  resumes without recomputing finished seeds;
 - ``<scenario>_<method>_<id>_seed<s>_paths.png``: the first seed's trajectories, and
   ``<scenario>_<method>_<id>_scenario.toml``, the scenario that ran; each file written
   is named on screen.
@@ -26,20 +27,18 @@ Registered as a plugin of the ``uavopt`` command (entry point group ``uavopt.com
 """
 
 import argparse
-import hashlib
-import importlib.metadata
 import json
-from dataclasses import asdict
 from typing import Any
 
 import uavopt
 from uavopt.io import atomic_write_text, write_csv
 
-from .episodes import METHODS, OPTIONS_READ, solve_episode
+from .episodes import METHODS, episode_key, solve_episode
 
 __all__ = ["METHODS", "register", "solve_episode"]  # the last re-exported from .episodes
 
-SCREEN = ["seed", "cost", "latency", "energy", "similarity", "sem_ok", "violations", "time"]
+SCREEN = ["seed", "cost", "latency", "energy", "similarity", "sem_ok", "violations", "time",
+          "status"]  # fmt: skip
 
 
 def _options(args: argparse.Namespace) -> dict[str, Any]:
@@ -92,17 +91,16 @@ def _cmd(args: argparse.Namespace) -> None:
     sc = scenario_from_args(args)
     seeds, horizon = episodes_from_args(args, sc)
     options = _options(args)
-    used = {k: asdict(options[k]) for k in OPTIONS_READ.get(args.method, ())}
-    # the key covers the scenario, method, horizon, the method's options and the
-    # package version (a new version recomputes rather than reuse older results)
-    version = importlib.metadata.version("uavopt")
-    key = hashlib.sha256(
-        json.dumps([sc.to_dict(), args.method, horizon, used, version], sort_keys=True).encode()
-    ).hexdigest()[:16]
+    # the key (uavopt.cache.result_key) covers the scenario, method, horizon, the
+    # options the method reads, as data, and the code (package version, source hash)
+    key = episode_key(sc, args.method, horizon, options)
     out = output_dir(args.out)
     tag = f"{sc.name}_{args.method}"
     ep_dir = out / "episodes" / f"{tag}_{key}"
-    name = run_name(tag, key, seeds)  # the summary files: the options' key and the seeds
+    # the summary files: what was asked (not the code, so a new version rewrites them)
+    from .episodes import options_used
+
+    name = run_name(tag, sc.to_dict(), horizon, options_used(args.method, options), seeds)
     toml = out / f"{name}_scenario.toml"
     atomic_write_text(toml, uavopt.dump_scenario(sc))
     print(f"wrote {toml}")
@@ -124,8 +122,9 @@ def _cmd(args: argparse.Namespace) -> None:
         return row
 
     rows = cached_episodes(
-        ep_dir, seeds, horizon, one, desc=f"solve {args.method}", quiet=args.quiet
-    )
+        ep_dir, seeds, horizon, one, desc=f"solve {args.method}", quiet=args.quiet,
+        numbers=("cost", "return", "latency", "energy", "similarity", "violations", "time"),
+    )  # fmt: skip
     report_episodes(
         rows,
         out / f"{name}.csv",
@@ -143,7 +142,7 @@ def register(sub: Any) -> None:
         description="methods (--method):\n" + "\n".join(f"  {k}: {v}" for k, v in METHODS.items()),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    from uavopt.clitools import scenario_flags
+    from uavopt.clitools import positive_int, scenario_flags
 
     scenario_flags(p)
     p.add_argument("--method", choices=list(METHODS), default="planner")
@@ -157,12 +156,12 @@ def register(sub: Any) -> None:
     nsga, plan = NSGA2Config(), PlannerConfig()  # the defaults are the configs' own
     g.add_argument("--pop-size", type=int, default=nsga.pop_size,
                    help=f"population (default {nsga.pop_size})")  # fmt: skip
-    g.add_argument("--generations", type=int, default=nsga.n_gen,
+    g.add_argument("--generations", type=positive_int, default=nsga.n_gen,
                    help=f"generations (default {nsga.n_gen})")  # fmt: skip
     g = p.add_argument_group("planner and mpc")
-    g.add_argument("--window", type=int, default=plan.window,
+    g.add_argument("--window", type=positive_int, default=plan.window,
                    help=f"MPC window H [slots] (default {plan.window})")  # fmt: skip
-    g.add_argument("--replan-every", type=int, default=plan.replan_every,
+    g.add_argument("--replan-every", type=positive_int, default=plan.replan_every,
                    help=f"MPC re-planning period (default {plan.replan_every} slots)")  # fmt: skip
     g.add_argument(
         "--completion",
@@ -175,6 +174,6 @@ def register(sub: Any) -> None:
                    help="warm starts of each MPC re-plan, the better plan kept: shift "
                    "(the previous plan), heuristic (k-means' path), or both (default "
                    f"{','.join(plan.mpc_starts)})")  # fmt: skip
-    g.add_argument("--max-iter", type=int, default=plan.max_iter,
+    g.add_argument("--max-iter", type=positive_int, default=plan.max_iter,
                    help=f"IPOPT iterations per solve (default {plan.max_iter})")  # fmt: skip
     p.set_defaults(func=_cmd)

@@ -28,12 +28,20 @@ class Status(StrEnum):
     #: certificate, or a method without certificates (NSGA-II, the planner, MPC)
     FEASIBLE = "feasible"
     #: a limit (time, nodes, iterations) hit before such a decision was found, and
-    #: nothing proven impossible
+    #: nothing proven impossible; for the planner's and MPC's episodes, an IPOPT
+    #: solve stopped at its iteration cap (the episode is still executed and
+    #: evaluated: :attr:`solvers.planner.PlanResult.status`)
     LIMIT = "limit"
     #: proven: no decision reaches δ_th within the batteries
     INFEASIBLE = "infeasible"
     #: a bound alone, no decision (``solve_slot(method="relaxed")``)
     BOUND = "bound"
+    #: the solver stopped without an answer it stands by (e.g. IPOPT's restoration
+    #: failure, :func:`solvers.window_nlp.ipopt_outcome`): reported, never cached as
+    #: a finished result
+    FAILED = "failed"
+    #: stopped by Ctrl-C (SIGINT) before it ended: never cached; the command exits 130
+    INTERRUPTED = "interrupted"
 
 
 @runtime_checkable

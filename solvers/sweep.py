@@ -3,15 +3,23 @@
 A sweep varies one scenario parameter at a time around a base scenario (``n_mt`` over
 6, 8, …, 14; then ``bw_uav`` over its values; …). Each job, one (point, method,
 seed), is one episode of :func:`solvers.episodes.episode_summary`; its row is written
-atomically to its own JSON file under the sweep's folder, named by a hash of
-everything that determines it (the point's scenario, the method, the horizon, the
-solver options), so that a killed sweep resumes where it stopped, finished jobs are
-never recomputed, and two sweeps that differ in anything never write the same file.
+atomically to its own JSON file under the sweep's folder, named by its cache key
+(:func:`solvers.episodes.episode_key`, :func:`uavopt.cache.result_key`: the point's
+scenario, the method, the seed, the horizon, the solver options the method reads, a
+policy file's bytes and the code), so that a killed sweep resumes where it stopped,
+finished jobs are never recomputed, and two sweeps that differ in anything never
+write the same file. A job file that cannot be read back (empty, truncated, another
+type, a field missing) is named in one line, moved aside and run again; a job whose
+solve failed is reported in its row but not written (docs/cache.md).
 
 Backends run the same job function: ``"local"`` (a pool of ``workers`` processes on
 this machine; 1 runs in this process) and ``"ray"`` (tasks on a Ray cluster,
 ``address`` or a local instance started for the sweep; the ``sweep`` extra,
-``pip install -e ".[sweep]"``). Rows are written by the calling process only.
+``pip install -e ".[sweep]"``). Rows are written by the calling process only. Ctrl-C
+(:class:`KeyboardInterrupt` in the calling process) stops every backend: the local
+workers (which ignore SIGINT themselves) are terminated, Ray tasks cancelled and a
+local Ray instance shut down; the finished jobs' files stay, and no partial one is
+written.
 
 Each local worker process runs with one BLAS/OpenMP thread (``OMP_NUM_THREADS``,
 ``OPENBLAS_NUM_THREADS``, ``MKL_NUM_THREADS`` = ``threads_per_worker``, unless set
@@ -24,13 +32,16 @@ a policy was trained for is skipped for it (the skip is reported, never silent).
 learned method may be a template with ``{param}`` and ``{value}`` (e.g.
 ``runs/han-matd3_uavopt-v5_calibrated-v1+n_mt={value}_seed0/best.pt``): each point
 loads its own policy, one trained per point, and the rows carry the template as the
-method. A job's file name includes the policy's fingerprint (a digest of its
-weights), so a retrained policy file is run again, never read from an older result.
+method. A job's file name includes the SHA-256 of the policy file's bytes, so a
+retrained policy file is run again, never read from an older result.
 """
 
 import contextlib
-import json
 import os
+import signal
+import socket
+import sys
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,11 +50,12 @@ from typing import Any
 import numpy as np
 
 import uavopt
-from uavopt.clitools import run_name
-from uavopt.io import atomic_write_text, read_json
+from uavopt.cache import CACHED, INTERRUPTED, check_row, load_record, store_record
+from uavopt.io import check_interrupt, note_saved, save_figure
 from uavopt.rollout import ci95
 
-from .episodes import OPTIONS_READ, SUMMARY_COLUMNS, episode_summary
+from .episodes import SUMMARY_COLUMNS, episode_key, episode_summary
+from .episodes import is_learned as is_learned
 
 __all__ = [
     "BACKENDS",
@@ -100,21 +112,13 @@ class Job:
     seed: int
     scenario: uavopt.Scenario
     horizon: int
-    key: str  # the seed and a hash of everything that determines the row
+    key: str  # the seed and the row's cache key (solvers.episodes.episode_key)
     source: str = ""  # what the episode loads (a template's policy at this point)
 
     @property
     def file(self) -> str:
         """The job's file, relative to the sweep's folder."""
         return f"jobs/{self.param}={self.value}/{self.method.replace('/', '_')}_{self.key}.json"
-
-
-def is_learned(method: str) -> bool:
-    """Whether ``method`` is a learned policy (or a template of one), not a
-    heuristic or solver."""
-    from .episodes import METHODS
-
-    return method not in METHODS and method not in uavopt.policies.POLICIES
 
 
 def source_of(method: str, param: str, value: Any) -> str:
@@ -129,13 +133,6 @@ def source_of(method: str, param: str, value: Any) -> str:
         ) from None
 
 
-def _options_of(spec: SweepSpec, method: str) -> dict[str, str]:
-    """The options of ``spec`` that ``method``'s rows depend on, as their reprs (in a
-    job's key: a change of the planner's options reruns MPC, not the heuristics)."""
-    keys = OPTIONS_READ.get(method, ())
-    return {k: repr(v) for k, v in sorted(spec.options.items()) if k in keys}
-
-
 def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
     """Every job of ``spec`` and the notes on what was skipped (learned policies at
     points whose N or M they were not trained for, or whose template names no
@@ -148,7 +145,7 @@ def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
             sc = spec.point(param, value)
             horizon = sc.horizon if spec.horizon is None else int(spec.horizon)
             for method in spec.methods:
-                source, tag = method, None
+                source = method
                 if is_learned(method):
                     source = source_of(method, param, value)
                     if source not in loaded:
@@ -166,13 +163,11 @@ def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
                     except ValueError as exc:
                         notes.append(f"{method} skipped at {param}={value}: {exc}")
                         continue
-                    tag = getattr(loaded[source], "fingerprint", lambda: None)()
                 for seed in map(int, spec.seeds):
-                    parts = (sc.to_dict(), method, seed, horizon, _options_of(spec, method))
-                    if tag is not None:  # the weights too: a retrained file is rerun
-                        parts = (*parts, source, tag)
-                    key = run_name(f"seed{seed}", *parts)
-                    jobs.append(Job(param, value, method, seed, sc, horizon, key, source))
+                    # a learned policy's file bytes too: a retrained file is rerun
+                    key = episode_key(sc, method, horizon, spec.options, seed, source)
+                    jobs.append(Job(param, value, method, seed, sc, horizon,
+                                    f"seed{seed}_{key}", source))  # fmt: skip
     missing = [m for m, count in found.items() if count == 0]
     if missing:
         raise FileNotFoundError(
@@ -207,20 +202,68 @@ def worker_threads(threads: int | None) -> Iterator[None]:
             os.environ.pop(k, None)
 
 
-def _run_job(sc: uavopt.Scenario, method: str, seed: int, horizon: int, options: dict) -> dict:
-    """The job function every backend runs (module level: picklable)."""
-    return episode_summary(sc, method, seed, horizon, options)
+def _run_job(
+    sc: uavopt.Scenario,
+    method: str,
+    seed: int,
+    horizon: int,
+    options: dict,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
+    """The job function every backend runs (module level: picklable); ``progress``
+    is called after each slot."""
+    return episode_summary(sc, method, seed, horizon, options, progress)
+
+
+def _between_slots(_k: int) -> None:
+    """In-process jobs: a Ctrl-C that a solver caught stops the sweep at the next
+    slot (:func:`uavopt.io.check_interrupt`)."""
+    check_interrupt()
+
+
+def _worker_job(index: int, args: tuple) -> tuple[int, dict]:
+    """A job in a worker process (local pool or Ray): ``(index, row)``. A
+    :class:`KeyboardInterrupt` there (a SIGINT that IPOPT caught) comes back as an
+    ``interrupted`` row, which stops the sweep, instead of killing the worker."""
+    try:
+        return index, _run_job(*args)
+    except KeyboardInterrupt:
+        return index, {"status": INTERRUPTED}
+
+
+def _ignore_sigint() -> None:
+    """A local worker's initializer: Ctrl-C is the calling process's to handle."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _write(out: Path, job: Job, row: dict[str, Any]) -> dict[str, Any]:
+    """The job's row (its point, method and scenario added), written to its file
+    when the episode finished (:data:`uavopt.cache.CACHED`); a failed one is only
+    returned; an interrupted one raises :class:`KeyboardInterrupt`."""
+    if row.get("status") == INTERRUPTED:
+        raise KeyboardInterrupt
     row = {"param": job.param, "value": job.value, **row, "method": job.method,
            "scenario": job.scenario.name}  # fmt: skip
     if job.source and job.source != job.method:
         row["source"] = job.source
-    path = out / job.file
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, json.dumps(row, sort_keys=True))
+    if row.get("status") in CACHED:
+        store_record(out / job.file, row, sort_keys=True)
+    else:
+        sys.stderr.write(f"uavopt: {job.param}={job.value} {job.method} seed {job.seed} "
+                         f"ended {row.get('status')!r}: reported in its row, not stored "
+                         "(it runs again next time)\n")  # fmt: skip
     return row
+
+
+def _read(out: Path, job: Job) -> dict[str, Any] | None:
+    """The job's stored row, or None: none, or unreadable (named, moved aside)."""
+
+    def check(row: Any) -> None:
+        check_row(row, (*SUMMARY_COLUMNS, "time"), ("method",), seed=job.seed)
+        if row["method"] != job.method:
+            raise ValueError(f"method {row['method']!r}, expected {job.method!r}")
+
+    return load_record(out / job.file, check)
 
 
 def _episode_row(row: dict[str, Any]) -> dict[str, Any]:
@@ -262,7 +305,7 @@ def run_sweep(
         raise ValueError(f"workers must be >= 1, got {workers}")
     out = Path(out)
     jobs, notes = sweep_jobs(spec)
-    done = {j.file: read_json(out / j.file) for j in jobs if (out / j.file).exists()}
+    done = {j.file: row for j in jobs if (row := _read(out, j)) is not None}
     # Jobs with one key are one episode (the same scenario, method, seed, horizon,
     # options and weights; e.g. the base scenario, a point of every parameter's
     # sweep): run once, its row written under each job's own point.
@@ -284,6 +327,8 @@ def run_sweep(
         done[job.file] = _write(out, job, row)
         for twin in twins[job.key]:
             done[twin.file] = _write(out, twin, row)
+        kept = sum(r.get("status") in CACHED for r in done.values())
+        note_saved("jobs", out / "jobs", f"{kept} of {len(jobs)} episodes")
         if progress is not None:
             progress(job, done[job.file])
 
@@ -292,19 +337,64 @@ def run_sweep(
         _run_ray(todo, args, finish, workers, address)
     elif workers == 1 or len(todo) <= 1:
         for job, a in zip(todo, args, strict=True):
-            finish(job, _run_job(*a))
+            finish(job, _run_job(*a, _between_slots))
     else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        # spawn: the workers start clean (no forked torch or thread-pool state), and
-        # are spawned at submit, while the thread variables say threads_per_worker
-        ctx = mp.get_context("spawn")
-        with worker_threads(threads_per_worker), ProcessPoolExecutor(workers, ctx) as pool:
-            futures = {pool.submit(_run_job, *a): job for job, a in zip(todo, args, strict=True)}
-            for fut in as_completed(futures):
-                finish(futures[fut], fut.result())
+        with worker_threads(threads_per_worker):
+            _run_local(todo, args, finish, workers)
     return [done[j.file] for j in jobs], notes
+
+
+def _run_local(todo: list[Job], args: list[tuple], finish: Callable, workers: int) -> None:
+    """The jobs on a pool of ``workers`` spawned processes, each row finished in this
+    process as it arrives; on Ctrl-C (or any error) the workers are terminated."""
+    import multiprocessing as mp
+
+    # spawn: the workers start clean (no forked torch or thread-pool state), while
+    # the thread variables say threads_per_worker; they start with SIGINT ignored
+    # (inherited through exec, and again by the initializer), so that a Ctrl-C at
+    # the terminal reaches this process only, which terminates them
+    main = threading.current_thread() is threading.main_thread()  # (signals: main only)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        pool = mp.get_context("spawn").Pool(min(workers, len(todo)), _ignore_sigint)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, signal.default_int_handler if previous is None
+                          else previous)  # fmt: skip
+    try:
+        for index, row in pool.imap_unordered(_star_job, list(enumerate(args))):
+            finish(todo[index], row)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+
+
+def _star_job(item: tuple[int, tuple]) -> tuple[int, dict]:
+    return _worker_job(*item)
+
+
+def check_ray_address(address: str, timeout: float = 3.0) -> None:
+    """Raise :class:`ConnectionError` (one line) unless something answers at the Ray
+    cluster ``address`` (``host:port`` or ``ray://host:port``) within ``timeout``
+    seconds: ``ray.init`` would otherwise retry for minutes. ``auto`` and ``local``
+    are left to Ray."""
+    if address in ("auto", "local"):
+        return
+    where = address.removeprefix("ray://")
+    host, sep, port = where.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        raise ConnectionError(f"--address {address}: expected HOST:PORT or ray://HOST:PORT")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or str(exc) or type(exc).__name__
+        raise ConnectionError(
+            f"--address {address}: no Ray cluster answers there ({reason})"
+        ) from None
 
 
 def _run_ray(todo: list[Job], args: list[tuple], finish: Callable, workers: int,
@@ -320,14 +410,27 @@ def _run_ray(todo: list[Job], args: list[tuple], finish: Callable, workers: int,
         if address is None:
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         else:
+            check_ray_address(address)  # one line at once, not minutes of retries
             ray.init(address=address, log_to_driver=False)
+    pending: dict[Any, int] = {}
     try:
-        remote = ray.remote(_run_job)
-        pending = {remote.remote(*a): job for job, a in zip(todo, args, strict=True)}
+        remote = ray.remote(_worker_job)
+        pending = {remote.remote(i, a): i for i, a in enumerate(args)}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
-                finish(pending.pop(ref), ray.get(ref))
+                pending.pop(ref)
+                index, row = ray.get(ref)
+                finish(todo[index], row)
+    except BaseException:
+        # Ctrl-C or an error: stop what still runs. A local instance started here is
+        # shut down below with its workers; on a cluster the tasks are cancelled
+        # (not forced: a forced cancel racing a task's completion can abort Ray)
+        if not started or address is not None:
+            for ref in pending:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref, force=False)
+        raise
     finally:
         if started:
             ray.shutdown()
@@ -339,14 +442,17 @@ def summarize_sweep(
     """Mean and 95 % confidence half-width (Student t over seeds) of every
     :data:`~solvers.episodes.SUMMARY_COLUMNS` entry, the wall time and the ``extra``
     columns the caller added to each row (these also with their ``_min`` and ``_max``
-    over the seeds), per (param, value, method), in the order first seen."""
+    over the seeds), per (param, value, method), in the order first seen; ``status``
+    lists the statuses of the seeds' episodes (``;``-joined)."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault((r["param"], r["value"], r["method"]), []).append(r)
     out = []
     for (param, value, method), mine in groups.items():
         entry: dict[str, Any] = {"param": param, "value": value, "method": method,
-                                 "seeds": len(mine)}  # fmt: skip
+                                 "seeds": len(mine),
+                                 "status": ";".join(sorted({str(r.get("status", ""))
+                                                            for r in mine}))}  # fmt: skip
         for col in (*SUMMARY_COLUMNS, "time", *extra):
             vals = np.array([r[col] for r in mine], float)
             entry[col] = float(vals.mean())
@@ -405,5 +511,7 @@ def plot_sweep(
     axes[panels.index("cost") if "cost" in panels else -1].legend(fontsize=6)  # the bound's
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)

@@ -29,21 +29,23 @@ METRICS = ("return", "latency", "similarity", "energy")
 
 def param_values(text: str) -> tuple[str, tuple[Any, ...]]:
     """``"n_mt=6,8,10"`` -> ("n_mt", (6, 8, 10)), each value read as TOML."""
-    from uavopt.clitools import fail, parse_value
+    from uavopt.clitools import distinct, fail, parse_value
 
     name, sep, raw = text.partition("=")
     if not sep or not name.strip() or not raw.strip():
         fail(f"--param takes NAME=V1,V2,..., got {text!r}")
-    return name.strip(), tuple(parse_value(v) for v in raw.split(",") if v.strip())
+    values = tuple(parse_value(v) for v in raw.split(",") if v.strip())
+    distinct(values, f"--param {name.strip()}")  # a value twice: one point counted twice
+    return name.strip(), values
 
 
 def check_methods(methods: tuple[str, ...]) -> None:
     """Exit with the unknown names and the choices unless every one of ``methods`` is a
     heuristic, a solver, a shipped learned policy, a policy file or run folder, or a
-    template of one with ``{value}``."""
+    template of one with ``{value}``, each named once."""
     from pathlib import Path
 
-    from uavopt.clitools import fail
+    from uavopt.clitools import distinct, fail
 
     from .episodes import METHODS
 
@@ -53,10 +55,18 @@ def check_methods(methods: tuple[str, ...]) -> None:
     if bad:
         fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)}, "
              "a policy .pt file or run folder, or a template of one with {value}")  # fmt: skip
+    distinct(methods, "--methods")
 
 
 def _cmd(args: argparse.Namespace) -> None:
-    from uavopt.clitools import episodes_from_args, fail, output_dir, run_name, scenario_from_args
+    from uavopt.clitools import (
+        distinct,
+        episodes_from_args,
+        fail,
+        output_dir,
+        run_name,
+        scenario_from_args,
+    )
     from uavopt.io import format_table, write_csv
     from uavopt.scenario import ScenarioError
 
@@ -66,15 +76,18 @@ def _cmd(args: argparse.Namespace) -> None:
     if args.quick:
         args.param = args.param or [QUICK["params"]]
         args.seeds = args.seeds or QUICK["seeds"]
-        args.horizon = args.horizon or QUICK["horizon"]
-        args.methods = args.methods or QUICK["methods"]
+        args.horizon = QUICK["horizon"] if args.horizon is None else args.horizon
+        args.methods = QUICK["methods"] if args.methods is None else args.methods
     if not args.param:
         fail("--param NAME=V1,V2,... is required (or --quick)")
     base = scenario_from_args(args)
-    params = dict(param_values(p) for p in args.param)
+    pairs = [param_values(p) for p in args.param]
+    distinct([name for name, _ in pairs], "--param")  # one --param per parameter
+    params = dict(pairs)
     args.seeds = args.seeds or "0-2"
     seeds = tuple(episodes_from_args(args, base)[0])  # checks --seeds and --horizon
-    methods = tuple(m for m in (args.methods or "all-local,greedy,kmeans").split(",") if m)
+    asked = "all-local,greedy,kmeans" if args.methods is None else args.methods
+    methods = tuple(m for m in asked.split(",") if m)  # an empty --methods: refused below
     check_methods(methods)
     if args.workers < 1:
         fail(f"--workers must be >= 1, got {args.workers}")
@@ -87,6 +100,19 @@ def _cmd(args: argparse.Namespace) -> None:
                 spec.point(name, v)
     except ScenarioError as exc:
         fail(f"--param: {exc}")
+    from .sweep import sweep_jobs
+
+    try:  # every policy file read now: a missing or unreadable one named before any work
+        sweep_jobs(spec)
+    except (FileNotFoundError, ValueError) as exc:
+        fail(f"--methods: {exc}")
+    if args.backend == "ray" and args.address is not None:
+        from .sweep import check_ray_address
+
+        try:  # before any work: ray.init would retry for minutes
+            check_ray_address(args.address)
+        except ConnectionError as exc:
+            fail(str(exc))
     out = output_dir(args.out)
     stem = run_name(f"{base.name}_sweep", base.to_dict(), params, methods, seeds, args.horizon)
     folder = out / "sweeps" / stem
@@ -105,7 +131,7 @@ def _cmd(args: argparse.Namespace) -> None:
               f"files in {folder}")  # fmt: skip
     try:
         rows, notes = run_sweep(spec, folder, args.backend, args.workers, args.address, progress)
-    except ImportError as exc:
+    except (ImportError, ConnectionError) as exc:  # no Ray; no cluster at --address
         fail(str(exc))
     for note in notes:
         print(f"note: {note}")

@@ -87,7 +87,7 @@ def test_scenario_show_and_dump(tmp_path, capsys):
 
 
 def test_different_runs_never_write_the_same_summary(tmp_path):
-    """Issue 15 §2: --set n_mt=6 --horizon 20 replaced the n_mt=14 run's CSV, a
+    """Once, --set n_mt=6 --horizon 20 replaced the n_mt=14 run's CSV, a
     shorter --horizon the 200-slot one, an edited TOML the preset's. Every run's
     summary files carry its identity; the same run rewrites its own."""
     base = ["simulate", "--policy", "kmeans", "--quiet", "--out", str(tmp_path)]
@@ -118,7 +118,7 @@ def test_parse_seeds():
         with pytest.raises(ValueError):
             parse_seeds(bad)
     assert len(parse_seeds("0-9999")) == 10_000
-    for huge in ["0-99999999", "0-5000,6000-11000"]:  # issue 15 §4: capped, not built
+    for huge in ["0-99999999", "0-5000,6000-11000"]:  # capped, not built
         with pytest.raises(ValueError, match="at most 10000 seeds"):
             parse_seeds(huge)
 
@@ -190,7 +190,7 @@ HELP_COMMANDS = [[], ["simulate"], ["solve"], ["solve-slot"], ["gap"], ["compare
 
 @pytest.mark.parametrize("cmd", HELP_COMMANDS)
 def test_help_imports_no_heavy_library(cmd):
-    """Issue 15 §1: ``--help`` of the command and of every subcommand loads none of
+    """``--help`` of the command and of every subcommand loads none of
     torch, cvxpy, casadi, pymoo (they made start-up take 4-12 s); the time itself is
     measured by ``benchmarks/startup.py``, not here."""
     probe = (
@@ -210,7 +210,7 @@ def test_help_imports_no_heavy_library(cmd):
 def test_ctrl_c_during_simulate_names_what_is_kept_and_the_rerun_resumes(
     tmp_path, monkeypatch, capsys
 ):
-    """Issue 15 §3: the interruption says how many episodes are kept and where; the
+    """The interruption says how many episodes are kept and where; the
     same command then runs only the rest."""
     from uavopt import io, rollout
 

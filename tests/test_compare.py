@@ -1,4 +1,4 @@
-"""``uavopt compare`` (issue 17 §2): one table of every policy on the same seeds, the
+"""``uavopt compare``: one table of every policy on the same seeds, the
 certified horizon bound below every one of them, and a rerun that reuses the work."""
 
 import csv

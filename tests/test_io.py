@@ -1,4 +1,5 @@
-"""Atomic writes: the umask's file mode, nothing left behind on failure."""
+"""Atomic writes: the umask's file mode, nothing left behind on failure, figures
+included, and a failed write named in one line (exit 2)."""
 
 import os
 import stat
@@ -10,7 +11,7 @@ from uavopt.io import atomic_path, atomic_write_text, write_csv
 
 @pytest.mark.parametrize("mask,mode", [(0o022, 0o644), (0o027, 0o640), (0o077, 0o600)])
 def test_atomic_writes_get_the_umask_mode(tmp_path, mask, mode):
-    """Issue 15 §5: mkstemp's temporary files are 0600; the result must have the mode
+    """mkstemp's temporary files are 0600; the result must have the mode
     of a file created under the umask, as the PNGs do."""
     old = os.umask(mask)
     try:
@@ -37,3 +38,86 @@ def test_atomic_path_leaves_the_old_file_and_no_temporary_on_error(tmp_path):
             raise RuntimeError("interrupted")
     assert target.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv"]
+
+
+def test_a_figure_is_written_atomically_and_a_failed_one_leaves_nothing(tmp_path):
+    """A savefig that fails half-way (a full disk) leaves the previous figure or
+    none, never a truncated one, and no temporary file."""
+    import errno
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uavopt.io import WriteError, save_figure
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [1, 0])
+    png = tmp_path / "f.png"
+    save_figure(fig, png, dpi=50)
+    good = png.read_bytes()
+    assert good.startswith(b"\x89PNG") and stat.S_IMODE(png.stat().st_mode) != 0o600
+
+    def full_disk(target, **kw):
+        with open(target, "wb") as f:
+            f.write(b"\x89PNG half")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    fig.savefig = full_disk
+    with pytest.raises(WriteError) as exc:
+        save_figure(fig, png)
+    assert exc.value.path == png and exc.value.errno == errno.ENOSPC
+    assert str(exc.value) == f"cannot write {png}: No space left on device"
+    assert png.read_bytes() == good and sorted(p.name for p in tmp_path.iterdir()) == ["f.png"]
+    with pytest.raises(WriteError):
+        save_figure(fig, tmp_path / "new.png")
+    assert not (tmp_path / "new.png").exists()
+    plt.close(fig)
+
+
+def test_a_full_disk_is_one_line_naming_the_file_and_exit_2(tmp_path, monkeypatch, capsys):
+    import errno
+
+    from matplotlib.figure import Figure
+
+    from uavopt.cli import main
+
+    def full_disk(self, target, **kw):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Figure, "savefig", full_disk)
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate", "--policy", "kmeans", "--seeds", "0", "--horizon", "2", "--plot",
+              "--quiet", "--out", str(tmp_path)])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and "Traceback" not in err[0]
+    assert not list(tmp_path.glob("*_paths.png"))  # no empty or truncated figure
+    assert err[0].startswith("uavopt: error: cannot write ") and "_paths.png" in err[0]
+    assert err[0].endswith("No space left on device")
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="resource limits are POSIX")
+def test_a_file_size_limit_in_a_real_process_is_one_line_and_exit_2(tmp_path):
+    """A real write failure (RLIMIT_FSIZE: the kernel refuses the write, as on a full
+    disk): the figure is not written, the command says which file and exits 2."""
+    import resource
+    import signal
+    import subprocess
+    import sys
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG instead of a kill
+        resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavopt.cli", "simulate", "--policy", "kmeans", "--seeds", "0",
+         "--horizon", "2", "--plot", "--quiet", "--out", str(tmp_path)],
+        capture_output=True, text=True, preexec_fn=limit, timeout=120,
+    )  # fmt: skip
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(err) == 1, proc.stderr
+    assert "cannot write" in err[0] and "_paths.png" in err[0]
+    assert not list(tmp_path.glob("*.png")) and not list(tmp_path.glob(".*.tmp"))
+    assert list(tmp_path.glob("*_scenario.toml"))  # the small files before it are whole

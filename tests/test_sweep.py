@@ -178,7 +178,7 @@ def test_reproduce_writes_every_figure_resumes_and_the_bound_lies_below(tmp_path
 
     profile = Profile(horizon=3, seeds=(0,), methods=("all-local", "kmeans", POLICY),
                       sweeps={"n_mt": (6, 10), "f_uav": (5e9,)})  # fmt: skip
-    outputs = Path(__file__).resolve().parents[1] / "benchmarks/rl_outputs/cmp60k"
+    outputs = Path(__file__).resolve().parents[1] / "benchmarks/results/learners"
     said: list[str] = []
     files = reproduce(profile, tmp_path, outputs, workers=1, progress=said.append)
     names = {p.name for p in files}

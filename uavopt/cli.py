@@ -6,10 +6,10 @@ uavopt scenario dump calibrated-v1 > my.toml
 """
 
 import argparse
-import hashlib
-import json
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any, NoReturn
@@ -26,9 +26,12 @@ from .clitools import (
     scenario_from_args,
 )
 from .io import (
+    INTERRUPT_SEEN,
     SAVED,
+    WriteError,
     atomic_write_text,
     format_table,
+    on_sigint,
 )
 from .policies import POLICIES
 from .scenario import (
@@ -69,7 +72,7 @@ def _cmd_scenario(args: argparse.Namespace) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> None:
-    from .rollout import run_episode
+    from .rollout import EPISODE_COLUMNS, run_episode
 
     sc = scenario_from_args(args)
     seeds, horizon = episodes_from_args(args, sc)
@@ -77,11 +80,11 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
     out = output_dir(args.out)
     tag = f"{sc.name}_{args.policy}"
     # Finished episodes are kept (atomically) and reused when the same run is asked
-    # again: the key covers every scenario parameter, the policy and the horizon.
-    key = hashlib.sha256(
-        json.dumps([sc.to_dict(), args.policy, horizon], sort_keys=True).encode()
-    ).hexdigest()[:16]
-    ep_dir = out / "episodes" / f"{tag}_{key}"
+    # again: the key (uavopt.cache.result_key) covers every scenario parameter, the
+    # policy, the horizon and the code.
+    from .cache import result_key
+
+    ep_dir = out / "episodes" / f"{tag}_{result_key(sc, args.policy, horizon)}"
     name = run_name(tag, sc.to_dict(), args.policy, horizon, seeds)
     toml = out / f"{name}_scenario.toml"
     atomic_write_text(toml, dump_scenario(sc))
@@ -98,7 +101,9 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
             title = f"{sc.name}, policy {args.policy}, seed {seed}, {horizon} slots"
             plot_paths(png, sc, ep.uav_path, ep.mt_path, title)
             print(f"wrote {png} (the first seed's paths)")
-        return {"seed": seed, "scenario": sc.name, "policy": args.policy, **ep.summary}
+        # the episode ran to its end (a heuristic has no solver that could stop short)
+        return {"seed": seed, "scenario": sc.name, "policy": args.policy, **ep.summary,
+                "status": "feasible"}  # fmt: skip
 
     rows = cached_episodes(
         ep_dir,
@@ -108,6 +113,7 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
         desc=f"simulate {args.policy}",
         quiet=args.quiet,
         reuse=lambda seed: not plotted(seed),  # a plot needs the episode's paths
+        numbers=EPISODE_COLUMNS,
     )
     report_episodes(
         rows,
@@ -146,21 +152,90 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Stdout:
+    """``sys.stdout`` that survives its reader going away (``uavopt sweep | head -1``):
+    on the first :class:`BrokenPipeError` it points itself and file descriptor 1 at
+    ``/dev/null``, so that the command stops printing but finishes writing its
+    files."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self.lost = False
+
+    def _lose(self) -> None:
+        self.lost = True
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, self._stream.fileno())
+        except (OSError, ValueError):
+            pass
+        finally:
+            os.close(devnull)
+        self._stream = open(os.devnull, "w")  # for the rest of the process
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._lose()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._lose()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+def _leave(code: int, guard: _Stdout) -> None:
+    """End the process with ``code`` at once: flush the output, run the ``atexit``
+    handlers (they stop child processes and flush logs), and skip the interpreter's
+    teardown of its modules, which takes a second or more of CPU with torch,
+    CasADi and matplotlib loaded (every result is already written, atomically)."""
+    import atexit
+
+    guard.flush()
+    sys.stderr.flush()
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
+    if run_exit_handlers is None:  # not CPython: the ordinary exit
+        raise SystemExit(code)
+    run_exit_handlers()
+    guard.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``uavopt`` console script.
 
-    A closed output pipe (``uavopt scenario show | head``) ends the command quietly
-    (exit 1, as Python's documentation recommends), and Ctrl-C with one line on
-    stderr (exit 130) instead of a traceback; results already written stay (every
-    file is written atomically) and simulate, train and solve resume when rerun."""
+    - A closed output pipe (``uavopt sweep ... | head -1``) stops the printing, not
+      the command: its files are still written, and it ends as it would have.
+    - Ctrl-C (SIGINT) stops any command, prints one line on stderr and exits with
+      status 130; every finished result is kept (written atomically, when it ended)
+      and no partial one is stored, so the same command resumes where it stopped
+      (docs/cache.md). As the console script (``argv`` None) the process then ends
+      at once (:func:`_leave`); called with ``argv`` it raises ``SystemExit(130)``.
+    - An output that cannot be written (a full disk, no permission) is one line
+      naming the file, exit status 2.
+    """
+    previous = sys.stdout
+    guard = sys.stdout = previous if isinstance(previous, _Stdout) else _Stdout(previous)
+    INTERRUPT_SEEN.clear()
+    # a handler that remembers a Ctrl-C a solver catches (CasADi's IPOPT does), in
+    # place of Python's default one (an ignored SIGINT, as in a background job, stays
+    # ignored; off the main thread signals are not ours to set)
+    ours = (
+        threading.current_thread() is threading.main_thread()
+        and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    )
+    if ours:
+        signal.signal(signal.SIGINT, on_sigint)
     try:  # the plugins load in build_parser: a Ctrl-C there is caught as well
         args = build_parser().parse_args(argv)
         args.func(args)
-    except BrokenPipeError:
-        # the reader is gone: point stdout at devnull so the exit's flush is quiet
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        raise SystemExit(1) from None
     except KeyboardInterrupt:
         kept = "; ".join(f"{amount} in {where}" for where, amount in SAVED.values())
         print(
@@ -169,7 +244,20 @@ def main(argv: list[str] | None = None) -> None:
             + " (rerun the same command to resume where it stopped)",
             file=sys.stderr,
         )
+        if argv is None:  # the console script: leave now, not after the teardown
+            _leave(130, guard)
         raise SystemExit(130) from None
+    except WriteError as exc:
+        print(f"uavopt: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except BrokenPipeError:  # a pipe other than stdout (stdout's is handled by _Stdout)
+        raise SystemExit(1) from None
+    finally:
+        guard.flush()  # what is still buffered, while a closed pipe is still handled
+        sys.stdout = previous
+        if ours:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        INTERRUPT_SEEN.clear()
 
 
 if __name__ == "__main__":

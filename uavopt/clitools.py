@@ -5,25 +5,28 @@ A subcommand reads its scenario (:func:`scenario_from_args`) and episodes
 :func:`output_file`), keeps finished episodes across interruptions
 (:func:`cached_episodes`), names its files after what made them (:func:`run_name`),
 reports (:func:`report_episodes`, :func:`plot_paths`) and fails in one line
-(:func:`fail`). ``uavopt.cli`` holds the command itself.
+(:func:`fail`). Numeric flags take their ``type`` here (:func:`positive_number`,
+:func:`nonnegative_number`, :func:`positive_int`, :func:`nonnegative_int`), lists
+are checked for repeats (:func:`distinct`), so that every command refuses ``nan``,
+``inf``, a zero limit or a repeated name alike. ``uavopt.cli`` holds the command
+itself.
 """
 
 import argparse
 import hashlib
 import json
+import math
 import sys
 import tempfile
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
 from .io import (
-    atomic_write_text,
     format_table,
-    note_saved,
     parse_seeds,
-    read_json,
+    save_figure,
     write_csv,
 )
 from .scenario import DEFAULT_SCENARIO, PRESETS, Scenario, ScenarioError, load_scenario
@@ -31,12 +34,17 @@ from .scenario import DEFAULT_SCENARIO, PRESETS, Scenario, ScenarioError, load_s
 __all__ = [
     "SCREEN_COLUMNS",
     "cached_episodes",
+    "distinct",
     "episodes_from_args",
     "fail",
+    "nonnegative_int",
+    "nonnegative_number",
     "output_dir",
     "output_file",
     "parse_value",
     "plot_paths",
+    "positive_int",
+    "positive_number",
     "report_episodes",
     "run_name",
     "scenario_flags",
@@ -53,9 +61,57 @@ def fail(message: str) -> NoReturn:
     raise SystemExit(2)
 
 
+def _number_type(kind: type, strict: bool) -> Callable[[str], Any]:
+    """An argparse ``type``: ``kind`` (int or float), finite, > 0 (``strict``) or
+    >= 0; argparse then answers ``argument --flag: must be ...`` in one line."""
+    what = {
+        (float, True): "a finite number > 0",
+        (float, False): "a finite number >= 0",
+        (int, True): "an integer >= 1",
+        (int, False): "an integer >= 0",
+    }[kind, strict]
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        finite = kind is int or math.isfinite(value)
+        if not finite or value < 0 or (strict and value == 0):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return value
+
+    parse.__name__ = f"{'positive' if strict else 'nonnegative'}_{kind.__name__}"
+    return parse
+
+
+#: argparse ``type`` of a time limit or tolerance that must be finite and > 0 [s].
+positive_number = _number_type(float, strict=True)
+#: argparse ``type`` of a finite number >= 0 (a relative gap: 0 asks for proof).
+nonnegative_number = _number_type(float, strict=False)
+#: argparse ``type`` of a count that must be >= 1 (iterations, nodes, slots).
+positive_int = _number_type(int, strict=True)
+#: argparse ``type`` of a count that may be 0 (0 documented as "the default").
+nonnegative_int = _number_type(int, strict=False)
+
+
+def distinct(items: Sequence[Any], flag: str) -> None:
+    """Exit in one line (status 2) when ``items`` (a flag's comma list) is empty or
+    names one item twice: a repeated method or value would be one run counted as
+    two, with a spread of 0."""
+    if not items:
+        fail(f"{flag} names nothing")
+    twice = [x for i, x in enumerate(items) if x in items[:i]]
+    if twice:
+        fail(f"{flag}: {twice[0]} appears twice; give each once")
+
+
 def output_dir(path: str | Path, flag: str = "--out") -> Path:
     """The output folder ``path``, created, or a one-line error (exit 2) before any
-    work when it cannot hold results: a file on the way, no permission."""
+    work when it cannot hold results: an empty name, a file on the way, no
+    permission."""
+    if not str(path).strip():  # Path("") is the current folder: never meant
+        fail(f"{flag} is empty; give a folder (e.g. {flag} results)")
     p = Path(path)
     for part in (p, *p.parents):
         if part.exists() and not part.is_dir():
@@ -75,6 +131,8 @@ def output_dir(path: str | Path, flag: str = "--out") -> Path:
 def output_file(path: str | Path, flag: str) -> Path:
     """A file to be written at the end (``--json``): its folder checked by
     :func:`output_dir` now, so that no work is lost to a bad path."""
+    if not str(path).strip():
+        fail(f"{flag} is empty; give a file")
     p = Path(path)
     if p.is_dir():
         fail(f"{flag} {path}: a folder, not a file")
@@ -98,6 +156,8 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
         key, sep, raw = item.partition("=")
         if not sep or not key:
             fail(f"--set takes KEY=VALUE, got {item!r}")
+        if key.strip() in out:
+            fail(f"--set {key.strip()} is given twice; give each parameter once")
         out[key.strip()] = parse_value(raw)
     return out
 
@@ -168,9 +228,10 @@ def plot_paths(
     legend = "■ start ▲ end; grey: MTs" + ("; dashed: plan" if planned is not None else "")
     ax.legend(loc="upper right", fontsize=8, title=legend, title_fontsize=7)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def cached_episodes(
@@ -181,39 +242,25 @@ def cached_episodes(
     desc: str,
     quiet: bool = False,
     reuse: Callable[[int], bool] = lambda seed: True,
+    **checks: Any,
 ) -> list[dict[str, Any]]:
-    """One row per seed: ``ep_dir/seed_S.json`` where it exists (and ``reuse(S)``),
-    else ``run(S, progress)``, whose row is then stored atomically, last, so that an
-    interrupted command loses no finished episode. ``progress(k)`` advances a tqdm
-    bar over the slots still to run.
-    """
-    from tqdm import tqdm
+    """One row per seed, stored rows reused and new ones stored when finished:
+    :func:`uavopt.cache.cached_episodes` (``checks``: its ``numbers`` and
+    ``companions``)."""
+    from .cache import cached_episodes as cached
 
-    todo = [s for s in seeds if not (ep_dir / f"seed_{s}.json").exists()]
-    bar = tqdm(
-        total=len(todo) * horizon, desc=desc, unit="slot", disable=quiet or not todo, leave=False
-    )
-    rows = []
-    for seed in seeds:
-        cached = ep_dir / f"seed_{seed}.json"
-        if cached.exists() and reuse(seed):
-            rows.append(read_json(cached))
-            continue
-        row = run(seed, bar.update)
-        atomic_write_text(cached, json.dumps(row))
-        rows.append(row)
-        done = sum((ep_dir / f"seed_{s}.json").exists() for s in seeds)
-        note_saved("episodes", ep_dir, f"{done} of {len(seeds)} episodes")
-    bar.close()
-    return rows
+    return cached(ep_dir, seeds, horizon, run, desc, quiet, reuse, **checks)
 
 
 def run_name(tag: str, *identity: Any) -> str:
     """``tag`` and 8 hex digits of a hash of the run's identity (the scenario's
     content, policy or method, horizon, seeds, options): the stem of a run's summary
     files, so that two different runs never write the same file and the same run
-    rewrites its own."""
-    blob = json.dumps(identity, sort_keys=True, default=str).encode()
+    rewrites its own. The identity is data (:func:`uavopt.cache.canonical`); the
+    episodes' cache keys are :func:`uavopt.cache.result_key`'s."""
+    from .cache import canonical
+
+    blob = json.dumps(canonical(identity), sort_keys=True).encode()
     return f"{tag}_{hashlib.sha256(blob).hexdigest()[:8]}"
 
 

@@ -1,4 +1,11 @@
-"""Small I/O helpers: atomic writes, seed lists, CSV tables."""
+"""Small I/O helpers: atomic writes (text, CSV, figures), seed lists, CSV tables.
+
+Every output of ``uavopt`` goes through :func:`atomic_path`: a temporary file beside
+the target, then an atomic rename, so that a reader (or the next command) never
+sees a half-written file. A write that fails (a full disk, no permission) raises
+:class:`WriteError` naming the target; the ``uavopt`` command reports it in one line
+with exit status 2.
+"""
 
 import contextlib
 import csv
@@ -6,21 +13,48 @@ import io
 import json
 import os
 import tempfile
+import threading
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "INTERRUPT_SEEN",
     "SAVED",
+    "WriteError",
     "atomic_path",
     "atomic_write_text",
+    "check_interrupt",
     "format_seeds",
     "format_table",
     "note_saved",
+    "on_sigint",
     "parse_seeds",
     "read_json",
+    "save_figure",
     "write_csv",
 ]
+
+
+#: Set by :func:`on_sigint` (the ``uavopt`` command's SIGINT handler) at the first
+#: Ctrl-C; a library that swallows the :class:`KeyboardInterrupt` (CasADi stops an
+#: IPOPT solve and returns) leaves it set, and :func:`check_interrupt` raises again.
+INTERRUPT_SEEN = threading.Event()
+
+
+def on_sigint(signum: int, frame: Any) -> None:
+    """SIGINT handler: remember the interruption (:data:`INTERRUPT_SEEN`) and raise
+    :class:`KeyboardInterrupt`, as Python's default handler does."""
+    INTERRUPT_SEEN.set()
+    raise KeyboardInterrupt
+
+
+def check_interrupt() -> None:
+    """Raise :class:`KeyboardInterrupt` if a Ctrl-C arrived (:data:`INTERRUPT_SEEN`),
+    even one a library caught: called between slots and before a result is stored,
+    so that an interrupted computation never becomes a stored result."""
+    if INTERRUPT_SEEN.is_set():
+        raise KeyboardInterrupt
 
 
 #: What a long command has saved so far, for the message of an interruption:
@@ -41,23 +75,50 @@ def _umask_mode() -> int:
     return 0o666 & ~mask
 
 
+class WriteError(OSError):
+    """An output that could not be written: ``path`` is the file meant, ``reason``
+    what the system said (e.g. "No space left on device")."""
+
+    def __init__(self, path: str | Path, reason: str, errno: int | None = None) -> None:
+        super().__init__(errno, reason, str(path))
+        self.path, self.reason = Path(path), reason
+
+    def __str__(self) -> str:
+        return f"cannot write {self.path}: {self.reason}"
+
+
+def _write_error(path: Path, exc: OSError) -> WriteError:
+    return WriteError(path, exc.strerror or str(exc) or type(exc).__name__, exc.errno)
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[str]:
     """A temporary file beside ``path`` (parent folders created) for the caller to
     write; on success it gets the mode of a file created under the umask (mkstemp's
     are 0600) and replaces ``path`` atomically, so that a reader never sees a
     half-written file; on any error or interruption it is removed and ``path`` is
-    left as it was."""
+    left as it was.
+
+    Raises:
+        WriteError: the folder, the temporary file or the rename failed, or the
+            caller's write raised an :class:`OSError` (a full disk: ENOSPC); it
+            names ``path``, not the temporary file.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+    except OSError as exc:
+        raise _write_error(path, exc) from None
     try:
         yield tmp
         os.chmod(tmp, _umask_mode())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError) and not isinstance(exc, WriteError):
+            raise _write_error(path, exc) from None
         raise
 
 
@@ -69,7 +130,25 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 
 def read_json(path: str | Path) -> Any:
+    """The JSON at ``path`` (no checks; cached results are read with
+    :func:`uavopt.cache.load_record`, which names and moves aside a bad file)."""
     return json.loads(Path(path).read_text())
+
+
+def save_figure(fig: Any, path: str | Path, **savefig: Any) -> None:
+    """``fig.savefig`` to ``path`` atomically (:func:`atomic_path`): a full disk or
+    an interruption leaves the previous figure or none, never a truncated or empty
+    one. The format is ``path``'s suffix (``.png``, ``.pdf``, ``.svg``);
+    ``savefig`` goes to matplotlib (``dpi``, ``bbox_inches``). The figure stays
+    open (the caller closes it).
+
+    Raises:
+        WriteError: as :func:`atomic_path`.
+    """
+    path = Path(path)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=fmt, **savefig)
 
 
 def write_csv(path: str | Path, rows: Sequence[dict[str, Any]]) -> None:
