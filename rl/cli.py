@@ -12,6 +12,7 @@ the heuristic names.
 """
 
 import argparse
+import math
 import shlex
 import subprocess
 import sys
@@ -69,9 +70,13 @@ def config_item(item: str) -> tuple[str, Any]:
         if isinstance(default, int):
             return key, int(raw)
         if isinstance(default, float):
-            return key, float(raw)
+            value = float(raw)
+            if not math.isfinite(value):  # nan passes every range check of the config
+                raise ValueError(raw)
+            return key, value
     except ValueError:
-        fail(f"--algo-set {key}: expected a {type(default).__name__}, got {raw!r}")
+        kind = "finite float" if isinstance(default, float) else type(default).__name__
+        fail(f"--algo-set {key}: expected a {kind}, got {raw!r}")
     return key, (None if raw.lower() == "none" else raw)
 
 
@@ -152,6 +157,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
         items = (s.partition("=") for s in args.set)
         pairs = sorted((k.strip(), parse_value(v)) for k, _, v in items)
         scen = sc.name.removesuffix("+custom") + "".join(f"+{k}={v}" for k, v in pairs)
+    output_dir(args.out)  # the parent first: an empty --out is refused, not the cwd
     run = output_dir(Path(args.out) / f"{cfg.name}_{tag}_{scen}_seed{args.seed}")
     command = (
         "uavopt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
@@ -184,10 +190,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     import dataclasses
 
     import torch
-    from tqdm import tqdm
 
+    from uavopt.cache import result_key
     from uavopt.clitools import (
         SCREEN_COLUMNS,
+        cached_episodes,
         episodes_from_args,
         fail,
         output_dir,
@@ -196,6 +203,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     )
     from uavopt.io import format_table, write_csv
     from uavopt.policies import POLICIES
+    from uavopt.rollout import EPISODE_COLUMNS
 
     from .policy import evaluate_policy, load_policy
 
@@ -229,24 +237,23 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
                      f"(allocation={policy.cfg.allocation!r}, not 'slot')")  # fmt: skip
             policy.cfg = dataclasses.replace(policy.cfg, slot_completion=args.slot_completion)
             tag += f"+{args.slot_completion}"
-    bar = tqdm(
-        total=len(seeds) * horizon,
-        desc=f"evaluate {tag}",
-        unit="slot",
-        disable=args.quiet,
-        leave=False,
-    )
-    rows = evaluate_policy(sc, policy, seeds, horizon, progress=bar.update)
-    bar.close()
-    rows = [
-        {
-            "seed": r["seed"],
-            "scenario": sc.name,
-            "policy": tag,
-            **{k: v for k, v in r.items() if k != "seed"},
-        }
-        for r in rows
-    ]
+    # finished episodes are kept and reused (uavopt.cache): the key covers the
+    # scenario, the policy (a learned one's file bytes), the horizon, what changes its
+    # numbers here (slot completion, device, threads) and the code
+    learned = None if args.policy in POLICIES else args.policy
+    settings = {"slot_completion": args.slot_completion, "device": device,
+                "threads": args.threads}  # fmt: skip
+    key = result_key(sc, args.policy, horizon, settings, policy=learned)
+    ep_dir = out / "episodes" / f"{sc.name}_evaluate_{tag}_{key}"
+
+    def one(seed: int, progress: Any) -> dict[str, Any]:
+        (r,) = evaluate_policy(sc, policy, [seed], horizon, progress=progress)
+        return {"seed": seed, "scenario": sc.name, "policy": tag,
+                **{k: v for k, v in r.items() if k != "seed"},
+                "status": "feasible"}  # ran to its end  # fmt: skip
+
+    rows = cached_episodes(ep_dir, seeds, horizon, one, desc=f"evaluate {tag}",
+                           quiet=args.quiet, numbers=EPISODE_COLUMNS)  # fmt: skip
     csv_path = (
         out / f"{run_name(f'{sc.name}_{tag}', sc.to_dict(), args.policy, horizon, seeds)}.csv"
     )
@@ -328,11 +335,14 @@ def register(sub: Any) -> None:
     eval_seeds = format_seeds(tc.eval_seeds)
     t.add_argument("--eval-seeds", default=eval_seeds,
                    help=f"evaluation episode seeds (default {eval_seeds})")  # fmt: skip
-    t.add_argument("--eval-horizon", type=int, help="slots per evaluation episode (default T)")
+    from uavopt.clitools import nonnegative_int, positive_int
+
+    t.add_argument("--eval-horizon", type=positive_int,
+                   help="slots per evaluation episode (default T)")  # fmt: skip
     t.add_argument("--checkpoint-every", type=int, default=tc.checkpoint_every,
                    help=f"transitions per checkpoint (default {tc.checkpoint_every})")  # fmt: skip
-    t.add_argument("--threads", type=int, default=tc.threads,
-                   help=f"torch CPU threads (default {tc.threads})")  # fmt: skip
+    t.add_argument("--threads", type=nonnegative_int, default=tc.threads,
+                   help=f"torch CPU threads, 0: torch's own (default {tc.threads})")  # fmt: skip
     t.add_argument("--tensorboard", action="store_true", help="also TensorBoard events in RUN/tb/")
     t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -355,3 +365,7 @@ def register(sub: Any) -> None:
     )
     e.add_argument("--quiet", action="store_true", help="no table, no progress bar")
     e.set_defaults(func=_cmd_evaluate)
+
+    from .scale_cli import register as register_scale
+
+    register_scale(sub)  # uavopt train-scale (rl.scale)

@@ -122,7 +122,7 @@ class AlgoConfig:
             :func:`uavopt.policies.kmeans_high`; linear between). -1 up to
             ``uavopt-v5``, whose flight prior holds the altitude at z_min too; 1 from
             ``uavopt-v6``, whose learners are left to find the altitude and find
-            z_max (RESULTS.md §12), where a z_min demonstration would pull them down.
+            z_max (docs/history.md), where a z_min demonstration would pull them down.
         demo_steps: transitions at the start during which every transition is
             labelled with the demonstrator's action at its state (DAgger-style: the
             learner's own states too, against the covariate shift of cloning) and a
@@ -152,7 +152,7 @@ class AlgoConfig:
             the ego-graph embedding, the critic head the global state beside the UAV
             embeddings. The attention pools MTs into one vector per UAV, which loses
             which MT is which, while the head emits one offloading score (and share
-            logits) per MT index; measured in RESULTS.md §8.
+            logits) per MT index; measured in docs/history.md.
         afterstate: the critic head also reads what the flight action does to the
             geometry (:func:`rl.nets.afterstate_features`: the UAV positions after
             the move and every UAV-MT distance and elevation there), computed from
@@ -191,7 +191,7 @@ class AlgoConfig:
             -1 up to ``uavopt-v5``: there the pull holds tanh(u) at its saturated
             end, where the critic's gradient through tanh vanishes, so those
             learners fly at z_min, which is not the best altitude on calibrated-v1
-            (RESULTS.md §12).
+            (docs/history.md).
         link_prior: β of the offloading scores' link bias in the action decoding
             (:attr:`uavopt.env.ActionLayout.link_prior`, :func:`uavopt.env.
             actions.link_bias`): a UAV's score is its action plus β times its
@@ -218,7 +218,7 @@ class AlgoConfig:
             shares towards equal ones (logit 0), so that the actor leaves them only
             where the critic's gradient outweighs the pull. Learned shares lost
             about 0.4 of return against equal ones at the same decisions under
-            ``uavopt-v3`` (RESULTS.md §8.10). Not with ``allocation`` (no share
+            ``uavopt-v3`` (docs/history.md). Not with ``allocation`` (no share
             entries); 0 turns it off.
         n_step: the critic's target sums ``n_step`` rewards before it bootstraps,
             ``y = Σ_{k<n} γ^k r_{t+k} + γ^n Q'(s_{t+n}, π'(s_{t+n}))`` (shorter at the
@@ -227,6 +227,14 @@ class AlgoConfig:
             instead of through n bootstraps of a biased critic (Sutton 1988; the
             uncorrected off-policy form of Rainbow and D4PG). 1 is the paper's
             one-step target.
+        flight_spread: with ``flight="waypoint"``, the radius (a fraction of L/2,
+            in [0, 1)) of the circle on which each agent's zero-output waypoint
+            lies, agent ``i`` at the angle 2π i / N, at mid altitude: the actor adds
+            the inverse tanh of that point to its flight pre-activations
+            (:class:`rl.nets.Actor`), so that an untrained actor spreads the UAVs
+            over the area by their identity instead of sending every one to the
+            centre, where they collide. It depends on the agent's index alone (no
+            state, no heuristic). 0 turns it off.
         preset: the name of the preset the other fields came from (a record;
             ``"custom"`` once a field is overridden).
     """
@@ -281,6 +289,7 @@ class AlgoConfig:
     share_prior: float = 0.0
     flight_reach: float = 1.0
     n_step: int = 1
+    flight_spread: float = 0.0
     preset: str = "paper"
 
     def __post_init__(self) -> None:
@@ -368,6 +377,13 @@ class AlgoConfig:
                 "(their zero offset is the k-means flight; the centroid encoding's sends "
                 "UAVs that cover the same MTs to one point)"
             )
+        if not 0.0 <= self.flight_spread < 1.0:
+            raise ConfigError(f"flight_spread must lie in [0, 1), got {self.flight_spread!r}")
+        if self.flight_spread and self.flight != "waypoint":
+            raise ConfigError(
+                f"flight_spread needs flight='waypoint' (it places the zero-output "
+                f"waypoints), not {self.flight!r}"
+            )
         if self.layers < 1:
             raise ConfigError(f"layers must be >= 1, got {self.layers}")
         if self.han_dim % self.han_heads:
@@ -422,7 +438,7 @@ ALGORITHMS: dict[str, AlgoConfig] = {
 
 
 #: Hyper-parameter presets: ``{"algo": AlgoConfig fields, "train": TrainConfig
-#: fields}``, applied to every algorithm alike (measured in RESULTS.md §8).
+#: fields}``, applied to every algorithm alike (measured in docs/history.md).
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {"algo": {}, "train": {"num_envs": 8, "updates_per_iter": 1, "warmup": 5_000}},
     "uavopt-v1": {
@@ -470,25 +486,37 @@ PRESETS["uavopt-v3"] = {
     },
     "train": dict(PRESETS["uavopt-v2"]["train"]),
 }
-# uavopt-v3 with the shares pulled towards equal ones as well (RESULTS.md §8.10)
+# uavopt-v3 with the shares pulled towards equal ones as well (docs/history.md)
 PRESETS["uavopt-v4"] = {
     "algo": {**PRESETS["uavopt-v3"]["algo"], "share_prior": 1.0},
     "train": dict(PRESETS["uavopt-v3"]["train"]),
 }
 # uavopt-v4 with the offset flight a local correction: offsets up to 0.1 R_U2M (50 m on
-# calibrated-v1) instead of R_U2M (RESULTS.md §8.11)
+# calibrated-v1) instead of R_U2M (docs/history.md)
 PRESETS["uavopt-v5"] = {
     "algo": {**PRESETS["uavopt-v4"]["algo"], "flight_reach": 0.1},
     "train": dict(PRESETS["uavopt-v4"]["train"]),
 }
 # uavopt-v5 with the altitude out of the flight prior: the k-means prior pulls the
 # horizontal offset only; v5's pull to z_min held the altitude action saturated
-# (RESULTS.md §12). The solver-taught variants' demonstrator hovers at z_max
+# (docs/history.md). The solver-taught variants' demonstrator hovers at z_max
 # (kmeans-high), where the v6 learners go (demo_altitude only acts with demo set;
 # added before any taught v6 run)
 PRESETS["uavopt-v6"] = {
     "algo": {**PRESETS["uavopt-v5"]["algo"], "prior_altitude": None, "demo_altitude": 1.0},
     "train": dict(PRESETS["uavopt-v5"]["train"]),
+}
+# from scratch at scale (rl.scale, ``uavopt train-scale``): no heuristic prior in the
+# action encoding (waypoint flight whose zero output spreads the UAVs by agent
+# identity, the paper's offloading decoding), large batches, 512 scenarios per step
+PRESETS["scratch-v1"] = {
+    "algo": {
+        **PRESETS["uavopt-v1"]["algo"],
+        "flight_spread": 0.5,
+        "batch_size": 2048,
+        "actor_lr": 3e-4,
+    },
+    "train": {"num_envs": 512, "updates_per_iter": 5, "warmup": 5120},
 }
 DEFAULT_PRESET = "uavopt-v1"
 

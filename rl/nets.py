@@ -42,6 +42,7 @@ __all__ = [
     "bc_loss",
     "keep_bias",
     "layout_of",
+    "spread_offset",
     "squash",
     "warmup_actions",
 ]
@@ -193,6 +194,10 @@ class Actor(nn.Module):
         groups = 1 if cfg.share_params else dims.n_uav
         feat += dims.n_uav if cfg.share_params else 0
         self.head = StackedMLP(groups, feat, cfg.hidden, cfg.layers, out)
+        if cfg.flight_spread:  # derived from the config: not part of the weights
+            self.register_buffer("spread", spread_offset(cfg, dims), persistent=False)
+        else:
+            self.spread = None
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x, batch = _flat(obs, 2)
@@ -204,7 +209,23 @@ class Actor(nn.Module):
             eye = torch.eye(self.dims.n_uav, dtype=x.dtype, device=x.device)
             x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
         y = self.head(x)
+        if self.spread is not None:
+            y = y + self.spread
         return y.reshape(*batch, *y.shape[1:])
+
+
+def spread_offset(cfg: AlgoConfig, dims: Dims) -> torch.Tensor:
+    """``(N, out)`` the pre-activation offset of :attr:`AlgoConfig.flight_spread`:
+    ``atanh`` of agent ``i``'s waypoint ``ρ (cos 2π i / N, sin 2π i / N)`` in the
+    waypoint encoding's [-1, 1] coordinates on the flight's (x, y) entries (the
+    altitude entry 0: mid altitude), 0 on every other entry (SAC: on the means)."""
+    n = dims.n_uav
+    out = dims.act_dim * (2 if cfg.update == "sac" else 1)
+    angle = 2 * math.pi * torch.arange(n, dtype=torch.float64) / n
+    point = cfg.flight_spread * torch.stack([angle.cos(), angle.sin()], -1)
+    offset = torch.zeros(n, out, dtype=torch.float64)
+    offset[:, :2] = torch.atanh(point)
+    return offset.float()
 
 
 class Critic(nn.Module):
@@ -326,7 +347,7 @@ def decision_features(
 
     The executed assignment is an argmax across agents of their scores (and the
     link it gets decides the task's similarity), a function a critic reading raw
-    scores has to learn from data; measured in RESULTS.md §8 (the critic did not
+    scores has to learn from data; measured in docs/history.md (the critic did not
     tell the best-SINR UAV from the worst). Differentiable in the scores."""
     n, m = dims.n_uav, dims.n_mt
     b = state.shape[0]

@@ -1,0 +1,208 @@
+"""``uavopt train-scale``: the scale recipe (:mod:`rl.scale`) from the command line.
+
+    uavopt train-scale --algo han-matd3 --scenario calibrated-v1 --seed 0 \\
+        --steps 1000000 --out runs/
+
+writes ``runs/han-matd3_scale-scratch-v1_calibrated-v1_seed0/`` and resumes from
+its checkpoint when the same command runs again (Ctrl-C checkpoints first, exit
+130). Kept apart from :mod:`rl.scale` so that the ``uavopt`` command starts
+without importing torch.
+"""
+
+import argparse
+import dataclasses
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register"]
+
+#: the algorithms the scale trainer runs (end to end, no solver in the loop)
+SCALE_ALGOS = ("han-matd3", "matd3", "maddpg", "masac", "han-matd3-no-het", "han-matd3-no-fusion")
+
+
+def _cmd(args: argparse.Namespace) -> None:
+    from uavopt.clitools import fail, output_dir, parse_value, scenario_from_args
+    from uavopt.io import parse_seeds
+
+    from .cli import _device, _git_commit, config_item
+    from .config import ConfigError, get_config
+    from .scale_config import ScaleConfig
+
+    sc = scenario_from_args(args)
+    device = _device(args.device)
+    overrides: dict[str, Any] = {}
+    if args.batch_size is not None:
+        overrides["batch_size"] = args.batch_size
+    for item in args.algo_set or []:
+        key, value = config_item(item)
+        overrides[key] = value
+    try:
+        cfg = get_config(args.algo, args.preset, **overrides)
+    except ConfigError as exc:
+        fail(str(exc))
+    if args.seed < 0:
+        fail(f"--seed must be >= 0, got {args.seed}")
+    try:
+        eval_seeds = tuple(parse_seeds(args.eval_seeds))
+    except ValueError as exc:
+        fail(f"--eval-seeds: {exc}")
+    given = {
+        "steps": args.steps,
+        "num_envs": args.num_envs,
+        "updates_per_iter": args.updates_per_iter,
+        "warmup": args.warmup,
+        "noise_min": args.noise_min,
+        "noise_max": args.noise_max,
+        "reward_scale": args.reward_scale,
+        "curriculum": args.curriculum,
+        "curriculum_start": args.curriculum_start,
+        "curriculum_steps": args.curriculum_steps,
+        "eval_every": args.eval_every,
+        "eval_seeds": eval_seeds,
+        "reference": args.reference,
+        "eval_horizon": args.eval_horizon,
+        "horizon": args.horizon,
+        "checkpoint_every": args.checkpoint_every,
+        "device": device,
+        "threads": args.threads,
+    }
+    given = {k: v for k, v in given.items() if v is not None}
+    try:
+        scfg = ScaleConfig(**given)
+    except ConfigError as exc:
+        key = str(exc).split(" ", 1)[0]  # "num_envs must be ..." names its flag
+        fail(f"--{key.replace('_', '-')}{str(exc)[len(key) :]}")
+    # the run's folder: the algorithm, preset, overrides and the collection and
+    # learning settings that differ from the defaults (not steps, device, threads,
+    # checkpoints or evaluation: they leave the training numbers as they are)
+    default = ScaleConfig()
+    named = (
+        "num_envs",
+        "updates_per_iter",
+        "warmup",
+        "noise_min",
+        "noise_max",
+        "reward_scale",
+        "curriculum",
+        "curriculum_start",
+        "curriculum_steps",
+        "horizon",
+    )
+    changed = {k: getattr(scfg, k) for k in named if getattr(scfg, k) != getattr(default, k)}
+    if scfg.curriculum == "none":
+        changed = {k: v for k, v in changed.items() if not k.startswith("curriculum_")}
+    tag = f"scale-{args.preset}" + "".join(f"+{k}={v}" for k, v in sorted(overrides.items()))
+    tag += "".join(f"+{k}={v}" for k, v in sorted(changed.items()))
+    scen = sc.name
+    if args.set:
+        pairs = sorted(
+            (k.strip(), parse_value(v)) for k, _, v in (s.partition("=") for s in args.set)
+        )
+        scen = sc.name.removesuffix("+custom") + "".join(f"+{k}={v}" for k, v in pairs)
+    run = output_dir(Path(args.out) / f"{cfg.name}_{tag}_{scen}_seed{args.seed}")
+    command = "uavopt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    meta = {"command": command, "git_commit": _git_commit()}
+    from .scale import train_scale
+
+    try:
+        res = train_scale(
+            cfg, sc, args.seed, scfg, run, resume=not args.fresh, progress=not args.quiet, meta=meta
+        )
+    except (ConfigError, ValueError) as exc:
+        fail(str(exc))
+    print(
+        f"{cfg.name} on {sc.name}, seed {args.seed}: {res.env_steps} transitions, "
+        f"{res.updates} updates, {res.samples} learner samples, {res.wall_s:.1f} s"
+    )
+    for name, row in (("last", res.last), ("best", res.best)):
+        if row:
+            print(
+                f"{name} (at {row['env_steps']} transitions, seeds "
+                f"{','.join(map(str, scfg.eval_seeds))}): return {row['return']:.4g}, "
+                f"Σ C {row['cost']:.4g}; against {scfg.reference}: Δ return "
+                f"{row['d_return']:+.4g} ± {row['d_return_ci95']:.2g}, Δ Σ C "
+                f"{row['d_cost']:+.4g}, {row['wins']} wins / {row['losses']} losses "
+                f"(sign test p {row['p_sign']:.2g})"
+            )
+    print(f"wrote {res.policy} and {run / 'best.pt'}")
+
+
+def register(sub: Any) -> None:
+    """Add ``train-scale`` to the ``uavopt`` command's subparsers."""
+    from uavopt.io import format_seeds
+
+    from .config import PRESETS
+    from .scale_config import CURRICULA, ScaleConfig
+
+    d = dataclasses.asdict(ScaleConfig())
+
+    def flag(q: argparse.ArgumentParser, name: str, typ: Any, text: str) -> None:
+        key = name.removeprefix("--").replace("-", "_")
+        q.add_argument(name, type=typ, help=f"{text} (default {d[key]})")
+
+    t = sub.add_parser(
+        "train-scale",
+        help="train a learner from many parallel scenarios (FastTD3-style: large "
+        "batches, updates per step set apart from the scenarios)",
+    )
+    from uavopt.clitools import scenario_flags
+
+    scenario_flags(t)
+    t.add_argument("--algo", choices=SCALE_ALGOS, default="han-matd3")
+    t.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="scratch-v1",
+        help="hyper-parameter preset (default scratch-v1: no heuristic prior)",
+    )
+    t.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
+    flag(t, "--steps", int, "environment transitions")
+    flag(t, "--num-envs", int, "scenarios stepped together (B)")
+    t.add_argument(
+        "--batch-size",
+        type=int,
+        help="transitions per update (default the preset's: 2048 in scratch-v1)",
+    )
+    flag(t, "--updates-per-iter", int, "gradient updates per step of the B scenarios")
+    flag(t, "--warmup", int, "random-action transitions first")
+    flag(t, "--noise-min", float, "least exploration noise std (per scenario and episode)")
+    flag(t, "--noise-max", float, "largest exploration noise std")
+    flag(t, "--reward-scale", float, "the learner's reward scale")
+    t.add_argument(
+        "--curriculum",
+        choices=CURRICULA,
+        help=f"curriculum over δ_th or the penalty weight (default {d['curriculum']})",
+    )
+    flag(t, "--curriculum-start", float, "first δ_th, or first penalty weight")
+    flag(t, "--curriculum-steps", int, "transitions to reach the scenario's own values")
+    flag(t, "--eval-every", int, "transitions between evaluations")
+    t.add_argument(
+        "--eval-seeds",
+        default=format_seeds(d["eval_seeds"]),
+        help=f"evaluation seeds (default {format_seeds(d['eval_seeds'])})",
+    )
+    t.add_argument(
+        "--reference",
+        help=f"heuristic every evaluation is paired against (default {d['reference']})",
+    )
+    t.add_argument("--eval-horizon", type=int, help="slots per evaluation episode (default T)")
+    t.add_argument("--horizon", type=int, help="slots per training episode (default T)")
+    flag(t, "--checkpoint-every", int, "transitions between checkpoints")
+    t.add_argument(
+        "--device",
+        default="cpu",
+        help="cpu (default), cuda or cuda:N: environments, replay and learner",
+    )
+    flag(t, "--threads", int, "torch CPU threads")
+    t.add_argument(
+        "--algo-set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override any AlgoConfig field (e.g. gamma=0.99)",
+    )
+    t.add_argument("--out", default="runs", help="parent folder of the run folder (default runs/)")
+    t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd)

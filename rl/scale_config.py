@@ -1,0 +1,135 @@
+"""The settings of a scale run (:mod:`rl.scale`), apart from it so that the
+``uavopt`` command reads their defaults without importing torch."""
+
+from dataclasses import dataclass
+
+from uavopt.env.actions import OFFSET_FLIGHTS
+
+from .config import AlgoConfig, ConfigError
+
+__all__ = ["CURRICULA", "FREE_FIELDS", "ScaleConfig", "heuristic_prior"]
+
+#: the curricula of :attr:`ScaleConfig.curriculum`
+CURRICULA = ("none", "delta_th", "penalty")
+#: ScaleConfig fields a resumed run may change (they do not change its numbers)
+FREE_FIELDS = ("steps", "device", "threads", "checkpoint_every")
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    """How a scale run collects, learns and selects (the networks and the update
+    rule are an :class:`rl.config.AlgoConfig`, whose ``batch_size`` is the batch).
+
+    Attributes:
+        steps: environment transitions in total (rounded up to whole iterations).
+        num_envs: B, scenarios stepped together (one iteration = B transitions).
+        updates_per_iter: gradient updates per iteration, set apart from B: an
+            update per ``num_envs / updates_per_iter`` transitions, and
+            ``batch_size · updates_per_iter / num_envs`` learner samples per
+            transition.
+        warmup: transitions of random actions (:func:`rl.nets.warmup_actions`)
+            before the actor acts and the first update.
+        noise_min, noise_max: the range of the exploration noise's standard
+            deviation on the continuous action entries (flight, shares): each
+            scenario draws its own, uniformly, at each episode start, so that one
+            collection covers near-greedy and wide exploration (TD3 and DDPG; SAC
+            samples its own policy). Equal values: one noise for all.
+        reward_scale: the learner's reward is this times the (curriculum's) slot
+            reward; evaluations and reported returns are the scenario's own.
+        curriculum: ``"none"``, ``"delta_th"`` (the learner's semantic penalty is
+            charged against a threshold rising linearly from
+            ``curriculum_start`` to the scenario's δ_th over ``curriculum_steps``
+            transitions) or ``"penalty"`` (the penalty weight rises linearly from
+            ``curriculum_start`` to 1, the scenario's own penalties).
+        curriculum_start: the curriculum's first δ_th in (0, δ_th] or first
+            penalty weight in [0, 1].
+        curriculum_steps: transitions over which the curriculum reaches the
+            scenario's own values.
+        eval_every: transitions between evaluations (and one at the end).
+        eval_seeds: evaluation episode seeds (fixed; not the test seeds).
+        reference: the fixed policy every evaluation is paired against on the same
+            seeds (a heuristic of :data:`uavopt.policies.POLICIES`).
+        eval_horizon: slots per evaluation episode (default the scenario's T).
+        horizon: slots per training episode (default T).
+        checkpoint_every: transitions between checkpoints (and one at the end);
+            at most the replay capacity.
+        device: torch device of the environments, the replay buffer and the
+            learner (``"cpu"``, ``"cuda"``).
+        threads: torch CPU threads (0 leaves torch's default).
+    """
+
+    steps: int = 1_000_000
+    num_envs: int = 512
+    updates_per_iter: int = 5
+    warmup: int = 5120
+    noise_min: float = 0.05
+    noise_max: float = 0.3
+    reward_scale: float = 1.0
+    curriculum: str = "none"
+    curriculum_start: float = 0.5
+    curriculum_steps: int = 200_000
+    eval_every: int = 50_000
+    eval_seeds: tuple[int, ...] = tuple(range(1000, 1010))
+    reference: str = "kmeans-high"
+    eval_horizon: int | None = None
+    horizon: int | None = None
+    checkpoint_every: int = 100_000
+    device: str = "cpu"
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        from uavopt.policies import POLICIES
+
+        positive = ("steps", "num_envs", "updates_per_iter", "eval_every", "checkpoint_every")
+        for key in (*positive, "curriculum_steps"):
+            if getattr(self, key) < 1:
+                raise ConfigError(f"{key} must be >= 1, got {getattr(self, key)!r}")
+        for key in ("warmup", "threads"):
+            if getattr(self, key) < 0:
+                raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
+        if self.noise_min < 0:
+            raise ConfigError(f"noise_min must be >= 0, got {self.noise_min!r}")
+        if self.noise_max < self.noise_min:
+            raise ConfigError(
+                f"noise_max must be >= noise_min ({self.noise_min!r}), got {self.noise_max!r}"
+            )
+        if not self.reward_scale > 0:
+            raise ConfigError(f"reward_scale must be > 0, got {self.reward_scale!r}")
+        if self.curriculum not in CURRICULA:
+            raise ConfigError(f"curriculum must be one of {CURRICULA}, got {self.curriculum!r}")
+        if self.curriculum == "penalty" and not 0 <= self.curriculum_start <= 1:
+            raise ConfigError(
+                f"curriculum_start (the first penalty weight) must lie in [0, 1], got "
+                f"{self.curriculum_start!r}"
+            )
+        if self.curriculum == "delta_th" and not self.curriculum_start > 0:
+            raise ConfigError(
+                f"curriculum_start (the first δ_th) must be > 0, got {self.curriculum_start!r}"
+            )
+        if self.reference not in POLICIES:
+            raise ConfigError(
+                f"reference must be a heuristic, one of {sorted(POLICIES)}, got {self.reference!r}"
+            )
+        if not self.eval_seeds:
+            raise ConfigError("eval_seeds must hold at least one seed")
+        object.__setattr__(self, "eval_seeds", tuple(int(s) for s in self.eval_seeds))
+        for key in ("eval_horizon", "horizon"):
+            if getattr(self, key) is not None and getattr(self, key) < 1:
+                raise ConfigError(f"{key} must be >= 1, got {getattr(self, key)!r}")
+
+
+def heuristic_prior(cfg: AlgoConfig) -> bool:
+    """Whether a config's policy leans on a heuristic's decision: demonstrations
+    (``demo``), an offset flight encoding (its zero action is a centroid
+    heuristic's flight), the link bias (its zero action is k-means' offloading),
+    a prior's pull towards either, or model-based shares, offloading or migration
+    (``allocation``). The waypoint flight, its agent spread, the paper's
+    offloading decoding and the keep bias of migration are none."""
+    return bool(
+        cfg.demo is not None
+        or cfg.flight in OFFSET_FLIGHTS
+        or cfg.link_prior
+        or cfg.flight_prior
+        or cfg.offload_prior
+        or cfg.allocation is not None
+    )

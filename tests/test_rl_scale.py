@@ -1,0 +1,564 @@
+"""The scale recipe (rl/scale.py, rl/buffer.py's StepBuffer, uavopt train-scale): a
+tiny run end to end, seeding, resumption, what the buffer holds, the zero-output
+spread, the TD3 update against a plain implementation, the other rules, the
+curriculum, bad input, Ctrl-C and the throughput benchmark. Everything is tiny."""
+
+import copy
+import csv
+import dataclasses
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import uavopt
+from rl.buffer import StepBuffer
+from rl.config import ConfigError, get_config
+from rl.learner import Learner
+from rl.nets import GRAPH_FIELDS, squash
+from rl.policy import LearnedPolicy, load_policy
+from rl.scale import (
+    ScaleConfig,
+    ScaleLearner,
+    ScaleTrainer,
+    actor_forward,
+    critic_embed,
+    heuristic_prior,
+    train_scale,
+)
+from rl.train import dims_of
+from tests.rl_common import TINY
+from uavopt.rollout import run_episode
+
+ROOT = Path(__file__).resolve().parents[1]
+SC = uavopt.load_scenario("calibrated-v1")
+#: a tiny scale run: 12 iterations of 8 scenarios, 6-slot episodes, two 3-slot
+#: evaluations on 2 seeds
+SMALL = ScaleConfig(
+    steps=96,
+    num_envs=8,
+    updates_per_iter=2,
+    warmup=16,
+    eval_every=48,
+    eval_seeds=(1000, 1001),
+    eval_horizon=3,
+    horizon=6,
+    checkpoint_every=48,
+)
+
+
+def tiny(name: str = "han-matd3", **kw) -> object:
+    return get_config(name, "scratch-v1", **{**TINY, **kw})
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    out = list(csv.DictReader(open(path)))
+    for r in out:
+        r.pop("wall_s")
+    return out
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    return torch.load(path, weights_only=True)["actor"]
+
+
+# -- a run end to end, seeding, resumption ------------------------------------------
+
+
+def test_a_tiny_run_writes_a_policy_that_evaluate_loads(tmp_path, capsys):
+    res = train_scale(tiny(), SC, 0, SMALL, tmp_path / "run", progress=False)
+    assert (res.env_steps, res.updates) == (96, 2 * (12 - 2))  # from the warm-up's end
+    assert res.samples == res.updates * 16
+    for name in (
+        "policy.pt",
+        "best.pt",
+        "checkpoint.pt",
+        "train.csv",
+        "eval.csv",
+        "reference.csv",
+        "curve.png",
+        "record.json",
+    ):
+        assert (tmp_path / "run" / name).is_file(), name
+    record = json.loads((tmp_path / "run" / "record.json").read_text())
+    assert record["heuristic_prior"] is False and record["recipe"] == "scale"
+    assert (
+        record["last"]["env_steps"] == 96 and record["best"]["return"] >= record["last"]["return"]
+    )
+    assert record["reference"] == "kmeans-high" and record["eval_seeds"] == [1000, 1001]
+    for f in ("policy.pt", "best.pt"):
+        pol = load_policy(tmp_path / "run" / f)
+        assert pol.meta["heuristic_prior"] is False
+    best = load_policy(tmp_path / "run" / "best.pt").meta["selected"]
+    assert best["reference"] == "kmeans-high" and {"d_return", "wins", "p_sign"} <= set(best)
+    ev = list(csv.DictReader(open(tmp_path / "run" / "eval.csv")))
+    assert [int(r["env_steps"]) for r in ev] == [48, 96]
+    # paired against the reference on the same seeds: the difference is the policy's
+    # mean less the reference's
+    for r in ev:
+        assert float(r["d_return"]) == pytest.approx(float(r["return"]) - float(r["ref_return"]))
+    # the last evaluation is the policy's own episodes, as uavopt evaluate scores them
+    from uavopt.cli import main
+
+    main(
+        [
+            "evaluate",
+            "--policy",
+            str(tmp_path / "run"),
+            "--seeds",
+            "1000,1001",
+            "--horizon",
+            "3",
+            "--out",
+            str(tmp_path / "res"),
+            "--quiet",
+        ]
+    )
+    out = list(csv.DictReader(open(next((tmp_path / "res").glob("*.csv")))))
+    mean = np.mean([float(r["return"]) for r in out])
+    assert mean == pytest.approx(float(ev[-1]["return"]), rel=1e-9)
+
+
+def test_the_same_seed_gives_the_same_numbers(tmp_path):
+    a = train_scale(tiny(), SC, 3, SMALL, tmp_path / "a", progress=False)
+    b = train_scale(tiny(), SC, 3, SMALL, tmp_path / "b", progress=False)
+    c = train_scale(tiny(), SC, 4, SMALL, tmp_path / "c", progress=False)
+    assert rows(a.out / "eval.csv") == rows(b.out / "eval.csv")
+    assert rows(a.out / "train.csv") == rows(b.out / "train.csv")
+    for k, v in weights(a.policy).items():
+        assert torch.equal(v, weights(b.policy)[k])
+    assert any(not torch.equal(v, weights(c.policy)[k]) for k, v in weights(a.policy).items())
+
+
+def test_a_resumed_run_equals_an_uninterrupted_one_with_the_ring_wrapping(tmp_path):
+    # 5 rows of 8 transitions for 12 iterations: the ring wraps and the log replays
+    cfg = tiny(buffer_size=40)
+    s = dataclasses.replace(SMALL, checkpoint_every=16)
+    full = train_scale(cfg, SC, 1, s, tmp_path / "full", progress=False)
+    part = ScaleTrainer(cfg, SC, 1, s, tmp_path / "cut")
+    part.start(resume=True)
+    part.run(progress=False, stop_after=56)  # stopped (after a checkpoint) at 56
+    assert part.it == 7 and part.buffer.added == 7
+    res = train_scale(cfg, SC, 1, s, tmp_path / "cut", progress=False)  # the same command
+    assert (res.env_steps, res.updates) == (full.env_steps, full.updates)
+    assert rows(res.out / "eval.csv") == rows(full.out / "eval.csv")
+    assert rows(res.out / "train.csv") == rows(full.out / "train.csv")
+    for k, v in weights(full.policy).items():
+        assert torch.equal(v, weights(res.policy)[k])
+    # another run's settings are refused, by name of what differs
+    with pytest.raises(ValueError, match="belongs to another run"):
+        train_scale(cfg, SC, 2, s, tmp_path / "cut", progress=False)
+
+
+# -- the buffer holds what the critic reads; nothing is recomputed -------------------
+
+
+def test_the_buffer_keeps_each_slot_once_and_serves_the_next_fields(tmp_path):
+    cfg = tiny()
+    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
+    tr.start(resume=False)
+    assert set(tr.fields) == {"obs", *GRAPH_FIELDS, "state"}
+    assert set(tr.learner.critic_fields) | {"obs"} == set(tr.fields)
+    outs = [dict(tr.cur)]
+    for _ in range(7):  # over the episode's end (6 slots)
+        tr.collect()
+        outs.append(dict(tr.cur))
+    buf = tr.buffer
+    assert buf.final_num[:7].tolist() == [-1, -1, -1, -1, -1, 0, -1]
+    gen = torch.Generator().manual_seed(0)
+    batch = buf.sample(500, gen)
+    assert set(batch) == {
+        *tr.fields,
+        *(f"next_{k}" for k in tr.fields),
+        "action",
+        "reward",
+        "terminated",
+    }
+    # every sampled transition's fields are one row's output, its next fields the
+    # next row's, except at the episode's end (row 5), where they are the final
+    # output (not the next episode's first)
+    obs = torch.stack([o["obs"] for o in outs])  # (rows + 1, B, N, obs_dim)
+    flat = obs.flatten(0, 1)
+    hits = (batch["obs"].flatten(1)[:, None, :] == flat.flatten(1)[None]).all(-1)
+    assert (hits.sum(1) >= 1).all()
+    idx = hits.float().argmax(1)
+    row = idx // tr.b
+    assert row.max() <= 5  # the newest row (6) waits for its next fields
+    later = row != 5
+    nxt = flat[(idx + tr.b)[later]]
+    assert torch.equal(batch["next_obs"][later], nxt)
+    end = ~later
+    assert end.any()
+    assert not torch.equal(batch["next_obs"][end], flat[(idx + tr.b)[end]])
+    f = buf.final["obs"][0]  # the episode's final output
+    assert torch.equal(batch["next_obs"][end], f[(idx % tr.b)[end]])
+
+
+def test_an_update_recomputes_no_observation_graph_channel_or_clustering(tmp_path):
+    import importlib
+
+    channel = importlib.import_module("uavopt.channel")
+    observe = importlib.import_module("uavopt.env.observe")
+    policies = importlib.import_module("uavopt.policies")
+
+    tr = ScaleTrainer(tiny(), SC, 0, SMALL, tmp_path)
+    tr.start(resume=False)
+    for _ in range(4):
+        tr.collect()
+    watched = {
+        f.__code__
+        for f in (
+            channel.channel_state,
+            observe.observe,
+            observe.build_graph,
+            observe.global_state,
+            policies.kmeans_centroids,
+            policies.kmeans_target,
+        )
+    }
+    called = []
+
+    def prof(frame, event, arg):
+        if event == "call" and frame.f_code in watched:
+            called.append(frame.f_code.co_name)
+
+    batch = tr.buffer.sample(16, tr.learner.gen)
+    sys.setprofile(prof)
+    try:
+        for _ in range(2):  # a critic update and an actor update
+            tr.learner.update(batch)
+    finally:
+        sys.setprofile(None)
+    assert called == []
+    assert tr.learner.updates == 2
+
+
+# -- from scratch: the zero output spreads the UAVs ----------------------------------
+
+
+def test_the_zero_output_spreads_the_uavs_by_identity_and_is_not_kmeans():
+    cfg = get_config("han-matd3", "scratch-v1")
+    assert heuristic_prior(cfg) is False
+    assert heuristic_prior(get_config("han-matd3", "uavopt-v6")) is True
+    assert heuristic_prior(get_config("taught-slot-han-matd3", "uavopt-v6")) is True
+    dims = dims_of(SC, cfg)
+    lr = Learner(cfg, dims, "cpu", 0)
+    with torch.no_grad():  # the head's output 0: the actor's "zero action"
+        lr.actor.head.weights[-1].zero_()
+        lr.actor.head.biases[-1].zero_()
+    pol = LearnedPolicy(lr.actor, cfg, dims)
+    ep = run_episode(SC, pol, 7, horizon=40, record=True)
+    q = ep.uav_path[-1]
+    angle = 2 * np.pi * np.arange(SC.n_uav) / SC.n_uav
+    want = (0.5 * np.stack([np.cos(angle), np.sin(angle)], -1) + 1) / 2 * SC.area_side
+    np.testing.assert_allclose(q[:, :2], want, atol=1e-6)  # reached and held
+    np.testing.assert_allclose(q[:, 2], (SC.z_min + SC.z_max) / 2, atol=1e-6)
+    gaps = [np.linalg.norm(q[i] - q[j]) for i in range(3) for j in range(i)]
+    assert min(gaps) > 40 * SC.d_min  # far from colliding (433 m apart)
+    # not k-means: the heuristic's hover points are elsewhere
+    state = uavopt.reset(SC, np.random.default_rng(7))
+    target = uavopt.policies.kmeans_target(SC, state, SC.z_max)
+    assert np.abs(np.sort(target[:, 0]) - np.sort(want[:, 0])).max() > 1.0
+    # the offset is no weight: policies without it load as before, and it is rebuilt
+    assert "spread" not in lr.actor.state_dict()
+
+
+# -- the TD3 update against a plain implementation ------------------------------------
+
+
+def _plain_td3(ref: Learner, b: dict, update: int) -> None:
+    """TD3 written out with the networks' own forward passes (Critic.forward,
+    Actor.forward) and the same noise draws in the same order."""
+    cfg, dims, gen = ref.cfg, ref.dims, ref.gen
+    cin = {k: b[k] for k in ref.critic_fields}
+    nin = {k: b[f"next_{k}"] for k in ref.critic_fields}
+    with torch.no_grad():
+        a2, _ = squash(cfg, dims, ref.actor_t(b["next_obs"]), "target", gen)
+        q2 = ref.critic_t(nin, a2).min(-1).values
+        y = b["reward"] + cfg.gamma * (1 - b["terminated"]) * q2
+    q = ref.critic(cin, b["action"])
+    critic_loss = ((q - y[:, None]) ** 2).mean(0).sum()
+    actor_grads = None
+    if update % cfg.policy_delay == 0:
+        a, _ = squash(cfg, dims, ref.actor(b["obs"]), "train", gen)
+        actor_loss = -ref.critic(cin, a)[:, 0].mean()  # the critic before its step
+        actor_grads = torch.autograd.grad(actor_loss, list(ref.actor.parameters()))
+    grads = torch.autograd.grad(critic_loss, list(ref.critic.parameters()))
+    for p, g in zip(ref.critic.parameters(), grads, strict=True):
+        p.grad = g
+    ref.critic_opt.step()
+    if actor_grads is not None:
+        for p, g in zip(ref.actor.parameters(), actor_grads, strict=True):
+            p.grad = g
+        ref.actor_opt.step()
+        with torch.no_grad():
+            for net, tgt in ((ref.critic, ref.critic_t), (ref.actor, ref.actor_t)):
+                for p, t in zip(net.parameters(), tgt.parameters(), strict=True):
+                    t.mul_(1 - cfg.tau).add_(cfg.tau * p)
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "matd3"])
+def test_the_td3_update_equals_a_plain_td3_and_delays_actor_and_targets(name, tmp_path):
+    cfg = tiny(name, batch_size=32)
+    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
+    tr.start(resume=False)
+    for _ in range(4):
+        tr.collect()
+    batch = tr.buffer.sample(32, torch.Generator().manual_seed(1))
+    new = ScaleLearner(cfg, tr.dims, "cpu", 5)
+    ref = Learner(cfg, tr.dims, "cpu", 5)
+    # plain SGD in both: Adam's first steps turn round-off in a near-zero gradient
+    # into a whole step of either sign
+    for lr in (new, ref):
+        lr.actor_opt = torch.optim.SGD(lr.actor.parameters(), lr=cfg.actor_lr)
+        lr.critic_opt = torch.optim.SGD(lr.critic.parameters(), lr=cfg.critic_lr)
+    actor0 = copy.deepcopy(new.actor.state_dict())
+    targets0 = copy.deepcopy(new.critic_t.state_dict())
+    for update in (1, 2, 3, 4):
+        new.update(batch)
+        _plain_td3(ref, batch, update)
+        if update == 1:  # a critic step alone: actor and targets unchanged
+            for k, v in new.actor.state_dict().items():
+                assert torch.equal(v, actor0[k])
+            for k, v in new.critic_t.state_dict().items():
+                assert torch.equal(v, targets0[k])
+        if update == 2:  # the delayed actor step and the targets' Polyak move
+            assert any(not torch.equal(v, actor0[k]) for k, v in new.actor.state_dict().items())
+            for k, v in new.critic_t.state_dict().items():
+                want = (1 - cfg.tau) * targets0[k] + cfg.tau * new.critic.state_dict()[k]
+                torch.testing.assert_close(v, want, rtol=1e-5, atol=1e-6)
+        for net in ("actor", "critic", "actor_t", "critic_t"):
+            for (k, v), w in zip(
+                getattr(new, net).state_dict().items(),
+                getattr(ref, net).state_dict().values(),
+                strict=True,
+            ):
+                torch.testing.assert_close(v, w, rtol=2e-4, atol=2e-6, msg=f"{net}.{k}")
+    assert new.updates == 4
+
+
+def test_the_fast_forwards_equal_the_networks_own(tmp_path):
+    for variant in ("full", "no-het", "no-fusion"):
+        cfg = tiny(han_variant=variant)
+        tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path / variant)
+        tr.start(resume=False)
+        tr.collect()
+        lr, b = tr.learner, tr.buffer.data
+        obs = b["obs"][0]
+        torch.testing.assert_close(
+            actor_forward(lr.actor, obs), lr.actor(obs), rtol=1e-5, atol=1e-6
+        )
+        inputs = {k: b[k][0] for k in lr.critic_fields}
+        want = lr.critic.embed(lr.critic.prepare(inputs))
+        got = critic_embed(lr.critic, lr.critic.prepare(inputs))
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+        g1 = torch.autograd.grad(lr.actor(obs).square().sum(), list(lr.actor.parameters()))
+        g2 = torch.autograd.grad(
+            actor_forward(lr.actor, obs).square().sum(), list(lr.actor.parameters())
+        )
+        for x, y in zip(g1, g2, strict=True):
+            torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["maddpg", "masac", "han-matd3"])
+def test_every_rule_fits_a_fixed_batch(name, tmp_path):
+    cfg = tiny(name, batch_size=64, policy_delay=1 if name != "han-matd3" else 2)
+    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
+    tr.start(resume=False)
+    for _ in range(6):
+        tr.collect()
+    batch = tr.buffer.sample(64, torch.Generator().manual_seed(2))
+    losses = [float(tr.learner.update(batch)["critic_loss"]) for _ in range(40)]
+    assert np.isfinite(losses).all()
+    assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
+
+
+# -- the levers and the settings ----------------------------------------------------
+
+
+def test_the_curricula_charge_the_learners_penalty_and_reach_the_scenarios(tmp_path):
+    from types import SimpleNamespace
+
+    sim = torch.tensor([0.5, 0.7, 0.85], dtype=torch.float64)
+    miss = (sim < SC.delta_th).long()
+    m = SimpleNamespace(
+        cost=torch.full((3,), -0.2, dtype=torch.float64),
+        penalty=SC.pen_semantic * miss.double(),
+        similarity=sim,
+        violations={"semantic": miss},
+    )
+
+    def reward(**kw):
+        s = dataclasses.replace(SMALL, curriculum_steps=80, **kw)
+        tr = ScaleTrainer(tiny(), SC, 0, s, tmp_path / str(sorted(kw.items())))
+        out = []
+        for it in (0, 5, 10, 20):  # transitions 0, 40, 80, 160
+            tr.it = it
+            out.append(tr.learn_reward(m).tolist())
+        return np.array(out)
+
+    own = (0.2 - SC.pen_semantic * miss.double()).tolist()
+    np.testing.assert_allclose(reward(), [own] * 4, rtol=1e-6)
+    th = reward(curriculum="delta_th", curriculum_start=0.6)  # δ_th 0.6, 0.7, 0.8, 0.8
+    np.testing.assert_allclose(th[:, 0], [0.2 - 2, 0.2 - 2, 0.2 - 2, 0.2 - 2], rtol=1e-6)
+    np.testing.assert_allclose(th[:, 1], [0.2, 0.2, 0.2 - 2, 0.2 - 2], rtol=1e-6)
+    np.testing.assert_allclose(th[:, 2], [0.2] * 4, rtol=1e-6)
+    w = reward(curriculum="penalty", curriculum_start=0.0)  # weight 0, 0.5, 1, 1
+    np.testing.assert_allclose(w[:, 0], [0.2, 0.2 - 1, 0.2 - 2, 0.2 - 2], rtol=1e-6)
+    np.testing.assert_allclose(reward(reward_scale=0.5), 0.5 * np.array([own] * 4), rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "kw, fragment",
+    [
+        ({"num_envs": 0}, "num_envs"),
+        ({"noise_min": 0.5, "noise_max": 0.1}, "noise_max must be >= noise_min"),
+        ({"warmup": -1}, "warmup must be >= 0"),
+        ({"curriculum": "alpha"}, "curriculum must be one of"),
+        ({"curriculum": "penalty", "curriculum_start": 2.0}, "curriculum_start"),
+        ({"reference": "mpc"}, "reference must be a heuristic"),
+        ({"reward_scale": 0.0}, "reward_scale"),
+    ],
+)
+def test_bad_settings_name_their_field(kw, fragment):
+    with pytest.raises(ConfigError, match=fragment):
+        ScaleConfig(**kw)
+
+
+def test_the_trainer_refuses_what_it_does_not_run(tmp_path):
+    with pytest.raises(ConfigError, match="allocation"):
+        ScaleTrainer(get_config("hybrid-han-matd3", **TINY), SC, 0, SMALL, tmp_path)
+    with pytest.raises(ConfigError, match="flight_spread needs flight='waypoint'"):
+        get_config("han-matd3", "uavopt-v6", flight_spread=0.5)
+
+
+def _cli(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "rl", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+        **kw,
+    )
+
+
+def test_bad_flags_are_one_line_and_exit_2(tmp_path):
+    for args, fragment in [
+        (["--num-envs", "0"], "--num-envs must be >= 1"),
+        (["--curriculum-start", "3", "--curriculum", "penalty"], "--curriculum-start"),
+        (["--algo-set", "flight=kmeans", "--algo-set", "flight_spread=0.5"], "flight_spread"),
+    ]:
+        r = _cli("train-scale", "--out", str(tmp_path), "--quiet", *args)
+        assert r.returncode == 2, r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and fragment in lines[0], r.stderr
+
+
+def test_ctrl_c_checkpoints_exits_130_and_the_same_command_resumes(tmp_path):
+    args = [
+        "train-scale",
+        "--algo",
+        "matd3",
+        "--num-envs",
+        "8",
+        "--steps",
+        "100000",
+        "--warmup",
+        "16",
+        "--batch-size",
+        "16",
+        "--algo-set",
+        "hidden=16",
+        "--updates-per-iter",
+        "1",
+        "--horizon",
+        "6",
+        "--eval-every",
+        "16",
+        "--eval-seeds",
+        "1000",
+        "--eval-horizon",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--quiet",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rl", *args],
+        cwd=ROOT,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    run = None
+    deadline = time.time() + 90
+    while time.time() < deadline:
+        found = list(tmp_path.glob("*/eval.csv"))
+        if found:
+            run = found[0].parent
+            break
+        time.sleep(0.2)
+    assert run is not None, "no evaluation written"
+    proc.send_signal(signal.SIGINT)
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "checkpoint" in err
+    ckpt = torch.load(run / "checkpoint.pt", weights_only=False)
+    done = ckpt["iteration"] * 8
+    assert done >= 16
+    # the same command (a shorter --steps: a free setting) continues from there
+    args[args.index("--steps") + 1] = str(done + 16)
+    r = _cli(*args)
+    assert r.returncode == 0, r.stderr
+    assert torch.load(run / "checkpoint.pt", weights_only=False)["iteration"] * 8 == done + 16
+
+
+def test_the_throughput_benchmark_runs_in_a_tiny_budget():
+    r = subprocess.run(
+        [
+            sys.executable,
+            "benchmarks/rl_throughput.py",
+            "--seconds",
+            "0.3",
+            "--batches",
+            "32",
+            "--num-envs",
+            "16",
+            "--no-own-batch",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "uavopt-v6" in out and "scale" in out and "ratio new/old" in out
+    assert "training loop (512 envs)" not in out and "training loop (16 envs)" in out
+
+
+def test_a_step_buffer_refuses_rows_of_other_fields():
+    buf = StepBuffer(32, 4, {"obs": ((2,), torch.float32)}, {"reward": ((), torch.float32)}, 6)
+    with pytest.raises(KeyError, match="row fields"):
+        buf.add({"obs": torch.zeros(4, 2)}, {})
+    with pytest.raises(RuntimeError, match="complete transition"):
+        buf.sample(2, torch.Generator())
+
+
+def test_the_help_of_train_scale_loads_no_torch():
+    probe = (
+        "import sys, runpy\n"
+        "sys.argv = ['uavopt', 'train-scale', '--help']\n"
+        "try:\n    runpy.run_module('uavopt.cli', run_name='__main__')\n"
+        "except SystemExit:\n    pass\n"
+        "print('HEAVY', 'torch' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert "--updates-per-iter" in out.stdout and out.stdout.rstrip().endswith("HEAVY False")
