@@ -61,7 +61,8 @@ def a2g_channel(sc: Scenario, uav_pos: Any, mt_pos: Any, horiz_eps: float = 0.0)
     elev = ca.atan2(dz, ca.sqrt(rho2 + horiz_eps**2)) * (180.0 / np.pi)
     plos = 1.0 / (1.0 + sc.los_a * ca.exp(-sc.los_b * (elev - sc.los_a)))
     eta_los, eta_nlos = eta_linear(sc)
-    fs = (4.0 * np.pi * sc.carrier_freq * d / SPEED_OF_LIGHT) ** sc.path_loss_exp
+    d_fs = d if sc.z_min >= sc.d_ref else ca.fmax(d, sc.d_ref)  # d ≥ z_min: no floor needed
+    fs = (4.0 * np.pi * sc.carrier_freq * d_fs / SPEED_OF_LIGHT) ** sc.path_loss_exp
     gain = 1.0 / (fs * (eta_nlos + plos * (eta_los - eta_nlos)))
     cover = ca.if_else(d <= sc.r_u2m, 1.0, 0.0)
     signal = gain * sc.p_mt
@@ -78,13 +79,15 @@ def a2g_channel(sc: Scenario, uav_pos: Any, mt_pos: Any, horiz_eps: float = 0.0)
 
 def a2a_sinr(sc: Scenario, uav_pos: Any) -> dict[str, Any]:
     """UAV-UAV distances, links (1.0/0.0) and A2A SINR ``(N, N)`` (0 diagonal)
-    (:func:`uavopt.channel.a2a_sinr`). Coincident UAVs are not handled (the planners
-    keep them d_min apart)."""
+    (:func:`uavopt.channel.a2a_sinr`). The planners keep UAVs d_min apart; the
+    model's floor d_ref of the free-space loss is written only where d_min < d_ref
+    (elsewhere it never binds on the planners' feasible set)."""
     n = uav_pos.shape[0]
     off = ca.DM(np.ones((n, n)) - np.eye(n))
     d2 = _pair_d2(uav_pos, uav_pos) + ca.DM(np.eye(n))  # unit diagonal, masked below
     d = ca.sqrt(d2)
-    fs = (4.0 * np.pi * sc.carrier_freq * d / SPEED_OF_LIGHT) ** sc.path_loss_exp
+    d_fs = d if sc.d_min >= sc.d_ref else ca.fmax(d, sc.d_ref)
+    fs = (4.0 * np.pi * sc.carrier_freq * d_fs / SPEED_OF_LIGHT) ** sc.path_loss_exp
     gain = off / fs
     links = ca.if_else(d <= sc.r_u2u, 1.0, 0.0) * off
     signal = gain * sc.p_uav

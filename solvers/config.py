@@ -26,7 +26,10 @@ class PlannerConfig:
         slack_weight: cost ρ_s per unit of δ(t) shortfall per slot in the relaxed
             program (a slot's whole C(t) is O(0.1), so 10 makes the slack a last
             resort).
-        max_iter: IPOPT iteration limit.
+        max_iter: IPOPT iteration limit, the only limit of a window solve (no
+            clock: a plan does not depend on the machine's load); a window that
+            reaches it makes the episode's status ``limit``
+            (``solvers.planner.PlanResult.status``).
         tol: IPOPT's relative convergence tolerance (``acceptable_tol`` is 100×).
         linear_solver: IPOPT's sparse linear solver; ``"mumps"`` ships with CasADi.
         separation_margin: extra metres added to d_min in the program, so that the
@@ -56,7 +59,7 @@ class PlannerConfig:
             objective plus slack penalty is kept. Both is the default: the window NLP
             is local, and the shifted start alone can stay in a poor optimum for the
             whole episode (calibrated-v1 with M = 8, seed 1: return -150 against
-            k-means' -69, +31 with both starts; RESULTS.md §10). ``("shift",)``
+            k-means' -69, +31 with both starts; docs/history.md). ``("shift",)``
             is the single-start MPC of earlier versions, about half the time.
         horiz_eps: smoothing [m] of the elevation angle right below a UAV
             (:func:`casadi_model.a2g_channel`): θ moves by < 1° at ρ = 0, z = 60 m.
@@ -163,7 +166,7 @@ class NSGA2Config:
             flies safely (the semantic penalty is a step: every decision pays it
             alike); ``"most_similar"`` keeps it, and pymoo's least violation then
             returns the member of largest δ(t), the seeded greedy hover member
-            (what every slot of paper-v1 at M = 14 returned before, issue 14 §5).
+            (what every slot of paper-v1 at M = 14 returned when δ_th was kept).
     """
 
     pop_size: int = 40

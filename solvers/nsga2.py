@@ -32,8 +32,13 @@ hovering does.
 
 Randomness: ``minimize(..., seed=s)`` makes pymoo 0.6.2 build its own
 ``np.random.default_rng(s)`` (``Algorithm.setup``) and hand it to every operator as
-``random_state``; it does not touch numpy's global RNG (checked by a test). The
-random part of the initial population is drawn here from ``default_rng(seed)``.
+``random_state``; it does not touch numpy's global RNG, and no operator falls back
+to an unseeded ``default_rng()`` (pymoo's default where none is handed; both checked
+by tests). The random part of the initial population is drawn here from
+``default_rng(seed)``; an episode seeds slot t with :func:`slot_seed` (seed, t). No
+clock enters: the budget is ``pop_size`` x ``n_gen`` evaluations, so the decisions
+do not depend on the machine's load (their last bits depend on the CPU's kernels,
+which :mod:`uavopt.kernels` pins).
 """
 
 import time

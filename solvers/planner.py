@@ -37,6 +37,11 @@ are not installed here; ``linear_solver="spral"`` also loads), an
 adaptive barrier, exact Hessians of the expanded SX graph and every constraint row
 scaled to O(1): without that scaling MUMPS' pivoting made each iteration ~15× slower.
 
+A Ctrl-C during an IPOPT solve raises :class:`KeyboardInterrupt` (CasADi would
+otherwise end the solve and go on, :func:`solvers.window_nlp.solve_window`), so no
+interrupted plan is executed; :attr:`PlanResult.status` says whether a window
+stopped at its iteration cap (``limit``) or failed (``failed``).
+
 Migration is not part of the relaxed program (it would add N²M variables per slot
 for a term that the completion step optimises exactly anyway); the completion
 chooses it.
@@ -62,7 +67,7 @@ from uavopt.rollout import run_episode, summarize
 from .config import PlannerConfig
 from .result import Reference, Status
 from .slot import solve_slot
-from .window_nlp import WindowPlan, solve_window, window_nlp
+from .window_nlp import WindowPlan, ipopt_outcome, solve_window, window_nlp
 
 __all__ = [
     "Exogenous",
@@ -197,7 +202,8 @@ class PlanResult(Reference):
         slack_used: Σ_t s(t) over the executed slots, the relaxed program's δ
             shortfall (0: δ_th planned in every slot).
         plan_time: wall time in IPOPT [s]; ``complete_time``: in the completion [s].
-        solver_status: IPOPT's return status per solve.
+        solver_status: IPOPT's return status per solve (MPC: of the plan kept at
+            each re-plan); :attr:`status` sums them up.
         iterations: IPOPT iterations per solve.
         slots: per-slot rows (slot, cost, reward, similarity, latency, energy,
             completion status).
@@ -237,6 +243,7 @@ class PlanResult(Reference):
             "slack_used": self.slack_used,
             "plan_time": self.plan_time,
             "complete_time": self.complete_time,
+            "status": str(self.status),
             "solver_status": self.solver_status,
             "iterations": self.iterations,
             "trajectory": self.trajectory,
@@ -248,8 +255,17 @@ class PlanResult(Reference):
     # the result protocol of :mod:`solvers.result`: an achieved episode, a reference
     @property
     def status(self) -> Status:
-        """``feasible``: every slot executed and evaluated by the model; the planner
-        and MPC are local NLP solves and certify nothing (see ``solver_status``)."""
+        """How the planning ended, the worst over its IPOPT solves
+        (:func:`solvers.window_nlp.ipopt_outcome` of each ``solver_status``):
+        ``failed`` where a solve failed, else ``limit`` where one stopped at its
+        iteration cap, else ``feasible``. The episode itself is executed and
+        evaluated by the model whatever the status (each slot is completed by
+        ``solve_slot``); the planner and MPC are local NLP solves and certify
+        nothing. An interrupted solve raises instead (no result)."""
+        outcomes = {ipopt_outcome(st) for st in self.solver_status}
+        for worst in (Status.FAILED, Status.LIMIT):
+            if worst in outcomes:
+                return worst
         return Status.FEASIBLE
 
     @property

@@ -7,9 +7,26 @@ offloading I(t) ∈ [0, 1] and a semantic slack s(t) ≥ 0, the shares in closed
 :func:`solve_window` solves it for one window's parameters and warm start. The
 drivers (the clairvoyant :func:`solvers.plan`, the causal :func:`solvers.mpc`, the
 completion) stay in :mod:`solvers.planner`.
+
+Interrupts: CasADi checks for Ctrl-C between IPOPT's iterations and, when the signal
+handler raises :class:`KeyboardInterrupt`, makes IPOPT return (status
+``NonIpopt_Exception_Thrown`` or ``User_Requested_Stop``) and drops the exception.
+:func:`solve_window` records what the handler raised during the solve and raises it
+again once IPOPT has returned, so that an interrupted solve never becomes a plan.
+Every other ending is labelled (:func:`ipopt_outcome`).
+
+Determinism: IPOPT's options here hold no clock (no ``max_cpu_time`` /
+``max_wall_time``: only the iteration cap ``max_iter``) and no warm start carried
+between solves, so a window's plan depends on its inputs alone, not on the machine's
+load or on which solves the process ran before (tested).
 """
 
+import os
+import signal
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -21,8 +38,70 @@ from uavopt import Scenario
 
 from . import casadi_model as cm
 from .config import PlannerConfig
+from .result import Status
 
-__all__ = ["WindowPlan", "solve_window", "window_nlp"]
+__all__ = [
+    "IPOPT_LIMITS",
+    "IPOPT_SOLVED",
+    "WindowPlan",
+    "ipopt_outcome",
+    "reraised_interrupts",
+    "solve_window",
+    "window_nlp",
+]
+
+#: IPOPT's return statuses of a solve that ended at a point it stands by (a local
+#: optimum to ``tol``, to ``acceptable_tol``, or a feasible point where asked for one)
+IPOPT_SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Feasible_Point_Found")
+#: IPOPT's return statuses of a solve stopped by a limit (the iterate is returned)
+IPOPT_LIMITS = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded",
+                "Maximum_WallTime_Exceeded")  # fmt: skip
+
+
+def ipopt_outcome(return_status: str) -> Status:
+    """What an IPOPT ``return_status`` means for the plan: ``feasible`` (one of
+    :data:`IPOPT_SOLVED`: a local solution, nothing certified), ``limit`` (one of
+    :data:`IPOPT_LIMITS`) or ``failed`` (any other: restoration failure, infeasibility
+    detected, invalid numbers, an exception, a stop requested without a Ctrl-C)."""
+    if return_status in IPOPT_SOLVED:
+        return Status.FEASIBLE
+    if return_status in IPOPT_LIMITS:
+        return Status.LIMIT
+    return Status.FAILED
+
+
+@contextmanager
+def reraised_interrupts() -> Iterator[list[BaseException]]:
+    """Record what the SIGINT handler raises inside the block (a list, filled on a
+    Ctrl-C), so that it can be raised again after a call that swallows it (CasADi's
+    IPOPT interface). The handler in place is still the one that runs (under SIG_DFL
+    the signal is sent again with it, ending the process; under SIG_IGN nothing
+    happens). Off the main thread (where no Python signal handler runs) and under a
+    handler not installed from Python the block runs as it is."""
+    raised: list[BaseException] = []
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.getsignal(signal.SIGINT)
+    if previous is None:  # off the main thread, or a handler not set from Python
+        yield raised
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        try:
+            if callable(previous):
+                previous(signum, frame)
+            elif previous == signal.SIG_DFL:
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
+                os.kill(os.getpid(), signal.SIGINT)
+        except BaseException as exc:
+            raised.append(exc)
+            raise
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield raised
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @dataclass(frozen=True)
@@ -149,9 +228,14 @@ class WindowPlan:
     objective: float  # relaxed Σ_t C(t) (slack excluded), over the weighted slots
     slot_costs: np.ndarray  # (H,) relaxed C(t) of each slot
     uav_energy: np.ndarray  # (H, N) [J] planned flight + computing energy
-    status: str
+    status: str  # IPOPT's return status
     iterations: int
     time: float
+
+    @property
+    def outcome(self) -> Status:
+        """:func:`ipopt_outcome` of :attr:`status`: ``feasible``, ``limit`` or ``failed``."""
+        return ipopt_outcome(self.status)
 
 
 def solve_window(
@@ -165,7 +249,12 @@ def solve_window(
     guess_q: np.ndarray,
     guess_i: np.ndarray,
 ) -> WindowPlan:
-    """Solve the window NLP from ``q0 (N, 3)``; guesses ``(H+1, N, 3)``, ``(H, N, M)``."""
+    """Solve the window NLP from ``q0 (N, 3)``; guesses ``(H+1, N, 3)``, ``(H, N, M)``.
+
+    Raises:
+        KeyboardInterrupt: (or what the SIGINT handler raised) on a Ctrl-C during
+            the IPOPT solve, once IPOPT has returned (within one iteration).
+    """
     h = mt_pos.shape[0]
     nlp = window_nlp(sc, h, config)
     n, m = sc.n_uav, sc.n_mt
@@ -191,7 +280,10 @@ def solve_window(
         ]
     )
     start = time.perf_counter()
-    sol = nlp.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=nlp.lbg, ubg=nlp.ubg, p=p)
+    with reraised_interrupts() as raised:
+        sol = nlp.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=nlp.lbg, ubg=nlp.ubg, p=p)
+    if raised:  # IPOPT stopped on a Ctrl-C: no plan
+        raise raised[0]
     elapsed = time.perf_counter() - start
     stats = nlp.solver.stats()
     x = np.array(sol["x"]).ravel()

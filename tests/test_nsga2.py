@@ -54,6 +54,27 @@ def test_numpy_global_rng_untouched():
     np.testing.assert_array_equal(before[1], after[1])
 
 
+def test_no_unseeded_generator_is_drawn(monkeypatch):
+    """pymoo's operators draw a fresh ``default_rng()`` (OS entropy) when they are not
+    handed the run's generator; no NSGA-II slot makes one, reachable or not,
+    feasible or not, with or without duplicate elimination."""
+    real = np.random.default_rng
+
+    def seeded_only(seed=None, *args, **kwargs):
+        assert seed is not None, "an unseeded generator was drawn"
+        return real(seed, *args, **kwargs)
+
+    monkeypatch.setattr(np.random, "default_rng", seeded_only)
+    sc = uavopt.load_scenario("calibrated-v1")
+    hard = uavopt.load_scenario("calibrated-v1", delta_th=0.95)  # above g1 = 0.92
+    for scenario in (sc, hard):
+        state = _kmeans_state(sc, 2)
+        for config in (TINY, dataclasses.replace(TINY, unreachable="most_similar"),
+                       dataclasses.replace(TINY, eliminate_duplicates=False)):  # fmt: skip
+            nsga2_slot(scenario, state, config, seed=5)
+    run_episode(sc, nsga2_policy(TINY, 3), 3, 4)
+
+
 @pytest.mark.parametrize("preset", PRESETS)
 def test_decoding_is_feasible_by_construction(preset):
     """Any genes, the bounds 0 and 1 included, on states with UAVs on the walls: no
@@ -103,7 +124,7 @@ def test_feasible_when_reachable_and_flagged_when_not():
     # the least violation is the largest δ(t): the seeded greedy hover member
     greedy = uavopt.policies.greedy(hard, state)
     np.testing.assert_array_equal(res.decision.offload, greedy.offload)
-    # issue 14 §5: by default δ_th is dropped where out of reach (the penalty is a
+    # by default δ_th is dropped where out of reach (the penalty is a
     # step) and the search returns a cheaper decision that flies safely
     cheap = nsga2_slot(hard, state, NSGA2Config(), seed=0)
     assert cheap.feasible and not cheap.reachable and cheap.front_size > 1

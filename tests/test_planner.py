@@ -1,6 +1,7 @@
 """The CasADi model equals the numpy model; the planners' completed episodes are
 feasible and no worse than k-means hover; the CLI writes and resumes results."""
 
+import dataclasses
 import json
 
 import casadi as ca
@@ -188,7 +189,7 @@ def test_planner_feasible_and_no_worse_than_kmeans(seed):
 
 
 def test_planner_never_worse_than_its_heuristics_where_delta_th_is_out_of_reach():
-    """Issue 14 §5's case (paper-v1, M = 14: δ_th out of reach in every slot): the
+    """δ_th out of reach (paper-v1, M = 14: δ_th out of reach in every slot): the
     completion takes the cheapest decision, not the most similar one, and the guard
     keeps the planner at least at every heuristic's return (it lost to k-means by
     34 % in Σ C before)."""
@@ -428,10 +429,46 @@ def test_mpc_keeps_the_start_with_the_better_window_score(monkeypatch, better):
 
 @pytest.mark.slow
 def test_mpc_with_both_starts_beats_kmeans_where_the_shifted_start_alone_lost():
-    """calibrated-v1, M = 8, seed 1 (RESULTS.md §10): single-start MPC -150, k-means
+    """calibrated-v1, M = 8, seed 1 (docs/history.md): single-start MPC -150, k-means
     -68.6, both starts +31."""
     sc = uavopt.load_scenario("calibrated-v1", n_mt=8)
     km = run_episode(sc, uavopt.policies.kmeans_hover, 1).summary
     res = mpc(sc, 1, None, PlannerConfig())
     assert res.summary["return"] > km["return"] + 50
     assert res.summary["cost"] < km["cost"]
+
+
+def test_plan_status_says_where_ipopt_stopped_at_its_cap_or_failed():
+    """A window at IPOPT's iteration cap makes the episode ``limit``, a failed one
+    ``failed`` (the episode is still executed slot by slot); solved windows leave it
+    ``feasible``. The episode row of ``solve_episode`` carries the status."""
+    from solvers.episodes import solve_episode
+    from solvers.nsga2 import NSGA2Config
+    from solvers.result import Status
+    from solvers.window_nlp import ipopt_outcome
+
+    sc = uavopt.load_scenario("calibrated-v1")
+    fast = {"completion": "greedy", "window": 4, "replan_every": 2}
+    capped = mpc(sc, 0, 4, PlannerConfig(max_iter=1, **fast))
+    assert set(capped.solver_status) == {"Maximum_Iterations_Exceeded"}
+    assert capped.status == Status.LIMIT and json.loads(capped.to_json())["status"] == "limit"
+    assert len(capped.slots) == 4  # executed all the same
+    solved = mpc(sc, 0, 4, PlannerConfig(**fast))
+    assert {ipopt_outcome(s) for s in solved.solver_status} == {Status.FEASIBLE}
+    assert solved.status == Status.FEASIBLE
+
+    failed = dataclasses.replace(solved, solver_status=["Solve_Succeeded", "Restoration_Failed"])
+    assert failed.status == Status.FAILED
+    both = dataclasses.replace(solved, solver_status=["Maximum_Iterations_Exceeded",
+                                                      "Invalid_Number_Detected"])  # fmt: skip
+    assert both.status == Status.FAILED
+    for st in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+        assert ipopt_outcome(st) == Status.FEASIBLE
+    for st in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded"):
+        assert ipopt_outcome(st) == Status.LIMIT
+    for st in ("Infeasible_Problem_Detected", "NonIpopt_Exception_Thrown", "User_Requested_Stop"):
+        assert ipopt_outcome(st) == Status.FAILED
+
+    options = {"planner": PlannerConfig(max_iter=1, **fast), "nsga2": NSGA2Config()}
+    row = solve_episode(sc, "mpc", 0, 4, options)[0]
+    assert row["status"] == "limit"

@@ -15,6 +15,10 @@ Quick start::
     state, metrics = uavopt.step(sc, state, decision, rng)
 """
 
+# first, before numpy loads: the same CPU kernels on every machine (uavopt.kernels)
+from . import kernels  # noqa: F401
+
+# isort: split
 from . import channel, cost, mobility, policies, semantic
 from .channel import Channel, channel_state
 from .scenario import (
