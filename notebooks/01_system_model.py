@@ -21,6 +21,10 @@
 # folder in the system's temporary folder), never into the repository.
 
 # %%
+# uavopt first: it pins numpy's and torch's CPU kernels before they load, so the
+# numbers equal the `uavopt` command's on any x86-64 machine (uavopt.kernels)
+import uavopt  # isort: skip
+
 import os
 import sys
 import tempfile
@@ -28,7 +32,6 @@ from pathlib import Path
 
 import numpy as np
 
-import uavopt
 from uavopt import policies
 from uavopt.io import format_table
 from uavopt.rollout import run_episode

@@ -27,7 +27,8 @@
 #    same seeds: k-means hover at z_min and at z_max (`kmeans-high`), NSGA-II, causal
 #    MPC and the clairvoyant planner (which knows the future: a reference, not a
 #    competitor), each as its gap to the certified horizon lower bound
-#    (`solvers.horizon_lower_bound`: no policy's Σ C(t) is below it on that seed).
+#    (`solvers.horizon_lower_bound`: no policy meeting the
+#    constraints the bound keeps has its Σ C(t) below it on that seed).
 # 2. **Certified per-slot gap** along the learned policy's own trajectory: at each
 #    slot, the exact slot solver's optimum and lower bound at the policy's positions
 #    and flight (`solvers.gap.slot_gaps`). The gap says how much of the policy's cost
@@ -36,6 +37,10 @@
 #    MTs and the other UAVs, and its meta-path weights β, in one slot.
 
 # %%
+# uavopt first: it pins numpy's and torch's CPU kernels before they load, so the
+# numbers equal the `uavopt` command's on any x86-64 machine (uavopt.kernels)
+import uavopt  # isort: skip
+
 import os
 import sys
 import tempfile
@@ -44,7 +49,6 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-import uavopt
 from rl.policy import load_policy
 from solvers.episodes import solve_episode
 from solvers.gap import slot_gaps

@@ -271,7 +271,55 @@ def render() -> str:
         "|---|---|",
     ]
     meanings = [f"| `uavopt {line}` | {what} |" for line, what in MEANINGS]
-    return "\n".join(head + rows + note + meanings) + "\n"
+    elsewhere = [
+        "",
+        "## Cases that need a process, a signal or a broken file",
+        "",
+        "These run in their own test files, each named here.",
+        "",
+        "| input | what uavopt does | test |",
+        "|---|---|---|",
+    ] + [f"| {what} | {answer} | `{test}` |" for what, answer, test in ELSEWHERE]
+    return "\n".join(head + rows + note + meanings + elsewhere) + "\n"
+
+
+#: inputs whose tests need a subprocess, a signal, a full disk or a file written
+#: badly beforehand: (the input, the answer, the test that checks it)
+ELSEWHERE = [
+    ("`--out` on a full disk (ENOSPC)", "one line naming the file, exit 2",
+     "tests/test_io.py::test_a_full_disk_is_one_line_naming_the_file_and_exit_2"),
+    ("a file size limit reached while writing", "one line naming the file, exit 2",
+     "tests/test_io.py::test_a_file_size_limit_in_a_real_process_is_one_line_and_exit_2"),
+    ("`uavopt sweep --backend ray --address 127.0.0.1:1`", "one line, exit 2, no retries",
+     "tests/test_interrupts.py::test_a_ray_address_where_nothing_answers_is_one_line"),
+    ("`uavopt sweep ... \\| head -1`", "stops printing, still writes its CSVs and figure",
+     "tests/test_interrupts.py::test_a_closed_pipe_still_writes_the_sweeps_files"),
+    ("an empty, truncated or mistyped `OUT/episodes/.../seed_0.json`",
+     "named in one line, moved to `.corrupt`, recomputed",
+     "tests/test_cache.py::test_a_corrupt_episode_file_is_named_moved_aside_and_recomputed"),
+    ("a corrupt sweep `jobs/*.json`", "named in one line, moved to `.corrupt`, recomputed",
+     "tests/test_cache.py::test_a_corrupt_sweep_job_is_named_moved_aside_and_recomputed"),
+    ("Ctrl-C during an MPC episode of `uavopt compare`",
+     "exit 130 within a second; only finished episodes stored",
+     "tests/test_interrupts.py::test_sigint_during_an_mpc_episode_of_compare"),
+    ("Ctrl-C during `uavopt solve --method mpc`", "exit 130 within a second",
+     "tests/test_interrupts.py::test_sigint_during_uavopt_solve_mpc"),
+    ("Ctrl-C during `uavopt sweep` (local workers)", "exit 130, the workers stopped",
+     "tests/test_interrupts.py::test_sigint_during_a_local_sweep_stops_its_workers"),
+    ("Ctrl-C during `uavopt sweep --backend ray`", "exit 130, tasks cancelled, Ray shut down",
+     "tests/test_interrupts.py::test_sigint_during_a_ray_sweep_cancels_and_shuts_down"),
+    ("Ctrl-C during `uavopt train`", "exit 130, a checkpoint that resumes",
+     "tests/test_interrupts.py::test_sigint_during_train_keeps_a_valid_checkpoint_that_resumes"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("test", [t for _, _, t in ELSEWHERE])
+def test_every_case_tested_elsewhere_names_a_test_that_exists(test):
+    import importlib
+
+    path, name = test.split("::")
+    module = importlib.import_module(path.removesuffix(".py").replace("/", "."))
+    assert callable(getattr(module, name, None)), f"{test} does not exist"
 
 
 def test_the_documented_table_is_current():
