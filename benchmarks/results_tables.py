@@ -19,7 +19,11 @@ The tables and their sources (under ``benchmarks/results/``):
 - ``fresh-seeds``: ``fresh_seeds/<scenario>_compare_<id>.csv`` (``uavopt compare`` of
   two policies on fresh seeds);
 - ``reproduce-<param>``: ``reproduce_full/reproduce.csv`` (``uavopt reproduce --full``);
-- ``grid``, ``grid-paired``: ``sweep_grid/<scenario>_sweep_<id>.csv`` (``uavopt sweep``).
+- ``grid``, ``grid-paired``: ``sweep_grid/<scenario>_sweep_<id>.csv`` (``uavopt sweep``);
+- ``scale-curve``: ``scale/<run>/eval.csv`` (``uavopt train-scale``, its paired
+  evaluations during training);
+- ``scale-test``: ``scale/test/*.csv`` (``uavopt evaluate`` / ``uavopt simulate`` of each
+  policy on seeds no training or selection saw), paired per seed against ``kmeans-high``.
 """
 
 import argparse
@@ -82,7 +86,7 @@ def _pm(mean: float, half: float, fmt: str = ".2f") -> str:
         return "-"
     if math.isnan(half):
         return f"{mean:{fmt}}"
-    return f"{mean:{fmt}} ± {half:{fmt}}"
+    return f"{mean:{fmt}} ± {half:{fmt.lstrip('+')}}"
 
 
 def _read(path: Path) -> list[dict[str, str]]:
@@ -434,6 +438,73 @@ def grid_paired_table() -> str:
     )
 
 
+def scale_curve_table() -> str:
+    """Each scale run's evaluations during training (its ``eval.csv``): transitions,
+    learner samples, wall time, and the return and Σ C beside ``kmeans-high`` on the
+    same selection seeds."""
+    lines = [
+        "| run | transitions | learner samples | wall [min] | return | Σ C | Δ return vs "
+        "`kmeans-high` ± 95 % | wins / losses |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for path in sorted((RESULTS / "scale").glob("*/eval.csv")):
+        for r in _read(path):
+            lines.append(
+                f"| `{path.parent.name}` | {int(_num(r['env_steps'])):,} | "
+                f"{int(_num(r['samples'])):,} | {_num(r['wall_s']) / 60:.1f} | "
+                f"{_num(r['return']):+.2f} | {_num(r['cost']):.2f} | "
+                f"{_pm(_num(r['d_return']), _num(r['d_return_ci95']))} | "
+                f"{int(_num(r['wins']))} / {int(_num(r['losses']))} |"
+            )
+    return "\n".join(lines)
+
+
+#: what the scale test table pairs every policy against
+SCALE_REFERENCE = "kmeans-high"
+
+
+def scale_test_table() -> str:
+    """Every policy of ``scale/test/`` on the same unseen seeds, paired per seed
+    against :data:`SCALE_REFERENCE`: means, the paired Σ C difference with its 95 %
+    half-width, seeds ahead and behind, the sign test's and the paired t-test's p."""
+    from scipy import stats
+
+    ep: dict[tuple[str, int], dict[str, str]] = {}
+    for path in sorted((RESULTS / "scale" / "test").glob("*.csv")):
+        for r in _read(path):
+            ep[r["policy"], int(r["seed"])] = r
+    policies = list(dict.fromkeys(p for p, _ in ep))
+    seeds = sorted({s for _, s in ep})
+    ref = SCALE_REFERENCE
+    lines = [
+        f"seeds {seeds[0]}-{seeds[-1]} ({len(seeds)} episodes); Δ: the policy minus "
+        f"`{ref}` on the same seed (Σ C: lower is better); p: sign test / paired t-test.",
+        "",
+        "| policy | return | Σ C | δ misses | Δ Σ C ± 95 % | ahead / behind | p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for pol in policies:
+        got = [s for s in seeds if (pol, s) in ep]
+        v = {c: np.array([_num(ep[pol, s][c]) for s in got]) for c in ("return", "cost")}
+        miss = np.array([_num(ep[pol, s]["v_semantic"]) for s in got])
+        row = (
+            f"| `{pol}` | {v['return'].mean():+.2f} | {v['cost'].mean():.2f} | {miss.mean():.1f} |"
+        )
+        both = [s for s in got if (ref, s) in ep]
+        if pol == ref or len(both) < 2:
+            lines.append(row + " - | - | - |")
+            continue
+        d = np.array([_num(ep[pol, s]["cost"]) - _num(ep[ref, s]["cost"]) for s in both])
+        ahead, behind = int((d < -1e-9).sum()), int((d > 1e-9).sum())
+        p_sign = stats.binomtest(ahead, ahead + behind).pvalue if ahead + behind else 1.0
+        p_t = stats.ttest_1samp(d, 0).pvalue
+        lines.append(
+            row + f" {_pm(d.mean(), _ci95(list(d)), '+.3f')} | {ahead} / {behind} | "
+            f"{p_sign:.2g} / {p_t:.2g} |"
+        )
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "compare": compare_table,
     "policies": policies_table,
@@ -444,6 +515,8 @@ TABLES: dict[str, Callable[[], str]] = {
     "reproduce-f_uav": reproduce_table("f_uav"),
     "grid": grid_table,
     "grid-paired": grid_paired_table,
+    "scale-curve": scale_curve_table,
+    "scale-test": scale_test_table,
 }
 
 
