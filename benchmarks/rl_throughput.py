@@ -11,7 +11,12 @@ calibrated-v1 (N = 3, M = 10). Two recipes of HAN-MATD3:
   afterstate features run k-means on every sample);
 - ``scale``: :class:`rl.scale.ScaleTrainer` under ``scratch-v1`` (``--num-envs``
   torch environments, a :class:`rl.buffer.StepBuffer`, :func:`rl.scale.td3_update`,
-  waypoint flight).
+  waypoint flight);
+- ``scale-ppo`` (``--ppo``, default on): HAN-MAPPO, :class:`rl.ppo.PPOTrainer` under
+  ``scratch-v1`` on the same environments (its defaults: rollouts of 16 slots, 5
+  epochs); its ``update`` rows are one minibatch step of :func:`rl.ppo.ppo_update`,
+  its training loop one rollout and its update phase (each of its windows lasts at
+  least one of them).
 
 Rows: ``ms/update`` and learner ``samples/s`` (batch × updates/s) of one update at
 each of ``--batches`` (and the scale recipe's own batch), on batches sampled from a
@@ -30,6 +35,7 @@ training transitions/s of each registered learner at ``--loop-envs``).
 """
 
 import argparse
+import dataclasses
 import sys
 import tempfile
 import time
@@ -46,6 +52,7 @@ import uavopt  # noqa: E402
 from rl.buffer import ReplayBuffer  # noqa: E402
 from rl.config import ALGORITHMS, get_config, train_overrides  # noqa: E402
 from rl.learner import Learner  # noqa: E402
+from rl.ppo import PPOConfig, PPOTrainer, ppo_update  # noqa: E402
 from rl.scale import ScaleConfig, ScaleTrainer  # noqa: E402
 from rl.train import (  # noqa: E402
     TrainConfig,
@@ -144,6 +151,38 @@ def scale(
     return tr, collect, loop
 
 
+def ppo(
+    out: Path, num_envs: int, device: str, batch: int
+) -> tuple[PPOTrainer, dict[str, torch.Tensor], Callable[[], float], Callable[[], float]]:
+    """HAN-MAPPO's trainer (scratch-v1, minibatch ``batch``) with one rollout
+    collected: (trainer, that rollout as a batch, one collection step, one rollout
+    and its update phase)."""
+    cfg = get_config("han-mappo", "scratch-v1", batch_size=batch)
+    scfg = ScaleConfig(num_envs=num_envs, eval_every=10**9, checkpoint_every=10**9, device=device)
+    tr = PPOTrainer(cfg, SC, 0, scfg, PPOConfig(), out)
+    tr.start(resume=False)
+    ro = tr.rollout
+
+    def collect() -> float:
+        if ro.t == ro.t_len:
+            ro.t = 0
+        tr.collect()
+        return float(tr.b)
+
+    def loop() -> float:
+        ro.t = 0
+        for _ in range(ro.t_len):
+            tr.collect()
+        tr.learn()
+        return float(tr.b * ro.t_len)
+
+    for _ in range(ro.t_len):
+        collect()
+    with torch.no_grad():
+        data = ro.batch(tr.learner.value_of(tr.cur), cfg.gamma, tr.pcfg.gae_lambda)
+    return tr, data, collect, loop
+
+
 def recipes(args: argparse.Namespace) -> None:
     batches = sorted({int(b) for b in args.batches.split(",")})
     with tempfile.TemporaryDirectory() as tmp:
@@ -168,6 +207,21 @@ def recipes(args: argparse.Namespace) -> None:
             fns[f"new {n}"] = updater(new.learner, new.buffer, n)
         if args.own_batch and own not in batches:
             fns[f"new {own}"] = updater(new.learner, new.buffer, own)
+        if args.ppo:
+            pp, data, pp_collect, pp_loop = ppo(Path(tmp) / "ppo", args.num_envs, args.device, own)
+            one = dataclasses.replace(pp.pcfg, epochs=1)
+            rows_of = data["u"].shape[0]
+
+            def ppo_step(n: int) -> Callable[[], float]:
+                def fn() -> float:
+                    idx = torch.randint(rows_of, (n,), generator=pp.learner.gen)
+                    ppo_update(pp.learner, {k: v[idx] for k, v in data.items()}, one, minibatch=n)
+                    return 1.0
+
+                return fn
+
+            for n in [*batches, *([own] if args.own_batch and own not in batches else [])]:
+                fns[f"ppo {n}"] = ppo_step(n)
         fns.update(
             {
                 "old collect": old_collect,
@@ -176,26 +230,30 @@ def recipes(args: argparse.Namespace) -> None:
                 "new loop": new_loop,
             }
         )
+        if args.ppo:
+            fns.update({"ppo collect": pp_collect, "ppo loop": pp_loop})
         for fn in fns.values():  # one untimed call each (lazy allocations)
             fn()
         rate, wall = alternate(fns, args.seconds)
     rows = []
+    names = {"old": "uavopt-v6", "new": "scale", "ppo": "scale-ppo"}
+    whos = ("old", "new", "ppo") if args.ppo else ("old", "new")
     for n in [*batches, *([] if own in batches or not args.own_batch else [own])]:
-        for who in ("old", "new"):
+        for who in whos:
             key = f"{who} {n}"
             if key not in rate:
                 continue
             ratio = rate[key] / rate[f"old {n}"] if f"old {n}" in rate else float("nan")
             rows.append(
                 {
-                    "recipe": "uavopt-v6" if who == "old" else "scale",
+                    "recipe": names[who],
                     "what": "update",
                     "batch": n,
                     "ms/update": 1e3 / rate[key],
                     "samples/s": n * rate[key],
                     "transitions/s": float("nan"),
                     "samples/transition": float("nan"),
-                    "ratio new/old": ratio if who == "new" else float("nan"),
+                    "ratio new/old": ratio if who != "old" else float("nan"),
                     "wall samples/s": n * wall[key],
                     "wall transitions/s": float("nan"),
                 }
@@ -204,23 +262,25 @@ def recipes(args: argparse.Namespace) -> None:
         "old": old.tcfg.updates_per_iter * old.cfg.batch_size / old.b,
         "new": new.scfg.updates_per_iter * loop_batch / new.b,
     }
+    batch_of = {"old": old.cfg.batch_size, "new": loop_batch}
+    if args.ppo:
+        spt["ppo"] = float(pp.pcfg.epochs)  # every transition in each epoch
+        batch_of["ppo"] = min(pp.cfg.batch_size, pp.b * pp.pcfg.rollout_len)
     for what in ("collect", "loop"):
-        for who in ("old", "new"):
+        for who in whos:
             r = rate[f"{who} {what}"]
             env = old.b if who == "old" else new.b
             rows.append(
                 {
-                    "recipe": "uavopt-v6" if who == "old" else "scale",
+                    "recipe": names[who],
                     "what": f"{'collection' if what == 'collect' else 'training loop'} "
                     f"({env} envs)",
-                    "batch": (old.cfg.batch_size if who == "old" else loop_batch)
-                    if what == "loop"
-                    else float("nan"),
+                    "batch": batch_of[who] if what == "loop" else float("nan"),
                     "ms/update": float("nan"),
                     "samples/s": r * spt[who] if what == "loop" else float("nan"),
                     "transitions/s": r,
                     "samples/transition": spt[who] if what == "loop" else float("nan"),
-                    "ratio new/old": r / rate[f"old {what}"] if who == "new" else float("nan"),
+                    "ratio new/old": r / rate[f"old {what}"] if who != "old" else float("nan"),
                     "wall samples/s": wall[f"{who} {what}"] * spt[who]
                     if what == "loop"
                     else float("nan"),
@@ -229,8 +289,8 @@ def recipes(args: argparse.Namespace) -> None:
             )
     cap = torch.backends.cpu.get_cpu_capability()
     print(
-        f"calibrated-v1 (N=3, M=10), HAN-MATD3; device {args.device}, {args.threads} torch "
-        f"thread(s), CPU kernels {cap}; best of 3 alternating windows of "
+        f"calibrated-v1 (N=3, M=10), HAN-MATD3 (scale-ppo: HAN-MAPPO); device {args.device}, "
+        f"{args.threads} torch thread(s), CPU kernels {cap}; best of 3 alternating windows of "
         f"{args.seconds / 3:.3g} s; rates per CPU second of this process (wall: per "
         "second of wall clock)"
     )
@@ -305,6 +365,12 @@ def main() -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="also the scale recipe's own batch (its preset's; default on)",
+    )
+    p.add_argument(
+        "--ppo",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also the on-policy recipe (HAN-MAPPO, rl.ppo; default on)",
     )
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)

@@ -35,6 +35,7 @@ VARIANTS = ("full", "no-het", "no-fusion")
 __all__ = [
     "ALGORITHMS",
     "DEFAULT_PRESET",
+    "ON_POLICY",
     "PRESETS",
     "AlgoConfig",
     "ConfigError",
@@ -43,6 +44,8 @@ __all__ = [
     "train_overrides",
 ]
 
+#: The on-policy update rules (:mod:`rl.ppo`; ``AlgoConfig.update``).
+ON_POLICY_UPDATES = ("mappo", "ippo")
 #: Demonstrators of the solver-taught variant (``AlgoConfig.demo``).
 DEMOS = (None, "kmeans")
 #: How the slot hybrid completes a flight (:attr:`AlgoConfig.slot_completion`).
@@ -61,7 +64,10 @@ class AlgoConfig:
         name: registry name.
         update: ``"td3"`` (twin critics, target smoothing, clipped double-Q, delayed
             actor), ``"ddpg"`` (one critic, no smoothing) or ``"sac"`` (twin critics,
-            squashed-Gaussian actor, learned temperature).
+            squashed-Gaussian actor, learned temperature); on-policy (:mod:`rl.ppo`,
+            ``uavopt train-scale`` only): ``"mappo"`` (PPO, a centralised value of
+            the global state or slot graph) or ``"ippo"`` (PPO, each agent's value
+            of its own observation).
         encoder: ``"han"`` (actors on their ego graph, critics on the slot graph) or
             ``"mlp"`` (actors on the flat observation, critics on the global state).
         han_variant: ``"full"``, ``"no-het"`` or ``"no-fusion"`` (:mod:`rl.han`).
@@ -294,7 +300,7 @@ class AlgoConfig:
 
     def __post_init__(self) -> None:
         choices = {
-            "update": ("td3", "ddpg", "sac"),
+            "update": ("td3", "ddpg", "sac", *ON_POLICY_UPDATES),
             "encoder": ("han", "mlp"),
             "han_variant": VARIANTS,
             "allocation": (None, "kkt", "equal", "slot"),
@@ -436,6 +442,20 @@ ALGORITHMS: dict[str, AlgoConfig] = {
     )
 }
 
+#: The on-policy learners (:mod:`rl.ppo`, ``uavopt train-scale`` only), apart from
+#: :data:`ALGORITHMS`, whose entries the off-policy trainers run: MAPPO and IPPO on
+#: the flat observation and global state (MLP) or on the ego graph and slot graph
+#: (HAN).
+ON_POLICY: dict[str, AlgoConfig] = {
+    c.name: c
+    for c in (
+        AlgoConfig("mappo", update="mappo", encoder="mlp"),
+        AlgoConfig("ippo", update="ippo", encoder="mlp"),
+        AlgoConfig("han-mappo", update="mappo"),
+        AlgoConfig("han-ippo", update="ippo"),
+    )
+}
+
 
 #: Hyper-parameter presets: ``{"algo": AlgoConfig fields, "train": TrainConfig
 #: fields}``, applied to every algorithm alike (measured in docs/history.md).
@@ -541,9 +561,12 @@ def get_config(name: str, preset: str = DEFAULT_PRESET, **overrides: Any) -> Alg
     Raises:
         ConfigError: an unknown name, preset or key, or a bad value.
     """
-    if name not in ALGORITHMS:
-        raise ConfigError(f"unknown algorithm {name!r}; choose one of {sorted(ALGORITHMS)}")
-    base = ALGORITHMS[name].to_dict()
+    registry = ON_POLICY if name in ON_POLICY else ALGORITHMS
+    if name not in registry:
+        raise ConfigError(
+            f"unknown algorithm {name!r}; choose one of {sorted([*ALGORITHMS, *ON_POLICY])}"
+        )
+    base = registry[name].to_dict()
     bad = sorted(set(overrides) - set(base))
     if bad:
         raise ConfigError(f"unknown config keys {bad}; known: {sorted(base)}")
@@ -554,6 +577,8 @@ def get_config(name: str, preset: str = DEFAULT_PRESET, **overrides: Any) -> Alg
     merged = {**base, **_preset(preset)["algo"], **own, "preset": preset}
     if merged["allocation"] is not None:  # no learned shares: nothing to pull
         merged["share_prior"] = 0.0
+    if merged["update"] in ON_POLICY_UPDATES:  # a value of the state reads no action
+        merged.update(afterstate=False, decision_features=False, reward_head=False)
     changed = any(k != "preset" and merged.get(k) != v for k, v in overrides.items())
     merged.update(overrides)
     if changed and "preset" not in overrides:

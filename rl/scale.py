@@ -465,6 +465,9 @@ class ScaleTrainer:
     updates once the warm-up is over.
     """
 
+    #: the learner's losses in ``train.csv`` (the last update's before an episode ends)
+    LOSS_KEYS: tuple[str, ...] = ("critic_loss", "q", "actor_loss", "alpha")
+
     def __init__(
         self,
         cfg: AlgoConfig,
@@ -495,21 +498,8 @@ class ScaleTrainer:
             horizon=self.horizon,
             layout=layout_of(sc.n_uav, sc.n_mt, cfg),
         )
-        self.learner = ScaleLearner(cfg, self.dims, self.device, self.seed)
-        self.fields = step_fields(cfg, self.dims)
-        capacity = min(cfg.buffer_size, max(scfg.steps, b) + b)
-        self.buffer = StepBuffer(
-            capacity, b, self.fields, extra_fields(self.dims), self.horizon, self.device
-        )
         self.total_iters = math.ceil(scfg.steps / b)
-        wraps = self.total_iters > self.buffer.rows
-        if wraps and scfg.checkpoint_every > self.buffer.capacity - b:
-            # the replay log takes each row once, before the ring overwrites it
-            raise ConfigError(
-                f"checkpoint_every={scfg.checkpoint_every} must be at most the replay "
-                f"capacity less one row ({self.buffer.capacity - b} transitions) when "
-                "the run is longer than the buffer"
-            )
+        self._build()
         self.ckpt = self.out / "checkpoint.pt"
         self.identity = self._identity()
         # the run's state (all of it in a checkpoint)
@@ -522,7 +512,29 @@ class ScaleTrainer:
         self.sigma = torch.zeros(b, device=self.device)
         self.episode = self._zeros()
         self.t0 = time.perf_counter()
-        self.resumed_at = (0, 0, self.t0)  # (iteration, updates, time) this process began
+        self.resumed_at = (0, 0, self.t0)  # (iteration, samples, time) this process began
+
+    def _build(self) -> None:
+        """The learner, the fields kept of each slot and the replay buffer."""
+        cfg, scfg, b = self.cfg, self.scfg, self.b
+        if cfg.update not in UPDATES:
+            raise ConfigError(
+                f"{cfg.name}: update={cfg.update!r} is on-policy; rl.ppo.PPOTrainer runs it"
+            )
+        self.learner = ScaleLearner(cfg, self.dims, self.device, self.seed)
+        self.fields = step_fields(cfg, self.dims)
+        capacity = min(cfg.buffer_size, max(scfg.steps, b) + b)
+        self.buffer = StepBuffer(
+            capacity, b, self.fields, extra_fields(self.dims), self.horizon, self.device
+        )
+        wraps = self.total_iters > self.buffer.rows
+        if wraps and scfg.checkpoint_every > self.buffer.capacity - b:
+            # the replay log takes each row once, before the ring overwrites it
+            raise ConfigError(
+                f"checkpoint_every={scfg.checkpoint_every} must be at most the replay "
+                f"capacity less one row ({self.buffer.capacity - b} transitions) when "
+                "the run is longer than the buffer"
+            )
 
     # -- identity, state, records --------------------------------------------------
 
@@ -565,6 +577,12 @@ class ScaleTrainer:
         self._draw_sigma()
 
     def _load(self) -> None:
+        s = self._read_checkpoint()
+        self.buffer.load_log(self.out / "replay", s["rows"], s["finals"])
+        self._restore(s)
+
+    def _read_checkpoint(self) -> dict[str, Any]:
+        """``checkpoint.pt``, checked to be a readable checkpoint of this run."""
         try:
             s = torch.load(self.ckpt, map_location=self.device, weights_only=False)
         except Exception as exc:  # truncated or overwritten: torch raises many kinds
@@ -579,8 +597,11 @@ class ScaleTrainer:
                 f"{self.ckpt} belongs to another run (algorithm, scenario, seed or scale "
                 "settings differ); use another --out, or --fresh to start it again"
             )
+        return s
+
+    def _restore(self, s: dict[str, Any]) -> None:
+        """The learner, environments, counters and logs of a checkpoint."""
         self.learner.load_state_dict(s["learner"])
-        self.buffer.load_log(self.out / "replay", s["rows"], s["finals"])
         self.cur = _fields_of(self.env.load_state_dict(s["env"]), self.fields)
         self.it, self.wall = s["iteration"], s["wall_s"]
         self.train_rows, self.eval_rows = s["train_rows"], s["eval_rows"]
@@ -593,12 +614,19 @@ class ScaleTrainer:
         (a checkpoint names the log rows it covers), and ``policy.pt``."""
         self.buffer.save_log(self.out / "replay")
         state = {
+            **self._state(),
+            "rows": self.buffer.added,
+            "finals": self.buffer.finals_added,
+        }
+        self._save(state)
+
+    def _state(self) -> dict[str, Any]:
+        """What every checkpoint holds besides the data (the replay log's rows)."""
+        return {
             "format": SCALE_FORMAT,
             "identity": self.identity,
             "learner": self.learner.state_dict(),
             "env": self.env.state_dict(),
-            "rows": self.buffer.added,
-            "finals": self.buffer.finals_added,
             "iteration": self.it,
             "wall_s": self.wall_s(),
             "train_rows": self.train_rows,
@@ -608,6 +636,9 @@ class ScaleTrainer:
             "sigma": self.sigma.cpu(),
             "episode": {k: v.cpu() for k, v in self.episode.items()},
         }
+
+    def _save(self, state: dict[str, Any]) -> None:
+        """``checkpoint.pt`` (atomic), ``train.csv`` and ``policy.pt``."""
         atomic_torch_save(state, self.ckpt)
         if self.train_rows:
             write_csv(self.out / "train.csv", self.train_rows)
@@ -695,6 +726,13 @@ class ScaleTrainer:
         final = _fields_of(info["final"], self.fields) if ended else None
         extra = {"action": a, "reward": r, "terminated": terminated.float()}
         self.buffer.add(self.cur, extra, final)
+        self._tally(reward, r, m)
+        self.cur = _fields_of(out, self.fields)
+        self.it += 1
+        return ended
+
+    def _tally(self, reward: torch.Tensor, r: torch.Tensor, m: Any) -> None:
+        """Add a slot's rewards and metrics to the episodes' sums."""
         ep = self.episode
         ep["return"] += reward[:, 0]
         ep["learn_return"] += r
@@ -702,9 +740,6 @@ class ScaleTrainer:
         ep["similarity"] += m.similarity
         ep["sem_ok"] += (m.violations["semantic"] == 0).to(torch.float64)
         ep["collisions"] += m.violations["collision"].to(torch.float64)
-        self.cur = _fields_of(out, self.fields)
-        self.it += 1
-        return ended
 
     def learn(self, log: bool = False) -> None:
         """``updates_per_iter`` updates on batches of the buffer (after the warm-up);
@@ -734,10 +769,7 @@ class ScaleTrainer:
             "sem_ok": float(ep["sem_ok"].mean() / n),
             "collisions": float(ep["collisions"].mean()),
             "noise": float(self.sigma.mean()),
-            **{
-                k: self.last_loss.get(k, float("nan"))
-                for k in ("critic_loss", "q", "actor_loss", "alpha")
-            },
+            **{k: self.last_loss.get(k, float("nan")) for k in self.LOSS_KEYS},
         }
         self.train_rows.append(row)
         self.episode = self._zeros()
@@ -796,7 +828,7 @@ class ScaleTrainer:
         if not self.cur:
             self.start()
         self.t0 = time.perf_counter()
-        self.resumed_at = (self.it, self.learner.updates, self.t0)
+        self.resumed_at = (self.it, self.samples(), self.t0)
         eval_every = max(1, s.eval_every // b)
         ckpt_every = max(1, s.checkpoint_every // b)
         stop_it = self.total_iters
@@ -838,11 +870,11 @@ class ScaleTrainer:
         )
 
     def _postfix(self) -> dict[str, str]:
-        it0, up0, t0 = self.resumed_at
+        it0, s0, t0 = self.resumed_at
         dt = max(time.perf_counter() - t0, 1e-9)
         post = {
             "tr/s": f"{(self.it - it0) * self.b / dt:.0f}",
-            "smp/s": f"{(self.learner.updates - up0) * self.cfg.batch_size / dt:.0f}",
+            "smp/s": f"{(self.samples() - s0) / dt:.0f}",
         }
         if self.eval_rows:
             e = self.eval_rows[-1]

@@ -5,8 +5,9 @@
 
 writes ``runs/han-matd3_scale-scratch-v1_calibrated-v1_seed0/`` and resumes from
 its checkpoint when the same command runs again (Ctrl-C checkpoints first, exit
-130). Kept apart from :mod:`rl.scale` so that the ``uavopt`` command starts
-without importing torch.
+130). ``--algo mappo``, ``ippo``, ``han-mappo``, ``han-ippo`` train on-policy
+(:mod:`rl.ppo`) with the PPO flags. Kept apart from :mod:`rl.scale` so that the
+``uavopt`` command starts without importing torch.
 """
 
 import argparse
@@ -20,6 +21,20 @@ __all__ = ["register"]
 
 #: the algorithms the scale trainer runs (end to end, no solver in the loop)
 SCALE_ALGOS = ("han-matd3", "matd3", "maddpg", "masac", "han-matd3-no-het", "han-matd3-no-fusion")
+#: the on-policy learners (rl.ppo; rl.config.ON_POLICY)
+PPO_ALGOS = ("mappo", "ippo", "han-mappo", "han-ippo")
+#: PPOConfig's flags (its field names with dashes)
+PPO_FLAGS = (
+    "rollout_len",
+    "epochs",
+    "clip",
+    "vf_clip",
+    "gae_lambda",
+    "ent_coef",
+    "max_grad_norm",
+    "anneal_lr",
+    "log_std_init",
+)
 
 
 def _cmd(args: argparse.Namespace) -> None:
@@ -28,8 +43,20 @@ def _cmd(args: argparse.Namespace) -> None:
 
     from .cli import _device, _git_commit, config_item
     from .config import ConfigError, get_config
-    from .scale_config import ScaleConfig
+    from .scale_config import OFF_POLICY_FIELDS, PPOConfig, ScaleConfig
 
+    on_policy = args.algo in PPO_ALGOS
+    # flags of the other family: one line, not a silent no-op
+    other = PPO_FLAGS if not on_policy else OFF_POLICY_FIELDS
+    given_other = [k for k in other if getattr(args, k) is not None]
+    if given_other:
+        flag = "--" + given_other[0].replace("_", "-")
+        if not on_policy:
+            fail(f"{flag} applies to --algo {', '.join(PPO_ALGOS)} only, not --algo {args.algo}")
+        fail(
+            f"{flag} does not apply to --algo {args.algo} (PPO samples its own Gaussian "
+            "policy from the first slot and updates once per rollout)"
+        )
     sc = scenario_from_args(args)
     device = _device(args.device)
     overrides: dict[str, Any] = {}
@@ -74,6 +101,14 @@ def _cmd(args: argparse.Namespace) -> None:
     except ConfigError as exc:
         key = str(exc).split(" ", 1)[0]  # "num_envs must be ..." names its flag
         fail(f"--{key.replace('_', '-')}{str(exc)[len(key) :]}")
+    pcfg = None
+    if on_policy:
+        ppo_given = {k: getattr(args, k) for k in PPO_FLAGS if getattr(args, k) is not None}
+        try:
+            pcfg = PPOConfig(**ppo_given)
+        except ConfigError as exc:
+            key = str(exc).split(" ", 1)[0]
+            fail(f"--{key.replace('_', '-')}{str(exc)[len(key) :]}")
     # the run's folder: the algorithm, preset, overrides and the collection and
     # learning settings that differ from the defaults (not steps, device, threads,
     # checkpoints or evaluation: they leave the training numbers as they are)
@@ -94,6 +129,9 @@ def _cmd(args: argparse.Namespace) -> None:
     if scfg.curriculum == "none":
         changed = {k: v for k, v in changed.items() if not k.startswith("curriculum_")}
     tag = f"scale-{args.preset}" + "".join(f"+{k}={v}" for k, v in sorted(overrides.items()))
+    if pcfg is not None:
+        ppo_default = dataclasses.asdict(PPOConfig())
+        changed.update({k: v for k, v in dataclasses.asdict(pcfg).items() if v != ppo_default[k]})
     tag += "".join(f"+{k}={v}" for k, v in sorted(changed.items()))
     scen = sc.name
     if args.set:
@@ -107,9 +145,14 @@ def _cmd(args: argparse.Namespace) -> None:
     from .scale import train_scale
 
     try:
-        res = train_scale(
-            cfg, sc, args.seed, scfg, run, resume=not args.fresh, progress=not args.quiet, meta=meta
-        )
+        if pcfg is not None:
+            from .ppo import train_ppo
+
+            res = train_ppo(
+                cfg, sc, args.seed, scfg, pcfg, run, not args.fresh, not args.quiet, meta
+            )
+        else:
+            res = train_scale(cfg, sc, args.seed, scfg, run, not args.fresh, not args.quiet, meta)
     except (ConfigError, ValueError) as exc:
         fail(str(exc))
     print(
@@ -134,9 +177,10 @@ def register(sub: Any) -> None:
     from uavopt.io import format_seeds
 
     from .config import PRESETS
-    from .scale_config import CURRICULA, ScaleConfig
+    from .scale_config import CURRICULA, PPOConfig, ScaleConfig
 
     d = dataclasses.asdict(ScaleConfig())
+    dp = dataclasses.asdict(PPOConfig())
 
     def flag(q: argparse.ArgumentParser, name: str, typ: Any, text: str) -> None:
         key = name.removeprefix("--").replace("-", "_")
@@ -150,7 +194,12 @@ def register(sub: Any) -> None:
     from uavopt.clitools import scenario_flags
 
     scenario_flags(t)
-    t.add_argument("--algo", choices=SCALE_ALGOS, default="han-matd3")
+    t.add_argument(
+        "--algo",
+        choices=SCALE_ALGOS + PPO_ALGOS,
+        default="han-matd3",
+        help="learner (default han-matd3); mappo, ippo, han-mappo, han-ippo: on-policy (PPO)",
+    )
     t.add_argument(
         "--preset",
         choices=sorted(PRESETS),
@@ -163,12 +212,13 @@ def register(sub: Any) -> None:
     t.add_argument(
         "--batch-size",
         type=int,
-        help="transitions per update (default the preset's: 2048 in scratch-v1)",
+        help="transitions per update, PPO's minibatch (default the preset's: 2048 in scratch-v1)",
     )
-    flag(t, "--updates-per-iter", int, "gradient updates per step of the B scenarios")
-    flag(t, "--warmup", int, "random-action transitions first")
-    flag(t, "--noise-min", float, "least exploration noise std (per scenario and episode)")
-    flag(t, "--noise-max", float, "largest exploration noise std")
+    off = " (off-policy learners)"
+    flag(t, "--updates-per-iter", int, "gradient updates per step of the B scenarios" + off)
+    flag(t, "--warmup", int, "random-action transitions first" + off)
+    flag(t, "--noise-min", float, "least exploration noise std (per scenario and episode)" + off)
+    flag(t, "--noise-max", float, "largest exploration noise std" + off)
     flag(t, "--reward-scale", float, "the learner's reward scale")
     t.add_argument(
         "--curriculum",
@@ -201,6 +251,26 @@ def register(sub: Any) -> None:
         action="append",
         metavar="KEY=VALUE",
         help="override any AlgoConfig field (e.g. gamma=0.99)",
+    )
+    g = t.add_argument_group("PPO (--algo mappo, ippo, han-mappo, han-ippo; rl.ppo)")
+
+    def ppo_flag(name: str, typ: Any, text: str) -> None:
+        key = name.removeprefix("--").replace("-", "_")
+        g.add_argument(name, type=typ, help=f"{text} (default {dp[key]})")
+
+    ppo_flag("--rollout-len", int, "slots per rollout of the B scenarios")
+    ppo_flag("--epochs", int, "passes over each rollout")
+    ppo_flag("--clip", float, "clip range ε of the surrogate")
+    ppo_flag("--vf-clip", float, "value clipping around its rollout value, 0 off")
+    ppo_flag("--gae-lambda", float, "λ of GAE(λ)")
+    ppo_flag("--ent-coef", float, "entropy bonus weight")
+    ppo_flag("--max-grad-norm", float, "gradient norm clip of each network")
+    ppo_flag("--log-std-init", float, "the policy's initial log std")
+    g.add_argument(
+        "--anneal-lr",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help=f"learning rates fall linearly to 0 over the run (default {dp['anneal_lr']})",
     )
     t.add_argument("--out", default="runs", help="parent folder of the run folder (default runs/)")
     t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")

@@ -7,12 +7,23 @@ from uavopt.env.actions import OFFSET_FLIGHTS
 
 from .config import AlgoConfig, ConfigError
 
-__all__ = ["CURRICULA", "FREE_FIELDS", "ScaleConfig", "heuristic_prior"]
+__all__ = [
+    "CURRICULA",
+    "FREE_FIELDS",
+    "OFF_POLICY_FIELDS",
+    "PPOConfig",
+    "ScaleConfig",
+    "heuristic_prior",
+]
 
 #: the curricula of :attr:`ScaleConfig.curriculum`
 CURRICULA = ("none", "delta_th", "penalty")
 #: ScaleConfig fields a resumed run may change (they do not change its numbers)
 FREE_FIELDS = ("steps", "device", "threads", "checkpoint_every")
+#: ScaleConfig fields of the off-policy collection, which an on-policy run
+#: (:mod:`rl.ppo`) does not read: it samples its own Gaussian policy from the first
+#: slot and updates once per rollout
+OFF_POLICY_FIELDS = ("updates_per_iter", "warmup", "noise_min", "noise_max")
 
 
 @dataclass(frozen=True)
@@ -116,6 +127,59 @@ class ScaleConfig:
         for key in ("eval_horizon", "horizon"):
             if getattr(self, key) is not None and getattr(self, key) < 1:
                 raise ConfigError(f"{key} must be >= 1, got {getattr(self, key)!r}")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """The on-policy learner's settings (:mod:`rl.ppo`, ``--algo mappo``, ``ippo``,
+    ``han-mappo``, ``han-ippo``); collection, levers and selection are a
+    :class:`ScaleConfig`'s, the networks and learning rates an
+    :class:`rl.config.AlgoConfig`'s (``batch_size`` is the minibatch).
+
+    Attributes:
+        rollout_len: slots per rollout of the B scenarios (B · rollout_len
+            transitions per update phase); a rollout that ends inside an episode
+            bootstraps from the value of its last state.
+        epochs: passes over a rollout (learner samples per transition).
+        clip: ε of the clipped surrogate, the ratio held to [1 - ε, 1 + ε].
+        vf_clip: the value's clipping around its collection-time prediction
+            (PPO2's clipped value loss); 0 turns it off.
+        gae_lambda: λ of GAE(λ) (γ is the AlgoConfig's ``gamma``).
+        ent_coef: weight of the entropy bonus (the Gaussian's, per agent).
+        max_grad_norm: each network's gradient is clipped to this global norm.
+        anneal_lr: learning rates fall linearly from the AlgoConfig's to 0 over
+            the run's update phases (then ``steps`` is part of the run: a resumed
+            run keeps it).
+        norm_adv: advantages normalised to zero mean, unit variance per minibatch.
+        log_std_init: the policy's log standard deviation at the start (a learned
+            parameter per agent and action entry, independent of the state).
+    """
+
+    rollout_len: int = 16
+    epochs: int = 5
+    clip: float = 0.2
+    vf_clip: float = 0.0
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    anneal_lr: bool = True
+    norm_adv: bool = True
+    log_std_init: float = -1.5
+
+    def __post_init__(self) -> None:
+        for key in ("rollout_len", "epochs"):
+            if getattr(self, key) < 1:
+                raise ConfigError(f"{key} must be >= 1, got {getattr(self, key)!r}")
+        for key in ("clip", "max_grad_norm"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f"{key} must be > 0, got {getattr(self, key)!r}")
+        for key in ("vf_clip", "ent_coef"):
+            if not getattr(self, key) >= 0:
+                raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
+        if not 0 <= self.gae_lambda <= 1:
+            raise ConfigError(f"gae_lambda must lie in [0, 1], got {self.gae_lambda!r}")
+        if not -5.0 <= self.log_std_init <= 1.0:
+            raise ConfigError(f"log_std_init must lie in [-5, 1], got {self.log_std_init!r}")
 
 
 def heuristic_prior(cfg: AlgoConfig) -> bool:
