@@ -95,6 +95,12 @@ class AlgoConfig:
         target_noise, noise_clip: TD3 target smoothing: N(0, target_noise) clipped to
             ±noise_clip on the continuous action entries.
         explore_noise: std of the Gaussian exploration noise on continuous entries.
+        discrete_noise: scale of the behaviour policy's noise on the discrete entries
+            (TD3/DDPG ``"explore"`` mode): the logistic noise on each offloading score
+            and the gumbel noise on the migration logits are multiplied by it (1: the
+            full draw, the default; 0: the deterministic choice, exploration on the
+            continuous entries only). The relaxed ``"train"``/``"target"`` paths keep
+            the full noise.
         gumbel_tau: gumbel-softmax temperature of offloading and migration.
         init_alpha: SAC's initial temperature α; learn_alpha: learn it (target
             entropy -action_dim per agent).
@@ -261,6 +267,7 @@ class AlgoConfig:
     target_noise: float = 0.2
     noise_clip: float = 0.5
     explore_noise: float = 0.1
+    discrete_noise: float = 1.0
     gumbel_tau: float = 1.0
     init_alpha: float = 0.05
     learn_alpha: bool = True
@@ -321,6 +328,7 @@ class AlgoConfig:
             if not 0 < getattr(self, key) <= 1:
                 raise ConfigError(f"{key} must lie in (0, 1], got {getattr(self, key)!r}")
         non_negative = ("target_noise", "noise_clip", "explore_noise", "keep_bias")
+        non_negative += ("discrete_noise",)
         non_negative += ("demo_steps", "bc_weight", "bc_decay", "bc_pretrain", "shaping")
         non_negative += ("flight_prior", "offload_prior", "share_prior")
         for key in non_negative:

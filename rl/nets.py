@@ -582,7 +582,10 @@ def squash(
         z = u[..., sl_off]
         if mode != "exec":
             # logistic noise log v - log(1 - v) = logit(v)
-            z = _div(z + torch.logit(_uniform(z, gen)), cfg.gumbel_tau)
+            noise = torch.logit(_uniform(z, gen))
+            if mode == "explore" and cfg.discrete_noise != 1.0:
+                noise = noise.mul_(cfg.discrete_noise)
+            z = _div(z + noise, cfg.gumbel_tau)
         off = 2 * torch.sigmoid(z) - 1
     logits = u[..., sl_mig].unflatten(-1, (m, n))
     if cfg.keep_bias:
@@ -597,7 +600,10 @@ def squash(
         )
     else:
         # gumbel noise -log(-log u)
-        noisy = logits - _uniform(logits, gen).log_().neg_().log_()
+        gumbel = _uniform(logits, gen).log_().neg_().log_().neg_()
+        if mode == "explore" and cfg.discrete_noise != 1.0:
+            gumbel = gumbel.mul_(cfg.discrete_noise)
+        noisy = logits + gumbel
         if mode == "explore":
             p = F.one_hot(noisy.argmax(-1), n).to(logits.dtype)
         elif inplace:

@@ -454,6 +454,32 @@ def _plot(
     plt.close(fig)
 
 
+def _defaults(cls: type) -> dict[str, Any]:
+    return {
+        f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING
+    }
+
+
+def _with_new_defaults(stored: dict[str, Any], current: dict[str, Any]) -> dict[str, Any]:
+    """``stored`` (a checkpoint's identity) with the config fields it predates filled
+    in where the current run leaves them at their defaults: a field added later, at a
+    default that keeps the old behaviour, leaves older runs resumable."""
+    out = dict(stored)
+    for part, cls in (("algo", AlgoConfig), ("scale", ScaleConfig)):
+        if not isinstance(stored.get(part), dict) or part not in current:
+            continue
+        defaults, have = _defaults(cls), dict(stored[part])
+        for key, value in current[part].items():
+            if (
+                key not in have
+                and key in defaults
+                and json.loads(json.dumps(defaults[key])) == value
+            ):
+                have[key] = value
+        out[part] = have
+    return out
+
+
 class ScaleTrainer:
     """One scale run: B torch environments, a :class:`rl.buffer.StepBuffer`, a
     :class:`ScaleLearner`, evaluations paired against the reference, and the run
@@ -592,7 +618,7 @@ class ScaleTrainer:
             ) from None
         if not isinstance(s, dict) or s.get("format") != SCALE_FORMAT:
             raise ValueError(f"{self.ckpt} is not a {SCALE_FORMAT} file (use another --out)")
-        if s["identity"] != self.identity:
+        if _with_new_defaults(s["identity"], self.identity) != self.identity:
             raise ValueError(
                 f"{self.ckpt} belongs to another run (algorithm, scenario, seed or scale "
                 "settings differ); use another --out, or --fresh to start it again"

@@ -28,6 +28,10 @@ TINY: dict[str, list[str]] = {
     "grid_table.py": [GRID_CSV, "--policy", "han-matd3-randomized-v2", "--against", "kmeans"],
     "results_tables.py": ["--check"],
     "rl_throughput.py": ["--seconds", "1", "--algos", "matd3"],
+    "policy_anatomy.py": (
+        "--policies kmeans-high,kmeans,han-matd3-calibrated-v2 --horizon 3 --seeds 0 "
+        "--swap flight,offload"
+    ).split(),
 }
 #: run by the pipeline test below (they need a trained run)
 PIPELINE = {"rl_table.sh", "rl_curves.py", "ship_policy.py"}

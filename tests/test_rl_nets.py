@@ -377,6 +377,13 @@ def test_update_equals_its_straightforward_form(name):
     fast, ref = Learner(cfg, dims, seed=7), Learner(cfg, dims, seed=7)
     ref.actor_opt = torch.optim.Adam(ref.actor.parameters(), lr=cfg.actor_lr)
     ref.critic_opt = torch.optim.Adam(ref.critic.parameters(), lr=cfg.critic_lr)
+    # Adam's step on an entry whose gradient is ~0 is ±lr by the gradient's sign, so a
+    # last-bit difference between the two forms (kernels differ by CPU) flips it; an
+    # eps above such gradients makes the step continuous in them, and still lr-sized
+    # where the gradient is not negligible
+    for opt in (fast.actor_opt, fast.critic_opt, ref.actor_opt, ref.critic_opt):
+        for group in opt.param_groups:
+            group["eps"] = 1e-6
     for step in range(4):
         b = random_batch(cfg, 32, step)
         out, want = fast.update(b), _reference_update(ref, b)

@@ -562,3 +562,40 @@ def test_the_help_of_train_scale_loads_no_torch():
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert "--updates-per-iter" in out.stdout and out.stdout.rstrip().endswith("HEAVY False")
+
+
+def test_a_checkpoint_written_before_a_new_config_field_still_resumes(tmp_path):
+    """A field added later at a default that keeps the old behaviour (here
+    ``discrete_noise``) leaves an older run's checkpoint resumable; set away from its
+    default, the run is another one."""
+    cfg = tiny()
+    s = dataclasses.replace(SMALL, checkpoint_every=16)
+    part = ScaleTrainer(cfg, SC, 1, s, tmp_path / "cut")
+    part.start(resume=True)
+    part.run(progress=False, stop_after=56)
+    ckpt = torch.load(part.ckpt, weights_only=False)
+    del ckpt["identity"]["algo"]["discrete_noise"]  # as written before the field existed
+    torch.save(ckpt, part.ckpt)
+    res = train_scale(cfg, SC, 1, s, tmp_path / "cut", progress=False)
+    assert res.env_steps == s.steps
+    with pytest.raises(ValueError, match="belongs to another run"):
+        train_scale(tiny(discrete_noise=0.5), SC, 1, s, tmp_path / "cut", progress=False)
+
+
+def test_discrete_noise_scales_only_the_behaviour_policys_discrete_draws():
+    """``discrete_noise = 0``: the explored offloading and migration are the executed
+    ones (only the continuous entries get noise); 1 draws them; the relaxed training
+    path is the same whatever the scale."""
+    cfg0, cfg1 = tiny(discrete_noise=0.0), tiny()
+    dims = dims_of(SC, cfg1)
+    n, m = dims.n_uav, dims.n_mt
+    pre = torch.randn(64, n, dims.act_dim, generator=torch.Generator().manual_seed(0))
+    disc = slice(3, 3 + m + m * n)
+
+    def act(cfg, mode):
+        return squash(cfg, dims, pre.clone(), mode, torch.Generator().manual_seed(1))[0]
+
+    exe = act(cfg1, "exec")
+    assert torch.equal(torch.sign(act(cfg0, "explore")[..., disc]), torch.sign(exe[..., disc]))
+    assert not torch.equal(torch.sign(act(cfg1, "explore")[..., disc]), torch.sign(exe[..., disc]))
+    assert torch.equal(act(cfg0, "train"), act(cfg1, "train"))
