@@ -487,8 +487,13 @@ def scale_test_table() -> str:
         got = [s for s in seeds if (pol, s) in ep]
         v = {c: np.array([_num(ep[pol, s][c]) for s in got]) for c in ("return", "cost")}
         miss = np.array([_num(ep[pol, s]["v_semantic"]) for s in got])
+        # a run's selected policy is named <run>_best, its last one <run>
+        if pol.endswith("_best"):
+            label = f"`{pol.removesuffix('_best')}` (selected)"
+        else:
+            label = f"`{pol}` (last)" if "_seed" in pol else f"`{pol}`"
         row = (
-            f"| `{pol}` | {v['return'].mean():+.2f} | {v['cost'].mean():.2f} | {miss.mean():.1f} |"
+            f"| {label} | {v['return'].mean():+.2f} | {v['cost'].mean():.2f} | {miss.mean():.1f} |"
         )
         both = [s for s in got if (ref, s) in ep]
         if pol == ref or len(both) < 2:
