@@ -101,6 +101,10 @@ class AlgoConfig:
             full draw, the default; 0: the deterministic choice, exploration on the
             continuous entries only). The relaxed ``"train"``/``"target"`` paths keep
             the full noise.
+        preact_penalty: weight of ``mean_batch Σ pre²`` in the TD3/DDPG actor loss of
+            the scale trainer (:mod:`rl.scale`), ``pre`` the actor's pre-activations
+            before tanh / the offloading sigmoid / the migration softmax: a pull away
+            from saturation, where the actor's gradient vanishes (0: off, the default).
         gumbel_tau: gumbel-softmax temperature of offloading and migration.
         init_alpha: SAC's initial temperature α; learn_alpha: learn it (target
             entropy -action_dim per agent).
@@ -268,6 +272,7 @@ class AlgoConfig:
     noise_clip: float = 0.5
     explore_noise: float = 0.1
     discrete_noise: float = 1.0
+    preact_penalty: float = 0.0
     gumbel_tau: float = 1.0
     init_alpha: float = 0.05
     learn_alpha: bool = True
@@ -328,7 +333,7 @@ class AlgoConfig:
             if not 0 < getattr(self, key) <= 1:
                 raise ConfigError(f"{key} must lie in (0, 1], got {getattr(self, key)!r}")
         non_negative = ("target_noise", "noise_clip", "explore_noise", "keep_bias")
-        non_negative += ("discrete_noise",)
+        non_negative += ("discrete_noise", "preact_penalty")
         non_negative += ("demo_steps", "bc_weight", "bc_decay", "bc_pretrain", "shaping")
         non_negative += ("flight_prior", "offload_prior", "share_prior")
         for key in non_negative:

@@ -267,6 +267,19 @@ def _bootstrap(lr: ScaleLearner, b: dict[str, torch.Tensor], q2: torch.Tensor) -
     return b["reward"] + lr.cfg.gamma * (1.0 - b["terminated"]) * q2
 
 
+def _preact_penalty(
+    cfg: AlgoConfig, pre: torch.Tensor, out: dict[str, torch.Tensor]
+) -> torch.Tensor | float:
+    """``preact_penalty`` × the batch mean of Σ pre² over agents and action entries
+    (the deterministic actor's pre-activations ``pre (B, N, act_dim)``), logged as
+    ``preact``; 0 when the weight is 0 (nothing computed)."""
+    if cfg.preact_penalty <= 0:
+        return 0.0
+    sq = pre.pow(2).flatten(1).sum(-1).mean()
+    out["preact"] = sq.detach()
+    return cfg.preact_penalty * sq
+
+
 def td3_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """TD3 (twin critics, target policy smoothing, delayed actor and targets).
 
@@ -285,9 +298,11 @@ def td3_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.
     out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
     actor_loss = None
     if lr.updates % cfg.policy_delay == 0:
-        a, _ = squash(cfg, dims, actor_forward(lr.actor, b["obs"]), "train", gen)
+        pre = actor_forward(lr.actor, b["obs"])
+        a, _ = squash(cfg, dims, pre, "train", gen)
         actor_loss = -critic.value(x.detach(), a, members=1)[..., 0].mean()
         out["actor_loss"] = actor_loss.detach()
+        actor_loss = actor_loss + _preact_penalty(cfg, pre, out)
     lr._step(critic_loss, actor_loss)
     if actor_loss is not None:
         lr.polyak()
@@ -308,9 +323,11 @@ def ddpg_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch
     out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
     actor_loss = None
     if lr.updates % cfg.policy_delay == 0:
-        a, _ = squash(cfg, dims, actor_forward(lr.actor, b["obs"]), "train", gen)
+        pre = actor_forward(lr.actor, b["obs"])
+        a, _ = squash(cfg, dims, pre, "train", gen)
         actor_loss = -critic.value(x.detach(), a)[..., 0].mean()
         out["actor_loss"] = actor_loss.detach()
+        actor_loss = actor_loss + _preact_penalty(cfg, pre, out)
     lr._step(critic_loss, actor_loss)
     if actor_loss is not None:
         lr.polyak()

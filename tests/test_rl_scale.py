@@ -599,3 +599,26 @@ def test_discrete_noise_scales_only_the_behaviour_policys_discrete_draws():
     assert torch.equal(torch.sign(act(cfg0, "explore")[..., disc]), torch.sign(exe[..., disc]))
     assert not torch.equal(torch.sign(act(cfg1, "explore")[..., disc]), torch.sign(exe[..., disc]))
     assert torch.equal(act(cfg0, "train"), act(cfg1, "train"))
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "maddpg"])
+def test_the_preactivation_penalty_pulls_the_actor_out_of_saturation(name, tmp_path):
+    """``preact_penalty`` adds its term to the TD3/DDPG actor loss (logged as
+    ``preact``): with a large weight the actor's Σ pre² falls on a fixed batch; at
+    0 nothing is added and nothing logged."""
+    batch, pre = None, {}
+    for w in (0.0, 1.0):
+        cfg = tiny(name, batch_size=64, policy_delay=1, preact_penalty=w)
+        tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path / str(w))
+        tr.start(resume=False)
+        if batch is None:
+            for _ in range(6):
+                tr.collect()
+            batch = tr.buffer.sample(64, torch.Generator().manual_seed(2))
+        with torch.no_grad():
+            before = actor_forward(tr.learner.actor, batch["obs"]).pow(2).sum()
+        outs = [tr.learner.update(batch) for _ in range(30)]
+        with torch.no_grad():
+            pre[w] = float(actor_forward(tr.learner.actor, batch["obs"]).pow(2).sum() / before)
+        assert ("preact" in outs[-1]) == (w > 0)
+    assert pre[1.0] < 0.8 * min(1.0, pre[0.0]), pre
