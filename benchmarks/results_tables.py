@@ -439,7 +439,8 @@ def grid_paired_table() -> str:
 
 
 def scale_curve_table() -> str:
-    """Each scale run's evaluations during training (its ``eval.csv``): transitions,
+    """Each scale run's evaluations during training (its ``eval.csv``, every second
+    one and the last): transitions,
     learner samples, wall time, and the return and Σ C beside ``kmeans-high`` on the
     same selection seeds."""
     lines = [
@@ -448,7 +449,9 @@ def scale_curve_table() -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for path in sorted((RESULTS / "scale").glob("*/eval.csv")):
-        for r in _read(path):
+        evals = _read(path)
+        # every second evaluation (100 000 transitions apart by default) and the last
+        for r in [r for i, r in enumerate(evals) if i % 2 == 1 or i == len(evals) - 1]:
             lines.append(
                 f"| `{path.parent.name}` | {int(_num(r['env_steps'])):,} | "
                 f"{int(_num(r['samples'])):,} | {_num(r['wall_s']) / 60:.1f} | "
