@@ -207,6 +207,7 @@ def policies_table() -> str:
         "learner",
         "preset",
         "trained on",
+        "heuristic prior",
         "test seeds 0-4: return / Σ C",
         "in `uavopt compare`",
     ]
@@ -232,6 +233,7 @@ def policies_table() -> str:
             ALGO_LABELS.get(algo, algo),
             f"`{rec.get('preset', '?')}`",
             trained,
+            {True: "yes", False: "no"}.get(rec.get("heuristic_prior"), "?"),
             score,
             "yes" if name in LEARNED else "`--methods`",
         ]

@@ -61,6 +61,8 @@ def main() -> None:
         pol.cfg = dataclasses.replace(pol.cfg, preset=args.as_preset)
     with open(run / "test.csv") as f:
         episodes = list(csv.DictReader(f))
+    from rl.scale_config import heuristic_prior
+
     keys = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violations")
     seeds = [int(e["seed"]) for e in episodes]
     record = {
@@ -69,6 +71,7 @@ def main() -> None:
         "algo": pol.cfg.name,
         "preset": pol.cfg.preset,
         "config": pol.cfg.to_dict(),
+        "heuristic_prior": heuristic_prior(pol.cfg),
         "trained": pol.meta,
         "note": args.note,
         "learning_curve": f"{args.name}.curve.csv (the run's eval.csv), {args.name}.curve.png",

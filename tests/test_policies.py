@@ -167,3 +167,20 @@ def test_cost_terms_split_an_episodes_cost_by_its_slots(policy):
     assert terms["latency"] == pytest.approx(a * sum(r["latency_total"] for r in ep.slots))
     assert terms["energy"] == pytest.approx(b * sum(r["energy_total"] for r in ep.slots))
     assert terms["similarity"] == pytest.approx(-c * sum(r["similarity"] for r in ep.slots))
+
+
+def test_every_shipped_record_states_its_heuristic_prior():
+    """``heuristic_prior`` in each shipped record is what its policy's own config says
+    (:func:`rl.scale_config.heuristic_prior`)."""
+    import json
+    from pathlib import Path
+
+    from rl.policy import load_policy
+    from rl.scale_config import heuristic_prior
+
+    records = sorted((Path(__file__).resolve().parents[1] / "rl" / "policies").glob("*.json"))
+    assert records
+    for path in records:
+        rec = json.loads(path.read_text())
+        assert isinstance(rec.get("heuristic_prior"), bool), path.name
+        assert rec["heuristic_prior"] == heuristic_prior(load_policy(path.stem).cfg), path.name
