@@ -21,7 +21,13 @@ from uavopt.io import note_saved
 from .config import AlgoConfig, TrainConfig
 from .policy import atomic_torch_save
 
-__all__ = ["CHECKPOINT_FORMAT", "load_checkpoint", "run_identity", "save_checkpoint"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "load_checkpoint",
+    "run_identity",
+    "save_checkpoint",
+    "with_added_fields",
+]
 
 CHECKPOINT_FORMAT = "uavopt-rl-checkpoint-v1"
 #: TrainConfig fields a resumed run may change (they do not change its numbers)
@@ -55,6 +61,34 @@ def save_checkpoint(
     note_saved("checkpoint", path, f"a checkpoint at {transitions} transitions")
 
 
+def with_added_fields(
+    stored: dict[str, Any], current: dict[str, Any], parts: dict[str, type]
+) -> dict[str, Any]:
+    """``stored`` (a checkpoint's identity) with the config fields it predates filled
+    in from ``current`` where the current run leaves them at their dataclass default:
+    a field added later, at a default that keeps the old behaviour, leaves older runs
+    resumable. ``parts`` maps an identity entry (``"algo"``) to its dataclass."""
+    out = dict(stored)
+    for part, cls in parts.items():
+        have, now = stored.get(part), current.get(part)
+        if not isinstance(have, dict) or not isinstance(now, dict):
+            continue
+        defaults = {
+            f.name: f.default
+            for f in dataclasses.fields(cls)
+            if f.default is not dataclasses.MISSING
+        }
+        added = {
+            k: v
+            for k, v in now.items()
+            if k not in have
+            and k in defaults
+            and (v == defaults[k] or v == json.loads(json.dumps(defaults[k])))
+        }
+        out[part] = {**added, **have}
+    return out
+
+
 def load_checkpoint(path: Path, identity: dict[str, Any], device: Any) -> dict[str, Any]:
     """The checkpoint at ``path``, checked against ``identity``.
 
@@ -71,11 +105,7 @@ def load_checkpoint(path: Path, identity: dict[str, Any], device: Any) -> dict[s
         ) from None
     if not isinstance(s, dict) or s.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} file")
-    stored = s["identity"]
-    defaults = {f.name: f.default for f in dataclasses.fields(AlgoConfig)}
-    added = {k: defaults[k] for k in identity["algo"] if k not in stored["algo"]}
-    stored = {**stored, "algo": {**added, **stored["algo"]}}
-    if stored != identity:
+    if with_added_fields(s["identity"], identity, {"algo": AlgoConfig}) != identity:
         raise ValueError(
             f"{path} belongs to another run (algorithm, scenario, seed or training "
             "settings differ); use another --out or delete it"

@@ -61,6 +61,7 @@ from uavopt.env import BatchedEnv
 from uavopt.io import atomic_write_text, note_saved, write_csv
 
 from .buffer import StepBuffer
+from .checkpoint import with_added_fields
 from .config import AlgoConfig, ConfigError
 from .learner import Learner
 from .nets import GRAPH_FIELDS, Dims, layout_of, squash, warmup_actions
@@ -280,6 +281,23 @@ def _preact_penalty(
     return cfg.preact_penalty * sq
 
 
+def _deterministic_actor_loss(
+    lr: ScaleLearner,
+    b: dict[str, torch.Tensor],
+    x: torch.Tensor,
+    out: dict[str, torch.Tensor],
+    members: int | None,
+) -> torch.Tensor:
+    """TD3's and DDPG's actor loss: ``-Q(s, π(o))`` through the relaxed actions on the
+    critic's embedding ``x`` (detached; ``members = 1``: TD3 reads Q_1 alone), logged
+    as ``actor_loss``, plus :func:`_preact_penalty`."""
+    pre = actor_forward(lr.actor, b["obs"])
+    a, _ = squash(lr.cfg, lr.dims, pre, "train", lr.gen)
+    loss = -lr.critic.value(x.detach(), a, members=members)[..., 0].mean()
+    out["actor_loss"] = loss.detach()
+    return loss + _preact_penalty(lr.cfg, pre, out)
+
+
 def td3_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """TD3 (twin critics, target policy smoothing, delayed actor and targets).
 
@@ -298,11 +316,7 @@ def td3_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.
     out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
     actor_loss = None
     if lr.updates % cfg.policy_delay == 0:
-        pre = actor_forward(lr.actor, b["obs"])
-        a, _ = squash(cfg, dims, pre, "train", gen)
-        actor_loss = -critic.value(x.detach(), a, members=1)[..., 0].mean()
-        out["actor_loss"] = actor_loss.detach()
-        actor_loss = actor_loss + _preact_penalty(cfg, pre, out)
+        actor_loss = _deterministic_actor_loss(lr, b, x, out, members=1)
     lr._step(critic_loss, actor_loss)
     if actor_loss is not None:
         lr.polyak()
@@ -323,11 +337,7 @@ def ddpg_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch
     out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
     actor_loss = None
     if lr.updates % cfg.policy_delay == 0:
-        pre = actor_forward(lr.actor, b["obs"])
-        a, _ = squash(cfg, dims, pre, "train", gen)
-        actor_loss = -critic.value(x.detach(), a)[..., 0].mean()
-        out["actor_loss"] = actor_loss.detach()
-        actor_loss = actor_loss + _preact_penalty(cfg, pre, out)
+        actor_loss = _deterministic_actor_loss(lr, b, x, out, members=None)
     lr._step(critic_loss, actor_loss)
     if actor_loss is not None:
         lr.polyak()
@@ -471,32 +481,6 @@ def _plot(
     plt.close(fig)
 
 
-def _defaults(cls: type) -> dict[str, Any]:
-    return {
-        f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING
-    }
-
-
-def _with_new_defaults(stored: dict[str, Any], current: dict[str, Any]) -> dict[str, Any]:
-    """``stored`` (a checkpoint's identity) with the config fields it predates filled
-    in where the current run leaves them at their defaults: a field added later, at a
-    default that keeps the old behaviour, leaves older runs resumable."""
-    out = dict(stored)
-    for part, cls in (("algo", AlgoConfig), ("scale", ScaleConfig)):
-        if not isinstance(stored.get(part), dict) or part not in current:
-            continue
-        defaults, have = _defaults(cls), dict(stored[part])
-        for key, value in current[part].items():
-            if (
-                key not in have
-                and key in defaults
-                and json.loads(json.dumps(defaults[key])) == value
-            ):
-                have[key] = value
-        out[part] = have
-    return out
-
-
 class ScaleTrainer:
     """One scale run: B torch environments, a :class:`rl.buffer.StepBuffer`, a
     :class:`ScaleLearner`, evaluations paired against the reference, and the run
@@ -635,7 +619,8 @@ class ScaleTrainer:
             ) from None
         if not isinstance(s, dict) or s.get("format") != SCALE_FORMAT:
             raise ValueError(f"{self.ckpt} is not a {SCALE_FORMAT} file (use another --out)")
-        if _with_new_defaults(s["identity"], self.identity) != self.identity:
+        parts = {"algo": AlgoConfig, "scale": ScaleConfig}
+        if with_added_fields(s["identity"], self.identity, parts) != self.identity:
             raise ValueError(
                 f"{self.ckpt} belongs to another run (algorithm, scenario, seed or scale "
                 "settings differ); use another --out, or --fresh to start it again"

@@ -1,6 +1,9 @@
 """Shared pieces of the learner tests (tests/test_rl_*.py): the scenario, the
 registered names, tiny network sizes and random inputs."""
 
+import csv
+from pathlib import Path
+
 import numpy as np
 import torch
 
@@ -63,3 +66,18 @@ def random_batch(cfg: AlgoConfig, n: int, seed: int) -> dict[str, torch.Tensor]:
         b["demo"] = (torch.rand((n,), generator=g) < 0.5).float()
         b["expert"] = torch.rand((n, SC.n_uav, dims.act_dim), generator=g) * 2 - 1
     return b
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    """A run's CSV (``train.csv``, ``eval.csv``) without its wall-time column, for
+    comparing two runs' numbers."""
+    with open(path) as f:
+        out = list(csv.DictReader(f))
+    for r in out:
+        r.pop("wall_s")
+    return out
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    """The actor's weights of a saved policy or checkpoint."""
+    return torch.load(path, weights_only=True)["actor"]

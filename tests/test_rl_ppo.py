@@ -33,7 +33,7 @@ from rl.ppo import (
 )
 from rl.scale import ScaleConfig, heuristic_prior
 from rl.train import dims_of
-from tests.rl_common import TINY, inputs
+from tests.rl_common import TINY, inputs, rows, weights
 
 ROOT = Path(__file__).resolve().parents[1]
 SC = uavopt.load_scenario("calibrated-v1")
@@ -53,17 +53,6 @@ PPO = PPOConfig(rollout_len=4, epochs=2)
 
 def tiny(name: str = "han-mappo", **kw) -> object:
     return get_config(name, "scratch-v1", **{**TINY, "batch_size": 12, **kw})
-
-
-def rows(path: Path) -> list[dict[str, str]]:
-    out = list(csv.DictReader(open(path)))
-    for r in out:
-        r.pop("wall_s")
-    return out
-
-
-def weights(path: Path) -> dict[str, torch.Tensor]:
-    return torch.load(path, weights_only=True)["actor"]
 
 
 # -- a run end to end, seeding, resumption ------------------------------------------

@@ -33,7 +33,7 @@ from rl.scale import (
     train_scale,
 )
 from rl.train import dims_of
-from tests.rl_common import TINY
+from tests.rl_common import TINY, rows, weights
 from uavopt.rollout import run_episode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,17 +55,6 @@ SMALL = ScaleConfig(
 
 def tiny(name: str = "han-matd3", **kw) -> object:
     return get_config(name, "scratch-v1", **{**TINY, **kw})
-
-
-def rows(path: Path) -> list[dict[str, str]]:
-    out = list(csv.DictReader(open(path)))
-    for r in out:
-        r.pop("wall_s")
-    return out
-
-
-def weights(path: Path) -> dict[str, torch.Tensor]:
-    return torch.load(path, weights_only=True)["actor"]
 
 
 # -- a run end to end, seeding, resumption ------------------------------------------

@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from .cache import cached_episodes  # re-exported: the subcommands' episode cache
 from .io import (
     format_table,
     parse_seeds,
@@ -232,24 +233,6 @@ def plot_paths(
         save_figure(fig, path, dpi=120)
     finally:
         plt.close(fig)
-
-
-def cached_episodes(
-    ep_dir: Path,
-    seeds: list[int],
-    horizon: int,
-    run: Callable[[int, Callable[[int], None]], dict[str, Any]],
-    desc: str,
-    quiet: bool = False,
-    reuse: Callable[[int], bool] = lambda seed: True,
-    **checks: Any,
-) -> list[dict[str, Any]]:
-    """One row per seed, stored rows reused and new ones stored when finished:
-    :func:`uavopt.cache.cached_episodes` (``checks``: its ``numbers`` and
-    ``companions``)."""
-    from .cache import cached_episodes as cached
-
-    return cached(ep_dir, seeds, horizon, run, desc, quiet, reuse, **checks)
 
 
 def run_name(tag: str, *identity: Any) -> str:
