@@ -84,7 +84,13 @@ from uavopt.cost import (  # noqa: E402
 from uavopt.env.actions import slice_actions  # noqa: E402
 from uavopt.io import format_table, write_csv  # noqa: E402
 from uavopt.mobility import clip_to_box, fly  # noqa: E402
-from uavopt.policies import POLICIES, equal_shares, fly_towards  # noqa: E402
+from uavopt.policies import (  # noqa: E402
+    POLICIES,
+    equal_shares,
+    fly_towards,
+    policy_tag,
+    resolve_policy,
+)
 from uavopt.rollout import ci95, run_episode  # noqa: E402
 from uavopt.scenario import Scenario  # noqa: E402
 from uavopt.semantic import abg_similarity  # noqa: E402
@@ -103,20 +109,10 @@ def resolve(name: str, sc: Scenario, flag: str = "--policies") -> tuple[str, Pol
     if name in POLICIES:
         return name, POLICIES[name], False
     try:
-        from rl.policy import load_policy
-
-        policy = load_policy(name)
-        policy.check(sc)
+        policy = resolve_policy(name, sc)
     except (FileNotFoundError, ValueError) as exc:
         fail(f"{flag}: {exc} (or a heuristic: {', '.join(sorted(POLICIES))})")
-    except ImportError as exc:
-        fail(f"{flag}: {name!r} is not a heuristic and the learners cannot load ({exc})")
-    p = Path(name)
-    if p.name in ("policy.pt", "best.pt"):  # a run folder's files: the run's name
-        tag = p.parent.name + ("_best" if p.name == "best.pt" else "")
-    else:
-        tag = p.name if p.is_dir() else p.stem
-    return tag, policy, True
+    return policy_tag(name), policy, True
 
 
 class PartSwap:
@@ -614,15 +610,7 @@ def main() -> None:
         f"{sc.name}, seeds {args.seeds}, {horizon} slots: per-episode figures, mean over "
         f"{len(seeds)} seed(s)"
     )
-    if args.markdown:
-        cols = list(table[0])
-        fmt = lambda v: format(v, ".4g") if isinstance(v, float) else str(v)  # noqa: E731
-        print("| " + " | ".join(cols) + " |")
-        print("|" + "---|" * len(cols))
-        for row in table:
-            print("| " + " | ".join(fmt(row[c]).strip() for c in cols) + " |")
-    else:
-        print(format_table(table))
+    print(format_table(table, markdown=args.markdown))
     if out_csv is not None:
         flat = [{"policy": tag, "seed": "mean", **means[tag]} for tag in means]
         flat += [

@@ -215,11 +215,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     seeds, horizon = episodes_from_args(args, sc)
     out = output_dir(args.out)  # before the work: a bad path must not cost the episodes
-    if args.policy in POLICIES:
-        policy: Any = POLICIES[args.policy]
+    from uavopt.policies import is_object_ref, resolve_policy
+
+    if args.policy in POLICIES or is_object_ref(args.policy):
+        try:
+            policy: Any = resolve_policy(args.policy, sc)
+        except (FileNotFoundError, ValueError) as exc:
+            fail(f"--policy: {exc}")
         tag = args.policy
         if args.slot_completion is not None:
-            fail(f"--slot-completion: {args.policy} is a heuristic, not a slot hybrid")
+            fail(f"--slot-completion: {args.policy} is not a slot hybrid")
     else:
         try:
             policy = load_policy(args.policy, device)
@@ -351,7 +356,9 @@ def register(sub: Any) -> None:
     e = sub.add_parser("evaluate", help="roll a learned (or heuristic) policy out over episodes")
     scenario_flags(e)
     e.add_argument(
-        "--policy", required=True, help="shipped name, policy.pt, run folder or heuristic"
+        "--policy",
+        required=True,
+        help="shipped name, policy.pt, run folder, heuristic or package.module:attribute",
     )
     e.add_argument("--seeds", default="0-4", help="N, A-B or a comma list (default 0-4)")
     e.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")

@@ -38,7 +38,7 @@ LEARNED = ("han-matd3-calibrated-v2", "han-matd3-calibrated-v1", "han-matd3-rand
            "taught-slot-han-matd3-calibrated-v1")  # fmt: skip
 
 
-def _methods(args: argparse.Namespace) -> list[str]:
+def _methods(args: argparse.Namespace, sc: uavopt.Scenario) -> list[str]:
     shipped = uavopt.policies.learned_policy_names()
     learned = [p for p in LEARNED if p in shipped] or shipped[:1]
     default = [*HEURISTICS, *SOLVERS, *learned]
@@ -47,12 +47,17 @@ def _methods(args: argparse.Namespace) -> list[str]:
     if args.methods is None:  # (an empty --methods names nothing: refused below)
         return default
     chosen = [m for m in args.methods.split(",") if m]
-    allowed = [*HEURISTICS, *SOLVERS, *shipped]
-    bad = [m for m in chosen if m not in allowed]
     from uavopt.clitools import distinct, fail
 
-    if bad:
-        fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(allowed)}")
+    names = [*HEURISTICS, *SOLVERS, *shipped]
+    for m in chosen:
+        if m in names:
+            continue
+        try:  # a run folder, a policy file or a package.module:attribute object
+            uavopt.policies.resolve_policy(m, sc)
+        except (FileNotFoundError, ValueError) as exc:
+            fail(f"--methods: {m!r}: {exc} (or a heuristic or solver: "
+                 f"{', '.join([*HEURISTICS, *SOLVERS])})")  # fmt: skip
     distinct(chosen, "--methods")  # a method twice: one row twice, its spread 0
     return chosen
 
@@ -114,7 +119,7 @@ def _cmd(args: argparse.Namespace) -> None:
         args.horizon = 30 if args.horizon is None else args.horizon  # 0 is refused
     args.seeds = args.seeds or "0-2"
     seeds, horizon = episodes_from_args(args, sc)
-    methods = _methods(args)
+    methods = _methods(args, sc)
     out = output_dir(args.out)
     from .config import NSGA2Config, PlannerConfig
 
@@ -199,7 +204,11 @@ def register(sub: Any) -> None:
     scenario_flags(p)
     p.add_argument("--seeds", help="N, A-B or a comma list (default 0-2; --quick 0-1)")
     p.add_argument("--horizon", type=int, help="slots per episode (default T; --quick 30)")
-    p.add_argument("--methods", help="comma list (default: all; see the description)")
+    p.add_argument(
+        "--methods",
+        help="comma list (default: all; see the description): heuristics, solvers, shipped "
+        "policies, run folders, policy files, package.module:attribute objects",
+    )
     p.add_argument(
         "--quick",
         action="store_true",

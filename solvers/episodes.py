@@ -60,8 +60,9 @@ SUMMARY_COLUMNS = ("return", "cost", "latency", "energy", "similarity", "sem_ok"
 
 
 def is_learned(method: str) -> bool:
-    """Whether ``method`` is a learned policy (a shipped name, a run folder, a
-    policy file or a template of one), not a heuristic of
+    """Whether ``method`` is a policy other than a heuristic (a shipped name, a run
+    folder, a policy file or a template of one, a ``package.module:attribute``
+    object), not a heuristic of
     :data:`uavopt.policies.POLICIES` or a solver of :data:`METHODS`."""
     return method not in METHODS and method not in uavopt.policies.POLICIES
 
@@ -127,8 +128,7 @@ def episode_summary(
     if not is_learned(method):
         row, *_ = solve_episode(sc, method, seed, horizon, options, progress=progress)
     else:
-        policy = uavopt.policies.load_learned_policy(method)
-        policy.check(sc)
+        policy = uavopt.policies.resolve_policy(method, sc)
         row = run_episode(sc, policy, seed, horizon, progress=progress).summary
     out = {"method": method, "seed": seed, **{k: float(row[k]) for k in SUMMARY_COLUMNS}}
     out["time"] = time.perf_counter() - start

@@ -45,20 +45,12 @@ def _policy(name: str, sc: uavopt.Scenario) -> tuple[Any, str]:
     """(policy, tag) of ``--policy``: a heuristic, or a learned policy (torch)."""
     from uavopt.clitools import fail
 
-    if name in uavopt.policies.POLICIES:
-        return uavopt.policies.POLICIES[name], name
-    from pathlib import Path
-
     try:
-        policy = uavopt.policies.load_learned_policy(name)
-        policy.check(sc)
+        policy = uavopt.policies.resolve_policy(name, sc)
     except (FileNotFoundError, ValueError) as exc:
         heuristics = ", ".join(sorted(uavopt.policies.POLICIES))
         fail(f"--policy: {exc} (or a heuristic: {heuristics})")
-    p = Path(name)
-    if p.name in ("policy.pt", "best.pt"):  # a run folder's files: the run's name
-        return policy, p.parent.name
-    return policy, (p.name if p.is_dir() else p.stem)
+    return policy, uavopt.policies.policy_tag(name)
 
 
 def _episode(

@@ -150,7 +150,7 @@ def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
                     source = source_of(method, param, value)
                     if source not in loaded:
                         try:  # an unreadable file is an error (ValueError), not a skip
-                            loaded[source] = uavopt.policies.load_learned_policy(source)
+                            loaded[source] = uavopt.policies.resolve_policy(source)
                         except FileNotFoundError as exc:
                             if source == method:  # a plain name or file must exist
                                 raise
@@ -158,8 +158,8 @@ def sweep_jobs(spec: SweepSpec) -> tuple[list[Job], list[str]]:
                             continue
                     if method in found:
                         found[method] += 1
-                    try:
-                        loaded[source].check(sc)  # trained for other N or M: skipped
+                    try:  # trained for other N or M: skipped
+                        getattr(loaded[source], "check", lambda _sc: None)(sc)
                     except ValueError as exc:
                         notes.append(f"{method} skipped at {param}={value}: {exc}")
                         continue

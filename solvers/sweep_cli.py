@@ -41,8 +41,9 @@ def param_values(text: str) -> tuple[str, tuple[Any, ...]]:
 
 def check_methods(methods: tuple[str, ...]) -> None:
     """Exit with the unknown names and the choices unless every one of ``methods`` is a
-    heuristic, a solver, a shipped learned policy, a policy file or run folder, or a
-    template of one with ``{value}``, each named once."""
+    heuristic, a solver, a shipped learned policy, a policy file or run folder, a
+    template of one with ``{value}`` or a ``package.module:attribute`` object, each
+    named once."""
     from pathlib import Path
 
     from uavopt.clitools import distinct, fail
@@ -51,10 +52,11 @@ def check_methods(methods: tuple[str, ...]) -> None:
 
     known = [*METHODS, *uavopt.policies.POLICIES, *uavopt.policies.learned_policy_names()]
     bad = [m for m in methods if m not in known and not m.endswith(".pt") and "{" not in m
-           and not Path(m).exists()]  # fmt: skip
+           and not Path(m).exists() and not uavopt.policies.is_object_ref(m)]  # fmt: skip
     if bad:
         fail(f"--methods: {', '.join(bad)} unknown; choose among {', '.join(known)}, "
-             "a policy .pt file or run folder, or a template of one with {value}")  # fmt: skip
+             "a policy .pt file or run folder, a template of one with {value}, or a "
+             "package.module:attribute object")  # fmt: skip
     distinct(methods, "--methods")
 
 

@@ -62,7 +62,7 @@ def test_episode_matches_library_rollout(tmp_path):
     "argv,match",
     [
         (["simulate", "--seeds", "4-1"], "bad seed list '4-1'"),
-        (["simulate", "--policy", "best"], "invalid choice: 'best'"),
+        (["simulate", "--policy", "best"], "--policy: no policy 'best'"),
         (["simulate", "--set", "n_mt=0"], "'n_mt' must be an integer in"),
         (["simulate", "--scenario", "paper-v9"], "unknown scenario 'paper-v9'"),
         (["simulate", "--horizon", "0"], "--horizon must be >= 1"),

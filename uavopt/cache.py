@@ -204,19 +204,22 @@ def file_digest(path: str | Path) -> str:
 
 def policy_file(name_or_path: str | Path) -> Path:
     """The file a learned policy is loaded from: a file, a run folder's
-    ``policy.pt``, or a shipped name found by an installed policy source
-    (:data:`uavopt.policies.POLICY_SOURCES`, through its ``path``).
+    ``policy.pt``, a shipped name found by an installed policy source
+    (:data:`uavopt.policies.POLICY_SOURCES`, through its ``path``), or for a
+    ``package.module:attribute`` object its module's source file.
 
     Raises:
         FileNotFoundError: none of these.
     """
+    from . import policies
+
+    if policies.is_object_ref(str(name_or_path)):  # package.module:attribute
+        return policies.object_source(str(name_or_path))
     p = Path(name_or_path)
     if p.is_dir() and (p / "policy.pt").is_file():
         return p / "policy.pt"
     if p.is_file():
         return p
-    from . import policies
-
     reasons = []
     for source in policies._policy_sources():
         find = getattr(source, "path", None)

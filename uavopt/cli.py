@@ -18,6 +18,7 @@ from .clitools import (
     SCREEN_COLUMNS,
     cached_episodes,
     episodes_from_args,
+    fail,
     output_dir,
     plot_paths,
     report_episodes,
@@ -76,15 +77,21 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
 
     sc = scenario_from_args(args)
     seeds, horizon = episodes_from_args(args, sc)
-    policy = POLICIES[args.policy]
+    from .policies import policy_tag, resolve_policy
+
+    try:
+        policy = resolve_policy(args.policy, sc)
+    except (FileNotFoundError, ValueError) as exc:
+        fail(f"--policy: {exc} (or a heuristic: {', '.join(sorted(POLICIES))})")
     out = output_dir(args.out)
-    tag = f"{sc.name}_{args.policy}"
+    tag = f"{sc.name}_{policy_tag(args.policy)}"
     # Finished episodes are kept (atomically) and reused when the same run is asked
     # again: the key (uavopt.cache.result_key) covers every scenario parameter, the
     # policy, the horizon and the code.
     from .cache import result_key
 
-    ep_dir = out / "episodes" / f"{tag}_{result_key(sc, args.policy, horizon)}"
+    learned = None if args.policy in POLICIES else args.policy  # keyed by its file's bytes
+    ep_dir = out / "episodes" / f"{tag}_{result_key(sc, args.policy, horizon, policy=learned)}"
     name = run_name(tag, sc.to_dict(), args.policy, horizon, seeds)
     toml = out / f"{name}_scenario.toml"
     atomic_write_text(toml, dump_scenario(sc))
@@ -128,9 +135,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="uavopt", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    s = sub.add_parser("simulate", help="roll heuristic policies out over episodes")
+    s = sub.add_parser("simulate", help="roll a policy out over episodes")
     scenario_flags(s)
-    s.add_argument("--policy", choices=sorted(POLICIES), default="greedy")
+    s.add_argument(
+        "--policy",
+        default="greedy",
+        help=f"a heuristic ({', '.join(sorted(POLICIES))}), a shipped learned policy, a run "
+        "folder, a policy file or a package.module:attribute object (default greedy)",
+    )
     s.add_argument("--seeds", default="0-4", help="N, A-B or a comma list (default 0-4)")
     s.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
     s.add_argument("--out", default="results", help="output folder (default results/)")

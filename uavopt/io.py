@@ -220,8 +220,11 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def format_table(rows: Sequence[dict[str, Any]], floatfmt: str = ".4g") -> str:
-    """A plain aligned text table of ``rows`` (dicts with the same keys)."""
+def format_table(
+    rows: Sequence[dict[str, Any]], floatfmt: str = ".4g", markdown: bool = False
+) -> str:
+    """A plain aligned text table of ``rows`` (dicts with the same keys), or a
+    Markdown one."""
     if not rows:
         return "(no rows)"
     cols = list(rows[0])
@@ -230,6 +233,10 @@ def format_table(rows: Sequence[dict[str, Any]], floatfmt: str = ".4g") -> str:
         return format(v, floatfmt) if isinstance(v, float) else str(v)
 
     cells = [[fmt(r[c]) for c in cols] for r in rows]
+    if markdown:
+        out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        out += ["| " + " | ".join(v.strip() for v in row) + " |" for row in cells]
+        return "\n".join(out)
     widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(cols)]
     line = "  ".join(c.rjust(w) for c, w in zip(cols, widths, strict=True))
     out = [line, "  ".join("-" * w for w in widths)]

@@ -1,11 +1,26 @@
-"""Heuristic policies: ``all_local``, ``greedy`` and ``kmeans_hover``.
+"""Heuristic policies (``all_local``, ``greedy``, ``kmeans_hover``) and the one rule
+by which every command finds a policy (:func:`resolve_policy`).
 
-A policy is a function ``policy(sc, state) -> Decision`` over any batch shape; each
-returns decisions that pass :func:`uavopt.check_decision`. They are the baselines
-every solver and learner is compared against.
+**The Policy protocol.** A policy is any callable ``policy(sc, state) -> Decision``
+(:data:`Policy`) over the batch shape of ``state``, optionally with ``reset()``
+(called at each episode's start by :func:`uavopt.rollout.run_episode`) and
+``check(sc)`` (raises ValueError for a scenario it cannot act in). The heuristics
+here return decisions that pass :func:`uavopt.check_decision`; they are the
+baselines every solver and learner is compared against. A policy that acts on the
+PettingZoo environment's per-agent observations and actions becomes one through
+:class:`uavopt.env.AgentPolicy`.
+
+**References.** Wherever a command takes a policy (``simulate --policy``,
+``evaluate --policy``, ``gap --policy``, ``compare --methods``, ``sweep
+--methods``), :func:`resolve_policy` reads the same references: a heuristic's name
+(:data:`POLICIES`), a shipped learned policy's name, a run folder, a policy file, or
+a Python object ``package.module:attribute`` (a Policy, or a factory called with no
+arguments that returns one; the current folder is importable).
 """
 
+import re
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,19 +33,25 @@ from .types import Decision, Flight, State
 __all__ = [
     "POLICIES",
     "POLICY_SOURCES",
+    "Policy",
     "all_local",
     "best_sinr_offload",
     "equal_shares",
     "fly_towards",
     "greedy",
     "hover",
+    "is_object_ref",
     "kmeans_centroids",
     "kmeans_high",
     "kmeans_hover",
     "kmeans_target",
     "learned_policy_names",
     "load_learned_policy",
+    "load_object_policy",
     "nearest_centre",
+    "object_source",
+    "policy_tag",
+    "resolve_policy",
     "weighted_centres",
 ]
 
@@ -253,3 +274,114 @@ def load_learned_policy(name_or_path: str) -> Policy:
         except FileNotFoundError as exc:
             reasons.append(str(exc))
     raise FileNotFoundError("; ".join(reasons))
+
+
+#: ``package.module:attribute`` (a dotted attribute path after the colon)
+_OBJECT_REF = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
+
+
+def is_object_ref(ref: str) -> bool:
+    """Whether ``ref`` names a Python object, ``package.module:attribute``."""
+    return bool(_OBJECT_REF.match(str(ref)))
+
+
+def _import_object(ref: str) -> tuple[Any, Any]:
+    """``(module, object)`` of ``package.module:attribute`` (the current folder on
+    the import path, as ``python -m`` has it)."""
+    import importlib
+    import os
+    import sys
+
+    module_name, attr = str(ref).split(":")
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise FileNotFoundError(f"{ref!r}: cannot import {module_name!r} ({exc})") from None
+    obj = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise FileNotFoundError(f"{ref!r}: {module_name!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return module, obj
+
+
+def _takes_no_arguments(fn: Any) -> bool:
+    import inspect
+
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return False
+    try:
+        sig.bind()
+    except TypeError:
+        return False
+    return True
+
+
+def load_object_policy(ref: str) -> Policy:
+    """The policy a ``package.module:attribute`` reference names: the object itself
+    when it is a Policy (called as ``policy(sc, state)``), or what it returns when
+    called with no arguments (a factory or a class).
+
+    Raises:
+        FileNotFoundError: the module or the attribute does not exist.
+        ValueError: the object is neither a Policy nor a factory of one.
+    """
+    _module, obj = _import_object(ref)
+    if not callable(obj):
+        raise ValueError(f"{ref!r} is a {type(obj).__name__}, not a policy(sc, state) or a factory")
+    if _takes_no_arguments(obj):  # a factory (a class with no arguments included)
+        obj = obj()
+        if not callable(obj):
+            raise ValueError(f"{ref!r}() returned a {type(obj).__name__}, not a policy")
+    return obj
+
+
+def object_source(ref: str) -> Path:
+    """The source file of the module a ``package.module:attribute`` reference
+    imports (its bytes key cached results, :func:`uavopt.cache.policy_file`)."""
+    import inspect
+
+    module, _obj = _import_object(ref)
+    path = inspect.getsourcefile(module)
+    if path is None:
+        raise FileNotFoundError(f"{ref!r}: its module has no source file to key results by")
+    return Path(path)
+
+
+def resolve_policy(ref: str, sc: Scenario | None = None) -> Policy:
+    """The policy of a reference (the module doc's list): a heuristic's name, a
+    ``package.module:attribute`` object, or a learned policy (shipped name, run
+    folder or file, :func:`load_learned_policy`); checked against ``sc`` when the
+    policy has ``check``.
+
+    Raises:
+        FileNotFoundError: nothing of that name (the reasons, one line).
+        ValueError: a policy that cannot act in ``sc``, or a file that cannot be read.
+    """
+    ref = str(ref)
+    if ref in POLICIES:
+        return POLICIES[ref]
+    policy = load_object_policy(ref) if is_object_ref(ref) else load_learned_policy(ref)
+    check = getattr(policy, "check", None)
+    if sc is not None and check is not None:
+        check(sc)
+    return policy
+
+
+def policy_tag(ref: str) -> str:
+    """A short label of a reference for tables and file names: the name itself for
+    a heuristic, a shipped name or an object; a run folder's name (``_best`` for
+    its ``best.pt``); a file's stem."""
+    ref = str(ref)
+    if ref in POLICIES or is_object_ref(ref):
+        return ref
+    p = Path(ref)
+    if p.name in ("policy.pt", "best.pt"):
+        return p.parent.name + ("_best" if p.name == "best.pt" else "")
+    if p.is_dir():
+        return p.name
+    return p.stem if p.suffix else ref

@@ -10,6 +10,7 @@ from .actions import (
     migration_targets,
     relaxed_actions,
 )
+from .agents import AgentPolicy
 from .batched import BatchedEnv, EnvOutput, EnvState
 from .observe import HeteroGraph, build_graph, global_state, obs_dim, observe, state_dim
 from .parallel import ENVIRONMENTS, UavSemComEnv, make
@@ -19,6 +20,7 @@ __all__ = [
     "ENVIRONMENTS",
     "ActionError",
     "ActionLayout",
+    "AgentPolicy",
     "BatchedEnv",
     "EnvOutput",
     "EnvState",
