@@ -12,6 +12,9 @@ calibrated-v1 (N = 3, M = 10). Two recipes of HAN-MATD3:
 - ``scale``: :class:`rl.scale.ScaleTrainer` under ``scratch-v1`` (``--num-envs``
   torch environments, a :class:`rl.buffer.StepBuffer`, :func:`rl.scale.td3_update`,
   waypoint flight);
+- ``scale+known_cost`` (``--known-cost``): the scale recipe with
+  ``AlgoConfig.known_cost`` (the exact cost of the target action and the relaxed
+  cost of the actor's in every update);
 - ``scale-ppo`` (``--ppo``, default on): HAN-MAPPO, :class:`rl.ppo.PPOTrainer` under
   ``scratch-v1`` on the same environments (its defaults: rollouts of 16 slots, 5
   epochs); its ``update`` rows are one minibatch step of :func:`rl.ppo.ppo_update`,
@@ -126,11 +129,12 @@ def today(
 
 
 def scale(
-    out: Path, num_envs: int, device: str, fill: int, batch: int
+    out: Path, num_envs: int, device: str, fill: int, batch: int, known_cost: bool = False
 ) -> tuple[ScaleTrainer, Callable[[], float], Callable[[], float]]:
-    """The scale recipe's trainer (scratch-v1, its loop at ``batch``) with a filled
-    buffer and its (collection, training loop) iterations."""
-    cfg = get_config("han-matd3", "scratch-v1", batch_size=batch)
+    """The scale recipe's trainer (scratch-v1, its loop at ``batch``, with or without
+    ``known_cost``) with a filled buffer and its (collection, training loop)
+    iterations."""
+    cfg = get_config("han-matd3", "scratch-v1", batch_size=batch, known_cost=known_cost)
     scfg = ScaleConfig(
         num_envs=num_envs, warmup=0, eval_every=10**9, checkpoint_every=10**5, device=device
     )
@@ -202,9 +206,15 @@ def recipes(args: argparse.Namespace) -> None:
             return fn
 
         fns: dict[str, Callable[[], float]] = {}
+        if args.known_cost:
+            kc, kc_collect, kc_loop = scale(
+                Path(tmp) / "kc", args.num_envs, args.device, fill, loop_batch, True
+            )
         for n in batches:
             fns[f"old {n}"] = updater(old.learner, old.buffer, n)
             fns[f"new {n}"] = updater(new.learner, new.buffer, n)
+            if args.known_cost:
+                fns[f"kc {n}"] = updater(kc.learner, kc.buffer, n)
         if args.own_batch and own not in batches:
             fns[f"new {own}"] = updater(new.learner, new.buffer, own)
         if args.ppo:
@@ -232,12 +242,14 @@ def recipes(args: argparse.Namespace) -> None:
         )
         if args.ppo:
             fns.update({"ppo collect": pp_collect, "ppo loop": pp_loop})
+        if args.known_cost:
+            fns.update({"kc collect": kc_collect, "kc loop": kc_loop})
         for fn in fns.values():  # one untimed call each (lazy allocations)
             fn()
         rate, wall = alternate(fns, args.seconds)
     rows = []
-    names = {"old": "uavopt-v6", "new": "scale", "ppo": "scale-ppo"}
-    whos = ("old", "new", "ppo") if args.ppo else ("old", "new")
+    names = {"old": "uavopt-v6", "new": "scale", "ppo": "scale-ppo", "kc": "scale+known_cost"}
+    whos = ("old", "new", *(("ppo",) if args.ppo else ()), *(("kc",) if args.known_cost else ()))
     for n in [*batches, *([] if own in batches or not args.own_batch else [own])]:
         for who in whos:
             key = f"{who} {n}"
@@ -266,6 +278,8 @@ def recipes(args: argparse.Namespace) -> None:
     if args.ppo:
         spt["ppo"] = float(pp.pcfg.epochs)  # every transition in each epoch
         batch_of["ppo"] = min(pp.cfg.batch_size, pp.b * pp.pcfg.rollout_len)
+    if args.known_cost:
+        spt["kc"], batch_of["kc"] = spt["new"], loop_batch
     for what in ("collect", "loop"):
         for who in whos:
             r = rate[f"{who} {what}"]
@@ -371,6 +385,11 @@ def main() -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="also the on-policy recipe (HAN-MAPPO, rl.ppo; default on)",
+    )
+    p.add_argument(
+        "--known-cost",
+        action="store_true",
+        help="also the scale recipe with AlgoConfig.known_cost (the model's slot cost)",
     )
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)

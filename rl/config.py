@@ -105,6 +105,26 @@ class AlgoConfig:
             the scale trainer (:mod:`rl.scale`), ``pre`` the actor's pre-activations
             before tanh / the offloading sigmoid / the migration softmax: a pull away
             from saturation, where the actor's gradient vanishes (0: off, the default).
+        known_cost: take the slot's cost out of what the critic learns (the scale
+            trainer's TD3, DDPG and SAC, :mod:`rl.scale`): the critic learns
+            ``G(s, a) = Q(s, a) + C(s, a)``, the value less the reward's cost part
+            (the slot's penalties and the slots after it), on the target
+            ``r + C + γ (-C(s', a') + G'(s', a'))`` with ``C(s', a')`` the model's
+            exact cost of the target action (SPEC §9, :func:`uavopt.evaluate_slot`);
+            the actor ascends ``-C̃(s, π(o)) + G(s, π(o))``, ``C̃`` the slot cost of
+            its relaxed decision (:func:`uavopt.env.relaxed_cost.relaxed_slot_cost`,
+            the model's cost on a one-hot one), so the gradient of the slot's own
+            latency, energy and similarity is exact rather than learned; the critic
+            reads the migration and share entries detached there (they act on the
+            slot's own cost alone). It is the scenario's model, not a heuristic's
+            decision (no prior).
+        lookahead_cost: with ``known_cost``, a known term in the critic's value:
+            ``G(s, a) = κ(s, a) + G_θ(s, a)`` with ``κ(s, a) = -γ C̃(s ⊕ a, a)``, the
+            relaxed cost of the same allocation at the positions the action's flight
+            leads to (the slot's MTs and tasks; flight energy left out), a function
+            of (s, a) that the model computes; the network learns the rest. The
+            flight then gets the model's gradient of the next slot's latency and
+            similarity (distance, elevation, coverage) instead of only the critic's.
         gumbel_tau: gumbel-softmax temperature of offloading and migration.
         init_alpha: SAC's initial temperature α; learn_alpha: learn it (target
             entropy -action_dim per agent).
@@ -114,9 +134,11 @@ class AlgoConfig:
             appended to its input) instead of one head per agent.
         flight: the environment's flight encoding, ``"velocity"`` (the paper's speed,
             heading, pitch), ``"waypoint"`` (a target point flown to, kept in the box),
-            ``"centroid"`` (a target relative to the covered MTs' centroid) or
+            ``"centroid"`` (a target relative to the covered MTs' centroid),
             ``"voronoi"`` (relative to the centroid of the MTs nearest to the UAV:
-            a = 0 at the lowest altitude is the k-means hover heuristic's flight);
+            a = 0 at the lowest altitude is the k-means hover heuristic's flight),
+            ``"kmeans"`` or ``"displacement"`` (relative to the UAV itself, one
+            slot's reach: a = 0 hovers);
             :mod:`uavopt.env.actions`. The saved policy decodes with it.
         warmup_shares: the share logits of the warm-up's random actions:
             ``"uniform"`` (like every other entry) or ``"equal"`` (0, i.e. equal
@@ -273,6 +295,8 @@ class AlgoConfig:
     explore_noise: float = 0.1
     discrete_noise: float = 1.0
     preact_penalty: float = 0.0
+    known_cost: bool = False
+    lookahead_cost: bool = False
     gumbel_tau: float = 1.0
     init_alpha: float = 0.05
     learn_alpha: bool = True
@@ -339,6 +363,8 @@ class AlgoConfig:
         for key in non_negative:
             if getattr(self, key) < 0:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
+        if self.lookahead_cost and not self.known_cost:
+            raise ConfigError("lookahead_cost needs known_cost=True (its term is the model's)")
         if self.prior_altitude is not None and not -1.0 <= self.prior_altitude <= 1.0:
             raise ConfigError(
                 f"prior_altitude must lie in [-1, 1] or be None, got {self.prior_altitude!r}"

@@ -407,7 +407,7 @@ def afterstate_features(dims: Dims, state: torch.Tensor, action: torch.Tensor) -
     cover = state[:, 8 * n + 3 * m : 8 * n + 3 * m + n * m].view(b, n, m)
     valid = state[:, -m:] if dims.padded else None  # padded MTs stay out of the centroids
     # the environment's own decoding of the target (float64 there), not a copy of it
-    geo = SimpleNamespace(area_side=side, z_min=z_min, z_max=z_max, r_u2m=reach)
+    geo = SimpleNamespace(area_side=side, z_min=z_min, z_max=z_max, r_u2m=reach, v_max=step, dt=1.0)
     layout = ActionLayout(n, m, flight=FLIGHT_ENCODINGS[int(flight)])
     raw = action[..., :3]
     target = flight_target(geo, layout, q, p, cover, raw, valid).to(state.dtype)  # type: ignore[arg-type]

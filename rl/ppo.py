@@ -471,7 +471,7 @@ class PPOTrainer(ScaleTrainer):
                 f"{cfg.update!r} (rl.scale.ScaleTrainer runs it)"
             )
         check_config(cfg)  # (ScaleTrainer checks it again)
-        bad = [k for k in ("afterstate", "decision_features") if getattr(cfg, k)]
+        bad = [k for k in ("afterstate", "decision_features", "known_cost") if getattr(cfg, k)]
         if bad:
             raise ConfigError(
                 f"{cfg.name}: {' and '.join(bad)} read the action, which a state value "

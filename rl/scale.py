@@ -76,6 +76,7 @@ __all__ = [
     "ScaleLearner",
     "ScaleResult",
     "ScaleTrainer",
+    "action_value",
     "actor_forward",
     "check_config",
     "critic_embed",
@@ -214,6 +215,8 @@ class ScaleLearner(Learner):
         self._critic_params = list(self.critic.parameters())
         self._quiet = dataclasses.replace(cfg, explore_noise=0.0)
         self._cont = _continuous(dims, torch.zeros((), device=self.device))
+        #: the model's slot reward (``known_cost``; set by :class:`ScaleTrainer`)
+        self.known: KnownCost | None = None
 
     def update(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """One gradient update of the config's rule on a batch of a
@@ -259,13 +262,156 @@ class ScaleLearner(Learner):
 
 
 def _target(lr: ScaleLearner, b: dict[str, torch.Tensor], a2: torch.Tensor) -> torch.Tensor:
-    """``(B, E)`` the target critic's values of the next slot and action ``a2``."""
+    """``(B, E)`` the target critic's values of the next slot and action ``a2`` (with
+    ``lookahead_cost`` plus the known term κ(s', a2))."""
     critic_t = lr.critic_t
-    return critic_t.value(critic_embed(critic_t, critic_t.prepare(lr.critic_in(b, "next_"))), a2)
+    q = critic_t.value(critic_embed(critic_t, critic_t.prepare(lr.critic_in(b, "next_"))), a2)
+    if lr.known is not None and lr.cfg.lookahead_cost:
+        q = q + lr.known.lookahead(b, "next_", a2, lr.cfg.gamma)[:, None]
+    return q
 
 
-def _bootstrap(lr: ScaleLearner, b: dict[str, torch.Tensor], q2: torch.Tensor) -> torch.Tensor:
-    return b["reward"] + lr.cfg.gamma * (1.0 - b["terminated"]) * q2
+def _bootstrap(
+    lr: ScaleLearner, b: dict[str, torch.Tensor], q2: torch.Tensor, a2: torch.Tensor
+) -> torch.Tensor:
+    """The critic's target: ``r + γ (1 - d) q2``, or with ``known_cost`` (the critic
+    learns ``G = Q + C``, the value less the slot's cost part ``-C``)
+    ``r + C + γ (1 - d) (-C(s', a2) + q2)``: the slot's penalties (as the learner's
+    reward charged them, curriculum included) and the next slot's exact cost of
+    ``a2`` (all times ``reward_scale``)."""
+    discount = lr.cfg.gamma * (1.0 - b["terminated"])
+    if lr.known is None:
+        return b["reward"] + discount * q2
+    y = b["reward"] - b["cost_reward"] + discount * (lr.known.reward(b, "next_", a2) + q2)
+    if lr.cfg.lookahead_cost:  # the network learns G - κ(s, a)
+        y = y - lr.known.lookahead(b, "", b["action"], lr.cfg.gamma)
+    return y
+
+
+def _slot_reward(lr: ScaleLearner, b: dict[str, torch.Tensor], a: torch.Tensor) -> Any:
+    """What the actor adds to its critic's value: with ``known_cost`` the cost part
+    ``-C̃`` of the slot's relaxed decision (differentiable in ``a``), else 0."""
+    if lr.known is None:
+        return 0.0
+    r = lr.known.relaxed_reward(b, a)
+    if lr.cfg.lookahead_cost:
+        r = r + lr.known.lookahead(b, "", a, lr.cfg.gamma)
+    return r
+
+
+@torch.no_grad()
+def action_value(lr: ScaleLearner, b: dict[str, torch.Tensor], a: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` the critic's Q(s, a) (its first twin) of a batch's slots, in the
+    learner's reward units: with ``known_cost`` its network's value plus the known
+    terms it stands beside (κ(s, a) with ``lookahead_cost``, and the slot's exact
+    cost part)."""
+    critic = lr.critic
+    q = critic.value(critic_embed(critic, critic.prepare(lr.critic_in(b))), a, members=1)[..., 0]
+    if lr.known is not None:
+        q = q + lr.known.reward(b, "", a)
+        if lr.cfg.lookahead_cost:
+            q = q + lr.known.lookahead(b, "", a, lr.cfg.gamma)
+    return q
+
+
+def _critic_action(lr: ScaleLearner, a: torch.Tensor) -> torch.Tensor:
+    """The action the actor's loss hands its critic: with ``known_cost`` its
+    migration and share entries detached, as they act on the slot's own cost
+    alone, whose gradient is the model's (:meth:`KnownCost.relaxed_reward`); the
+    critic's slope in them is noise (flight and offloading keep it: the flight
+    acts on later slots, the offloading on the slot's δ_th penalty)."""
+    if lr.known is None:
+        return a
+    start = 3 + lr.dims.n_mt
+    return torch.cat([a[..., :start], a[..., start:].detach()], dim=-1)
+
+
+@dataclass
+class KnownCost:
+    """The cost part ``-reward_scale · C`` of a slot's reward, for
+    ``AlgoConfig.known_cost``: the exact (executed) one of the critic's target and
+    the relaxed one of the actor's loss, both from the model state the buffer keeps
+    (:data:`SIM_KEYS`); the penalties stay with the critic."""
+
+    sc: Scenario
+    layout: Any
+    reward_scale: float
+    dims: Dims
+
+    def state(self, b: dict[str, torch.Tensor], prefix: str) -> Any:
+        """The batch's :class:`uavopt.State` (float64; MT motion and ``t`` zero,
+        which no slot cost reads)."""
+        from uavopt import State
+
+        get = {k: b[prefix + "sim_" + k].double() for k in SIM_KEYS}
+        zeros = torch.zeros_like(get["task_bits"])
+        t = torch.zeros(zeros.shape[:-1], dtype=torch.int64, device=zeros.device)
+        return State(mt_vel=zeros, mt_heading=zeros, mt_heading_mean=zeros, t=t, **get)
+
+    @torch.no_grad()
+    def reward(self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` the executed decision's ``-reward_scale · C`` (SPEC §9)."""
+        from uavopt import evaluate_slot
+        from uavopt.channel import channel_state
+        from uavopt.env.actions import decode_actions
+
+        st = self.state(b, prefix)
+        ch = channel_state(self.sc, st.uav_pos, st.mt_pos)
+        act = self.dims.to_env(a).double().clamp(-1.0, 1.0)
+        m = evaluate_slot(self.sc, st, decode_actions(self.sc, st, act, ch, self.layout))
+        return (-self.reward_scale * m.cost).float()
+
+    def relaxed_reward(self, b: dict[str, torch.Tensor], a: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` ``-reward_scale · C̃``: the relaxed decision's slot cost
+        (:func:`uavopt.env.relaxed_cost.relaxed_slot_cost`), the squashed migration
+        entries ``2 p - 1`` read back as the probabilities ``p`` they are."""
+        from uavopt.channel import channel_state
+        from uavopt.env.actions import relaxed_actions
+        from uavopt.env.relaxed_cost import relaxed_slot_cost
+
+        st = self.state(b, "")
+        ch = channel_state(self.sc, st.uav_pos, st.mt_pos)
+        rd = relaxed_actions(self.sc, st, self._relaxable(a), ch, tau=1.0, layout=self.layout)
+        return (-self.reward_scale * relaxed_slot_cost(self.sc, st, rd, ch)).float()
+
+    def _relaxable(self, a: torch.Tensor) -> torch.Tensor:
+        """Environment actions with the squashed migration entries ``2 p - 1`` as the
+        log-probabilities ``log p`` :func:`relaxed_actions` reads as logits."""
+        n, m = self.dims.n_uav, self.dims.n_mt
+        act = self.dims.to_env(a)
+        sl = slice(3 + m, 3 + m + m * n)
+        logp = ((act[..., sl] + 1.0) * 0.5).clamp_min(1e-8).log()
+        return torch.cat([act[..., : sl.start], logp, act[..., sl.stop :]], dim=-1)
+
+    def lookahead(
+        self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor, gamma: float
+    ) -> torch.Tensor:
+        """``(B,)`` κ(s, a) = ``-γ reward_scale C̃(s ⊕ a, a)`` (``lookahead_cost``): the
+        relaxed cost of ``a``'s allocation (detached) at the positions its flight
+        leads to, the slot's MTs and tasks, without flight energy; differentiable
+        in the flight entries."""
+        from uavopt.channel import channel_state
+        from uavopt.env.actions import relaxed_actions
+        from uavopt.env.relaxed_cost import relaxed_slot_cost
+        from uavopt.mobility import clip_to_box, fly
+
+        sc = self.sc
+        st = self.state(b, prefix)
+        act = self._relaxable(a)
+        ch = channel_state(sc, st.uav_pos, st.mt_pos)
+        rd = relaxed_actions(sc, st, act, ch, tau=1.0, layout=self.layout)
+        pos = clip_to_box(sc, fly(sc, st.uav_pos, rd.speed, rd.heading, rd.pitch))
+        moved = st.replace(uav_pos=pos)
+        ch2 = channel_state(sc, pos, st.mt_pos)
+        # the UAV-UAV links from positions without gradient: their distance matrix's
+        # zero diagonal has an infinite derivative (and migration is held fixed)
+        a2a = channel_state(sc, pos.detach(), st.mt_pos)
+        ch2 = ch2._replace(d_uav=a2a.d_uav, links=a2a.links, gain_a2a=a2a.gain_a2a,
+                           sinr_a2a=a2a.sinr_a2a)  # fmt: skip
+        alloc = act.detach()
+        rd2 = relaxed_actions(sc, moved, alloc, ch2, tau=1.0, layout=self.layout)
+        rd2 = rd2._replace(speed=torch.zeros_like(rd2.speed))
+        return (-gamma * self.reward_scale * relaxed_slot_cost(sc, moved, rd2, ch2)).float()
 
 
 def _preact_penalty(
@@ -293,7 +439,8 @@ def _deterministic_actor_loss(
     as ``actor_loss``, plus :func:`_preact_penalty`."""
     pre = actor_forward(lr.actor, b["obs"])
     a, _ = squash(lr.cfg, lr.dims, pre, "train", lr.gen)
-    loss = -lr.critic.value(x.detach(), a, members=members)[..., 0].mean()
+    value = lr.critic.value(x.detach(), _critic_action(lr, a), members=members)[..., 0]
+    loss = -(value + _slot_reward(lr, b, a)).mean()
     out["actor_loss"] = loss.detach()
     return loss + _preact_penalty(lr.cfg, pre, out)
 
@@ -308,7 +455,7 @@ def td3_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.
     cfg, dims, gen, critic = lr.cfg, lr.dims, lr.gen, lr.critic
     with torch.no_grad():
         a2, _ = squash(cfg, dims, actor_forward(lr.actor_t, b["next_obs"]), "target", gen)
-        y = _bootstrap(lr, b, _target(lr, b, a2).amin(-1))
+        y = _bootstrap(lr, b, _target(lr, b, a2).amin(-1), a2)
     x = critic_embed(critic, critic.prepare(lr.critic_in(b)))
     q = critic.value(x, b["action"])
     critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
@@ -329,7 +476,7 @@ def ddpg_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch
     cfg, dims, gen, critic = lr.cfg, lr.dims, lr.gen, lr.critic
     with torch.no_grad():
         a2, _ = squash(cfg, dims, actor_forward(lr.actor_t, b["next_obs"]), "train", gen)
-        y = _bootstrap(lr, b, _target(lr, b, a2)[..., 0])
+        y = _bootstrap(lr, b, _target(lr, b, a2)[..., 0], a2)
     x = critic_embed(critic, critic.prepare(lr.critic_in(b)))
     q = critic.value(x, b["action"])
     critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
@@ -352,7 +499,7 @@ def sac_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.
     alpha = lr.log_alpha.detach().exp()
     with torch.no_grad():
         a2, logp2 = squash(cfg, dims, actor_forward(lr.actor, b["next_obs"]), "train", gen)
-        y = _bootstrap(lr, b, _target(lr, b, a2).amin(-1) - alpha * logp2.sum(-1))
+        y = _bootstrap(lr, b, _target(lr, b, a2).amin(-1) - alpha * logp2.sum(-1), a2)
     x = critic_embed(critic, critic.prepare(lr.critic_in(b)))
     q = critic.value(x, b["action"])
     critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
@@ -361,7 +508,8 @@ def sac_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.
     actor_loss = logp = None
     if lr.updates % cfg.policy_delay == 0:
         a, logp = squash(cfg, dims, actor_forward(lr.actor, b["obs"]), "train", gen)
-        objective = critic.value(x.detach(), a).amin(-1) - alpha * logp.sum(-1)
+        objective = critic.value(x.detach(), _critic_action(lr, a)).amin(-1) - alpha * logp.sum(-1)
+        objective = objective + _slot_reward(lr, b, a)
         actor_loss = -objective.mean()
         out["actor_loss"] = actor_loss.detach()
     lr._step(critic_loss, actor_loss)
@@ -392,25 +540,43 @@ def step_fields(cfg: AlgoConfig, dims: Dims) -> dict[str, tuple[tuple[int, ...],
         out.update({k: (spec[k][0], kinds[spec[k][1]]) for k in GRAPH_FIELDS})
     if cfg.encoder != "han" or cfg.han_skip:
         out["state"] = ((dims.state_dim,), f32)
+    if cfg.known_cost:
+        n, m = dims.n_uav, dims.n_mt
+        shapes = {"uav_pos": (n, 3), "mt_pos": (m, 3), "task_bits": (m,), "battery": (n,)}
+        out.update({"sim_" + k: (shapes[k], f32) for k in SIM_KEYS})
     return out
 
 
-def extra_fields(dims: Dims) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
+#: the model state a ``known_cost`` buffer keeps of each slot (as ``sim_<key>``)
+SIM_KEYS = ("uav_pos", "mt_pos", "task_bits", "battery")
+
+
+def extra_fields(
+    dims: Dims, cfg: AlgoConfig | None = None
+) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
     """What follows a slot's output in a transition: the executed action, the
-    learner's reward and the termination flag."""
+    learner's reward, the termination flag and, with ``known_cost``, the reward's
+    cost part ``cost_reward`` (``-reward_scale · C``)."""
     f32 = torch.float32
-    return {
+    out = {
         "action": ((dims.n_uav, dims.act_dim), f32),
         "reward": ((), f32),
         "terminated": ((), f32),
     }
+    if cfg is not None and cfg.known_cost:
+        out["cost_reward"] = ((), f32)
+    return out
 
 
-def _fields_of(out: Any, names: dict[str, Any]) -> dict[str, torch.Tensor]:
-    """A torch environment's :class:`~uavopt.env.EnvOutput` as the buffer's
-    fields (float32 and bool, on the environment's device: no copy through numpy)."""
+def _fields_of(out: Any, names: dict[str, Any], sim: Any = None) -> dict[str, torch.Tensor]:
+    """A torch environment's :class:`~uavopt.env.EnvOutput` (and its model state
+    ``sim`` for the ``sim_`` fields) as the buffer's fields (float32 and bool, on
+    the environment's device: no copy through numpy)."""
     d: dict[str, torch.Tensor] = {}
     for k in names:
+        if k.startswith("sim_"):
+            d[k] = getattr(sim, k[4:]).float()
+            continue
         v = out.obs if k == "obs" else out.state if k == "state" else getattr(out.graph, k)
         d[k] = v.float() if v.is_floating_point() else v
     return d
@@ -549,10 +715,13 @@ class ScaleTrainer:
                 f"{cfg.name}: update={cfg.update!r} is on-policy; rl.ppo.PPOTrainer runs it"
             )
         self.learner = ScaleLearner(cfg, self.dims, self.device, self.seed)
+        if cfg.known_cost:
+            layout = layout_of(self.sc.n_uav, self.sc.n_mt, cfg)
+            self.learner.known = KnownCost(self.sc, layout, scfg.reward_scale, self.dims)
         self.fields = step_fields(cfg, self.dims)
         capacity = min(cfg.buffer_size, max(scfg.steps, b) + b)
         self.buffer = StepBuffer(
-            capacity, b, self.fields, extra_fields(self.dims), self.horizon, self.device
+            capacity, b, self.fields, extra_fields(self.dims, cfg), self.horizon, self.device
         )
         wraps = self.total_iters > self.buffer.rows
         if wraps and scfg.checkpoint_every > self.buffer.capacity - b:
@@ -600,7 +769,7 @@ class ScaleTrainer:
             self.scfg.eval_horizon,
         )
         write_csv(self.out / "reference.csv", self.reference)
-        self.cur = _fields_of(self.env.reset(), self.fields)
+        self.cur = _fields_of(self.env.reset(), self.fields, self.env.state)
         self._draw_sigma()
 
     def _load(self) -> None:
@@ -630,7 +799,7 @@ class ScaleTrainer:
     def _restore(self, s: dict[str, Any]) -> None:
         """The learner, environments, counters and logs of a checkpoint."""
         self.learner.load_state_dict(s["learner"])
-        self.cur = _fields_of(self.env.load_state_dict(s["env"]), self.fields)
+        self.cur = _fields_of(self.env.load_state_dict(s["env"]), self.fields, self.env.state)
         self.it, self.wall = s["iteration"], s["wall_s"]
         self.train_rows, self.eval_rows = s["train_rows"], s["eval_rows"]
         self.reference, self.last_loss = s["reference"], s["last_loss"]
@@ -751,11 +920,13 @@ class ScaleTrainer:
         m = info["metrics"]
         r = self.learn_reward(m)
         ended = "final" in info
-        final = _fields_of(info["final"], self.fields) if ended else None
+        final = _fields_of(info["final"], self.fields, info["final_state"]) if ended else None
         extra = {"action": a, "reward": r, "terminated": terminated.float()}
+        if self.cfg.known_cost:
+            extra["cost_reward"] = (-self.scfg.reward_scale * m.cost).float()
         self.buffer.add(self.cur, extra, final)
         self._tally(reward, r, m)
-        self.cur = _fields_of(out, self.fields)
+        self.cur = _fields_of(out, self.fields, self.env.state)
         self.it += 1
         return ended
 

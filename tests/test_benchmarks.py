@@ -27,14 +27,15 @@ TINY: dict[str, list[str]] = {
     "sweep_speedup.py": ["--param", "n_mt=6", "--seeds", "0", "--methods", "kmeans"],
     "grid_table.py": [GRID_CSV, "--policy", "han-matd3-randomized-v2", "--against", "kmeans"],
     "results_tables.py": ["--check"],
-    "rl_throughput.py": ["--seconds", "1", "--algos", "matd3"],
+    "rl_throughput.py": ["--seconds", "1", "--algos", "matd3", "--known-cost"],
     "policy_anatomy.py": (
         "--policies kmeans-high,kmeans,han-matd3-calibrated-v2 --horizon 3 --seeds 0 "
         "--swap flight,offload"
     ).split(),
 }
 #: run by the pipeline test below (they need a trained run)
-PIPELINE = {"rl_table.sh", "rl_curves.py", "ship_policy.py"}
+PIPELINE = {"rl_table.sh", "rl_curves.py", "ship_policy.py", "critic_resolution.py",
+            "scale_table.py"}  # fmt: skip
 HELPERS = {"__init__.py", "_timing.py"}
 
 
@@ -86,3 +87,41 @@ def test_the_learners_pipeline_runs_on_a_tiny_budget(tmp_path):
         "tiny.json",
         "tiny.pt",
     ]
+
+
+def test_the_critic_resolution_runs_on_a_tiny_scale_run(tmp_path):
+    """benchmarks/critic_resolution.py reads a train-scale run (here with
+    known_cost) and scores a few perturbations against Monte-Carlo."""
+    out = tmp_path / "runs"
+    run([sys.executable, "-m", "uavopt.cli", "train-scale", "--steps", "48", "--num-envs", "8",
+         "--warmup", "16", "--batch-size", "32", "--eval-every", "48", "--eval-seeds", "1000",
+         "--eval-horizon", "2", "--horizon", "6", "--algo-set", "known_cost=true", "--quiet",
+         "--out", str(out)])  # fmt: skip
+    (folder,) = [p for p in out.iterdir() if p.is_dir()]
+    done = run([sys.executable, str(BENCH / "critic_resolution.py"), "--run", str(folder),
+                "--states", "2", "--slots", "1,3", "--perturb", "1", "--lookahead", "3",
+                "--out", str(tmp_path / "c.csv")])  # fmt: skip
+    assert "known_cost=True" in done.stdout and "shares" in done.stdout
+    assert (tmp_path / "c.csv").exists()
+
+
+def test_the_scale_table_trains_tests_and_tabulates_on_a_tiny_budget(tmp_path):
+    """benchmarks/scale_table.py trains an off-policy and an on-policy learner, tests
+    both policies of each on unseen seeds, skips what is done, and tabulates."""
+    out, done = tmp_path / "runs", tmp_path / "done"
+    flags = ("--num-envs 8 --warmup 16 --batch-size 16 --eval-every 32 --eval-seeds 1000 "
+             "--eval-horizon 2 --horizon 4")  # fmt: skip
+    args = [sys.executable, str(BENCH / "scale_table.py"), "run", "--algos", "matd3,mappo",
+            "--seeds", "0", "--steps", "32", "--test-seeds", "0-1", "--test-horizon", "2",
+            f"--train-flags={flags}", "--off-policy-set", "known_cost=true",
+            "--out", str(out), "--done", str(done)]  # fmt: skip
+    run(args)
+    names = sorted(p.name for p in done.iterdir())
+    assert len(names) == 3 and "kmeans-high_test.csv" in names
+    assert any("known_cost=True" in n for n in names)  # off-policy only
+    assert any(n.startswith("mappo_") and "known_cost" not in n for n in names)
+    again = run(args)  # everything done: nothing trained
+    assert "tested" not in again.stdout
+    table = run([sys.executable, str(BENCH / "scale_table.py"), "table", "--done", str(done),
+                 "--markdown"])  # fmt: skip
+    assert "| kmeans-high |" in table.stdout and "selected" in table.stdout

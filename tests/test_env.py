@@ -143,7 +143,9 @@ def _setup(preset, seed, batch=(16,), **over):
     n_uav=st.integers(1, 5),
     n_mt=st.integers(1, 14),
     r=st.sampled_from([150.0, 500.0, 2000.0]),
-    flight=st.sampled_from(["waypoint", "centroid", "velocity", "voronoi", "kmeans"]),
+    flight=st.sampled_from(
+        ["waypoint", "centroid", "velocity", "voronoi", "kmeans", "displacement"]
+    ),
 )
 def test_executed_decisions_meet_every_constraint(seed, preset, n_uav, n_mt, r, flight):
     sc, state, ch, raw = _setup(preset, seed, n_uav=n_uav, n_mt=n_mt, r_u2m=r, r_u2u=r)
@@ -309,7 +311,7 @@ def test_encode_decision_round_trips_heuristics_and_kkt_allocations():
     assert (kkt.migrate >= 0).any()
     for d, flight in itertools.product(
         (uavopt.policies.kmeans_hover(sc, state), greedy, kkt),
-        ("waypoint", "centroid", "voronoi", "kmeans"),
+        ("waypoint", "centroid", "voronoi", "kmeans", "displacement"),
     ):
         if flight == "kmeans" and (d is kkt or d is greedy):
             continue  # they hover: beyond R_U2M of the k-means centroid, clipped
@@ -408,7 +410,9 @@ def test_bad_actions_name_the_problem():
         env.step({"uav_0": np.zeros(action_dim(env.scenario))})
 
 
-@pytest.mark.parametrize("flight", ["waypoint", "centroid", "velocity", "voronoi", "kmeans"])
+@pytest.mark.parametrize(
+    "flight", ["waypoint", "centroid", "velocity", "voronoi", "kmeans", "displacement"]
+)
 def test_relaxed_gradients_reach_every_action_component(flight):
     # large radii: every MT is covered by every UAV and every pair is linked
     sc, state, _ch, raw = _setup("calibrated-v1", 4, batch=(8,), r_u2m=5000.0, r_u2u=5000.0)
@@ -420,6 +424,13 @@ def test_relaxed_gradients_reach_every_action_component(flight):
         raw[..., :2] *= 100.0 / sc.r_u2m
     if flight in ("voronoi", "kmeans"):  # of at most 1 m: a cell's centroid can lie near a wall
         raw[..., :2] *= 1.0 / sc.r_u2m
+    if flight == "displacement":  # UAVs off the walls (the episode starts them on one)
+        pos = st_t.uav_pos.clone()
+        pos[..., 2] = 0.5 * (sc.z_min + sc.z_max)
+        pos[..., :2] = pos[..., :2].clamp(100.0, sc.area_side - 100.0)
+        st_t = st_t.replace(uav_pos=pos)
+        ch_t = uavopt.channel_state(sc, st_t.uav_pos, st_t.mt_pos)
+        raw[..., :3] *= 0.5  # moves of at most 25 m: inside the altitude range
     a = torch.tensor(raw, requires_grad=True)
     gen = torch.Generator().manual_seed(0)
     relaxed = relaxed_actions(sc, st_t, a, ch_t, tau=0.7, generator=gen, layout=layout)
@@ -535,3 +546,21 @@ def test_batched_env_output_and_channel_are_the_current_slots():
     np.testing.assert_array_equal(env.output().obs, stepped.obs)
     ch = uavopt.channel_state(sc, env.state.uav_pos, env.state.mt_pos)
     np.testing.assert_array_equal(env.channel.cover, ch.cover)
+
+
+def test_displacement_flight_hovers_at_zero_and_moves_one_slots_reach():
+    sc = uavopt.load_scenario("calibrated-v1")
+    state = uavopt.reset(sc, np.random.default_rng(4), (6,))
+    ch = uavopt.channel_state(sc, state.uav_pos, state.mt_pos)
+    layout = ActionLayout(sc.n_uav, sc.n_mt, flight="displacement")
+    raw = np.zeros((6, sc.n_uav, layout.dim))
+    d = decode_actions(sc, state, raw, ch, layout)
+    np.testing.assert_array_equal(d.speed, 0.0)  # a = 0 hovers
+    raw[..., 0] = 1.0  # east at full reach: v_max (clipped at the east wall)
+    d = decode_actions(sc, state, raw, ch, layout)
+    nxt = uavopt.mobility.clip_to_box(
+        sc, uavopt.mobility.fly(sc, state.uav_pos, d.speed, d.heading, d.pitch)
+    )
+    want = np.minimum(state.uav_pos[..., 0] + sc.v_max * sc.dt, sc.area_side)
+    np.testing.assert_allclose(nxt[..., 0], want, atol=1e-6)
+    np.testing.assert_allclose(nxt[..., 1:], state.uav_pos[..., 1:], atol=1e-6)

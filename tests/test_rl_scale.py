@@ -611,3 +611,73 @@ def test_the_preactivation_penalty_pulls_the_actor_out_of_saturation(name, tmp_p
             pre[w] = float(actor_forward(tr.learner.actor, batch["obs"]).pow(2).sum() / before)
         assert ("preact" in outs[-1]) == (w > 0)
     assert pre[1.0] < 0.8 * min(1.0, pre[0.0]), pre
+
+
+# -- known_cost: the critic learns Q - r, the actor gets the model's slot gradient ----
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "masac"])
+def test_known_cost_charges_what_the_environment_charged(name, tmp_path):
+    """The buffer keeps each slot's model state and its reward's cost part; the
+    exact cost the critic's target reads reproduces what the environment charged
+    for the executed action, the rest of the reward is the penalties (≤ 0), and
+    the relaxed cost the actor ascends has a gradient on every agent."""
+    cfg = tiny(name, known_cost=True)
+    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
+    tr.start(resume=False)
+    assert {f"sim_{k}" for k in ("uav_pos", "mt_pos", "task_bits", "battery")} <= set(tr.fields)
+    for _ in range(8):  # over the episode's end (6 slots)
+        tr.collect()
+    b = tr.buffer.sample(200, torch.Generator().manual_seed(0))
+    known = tr.learner.known
+    got = known.reward(b, "", b["action"])
+    np.testing.assert_allclose(got.numpy(), b["cost_reward"].numpy(), rtol=1e-4, atol=1e-5)
+    assert (b["reward"] - b["cost_reward"] <= 1e-5).all()
+    assert (b["reward"] - b["cost_reward"] < -1).any()  # some slots miss δ_th
+    a = b["action"].clone().requires_grad_()
+    r = known.relaxed_reward(b, a)
+    assert r.shape == (200,) and torch.isfinite(r).all()
+    r.sum().backward()
+    assert (a.grad.abs().flatten(2).sum(-1) > 0).all()
+    out = tr.learner.update(b)
+    assert torch.isfinite(out["critic_loss"])
+
+
+def test_known_cost_is_refused_by_the_on_policy_trainer(tmp_path):
+    from rl.ppo import PPOConfig, PPOTrainer
+
+    with pytest.raises(ConfigError, match="known_cost"):
+        PPOTrainer(tiny("mappo", known_cost=True), SC, 0, SMALL, PPOConfig(), tmp_path / "b")
+
+
+def test_the_lookahead_term_reaches_the_flight_and_needs_known_cost(tmp_path):
+    """κ(s, a) (``lookahead_cost``) is the relaxed cost of the allocation at the
+    positions the flight leads to: a flight whose target is the UAV's own position
+    gives the slot's own relaxed cost (less flight energy, times -γ); its gradient
+    reaches the flight entries; the update runs; without known_cost it is refused."""
+    with pytest.raises(ConfigError, match="lookahead_cost needs known_cost"):
+        tiny(lookahead_cost=True)
+    cfg = tiny(known_cost=True, lookahead_cost=True, gamma=0.9)
+    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
+    tr.start(resume=False)
+    for _ in range(4):
+        tr.collect()
+    b = tr.buffer.sample(64, torch.Generator().manual_seed(1))
+    known = tr.learner.known
+    a = b["action"].clone()
+    # waypoint flight whose target is the UAV itself: its position scaled into [-1, 1]
+    pos = b["sim_uav_pos"].double()
+    lo = torch.tensor([0.0, 0.0, SC.z_min], dtype=torch.float64)
+    hi = torch.tensor([SC.area_side, SC.area_side, SC.z_max], dtype=torch.float64)
+    a[..., :3] = ((pos - lo) / (hi - lo) * 2 - 1).float()
+    kappa = known.lookahead(b, "", a, cfg.gamma)
+    own = known.relaxed_reward(b, a)  # -C̃ at the same positions, flight energy included
+    hover = SC.dt * uavopt.cost.propulsion_power(SC, torch.zeros(64, SC.n_uav, dtype=torch.float64))
+    fly_term = uavopt.cost.cost_weights(SC)[1] * hover.sum(-1)
+    np.testing.assert_allclose(kappa.numpy(), (cfg.gamma * own).numpy(), rtol=1e-3, atol=1e-3)
+    assert (fly_term > 0).all()
+    g = b["action"].clone().requires_grad_()
+    known.lookahead(b, "", g, cfg.gamma).sum().backward()
+    assert g.grad[..., :3].abs().sum() > 0
+    assert g.grad[..., 3:].abs().sum() == 0  # the allocation is held fixed
+    assert torch.isfinite(tr.learner.update(b)["critic_loss"])

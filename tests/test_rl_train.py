@@ -270,7 +270,7 @@ def _hover_states(rng, batch):
     return st, ch, global_state(SC, st, ch, np.zeros_like(st.uav_pos))
 
 
-@pytest.mark.parametrize("flight", ["waypoint", "centroid", "voronoi"])
+@pytest.mark.parametrize("flight", ["waypoint", "centroid", "voronoi", "displacement"])
 def test_afterstate_features_are_the_environments_next_geometry(flight):
     cfg = tiny("matd3", flight=flight, afterstate=True)
     dims = dims_of(SC, cfg)

@@ -43,6 +43,11 @@ constraint of SPEC §2 and §6:
   another clustering: 35.0 against 36.2 on seeds 0-4, docs/history.md).
   The three offset encodings scale (a0, a1) by :attr:`ActionLayout.flight_reach`
   (1 by default: offsets up to R_U2M).
+- flight ``"displacement"``: a target relative to the UAV itself, its position +
+  (a0, a1, a2) v_max dt, clipped into the box and flown to as ``"waypoint"``: a = 0
+  hovers in place (no heuristic's decision; a zero-output actor keeps the UAVs
+  where the episode placed them), one slot's move at most v_max dt (√3 v_max dt
+  targets along a diagonal are flown to at v_max).
 - flight ``"velocity"`` (the paper's encoding, kept as a named option): speed =
   v_max (a + 1)/2 ∈ [0, v_max]; heading = π a (π itself maps to -π); sin(pitch) = a
   scaled into the range that keeps the altitude in [z_min, z_max] after the move
@@ -102,7 +107,7 @@ __all__ = [
 
 
 #: The flight encodings of :attr:`ActionLayout.flight`.
-FLIGHT_ENCODINGS = ("waypoint", "centroid", "velocity", "voronoi", "kmeans")
+FLIGHT_ENCODINGS = ("waypoint", "centroid", "velocity", "voronoi", "kmeans", "displacement")
 #: the flight encodings whose target is an offset from a centroid
 OFFSET_FLIGHTS = ("centroid", "voronoi", "kmeans")
 
@@ -131,8 +136,9 @@ class ActionLayout:
         flight: ``"waypoint"`` (a target point in the box, flown to; the default),
             ``"centroid"`` (a target relative to the centroid of the covered MTs),
             ``"voronoi"`` (relative to the centroid of the MTs nearest to the UAV),
-            ``"kmeans"`` (relative to the UAV's k-means centroid) or ``"velocity"``
-            (the paper's speed, heading, pitch).
+            ``"kmeans"`` (relative to the UAV's k-means centroid), ``"displacement"``
+            (relative to the UAV itself, one slot's reach: zero hovers) or
+            ``"velocity"`` (the paper's speed, heading, pitch).
         link_prior: β of :func:`link_bias`, added to the offloading scores (0: none);
             in [0, 1 - local_score), so that a score of 1 on any covering UAV
             still beats -1 on the others and the local option (every decision
@@ -327,6 +333,13 @@ def waypoint_target(sc: Scenario, raw: Any) -> Any:
     return xp.stack([x, y, _altitude(sc, raw[..., 2])], axis=-1)
 
 
+def displacement_target(sc: Scenario, uav_pos: Any, raw: Any) -> Any:
+    """``(..., N, 3)`` [m] the target points of raw ``"displacement"`` actions: the
+    UAV's position plus ``raw · v_max dt`` (each axis), clipped into the box; a = 0
+    hovers where the UAV is."""
+    return clip_to_box(sc, uav_pos + raw * (sc.v_max * sc.dt))
+
+
 def _altitude(sc: Scenario, a: Any) -> Any:
     """[m] the target altitude of a raw waypoint or centroid entry ``a`` in [-1, 1]."""
     return sc.z_min + 0.5 * (a + 1.0) * (sc.z_max - sc.z_min)
@@ -425,6 +438,8 @@ def flight_target(
         return voronoi_target(sc, uav_pos, mt_pos, raw, valid)
     if layout.flight == "kmeans":
         return kmeans_target(sc, uav_pos, mt_pos, raw, valid)
+    if layout.flight == "displacement":
+        return displacement_target(sc, uav_pos, raw)
     return waypoint_target(sc, raw)
 
 
@@ -711,6 +726,8 @@ def encode_decision(
     else:
         fl[..., :2] = 2.0 * nxt[..., :2] / sc.area_side - 1.0
     fl[..., 2] = 2.0 * (nxt[..., 2] - sc.z_min) / (sc.z_max - sc.z_min) - 1.0
+    if layout.flight == "displacement":  # a target beyond one slot's reach: clipped
+        fl = (nxt - q) / (sc.v_max * sc.dt)
     out[..., sl["flight"]] = np.clip(fl, -1.0, 1.0)
 
     uav = np.arange(n)[:, None]

@@ -1,0 +1,211 @@
+"""Does a scale run's critic resolve the differences between actions that matter?
+
+    python benchmarks/critic_resolution.py --run runs/scale/<run folder> \\
+        [--states 16] [--slots 10,40,70,100] [--perturb 4] [--lookahead 100] \\
+        [--seed 7000] [--out critic.csv] [--markdown]
+
+The run's critic and actor (``checkpoint.pt``) are read back; its deterministic
+policy flies ``--states`` fresh episodes (one :class:`uavopt.env.BatchedEnv` seeded
+``--seed``, not an evaluation or test seed) to each slot of ``--slots``. At each
+such state the executed action ``a0 = π(s)`` and ``--perturb`` perturbations of it
+in each family are scored twice:
+
+- by the critic: ``Q(s, a)`` (its first twin, the one the actor ascends; with
+  ``known_cost`` ``G(s, a) - reward_scale · C(s, a)``, C the model's exact cost);
+- by Monte-Carlo: the learner's discounted reward of ``a`` at ``s`` and then of
+  the policy for ``--lookahead`` slots (or to the episode's end), every action
+  from the same state and generator state, so that each perturbation meets the same
+  MT motion and tasks (common random numbers: the differences carry no noise of
+  their own).
+
+Families: ``shares`` (N(0, 0.5) on the share logits: the allocation alone, whose
+effect is the slot's own cost), ``offload`` (N(0, 0.5) on the offloading scores),
+``flight`` (N(0, 0.3) on the flight entries: its effect is in later slots). Per
+family the script prints the spread of the true differences ``ΔMC = MC(a) -
+MC(a0)``, the critic's ``ΔQ`` against them (correlation, least-squares slope,
+the share of pairs whose sign it gets right, RMSE), and the critic's bias on the
+executed action (``Q(s, a0) - MC(s, a0)``; the Monte-Carlo return is cut at
+``--lookahead`` slots, γ^lookahead of the value).
+"""
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from uavopt.clitools import fail, output_file  # noqa: E402
+from uavopt.io import format_table, write_csv  # noqa: E402
+
+#: perturbation families: (action slice name, noise std)
+FAMILIES = {"shares": ("shares", 0.5), "offload": ("offload", 0.5), "flight": ("flight", 0.3)}
+
+
+def _slices(n: int, m: int) -> dict[str, slice]:
+    return {
+        "flight": slice(0, 3),
+        "offload": slice(3, 3 + m),
+        "shares": slice(3 + m + m * n, 3 + 4 * m + m * n),
+    }
+
+
+def load_run(run: Path) -> tuple[Any, Any, Any, Any]:
+    """``(learner, scenario, scale config, trainer fields)`` of a scale run folder."""
+    import torch
+
+    from rl.config import AlgoConfig
+    from rl.nets import layout_of
+    from rl.scale import KnownCost, ScaleConfig, ScaleLearner, step_fields
+    from rl.train import dims_of
+    from uavopt import Scenario
+
+    ckpt = run / "checkpoint.pt"
+    if not ckpt.exists():
+        fail(f"--run: {run} holds no checkpoint.pt (a uavopt train-scale run folder)")
+    s = torch.load(ckpt, map_location="cpu", weights_only=False)
+    ident = s["identity"]
+    cfg = AlgoConfig.from_dict(ident["algo"])
+    if cfg.update not in ("td3", "ddpg", "sac"):
+        fail(f"--run: {run} is an on-policy run ({cfg.update}); its critic is a state value")
+    sc = Scenario(**ident["scenario"])
+    scale = ident["scale"]
+    scfg = ScaleConfig(**{k: tuple(v) if k == "eval_seeds" else v for k, v in scale.items()})
+    dims = dims_of(sc, cfg)
+    lr = ScaleLearner(cfg, dims, "cpu", int(ident["seed"]))
+    lr.load_state_dict(s["learner"])
+    if cfg.known_cost:
+        layout = layout_of(sc.n_uav, sc.n_mt, cfg)
+        lr.known = KnownCost(sc, layout, scfg.reward_scale, dims)
+    return lr, sc, scfg, step_fields(cfg, dims)
+
+
+def measure(run: Path, states: int, slots: list[int], perturb: int, lookahead: int, seed: int):
+    import torch
+
+    from rl.nets import layout_of, squash
+    from rl.scale import _fields_of, action_value, actor_forward
+    from uavopt.env import BatchedEnv
+
+    lr, sc, scfg, fields = load_run(run)
+    cfg, dims = lr.cfg, lr.dims
+    gamma, rs = cfg.gamma, scfg.reward_scale
+    layout = layout_of(sc.n_uav, sc.n_mt, cfg)
+    horizon = sc.horizon if scfg.horizon is None else scfg.horizon
+    if max(slots) >= horizon:
+        fail(f"--slots: every slot must be below the horizon {horizon}, got {max(slots)}")
+
+    def env() -> BatchedEnv:
+        return BatchedEnv(sc, states, seed=seed, device="cpu", horizon=horizon, layout=layout)
+
+    def act(out: Any) -> torch.Tensor:
+        with torch.no_grad():
+            return squash(cfg, dims, actor_forward(lr.actor, out.obs.float()), "exec")[0]
+
+    def q_of(f: dict, a: torch.Tensor) -> np.ndarray:
+        return action_value(lr, f, a).double().numpy()
+
+    def mc(sd: dict, a: torch.Tensor, t0: int) -> np.ndarray:
+        e = env()
+        e.reset()
+        out = e.load_state_dict(sd)
+        total = np.zeros(states)
+        for i in range(min(lookahead, horizon - t0)):
+            step_a = a if i == 0 else act(out)
+            out, _r, _d, _tr, info = e.step(dims.to_env(step_a))
+            total += gamma**i * rs * info["metrics"].reward.double().numpy()
+            if "final" in info:
+                break
+        return total
+
+    gen = torch.Generator().manual_seed(seed)
+    sl = _slices(dims.n_uav, dims.n_mt)
+    rows: list[dict[str, Any]] = []
+    main = env()
+    out = main.reset()
+    for t in range(max(slots) + 1):
+        a0 = act(out)
+        if t in slots:
+            sd = main.state_dict()
+            f = _fields_of(out, fields, main.state)
+            q0, mc0 = q_of(f, a0), mc(sd, a0, t)
+            for k in range(states):
+                rows.append(_row(t, k, "executed", 0, q0[k], mc0[k], q0[k], mc0[k]))
+            for fam, (part, std) in FAMILIES.items():
+                for j in range(1, perturb + 1):
+                    a = a0.clone()
+                    noise = torch.randn(a[..., sl[part]].shape, generator=gen) * std
+                    a[..., sl[part]] = (a[..., sl[part]] + noise).clamp(-1.0, 1.0)
+                    q, m = q_of(f, a), mc(sd, a, t)
+                    for k in range(states):
+                        rows.append(_row(t, k, fam, j, q[k], m[k], q0[k], mc0[k]))
+        out, *_ = main.step(dims.to_env(a0))
+    return rows, cfg
+
+
+def _row(t: int, k: int, fam: str, j: int, q: float, m: float, q0: float, m0: float) -> dict:
+    return {"slot": t, "state": k, "family": fam, "j": j, "q": q, "mc": m, "dq": q - q0,
+            "dmc": m - m0}  # fmt: skip
+
+
+def _summary_row(fam, pairs, size, corr, slope, sign, rmse, bias) -> dict[str, Any]:
+    return {"family": fam, "pairs": pairs, "mean abs ΔMC": size, "corr": corr, "slope": slope,
+            "sign ok %": sign, "RMSE": rmse, "bias Q-MC": bias}  # fmt: skip
+
+
+def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    ex = [r for r in rows if r["family"] == "executed"]
+    bias = np.array([r["q"] - r["mc"] for r in ex])
+    q_ex, mc_ex = [r["q"] for r in ex], [r["mc"] for r in ex]
+    out.append(_summary_row("executed", len(ex), np.nan, float(np.corrcoef(q_ex, mc_ex)[0, 1]),
+                            np.nan, np.nan, float(np.sqrt((bias**2).mean())),
+                            float(bias.mean())))  # fmt: skip
+    for fam in FAMILIES:
+        sel = [r for r in rows if r["family"] == fam]
+        dq = np.array([r["dq"] for r in sel])
+        dm = np.array([r["dmc"] for r in sel])
+        corr = float(np.corrcoef(dq, dm)[0, 1]) if dq.std() > 0 and dm.std() > 0 else float("nan")
+        slope = float((dq * dm).sum() / (dm * dm).sum()) if (dm * dm).sum() > 0 else float("nan")
+        sign = float(100 * (np.sign(dq) == np.sign(dm)).mean())
+        rmse = float(np.sqrt(((dq - dm) ** 2).mean()))
+        out.append(_summary_row(fam, len(sel), float(np.abs(dm).mean()), corr, slope, sign,
+                                rmse, np.nan))  # fmt: skip
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--run", required=True, help="a uavopt train-scale run folder")
+    p.add_argument("--states", type=int, default=16, help="episodes (states per slot)")
+    p.add_argument("--slots", default="10,40,70,100", help="slots at which to compare")
+    p.add_argument("--perturb", type=int, default=4, help="perturbations per family")
+    p.add_argument("--lookahead", type=int, default=100, help="Monte-Carlo slots")
+    p.add_argument("--seed", type=int, default=7000, help="the episodes' seed")
+    p.add_argument("--out", default=None, help="CSV of every (state, action) pair")
+    p.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    a = p.parse_args(argv)
+    try:
+        slots = sorted({int(s) for s in a.slots.split(",")})
+    except ValueError:
+        fail(f"--slots: comma-separated slot indices, got {a.slots!r}")
+    for key in ("states", "perturb", "lookahead"):
+        if getattr(a, key) < 1:
+            fail(f"--{key}: must be >= 1, got {getattr(a, key)}")
+    if min(slots) < 0:
+        fail(f"--slots: slots must be >= 0, got {min(slots)}")
+    rows, cfg = measure(Path(a.run), a.states, slots, a.perturb, a.lookahead, a.seed)
+    summary = summarize(rows)
+    print(f"{Path(a.run).name} (known_cost={cfg.known_cost}, γ={cfg.gamma})")
+    print(format_table(summary, markdown=a.markdown))
+    if a.out:
+        path = output_file(a.out, "--out")
+        write_csv(path, rows)
+        print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
