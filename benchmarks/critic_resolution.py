@@ -11,7 +11,9 @@ such state the executed action ``a0 = π(s)`` and ``--perturb`` perturbations of
 in each family are scored twice:
 
 - by the critic: ``Q(s, a)`` (its first twin, the one the actor ascends; with
-  ``known_cost`` ``G(s, a) - reward_scale · C(s, a)``, C the model's exact cost);
+  ``known_cost`` ``G(s, a) - reward_scale · C(s, a)``, C the model's exact cost, and
+  G reading the migration and share entries of ``a0``, as the actor's gradient sees
+  them, :func:`rl.scale.action_value`);
 - by Monte-Carlo: the learner's discounted reward of ``a`` at ``s`` and then of
   the policy for ``--lookahead`` slots (or to the episode's end), every action
   from the same state and generator state, so that each perturbation meets the same
@@ -22,8 +24,9 @@ Families: ``shares`` (N(0, 0.5) on the share logits: the allocation alone, whose
 effect is the slot's own cost), ``offload`` (N(0, 0.5) on the offloading scores),
 ``flight`` (N(0, 0.3) on the flight entries: its effect is in later slots). Per
 family the script prints the spread of the true differences ``ΔMC = MC(a) -
-MC(a0)``, the critic's ``ΔQ`` against them (correlation, least-squares slope,
-the share of pairs whose sign it gets right, RMSE), and the critic's bias on the
+MC(a0)`` and of the slot's own rewards ``Δr``, the critic's ``ΔQ`` against them
+(correlation with each, least-squares slope on ΔMC, the share of pairs whose sign
+it gets right, RMSE), and the critic's bias on the
 executed action (``Q(s, a0) - MC(s, a0)``; the Monte-Carlo return is cut at
 ``--lookahead`` slots, γ^lookahead of the value).
 """
@@ -94,7 +97,8 @@ def measure(run: Path, states: int, slots: list[int], perturb: int, lookahead: i
     cfg, dims = lr.cfg, lr.dims
     gamma, rs = cfg.gamma, scfg.reward_scale
     layout = layout_of(sc.n_uav, sc.n_mt, cfg)
-    horizon = sc.horizon if scfg.horizon is None else scfg.horizon
+    # the episodes the policy is judged on (the evaluations'), not the training ones
+    horizon = sc.horizon if scfg.eval_horizon is None else scfg.eval_horizon
     if max(slots) >= horizon:
         fail(f"--slots: every slot must be below the horizon {horizon}, got {max(slots)}")
 
@@ -105,21 +109,24 @@ def measure(run: Path, states: int, slots: list[int], perturb: int, lookahead: i
         with torch.no_grad():
             return squash(cfg, dims, actor_forward(lr.actor, out.obs.float()), "exec")[0]
 
-    def q_of(f: dict, a: torch.Tensor) -> np.ndarray:
-        return action_value(lr, f, a).double().numpy()
+    def q_of(f: dict, a: torch.Tensor, a0: torch.Tensor) -> np.ndarray:
+        return action_value(lr, f, a, a0).double().numpy()
 
-    def mc(sd: dict, a: torch.Tensor, t0: int) -> np.ndarray:
+    def mc(sd: dict, a: torch.Tensor, t0: int) -> tuple[np.ndarray, np.ndarray]:
+        """The discounted return from the state and the slot's own reward."""
         e = env()
         e.reset()
         out = e.load_state_dict(sd)
-        total = np.zeros(states)
+        total, first = np.zeros(states), np.zeros(states)
         for i in range(min(lookahead, horizon - t0)):
             step_a = a if i == 0 else act(out)
             out, _r, _d, _tr, info = e.step(dims.to_env(step_a))
-            total += gamma**i * rs * info["metrics"].reward.double().numpy()
+            r = rs * info["metrics"].reward.double().numpy()
+            first = r if i == 0 else first
+            total += gamma**i * r
             if "final" in info:
                 break
-        return total
+        return total, first
 
     gen = torch.Generator().manual_seed(seed)
     sl = _slices(dims.n_uav, dims.n_mt)
@@ -131,49 +138,56 @@ def measure(run: Path, states: int, slots: list[int], perturb: int, lookahead: i
         if t in slots:
             sd = main.state_dict()
             f = _fields_of(out, fields, main.state)
-            q0, mc0 = q_of(f, a0), mc(sd, a0, t)
+            q0, (mc0, r0) = q_of(f, a0, a0), mc(sd, a0, t)
             for k in range(states):
-                rows.append(_row(t, k, "executed", 0, q0[k], mc0[k], q0[k], mc0[k]))
+                rows.append(_row(t, k, "executed", 0, q0[k], mc0[k], q0[k], mc0[k], 0.0))
             for fam, (part, std) in FAMILIES.items():
                 for j in range(1, perturb + 1):
                     a = a0.clone()
                     noise = torch.randn(a[..., sl[part]].shape, generator=gen) * std
                     a[..., sl[part]] = (a[..., sl[part]] + noise).clamp(-1.0, 1.0)
-                    q, m = q_of(f, a), mc(sd, a, t)
+                    q, (m, r) = q_of(f, a, a0), mc(sd, a, t)
                     for k in range(states):
-                        rows.append(_row(t, k, fam, j, q[k], m[k], q0[k], mc0[k]))
+                        rows.append(_row(t, k, fam, j, q[k], m[k], q0[k], mc0[k], r[k] - r0[k]))
         out, *_ = main.step(dims.to_env(a0))
     return rows, cfg
 
 
-def _row(t: int, k: int, fam: str, j: int, q: float, m: float, q0: float, m0: float) -> dict:
+def _row(
+    t: int, k: int, fam: str, j: int, q: float, m: float, q0: float, m0: float, dr: float
+) -> dict:
     return {"slot": t, "state": k, "family": fam, "j": j, "q": q, "mc": m, "dq": q - q0,
-            "dmc": m - m0}  # fmt: skip
+            "dmc": m - m0, "dr": dr}  # fmt: skip
 
 
-def _summary_row(fam, pairs, size, corr, slope, sign, rmse, bias) -> dict[str, Any]:
-    return {"family": fam, "pairs": pairs, "mean abs ΔMC": size, "corr": corr, "slope": slope,
-            "sign ok %": sign, "RMSE": rmse, "bias Q-MC": bias}  # fmt: skip
+def _corr(x: np.ndarray, y: np.ndarray) -> float:
+    return float(np.corrcoef(x, y)[0, 1]) if x.std() > 0 and y.std() > 0 else float("nan")
+
+
+def _summary_row(fam, pairs, size, size_r, corr, corr_r, slope, sign, rmse, bias) -> dict:
+    return {"family": fam, "pairs": pairs, "mean abs ΔMC": size, "mean abs Δr": size_r,
+            "corr ΔQ, ΔMC": corr, "corr ΔQ, Δr": corr_r, "slope": slope, "sign ok %": sign,
+            "RMSE": rmse, "bias Q-MC": bias}  # fmt: skip
 
 
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    out = []
+    """Per family: the true differences' size (the return's and the slot's own
+    reward's), the critic's correlation with each, its least-squares slope on ΔMC,
+    the share of signs it gets right, its RMSE; the executed action's bias."""
+    nan = float("nan")
     ex = [r for r in rows if r["family"] == "executed"]
-    bias = np.array([r["q"] - r["mc"] for r in ex])
-    q_ex, mc_ex = [r["q"] for r in ex], [r["mc"] for r in ex]
-    out.append(_summary_row("executed", len(ex), np.nan, float(np.corrcoef(q_ex, mc_ex)[0, 1]),
-                            np.nan, np.nan, float(np.sqrt((bias**2).mean())),
-                            float(bias.mean())))  # fmt: skip
+    q_ex, mc_ex = np.array([r["q"] for r in ex]), np.array([r["mc"] for r in ex])
+    bias = q_ex - mc_ex
+    out = [_summary_row("executed", len(ex), nan, nan, _corr(q_ex, mc_ex), nan, nan, nan,
+                        float(np.sqrt((bias**2).mean())), float(bias.mean()))]  # fmt: skip
     for fam in FAMILIES:
         sel = [r for r in rows if r["family"] == fam]
-        dq = np.array([r["dq"] for r in sel])
-        dm = np.array([r["dmc"] for r in sel])
-        corr = float(np.corrcoef(dq, dm)[0, 1]) if dq.std() > 0 and dm.std() > 0 else float("nan")
-        slope = float((dq * dm).sum() / (dm * dm).sum()) if (dm * dm).sum() > 0 else float("nan")
+        dq, dm, dr = (np.array([r[k] for r in sel]) for k in ("dq", "dmc", "dr"))
+        slope = float((dq * dm).sum() / (dm * dm).sum()) if (dm * dm).sum() > 0 else nan
         sign = float(100 * (np.sign(dq) == np.sign(dm)).mean())
         rmse = float(np.sqrt(((dq - dm) ** 2).mean()))
-        out.append(_summary_row(fam, len(sel), float(np.abs(dm).mean()), corr, slope, sign,
-                                rmse, np.nan))  # fmt: skip
+        out.append(_summary_row(fam, len(sel), float(np.abs(dm).mean()), float(np.abs(dr).mean()),
+                                _corr(dq, dm), _corr(dq, dr), slope, sign, rmse, nan))  # fmt: skip
     return out
 
 

@@ -300,13 +300,23 @@ def _slot_reward(lr: ScaleLearner, b: dict[str, torch.Tensor], a: torch.Tensor) 
 
 
 @torch.no_grad()
-def action_value(lr: ScaleLearner, b: dict[str, torch.Tensor], a: torch.Tensor) -> torch.Tensor:
+def action_value(
+    lr: ScaleLearner, b: dict[str, torch.Tensor], a: torch.Tensor, base: torch.Tensor | None = None
+) -> torch.Tensor:
     """``(B,)`` the critic's Q(s, a) (its first twin) of a batch's slots, in the
     learner's reward units: with ``known_cost`` its network's value plus the known
     terms it stands beside (κ(s, a) with ``lookahead_cost``, and the slot's exact
-    cost part)."""
+    cost part). With ``known_cost`` and ``base``, the value the actor's gradient
+    follows: the network reads the migration and share entries of ``base`` (the
+    actor's loss detaches them, :func:`_critic_action`), the exact cost those of
+    ``a``."""
     critic = lr.critic
-    q = critic.value(critic_embed(critic, critic.prepare(lr.critic_in(b))), a, members=1)[..., 0]
+    seen = a
+    if lr.known is not None and base is not None:
+        start = 3 + lr.dims.n_mt
+        seen = torch.cat([a[..., :start], base[..., start:]], dim=-1)
+    x = critic_embed(critic, critic.prepare(lr.critic_in(b)))
+    q = critic.value(x, seen, members=1)[..., 0]
     if lr.known is not None:
         q = q + lr.known.reward(b, "", a)
         if lr.cfg.lookahead_cost:
