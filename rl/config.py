@@ -118,6 +118,11 @@ class AlgoConfig:
             reads the migration and share entries detached there (they act on the
             slot's own cost alone). It is the scenario's model, not a heuristic's
             decision (no prior).
+        known_penalty_width: with ``known_cost`` and > 0, the δ_th penalty joins the
+            known part as its smooth form ``ϑ4 σ((δ_th - δ) / width)``
+            (:func:`uavopt.env.relaxed_cost.smooth_semantic_penalty`; the critic learns
+            the rest, the step's difference from it): the offloading gets the model's
+            gradient of the slot's δ_th penalty near δ_th (0: off, the default).
         lookahead_cost: with ``known_cost``, a known term in the critic's value:
             ``G(s, a) = κ(s, a) + G_θ(s, a)`` with ``κ(s, a) = -γ C̃(s ⊕ a, a)``, the
             relaxed cost of the same allocation at the positions the action's flight
@@ -297,6 +302,7 @@ class AlgoConfig:
     preact_penalty: float = 0.0
     known_cost: bool = False
     lookahead_cost: bool = False
+    known_penalty_width: float = 0.0
     gumbel_tau: float = 1.0
     init_alpha: float = 0.05
     learn_alpha: bool = True
@@ -363,6 +369,10 @@ class AlgoConfig:
         for key in non_negative:
             if getattr(self, key) < 0:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
+        if self.known_penalty_width < 0:
+            raise ConfigError(f"known_penalty_width must be >= 0, got {self.known_penalty_width!r}")
+        if self.known_penalty_width and not self.known_cost:
+            raise ConfigError("known_penalty_width needs known_cost=True")
         if self.lookahead_cost and not self.known_cost:
             raise ConfigError("lookahead_cost needs known_cost=True (its term is the model's)")
         if self.prior_altitude is not None and not -1.0 <= self.prior_altitude <= 1.0:

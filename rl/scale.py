@@ -347,6 +347,19 @@ class KnownCost:
     layout: Any
     reward_scale: float
     dims: Dims
+    #: ``AlgoConfig.known_penalty_width`` (0: the δ_th penalty stays with the critic)
+    penalty_width: float = 0.0
+
+    def known(self, cost: Any, similarity: Any) -> Any:
+        """``-reward_scale (C + P̃)``: the slot's cost and, with ``penalty_width``,
+        the smooth δ_th penalty :func:`uavopt.env.relaxed_cost.smooth_semantic_penalty`
+        of its similarity."""
+        from uavopt.env.relaxed_cost import smooth_semantic_penalty
+
+        out = cost
+        if self.penalty_width > 0:
+            out = out + smooth_semantic_penalty(self.sc, similarity, self.penalty_width)
+        return -self.reward_scale * out
 
     def state(self, b: dict[str, torch.Tensor], prefix: str) -> Any:
         """The batch's :class:`uavopt.State` (float64; MT motion and ``t`` zero,
@@ -360,7 +373,7 @@ class KnownCost:
 
     @torch.no_grad()
     def reward(self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor) -> torch.Tensor:
-        """``(B,)`` the executed decision's ``-reward_scale · C`` (SPEC §9)."""
+        """``(B,)`` the executed decision's known part :meth:`known` (SPEC §9)."""
         from uavopt import evaluate_slot
         from uavopt.channel import channel_state
         from uavopt.env.actions import decode_actions
@@ -369,20 +382,22 @@ class KnownCost:
         ch = channel_state(self.sc, st.uav_pos, st.mt_pos)
         act = self.dims.to_env(a).double().clamp(-1.0, 1.0)
         m = evaluate_slot(self.sc, st, decode_actions(self.sc, st, act, ch, self.layout))
-        return (-self.reward_scale * m.cost).float()
+        return self.known(m.cost, m.similarity).float()
 
     def relaxed_reward(self, b: dict[str, torch.Tensor], a: torch.Tensor) -> torch.Tensor:
-        """``(B,)`` ``-reward_scale · C̃``: the relaxed decision's slot cost
-        (:func:`uavopt.env.relaxed_cost.relaxed_slot_cost`), the squashed migration
-        entries ``2 p - 1`` read back as the probabilities ``p`` they are."""
+        """``(B,)`` :meth:`known` of the relaxed decision: its slot cost
+        (:func:`uavopt.env.relaxed_cost.relaxed_slot_cost`, and the smooth penalty of
+        its similarity), the squashed migration entries ``2 p - 1`` read back as the
+        probabilities ``p`` they are."""
         from uavopt.channel import channel_state
         from uavopt.env.actions import relaxed_actions
-        from uavopt.env.relaxed_cost import relaxed_slot_cost
+        from uavopt.env.relaxed_cost import relaxed_similarity, relaxed_slot_cost
 
         st = self.state(b, "")
         ch = channel_state(self.sc, st.uav_pos, st.mt_pos)
         rd = relaxed_actions(self.sc, st, self._relaxable(a), ch, tau=1.0, layout=self.layout)
-        return (-self.reward_scale * relaxed_slot_cost(self.sc, st, rd, ch)).float()
+        sim = relaxed_similarity(self.sc, rd, ch) if self.penalty_width > 0 else None
+        return self.known(relaxed_slot_cost(self.sc, st, rd, ch), sim).float()
 
     def _relaxable(self, a: torch.Tensor) -> torch.Tensor:
         """Environment actions with the squashed migration entries ``2 p - 1`` as the
@@ -727,7 +742,9 @@ class ScaleTrainer:
         self.learner = ScaleLearner(cfg, self.dims, self.device, self.seed)
         if cfg.known_cost:
             layout = layout_of(self.sc.n_uav, self.sc.n_mt, cfg)
-            self.learner.known = KnownCost(self.sc, layout, scfg.reward_scale, self.dims)
+            self.learner.known = KnownCost(
+                self.sc, layout, scfg.reward_scale, self.dims, cfg.known_penalty_width
+            )
         self.fields = step_fields(cfg, self.dims)
         capacity = min(cfg.buffer_size, max(scfg.steps, b) + b)
         self.buffer = StepBuffer(
@@ -933,7 +950,7 @@ class ScaleTrainer:
         final = _fields_of(info["final"], self.fields, info["final_state"]) if ended else None
         extra = {"action": a, "reward": r, "terminated": terminated.float()}
         if self.cfg.known_cost:
-            extra["cost_reward"] = (-self.scfg.reward_scale * m.cost).float()
+            extra["cost_reward"] = self.learner.known.known(m.cost, m.similarity).float()
         self.buffer.add(self.cur, extra, final)
         self._tally(reward, r, m)
         self.cur = _fields_of(out, self.fields, self.env.state)

@@ -8,7 +8,11 @@ import torch
 import uavopt
 from uavopt.channel import channel_state
 from uavopt.env.actions import RelaxedDecision, migration_targets, relaxed_actions
-from uavopt.env.relaxed_cost import relaxed_slot_cost
+from uavopt.env.relaxed_cost import (
+    relaxed_similarity,
+    relaxed_slot_cost,
+    smooth_semantic_penalty,
+)
 
 from .helpers import random_decision, random_state
 
@@ -79,6 +83,8 @@ def test_one_hot_relaxation_costs_what_the_model_charges(interference, n_uav):
         ch = channel_state(sc, ts.uav_pos, ts.mt_pos)
         got = relaxed_slot_cost(sc, ts, _one_hot(sc, d), ch)
         np.testing.assert_allclose(got.numpy(), want, rtol=1e-10, atol=1e-12)
+        sim = relaxed_similarity(sc, _one_hot(sc, d), ch)
+        np.testing.assert_allclose(sim.numpy(), uavopt.evaluate_slot(sc, state, d).similarity)
 
 
 def test_the_gradient_reaches_every_action_part():
@@ -100,3 +106,15 @@ def test_the_gradient_reaches_every_action_part():
     parts["cpu"] = slice(3 + 3 * m + m * n, 3 + 4 * m + m * n)
     for name, sl in parts.items():
         assert g[..., sl].abs().sum() > 0, name
+
+
+def test_the_smooth_semantic_penalty_is_the_step_in_the_limit():
+    sc = uavopt.load_scenario("calibrated-v1")
+    delta = np.array([sc.delta_th - 0.05, sc.delta_th, sc.delta_th + 0.05])
+    np.testing.assert_allclose(
+        smooth_semantic_penalty(sc, delta, 1e-4),
+        [sc.pen_semantic, 0.5 * sc.pen_semantic, 0.0],
+        atol=1e-9,
+    )
+    soft = smooth_semantic_penalty(sc, torch.tensor(delta), 0.02)
+    assert torch.all(soft[:-1] > soft[1:])  # falls as δ rises

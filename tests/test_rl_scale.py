@@ -681,3 +681,24 @@ def test_the_lookahead_term_reaches_the_flight_and_needs_known_cost(tmp_path):
     assert g.grad[..., :3].abs().sum() > 0
     assert g.grad[..., 3:].abs().sum() == 0  # the allocation is held fixed
     assert torch.isfinite(tr.learner.update(b)["critic_loss"])
+
+
+def test_the_smooth_penalty_joins_the_known_part(tmp_path):
+    """With known_penalty_width the stored known part is the cost plus the smooth
+    δ_th penalty of the executed decision, what the exact known part of the
+    critic's target reproduces; without known_cost the field is refused."""
+    with pytest.raises(ConfigError, match="known_penalty_width needs known_cost"):
+        tiny(known_penalty_width=0.02)
+    cfg = tiny(known_cost=True, known_penalty_width=0.02)
+    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
+    tr.start(resume=False)
+    for _ in range(4):
+        tr.collect()
+    b = tr.buffer.sample(100, torch.Generator().manual_seed(3))
+    known = tr.learner.known
+    got = known.reward(b, "", b["action"])
+    np.testing.assert_allclose(got.numpy(), b["cost_reward"].numpy(), rtol=1e-4, atol=1e-4)
+    assert (b["cost_reward"] < -1.0).any()  # slots near or below δ_th charge the smooth penalty
+    a = b["action"].clone().requires_grad_()
+    known.relaxed_reward(b, a).sum().backward()
+    assert torch.isfinite(a.grad).all() and a.grad[..., 3 : 3 + SC.n_mt].abs().sum() > 0

@@ -23,7 +23,7 @@ from ..semantic import abg_similarity
 from ..types import State
 from .actions import RelaxedDecision, migration_targets
 
-__all__ = ["relaxed_slot_cost"]
+__all__ = ["relaxed_similarity", "relaxed_slot_cost", "smooth_semantic_penalty"]
 
 
 def _weighted(p: Any, value_of: Any, share: Any) -> Any:
@@ -82,6 +82,22 @@ def relaxed_slot_cost(sc: Scenario, state: State, rd: RelaxedDecision, channel: 
     fly = sc.dt * C.propulsion_power(sc, rd.speed.to(rd.bw.dtype))
     energy_total = mt_energy.sum(-1) + comp.sum((-2, -1)) + fly.sum(-1)
 
-    # ---- similarity (SPEC §5) ------------------------------------------------------
-    similarity = (serve * abg_similarity(sc, sinr)).sum(-2).mean(-1)
-    return C.slot_cost(sc, latency_total, energy_total, similarity)
+    return C.slot_cost(sc, latency_total, energy_total, relaxed_similarity(sc, rd, channel))
+
+
+def relaxed_similarity(sc: Scenario, rd: RelaxedDecision, channel: Channel) -> Any:
+    """δ(t) ``(...)`` of a relaxed decision (SPEC §5): each MT's probability-weighted
+    similarity over its serving options (0 when local), averaged over the MTs."""
+    serve = rd.offload[..., 1:].transpose(-1, -2)  # (..., N, M)
+    sinr = channel.sinr.to(rd.bw.dtype)
+    return (serve * abg_similarity(sc, sinr)).sum(-2).mean(-1)
+
+
+def smooth_semantic_penalty(sc: Scenario, similarity: Any, width: float) -> Any:
+    """ϑ4 σ((δ_th - δ) / width): a smooth stand-in for the δ_th penalty ϑ4 [δ < δ_th]
+    of SPEC §9 (the same at ``width`` → 0; half of it at δ = δ_th), numpy or torch."""
+    from .. import backend as bk
+
+    xp = bk.namespace(similarity)
+    z = (sc.delta_th - similarity) / width
+    return sc.pen_semantic / (1.0 + xp.exp(-z))
