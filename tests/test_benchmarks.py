@@ -27,7 +27,18 @@ TINY: dict[str, list[str]] = {
     "sweep_speedup.py": ["--param", "n_mt=6", "--seeds", "0", "--methods", "kmeans"],
     "grid_table.py": [GRID_CSV, "--policy", "han-matd3-randomized-v2", "--against", "kmeans"],
     "results_tables.py": ["--check"],
-    "rl_throughput.py": ["--seconds", "1", "--algos", "matd3", "--known-cost"],
+    "rl_throughput.py": [
+        "--seconds",
+        "1",
+        "--algos",
+        "matd3",
+        "--known-cost",
+        "--batches",
+        "64",
+        "--no-own-batch",
+        "--num-envs",
+        "64",
+    ],
     "policy_anatomy.py": (
         "--policies kmeans-high,kmeans,han-matd3-calibrated-v2 --horizon 3 --seeds 0 "
         "--swap flight,offload"
