@@ -515,6 +515,23 @@ def scale_test_table() -> str:
     return "\n".join(lines)
 
 
+def scale_table() -> str:
+    """benchmarks/scale_table.py's table of benchmarks/results/scale-table."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from scale_table import summarize
+
+    from uavopt.io import format_table
+
+    rows = summarize(ROOT / "benchmarks" / "results" / "scale-table")
+    for r in rows:  # the common part of the folder names said once, above the table
+        r["learner"] = r["learner"].split("_scale-")[0] + (
+            " (200-slot episodes)"
+            if "horizon=50" not in r["learner"] and r["policy"] != "-"
+            else ""
+        )
+    return format_table(rows, floatfmt=".3g", markdown=True)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "compare": compare_table,
     "policies": policies_table,
@@ -527,6 +544,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "grid-paired": grid_paired_table,
     "scale-curve": scale_curve_table,
     "scale-test": scale_test_table,
+    "scale-table": scale_table,
 }
 
 
