@@ -110,7 +110,7 @@ def test_the_critic_resolution_runs_on_a_tiny_scale_run(tmp_path):
          "--out", str(out)])  # fmt: skip
     (folder,) = [p for p in out.iterdir() if p.is_dir()]
     done = run([sys.executable, str(BENCH / "critic_resolution.py"), "--run", str(folder),
-                "--states", "2", "--slots", "1,3", "--perturb", "1", "--lookahead", "3",
+                "--states", "2", "--slots", "0,1", "--perturb", "1", "--lookahead", "3",
                 "--out", str(tmp_path / "c.csv")])  # fmt: skip
     assert "known_cost=True" in done.stdout and "shares" in done.stdout
     assert (tmp_path / "c.csv").exists()
