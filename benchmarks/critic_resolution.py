@@ -48,20 +48,11 @@ from uavopt.io import format_table, write_csv  # noqa: E402
 FAMILIES = {"shares": ("shares", 0.5), "offload": ("offload", 0.5), "flight": ("flight", 0.3)}
 
 
-def _slices(n: int, m: int) -> dict[str, slice]:
-    return {
-        "flight": slice(0, 3),
-        "offload": slice(3, 3 + m),
-        "shares": slice(3 + m + m * n, 3 + 4 * m + m * n),
-    }
-
-
 def load_run(run: Path) -> tuple[Any, Any, Any, Any]:
     """``(learner, scenario, scale config, trainer fields)`` of a scale run folder."""
     import torch
 
     from rl.config import AlgoConfig
-    from rl.nets import layout_of
     from rl.scale import KnownCost, ScaleConfig, ScaleLearner, step_fields
     from rl.train import dims_of
     from uavopt import Scenario
@@ -81,8 +72,7 @@ def load_run(run: Path) -> tuple[Any, Any, Any, Any]:
     lr = ScaleLearner(cfg, dims, "cpu", int(ident["seed"]))
     lr.load_state_dict(s["learner"])
     if cfg.known_cost:
-        layout = layout_of(sc.n_uav, sc.n_mt, cfg)
-        lr.known = KnownCost(sc, layout, scfg.reward_scale, dims)
+        lr.known = KnownCost.of(cfg, sc, scfg, dims)
     return lr, sc, scfg, step_fields(cfg, dims)
 
 
@@ -129,7 +119,9 @@ def measure(run: Path, states: int, slots: list[int], perturb: int, lookahead: i
         return total, first
 
     gen = torch.Generator().manual_seed(seed)
-    sl = _slices(dims.n_uav, dims.n_mt)
+    blocks = layout.slices  # the shares: the uplink, A2A and CPU blocks, in a row
+    sl = {"flight": blocks["flight"], "offload": blocks["offload"],
+          "shares": slice(blocks["bw"].start, blocks["cpu"].stop)}  # fmt: skip
     rows: list[dict[str, Any]] = []
     main = env()
     out = main.reset()

@@ -90,8 +90,8 @@ def _one(a: argparse.Namespace, sc: Any, algo: str, seed: int, tests: list[int],
     flags = a.train_flags.split()
     if on_policy:  # the off-policy collection's flags, which train-scale refuses for PPO
         drop = {f"--{k.replace('_', '-')}" for k in OFF_POLICY_FIELDS}
-        keep = [i for i in range(len(flags)) if flags[i] not in drop and flags[i - 1] not in drop]
-        flags = [flags[i] for i in keep] if flags else flags
+        flags = [f for i, f in enumerate(flags)  # each such flag and the value after it
+                 if f not in drop and (i == 0 or flags[i - 1] not in drop)]  # fmt: skip
     cmd = [
         sys.executable,
         "-m",

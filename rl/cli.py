@@ -215,7 +215,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     seeds, horizon = episodes_from_args(args, sc)
     out = output_dir(args.out)  # before the work: a bad path must not cost the episodes
-    from uavopt.policies import is_object_ref, resolve_policy
+    from uavopt.policies import is_object_ref, policy_tag, resolve_policy
 
     if args.policy in POLICIES or is_object_ref(args.policy):
         try:
@@ -231,11 +231,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
             policy.check(sc)
         except (FileNotFoundError, ValueError) as exc:
             fail(f"--policy: {exc} (or a heuristic: {', '.join(sorted(POLICIES))})")
-        p = Path(args.policy)
-        if p.name in ("policy.pt", "best.pt"):  # a run folder's files: the run's name
-            tag = p.parent.name + ("_best" if p.name == "best.pt" else "")
-        else:
-            tag = p.name if p.is_dir() else p.stem
+        tag = policy_tag(args.policy)
         if args.slot_completion is not None:
             if policy.cfg.allocation != "slot":
                 fail(f"--slot-completion: {tag} is not a slot hybrid "

@@ -311,10 +311,7 @@ def action_value(
     actor's loss detaches them, :func:`_critic_action`), the exact cost those of
     ``a``."""
     critic = lr.critic
-    seen = a
-    if lr.known is not None and base is not None:
-        start = 3 + lr.dims.n_mt
-        seen = torch.cat([a[..., :start], base[..., start:]], dim=-1)
+    seen = a if lr.known is None or base is None else _with_allocation(lr, a, base)
     x = critic_embed(critic, critic.prepare(lr.critic_in(b)))
     q = critic.value(x, seen, members=1)[..., 0]
     if lr.known is not None:
@@ -330,10 +327,14 @@ def _critic_action(lr: ScaleLearner, a: torch.Tensor) -> torch.Tensor:
     alone, whose gradient is the model's (:meth:`KnownCost.relaxed_reward`); the
     critic's slope in them is noise (flight and offloading keep it: the flight
     acts on later slots, the offloading on the slot's δ_th penalty)."""
-    if lr.known is None:
-        return a
-    start = 3 + lr.dims.n_mt
-    return torch.cat([a[..., :start], a[..., start:].detach()], dim=-1)
+    return a if lr.known is None else _with_allocation(lr, a, a.detach())
+
+
+def _with_allocation(lr: ScaleLearner, a: torch.Tensor, alloc: torch.Tensor) -> torch.Tensor:
+    """``a``'s flight and offloading entries with ``alloc``'s migration and share
+    entries (everything from the layout's migration block on)."""
+    start = lr.known.layout.slices["migrate"].start
+    return torch.cat([a[..., :start], alloc[..., start:]], dim=-1)
 
 
 @dataclass
@@ -349,6 +350,13 @@ class KnownCost:
     dims: Dims
     #: ``AlgoConfig.known_penalty_width`` (0: the δ_th penalty stays with the critic)
     penalty_width: float = 0.0
+
+    @classmethod
+    def of(cls, cfg: AlgoConfig, sc: Scenario, scfg: ScaleConfig, dims: Dims) -> "KnownCost":
+        """The known part of a ``known_cost`` run (its decoding, reward scale and
+        smooth-penalty width)."""
+        layout = layout_of(sc.n_uav, sc.n_mt, cfg)
+        return cls(sc, layout, scfg.reward_scale, dims, cfg.known_penalty_width)
 
     def known(self, cost: Any, similarity: Any) -> Any:
         """``-reward_scale (C + P̃)``: the slot's cost and, with ``penalty_width``,
@@ -402,9 +410,8 @@ class KnownCost:
     def _relaxable(self, a: torch.Tensor) -> torch.Tensor:
         """Environment actions with the squashed migration entries ``2 p - 1`` as the
         log-probabilities ``log p`` :func:`relaxed_actions` reads as logits."""
-        n, m = self.dims.n_uav, self.dims.n_mt
         act = self.dims.to_env(a)
-        sl = slice(3 + m, 3 + m + m * n)
+        sl = self.layout.slices["migrate"]
         logp = ((act[..., sl] + 1.0) * 0.5).clamp_min(1e-8).log()
         return torch.cat([act[..., : sl.start], logp, act[..., sl.stop :]], dim=-1)
 
@@ -741,10 +748,7 @@ class ScaleTrainer:
             )
         self.learner = ScaleLearner(cfg, self.dims, self.device, self.seed)
         if cfg.known_cost:
-            layout = layout_of(self.sc.n_uav, self.sc.n_mt, cfg)
-            self.learner.known = KnownCost(
-                self.sc, layout, scfg.reward_scale, self.dims, cfg.known_penalty_width
-            )
+            self.learner.known = KnownCost.of(cfg, self.sc, scfg, self.dims)
         self.fields = step_fields(cfg, self.dims)
         capacity = min(cfg.buffer_size, max(scfg.steps, b) + b)
         self.buffer = StepBuffer(

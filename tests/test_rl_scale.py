@@ -616,19 +616,25 @@ def test_the_preactivation_penalty_pulls_the_actor_out_of_saturation(name, tmp_p
 # -- known_cost: the critic learns Q - r, the actor gets the model's slot gradient ----
 
 
+def _known_batch(tmp_path, slots: int, size: int, seed: int, name="han-matd3", **kw):
+    """A known_cost trainer (config ``tiny(name, known_cost=True, **kw)``) after
+    ``slots`` collected slots, and a batch of ``size`` sampled from its buffer."""
+    cfg = tiny(name, known_cost=True, **kw)
+    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
+    tr.start(resume=False)
+    for _ in range(slots):
+        tr.collect()
+    return tr, tr.buffer.sample(size, torch.Generator().manual_seed(seed))
+
+
 @pytest.mark.parametrize("name", ["han-matd3", "masac"])
 def test_known_cost_charges_what_the_environment_charged(name, tmp_path):
     """The buffer keeps each slot's model state and its reward's cost part; the
     exact cost the critic's target reads reproduces what the environment charged
     for the executed action, the rest of the reward is the penalties (≤ 0), and
     the relaxed cost the actor ascends has a gradient on every agent."""
-    cfg = tiny(name, known_cost=True)
-    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
-    tr.start(resume=False)
+    tr, b = _known_batch(tmp_path, 8, 200, 0, name)  # over the episode's end (6 slots)
     assert {f"sim_{k}" for k in ("uav_pos", "mt_pos", "task_bits", "battery")} <= set(tr.fields)
-    for _ in range(8):  # over the episode's end (6 slots)
-        tr.collect()
-    b = tr.buffer.sample(200, torch.Generator().manual_seed(0))
     known = tr.learner.known
     got = known.reward(b, "", b["action"])
     np.testing.assert_allclose(got.numpy(), b["cost_reward"].numpy(), rtol=1e-4, atol=1e-5)
@@ -653,16 +659,13 @@ def test_known_cost_is_refused_by_the_on_policy_trainer(tmp_path):
 def test_the_lookahead_term_reaches_the_flight_and_needs_known_cost(tmp_path):
     """κ(s, a) (``lookahead_cost``) is the relaxed cost of the allocation at the
     positions the flight leads to: a flight whose target is the UAV's own position
-    gives the slot's own relaxed cost (less flight energy, times -γ); its gradient
-    reaches the flight entries; the update runs; without known_cost it is refused."""
+    hovers, so κ is γ times the slot's own relaxed reward (both charge the hover's
+    energy); its gradient reaches the flight entries; the update runs; without
+    known_cost it is refused."""
     with pytest.raises(ConfigError, match="lookahead_cost needs known_cost"):
         tiny(lookahead_cost=True)
-    cfg = tiny(known_cost=True, lookahead_cost=True, gamma=0.9)
-    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
-    tr.start(resume=False)
-    for _ in range(4):
-        tr.collect()
-    b = tr.buffer.sample(64, torch.Generator().manual_seed(1))
+    tr, b = _known_batch(tmp_path, 4, 64, 1, lookahead_cost=True, gamma=0.9)
+    cfg = tr.cfg
     known = tr.learner.known
     a = b["action"].clone()
     # waypoint flight whose target is the UAV itself: its position scaled into [-1, 1]
@@ -671,11 +674,8 @@ def test_the_lookahead_term_reaches_the_flight_and_needs_known_cost(tmp_path):
     hi = torch.tensor([SC.area_side, SC.area_side, SC.z_max], dtype=torch.float64)
     a[..., :3] = ((pos - lo) / (hi - lo) * 2 - 1).float()
     kappa = known.lookahead(b, "", a, cfg.gamma)
-    own = known.relaxed_reward(b, a)  # -C̃ at the same positions, flight energy included
-    hover = SC.dt * uavopt.cost.propulsion_power(SC, torch.zeros(64, SC.n_uav, dtype=torch.float64))
-    fly_term = uavopt.cost.cost_weights(SC)[1] * hover.sum(-1)
+    own = known.relaxed_reward(b, a)  # -C̃ at the same positions
     np.testing.assert_allclose(kappa.numpy(), (cfg.gamma * own).numpy(), rtol=1e-3, atol=1e-3)
-    assert (fly_term > 0).all()
     g = b["action"].clone().requires_grad_()
     known.lookahead(b, "", g, cfg.gamma).sum().backward()
     assert g.grad[..., :3].abs().sum() > 0
@@ -689,12 +689,7 @@ def test_the_smooth_penalty_joins_the_known_part(tmp_path):
     critic's target reproduces; without known_cost the field is refused."""
     with pytest.raises(ConfigError, match="known_penalty_width needs known_cost"):
         tiny(known_penalty_width=0.02)
-    cfg = tiny(known_cost=True, known_penalty_width=0.02)
-    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
-    tr.start(resume=False)
-    for _ in range(4):
-        tr.collect()
-    b = tr.buffer.sample(100, torch.Generator().manual_seed(3))
+    tr, b = _known_batch(tmp_path, 4, 100, 3, known_penalty_width=0.02)
     known = tr.learner.known
     got = known.reward(b, "", b["action"])
     np.testing.assert_allclose(got.numpy(), b["cost_reward"].numpy(), rtol=1e-4, atol=1e-4)
