@@ -105,6 +105,13 @@ class AlgoConfig:
             the scale trainer (:mod:`rl.scale`), ``pre`` the actor's pre-activations
             before tanh / the offloading sigmoid / the migration softmax: a pull away
             from saturation, where the actor's gradient vanishes (0: off, the default).
+        flight_smoothness: weight λ of the temporal smoothness term of the scale
+            trainer's actor loss (CAPS, Mysore et al. 2021): ``λ mean_batch Σ_n
+            ||f_n(o) - f_n(o')||²`` over the flight entries ``f`` of the actor's
+            deterministic action (SAC: its mean's), ``o'`` the next slot's
+            observation of the same scenario; a pull against flights that reverse
+            every slot, which the critic's weak resolution of the flight lets
+            through (0: off, the default).
         known_cost: take the slot's cost out of what the critic learns (the scale
             trainer's TD3, DDPG and SAC, :mod:`rl.scale`): the critic learns
             ``G(s, a) = Q(s, a) + C(s, a)``, the value less the reward's cost part
@@ -300,6 +307,7 @@ class AlgoConfig:
     explore_noise: float = 0.1
     discrete_noise: float = 1.0
     preact_penalty: float = 0.0
+    flight_smoothness: float = 0.0
     known_cost: bool = False
     lookahead_cost: bool = False
     known_penalty_width: float = 0.0
@@ -363,7 +371,7 @@ class AlgoConfig:
             if not 0 < getattr(self, key) <= 1:
                 raise ConfigError(f"{key} must lie in (0, 1], got {getattr(self, key)!r}")
         non_negative = ("target_noise", "noise_clip", "explore_noise", "keep_bias")
-        non_negative += ("discrete_noise", "preact_penalty")
+        non_negative += ("discrete_noise", "preact_penalty", "flight_smoothness")
         non_negative += ("demo_steps", "bc_weight", "bc_decay", "bc_pretrain", "shaping")
         non_negative += ("flight_prior", "offload_prior", "share_prior")
         for key in non_negative:

@@ -477,7 +477,8 @@ class PPOTrainer(ScaleTrainer):
                 f"{cfg.name}: {' and '.join(bad)} read the action, which a state value "
                 "does not; set them to False"
             )
-        pulls = [k for k in ("flight_prior", "offload_prior", "share_prior") if getattr(cfg, k)]
+        terms = ("flight_prior", "offload_prior", "share_prior", "preact_penalty")
+        pulls = [k for k in (*terms, "flight_smoothness") if getattr(cfg, k)]
         if pulls:
             raise ConfigError(
                 f"{cfg.name}: the on-policy update has no {' or '.join(pulls)} term; set "

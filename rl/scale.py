@@ -228,16 +228,22 @@ class ScaleLearner(Learner):
         return {k: b[prefix + k] for k in self.critic_fields}
 
     @torch.no_grad()
-    def explore(self, obs: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+    def explore(
+        self, obs: torch.Tensor, sigma: torch.Tensor, eps: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Behaviour actions ``(B, N, act_dim)``: the actor's explore mode (sampled
-        offloading and migration) with N(0, sigma_b²) on the continuous entries of
-        scenario ``b`` (``sigma (B,)``); SAC samples its own policy."""
+        offloading and migration) with ``sigma_b · eps`` on the continuous entries of
+        scenario ``b`` (``sigma (B,)``; ``eps (B, N, act_dim)`` standard normal, a
+        fresh draw when None); SAC samples its own policy."""
         cfg = self.cfg
         if cfg.update == "sac":
             return squash(cfg, self.dims, actor_forward(self.actor, obs), "explore", self.gen)[0]
         pre = actor_forward(self.actor, obs)
         a, _ = squash(self._quiet, self.dims, pre, "explore", self.gen)
-        noise = torch.randn(a.shape, generator=self.gen, device=a.device, dtype=a.dtype)
+        if eps is None:
+            noise = torch.randn(a.shape, generator=self.gen, device=a.device, dtype=a.dtype)
+        else:
+            noise = eps.to(a.dtype).clone()
         return a.add_(noise.mul_(sigma[:, None, None] * self._cont)).clamp_(-1.0, 1.0)
 
     def _step(self, critic_loss: torch.Tensor, actor_loss: torch.Tensor | None) -> None:
@@ -459,6 +465,22 @@ def _preact_penalty(
     return cfg.preact_penalty * sq
 
 
+def _flight_smoothness(
+    lr: ScaleLearner, b: dict[str, torch.Tensor], pre: torch.Tensor, out: dict[str, torch.Tensor]
+) -> torch.Tensor | float:
+    """``flight_smoothness`` × the batch mean of ``Σ_n ||f_n(o) - f_n(o')||²``, ``f``
+    the tanh of the actor's flight pre-activations (its deterministic flight; SAC:
+    its mean's) at the slot's observation ``o`` (``pre``, from the actor's loss)
+    and at the next slot's ``o'``, logged as ``smooth``; 0 when the weight is 0."""
+    if lr.cfg.flight_smoothness <= 0:
+        return 0.0
+    fl = slice(0, 3)  # the flight entries lead every agent's action (rl.nets.squash)
+    nxt = actor_forward(lr.actor, b["next_obs"])
+    d = (torch.tanh(nxt[..., fl]) - torch.tanh(pre[..., fl])).pow(2).flatten(1).sum(-1).mean()
+    out["smooth"] = d.detach()
+    return lr.cfg.flight_smoothness * d
+
+
 def _deterministic_actor_loss(
     lr: ScaleLearner,
     b: dict[str, torch.Tensor],
@@ -474,7 +496,7 @@ def _deterministic_actor_loss(
     value = lr.critic.value(x.detach(), _critic_action(lr, a), members=members)[..., 0]
     loss = -(value + _slot_reward(lr, b, a)).mean()
     out["actor_loss"] = loss.detach()
-    return loss + _preact_penalty(lr.cfg, pre, out)
+    return loss + _preact_penalty(lr.cfg, pre, out) + _flight_smoothness(lr, b, pre, out)
 
 
 def td3_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -539,11 +561,13 @@ def sac_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.
     out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
     actor_loss = logp = None
     if lr.updates % cfg.policy_delay == 0:
-        a, logp = squash(cfg, dims, actor_forward(lr.actor, b["obs"]), "train", gen)
+        pre = actor_forward(lr.actor, b["obs"])
+        a, logp = squash(cfg, dims, pre, "train", gen)
         objective = critic.value(x.detach(), _critic_action(lr, a)).amin(-1) - alpha * logp.sum(-1)
         objective = objective + _slot_reward(lr, b, a)
         actor_loss = -objective.mean()
         out["actor_loss"] = actor_loss.detach()
+        actor_loss = actor_loss + _flight_smoothness(lr, b, pre, out)
     lr._step(critic_loss, actor_loss)
     if logp is not None and cfg.learn_alpha:
         alpha_loss = -(lr.log_alpha * (logp.detach() + lr.target_entropy)).mean()
@@ -735,6 +759,8 @@ class ScaleTrainer:
         self.last_loss: dict[str, float] = {}
         self.cur: dict[str, torch.Tensor] = {}
         self.sigma = torch.zeros(b, device=self.device)
+        #: the correlated exploration noise's state (``noise_correlation``)
+        self.eps: torch.Tensor | None = None
         self.episode = self._zeros()
         self.t0 = time.perf_counter()
         self.resumed_at = (0, 0, self.t0)  # (iteration, samples, time) this process began
@@ -835,6 +861,8 @@ class ScaleTrainer:
         self.train_rows, self.eval_rows = s["train_rows"], s["eval_rows"]
         self.reference, self.last_loss = s["reference"], s["last_loss"]
         self.sigma = s["sigma"].to(self.device)
+        eps = s.get("eps")
+        self.eps = None if eps is None else eps.to(self.device)
         self.episode = {k: v.to(self.device) for k, v in s["episode"].items()}
 
     def checkpoint(self) -> None:
@@ -862,6 +890,7 @@ class ScaleTrainer:
             "reference": self.reference,
             "last_loss": self.last_loss,
             "sigma": self.sigma.cpu(),
+            "eps": None if self.eps is None else self.eps.cpu(),
             "episode": {k: v.cpu() for k, v in self.episode.items()},
         }
 
@@ -946,7 +975,7 @@ class ScaleTrainer:
         if self.it * b < self.scfg.warmup:
             a = warmup_actions(self.cfg, self.dims, b, lr.gen)
         else:
-            a = lr.explore(self.cur["obs"], self.sigma)
+            a = lr.explore(self.cur["obs"], self.sigma, self._next_eps())
         out, reward, terminated, _trunc, info = self.env.step(self.dims.to_env(a))
         m = info["metrics"]
         r = self.learn_reward(m)
@@ -960,6 +989,22 @@ class ScaleTrainer:
         self.cur = _fields_of(out, self.fields, self.env.state)
         self.it += 1
         return ended
+
+    def _next_eps(self) -> torch.Tensor | None:
+        """The exploration noise's standard-normal draw ``(B, N, act_dim)`` for this
+        slot with ``noise_correlation`` ρ > 0: ``ρ eps + sqrt(1 - ρ²) z`` (AR(1),
+        stationary at N(0, 1); a fresh draw at each episode start); None (an
+        independent draw in :meth:`ScaleLearner.explore`) when ρ = 0."""
+        rho = self.scfg.noise_correlation
+        if rho <= 0:
+            return None
+        shape = (self.b, self.dims.n_uav, self.dims.act_dim)
+        z = torch.randn(shape, generator=self.learner.gen, device=self.device)
+        if self.eps is None:
+            self.eps = z
+        else:
+            self.eps = self.eps.mul_(rho).add_(z, alpha=math.sqrt(1 - rho**2))
+        return self.eps
 
     def _tally(self, reward: torch.Tensor, r: torch.Tensor, m: Any) -> None:
         """Add a slot's rewards and metrics to the episodes' sums."""
@@ -1004,6 +1049,7 @@ class ScaleTrainer:
         self.train_rows.append(row)
         self.episode = self._zeros()
         self._draw_sigma()
+        self.eps = None
 
     def evaluate(self) -> dict[str, Any]:
         """The deterministic actor on the evaluation seeds, paired against the

@@ -82,6 +82,7 @@ def _cmd(args: argparse.Namespace) -> None:
         "warmup": args.warmup,
         "noise_min": args.noise_min,
         "noise_max": args.noise_max,
+        "noise_correlation": args.noise_correlation,
         "reward_scale": args.reward_scale,
         "curriculum": args.curriculum,
         "curriculum_start": args.curriculum_start,
@@ -119,6 +120,7 @@ def _cmd(args: argparse.Namespace) -> None:
         "warmup",
         "noise_min",
         "noise_max",
+        "noise_correlation",
         "reward_scale",
         "curriculum",
         "curriculum_start",
@@ -219,6 +221,7 @@ def register(sub: Any) -> None:
     flag(t, "--warmup", int, "random-action transitions first" + off)
     flag(t, "--noise-min", float, "least exploration noise std (per scenario and episode)" + off)
     flag(t, "--noise-max", float, "largest exploration noise std" + off)
+    flag(t, "--noise-correlation", float, "the noise's slot-to-slot correlation ρ" + off)
     flag(t, "--reward-scale", float, "the learner's reward scale")
     t.add_argument(
         "--curriculum",

@@ -23,7 +23,7 @@ FREE_FIELDS = ("steps", "device", "threads", "checkpoint_every")
 #: ScaleConfig fields of the off-policy collection, which an on-policy run
 #: (:mod:`rl.ppo`) does not read: it samples its own Gaussian policy from the first
 #: slot and updates once per rollout
-OFF_POLICY_FIELDS = ("updates_per_iter", "warmup", "noise_min", "noise_max")
+OFF_POLICY_FIELDS = ("updates_per_iter", "warmup", "noise_min", "noise_max", "noise_correlation")
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,11 @@ class ScaleConfig:
             scenario draws its own, uniformly, at each episode start, so that one
             collection covers near-greedy and wide exploration (TD3 and DDPG; SAC
             samples its own policy). Equal values: one noise for all.
+        noise_correlation: ρ in [0, 1), the exploration noise's correlation from one
+            slot to the next in each scenario (AR(1): ``ρ eps + sqrt(1 - ρ²) z``,
+            about ``1 / (1 - ρ)`` slots of memory, redrawn at each episode start), so
+            that a flight's deviation is held long enough for its effect on later
+            slots to show (TD3 and DDPG; 0: independent draws, the default).
         reward_scale: the learner's reward is this times the (curriculum's) slot
             reward; evaluations and reported returns are the scenario's own.
         curriculum: ``"none"``, ``"delta_th"`` (the learner's semantic penalty is
@@ -75,6 +80,7 @@ class ScaleConfig:
     warmup: int = 5120
     noise_min: float = 0.05
     noise_max: float = 0.3
+    noise_correlation: float = 0.0
     reward_scale: float = 1.0
     curriculum: str = "none"
     curriculum_start: float = 0.5
@@ -100,6 +106,10 @@ class ScaleConfig:
                 raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
         if self.noise_min < 0:
             raise ConfigError(f"noise_min must be >= 0, got {self.noise_min!r}")
+        if not 0 <= self.noise_correlation < 1:
+            raise ConfigError(
+                f"noise_correlation must lie in [0, 1), got {self.noise_correlation!r}"
+            )
         if self.noise_max < self.noise_min:
             raise ConfigError(
                 f"noise_max must be >= noise_min ({self.noise_min!r}), got {self.noise_max!r}"
