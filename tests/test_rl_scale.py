@@ -125,10 +125,12 @@ def test_the_same_seed_gives_the_same_numbers(tmp_path):
     assert any(not torch.equal(v, weights(c.policy)[k]) for k, v in weights(a.policy).items())
 
 
-def test_a_resumed_run_equals_an_uninterrupted_one_with_the_ring_wrapping(tmp_path):
+@pytest.mark.parametrize("rho", [0.0, 0.8])
+def test_a_resumed_run_equals_an_uninterrupted_one_with_the_ring_wrapping(rho, tmp_path):
     # 5 rows of 8 transitions for 12 iterations: the ring wraps and the log replays
+    # (with correlated noise, whose state the checkpoint holds: stopped mid-episode)
     cfg = tiny(buffer_size=40)
-    s = dataclasses.replace(SMALL, checkpoint_every=16)
+    s = dataclasses.replace(SMALL, checkpoint_every=16, noise_correlation=rho)
     full = train_scale(cfg, SC, 1, s, tmp_path / "full", progress=False)
     part = ScaleTrainer(cfg, SC, 1, s, tmp_path / "cut")
     part.start(resume=True)
@@ -413,6 +415,8 @@ def test_the_curricula_charge_the_learners_penalty_and_reach_the_scenarios(tmp_p
         ({"curriculum": "penalty", "curriculum_start": 2.0}, "curriculum_start"),
         ({"reference": "mpc"}, "reference must be a heuristic"),
         ({"reward_scale": 0.0}, "reward_scale"),
+        ({"noise_correlation": 1.0}, "noise_correlation must lie in"),
+        ({"noise_correlation": -0.1}, "noise_correlation must lie in"),
     ],
 )
 def test_bad_settings_name_their_field(kw, fragment):
@@ -697,3 +701,72 @@ def test_the_smooth_penalty_joins_the_known_part(tmp_path):
     a = b["action"].clone().requires_grad_()
     known.relaxed_reward(b, a).sum().backward()
     assert torch.isfinite(a.grad).all() and a.grad[..., 3 : 3 + SC.n_mt].abs().sum() > 0
+
+
+# -- levers on the flight: correlated exploration, a smoothness term ------------------
+
+
+def test_correlated_noise_is_an_ar1_draw_redrawn_at_each_episode(tmp_path):
+    """With ``noise_correlation`` ρ the behaviour noise of consecutive slots
+    correlates at about ρ (unit variance), is independent across episodes, and the
+    behaviour actions differ from ρ = 0's; ρ = 0 keeps no noise state."""
+    s = dataclasses.replace(SMALL, noise_correlation=0.9, num_envs=64, warmup=0)
+    tr = ScaleTrainer(tiny(), SC, 0, s, tmp_path / "a")
+    tr.start(resume=False)
+    draws = []
+    for _ in range(5):  # a 6-slot episode
+        tr.iterate()
+        draws.append(tr.eps.clone())
+    tr.iterate()  # its last slot: the noise state is dropped where it ends
+    assert tr.eps is None
+    tr.iterate()  # the next episode's first slot: a fresh draw
+    x = torch.stack(draws)
+    lag1 = float((x[1:] * x[:-1]).mean() / x.pow(2).mean())
+    assert 0.8 < lag1 < 0.97, lag1
+    assert 0.8 < float(x.pow(2).mean()) < 1.2
+    fresh = float((tr.eps * draws[-1]).mean())
+    assert abs(fresh) < 0.1, fresh
+    plain = ScaleTrainer(
+        tiny(), SC, 0, dataclasses.replace(s, noise_correlation=0.0), tmp_path / "b"
+    )
+    plain.start(resume=False)
+    plain.collect()
+    assert plain.eps is None
+
+
+def _flight_change(tr: ScaleTrainer, batch: dict) -> float:
+    """Σ ||f(o) - f(o')||² of the actor's flight over a batch."""
+    with torch.no_grad():
+        now = torch.tanh(actor_forward(tr.learner.actor, batch["obs"])[..., :3])
+        nxt = torch.tanh(actor_forward(tr.learner.actor, batch["next_obs"])[..., :3])
+    return float((now - nxt).pow(2).sum())
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "masac"])
+def test_the_flight_smoothness_term_pulls_consecutive_flights_together(name, tmp_path):
+    """``flight_smoothness`` adds ``λ Σ ||f(o) - f(o')||²`` of the actor's flight to
+    its loss (logged as ``smooth``): with a large weight the flight's change from a
+    slot to the next falls on a fixed batch; at 0 nothing is added and nothing logged."""
+    batch, change = None, {}
+    for w in (0.0, 10.0):
+        cfg = tiny(name, batch_size=64, policy_delay=1, flight_smoothness=w)
+        tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path / str(w))
+        tr.start(resume=False)
+        if batch is None:
+            for _ in range(6):
+                tr.collect()
+            batch = tr.buffer.sample(64, torch.Generator().manual_seed(2))
+
+        before = _flight_change(tr, batch)
+        outs = [tr.learner.update(batch) for _ in range(30)]
+        change[w] = _flight_change(tr, batch) / before
+        assert ("smooth" in outs[-1]) == (w > 0)
+    assert change[10.0] < 0.5 * min(1.0, change[0.0]), change
+
+
+def test_the_on_policy_trainer_refuses_the_actor_loss_terms(tmp_path):
+    from rl.ppo import PPOConfig, PPOTrainer
+
+    for field in ("flight_smoothness", "preact_penalty"):
+        with pytest.raises(ConfigError, match=field):
+            PPOTrainer(tiny("mappo", **{field: 0.1}), SC, 0, SMALL, PPOConfig(), tmp_path)
