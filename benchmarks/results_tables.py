@@ -198,7 +198,7 @@ def compare_table() -> str:
 def policies_table() -> str:
     """The shipped learned policies, from their records; the ones ``uavopt compare``
     runs by default first."""
-    from solvers.compare_cli import LEARNED
+    from rl.policy import COMPARED as LEARNED
 
     records = _policy_records()
     order = [n for n in LEARNED if n in records] + [n for n in records if n not in LEARNED]

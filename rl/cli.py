@@ -191,6 +191,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
     import torch
 
+    from uavopt import methods
     from uavopt.cache import result_key
     from uavopt.clitools import (
         SCREEN_COLUMNS,
@@ -202,7 +203,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         scenario_from_args,
     )
     from uavopt.io import format_table, write_csv
-    from uavopt.policies import POLICIES
     from uavopt.rollout import EPISODE_COLUMNS
 
     from .policy import evaluate_policy, load_policy
@@ -217,7 +217,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     out = output_dir(args.out)  # before the work: a bad path must not cost the episodes
     from uavopt.policies import is_object_ref, policy_tag, resolve_policy
 
-    if args.policy in POLICIES or is_object_ref(args.policy):
+    if methods.is_registered(args.policy) or is_object_ref(args.policy):
         try:
             policy: Any = resolve_policy(args.policy, sc)
         except (FileNotFoundError, ValueError) as exc:
@@ -230,7 +230,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
             policy = load_policy(args.policy, device)
             policy.check(sc)
         except (FileNotFoundError, ValueError) as exc:
-            fail(f"--policy: {exc} (or a heuristic: {', '.join(sorted(POLICIES))})")
+            fail(f"--policy: {exc} (or a registered policy: "
+                 f"{methods.describe(policies_only=True)})")  # fmt: skip
         tag = policy_tag(args.policy)
         if args.slot_completion is not None:
             if policy.cfg.allocation != "slot":
@@ -241,7 +242,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     # finished episodes are kept and reused (uavopt.cache): the key covers the
     # scenario, the policy (a learned one's file bytes), the horizon, what changes its
     # numbers here (slot completion, device, threads) and the code
-    learned = None if args.policy in POLICIES else args.policy
+    learned = None if methods.is_registered(args.policy) else args.policy
     settings = {"slot_completion": args.slot_completion, "device": device,
                 "threads": args.threads}  # fmt: skip
     key = result_key(sc, args.policy, horizon, settings, policy=learned)

@@ -326,9 +326,26 @@ def load_policy(name_or_path: str | Path, device: Any = "cpu") -> LearnedPolicy:
     return LearnedPolicy(actor.to(device), cfg, dims, device, meta)
 
 
+#: the shipped policies ``uavopt compare`` plays when ``--methods`` is not given: the
+#: best pure HAN-MATD3 (uavopt-v6), the previous presets' (v5, v3), the randomised one,
+#: the slot hybrid (v5) and the solver-taught slot hybrid (v6); the other shipped ones
+#: stay choosable with ``--methods``
+COMPARED = ("han-matd3-calibrated-v2", "han-matd3-calibrated-v1", "han-matd3-randomized-v2",
+            "han-matd3-uavopt-v3", "slot-han-matd3-calibrated-v1",
+            "taught-slot-han-matd3-calibrated-v1")  # fmt: skip
+
+
+def compared_policies() -> list[str]:
+    """The shipped names of :data:`COMPARED` (in its order)."""
+    shipped = set(shipped_policies())
+    return [n for n in COMPARED if n in shipped]
+
+
 #: The learned-policy source ``uavopt`` finds through the entry point
 #: :data:`uavopt.policies.POLICY_SOURCES` (``pyproject.toml``).
-SOURCE = SimpleNamespace(names=shipped_policies, load=load_policy, path=policy_path)
+SOURCE = SimpleNamespace(
+    names=shipped_policies, load=load_policy, path=policy_path, compared=compared_policies
+)
 
 
 def evaluate_policy(

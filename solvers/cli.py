@@ -97,7 +97,18 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--slot", type=int, default=0, help="slot index, reached by k-means hover (default 0)"
     )
-    p.add_argument("--method", choices=METHODS, default="exact")
+    from uavopt import methods
+
+    def text(name: str) -> str:
+        m = methods.get(f"slot-{name}")
+        return f"{name}: {m.summary}" + (" (certifies a lower bound)" if m.certifies_bound else "")
+
+    p.add_argument(
+        "--method",
+        choices=METHODS,
+        default="exact",
+        help="; ".join(text(n) for n in METHODS) + " (default exact)",
+    )
     p.add_argument(
         "--gap",
         type=nonnegative_number,

@@ -28,36 +28,28 @@ from .episodes import episode_key, episode_summary
 
 __all__ = ["register"]
 
-HEURISTICS = ("all-local", "greedy", "kmeans", "kmeans-high")
-SOLVERS = ("nsga2", "mpc", "planner")
-# the shipped learned policies compared by default: the best pure HAN-MATD3 (uavopt-v6),
-# the previous presets' (v5, v3), the randomised one, the slot hybrid (v5) and the
-# solver-taught slot hybrid (v6) (the other shipped ones stay choosable with --methods)
-LEARNED = ("han-matd3-calibrated-v2", "han-matd3-calibrated-v1", "han-matd3-randomized-v2",
-           "han-matd3-uavopt-v3", "slot-han-matd3-calibrated-v1",
-           "taught-slot-han-matd3-calibrated-v1")  # fmt: skip
-
 
 def _methods(args: argparse.Namespace, sc: uavopt.Scenario) -> list[str]:
+    from uavopt import methods
+
     shipped = uavopt.policies.learned_policy_names()
-    learned = [p for p in LEARNED if p in shipped] or shipped[:1]
-    default = [*HEURISTICS, *SOLVERS, *learned]
+    learned = uavopt.policies.compared_learned_policies() or shipped[:1]
+    registered = [m for m in methods.names() if methods.get(m).compare]
     if args.quick:
-        default = [m for m in default if m != "planner"]
+        registered = [m for m in registered if methods.get(m).quick]
     if args.methods is None:  # (an empty --methods names nothing: refused below)
-        return default
+        return [*registered, *learned]
     chosen = [m for m in args.methods.split(",") if m]
     from uavopt.clitools import distinct, fail
 
-    names = [*HEURISTICS, *SOLVERS, *shipped]
+    names = [*methods.names(), *shipped]
     for m in chosen:
         if m in names:
             continue
         try:  # a run folder, a policy file or a package.module:attribute object
             uavopt.policies.resolve_policy(m, sc)
         except (FileNotFoundError, ValueError) as exc:
-            fail(f"--methods: {m!r}: {exc} (or a heuristic or solver: "
-                 f"{', '.join([*HEURISTICS, *SOLVERS])})")  # fmt: skip
+            fail(f"--methods: {m!r}: {exc} (or a registered method: {methods.describe()})")
     distinct(chosen, "--methods")  # a method twice: one row twice, its spread 0
     return chosen
 
@@ -194,6 +186,8 @@ def _cmd(args: argparse.Namespace) -> None:
 
 def register(sub: Any) -> None:
     """Add ``compare`` to the ``uavopt`` command's subparsers."""
+    from uavopt import methods
+
     p = sub.add_parser(
         "compare",
         help="every heuristic, solver, learned policy and the certified bound, one table",
@@ -206,8 +200,9 @@ def register(sub: Any) -> None:
     p.add_argument("--horizon", type=int, help="slots per episode (default T; --quick 30)")
     p.add_argument(
         "--methods",
-        help="comma list (default: all; see the description): heuristics, solvers, shipped "
-        "policies, run folders, policy files, package.module:attribute objects",
+        help="comma list (default: all; see the description) of registered methods ("
+        + methods.describe()
+        + "), shipped policies, run folders, policy files, package.module:attribute objects",
     )
     p.add_argument(
         "--quick",

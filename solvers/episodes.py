@@ -1,9 +1,10 @@
 """Whole episodes of any solver or heuristic, as rows and paths: the library behind
 ``uavopt solve``, the benchmarks and the notebooks.
 
-:func:`solve_episode` runs one episode of a method of :data:`METHODS` and returns the
-per-episode row (the columns of :func:`uavopt.rollout.summarize` plus the method's
-own), the per-slot rows and the paths.
+:func:`solve_episode` runs one episode of a method of the registry
+(:mod:`uavopt.methods`) and returns the per-episode row (the columns of
+:func:`uavopt.rollout.summarize` plus the method's own), the per-slot rows and the
+paths. The registry's solver entries name the runners here.
 """
 
 import json
@@ -16,43 +17,18 @@ from uavopt.rollout import run_episode, summarize
 from .result import Status
 
 __all__ = [
-    "COMPLETED_FLIGHTS",
-    "METHODS",
-    "OPTIONS_READ",
     "SUMMARY_COLUMNS",
     "episode_key",
     "episode_summary",
     "is_learned",
+    "kmeans_completed_episode",
+    "kmeans_high_completed_episode",
+    "mpc_episode",
+    "nsga2_factory",
     "options_used",
+    "planner_episode",
     "solve_episode",
 ]
-
-#: ``--method`` choices and what each is.
-METHODS = {
-    "greedy": "heuristic: best-SINR offloading, equal shares, hover",
-    "kmeans": "heuristic: hover over k-means centroids of the MTs, greedy offloading",
-    "nsga2": "per-slot NSGA-II (pymoo), the paper's baseline",
-    "planner": "CasADi/IPOPT trajectory plan over the horizon, CLAIRVOYANT (knows the "
-    "MT motion and tasks in advance), completed slot by slot with solve_slot",
-    "mpc": "causal receding-horizon CasADi planner (MTs at constant velocity, mean "
-    "tasks), completed slot by slot with solve_slot",
-    "kmeans-completed": "k-means hover's flight, completed slot by slot with solve_slot "
-    "like mpc (--completion): the per-slot decisions without any planning",
-    "kmeans-high-completed": "kmeans-high's flight (k-means hover at z_max), completed "
-    "slot by slot with solve_slot like kmeans-completed",
-}
-
-#: the solver options each method reads (``uavopt solve``'s file keys and a sweep's
-#: job files name only these, so that other options leave its rows alone)
-OPTIONS_READ = {"nsga2": ("nsga2",), "mpc": ("planner",), "planner": ("planner",),
-                "kmeans-completed": ("planner",),
-                "kmeans-high-completed": ("planner",)}  # fmt: skip
-
-#: the heuristic whose recorded path each ``*-completed`` method completes
-COMPLETED_FLIGHTS = {
-    "kmeans-completed": uavopt.policies.kmeans_hover,
-    "kmeans-high-completed": uavopt.policies.kmeans_high,
-}
 
 
 #: The per-episode numbers :func:`episode_summary` returns (besides method and seed).
@@ -60,21 +36,26 @@ SUMMARY_COLUMNS = ("return", "cost", "latency", "energy", "similarity", "sem_ok"
 
 
 def is_learned(method: str) -> bool:
-    """Whether ``method`` is a policy other than a heuristic (a shipped name, a run
-    folder, a policy file or a template of one, a ``package.module:attribute``
-    object), not a heuristic of
-    :data:`uavopt.policies.POLICIES` or a solver of :data:`METHODS`."""
-    return method not in METHODS and method not in uavopt.policies.POLICIES
+    """Whether ``method`` is a policy other than a registered method (a shipped name,
+    a run folder, a policy file or a template of one, a ``package.module:attribute``
+    object), not a heuristic or solver of :mod:`uavopt.methods`."""
+    from uavopt import methods
+
+    return not methods.is_registered(method)
 
 
 def options_used(method: str, options: dict[str, Any] | None) -> dict[str, Any]:
-    """The options of ``options`` that ``method`` reads (:data:`OPTIONS_READ`), each
-    its config's default where ``options`` has none, as :func:`episode_summary` runs
-    them: what the method's results depend on, for their cache key."""
+    """The options of ``options`` that ``method`` reads (its registry entry's
+    ``options``), each its config's default where ``options`` has none, as
+    :func:`episode_summary` runs them: what the method's results depend on, for
+    their cache key."""
+    from uavopt import methods
+
     from .config import NSGA2Config, PlannerConfig
 
     full = {"nsga2": NSGA2Config(), "planner": PlannerConfig(), **(options or {})}
-    return {k: full[k] for k in OPTIONS_READ.get(method, ())}
+    read = methods.get(method).options if methods.is_registered(method) else ()
+    return {k: full[k] for k in read}
 
 
 def episode_key(
@@ -111,7 +92,7 @@ def episode_summary(
     options: dict[str, Any],
     progress: Any = None,
 ) -> dict[str, Any]:
-    """One episode of a heuristic, a solver of :data:`METHODS` (with ``options`` as
+    """One episode of a registered method (:mod:`uavopt.methods`, with ``options`` as
     :func:`solve_episode` takes them; a missing one is its config's default) or a
     learned policy (a shipped name or a policy file, :func:`rl.policy.load_policy`),
     as ``{"method", "seed", *SUMMARY_COLUMNS, "time" [s], "status"}``: what
@@ -164,53 +145,99 @@ def solve_episode(
     solve stopped at its iteration cap, ``failed`` where one failed). A Ctrl-C
     raises :class:`KeyboardInterrupt`: no row for an interrupted episode.
     """
+    from uavopt import methods
+
     start = time.perf_counter()
-    row: dict[str, Any] = {"seed": seed, "scenario": sc.name, "method": method}
-    planned = None
-    if method in ("planner", "mpc"):
-        from .planner import mpc, plan
-
-        res = (plan if method == "planner" else mpc)(
-            sc, seed, horizon, options["planner"], progress=progress
-        )
-        row.update(res.summary)
-        row.update(
-            status=_plan_status(res),
-            completion=options["planner"].completion,
-            clairvoyant=res.clairvoyant,
-            relaxed_cost=res.relaxed_cost,
-            slack_used=res.slack_used,
-            plan_time=res.plan_time,
-            complete_time=res.complete_time,
-            ipopt_status=";".join(sorted(set(res.solver_status))),
-            # per window, in order, and how many stopped short of IPOPT's tolerance
-            ipopt_windows=";".join(res.solver_status),
-            ipopt_unsolved=sum(st != "Solve_Succeeded" for st in res.solver_status),
-            trajectory=res.trajectory,
-            candidates=json.dumps(res.candidates, sort_keys=True),
-        )
-        slots, uav, mt, planned = res.slots, res.uav_path, res.mt_path, res.planned_path
-    elif method in COMPLETED_FLIGHTS:
-        from .planner import complete_path
-
-        flight = COMPLETED_FLIGHTS[method]
-        path = run_episode(sc, flight, seed, horizon, record=True).uav_path
-        metrics, slots, uav, mt, spent = complete_path(
-            sc, seed, path, horizon, options["planner"], progress
-        )
-        row.update(summarize(sc, metrics))
-        row.update(complete_time=spent, completion=options["planner"].completion)
-        row["status"] = Status.FEASIBLE.value
+    entry = methods.get(method)
+    if entry.episode is not None:
+        own, slots, uav, mt, planned = entry.run(sc, seed, horizon, options, progress)
+        ids = {"seed": seed, "scenario": sc.name, "method": method}
+        row = {**ids, **{k: v for k, v in own.items() if k not in ids}}
     else:
-        if method == "nsga2":
-            from .nsga2 import nsga2_policy
-
-            policy = nsga2_policy(options["nsga2"], seed)
-        else:
-            policy = uavopt.policies.POLICIES[method]
+        policy = entry.make_policy(options, seed)
         ep = run_episode(sc, policy, seed, horizon, record=True, progress=progress)
-        row.update(ep.summary)
+        row = {"seed": seed, "scenario": sc.name, "method": method, **ep.summary}
         row["status"] = Status.FEASIBLE.value
-        slots, uav, mt = ep.slots, ep.uav_path, ep.mt_path
+        slots, uav, mt, planned = ep.slots, ep.uav_path, ep.mt_path, None
     row["time"] = time.perf_counter() - start
     return row, slots, uav, mt, planned
+
+
+def nsga2_factory(options: dict[str, Any], seed: int) -> Any:
+    """The registry's ``nsga2`` policy: per-slot NSGA-II with ``options["nsga2"]``
+    (default :class:`~solvers.config.NSGA2Config`), its generator from ``seed``."""
+    from .config import NSGA2Config
+    from .nsga2 import nsga2_policy
+
+    return nsga2_policy(options.get("nsga2") or NSGA2Config(), seed)
+
+
+def _planned_episode(
+    clairvoyant: bool, sc: Any, seed: int, horizon: int, options: dict[str, Any], progress: Any
+) -> tuple[dict[str, Any], Any, Any, Any, Any]:
+    from .config import PlannerConfig
+    from .planner import mpc, plan
+
+    cfg = options.get("planner") or PlannerConfig()
+    res = (plan if clairvoyant else mpc)(sc, seed, horizon, cfg, progress=progress)
+    row = dict(res.summary)
+    row.update(
+        status=_plan_status(res),
+        completion=cfg.completion,
+        clairvoyant=res.clairvoyant,
+        relaxed_cost=res.relaxed_cost,
+        slack_used=res.slack_used,
+        plan_time=res.plan_time,
+        complete_time=res.complete_time,
+        ipopt_status=";".join(sorted(set(res.solver_status))),
+        # per window, in order, and how many stopped short of IPOPT's tolerance
+        ipopt_windows=";".join(res.solver_status),
+        ipopt_unsolved=sum(st != "Solve_Succeeded" for st in res.solver_status),
+        trajectory=res.trajectory,
+        candidates=json.dumps(res.candidates, sort_keys=True),
+    )
+    return row, res.slots, res.uav_path, res.mt_path, res.planned_path
+
+
+def planner_episode(
+    sc: Any, seed: int, horizon: int, options: dict[str, Any], progress: Any = None
+) -> tuple[dict[str, Any], Any, Any, Any, Any]:
+    """The registry's ``planner``: :func:`solvers.planner.plan` (clairvoyant)."""
+    return _planned_episode(True, sc, seed, horizon, options, progress)
+
+
+def mpc_episode(
+    sc: Any, seed: int, horizon: int, options: dict[str, Any], progress: Any = None
+) -> tuple[dict[str, Any], Any, Any, Any, Any]:
+    """The registry's ``mpc``: :func:`solvers.planner.mpc` (causal)."""
+    return _planned_episode(False, sc, seed, horizon, options, progress)
+
+
+def _completed_episode(
+    flight: Any, sc: Any, seed: int, horizon: int, options: dict[str, Any], progress: Any
+) -> tuple[dict[str, Any], Any, Any, Any, Any]:
+    from .config import PlannerConfig
+    from .planner import complete_path
+
+    cfg = options.get("planner") or PlannerConfig()
+    path = run_episode(sc, flight, seed, horizon, record=True).uav_path
+    metrics, slots, uav, mt, spent = complete_path(sc, seed, path, horizon, cfg, progress)
+    row = dict(summarize(sc, metrics))
+    row.update(complete_time=spent, completion=cfg.completion, status=Status.FEASIBLE.value)
+    return row, slots, uav, mt, None
+
+
+def kmeans_completed_episode(
+    sc: Any, seed: int, horizon: int, options: dict[str, Any], progress: Any = None
+) -> tuple[dict[str, Any], Any, Any, Any, Any]:
+    """The registry's ``kmeans-completed``: k-means hover's recorded path, completed
+    slot by slot with ``solve_slot`` (:func:`solvers.planner.complete_path`)."""
+    return _completed_episode(uavopt.policies.kmeans_hover, sc, seed, horizon, options, progress)
+
+
+def kmeans_high_completed_episode(
+    sc: Any, seed: int, horizon: int, options: dict[str, Any], progress: Any = None
+) -> tuple[dict[str, Any], Any, Any, Any, Any]:
+    """The registry's ``kmeans-high-completed``: as ``kmeans-completed`` with
+    ``kmeans-high``'s path."""
+    return _completed_episode(uavopt.policies.kmeans_high, sc, seed, horizon, options, progress)

@@ -231,9 +231,12 @@ def register(sub: Any) -> None:
         help="certified decision and optimality gaps of a policy (slot and horizon bounds)",
         description=__doc__.split("\n\n")[2],
     )
+    from uavopt import methods
+
     p.add_argument("--policy", default="kmeans",
-                   help="a heuristic (all-local, greedy, kmeans), a shipped learned policy, a "
-                   "run folder or a policy.pt (default kmeans)")  # fmt: skip
+                   help="a registered policy (" + methods.describe(policies_only=True)
+                   + "), a shipped learned policy, a run folder, a policy.pt or a "
+                   "package.module:attribute object (default kmeans)")  # fmt: skip
     from uavopt.clitools import positive_number, scenario_flags
 
     scenario_flags(p)

@@ -33,9 +33,9 @@ from typing import Any
 import uavopt
 from uavopt.io import atomic_write_text, write_csv
 
-from .episodes import METHODS, episode_key, solve_episode
+from .episodes import episode_key, solve_episode
 
-__all__ = ["METHODS", "register", "solve_episode"]  # the last re-exported from .episodes
+__all__ = ["register", "solve_episode"]  # the last re-exported from .episodes
 
 SCREEN = ["seed", "cost", "latency", "energy", "similarity", "sem_ok", "violations", "time",
           "status"]  # fmt: skip
@@ -136,16 +136,20 @@ def _cmd(args: argparse.Namespace) -> None:
 
 def register(sub: Any) -> None:
     """Add ``solve`` to the ``uavopt`` command's subparsers."""
+    from uavopt import methods
+
+    names = methods.names()
     p = sub.add_parser(
         "solve",
         help="solve whole episodes: heuristics, NSGA-II, the CasADi planner or MPC",
-        description="methods (--method):\n" + "\n".join(f"  {k}: {v}" for k, v in METHODS.items()),
+        description="methods (--method, uavopt.methods):\n"
+        + "\n".join(f"  {n} ({methods.get(n).kind}): {methods.get(n).summary}" for n in names),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     from uavopt.clitools import positive_int, scenario_flags
 
     scenario_flags(p)
-    p.add_argument("--method", choices=list(METHODS), default="planner")
+    p.add_argument("--method", choices=names, default="planner")
     p.add_argument("--seeds", default="0-2", help="N, A-B or a comma list (default 0-2)")
     p.add_argument("--horizon", type=int, help="slots per episode (default: the scenario's T)")
     p.add_argument("--out", default="results", help="output folder (default results/)")

@@ -46,11 +46,10 @@ def check_methods(methods: tuple[str, ...]) -> None:
     named once."""
     from pathlib import Path
 
+    from uavopt import methods
     from uavopt.clitools import distinct, fail
 
-    from .episodes import METHODS
-
-    known = [*METHODS, *uavopt.policies.POLICIES, *uavopt.policies.learned_policy_names()]
+    known = [*methods.names(), *uavopt.policies.learned_policy_names()]
     bad = [m for m in methods if m not in known and not m.endswith(".pt") and "{" not in m
            and not Path(m).exists() and not uavopt.policies.is_object_ref(m)]  # fmt: skip
     if bad:
@@ -166,6 +165,8 @@ def sc_text(base: uavopt.Scenario, params: dict[str, tuple[Any, ...]]) -> str:
 
 def register(sub: Any) -> None:
     """Add ``sweep`` to the ``uavopt`` command's subparsers."""
+    from uavopt import methods
+
     from .sweep import BACKENDS
 
     p = sub.add_parser(
@@ -180,9 +181,11 @@ def register(sub: Any) -> None:
                    help="a parameter and its values, swept on its own (repeatable)")  # fmt: skip
     p.add_argument("--seeds", help="N, A-B or a comma list (default 0-2)")
     p.add_argument("--horizon", type=int, help="slots per episode (default T; --quick 30)")
-    p.add_argument("--methods", help="comma list of heuristics, solvers and learned "
-                   "policies (default all-local,greedy,kmeans); a policy path may be a "
-                   "template with {value} (and {param}): one policy per point")  # fmt: skip
+    p.add_argument("--methods", help="comma list of registered methods ("
+                   + methods.describe() + "), shipped policies, policy files, run folders "
+                   "and package.module:attribute objects (default all-local,greedy,kmeans); "
+                   "a policy path may be a template with {value} (and {param}): one "
+                   "policy per point")  # fmt: skip
     p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local processes (default) or Ray tasks")  # fmt: skip
     p.add_argument("--workers", type=int, default=2,

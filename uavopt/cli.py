@@ -14,6 +14,7 @@ from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any, NoReturn
 
+from . import methods
 from .clitools import (
     SCREEN_COLUMNS,
     cached_episodes,
@@ -34,7 +35,6 @@ from .io import (
     format_table,
     on_sigint,
 )
-from .policies import POLICIES
 from .scenario import (
     DEFAULT_SCENARIO,
     FIELDS,
@@ -82,7 +82,7 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
     try:
         policy = resolve_policy(args.policy, sc)
     except (FileNotFoundError, ValueError) as exc:
-        fail(f"--policy: {exc} (or a heuristic: {', '.join(sorted(POLICIES))})")
+        fail(f"--policy: {exc} (or a registered policy: {methods.describe(policies_only=True)})")
     out = output_dir(args.out)
     tag = f"{sc.name}_{policy_tag(args.policy)}"
     # Finished episodes are kept (atomically) and reused when the same run is asked
@@ -90,7 +90,8 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
     # policy, the horizon and the code.
     from .cache import result_key
 
-    learned = None if args.policy in POLICIES else args.policy  # keyed by its file's bytes
+    # a learned policy is keyed by its file's bytes
+    learned = None if methods.is_registered(args.policy) else args.policy
     ep_dir = out / "episodes" / f"{tag}_{result_key(sc, args.policy, horizon, policy=learned)}"
     name = run_name(tag, sc.to_dict(), args.policy, horizon, seeds)
     toml = out / f"{name}_scenario.toml"
@@ -140,7 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--policy",
         default="greedy",
-        help=f"a heuristic ({', '.join(sorted(POLICIES))}), a shipped learned policy, a run "
+        help=f"a registered policy ({methods.describe(policies_only=True)}), a shipped "
+        "learned policy, a run "
         "folder, a policy file or a package.module:attribute object (default greedy)",
     )
     s.add_argument("--seeds", default="0-4", help="N, A-B or a comma list (default 0-4)")

@@ -220,7 +220,8 @@ POLICIES: dict[str, Policy] = {
 #: policies by name or path to the evaluation commands (``uavopt compare``, ``gap``,
 #: ``sweep``), so that the model and the solvers never import a learner: ``rl``
 #: registers ``rl.policy:SOURCE``. An entry is an object with ``names() ->
-#: list[str]`` (the names it ships) and ``load(name_or_path) -> policy`` (a
+#: list[str]`` (the names it ships), optionally ``compared() -> list[str]`` (those
+#: ``uavopt compare`` plays by default) and ``load(name_or_path) -> policy`` (a
 #: :data:`Policy` with ``check(sc)``, which raises ValueError for a scenario it
 #: cannot act in; FileNotFoundError or ValueError when it has no such policy).
 POLICY_SOURCES = "uavopt.policy_sources"
@@ -249,6 +250,17 @@ def learned_policy_names() -> list[str]:
     """The learned policies the installed sources ship, by name (``rl``: those in
     ``rl/policies/``)."""
     return sorted({name for source in _policy_sources() for name in source.names()})
+
+
+def compared_learned_policies() -> list[str]:
+    """The shipped learned policies ``uavopt compare`` plays by default: each
+    source's ``compared()`` (optional; a source without it: none), in order."""
+    out: list[str] = []
+    for source in _policy_sources():
+        for name in getattr(source, "compared", list)():
+            if name not in out:
+                out.append(name)
+    return out
 
 
 def load_learned_policy(name_or_path: str) -> Policy:
@@ -353,7 +365,8 @@ def object_source(ref: str) -> Path:
 
 
 def resolve_policy(ref: str, sc: Scenario | None = None) -> Policy:
-    """The policy of a reference (the module doc's list): a heuristic's name, a
+    """The policy of a reference (the module doc's list): a registered seed-free
+    policy's name (:mod:`uavopt.methods`: the heuristics), a
     ``package.module:attribute`` object, or a learned policy (shipped name, run
     folder or file, :func:`load_learned_policy`); checked against ``sc`` when the
     policy has ``check``.
@@ -362,7 +375,17 @@ def resolve_policy(ref: str, sc: Scenario | None = None) -> Policy:
         FileNotFoundError: nothing of that name (the reasons, one line).
         ValueError: a policy that cannot act in ``sc``, or a file that cannot be read.
     """
+    from uavopt import methods
+
     ref = str(ref)
+    if methods.is_registered(ref):
+        entry = methods.get(ref)
+        if not entry.is_policy:
+            raise ValueError(
+                f"{ref!r} is a {entry.kind} that plans whole episodes (or depends on the "
+                "seed), not a policy to play here; run it with uavopt solve or compare"
+            )
+        return entry.make_policy()
     if ref in POLICIES:
         return POLICIES[ref]
     policy = load_object_policy(ref) if is_object_ref(ref) else load_learned_policy(ref)
@@ -376,8 +399,10 @@ def policy_tag(ref: str) -> str:
     """A short label of a reference for tables and file names: the name itself for
     a heuristic, a shipped name or an object; a run folder's name (``_best`` for
     its ``best.pt``); a file's stem."""
+    from uavopt import methods
+
     ref = str(ref)
-    if ref in POLICIES or is_object_ref(ref):
+    if ref in POLICIES or methods.is_registered(ref) or is_object_ref(ref):
         return ref
     p = Path(ref)
     if p.name in ("policy.pt", "best.pt"):
