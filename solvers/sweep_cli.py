@@ -46,10 +46,10 @@ def check_methods(methods: tuple[str, ...]) -> None:
     named once."""
     from pathlib import Path
 
-    from uavopt import methods
+    from uavopt import methods as registry
     from uavopt.clitools import distinct, fail
 
-    known = [*methods.names(), *uavopt.policies.learned_policy_names()]
+    known = [*registry.names(), *uavopt.policies.learned_policy_names()]
     bad = [m for m in methods if m not in known and not m.endswith(".pt") and "{" not in m
            and not Path(m).exists() and not uavopt.policies.is_object_ref(m)]  # fmt: skip
     if bad:
