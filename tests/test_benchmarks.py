@@ -5,6 +5,7 @@ one seed, a few slots or transitions); the figures they print are not checked he
 only that the scripts that produce RESULTS.md's tables still run.
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -46,7 +47,7 @@ TINY: dict[str, list[str]] = {
 }
 #: run by the pipeline test below (they need a trained run)
 PIPELINE = {"rl_table.sh", "rl_curves.py", "ship_policy.py", "critic_resolution.py",
-            "scale_table.py"}  # fmt: skip
+            "scale_table.py", "torchrl_mappo.py"}  # fmt: skip
 HELPERS = {"__init__.py", "_timing.py"}
 
 
@@ -136,3 +137,29 @@ def test_the_scale_table_trains_tests_and_tabulates_on_a_tiny_budget(tmp_path):
     table = run([sys.executable, str(BENCH / "scale_table.py"), "table", "--done", str(done),
                  "--markdown"])  # fmt: skip
     assert "| kmeans-high |" in table.stdout and "selected" in table.stdout
+
+
+def test_torchrls_mappo_trains_and_every_command_scores_it(tmp_path):
+    """benchmarks/torchrl_mappo.py trains TorchRL's MAPPO on the PettingZoo
+    environment (two collections), and ``uavopt simulate`` plays the result as
+    ``benchmarks.torchrl_mappo:policy``; its weights key the cached results, so a
+    retrained actor is played again, not served from the cache."""
+    pytest.importorskip("torchrl")
+    out = tmp_path / "mappo"
+    train = [sys.executable, str(BENCH / "torchrl_mappo.py"), "--frames", "200",
+             "--frames-per-batch", "100", "--envs", "2", "--minibatch", "50", "--epochs", "1",
+             "--horizon", "5", "--hidden", "16", "--quiet", "--out", str(out)]  # fmt: skip
+    run(train)
+    assert {p.name for p in out.iterdir()} == {"actor.pt", "train.csv", "record.json"}
+    record = json.loads((out / "record.json").read_text())
+    assert record["heuristic_prior"] is False and record["frames"] == 200
+    env = {"UAVOPT_TORCHRL_POLICY": str(out)}
+    sim = [sys.executable, "-m", "uavopt.cli", "simulate", "--policy",
+           "benchmarks.torchrl_mappo:policy", "--seeds", "0", "--horizon", "3", "--out",
+           str(tmp_path / "s")]  # fmt: skip
+    run(sim, env=env)
+    run(sim, env=env)  # the same actor: the same key, its episode reused
+    assert len(list((tmp_path / "s" / "episodes").iterdir())) == 1
+    run([*train[:-1], str(out), "--seed", "1"], env=env)  # another actor, same file name
+    run(sim, env=env)
+    assert len(list((tmp_path / "s" / "episodes").iterdir())) == 2  # a key of its own

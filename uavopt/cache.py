@@ -267,7 +267,27 @@ def result_key(
         "policy": None if policy is None else file_digest(policy_file(policy)),
         "code": code_version(),
     }
+    data = [] if policy is None else policy_data_files(policy)
+    if data:  # the files a package.module:attribute object loads (its weights)
+        identity["policy_data"] = [file_digest(p) if p.is_file() else None for p in data]
     return digest(identity, length)
+
+
+#: the module attribute that lists the files a ``package.module:attribute`` policy
+#: loads (weights, tables): their bytes join its results' cache key
+KEY_FILES_ATTRIBUTE = "UAVOPT_KEY_FILES"
+
+
+def policy_data_files(ref: str | Path) -> list[Path]:
+    """The files a ``package.module:attribute`` reference's module names in its
+    :data:`KEY_FILES_ATTRIBUTE` list (none for other references, or a module that
+    names none)."""
+    from . import policies
+
+    if not policies.is_object_ref(str(ref)):
+        return []
+    module, _obj = policies._import_object(str(ref))
+    return [Path(p) for p in getattr(module, KEY_FILES_ATTRIBUTE, ())]
 
 
 # -- reading and writing records -----------------------------------------------
