@@ -193,6 +193,13 @@ class AlgoConfig:
             better placements in the slot it is flown instead of one slot later
             through the critic, and leaves the optimal policy unchanged; every
             evaluation and reported return is the unshaped r. 0 turns it off.
+            The scale trainer (:mod:`rl.scale`) runs it with ``known_cost`` only,
+            as a term of the model's known part: ``F(s, a) = κ (γ Φ(s ⊕ a) - Φ(s))``
+            with ``s ⊕ a`` the UAVs where the action's flight takes them and the MTs
+            where they are (:meth:`rl.scale.KnownCost.shaping_term`), so the actor
+            gets the exact gradient of the next slot's reachable similarity in its
+            flight (altitude and distance) instead of the critic's estimate; with
+            the MTs held for one slot it is potential-based up to their motion.
         straight_through: in the actor's loss and the critic's target, migration is
             the hard one-hot of the relaxed sample with the relaxed gradient
             (straight-through gumbel-softmax), so the critic is evaluated on the

@@ -100,7 +100,7 @@ def check_config(cfg: AlgoConfig) -> None:
         "allocation": cfg.allocation is not None,
         "demo": cfg.demo is not None,
         "n_step": cfg.n_step != 1,
-        "shaping": bool(cfg.shaping),
+        "shaping without known_cost": bool(cfg.shaping) and not cfg.known_cost,
         "reward_head": cfg.reward_head,
     }
     bad = [k for k, v in unsupported.items() if v]
@@ -288,7 +288,10 @@ def _bootstrap(
     discount = lr.cfg.gamma * (1.0 - b["terminated"])
     if lr.known is None:
         return b["reward"] + discount * q2
-    y = b["reward"] - b["cost_reward"] + discount * (lr.known.reward(b, "next_", a2) + q2)
+    known_next = lr.known.reward(b, "next_", a2)
+    if lr.known.shaping:  # the next slot's placement term, known as its cost is
+        known_next = known_next + lr.known.shaping_term(b, "next_", a2)
+    y = b["reward"] - b["cost_reward"] + discount * (known_next + q2)
     if lr.cfg.lookahead_cost:  # the network learns G - κ(s, a)
         y = y - lr.known.lookahead(b, "", b["action"], lr.cfg.gamma)
     return y
@@ -300,6 +303,8 @@ def _slot_reward(lr: ScaleLearner, b: dict[str, torch.Tensor], a: torch.Tensor) 
     if lr.known is None:
         return 0.0
     r = lr.known.relaxed_reward(b, a)
+    if lr.known.shaping:
+        r = r + lr.known.shaping_term(b, "", a)
     if lr.cfg.lookahead_cost:
         r = r + lr.known.lookahead(b, "", a, lr.cfg.gamma)
     return r
@@ -356,13 +361,19 @@ class KnownCost:
     dims: Dims
     #: ``AlgoConfig.known_penalty_width`` (0: the δ_th penalty stays with the critic)
     penalty_width: float = 0.0
+    #: ``AlgoConfig.shaping`` κ of the placement term :meth:`shaping_term` (0: none)
+    shaping: float = 0.0
+    #: ``AlgoConfig.gamma``, the discount of the placement term
+    gamma: float = 0.99
 
     @classmethod
     def of(cls, cfg: AlgoConfig, sc: Scenario, scfg: ScaleConfig, dims: Dims) -> "KnownCost":
         """The known part of a ``known_cost`` run (its decoding, reward scale and
         smooth-penalty width)."""
         layout = layout_of(sc.n_uav, sc.n_mt, cfg)
-        return cls(sc, layout, scfg.reward_scale, dims, cfg.known_penalty_width)
+        return cls(
+            sc, layout, scfg.reward_scale, dims, cfg.known_penalty_width, cfg.shaping, cfg.gamma
+        )
 
     def known(self, cost: Any, similarity: Any) -> Any:
         """``-reward_scale (C + P̃)``: the slot's cost and, with ``penalty_width``,
@@ -420,6 +431,38 @@ class KnownCost:
         sl = self.layout.slices["migrate"]
         logp = ((act[..., sl] + 1.0) * 0.5).clamp_min(1e-8).log()
         return torch.cat([act[..., : sl.start], logp, act[..., sl.stop :]], dim=-1)
+
+    def potential(self, uav_pos: torch.Tensor, mt_pos: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` Φ = δ̄: the mean over MTs of the similarity of each MT's best
+        covering UAV at these positions (0 for an MT none covers; SPEC §5), as
+        :func:`rl.train.placement_potential` (torch, differentiable in the UAV
+        positions inside the coverage)."""
+        from uavopt import abg_similarity
+        from uavopt.channel import channel_state
+
+        ch = channel_state(self.sc, uav_pos, mt_pos)
+        sim = abg_similarity(self.sc, ch.sinr)
+        return torch.where(ch.cover, sim, torch.zeros_like(sim)).amax(-2).mean(-1)
+
+    def shaping_term(
+        self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor
+    ) -> torch.Tensor:
+        """``(B,)`` F(s, a) = ``reward_scale κ (γ Φ(s ⊕ a) - Φ(s))`` (``shaping`` with
+        ``known_cost``): the change of :meth:`potential` the action's flight makes,
+        the MTs where they are in ``s``, differentiable in the flight entries (the
+        model's kinematics, :func:`uavopt.mobility.fly`)."""
+        from uavopt.channel import channel_state
+        from uavopt.env.actions import relaxed_actions
+        from uavopt.mobility import clip_to_box, fly
+
+        sc = self.sc
+        st = self.state(b, prefix)
+        ch = channel_state(sc, st.uav_pos, st.mt_pos)
+        rd = relaxed_actions(sc, st, self._relaxable(a), ch, tau=1.0, layout=self.layout)
+        pos = clip_to_box(sc, fly(sc, st.uav_pos, rd.speed, rd.heading, rd.pitch))
+        now = self.potential(st.uav_pos, st.mt_pos)
+        moved = self.potential(pos, st.mt_pos)
+        return (self.reward_scale * self.shaping * (self.gamma * moved - now)).float()
 
     def lookahead(
         self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor, gamma: float
