@@ -703,6 +703,37 @@ def test_the_smooth_penalty_joins_the_known_part(tmp_path):
     assert torch.isfinite(a.grad).all() and a.grad[..., 3 : 3 + SC.n_mt].abs().sum() > 0
 
 
+def test_the_placement_term_is_the_models_potential_where_the_flight_leads(tmp_path):
+    """With shaping and known_cost, F(s, a) is κ (γ δ̄ - δ̄) of rl.train.placement_potential
+    (numpy) at the positions the executed flight reached in the environment (the
+    next slot's UAV positions, the MTs where they were); the actor's part has a
+    gradient in the flight's entries, upwards in altitude on most states (the
+    channel of SPEC §3 gains with the elevation); without known_cost the scale
+    trainer refuses it."""
+    from rl.train import placement_potential
+    from uavopt import State
+
+    with pytest.raises(ConfigError, match="shaping without known_cost"):
+        ScaleTrainer(tiny(shaping=1.0), SC, 0, SMALL, tmp_path / "x")
+    tr, b = _known_batch(tmp_path, 5, 40, 4, shaping=2.0)  # inside the 6-slot episodes
+    known = tr.learner.known
+    got = known.shaping_term(b, "", b["action"]).double().numpy()
+
+    def potential(prefix_uav: str) -> np.ndarray:
+        z = np.zeros(b["sim_task_bits"].shape)
+        st = State(uav_pos=b[prefix_uav].double().numpy(), mt_pos=b["sim_mt_pos"].double().numpy(),
+                   mt_vel=z, mt_heading=z, mt_heading_mean=z, task_bits=z,
+                   battery=b["sim_battery"].double().numpy(), t=0)  # fmt: skip
+        return placement_potential(SC, st)
+
+    want = 2.0 * (tr.cfg.gamma * potential("next_sim_uav_pos") - potential("sim_uav_pos"))
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    a = torch.zeros_like(b["action"]).requires_grad_()
+    known.shaping_term(b, "", a).sum().backward()
+    assert a.grad[..., 3:].abs().sum() == 0 and a.grad[..., :3].abs().sum() > 0
+    assert (a.grad[..., 2] > 0).float().mean() > 0.6
+
+
 # -- levers on the flight: correlated exploration, a smoothness term ------------------
 
 
