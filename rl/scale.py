@@ -316,11 +316,12 @@ def action_value(
 ) -> torch.Tensor:
     """``(B,)`` the critic's Q(s, a) (its first twin) of a batch's slots, in the
     learner's reward units: with ``known_cost`` its network's value plus the known
-    terms it stands beside (κ(s, a) with ``lookahead_cost``, and the slot's exact
-    cost part). With ``known_cost`` and ``base``, the value the actor's gradient
-    follows: the network reads the migration and share entries of ``base`` (the
-    actor's loss detaches them, :func:`_critic_action`), the exact cost those of
-    ``a``."""
+    terms it stands beside (κ(s, a) with ``lookahead_cost``, the slot's exact
+    cost part, and with ``shaping`` the placement term F(s, a) and the potential
+    κ Φ(s), which make the shaped value the unshaped one). With ``known_cost`` and
+    ``base``, the value the actor's gradient follows: the network reads the
+    migration and share entries of ``base`` (the actor's loss detaches them,
+    :func:`_critic_action`), the exact cost those of ``a``."""
     critic = lr.critic
     seen = a if lr.known is None or base is None else _with_allocation(lr, a, base)
     x = critic_embed(critic, critic.prepare(lr.critic_in(b)))
@@ -329,6 +330,11 @@ def action_value(
         q = q + lr.known.reward(b, "", a)
         if lr.cfg.lookahead_cost:
             q = q + lr.known.lookahead(b, "", a, lr.cfg.gamma)
+        if lr.known.shaping:  # Q = Q_shaped + κ Φ(s) (potential-based shaping)
+            st = lr.known.state(b, "")
+            now = lr.known.potential(st.uav_pos, st.mt_pos).float()
+            k = lr.known.reward_scale * lr.known.shaping
+            q = q + lr.known.shaping_term(b, "", a) + k * now
     return q
 
 

@@ -47,7 +47,7 @@ TINY: dict[str, list[str]] = {
 }
 #: run by the pipeline test below (they need a trained run)
 PIPELINE = {"rl_table.sh", "rl_curves.py", "ship_policy.py", "critic_resolution.py",
-            "scale_table.py", "torchrl_mappo.py"}  # fmt: skip
+            "scale_table.py", "torchrl_mappo.py", "actor_gradients.py"}  # fmt: skip
 HELPERS = {"__init__.py", "_timing.py"}
 
 
@@ -103,11 +103,13 @@ def test_the_learners_pipeline_runs_on_a_tiny_budget(tmp_path):
 
 def test_the_critic_resolution_runs_on_a_tiny_scale_run(tmp_path):
     """benchmarks/critic_resolution.py reads a train-scale run (here with
-    known_cost) and scores a few perturbations against Monte-Carlo."""
+    known_cost and the placement term) and scores a few perturbations against
+    Monte-Carlo; benchmarks/actor_gradients.py splits its actor's gradient."""
     out = tmp_path / "runs"
     run([sys.executable, "-m", "uavopt.cli", "train-scale", "--steps", "48", "--num-envs", "8",
          "--warmup", "16", "--batch-size", "32", "--eval-every", "48", "--eval-seeds", "1000",
-         "--eval-horizon", "2", "--horizon", "6", "--algo-set", "known_cost=true", "--quiet",
+         "--eval-horizon", "2", "--horizon", "6", "--algo-set", "known_cost=true",
+         "--algo-set", "shaping=1.0", "--algo-set", "preact_penalty=0.001", "--quiet",
          "--out", str(out)])  # fmt: skip
     (folder,) = [p for p in out.iterdir() if p.is_dir()]
     done = run([sys.executable, str(BENCH / "critic_resolution.py"), "--run", str(folder),
@@ -115,6 +117,11 @@ def test_the_critic_resolution_runs_on_a_tiny_scale_run(tmp_path):
                 "--out", str(tmp_path / "c.csv")])  # fmt: skip
     assert "known_cost=True" in done.stdout and "shares" in done.stdout
     assert (tmp_path / "c.csv").exists()
+    # benchmarks/actor_gradients.py splits the actor's gradient of the same run
+    parts = run([sys.executable, str(BENCH / "actor_gradients.py"), "--run", str(folder),
+                 "--batch", "16", "--out", str(tmp_path / "g.csv")])  # fmt: skip
+    for term in ("critic", "known cost", "placement F", "preact penalty"):
+        assert term in parts.stdout, term
 
 
 def test_the_scale_table_trains_tests_and_tabulates_on_a_tiny_budget(tmp_path):
