@@ -28,28 +28,16 @@ from uavopt.io import format_table, write_csv  # noqa: E402
 def gradient_parts(run: Path, batch: int, seed: int) -> list[dict[str, Any]]:
     import torch
 
-    import uavopt
-    from rl.config import AlgoConfig
     from rl.nets import squash
-    from rl.scale import (
-        ScaleConfig,
-        ScaleTrainer,
-        _critic_action,
-        actor_forward,
-        critic_embed,
-    )
+    from rl.scale import ScaleTrainer, _critic_action, actor_forward, critic_embed, read_run
 
-    ckpt = run / "checkpoint.pt"
-    if not ckpt.is_file():
-        fail(f"--run: {run} has no checkpoint.pt (a uavopt train-scale run folder)")
-    s = torch.load(ckpt, map_location="cpu", weights_only=False)
-    ident = s["identity"]
-    cfg = AlgoConfig.from_dict(ident["algo"])
+    try:
+        cfg, sc, scfg, seed0, _s = read_run(run)
+    except FileNotFoundError as exc:
+        fail(f"--run: {exc}")
     if cfg.update not in ("td3", "ddpg"):
         fail(f"--run: {cfg.name} is a {cfg.update} run; the split is for TD3 and DDPG actors")
-    scale = {**ident["scale"], "eval_seeds": tuple(ident["scale"]["eval_seeds"])}
-    sc = uavopt.Scenario(**ident["scenario"])
-    tr = ScaleTrainer(cfg, sc, ident["seed"], ScaleConfig(**scale), run)
+    tr = ScaleTrainer(cfg, sc, seed0, scfg, run)
     tr._load()
     lr = tr.learner
     b = tr.buffer.sample(min(batch, len(tr.buffer)), torch.Generator().manual_seed(seed))

@@ -50,26 +50,17 @@ FAMILIES = {"shares": ("shares", 0.5), "offload": ("offload", 0.5), "flight": ("
 
 def load_run(run: Path) -> tuple[Any, Any, Any, Any]:
     """``(learner, scenario, scale config, trainer fields)`` of a scale run folder."""
-    import torch
-
-    from rl.config import AlgoConfig
-    from rl.scale import KnownCost, ScaleConfig, ScaleLearner, step_fields
+    from rl.scale import KnownCost, ScaleLearner, read_run, step_fields
     from rl.train import dims_of
-    from uavopt import Scenario
 
-    ckpt = run / "checkpoint.pt"
-    if not ckpt.exists():
-        fail(f"--run: {run} holds no checkpoint.pt (a uavopt train-scale run folder)")
-    s = torch.load(ckpt, map_location="cpu", weights_only=False)
-    ident = s["identity"]
-    cfg = AlgoConfig.from_dict(ident["algo"])
+    try:
+        cfg, sc, scfg, seed, s = read_run(run)
+    except FileNotFoundError as exc:
+        fail(f"--run: {exc}")
     if cfg.update not in ("td3", "ddpg", "sac"):
         fail(f"--run: {run} is an on-policy run ({cfg.update}); its critic is a state value")
-    sc = Scenario(**ident["scenario"])
-    scale = ident["scale"]
-    scfg = ScaleConfig(**{k: tuple(v) if k == "eval_seeds" else v for k, v in scale.items()})
     dims = dims_of(sc, cfg)
-    lr = ScaleLearner(cfg, dims, "cpu", int(ident["seed"]))
+    lr = ScaleLearner(cfg, dims, "cpu", seed)
     lr.load_state_dict(s["learner"])
     if cfg.known_cost:
         lr.known = KnownCost.of(cfg, sc, scfg, dims)

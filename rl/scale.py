@@ -501,6 +501,23 @@ class KnownCost:
         return (-gamma * self.reward_scale * relaxed_slot_cost(sc, moved, rd2, ch2)).float()
 
 
+def read_run(run: str | Path) -> tuple[AlgoConfig, Scenario, ScaleConfig, int, dict[str, Any]]:
+    """``(config, scenario, scale config, seed, checkpoint)`` of a scale run folder
+    (its ``checkpoint.pt``; the benchmarks that read a trained run).
+
+    Raises:
+        FileNotFoundError: the folder holds no ``checkpoint.pt``.
+    """
+    ckpt = Path(run) / "checkpoint.pt"
+    if not ckpt.is_file():
+        raise FileNotFoundError(f"{run} holds no checkpoint.pt (a uavopt train-scale run folder)")
+    s = torch.load(ckpt, map_location="cpu", weights_only=False)
+    ident = s["identity"]
+    scale = {**ident["scale"], "eval_seeds": tuple(ident["scale"]["eval_seeds"])}
+    cfg = AlgoConfig.from_dict(ident["algo"])
+    return cfg, Scenario(**ident["scenario"]), ScaleConfig(**scale), int(ident["seed"]), s
+
+
 def _preact_penalty(
     cfg: AlgoConfig, pre: torch.Tensor, out: dict[str, torch.Tensor]
 ) -> torch.Tensor | float:

@@ -594,27 +594,38 @@ def test_discrete_noise_scales_only_the_behaviour_policys_discrete_draws():
     assert torch.equal(act(cfg0, "train"), act(cfg1, "train"))
 
 
-@pytest.mark.parametrize("name", ["han-matd3", "maddpg"])
-def test_the_preactivation_penalty_pulls_the_actor_out_of_saturation(name, tmp_path):
-    """``preact_penalty`` adds its term to the TD3/DDPG actor loss (logged as
-    ``preact``): with a large weight the actor's Σ pre² falls on a fixed batch; at
-    0 nothing is added and nothing logged."""
-    batch, pre = None, {}
-    for w in (0.0, 1.0):
-        cfg = tiny(name, batch_size=64, policy_delay=1, preact_penalty=w)
+def _fixed_batch_updates(tmp_path, name: str, field: str, weights, measure) -> dict:
+    """For each weight of ``field``: a tiny trainer's 30 updates on one fixed batch
+    (the first trainer's, after 6 slots); ``measure(trainer, batch)`` after over
+    before, and whether the last update logged ``field``'s term."""
+    batch, out = None, {}
+    for w in weights:
+        cfg = tiny(name, batch_size=64, policy_delay=1, **{field: w})
         tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path / str(w))
         tr.start(resume=False)
         if batch is None:
             for _ in range(6):
                 tr.collect()
             batch = tr.buffer.sample(64, torch.Generator().manual_seed(2))
-        with torch.no_grad():
-            before = actor_forward(tr.learner.actor, batch["obs"]).pow(2).sum()
+        before = measure(tr, batch)
         outs = [tr.learner.update(batch) for _ in range(30)]
-        with torch.no_grad():
-            pre[w] = float(actor_forward(tr.learner.actor, batch["obs"]).pow(2).sum() / before)
-        assert ("preact" in outs[-1]) == (w > 0)
-    assert pre[1.0] < 0.8 * min(1.0, pre[0.0]), pre
+        out[w] = (measure(tr, batch) / before, outs[-1])
+    return out
+
+
+def _preact_size(tr: ScaleTrainer, batch: dict) -> float:
+    with torch.no_grad():
+        return float(actor_forward(tr.learner.actor, batch["obs"]).pow(2).sum())
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "maddpg"])
+def test_the_preactivation_penalty_pulls_the_actor_out_of_saturation(name, tmp_path):
+    """``preact_penalty`` adds its term to the TD3/DDPG actor loss (logged as
+    ``preact``): with a large weight the actor's Σ pre² falls on a fixed batch; at
+    0 nothing is added and nothing logged."""
+    got = _fixed_batch_updates(tmp_path, name, "preact_penalty", (0.0, 1.0), _preact_size)
+    assert "preact" not in got[0.0][1] and "preact" in got[1.0][1]
+    assert got[1.0][0] < 0.8 * min(1.0, got[0.0][0]), got
 
 
 # -- known_cost: the critic learns Q - r, the actor gets the model's slot gradient ----
@@ -778,21 +789,9 @@ def test_the_flight_smoothness_term_pulls_consecutive_flights_together(name, tmp
     """``flight_smoothness`` adds ``λ Σ ||f(o) - f(o')||²`` of the actor's flight to
     its loss (logged as ``smooth``): with a large weight the flight's change from a
     slot to the next falls on a fixed batch; at 0 nothing is added and nothing logged."""
-    batch, change = None, {}
-    for w in (0.0, 10.0):
-        cfg = tiny(name, batch_size=64, policy_delay=1, flight_smoothness=w)
-        tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path / str(w))
-        tr.start(resume=False)
-        if batch is None:
-            for _ in range(6):
-                tr.collect()
-            batch = tr.buffer.sample(64, torch.Generator().manual_seed(2))
-
-        before = _flight_change(tr, batch)
-        outs = [tr.learner.update(batch) for _ in range(30)]
-        change[w] = _flight_change(tr, batch) / before
-        assert ("smooth" in outs[-1]) == (w > 0)
-    assert change[10.0] < 0.5 * min(1.0, change[0.0]), change
+    got = _fixed_batch_updates(tmp_path, name, "flight_smoothness", (0.0, 10.0), _flight_change)
+    assert "smooth" not in got[0.0][1] and "smooth" in got[10.0][1]
+    assert got[10.0][0] < 0.5 * min(1.0, got[0.0][0]), got
 
 
 def test_the_on_policy_trainer_refuses_the_actor_loss_terms(tmp_path):
