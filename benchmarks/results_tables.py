@@ -523,13 +523,24 @@ def scale_table() -> str:
     from uavopt.io import format_table
 
     rows = summarize(ROOT / "benchmarks" / "results" / "scale-table")
-    for r in rows:  # the common part of the folder names said once, above the table
-        r["learner"] = r["learner"].split("_scale-")[0] + (
-            " (200-slot episodes)"
-            if "horizon=50" not in r["learner"] and r["policy"] != "-"
-            else ""
-        )
-    return format_table(rows, floatfmt=".3g", markdown=True)
+    common = {"actor_lr=0.001", "known_cost=True", "policy_delay=1", "horizon=50"}
+    out = []
+    for r in rows:  # the folder name's settings, the recipe's common part said above
+        name = r.pop("learner")
+        algo, _, rest = name.partition("_scale-scratch-v1")
+        tokens = [t for t in rest.removesuffix("_calibrated-v1").split("+") if t]
+        levers = [t for t in tokens if t not in common]
+        if r["policy"] == "-":
+            recipe = "-"
+        elif "known_cost=True" not in tokens:
+            recipe = "defaults"
+        else:
+            recipe = "known_cost" + "".join(f", {t}" for t in levers)
+        if r["policy"] != "-" and "horizon=50" not in tokens:
+            recipe += " (200-slot episodes)"
+        out.append({"learner": algo, "recipe": recipe, **r})
+    out.sort(key=lambda r: (r["learner"] == "kmeans-high", r["learner"], r["recipe"]))
+    return format_table(out, floatfmt=".3g", markdown=True)
 
 
 TABLES: dict[str, Callable[[], str]] = {
