@@ -126,7 +126,9 @@ def _cmd(args: argparse.Namespace) -> None:
         # the key (uavopt.cache.result_key): scenario, method, horizon, the options
         # the method reads, a learned policy's file bytes and the code
         key = episode_key(sc, method, horizon, options)
-        ep_dir = out / "episodes" / f"{sc.name}_compare_{method}_{key}"
+        # a policy path names its folder by its tag (no separators in a file name)
+        tag = uavopt.policies.policy_tag(method)
+        ep_dir = out / "episodes" / f"{sc.name}_compare_{tag}_{key}"
 
         def one(seed: int, progress: Any, method: str = method) -> dict[str, Any]:
             return episode_summary(sc, method, seed, horizon, options, progress)
