@@ -331,10 +331,7 @@ def action_value(
         if lr.cfg.lookahead_cost:
             q = q + lr.known.lookahead(b, "", a, lr.cfg.gamma)
         if lr.known.shaping:  # Q = Q_shaped + κ Φ(s) (potential-based shaping)
-            st = lr.known.state(b, "")
-            now = lr.known.potential(st.uav_pos, st.mt_pos).float()
-            k = lr.known.reward_scale * lr.known.shaping
-            q = q + lr.known.shaping_term(b, "", a) + k * now
+            q = q + lr.known.placement_value(b, "", a)
     return q
 
 
@@ -443,32 +440,57 @@ class KnownCost:
         covering UAV at these positions (0 for an MT none covers; SPEC §5), as
         :func:`rl.train.placement_potential` (torch, differentiable in the UAV
         positions inside the coverage)."""
-        from uavopt import abg_similarity
         from uavopt.channel import channel_state
 
-        ch = channel_state(self.sc, uav_pos, mt_pos)
+        return self._potential_of(channel_state(self.sc, uav_pos, mt_pos))
+
+    def _potential_of(self, ch: Any) -> torch.Tensor:
+        """:meth:`potential` of a channel state already computed."""
+        from uavopt import abg_similarity
+
         sim = abg_similarity(self.sc, ch.sinr)
         return torch.where(ch.cover, sim, torch.zeros_like(sim)).amax(-2).mean(-1)
 
-    def shaping_term(
-        self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor
-    ) -> torch.Tensor:
-        """``(B,)`` F(s, a) = ``reward_scale κ (γ Φ(s ⊕ a) - Φ(s))`` (``shaping`` with
-        ``known_cost``): the change of :meth:`potential` the action's flight makes,
-        the MTs where they are in ``s``, differentiable in the flight entries (the
-        model's kinematics, :func:`uavopt.mobility.fly`)."""
+    def _flown(self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor) -> tuple:
+        """``(state, relaxable action, channel, positions)``: the batch's state, its
+        channel, and the UAV positions ``a``'s flight leads to (the model's
+        kinematics, :func:`uavopt.mobility.fly`; differentiable in the flight)."""
         from uavopt.channel import channel_state
         from uavopt.env.actions import relaxed_actions
         from uavopt.mobility import clip_to_box, fly
 
         sc = self.sc
         st = self.state(b, prefix)
+        act = self._relaxable(a)
         ch = channel_state(sc, st.uav_pos, st.mt_pos)
-        rd = relaxed_actions(sc, st, self._relaxable(a), ch, tau=1.0, layout=self.layout)
+        rd = relaxed_actions(sc, st, act, ch, tau=1.0, layout=self.layout)
         pos = clip_to_box(sc, fly(sc, st.uav_pos, rd.speed, rd.heading, rd.pitch))
-        now = self.potential(st.uav_pos, st.mt_pos)
-        moved = self.potential(pos, st.mt_pos)
+        return st, act, ch, pos
+
+    def _placement(
+        self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Φ(s), Φ(s ⊕ a))``, the MTs where they are in ``s``."""
+        st, _act, ch, pos = self._flown(b, prefix, a)
+        return self._potential_of(ch), self.potential(pos, st.mt_pos)
+
+    def shaping_term(
+        self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor
+    ) -> torch.Tensor:
+        """``(B,)`` F(s, a) = ``reward_scale κ (γ Φ(s ⊕ a) - Φ(s))`` (``shaping`` with
+        ``known_cost``): the change of :meth:`potential` the action's flight makes,
+        the MTs where they are in ``s``, differentiable in the flight entries."""
+        now, moved = self._placement(b, prefix, a)
         return (self.reward_scale * self.shaping * (self.gamma * moved - now)).float()
+
+    def placement_value(
+        self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor
+    ) -> torch.Tensor:
+        """``(B,)`` F(s, a) + ``reward_scale κ Φ(s)`` = ``reward_scale κ γ Φ(s ⊕ a)``:
+        what makes a shaped value the unshaped one (potential-based shaping,
+        :func:`action_value`)."""
+        _now, moved = self._placement(b, prefix, a)
+        return (self.reward_scale * self.shaping * self.gamma * moved).float()
 
     def lookahead(
         self, b: dict[str, torch.Tensor], prefix: str, a: torch.Tensor, gamma: float
@@ -480,14 +502,9 @@ class KnownCost:
         from uavopt.channel import channel_state
         from uavopt.env.actions import relaxed_actions
         from uavopt.env.relaxed_cost import relaxed_slot_cost
-        from uavopt.mobility import clip_to_box, fly
 
         sc = self.sc
-        st = self.state(b, prefix)
-        act = self._relaxable(a)
-        ch = channel_state(sc, st.uav_pos, st.mt_pos)
-        rd = relaxed_actions(sc, st, act, ch, tau=1.0, layout=self.layout)
-        pos = clip_to_box(sc, fly(sc, st.uav_pos, rd.speed, rd.heading, rd.pitch))
+        st, act, _ch, pos = self._flown(b, prefix, a)
         moved = st.replace(uav_pos=pos)
         ch2 = channel_state(sc, pos, st.mt_pos)
         # the UAV-UAV links from positions without gradient: their distance matrix's
