@@ -48,15 +48,12 @@ EPISODE_KINDS = ("heuristic", "solver", "reference")
 
 
 def _resolve(factory: str | Callable[..., Any]) -> Callable[..., Any]:
+    """A factory given as a callable, or the object its ``module:attribute`` names."""
     if callable(factory):
         return factory
-    import importlib
+    from uavopt.policies import _import_object
 
-    module, _, attr = factory.partition(":")
-    obj: Any = importlib.import_module(module)
-    for part in attr.split("."):
-        obj = getattr(obj, part)
-    return obj
+    return _import_object(factory)[1]
 
 
 @dataclass(frozen=True)
