@@ -292,6 +292,14 @@ class AlgoConfig:
             over the area by their identity instead of sending every one to the
             centre, where they collide. It depends on the agent's index alone (no
             state, no heuristic). 0 turns it off.
+        mt_head: the width of a per-MT actor head (0: off, the default, a flat head
+            emits every entry): the flat head then emits the flight and a context
+            of this width, and one MLP, shared by the MTs, maps the context beside
+            MT m's observation block (mask, relative position, task, gain, P_LoS)
+            to MT m's entries (offloading score, migration logits, shares). The
+            same weights score every MT (M times the data per weight), so that a
+            score can follow the MT's own gain and position; an architecture, not
+            a heuristic's decision.
         preset: the name of the preset the other fields came from (a record;
             ``"custom"`` once a field is overridden).
     """
@@ -353,6 +361,7 @@ class AlgoConfig:
     flight_reach: float = 1.0
     n_step: int = 1
     flight_spread: float = 0.0
+    mt_head: int = 0
     preset: str = "paper"
 
     def __post_init__(self) -> None:
@@ -456,6 +465,8 @@ class AlgoConfig:
             )
         if self.layers < 1:
             raise ConfigError(f"layers must be >= 1, got {self.layers}")
+        if self.mt_head < 0:
+            raise ConfigError(f"mt_head must be >= 0 (0: off), got {self.mt_head!r}")
         if self.han_dim % self.han_heads:
             raise ConfigError(f"han_dim={self.han_dim} must be a multiple of han_heads")
 

@@ -27,7 +27,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from uavopt.env.actions import FLIGHT_ENCODINGS, ActionLayout, flight_target
-from uavopt.env.observe import HeteroGraph
+from uavopt.env.observe import OBS_MT_FEATURES, HeteroGraph
 
 from .config import AlgoConfig
 from .han import EGO_DIMS, GRAPH_DIMS, HANEncoder, global_neighbourhood, local_neighbourhood
@@ -193,6 +193,13 @@ class Actor(nn.Module):
         out = dims.act_dim * (2 if cfg.update == "sac" else 1)
         groups = 1 if cfg.share_params else dims.n_uav
         feat += dims.n_uav if cfg.share_params else 0
+        self.mt_head: StackedMLP | None = None
+        if cfg.mt_head:  # the flat head: flight and a context; a head shared by the MTs
+            halves = 2 if cfg.update == "sac" else 1  # SAC: means, then log-stds
+            out = 3 * halves + cfg.mt_head
+            width = halves * mt_entries(dims)
+            d_mt = cfg.mt_head + len(OBS_MT_FEATURES)
+            self.mt_head = StackedMLP(groups, d_mt, cfg.mt_head, cfg.layers, width)
         self.head = StackedMLP(groups, feat, cfg.hidden, cfg.layers, out)
         if cfg.flight_spread:  # derived from the config: not part of the weights
             self.register_buffer("spread", spread_offset(cfg, dims), persistent=False)
@@ -201,6 +208,7 @@ class Actor(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x, batch = _flat(obs, 2)
+        raw = x
         if self.enc is not None:
             h = self.enc(local_neighbourhood(x, self.dims.n_uav, self.dims.n_mt)).squeeze(-2)
             # han_skip: the head also reads the observation itself (MTs by index)
@@ -209,9 +217,35 @@ class Actor(nn.Module):
             eye = torch.eye(self.dims.n_uav, dtype=x.dtype, device=x.device)
             x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
         y = self.head(x)
+        if self.mt_head is not None:
+            y = self._per_mt(y, raw)
         if self.spread is not None:
             y = y + self.spread
         return y.reshape(*batch, *y.shape[1:])
+
+    def _per_mt(self, y: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """The flat head's flight and context ``y (B, N, 3 h + C)`` and the
+        observations ``(B, N, obs_dim)`` -> ``(B, N, h act_dim)`` pre-activations in
+        the action layout (:class:`uavopt.env.actions.ActionLayout`; ``h = 2`` for
+        SAC's means and log-stds), MT m's entries from the per-MT head."""
+        n, m = self.dims.n_uav, self.dims.n_mt
+        halves = 2 if self.cfg.update == "sac" else 1
+        flight, ctx = y[..., : 3 * halves], y[..., 3 * halves :]
+        mts = obs[..., self.dims.obs_dim - len(OBS_MT_FEATURES) * m :].unflatten(-1, (m, -1))
+        pair = torch.cat([ctx[:, :, None, :].expand(-1, -1, m, -1), mts], dim=-1)
+        # (B, M, N, in): the MTs a batch axis, the agents the head's groups
+        per = self.mt_head(pair.transpose(1, 2)).transpose(1, 2)  # (B, N, M, h w)
+        out = []
+        for h, p in zip(flight.chunk(halves, -1), per.chunk(halves, -1), strict=True):
+            out += [h, p[..., 0], p[..., 1 : 1 + n].flatten(-2)]
+            out += [p[..., k] for k in range(1 + n, p.shape[-1])]  # bw, bw_mig, cpu
+        return torch.cat(out, dim=-1)
+
+
+def mt_entries(dims: Dims) -> int:
+    """Action entries per MT: the offloading score, N migration logits and, unless
+    the hybrid allocates them, the three share logits (bw, bw_mig, cpu)."""
+    return 1 + dims.n_uav + (0 if dims.allocate else 3)
 
 
 def spread_offset(cfg: AlgoConfig, dims: Dims) -> torch.Tensor:

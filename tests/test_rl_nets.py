@@ -88,6 +88,64 @@ def test_gradients_of_the_relaxed_path_reach_every_actor_parameter(name):
     assert float(last[..., mig].abs().sum()) > 0
 
 
+@pytest.mark.parametrize("name", ["matd3", "masac", "han-matd3"])
+@pytest.mark.parametrize("share", [False, True])
+@pytest.mark.parametrize("allocation", [None, "kkt"])
+def test_per_mt_head_puts_each_mts_entries_in_the_action_layout(name, share, allocation):
+    """With ``mt_head``, MT m's offloading score, migration logits and shares are the
+    shared per-MT MLP of the context and MT m's observation block, written out here
+    with the ActionLayout's slices; the flight is the flat head's."""
+    from uavopt.env.actions import ActionLayout
+    from uavopt.env.observe import OBS_MT_FEATURES
+
+    cfg = tiny(name, share_params=share, mt_head=8, allocation=allocation)
+    dims = dims_of(SC, cfg)
+    actor = Actor(cfg, dims)
+    obs = inputs((3,))["obs"]
+    pre = actor(obs)
+    halves = 2 if cfg.update == "sac" else 1
+    assert pre.shape == (3, SC.n_uav, halves * dims.act_dim)
+    n, m = SC.n_uav, SC.n_mt
+    x = obs
+    if actor.enc is not None:
+        from rl.han import local_neighbourhood
+
+        x = actor.enc(local_neighbourhood(obs, n, m)).squeeze(-2)
+        x = torch.cat([x, obs], -1) if cfg.han_skip else x
+    if share:
+        x = torch.cat([x, torch.eye(n).expand(3, -1, -1)], -1)
+    flat = actor.head(x)
+    ctx = flat[..., 3 * halves :]
+    k = len(OBS_MT_FEATURES)
+    sl = ActionLayout(n, m).slices
+    for i in range(n):
+        for mt in range(m):
+            block = obs[:, i, dims.obs_dim - k * m + k * mt : dims.obs_dim - k * m + k * (mt + 1)]
+            g = 0 if share else i
+            h = torch.cat([ctx[:, i], block], -1)
+            for li, (w, b) in enumerate(zip(actor.mt_head.weights, actor.mt_head.biases)):
+                h = h @ w[g] + b[g]
+                if li < len(actor.mt_head.weights) - 1:
+                    h = h.relu()
+            for half in range(halves):
+                got = pre[:, i, half * dims.act_dim : (half + 1) * dims.act_dim]
+                want = h[:, half * (h.shape[-1] // halves) : (half + 1) * (h.shape[-1] // halves)]
+                torch.testing.assert_close(got[:, sl["offload"]][:, mt], want[:, 0])
+                mig = got[:, sl["migrate"]].reshape(3, m, n)[:, mt]
+                torch.testing.assert_close(mig, want[:, 1 : 1 + n])
+                if allocation is None:
+                    for j, key in enumerate(("bw", "bw_mig", "cpu")):
+                        torch.testing.assert_close(got[:, sl[key]][:, mt], want[:, 1 + n + j])
+                torch.testing.assert_close(got[:, :3], flat[:, i, 3 * half : 3 * half + 3])
+
+
+def test_per_mt_head_is_refused_below_zero():
+    from rl.config import ConfigError
+
+    with pytest.raises(ConfigError, match="mt_head must be >= 0"):
+        tiny("matd3", mt_head=-1)
+
+
 def test_actor_actions_drive_the_environments_relaxed_decision():
     """The actor's actions are valid raw actions of uavopt's own relaxed path, and its
     gradients flow back through it to the actor."""
