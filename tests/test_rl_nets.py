@@ -123,9 +123,10 @@ def test_per_mt_head_puts_each_mts_entries_in_the_action_layout(name, share, all
             block = obs[:, i, dims.obs_dim - k * m + k * mt : dims.obs_dim - k * m + k * (mt + 1)]
             g = 0 if share else i
             h = torch.cat([ctx[:, i], block], -1)
-            for li, (w, b) in enumerate(zip(actor.mt_head.weights, actor.mt_head.biases)):
+            layers = list(zip(actor.mt_head.weights, actor.mt_head.biases, strict=True))
+            for li, (w, b) in enumerate(layers):
                 h = h @ w[g] + b[g]
-                if li < len(actor.mt_head.weights) - 1:
+                if li < len(layers) - 1:
                     h = h.relu()
             for half in range(halves):
                 got = pre[:, i, half * dims.act_dim : (half + 1) * dims.act_dim]
