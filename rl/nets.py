@@ -218,12 +218,12 @@ class Actor(nn.Module):
             x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
         y = self.head(x)
         if self.mt_head is not None:
-            y = self._per_mt(y, raw)
+            y = self.per_mt(y, raw)
         if self.spread is not None:
             y = y + self.spread
         return y.reshape(*batch, *y.shape[1:])
 
-    def _per_mt(self, y: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+    def per_mt(self, y: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """The flat head's flight and context ``y (B, N, 3 h + C)`` and the
         observations ``(B, N, obs_dim)`` -> ``(B, N, h act_dim)`` pre-activations in
         the action layout (:class:`uavopt.env.actions.ActionLayout`; ``h = 2`` for

@@ -183,6 +183,7 @@ def actor_forward(actor: Any, obs: torch.Tensor) -> torch.Tensor:
 
     dims, cfg = actor.dims, actor.cfg
     x, batch = obs.reshape(-1, *obs.shape[-2:]), obs.shape[:-2]
+    raw = x
     if actor.enc is not None:
         nb = actor.enc.pack(local_neighbourhood(x, dims.n_uav, dims.n_mt))
         h = encode(actor.enc, nb).squeeze(-2)
@@ -191,6 +192,8 @@ def actor_forward(actor: Any, obs: torch.Tensor) -> torch.Tensor:
         eye = torch.eye(dims.n_uav, dtype=x.dtype, device=x.device)
         x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
     y = actor.head(x)
+    if actor.mt_head is not None:
+        y = actor.per_mt(y, raw)
     if actor.spread is not None:
         y = y + actor.spread
     return y.reshape(*batch, *y.shape[1:])

@@ -205,34 +205,92 @@ def _box_distance(lo: np.ndarray, hi: np.ndarray, xy: np.ndarray) -> tuple[np.nd
     return np.hypot(near[..., 0], near[..., 1]), np.hypot(far[..., 0], far[..., 1])
 
 
-def optimistic_channel(sc: Scenario, lo: np.ndarray, hi: np.ndarray, mt_pos: np.ndarray) -> Channel:
-    """The channel most favourable to the slot over UAV boxes ``[lo, hi] (N, 2)``
-    (module docstring, step 4): ``cover``, ``links``, ``sinr`` and ``sinr_a2a`` are
-    upper bounds (granted where possible) of what any positions in the boxes give."""
-    n = sc.n_uav
-    near, far = _box_distance(lo, hi, mt_pos[:, :2])
-    d_near = np.hypot(near, sc.z_min)  # (N, M) shortest 3-D distance over the box
-    d_far = np.hypot(far, sc.z_max)  # longest
-    # P_LoS increases with the elevation, which lies in [atan(z_min / far),
-    # atan(z_max / near)]; the gain is 1 / (FS(d) · excess(P_LoS)), excess linear in
-    # P_LoS, so its extremes over the box are at the ends of both ranges
+def _cell_gains(
+    sc: Scenario, near: np.ndarray, far: np.ndarray, z_lo: float, z_hi: float
+) -> tuple[np.ndarray, ...]:
+    """Over cells whose horizontal distances to the MTs lie in [near, far] and whose
+    altitudes lie in [z_lo, z_hi] (any shapes that broadcast): the shortest and
+    longest 3-D distances, an upper and a lower bound of the A2G gain."""
+    d_near = np.hypot(near, z_lo)
+    d_far = np.hypot(far, z_hi)
+    # P_LoS increases with the elevation, which lies in [atan(z_lo / far),
+    # atan(z_hi / near)]; the gain is 1 / (FS(d) · excess(P_LoS)), excess linear in
+    # P_LoS, so its extremes over a cell are at the ends of both ranges
     deg = 180.0 / np.pi
-    plos = [los_probability(sc, deg * np.arctan2(z, rho)) for z, rho in ((sc.z_min, far),
-            (sc.z_max, near))]  # fmt: skip
-    gains_near = [a2g_gain(sc, p, d_near) for p in plos]
-    gains_far = [a2g_gain(sc, p, d_far) for p in plos]
-    gain_hi = np.maximum(*gains_near)
-    gain_lo = np.minimum(*gains_far)
+    plos = [los_probability(sc, deg * np.arctan2(z, rho)) for z, rho in ((z_lo, far),
+            (z_hi, near))]  # fmt: skip
+    gain_hi = np.maximum(*(a2g_gain(sc, p, d_near) for p in plos))
+    gain_lo = np.minimum(*(a2g_gain(sc, p, d_far) for p in plos))
+    return d_near, d_far, gain_hi, gain_lo
+
+
+def _uplink_sinr_bound(
+    sc: Scenario, near: np.ndarray, far: np.ndarray, z_lo: float, z_hi: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(cover, sinr)`` ``(..., M)`` over cells with horizontal MT distances
+    ``near``, ``far`` ``(..., M)`` and altitudes [z_lo, z_hi]: whether some point of
+    the cell covers MT m, and an upper bound of r_{n,m} over the cell's points (SPEC
+    §3: the signal at its best, the interference of the MTs that every point of the
+    cell covers, each at its least gain)."""
+    d_near, d_far, gain_hi, gain_lo = _cell_gains(sc, near, far, z_lo, z_hi)
     cover = d_near <= sc.r_u2m
-    sure = d_far <= sc.r_u2m  # covered at every point of the box
     signal = gain_hi * sc.p_mt
     noise = noise_power(sc, "a2g")
     if sc.interference == "orthogonal":
-        sinr = signal / noise
+        return cover, signal / noise
+    low = np.where(d_far <= sc.r_u2m, gain_lo * sc.p_mt, 0.0)  # covered all over the cell
+    interf = low.sum(axis=-1, keepdims=True) - low  # Σ over the others k ≠ m
+    return cover, signal / (np.maximum(interf, 0.0) + noise)
+
+
+def optimistic_channel(
+    sc: Scenario,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    mt_pos: np.ndarray,
+    cells: int = 1,
+    altitude_cells: int = 1,
+) -> Channel:
+    """The channel most favourable to the slot over UAV boxes ``[lo, hi] (N, 2)``
+    (module docstring, step 4): ``cover``, ``links``, ``sinr`` and ``sinr_a2a`` are
+    upper bounds (granted where possible) of what any positions in the boxes give.
+
+    Each uplink SINR bound is the largest of its bounds over the ``cells × cells ×
+    altitude_cells`` cells of the box and the altitude range [z_min, z_max]: a
+    UAV's r_{n,m} depends on its own position alone (SPEC §3), so the maximum over
+    the cells bounds it over the box, and a cell pairs the signal with the
+    interference that its own points imply (a UAV right above an MT also covers
+    that MT's neighbours). 1 and 1: the box and the altitude range as one cell.
+    """
+    if int(cells) != cells or cells < 1 or int(altitude_cells) != altitude_cells or altitude_cells < 1:
+        raise ValueError(
+            f"cells and altitude_cells must be integers >= 1, got {cells!r}, {altitude_cells!r}"
+        )
+    n = sc.n_uav
+    near, far = _box_distance(lo, hi, mt_pos[:, :2])
+    d_near, _, gain_hi, _ = _cell_gains(sc, near, far, sc.z_min, sc.z_max)
+    if cells == 1 and altitude_cells == 1:
+        cover, sinr = _uplink_sinr_bound(sc, near, far, sc.z_min, sc.z_max)
     else:
-        low = np.where(sure, gain_lo * sc.p_mt, 0.0)
-        interf = low.sum(axis=1, keepdims=True) - low  # Σ over the others k ≠ m
-        sinr = signal / (np.maximum(interf, 0.0) + noise)
+        # (N, c, c, 2) corners of the horizontal cells; altitude slabs one at a time
+        edge = np.linspace(0.0, 1.0, int(cells) + 1)
+        span = (hi - lo)[:, None, :]
+        starts, stops = lo[:, None, :] + edge[:-1, None] * span, lo[:, None, :] + edge[1:, None] * span
+        c_lo = np.stack(np.broadcast_arrays(starts[:, :, None, 0], starts[:, None, :, 1]), -1)
+        c_hi = np.stack(np.broadcast_arrays(stops[:, :, None, 0], stops[:, None, :, 1]), -1)
+        c_lo, c_hi = c_lo.reshape(n, -1, 2), c_hi.reshape(n, -1, 2)
+        p = mt_pos[None, None, :, :2]
+        gap = np.maximum(np.maximum(c_lo[:, :, None, :] - p, p - c_hi[:, :, None, :]), 0.0)
+        c_near = np.hypot(gap[..., 0], gap[..., 1])  # (N, cells², M)
+        reach = np.maximum(np.abs(p - c_lo[:, :, None, :]), np.abs(p - c_hi[:, :, None, :]))
+        c_far = np.hypot(reach[..., 0], reach[..., 1])
+        z = np.linspace(sc.z_min, sc.z_max, int(altitude_cells) + 1)
+        cover = np.zeros((n, mt_pos.shape[0]), bool)
+        sinr = np.zeros((n, mt_pos.shape[0]))
+        for z_lo, z_hi in zip(z[:-1], z[1:], strict=True):
+            cov, r = _uplink_sinr_bound(sc, c_near, c_far, float(z_lo), float(z_hi))
+            cover |= cov.any(axis=1)
+            sinr = np.maximum(sinr, np.where(cov, r, 0.0).max(axis=1))
     # boxes' shortest horizontal distance; altitudes may coincide
     gap = np.maximum(
         np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :]), 0

@@ -335,9 +335,9 @@ def test_the_td3_update_equals_a_plain_td3_and_delays_actor_and_targets(name, tm
 
 
 def test_the_fast_forwards_equal_the_networks_own(tmp_path):
-    for variant in ("full", "no-het", "no-fusion"):
-        cfg = tiny(han_variant=variant)
-        tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path / variant)
+    for variant, mt_head in (("full", 0), ("no-het", 0), ("no-fusion", 0), ("full", 8)):
+        cfg = tiny(han_variant=variant, mt_head=mt_head)
+        tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path / f"{variant}{mt_head}")
         tr.start(resume=False)
         tr.collect()
         lr, b = tr.learner, tr.buffer.data
