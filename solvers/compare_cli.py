@@ -101,7 +101,7 @@ def _cmd(args: argparse.Namespace) -> None:
     )
     from uavopt.io import format_table, write_csv
 
-    from .horizon_bound import episode_gap, horizon_lower_bound
+    from .horizon_bound import episode_gap
 
     sc = scenario_from_args(args)
     given = {"--horizon": args.horizon is not None, "--seeds": bool(args.seeds),
@@ -135,7 +135,7 @@ def _cmd(args: argparse.Namespace) -> None:
 
         rows += cached_episodes(ep_dir, seeds, horizon, one, desc=method, quiet=args.quiet,
                                 numbers=(*COLUMNS, "time"))  # fmt: skip
-    bounds = {s: horizon_lower_bound(sc, s, horizon).bound for s in seeds}
+    bounds = _bounds(sc, seeds, horizon, args.bound_positions, args.quiet)
     for r in rows:
         b = bounds[r["seed"]]
         r["horizon_bound"] = b
@@ -158,7 +158,9 @@ def _cmd(args: argparse.Namespace) -> None:
                              if broken else "")  # fmt: skip
         summary.append(entry)
     bound_mean = float(np.mean(list(bounds.values())))
-    stem = run_name(f"{sc.name}_compare", sc.to_dict(), methods, horizon, seeds, opts)
+    # the bound's own setting names the files too (it changes the gap column)
+    extra = (args.bound_positions,) if args.bound_positions else ()
+    stem = run_name(f"{sc.name}_compare", sc.to_dict(), methods, horizon, seeds, opts, *extra)
     write_csv(out / f"{stem}.csv", rows)
     write_csv(out / f"{stem}_summary.csv", summary)
     png = out / f"{stem}_compare.png"
@@ -186,6 +188,26 @@ def _cmd(args: argparse.Namespace) -> None:
         print(f"wrote {path}")
 
 
+def _bounds(
+    sc: uavopt.Scenario, seeds: list[int], horizon: int, position_nodes: int, quiet: bool
+) -> dict[int, float]:
+    """The horizon bound of every seed (with the position bound where asked, and a
+    bar over its slots)."""
+    from tqdm import tqdm
+
+    from .horizon_bound import horizon_lower_bound
+
+    if not position_nodes:
+        return {s: horizon_lower_bound(sc, s, horizon).bound for s in seeds}
+    out = {}
+    with tqdm(total=len(seeds) * horizon, desc="position bound", unit="slot",
+              disable=quiet, leave=False) as bar:  # fmt: skip
+        for s in seeds:
+            out[s] = horizon_lower_bound(sc, s, horizon, progress=bar.update,
+                                         position_nodes=position_nodes).bound  # fmt: skip
+    return out
+
+
 def register(sub: Any) -> None:
     """Add ``compare`` to the ``uavopt`` command's subparsers."""
     from uavopt import methods
@@ -195,7 +217,7 @@ def register(sub: Any) -> None:
         help="every heuristic, solver, learned policy and the certified bound, one table",
         description=__doc__.split("\n\n")[2],
     )
-    from uavopt.clitools import scenario_flags
+    from uavopt.clitools import nonnegative_int, scenario_flags
 
     scenario_flags(p)
     p.add_argument("--seeds", help="N, A-B or a comma list (default 0-2; --quick 0-1)")
@@ -211,6 +233,15 @@ def register(sub: Any) -> None:
         action="store_true",
         help="30 slots, seeds 0-1, no planner, a small NSGA-II (stated on screen); "
         "--horizon, --seeds and --methods given with it keep their values",
+    )
+    p.add_argument(
+        "--bound-positions",
+        type=nonnegative_int,
+        default=0,
+        metavar="NODES",
+        help="also bound each slot by the position bound (docs/bounds.md) with this "
+        "budget of boxes per UAV, and keep the larger: tighter where interference "
+        "depends on the positions (paper-v1), a few seconds a slot (default 0: off)",
     )
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.add_argument("--quiet", action="store_true", help="no table, no progress bar")

@@ -224,7 +224,7 @@ def _cell_gains(
     return d_near, d_far, gain_hi, gain_lo
 
 
-def _uplink_sinr_bound(
+def uplink_sinr_bound(
     sc: Scenario, near: np.ndarray, far: np.ndarray, z_lo: float, z_hi: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(cover, sinr)`` ``(..., M)`` over cells with horizontal MT distances
@@ -243,54 +243,14 @@ def _uplink_sinr_bound(
     return cover, signal / (np.maximum(interf, 0.0) + noise)
 
 
-def optimistic_channel(
-    sc: Scenario,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    mt_pos: np.ndarray,
-    cells: int = 1,
-    altitude_cells: int = 1,
-) -> Channel:
+def optimistic_channel(sc: Scenario, lo: np.ndarray, hi: np.ndarray, mt_pos: np.ndarray) -> Channel:
     """The channel most favourable to the slot over UAV boxes ``[lo, hi] (N, 2)``
     (module docstring, step 4): ``cover``, ``links``, ``sinr`` and ``sinr_a2a`` are
-    upper bounds (granted where possible) of what any positions in the boxes give.
-
-    Each uplink SINR bound is the largest of its bounds over the ``cells × cells ×
-    altitude_cells`` cells of the box and the altitude range [z_min, z_max]: a
-    UAV's r_{n,m} depends on its own position alone (SPEC §3), so the maximum over
-    the cells bounds it over the box, and a cell pairs the signal with the
-    interference that its own points imply (a UAV right above an MT also covers
-    that MT's neighbours). 1 and 1: the box and the altitude range as one cell.
-    """
-    if int(cells) != cells or cells < 1 or int(altitude_cells) != altitude_cells or altitude_cells < 1:
-        raise ValueError(
-            f"cells and altitude_cells must be integers >= 1, got {cells!r}, {altitude_cells!r}"
-        )
+    upper bounds (granted where possible) of what any positions in the boxes give."""
     n = sc.n_uav
     near, far = _box_distance(lo, hi, mt_pos[:, :2])
     d_near, _, gain_hi, _ = _cell_gains(sc, near, far, sc.z_min, sc.z_max)
-    if cells == 1 and altitude_cells == 1:
-        cover, sinr = _uplink_sinr_bound(sc, near, far, sc.z_min, sc.z_max)
-    else:
-        # (N, c, c, 2) corners of the horizontal cells; altitude slabs one at a time
-        edge = np.linspace(0.0, 1.0, int(cells) + 1)
-        span = (hi - lo)[:, None, :]
-        starts, stops = lo[:, None, :] + edge[:-1, None] * span, lo[:, None, :] + edge[1:, None] * span
-        c_lo = np.stack(np.broadcast_arrays(starts[:, :, None, 0], starts[:, None, :, 1]), -1)
-        c_hi = np.stack(np.broadcast_arrays(stops[:, :, None, 0], stops[:, None, :, 1]), -1)
-        c_lo, c_hi = c_lo.reshape(n, -1, 2), c_hi.reshape(n, -1, 2)
-        p = mt_pos[None, None, :, :2]
-        gap = np.maximum(np.maximum(c_lo[:, :, None, :] - p, p - c_hi[:, :, None, :]), 0.0)
-        c_near = np.hypot(gap[..., 0], gap[..., 1])  # (N, cells², M)
-        reach = np.maximum(np.abs(p - c_lo[:, :, None, :]), np.abs(p - c_hi[:, :, None, :]))
-        c_far = np.hypot(reach[..., 0], reach[..., 1])
-        z = np.linspace(sc.z_min, sc.z_max, int(altitude_cells) + 1)
-        cover = np.zeros((n, mt_pos.shape[0]), bool)
-        sinr = np.zeros((n, mt_pos.shape[0]))
-        for z_lo, z_hi in zip(z[:-1], z[1:], strict=True):
-            cov, r = _uplink_sinr_bound(sc, c_near, c_far, float(z_lo), float(z_hi))
-            cover |= cov.any(axis=1)
-            sinr = np.maximum(sinr, np.where(cov, r, 0.0).max(axis=1))
+    cover, sinr = uplink_sinr_bound(sc, near, far, sc.z_min, sc.z_max)
     # boxes' shortest horizontal distance; altitudes may coincide
     gap = np.maximum(
         np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :]), 0
@@ -363,6 +323,20 @@ def _incumbent(sc: Scenario, slot: _Slot, lo: np.ndarray, hi: np.ndarray, object
     return min(value, free + sc.pen_semantic)
 
 
+def position_bound(sc: Scenario, slot: _Slot, objective: str, nodes: int) -> float:
+    """The slot's position bound (:mod:`solvers.position_bound`), flight excluded:
+    C(t) with δ_th dropped, or for the return the least of the bound at δ_th and the
+    dropped one plus the semantic penalty."""
+    from .position_bound import position_slot_bound
+
+    def at(delta_th: float) -> float:
+        return position_slot_bound(sc, slot.mt_pos, slot.task_bits, slot.centre, slot.radius,
+                                   delta_th, nodes=nodes).bound  # fmt: skip
+
+    free = at(0.0)
+    return free if objective == "cost" else min(at(sc.delta_th), free + sc.pen_semantic)
+
+
 def slot_lower_bound(
     sc: Scenario, slot: _Slot, objective: str = "cost", nodes: int = 20
 ) -> tuple[float, float, int]:
@@ -414,6 +388,7 @@ class HorizonBound:
             positions of consecutive slots are not linked).
         flight: ``(T,)`` the flight term ω_E Σ_n dt P_min / E_batt in each slot.
         nodes: relaxations solved per slot; ``time`` [s].
+        position_nodes: the position bound's budget per UAV (0: not used).
     """
 
     objective: str
@@ -423,6 +398,7 @@ class HorizonBound:
     flight: float
     nodes: int
     time: float
+    position_nodes: int = 0
 
 
 def horizon_lower_bound(
@@ -432,6 +408,7 @@ def horizon_lower_bound(
     objective: str = "cost",
     nodes: int = 1,
     progress: Callable[[int], None] | None = None,
+    position_nodes: int = 0,
 ) -> HorizonBound:
     """Certified lower bound on Σ_t C(t) (or on -return) of episode ``seed`` over
     every policy (the module docstring has the relaxation and its proof).
@@ -447,6 +424,11 @@ def horizon_lower_bound(
             per slot moved the bound by 0.07 % for 9× the time, the per-slot
             relaxation's own gap being what is left.
         progress: called with 1 after every slot.
+        position_nodes: with > 0, each slot's bound is also the position bound
+            (:func:`solvers.position_bound.position_slot_bound`, this budget of
+            boxes per UAV), and the larger of the two is kept: tighter where the
+            interference depends on the positions (paper-v1), a few seconds a slot.
+            0 (the default): the box relaxation alone.
     """
     from .planner import exogenous
 
@@ -454,6 +436,8 @@ def horizon_lower_bound(
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     if int(nodes) != nodes or nodes < 1:
         raise ValueError(f"nodes must be an integer >= 1, got {nodes!r}")
+    if int(position_nodes) != position_nodes or position_nodes < 0:
+        raise ValueError(f"position_nodes must be an integer >= 0, got {position_nodes!r}")
     if not (sc.los_a > 0 and sc.los_b > 0):
         raise ValueError(
             "the horizon bound needs P_LoS to increase with the elevation (los_a, los_b > 0), "
@@ -473,6 +457,8 @@ def horizon_lower_bound(
     for t in range(horizon):
         slot = _Slot(exo.mt_pos[t], exo.task_bits[t], centre, sc.v_max * t * sc.dt, t)
         b, inc, k = slot_lower_bound(sc, slot, objective, nodes)
+        if position_nodes:
+            b = max(b, position_bound(sc, slot, objective, int(position_nodes)))
         bounds.append(b + flight)
         incumbents.append(inc + flight)
         spent = max(spent, k)
@@ -490,4 +476,5 @@ def horizon_lower_bound(
         flight=flight,
         nodes=int(nodes),
         time=time.perf_counter() - start,
+        position_nodes=int(position_nodes),
     )

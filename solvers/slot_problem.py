@@ -26,6 +26,8 @@ __all__ = [
     "most_similar_y",
     "reach_of",
     "slot_options",
+    "task_terms",
+    "uplink_terms",
 ]
 
 
@@ -77,19 +79,36 @@ def slot_options(sc: Scenario, state: State, channel: Any = None) -> SlotOptions
     cover = ch.cover.T  # (M, N)
     links = ch.links | np.eye(n, dtype=bool)  # k = n: no migration
     allowed = cover[:, :, None] & links[None, :, :]
-    one = np.ones((m, n))
-    a = w_lat * C.uplink_latency(sc, u[:, None] * one, 1.0, ch.sinr.T) / sc.bw_uav
+    a, delta = uplink_terms(sc, u, ch.sinr.T)
     sinr_a2a = np.where(np.eye(n, dtype=bool), 1.0, ch.sinr_a2a)  # diagonal unused
     b = w_lat * C.migration_latency(sc, u[:, None, None], 1.0, sinr_a2a[None]) / sc.bw_a2a
     b = np.where(np.eye(n, dtype=bool)[None], 0.0, b)
-    c = w_lat * C.compute_latency(sc, u, 1.0) / sc.f_uav
-    e = w_en * C.compute_energy(sc, u, 1.0) * sc.f_uav**2
-    delta = uavopt.abg_similarity(sc, ch.sinr.T)
-    lin_loc = w_lat * C.local_latency(sc, u) + w_en * C.local_energy(sc, u)
-    lin_enc = w_lat * C.encode_latency(sc, u) + w_en * C.encode_energy(sc, u)
+    c, e, lin_loc, lin_enc = task_terms(sc, u)
     lin_off = lin_enc[:, None] - w_sim * delta / m
     return SlotOptions(allowed=allowed, a=a, b=b, c=c, e=e, lin_loc=lin_loc, lin_off=lin_off,
                        delta=delta, w_energy=float(w_en))  # fmt: skip
+
+
+def uplink_terms(sc: Scenario, task_bits: np.ndarray, sinr: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``(a, δ)`` of tasks ``task_bits (M,)`` [bit] over uplinks of SINR ``sinr (M,
+    ...)`` (linear): the latency coefficient a (the term a / x at a fraction x of the
+    serving UAV's bandwidth) and the similarity δ (:class:`SlotOptions`)."""
+    u = np.asarray(task_bits, float).reshape(-1, *([1] * (np.ndim(sinr) - 1)))
+    w_lat = C.cost_weights(sc)[0]
+    a = w_lat * C.uplink_latency(sc, u * np.ones_like(sinr), 1.0, sinr) / sc.bw_uav
+    return a, uavopt.abg_similarity(sc, sinr)
+
+
+def task_terms(sc: Scenario, task_bits: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``(c, e, lin_loc, lin_enc)`` ``(M,)`` of :class:`SlotOptions`: the CPU latency
+    and energy coefficients, the cost of computing locally and of the encoding."""
+    u = np.asarray(task_bits, float)
+    w_lat, w_en, _ = C.cost_weights(sc)
+    c = w_lat * C.compute_latency(sc, u, 1.0) / sc.f_uav
+    e = w_en * C.compute_energy(sc, u, 1.0) * sc.f_uav**2
+    lin_loc = w_lat * C.local_latency(sc, u) + w_en * C.local_energy(sc, u)
+    lin_enc = w_lat * C.encode_latency(sc, u) + w_en * C.encode_energy(sc, u)
+    return c, e, lin_loc, lin_enc
 
 
 def all_options(opts: SlotOptions) -> np.ndarray:
