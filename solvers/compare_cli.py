@@ -38,15 +38,22 @@ def _methods(args: argparse.Namespace, sc: uavopt.Scenario) -> list[str]:
     if args.quick:
         registered = [m for m in registered if methods.get(m).quick]
     if args.methods is None:  # (an empty --methods names nothing: refused below)
-        return [*registered, *learned]
+        fits = []
+        for m in learned:  # the shipped policies that serve this scenario's N and M
+            try:
+                uavopt.policies.resolve_policy(m, sc)
+                fits.append(m)
+            except ValueError as exc:
+                if not args.quiet:
+                    print(f"compare: leaving out {m}: {exc}")
+        return [*registered, *fits]
     chosen = [m for m in args.methods.split(",") if m]
     from uavopt.clitools import distinct, fail
 
-    names = [*methods.names(), *shipped]
     for m in chosen:
-        if m in names:
+        if m in methods.names():
             continue
-        try:  # a run folder, a policy file or a package.module:attribute object
+        try:  # a shipped policy, a run folder, a policy file or a module:attribute object
             uavopt.policies.resolve_policy(m, sc)
         except (FileNotFoundError, ValueError) as exc:
             fail(f"--methods: {m!r}: {exc} (or a registered method: {methods.describe()})")
@@ -139,6 +146,7 @@ def _cmd(args: argparse.Namespace) -> None:
     for r in rows:
         b = bounds[r["seed"]]
         r["horizon_bound"] = b
+        r["bound_positions"] = args.bound_positions  # the position bound's boxes (0: off)
         # no gap where the episode broke a constraint the bound keeps (docs/bounds.md)
         r["gap_to_bound"], r["gap_note"] = episode_gap(r["cost"], b, r)
     summary = []
