@@ -24,6 +24,7 @@ exhaustive enumeration of every pattern. Both solvers run to a relative gap of 1
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +52,9 @@ def main() -> None:
     p.add_argument("--scenario", default="calibrated-v1")
     p.add_argument("--instances", type=int, default=200)
     p.add_argument("--seeds", type=int, default=20, help="exact-solver states per M and kind")
-    p.add_argument("--states", default="hover,random", help="comma list: hover, random")
+    p.add_argument(
+        "--states", default="hover,random,linked", help=f"comma list of {', '.join(KINDS)}"
+    )
     p.add_argument("--sizes", default="6,10,14", help="comma list of M for the exact solver")
     p.add_argument("--gap", type=float, default=1e-6)
     p.add_argument("--scip-time-limit", type=float, default=120.0)
@@ -100,12 +103,40 @@ def main() -> None:
     exact_table(args)
 
 
+#: the kinds of slot state the exact-solver table draws (``--states``)
+KINDS = ("hover", "random", "clustered", "linked")
+
+
+def cluster_state(sc, seed: int, half_width: float, mt_radius: float = 350.0):
+    """``reset(seed)`` with the UAVs moved into a square of ``half_width`` [m] around
+    a random point (random altitudes) and the MTs into a disk of ``mt_radius``
+    around it, so that the UAVs share their MTs: the crowded slots where the
+    options of migration multiply."""
+    rng = np.random.default_rng(seed)
+    st = uavopt.reset(sc, rng)
+    c = rng.uniform(mt_radius, sc.area_side - mt_radius, 2)
+    xy = np.clip(c + rng.uniform(-half_width, half_width, (sc.n_uav, 2)), 0, sc.area_side)
+    uav = np.c_[xy, rng.uniform(sc.z_min, sc.z_max, sc.n_uav)]
+    ang = rng.uniform(0, 2 * np.pi, sc.n_mt)
+    r = mt_radius * np.sqrt(rng.uniform(size=sc.n_mt))
+    mt = st.mt_pos.copy()
+    mt[:, :2] = np.clip(c + r[:, None] * np.c_[np.cos(ang), np.sin(ang)], 0, sc.area_side)
+    return replace(st, uav_pos=uav, mt_pos=mt)
+
+
 def _states(sc, kind: str, seeds: int) -> list:
     """``seeds`` slot states of one kind: ``"hover"`` (30 slots of k-means hover from
-    ``reset(seed)``, δ_th mostly reachable) or ``"random"`` (``reset(seed)`` itself:
-    UAVs anywhere in the area, often close enough for UAV-UAV links)."""
+    ``reset(seed)``, δ_th mostly reachable), ``"random"`` (``reset(seed)`` itself:
+    UAVs anywhere in the area, often close enough for UAV-UAV links), ``"clustered"``
+    (:func:`cluster_state`, UAVs within ±200 m) or ``"linked"`` (within ±150 m: every
+    pair linked at R_U2U = 500 m, six links for N = 3)."""
+    if kind not in KINDS:
+        raise SystemExit(f"slot_solvers: unknown state kind {kind!r}; choose among {KINDS}")
     if kind == "hover":
         return [state_after(sc, uavopt.policies.kmeans_hover, seed, 30) for seed in range(seeds)]
+    if kind in ("clustered", "linked"):
+        half = 200.0 if kind == "clustered" else 150.0
+        return [cluster_state(sc, seed, half) for seed in range(seeds)]
     return [uavopt.reset(sc, np.random.default_rng(seed)) for seed in range(seeds)]
 
 
