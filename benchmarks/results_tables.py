@@ -195,6 +195,44 @@ def compare_table() -> str:
     return "\n".join(lines)
 
 
+def paper_bound_table() -> str:
+    """paper-v1 per seed: the box bound, the position bound and every method's Σ C
+    (two ``uavopt compare`` runs on the same episodes, without and with
+    ``--bound-positions``), the best achieved episode's gap to the tighter bound."""
+    folder = RESULTS / "paper-bound"
+    runs = {}
+    for summary in sorted(folder.glob("*_compare_*_summary.csv")):
+        rows = _read(summary.with_name(summary.name.replace("_summary.csv", ".csv")))
+        runs[int(float(rows[0].get("bound_positions") or 0))] = rows
+    if len(runs) != 2 or 0 not in runs:
+        sys.exit(f"results_tables: {folder} needs one compare run without and one with "
+                 f"--bound-positions, found {sorted(runs)}")  # fmt: skip
+    nodes = max(runs)
+    rows = runs[nodes]
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    seeds = sorted({int(r["seed"]) for r in rows})
+    cost = {(r["method"], int(r["seed"])): _num(r["cost"]) for r in rows}
+    box = {int(r["seed"]): _num(r["horizon_bound"]) for r in runs[0]}
+    pos = {int(r["seed"]): _num(r["horizon_bound"]) for r in rows}
+    head = ["seed", "box bound", f"position bound ({nodes} boxes)", *methods,
+            "best achieved: gap to the position bound (to the box bound)"]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+
+    def gap(c: float, b: float) -> str:
+        return f"{100 * (c - b) / abs(c):.0f} %"
+
+    for s in [*seeds, None]:
+        pick = seeds if s is None else [s]
+        mean = {m: float(np.mean([cost[(m, k)] for k in pick])) for m in methods}
+        b0, b1 = (float(np.mean([d[k] for k in pick])) for d in (box, pos))
+        best = min(mean.values())
+        cells = ["mean" if s is None else str(s), f"{b0:.3f}", f"{b1:.3f}"]
+        cells += [f"{mean[m]:.3f}" for m in methods]
+        cells.append(f"{gap(best, b1)} ({gap(best, b0)})")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def policies_table() -> str:
     """The shipped learned policies, from their records; the ones ``uavopt compare``
     runs by default first."""
@@ -545,6 +583,7 @@ def scale_table() -> str:
 
 TABLES: dict[str, Callable[[], str]] = {
     "compare": compare_table,
+    "paper-bound": paper_bound_table,
     "policies": policies_table,
     "learners": learners_table,
     "fresh-seeds": fresh_seeds_table,

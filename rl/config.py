@@ -300,6 +300,11 @@ class AlgoConfig:
             same weights score every MT (M times the data per weight), so that a
             score can follow the MT's own gain and position; an architecture, not
             a heuristic's decision.
+        observe_all: the actors' observations carry every MT's block, also those
+            beyond R_U2M (the mask still says which the UAV covers), so that a UAV far
+            from the MTs sees where they are (``uavopt.env.observe.observe``'s
+            ``all_mts``); a feature of the state, not a heuristic's decision.
+            False (the default): the paper's local observation.
         preset: the name of the preset the other fields came from (a record;
             ``"custom"`` once a field is overridden).
     """
@@ -362,6 +367,7 @@ class AlgoConfig:
     n_step: int = 1
     flight_spread: float = 0.0
     mt_head: int = 0
+    observe_all: bool = False
     preset: str = "paper"
 
     def __post_init__(self) -> None:

@@ -197,7 +197,7 @@ class LearnedPolicy:
             vel = np.where(start[..., None, None], 0.0, (pos - self._prev) / sc.dt)
         self._prev = pos.copy()
         channel = channel_state(sc, state.uav_pos, state.mt_pos)
-        obs = observe(sc, state, channel, vel)
+        obs = observe(sc, state, channel, vel, self.cfg.observe_all)
         if self.dims.padded:  # as the randomised training environments showed it
             obs = pad_obs(obs, sc.n_mt, self.dims.n_mt)
         return obs, channel

@@ -832,6 +832,7 @@ class ScaleTrainer:
             device=self.device,
             horizon=self.horizon,
             layout=layout_of(sc.n_uav, sc.n_mt, cfg),
+            all_mts=cfg.observe_all,
         )
         self.total_iters = math.ceil(scfg.steps / b)
         self._build()

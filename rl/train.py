@@ -166,7 +166,8 @@ def make_env(
     cls = HybridEnv if cfg.allocation is not None else BatchedEnv
     m = sc.n_mt if ranges is None else ranges.m_max
     layout = layout_of(sc.n_uav, m, cfg)
-    env = cls(sc, num_envs=num_envs, seed=seed, horizon=horizon, layout=layout, ranges=ranges)
+    env = cls(sc, num_envs=num_envs, seed=seed, horizon=horizon, layout=layout, ranges=ranges,
+              all_mts=cfg.observe_all)  # fmt: skip
     if cfg.allocation is not None:
         env.allocation, env.slot_completion = cfg.allocation, cfg.slot_completion
     return env

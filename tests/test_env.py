@@ -478,6 +478,14 @@ def test_observation_layout_and_masks():
     nb = out.obs[..., 8 : 8 + 8].reshape(32, 3, 2, 4)
     np.testing.assert_array_equal(nb[:, 0, :, 0], ch.links[:, 0, 1:])  # uav_0's others: 1, 2
     np.testing.assert_allclose(out.obs[..., 6], 1.0)  # full battery
+    # all_mts: the same where covered, every MT's block filled beyond R_U2M
+    full = BatchedEnv(sc, num_envs=32, seed=5, all_mts=True).reset().obs
+    np.testing.assert_array_equal(full[..., : 8 + 4 * 2], out.obs[..., : 8 + 4 * 2])
+    every = full[..., 8 + 4 * 2 :].reshape(32, 3, sc.n_mt, 7)
+    np.testing.assert_array_equal(every[ch.cover], mts[ch.cover])
+    np.testing.assert_array_equal(every[..., 0], ch.cover)  # the mask stays coverage
+    np.testing.assert_allclose(every[..., 1:4], rel)  # out of range too
+    assert (~ch.cover).any()
 
 
 @pytest.mark.parametrize("n_mt", [6, 10, 14])

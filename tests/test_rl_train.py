@@ -117,11 +117,15 @@ def test_seeds_reproduce_and_differ(tmp_path):
     assert torch.equal(state, torch.random.get_rng_state())  # no global seeding
 
 
-@pytest.mark.parametrize("name", ["han-matd3", "hybrid-han-matd3", "slot-han-matd3"])
-def test_policy_wrapper_sees_what_the_environment_shows(name):
+@pytest.mark.parametrize(
+    "name,observe_all",
+    [("han-matd3", False), ("hybrid-han-matd3", False), ("slot-han-matd3", False),
+     ("matd3", True)],
+)  # fmt: skip
+def test_policy_wrapper_sees_what_the_environment_shows(name, observe_all):
     """Slot rewards of run_episode(policy) equal those of the batched environment
     stepped with the same actor on the environment's own observations."""
-    cfg = tiny(name)
+    cfg = tiny(name, observe_all=observe_all)
     dims = dims_of(SC, cfg)
     learner = Learner(cfg, dims, seed=4)
     pol = LearnedPolicy(learner.actor, cfg, dims)

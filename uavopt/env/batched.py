@@ -96,6 +96,8 @@ class BatchedEnv:
             M_max with ``ranges``).
         ranges: draw each episode's scenario (``scenario`` is then ignored in
             favour of ``ranges.base``).
+        all_mts: observations carry every MT's block, also beyond R_U2M
+            (:func:`uavopt.env.observe.observe`); default False.
     """
 
     def __init__(
@@ -108,8 +110,10 @@ class BatchedEnv:
         horizon: int | None = None,
         layout: ActionLayout | None = None,
         ranges: ScenarioRanges | None = None,
+        all_mts: bool = False,
     ) -> None:
         self.ranges = ranges
+        self.all_mts = bool(all_mts)
         if ranges is not None:
             scenario = ranges.base
             if m_max is not None and m_max != ranges.m_max:
@@ -132,7 +136,7 @@ class BatchedEnv:
                              f"n_mt {m_max}")  # fmt: skip
         self.rng = np.random.default_rng(seed)
         self._config = dict(num_envs=num_envs, device=device, m_max=m_max, horizon=horizon,
-                            ranges=ranges)  # fmt: skip
+                            ranges=ranges, all_mts=all_mts)  # fmt: skip
         self._es: EnvState | None = None  # the current state (stateful API)
         self._channel_of: tuple[Any, Any, Any] = (None, None, None)  # (State, channel, sc)
 
@@ -166,7 +170,7 @@ class BatchedEnv:
         """The :class:`EnvOutput` (observations, global state, graph) of ``es``."""
         sc, st = self.scenario_of(es), es.sim
         ch = self.channel_of(st, sc)
-        obs = observe(sc, st, ch, es.velocity)
+        obs = observe(sc, st, ch, es.velocity, self.all_mts)
         state = global_state(sc, st, ch, es.velocity)
         if self.ranges is not None:
             obs = pad_obs(obs, sc.n_mt, self.m_max)

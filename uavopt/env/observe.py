@@ -19,6 +19,7 @@ neighbours     (N-1) × 4              mask, dx, dy, dz of each other UAV (index
                                       order, skipping n); zero unless within R_U2U
 MTs            M × 7                  mask, dx, dy, dz, task size, gain, P_LoS of
                                       each MT (index order); zero unless within R_U2M
+                                      (``all_mts``: filled for every MT)
 =============  =====================  ==============================================
 
 **Global state** (:func:`state_dim` = 8 N + 3 M + 2 N M + N² entries): every UAV's
@@ -127,12 +128,16 @@ def mt_features(sc: Scenario, state: State) -> Any:
     return xp.stack([p[..., 0] / sc.area_side, p[..., 1] / sc.area_side, u], axis=-1)
 
 
-def observe(sc: Scenario, state: State, channel: Channel, velocity: Any) -> Any:
+def observe(
+    sc: Scenario, state: State, channel: Channel, velocity: Any, all_mts: bool = False
+) -> Any:
     """Per-agent observations ``(..., N, obs_dim)`` (layout in the module doc).
 
     Args:
         state: the slot's state; ``channel``: its :func:`uavopt.channel_state`.
         velocity: ``(..., N, 3)`` [m/s] each UAV's velocity over the last slot.
+        all_mts: fill every MT's block, also those beyond R_U2M (the mask still says
+            which the UAV covers); default False, the paper's local observation.
     """
     q, p = state.uav_pos, state.mt_pos
     xp = bk.namespace(q)
@@ -166,7 +171,8 @@ def observe(sc: Scenario, state: State, channel: Channel, velocity: Any) -> Any:
         ],
         axis=-1,
     )
-    feats = feats * cover[..., None]
+    if not all_mts:
+        feats = feats * cover[..., None]
     blocks.append(feats.reshape(*batch, n, 7 * m))
     return xp.concatenate(blocks, axis=-1)
 
