@@ -59,6 +59,11 @@ def main() -> None:
     p.add_argument("--gap", type=float, default=1e-6)
     p.add_argument("--scip-time-limit", type=float, default=120.0)
     p.add_argument("--no-scip", action="store_true")
+    p.add_argument(
+        "--large", default="6,40", help="N,M of the instances beyond exact search (default 6,40)"
+    )
+    p.add_argument("--large-seeds", type=int, default=5, help="instances per kind there (0: skip)")
+    p.add_argument("--limits", default="1,10", help="comma list of time limits [s] per slot there")
     args = p.parse_args()
     sc = uavopt.load_scenario(args.scenario)
     rng = np.random.default_rng(0)
@@ -101,6 +106,39 @@ def main() -> None:
     print(f"largest relative excess of KKT over Clarabel: {worse:.2e} (<= 0: never worse)")
     print()
     exact_table(args)
+    if args.large_seeds:
+        print()
+        large_table(args)
+
+
+def large_table(args) -> None:
+    """Beyond exhaustive search (N = 6, M = 40 by default): what ``solve_slot``
+    returns within each time limit, a feasible decision's C(t), the certified bound
+    and the relative gap between them, on hover and random states."""
+    from solvers.slot import solve_slot
+
+    n, m = (int(v) for v in args.large.split(","))
+    sc = uavopt.load_scenario(args.scenario, n_uav=n, n_mt=m)
+    limits = [float(v) for v in args.limits.split(",")]
+    print(f"solve_slot at N = {n}, M = {m}: the relative gap (C - bound) / |C| per time limit")
+    print(f"{'states':>7} {'n':>3} " + " ".join(f"{f'gap {t:g} s':>22}" for t in limits))
+    for kind in ("hover", "random"):
+        gaps: dict[float, list[float]] = {t: [] for t in limits}
+        states = _states(sc, kind, args.large_seeds)
+        for state in states:
+            for t in limits:
+                sol = solve_slot(sc, state, time_limit=t)
+                if sol.status in ("feasible", "optimal"):
+                    gaps[t].append(sol.gap)
+        cells = []
+        for t in limits:
+            g = gaps[t]
+            cells.append(f"{np.median(g):9.2%} (max {max(g):6.2%})" if g else f"{'-':>22}")
+        print(f"{kind:>7} {len(gaps[limits[0]]):>3} " + " ".join(f"{c:>22}" for c in cells))
+    print(
+        "n: instances where δ_th is reachable (a feasible decision was returned); median "
+        "and max gap over them"
+    )
 
 
 #: the kinds of slot state the exact-solver table draws (``--states``)
@@ -156,7 +194,7 @@ def exact_table(args) -> None:
         f"{'x SCIP':>7} {'max |diff|':>10}"
     )
     print(head)
-    for m in [int(v) for v in args.sizes.split(",")]:
+    for m in [int(v) for v in args.sizes.split(",") if v]:  # "" skips the exact table
         sc = uavopt.load_scenario(args.scenario, n_mt=m)
         for kind in args.states.split(","):
             states = _states(sc, kind, args.seeds)
