@@ -300,6 +300,11 @@ class AlgoConfig:
             same weights score every MT (M times the data per weight), so that a
             score can follow the MT's own gain and position; an architecture, not
             a heuristic's decision.
+        offload_scale: the scores' scale in the relaxed offloading softmax
+            (:class:`uavopt.env.actions.ActionLayout`), which the training's relaxed
+            path (``known_cost``'s relaxed cost, the critic's decision features)
+            reads; the executed offloading is the scores' argmax whatever the scale.
+            Larger: the relaxed decision nearer the executed one. Default 4.
         observe_all: the actors' observations carry every MT's block, also those
             beyond R_U2M (the mask still says which the UAV covers), so that a UAV far
             from the MTs sees where they are (``uavopt.env.observe.observe``'s
@@ -368,6 +373,7 @@ class AlgoConfig:
     flight_spread: float = 0.0
     mt_head: int = 0
     observe_all: bool = False
+    offload_scale: float = 4.0
     preset: str = "paper"
 
     def __post_init__(self) -> None:
@@ -385,7 +391,8 @@ class AlgoConfig:
             if getattr(self, key) not in allowed:
                 raise ConfigError(f"{key} must be one of {allowed}, got {getattr(self, key)!r}")
         positive = ("actor_lr", "critic_lr", "batch_size", "buffer_size", "policy_delay", "n_step")
-        positive += ("gumbel_tau", "hidden", "han_dim", "han_heads", "init_alpha", "share_scale")
+        positive += ("gumbel_tau", "hidden", "han_dim", "han_heads", "init_alpha", "share_scale",
+                     "offload_scale")  # fmt: skip
         for key in positive:
             if not getattr(self, key) > 0:
                 raise ConfigError(f"{key} must be > 0, got {getattr(self, key)!r}")

@@ -491,6 +491,7 @@ def layout_of(n_uav: int, n_mt: int, cfg: AlgoConfig) -> ActionLayout:
         local_score=cfg.local_score,
         link_prior=cfg.link_prior,
         flight_reach=cfg.flight_reach,
+        offload_scale=cfg.offload_scale,
     )
 
 

@@ -508,3 +508,23 @@ def test_written_out_softmax_equals_torch_softmax():
     (ga,) = torch.autograd.grad((_softmax_last(x) * w).sum(), x)
     (gb,) = torch.autograd.grad((torch.softmax(x, -1) * w).sum(), x)
     torch.testing.assert_close(ga, gb)
+
+
+def test_offload_scale_reaches_the_relaxed_decoding_only():
+    """The config's offload scale is the layout's (the relaxed softmax); the executed
+    offloading, the scores' argmax, does not depend on it."""
+    from rl.nets import layout_of
+    from uavopt.env.actions import decode_actions
+
+    sharp, soft = tiny("matd3", offload_scale=16.0), tiny("matd3")
+    la, lb = layout_of(SC.n_uav, SC.n_mt, sharp), layout_of(SC.n_uav, SC.n_mt, soft)
+    assert la.offload_scale == 16.0 and lb.offload_scale == 4.0
+    st = uavopt.reset(SC, np.random.default_rng(1), (4,))
+    ch = channel_state(SC, st.uav_pos, st.mt_pos)
+    raw = np.random.default_rng(2).uniform(-1, 1, (4, SC.n_uav, la.dim))
+    np.testing.assert_array_equal(
+        decode_actions(SC, st, raw, ch, la).offload, decode_actions(SC, st, raw, ch, lb).offload
+    )
+    ta = relaxed_actions(SC, st, torch.as_tensor(raw), ch, tau=1.0, layout=la)
+    tb = relaxed_actions(SC, st, torch.as_tensor(raw), ch, tau=1.0, layout=lb)
+    assert not torch.allclose(ta.execute, tb.execute)
