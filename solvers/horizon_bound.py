@@ -232,7 +232,14 @@ def uplink_sinr_bound(
     the cell covers MT m, and an upper bound of r_{n,m} over the cell's points (SPEC
     §3: the signal at its best, the interference of the MTs that every point of the
     cell covers, each at its least gain)."""
-    d_near, d_far, gain_hi, gain_lo = _cell_gains(sc, near, far, z_lo, z_hi)
+    return _sinr_bound(sc, *_cell_gains(sc, near, far, z_lo, z_hi))
+
+
+def _sinr_bound(
+    sc: Scenario, d_near: np.ndarray, d_far: np.ndarray, gain_hi: np.ndarray, gain_lo: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`uplink_sinr_bound` from the cells' distances and gains
+    (:func:`_cell_gains`)."""
     cover = d_near <= sc.r_u2m
     signal = gain_hi * sc.p_mt
     noise = noise_power(sc, "a2g")
@@ -249,8 +256,9 @@ def optimistic_channel(sc: Scenario, lo: np.ndarray, hi: np.ndarray, mt_pos: np.
     upper bounds (granted where possible) of what any positions in the boxes give."""
     n = sc.n_uav
     near, far = _box_distance(lo, hi, mt_pos[:, :2])
-    d_near, _, gain_hi, _ = _cell_gains(sc, near, far, sc.z_min, sc.z_max)
-    cover, sinr = uplink_sinr_bound(sc, near, far, sc.z_min, sc.z_max)
+    gains = _cell_gains(sc, near, far, sc.z_min, sc.z_max)
+    d_near, gain_hi = gains[0], gains[2]
+    cover, sinr = _sinr_bound(sc, *gains)
     # boxes' shortest horizontal distance; altitudes may coincide
     gap = np.maximum(
         np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :]), 0

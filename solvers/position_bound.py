@@ -47,7 +47,7 @@ from uavopt import Scenario
 from uavopt import cost as C
 
 from .allocation import checked_bound
-from .horizon_bound import uplink_sinr_bound
+from .horizon_bound import _box_distance, uplink_sinr_bound
 from .slot_problem import task_terms, uplink_terms
 
 __all__ = ["PositionBound", "bandwidth_value", "cpu_value", "position_slot_bound"]
@@ -227,10 +227,7 @@ def _uav_minimum(
     mt = priced.mt_pos[:, :2]
 
     def lower(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:  # (K, 3) boxes -> (K,)
-        p = mt[None, :, :]
-        gap = np.maximum(np.maximum(lo[:, None, :2] - p, p - hi[:, None, :2]), 0.0)
-        reach = np.maximum(np.abs(p - lo[:, None, :2]), np.abs(p - hi[:, None, :2]))
-        near, far = np.hypot(gap[..., 0], gap[..., 1]), np.hypot(reach[..., 0], reach[..., 1])
+        near, far = _box_distance(lo[:, :2], hi[:, :2], mt)  # (K, M)
         h = priced.h(near, far, lo[:, 2:3], hi[:, 2:3])[0]
         return np.minimum(0.0, h - v).sum(-1)
 
