@@ -355,15 +355,15 @@ def position_slot_bound(
     v, estimate = _ascend(h, owners, one.local, off, iters)
     tol = 1e-4 * float(np.abs(one.local).sum())
     bound, spent = -np.inf, 0
-    for _ in range(rounds):
+    # a disk that holds the whole area is every UAV's reachable set: one minimum
+    covers_all = radius >= np.sqrt(2.0) * sc.area_side
+    for r in range(rounds):
         # certify v; then add the positions where each UAV's minimum may lie and
         # re-ascend from v (a valid bound at every round: the best is kept)
         mins, found = [], []
         seen: dict[tuple[float, ...], tuple[float, np.ndarray]] = {}
         for c in centre:
-            key = (*np.clip(c - radius, 0, sc.area_side), *np.clip(c + radius, 0, sc.area_side))
-            covers_all = radius >= np.sqrt(2.0) * sc.area_side
-            key = key if covers_all else (float(c[0]), float(c[1]))
+            key = () if covers_all else (float(c[0]), float(c[1]))
             if key not in seen:
                 low, k, cands = _uav_minimum(one, v, c, radius, nodes, tol)
                 seen[key] = (low, cands)
@@ -374,6 +374,8 @@ def position_slot_bound(
         value = _dual(v, one.local, mins_arr, off)
         scale = float(np.abs(v).sum() + np.abs(one.local).sum() + np.abs(mins_arr).sum() + 1.0)
         bound = max(bound, value - 16 * len(v) * np.finfo(float).eps * scale)
+        if r == rounds - 1:  # no certification follows: no new prices needed
+            break
         new = np.concatenate(found)
         start = h.shape[0]
         h = np.concatenate([h, _at_points(one, new)[0]])
