@@ -40,6 +40,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from solvers.result import relative_gap  # noqa: E402
+
 RESULTS = ROOT / "benchmarks" / "results"
 DOCS = (ROOT / "README.md", ROOT / "RESULTS.md")
 MARK = re.compile(r"(<!-- table: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /table -->)", re.S)
@@ -219,7 +221,7 @@ def paper_bound_table() -> str:
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
 
     def gap(c: float, b: float) -> str:
-        return f"{100 * (c - b) / abs(c):.0f} %"
+        return f"{100 * relative_gap(c, b, check=False):.0f} %"
 
     for s in [*seeds, None]:
         pick = seeds if s is None else [s]

@@ -41,6 +41,8 @@ from uavopt import Decision, DecisionError, Flight, Scenario, SlotMetrics, State
 from uavopt import cost as C
 from uavopt.channel import served_links
 
+from .result import CertificateError, checked_bound, relative_gap
+
 __all__ = [
     "Allocation",
     "CertificateError",
@@ -77,22 +79,6 @@ CLARABEL_LEVELS = tuple(
     }
     for full, reduced in ((1e-10, 5e-5), (1e-9, 5e-5), (1e-8, 5e-5))
 )
-
-
-class CertificateError(RuntimeError):
-    """A certified bound came out NaN, or above the cost of a decision it bounds: an
-    error in the certificate, raised where it is found, never skipped (a NaN drops out
-    of ``min``) or clamped away."""
-
-
-def checked_bound(value: Any, what: str) -> Any:
-    """``value`` (a bound, or an array of bounds) unchanged; :class:`CertificateError`
-    naming ``what`` when any entry is NaN. ``±inf`` are valid bounds (``inf``: no
-    decision is feasible; ``-inf``: no bound)."""
-    if np.isnan(value).any():
-        count = int(np.isnan(value).sum())
-        raise CertificateError(f"{what}: {count} NaN value(s), not a bound")
-    return value
 
 
 @dataclass(frozen=True)
@@ -135,8 +121,7 @@ class Allocation:
         """``(...)`` (cost - bound) / |cost| per entry (None without a bound)."""
         if self.lower is None:
             return None
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return (np.asarray(self.cost) - self.lower) / np.abs(self.cost)
+        return relative_gap(self.cost, self.lower, check=False, what="allocation bound")
 
 
 def _pattern(sc: Scenario, offload: Any, migrate: Any) -> tuple[np.ndarray, ...]:

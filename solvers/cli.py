@@ -15,6 +15,7 @@ import uavopt
 from uavopt.io import atomic_write_text, format_table
 from uavopt.rollout import state_after
 
+from .result import Status
 from .slot import METHODS, solve_slot
 
 __all__ = ["register"]
@@ -78,9 +79,9 @@ def _cmd(args: argparse.Namespace) -> None:
         f"status {sol.status}  cost C(t) = {sol.cost:.9g}  bound = {sol.bound:.9g}  "
         f"gap = {sol.gap:.2e}  nodes = {sol.nodes}  time = {sol.time:.3f} s"
     )
-    if sol.status == "infeasible":
+    if sol.status == Status.INFEASIBLE:
         print(f"δ_th = {sc.delta_th} is out of reach by {sol.shortfall:.4g} (proven)")
-    elif sol.status == "limit":
+    elif sol.status == Status.LIMIT:
         print("no decision meeting δ_th and the batteries found within the limit (not proven)")
     if args.json is not None:
         atomic_write_text(Path(args.json), json.dumps(out, indent=2) + "\n")

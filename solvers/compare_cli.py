@@ -25,6 +25,7 @@ from uavopt.rollout import ci95
 
 from .episodes import SUMMARY_COLUMNS as COLUMNS
 from .episodes import episode_key, episode_summary
+from .result import Status
 
 __all__ = ["register"]
 
@@ -186,7 +187,7 @@ def _cmd(args: argparse.Namespace) -> None:
             if e["gap_note"]:
                 print(f"{e['method']}: {e['gap_note']}")
         for e in summary:
-            if set(e["status"].split(";")) - {"optimal", "feasible"}:
+            if set(e["status"].split(";")) - {Status.OPTIMAL, Status.FEASIBLE}:
                 print(f"{e['method']}: episodes ended {e['status']} (see the status column "
                       "of the per-seed CSV)")  # fmt: skip
         print(f"horizon lower bound (certified: every episode meeting the constraints it "

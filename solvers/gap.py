@@ -28,6 +28,7 @@ from uavopt import Decision, Scenario, State
 from uavopt.rollout import run_episode
 
 from .allocation import checked_bound
+from .result import Status
 from .slot import max_similarity, solve_slot
 
 __all__ = ["SlotGap", "slot_gaps"]
@@ -76,7 +77,7 @@ class SlotGap:
         """``(T,)`` bool: the slots whose decision gap is certified (the policy met
         δ_th and broke no other constraint, and δ_th was reachable)."""
         ok = np.asarray(self.policy_semantic_ok, bool) & np.array(
-            [s != "infeasible" for s in self.status], bool
+            [s != Status.INFEASIBLE for s in self.status], bool
         )
         if self.policy_feasible is not None:
             ok &= np.asarray(self.policy_feasible, bool)
@@ -86,7 +87,7 @@ class SlotGap:
         """Per slot, why its decision gap is not certified (``""`` where it is)."""
         out = []
         for t in range(len(self.policy_cost)):
-            if self.status[t] == "infeasible":
+            if self.status[t] == Status.INFEASIBLE:
                 out.append("δ_th out of reach at these positions: no bound applies")
             elif self.policy_semantic_ok is not None and not self.policy_semantic_ok[t]:
                 out.append("policy missed δ_th")
@@ -122,8 +123,8 @@ class SlotGap:
             "relative_gap": optimality_gap(pol, lb) if ok.any() else float("nan"),
             "slots": int(ok.sum()),
             "slots_policy_missed_delta": int((~np.asarray(self.policy_semantic_ok, bool)).sum()),
-            "slots_infeasible": int(sum(s == "infeasible" for s in self.status)),
-            "slots_limit": int(sum(s == "limit" for s in self.status)),
+            "slots_infeasible": int(sum(s == Status.INFEASIBLE for s in self.status)),
+            "slots_limit": int(sum(s == Status.LIMIT for s in self.status)),
             "slots_missed_but_reachable": self._missed_reachable(),
         }
 
@@ -133,7 +134,7 @@ class SlotGap:
         if self.reachable_similarity is None or self.policy_semantic_ok is None:
             return -1
         missed = ~np.asarray(self.policy_semantic_ok, bool)
-        return int((missed & np.array([s != "infeasible" for s in self.status])).sum())
+        return int((missed & np.array([s != Status.INFEASIBLE for s in self.status])).sum())
 
     def rows(self) -> list[dict[str, Any]]:
         """One row per slot (the CSV of ``uavopt gap``): ``gap`` = policy C(t) −

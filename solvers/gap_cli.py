@@ -31,6 +31,8 @@ import numpy as np
 import uavopt
 from uavopt.io import save_figure
 
+from .result import Status
+
 __all__ = ["register"]
 
 REFERENCES = ("planner", "mpc")
@@ -96,7 +98,7 @@ def _episode(
         row[f"{ref}_cost"] = float(ref_row["cost"])
         ended.append(ref_row["status"])
     # the worst of the slot solves' and the references' statuses (docs/cache.md)
-    row["status"] = combined_status(*ended) if ended else "optimal"
+    row["status"] = combined_status(*ended) if ended else Status.OPTIMAL
     return {"row": row, "slots": gaps.rows()}
 
 
@@ -109,7 +111,9 @@ def _plot(path, sc, name, horizon, episodes, refs) -> None:
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.4))
     slots = episodes[0]["slots"]
     t = [r["slot"] for r in slots]
-    ok = np.array([r.get("policy_delta_ok", True) and r["status"] != "infeasible" for r in slots])
+    ok = np.array(
+        [r.get("policy_delta_ok", True) and r["status"] != Status.INFEASIBLE for r in slots]
+    )
     gap = np.array([r["gap"] for r in slots])
     a.plot(t, np.where(ok, gap, np.nan), lw=1, label="policy C(t) − certified bound")
     missed = np.flatnonzero(~ok)

@@ -71,8 +71,9 @@ from uavopt import Scenario, State
 from uavopt import cost as C
 from uavopt.channel import Channel, a2g_gain, free_space_loss, los_probability, noise_power
 
-from .allocation import CertificateError, checked_bound
+from .allocation import checked_bound
 from .relaxation import CONIC_LEVELS, conic_relaxation
+from .result import Status, relative_gap
 from .slot import all_options, flight_energy_term, slot_options, solve_slot
 
 __all__ = [
@@ -107,33 +108,18 @@ BOUND_CONSTRAINTS = (
     "pitch",
 )
 
-#: A bound above the cost of an episode it bounds by more than this (relative to
-#: max(1, |Σ C|)) is a broken certificate (:func:`episode_gap`), not rounding.
-CERTIFICATE_RTOL = 1e-9
-
 
 def optimality_gap(cost: float, bound: float) -> float:
     """The relative gap (Σ C - LB) / |Σ C| of an episode of cost ``cost`` against a
-    lower bound ``bound`` (:func:`horizon_lower_bound`), the convention of MIP
-    solvers, signed and never clamped: a bound above the cost gives a negative gap,
-    which means the bound does not hold for that episode (use :func:`episode_gap`,
-    which prints no gap where it does not).
-
-    Σ C = 0 (no relative scale): 0 where LB = 0 too, else ±inf (the sign of Σ C - LB),
-    as MIP solvers do; Σ C = inf: inf; Σ C NaN: NaN.
+    lower bound ``bound`` (:func:`horizon_lower_bound`): :func:`solvers.result.
+    relative_gap` unchecked, signed and never clamped. A bound above the cost gives a
+    negative gap, which means the bound does not hold for that episode (use
+    :func:`episode_gap`, which prints no gap where it does not).
 
     Raises:
         CertificateError: ``bound`` is NaN.
     """
-    cost = float(cost)
-    bound = float(checked_bound(float(bound), "horizon bound"))
-    if math.isnan(cost):
-        return math.nan
-    if cost == 0.0:
-        return 0.0 if bound == 0.0 else math.copysign(math.inf, cost - bound)
-    if math.isinf(cost):
-        return math.inf if cost > 0 and bound < math.inf else math.nan
-    return (cost - bound) / abs(cost)
+    return relative_gap(cost, bound, check=False, what="horizon bound")
 
 
 def bound_note(row: Mapping[str, Any]) -> str:
@@ -168,19 +154,13 @@ def episode_gap(cost: float, bound: float, row: Mapping[str, Any]) -> tuple[floa
 
     Raises:
         CertificateError: ``bound`` is NaN, or above the cost of an episode it holds
-            for by more than rounding (:data:`CERTIFICATE_RTOL`).
+            for by more than rounding (:data:`solvers.result.CERTIFICATE_RTOL`).
     """
     note = bound_note(row)
     if note:
         checked_bound(float(bound), "horizon bound")
         return math.nan, note
-    gap = optimality_gap(cost, bound)
-    if float(bound) - float(cost) > CERTIFICATE_RTOL * max(1.0, abs(float(cost))):
-        raise CertificateError(
-            f"horizon bound {bound!r} above the cost {cost!r} of an episode that meets "
-            "every constraint the bound keeps"
-        )
-    return gap, ""
+    return relative_gap(cost, bound, what="horizon bound"), ""
 
 
 def min_propulsion_power(sc: Scenario, pieces: int = 4096) -> float:
@@ -326,7 +306,7 @@ def _incumbent(sc: Scenario, slot: _Slot, lo: np.ndarray, hi: np.ndarray, object
     if objective == "cost":
         return free
     met = solve_slot(sc, state, method="greedy")
-    meets = met.status in ("feasible", "optimal")
+    meets = met.status in (Status.FEASIBLE, Status.OPTIMAL)
     value = checked_bound(met.cost - fly if meets else np.inf, f"slot {slot.t}: incumbent")
     return min(value, free + sc.pen_semantic)
 

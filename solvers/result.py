@@ -10,12 +10,103 @@ the optimum, ``-inf`` where the method gives none), ``gap`` (``(cost - bound) /
 batch entry (``cost``, ``bound``, ``gap``). :class:`solvers.gap.SlotGap` lists a
 :class:`Status` per slot. ``Status`` is a ``StrEnum``: its members equal their
 strings (``Status.OPTIMAL == "optimal"``) and print and serialise as them.
+
+The relative gap has one definition, :func:`relative_gap`, used for slots, episodes
+and batches alike; :class:`CertificateError` is what a bound that does not hold
+raises.
 """
 
+import math
 from enum import StrEnum
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Reference", "SolverResult", "Status"]
+import numpy as np
+
+__all__ = [
+    "CERTIFICATE_RTOL",
+    "CertificateError",
+    "Reference",
+    "SolverResult",
+    "Status",
+    "checked_bound",
+    "relative_gap",
+]
+
+#: A bound above the cost of a decision (or episode) it bounds by more than this,
+#: relative to max(1, |cost|), is a broken certificate, not rounding
+#: (:func:`relative_gap` with ``check=True``).
+CERTIFICATE_RTOL = 1e-9
+
+
+class CertificateError(RuntimeError):
+    """A certified bound came out NaN, or above the cost of a decision it bounds: an
+    error in the certificate, raised where it is found, never skipped (a NaN drops out
+    of ``min``) or clamped away."""
+
+
+def checked_bound(value: Any, what: str) -> Any:
+    """``value`` (a bound, or an array of bounds) unchanged; :class:`CertificateError`
+    naming ``what`` when any entry is NaN. ``±inf`` are valid bounds (``inf``: no
+    decision is feasible; ``-inf``: no bound)."""
+    if np.isnan(value).any():
+        count = int(np.isnan(value).sum())
+        raise CertificateError(f"{what}: {count} NaN value(s), not a bound")
+    return value
+
+
+def _gap_scalar(cost: float, bound: float) -> float:
+    if math.isnan(cost):
+        return math.nan
+    if cost == 0.0:  # no relative scale
+        return 0.0 if bound == 0.0 else math.copysign(math.inf, cost - bound)
+    if math.isinf(cost):
+        return math.inf if cost > 0 and bound < math.inf else math.nan
+    return (cost - bound) / abs(cost)
+
+
+def relative_gap(cost: Any, bound: Any, *, check: bool = True, what: str = "bound") -> Any:
+    """The relative gap ``(cost - bound) / |cost|`` of an achieved cost (C(t) of a
+    slot's decision, Σ C(t) of an episode) against a lower bound on the optimum, the
+    convention of MIP solvers: signed and never clamped (a bound above the cost by
+    rounding gives about -1e-16, shown as it is).
+
+    Edge cases: cost = 0 (no relative scale) gives 0 where bound = 0 too, else ±inf
+    (the sign of cost - bound); cost = inf gives inf; a NaN cost gives NaN.
+
+    Args:
+        cost, bound: floats, or arrays of one shape (then the gap is elementwise).
+        check: the bound is certified for this cost (the decision meets every
+            constraint the bound keeps): raise where it lies above the cost by more
+            than rounding (:data:`CERTIFICATE_RTOL`). ``False`` for a bound that need
+            not hold (an episode that broke a constraint): the gap may be negative.
+        what: the bound's name in the error message.
+
+    Returns:
+        A float for scalar input, else a float array.
+
+    Raises:
+        CertificateError: ``bound`` is NaN, or (``check``) above ``cost`` by more
+            than rounding.
+    """
+    scalar = np.ndim(cost) == 0 and np.ndim(bound) == 0
+    c = np.asarray(cost, dtype=float)
+    b = np.asarray(checked_bound(np.asarray(bound, dtype=float), what))
+    c, b = np.broadcast_arrays(c, b)
+    if check:
+        with np.errstate(invalid="ignore"):
+            broken = b - c > CERTIFICATE_RTOL * np.maximum(1.0, np.abs(c))
+        if broken.any():
+            i = np.flatnonzero(broken)[0]
+            raise CertificateError(
+                f"{what} {b.flat[i]!r} above the cost {c.flat[i]!r} of a decision it bounds"
+            )
+    if scalar:
+        return _gap_scalar(float(c), float(b))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gap = (c - b) / np.abs(c)
+        zero = np.where(b == 0.0, 0.0, np.copysign(np.inf, c - b))
+        inf = np.where((c > 0) & (b < np.inf), np.inf, np.nan)
+    return np.where(c == 0.0, zero, np.where(np.isinf(c), inf, gap))
 
 
 class Status(StrEnum):

@@ -48,10 +48,10 @@ import numpy as np
 import uavopt
 from uavopt import Decision, Flight, Scenario, State
 
-from .allocation import CertificateError, checked_bound, compute_budget
+from .allocation import checked_bound, compute_budget
 from .enumeration import enumerate_best, enumerate_slot, pattern_count
 from .relaxation import RELAXATION_LEVELS, solve_relaxation
-from .result import Status
+from .result import Status, relative_gap
 from .rounding import complete_pattern, round_relaxed
 from .search import Search, SlotProblem
 from .slot_problem import (
@@ -97,30 +97,6 @@ ENUM_SECONDS = 2e-5
 FALLBACK_NODES = 300
 #: The statuses of :class:`SlotSolution` (see there; :class:`solvers.result.Status`).
 STATUSES = tuple(s.value for s in Status)
-
-
-#: A slot bound above the cost of a decision it bounds by more than this (relative
-#: to max(1, |C(t)|)) is a broken certificate (:func:`relative_gap`), not rounding.
-CERTIFICATE_RTOL = 1e-9
-
-
-def relative_gap(cost: float, bound: float) -> float:
-    """The certified relative gap (C - LB) / |C| of a decision of cost ``cost``
-    meeting the slot's constraints against the lower bound ``bound``, never clamped
-    (a bound above the cost by rounding gives a gap of about -1e-16, shown as it is).
-
-    C = 0 (no relative scale): 0 where LB = 0 too, else inf, as MIP solvers do.
-
-    Raises:
-        solvers.allocation.CertificateError: ``bound`` is NaN, or above ``cost`` by
-            more than rounding (:data:`CERTIFICATE_RTOL`).
-    """
-    cost, bound = float(cost), float(checked_bound(float(bound), "slot bound"))
-    if bound - cost > CERTIFICATE_RTOL * max(1.0, abs(cost)):
-        raise CertificateError(f"slot bound {bound!r} above the cost {cost!r} of a decision")
-    if cost == 0.0:
-        return 0.0 if bound == 0.0 else np.inf
-    return (cost - bound) / abs(cost)
 
 
 @dataclass(frozen=True)
@@ -268,11 +244,11 @@ def solve_slot(
         return cost, dec
 
     if method == "relaxed":
-        st = "bound" if status != "infeasible" else "infeasible"
+        st = Status.BOUND if status != "infeasible" else Status.INFEASIBLE
         return SlotSolution(None, np.nan, bound, np.nan, 1, elapsed(), st, shortfall)
     if status == "infeasible":  # δ_th out of reach: the ``unreachable`` decision
         cost, dec = unreachable_decision()
-        return SlotSolution(dec, cost, np.inf, np.nan, 1, elapsed(), "infeasible", shortfall)
+        return SlotSolution(dec, cost, np.inf, np.nan, 1, elapsed(), Status.INFEASIBLE, shortfall)
     count = pattern_count(opts)
 
     def enumerated(prior: SlotSolution | None) -> SlotSolution:
@@ -280,13 +256,15 @@ def solve_slot(
         nodes = 1 if prior is None else prior.nodes
         if prior is not None:
             lb = max(lb, prior.bound)  # both certified: the larger holds
-            if prior.decision is not None and prior.status != "limit" and prior.cost < best:
+            if prior.decision is not None and prior.status != Status.LIMIT and prior.cost < best:
                 best, dec = prior.cost, prior.decision
         if dec is None:  # every pattern tried: none meets δ_th within the batteries
             c, d = unreachable_decision()
-            return SlotSolution(d, c, np.inf, np.nan, nodes, elapsed(), "infeasible", shortfall)
-        g = relative_gap(best, lb)
-        st = "optimal" if g <= gap else "feasible"
+            return SlotSolution(
+                d, c, np.inf, np.nan, nodes, elapsed(), Status.INFEASIBLE, shortfall
+            )
+        g = relative_gap(best, lb, what="slot bound")
+        st = Status.OPTIMAL if g <= gap else Status.FEASIBLE
         return SlotSolution(dec, best, lb, g, nodes, elapsed(), st, shortfall)
 
     if method == "exact" and count <= enumerate_below:
@@ -296,7 +274,7 @@ def solve_slot(
 
     def maybe_enumerate(sol: SlotSolution) -> SlotSolution:
         """A search that left the gap open: enumerate where that is cheap enough."""
-        if sol.status == "optimal" or not fallback_ok:
+        if sol.status == Status.OPTIMAL or not fallback_ok:
             return sol
         if time_limit is not None and elapsed() + ENUM_SECONDS * count > time_limit:
             return sol
@@ -317,25 +295,27 @@ def solve_slot(
     if method == "greedy":
         if search.best_dec is None:
             cost, dec, _ok = complete_pattern(sc, state, *round_relaxed(sc, opts, y), flight)
-            return SlotSolution(dec, cost, bound, np.nan, 1, elapsed(), "limit", shortfall)
+            return SlotSolution(dec, cost, bound, np.nan, 1, elapsed(), Status.LIMIT, shortfall)
         best = search.best_cost
-        g = relative_gap(best, bound)
-        return SlotSolution(search.best_dec, best, bound, g, 1, elapsed(), "feasible", shortfall)
+        g = relative_gap(best, bound, what="slot bound")
+        return SlotSolution(
+            search.best_dec, best, bound, g, 1, elapsed(), Status.FEASIBLE, shortfall
+        )
     search.run(bound, root, y, rel.reduced)
     lower, nodes = search.lower(), search.nodes
     if search.best_dec is None:  # reachable in the relaxation, yet no pattern met δ_th
         # proven only if every node ended infeasible (no limit, no unexplored node)
-        st = "infeasible" if not search.heap and search.floor == np.inf else "limit"
-        if st == "infeasible":
+        st = Status.INFEASIBLE if not search.heap and search.floor == np.inf else Status.LIMIT
+        if st == Status.INFEASIBLE:
             cost, dec = unreachable_decision()
         else:
             cost, dec, _ok = complete_pattern(sc, state, *round_relaxed(sc, opts, y), flight)
         out = SlotSolution(dec, cost, lower, np.nan, nodes, elapsed(), st, shortfall)
-        return out if st == "infeasible" else maybe_enumerate(out)
+        return out if st == Status.INFEASIBLE else maybe_enumerate(out)
     best = search.best_cost
-    g = relative_gap(best, lower)
+    g = relative_gap(best, lower, what="slot bound")
     # "optimal" only where the certified gap reached the request (an exhausted tree
     # whose certificates stay looser than ``gap`` is reported as feasible)
-    st = "optimal" if g <= gap else "feasible"
+    st = Status.OPTIMAL if g <= gap else Status.FEASIBLE
     out = SlotSolution(search.best_dec, best, lower, g, nodes, elapsed(), st, shortfall)
     return maybe_enumerate(out)

@@ -263,6 +263,26 @@ def test_relative_gaps_are_signed_and_guarded_at_zero_cost():
         relative_gap(-2.0, -1.9)
 
 
+def test_one_relative_gap_for_slots_episodes_and_batches():
+    from solvers import slot
+    from solvers.allocation import Allocation
+    from solvers.result import relative_gap as one
+
+    assert slot.relative_gap is one  # the slot solver's gap is the shared one
+    values = [0.0, 1.0, -1.0, 2.5, -3.0, math.inf, -math.inf, math.nan]
+    cost = np.array([c for c in values for b in values if not math.isnan(b)])
+    bound = np.array([b for c in values for b in values if not math.isnan(b)])
+    batched = one(cost, bound, check=False)  # elementwise, as every scalar call
+    scalar = np.array([optimality_gap(c, b) for c, b in zip(cost, bound, strict=True)])
+    np.testing.assert_array_equal(batched, scalar)
+    assert batched.shape == cost.shape and isinstance(one(-2.0, -3.0), float)
+    with pytest.raises(CertificateError, match="above the cost"):
+        one(np.array([-2.0, -2.0]), np.array([-3.0, -1.0]))  # one broken entry raises
+    alloc = Allocation(*[None] * 3, cost=np.array([0.0, -2.0]), decision=None,
+                       multiplier=None, metrics=None, lower=np.array([-1.0, -3.0]))  # fmt: skip
+    np.testing.assert_array_equal(alloc.gap, [math.inf, 0.5])
+
+
 def test_bound_note_counts_only_the_constraints_the_bound_keeps():
     clean = {f"v_{k}": 0 for k in uavopt.VIOLATION_NAMES}
     assert bound_note(clean) == ""
