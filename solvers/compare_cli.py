@@ -21,10 +21,9 @@ import numpy as np
 
 import uavopt
 from uavopt.io import save_figure
-from uavopt.rollout import ci95
 
 from .episodes import SUMMARY_COLUMNS as COLUMNS
-from .episodes import episode_key, episode_summary
+from .episodes import episode_key, episode_summary, summarize_episodes
 from .result import Status
 
 __all__ = ["register"]
@@ -150,22 +149,15 @@ def _cmd(args: argparse.Namespace) -> None:
         r["bound_positions"] = args.bound_positions  # the position bound's boxes (0: off)
         # no gap where the episode broke a constraint the bound keeps (docs/bounds.md)
         r["gap_to_bound"], r["gap_note"] = episode_gap(r["cost"], b, r)
-    summary = []
-    for method in methods:
-        mine = [r for r in rows if r["method"] == method]
-        # how the episodes ended (solvers.result.Status values; "limit" or "failed"
-        # on a seed is said on screen below the table)
-        ended = ";".join(sorted({r["status"] for r in mine}))
-        entry: dict[str, Any] = {"method": method, "seeds": len(mine), "status": ended}
-        for col in (*COLUMNS, "gap_to_bound", "time"):
-            vals = np.array([r[col] for r in mine])
-            entry[col] = float(vals.mean())
-            entry[f"{col}_ci95"] = ci95(vals)
+    # how the episodes ended (solvers.result.Status values; "limit" or "failed" on a
+    # seed is said on screen below the table)
+    summary = summarize_episodes(rows, by=("method",), columns=(*COLUMNS, "gap_to_bound", "time"))
+    for entry in summary:
+        mine = [r for r in rows if r["method"] == entry["method"]]
         broken = [r["gap_note"] for r in mine if r["gap_note"]]
         entry["gap_note"] = (f"no gap to the bound: {len(broken)} of {len(mine)} episodes "
                              f"broke constraints it keeps ({'; '.join(sorted(set(broken)))})"
                              if broken else "")  # fmt: skip
-        summary.append(entry)
     bound_mean = float(np.mean(list(bounds.values())))
     # the bound's own setting names the files too (it changes the gap column)
     extra = (args.bound_positions,) if args.bound_positions else ()

@@ -9,10 +9,14 @@ paths. The registry's solver entries name the runners here.
 
 import json
 import time
+from collections.abc import Iterable, Sequence
 from typing import Any
 
+import numpy as np
+
 import uavopt
-from uavopt.rollout import run_episode, summarize
+from uavopt import rollout as _rollout
+from uavopt.rollout import ci95, run_episode, summarize
 
 from .result import Status
 
@@ -28,11 +32,47 @@ __all__ = [
     "options_used",
     "planner_episode",
     "solve_episode",
+    "summarize_episodes",
 ]
 
 
-#: The per-episode numbers :func:`episode_summary` returns (besides method and seed).
-SUMMARY_COLUMNS = ("return", "cost", "latency", "energy", "similarity", "sem_ok", "violations")
+#: The per-episode numbers summarised over seeds (:data:`uavopt.rollout.SUMMARY_COLUMNS`).
+SUMMARY_COLUMNS = _rollout.SUMMARY_COLUMNS
+
+
+def summarize_episodes(
+    rows: Iterable[dict[str, Any]],
+    by: Sequence[str] = ("method",),
+    columns: Sequence[str] = (*SUMMARY_COLUMNS, "time"),
+    ranges: Sequence[str] = (),
+) -> list[dict[str, Any]]:
+    """Per-episode rows summarised over their seeds, one entry per group of equal
+    ``by`` values, in the order the groups are first seen: what ``uavopt compare``,
+    ``uavopt sweep`` and ``uavopt reproduce`` print and write.
+
+    Each entry has the ``by`` values, ``seeds`` (the rows in the group), ``status``
+    (the distinct statuses of its episodes, sorted and ``;``-joined), and for every
+    column of ``columns`` and ``ranges`` its mean and ``<col>_ci95`` (95 %
+    half-width, Student t over the seeds, :func:`uavopt.rollout.ci95`); the columns
+    of ``ranges`` also ``<col>_min`` and ``<col>_max``. NaN entries (an episode with
+    no gap) make the mean NaN: they are not dropped.
+    """
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in by), []).append(r)
+    out = []
+    for key, mine in groups.items():
+        entry: dict[str, Any] = dict(zip(by, key, strict=True))
+        entry["seeds"] = len(mine)
+        entry["status"] = ";".join(sorted({str(r.get("status", "")) for r in mine}))
+        for col in (*columns, *ranges):
+            vals = np.array([r[col] for r in mine], float)
+            entry[col] = float(vals.mean())
+            entry[f"{col}_ci95"] = ci95(vals)
+            if col in ranges:
+                entry[f"{col}_min"], entry[f"{col}_max"] = float(vals.min()), float(vals.max())
+        out.append(entry)
+    return out
 
 
 def is_learned(method: str) -> bool:

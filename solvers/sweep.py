@@ -52,9 +52,8 @@ import numpy as np
 import uavopt
 from uavopt.cache import CACHED, INTERRUPTED, check_row, load_record, store_record
 from uavopt.io import check_interrupt, note_saved, save_figure
-from uavopt.rollout import ci95
 
-from .episodes import SUMMARY_COLUMNS, episode_key, episode_summary
+from .episodes import SUMMARY_COLUMNS, episode_key, episode_summary, summarize_episodes
 from .episodes import is_learned as is_learned
 
 __all__ = [
@@ -443,24 +442,11 @@ def summarize_sweep(
     :data:`~solvers.episodes.SUMMARY_COLUMNS` entry, the wall time and the ``extra``
     columns the caller added to each row (these also with their ``_min`` and ``_max``
     over the seeds), per (param, value, method), in the order first seen; ``status``
-    lists the statuses of the seeds' episodes (``;``-joined)."""
-    groups: dict[tuple, list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault((r["param"], r["value"], r["method"]), []).append(r)
-    out = []
-    for (param, value, method), mine in groups.items():
-        entry: dict[str, Any] = {"param": param, "value": value, "method": method,
-                                 "seeds": len(mine),
-                                 "status": ";".join(sorted({str(r.get("status", ""))
-                                                            for r in mine}))}  # fmt: skip
-        for col in (*SUMMARY_COLUMNS, "time", *extra):
-            vals = np.array([r[col] for r in mine], float)
-            entry[col] = float(vals.mean())
-            entry[f"{col}_ci95"] = ci95(vals)
-            if col in extra:
-                entry[f"{col}_min"], entry[f"{col}_max"] = float(vals.min()), float(vals.max())
-        out.append(entry)
-    return out
+    lists the statuses of the seeds' episodes (``;``-joined):
+    :func:`solvers.episodes.summarize_episodes` grouped by the sweep's point."""
+    return summarize_episodes(
+        rows, by=("param", "value", "method"), columns=(*SUMMARY_COLUMNS, "time"), ranges=extra
+    )
 
 
 def plot_sweep(

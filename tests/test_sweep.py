@@ -306,3 +306,20 @@ def test_a_point_shared_by_two_parameters_runs_once_and_is_written_under_both(
     calls.clear()
     again, _ = run_sweep(spec, tmp_path)
     assert calls == [] and again == rows
+
+
+def test_one_summary_groups_rows_in_the_order_seen():
+    from solvers.episodes import summarize_episodes
+    from uavopt.rollout import ci95
+
+    rows = [
+        {"method": "b", "seed": 0, "cost": -1.0, "gap": 0.1, "status": "feasible"},
+        {"method": "a", "seed": 0, "cost": -2.0, "gap": float("nan"), "status": "limit"},
+        {"method": "b", "seed": 1, "cost": -3.0, "gap": 0.3, "status": "optimal"},
+    ]
+    out = summarize_episodes(rows, by=("method",), columns=("cost",), ranges=("gap",))
+    assert [e["method"] for e in out] == ["b", "a"] and [e["seeds"] for e in out] == [2, 1]
+    b = out[0]
+    assert b["cost"] == -2.0 and b["cost_ci95"] == ci95(np.array([-1.0, -3.0]))
+    assert (b["gap_min"], b["gap_max"]) == (0.1, 0.3) and b["status"] == "feasible;optimal"
+    assert np.isnan(out[1]["gap"])  # an episode without a gap is not dropped

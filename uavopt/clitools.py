@@ -30,6 +30,7 @@ from .io import (
     save_figure,
     write_csv,
 )
+from .rollout import SUMMARY_COLUMNS
 from .scenario import DEFAULT_SCENARIO, PRESETS, Scenario, ScenarioError, load_scenario
 
 __all__ = [
@@ -53,7 +54,7 @@ __all__ = [
 ]
 
 #: The columns of the per-episode table on screen.
-SCREEN_COLUMNS = ["seed", "latency", "energy", "similarity", "sem_ok", "violations", "return"]
+SCREEN_COLUMNS = ["seed", *(c for c in SUMMARY_COLUMNS if c != "cost")]
 
 
 def fail(message: str) -> NoReturn:

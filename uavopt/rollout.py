@@ -17,6 +17,7 @@ from .types import VIOLATION_NAMES, Decision, SlotMetrics, State
 
 __all__ = [
     "EPISODE_COLUMNS",
+    "SUMMARY_COLUMNS",
     "Episode",
     "ci95",
     "cost_terms",
@@ -28,15 +29,17 @@ __all__ = [
 
 #: Per-episode summary columns with their meaning (units in brackets).
 EPISODE_COLUMNS: dict[str, str] = {
+    "return": "Σ_t r(t) (undiscounted)",
+    "cost": "Σ_t C(t)",
     "latency": "mean latency per task over all slots and MTs [s]",
     "energy": "mean total energy E_total per slot [J]",
     "similarity": "mean δ(t) over the slots",
     "sem_ok": "share of slots with δ(t) ≥ δ_th",
-    "cost": "Σ_t C(t)",
-    "penalty": "Σ_t penalty(t)",
-    "return": "Σ_t r(t) (undiscounted)",
     "violations": "total count of every broken constraint over the episode",
+    "penalty": "Σ_t penalty(t) (= -return - cost)",
 }
+#: The columns summarised over seeds and printed (the penalty is -return - cost).
+SUMMARY_COLUMNS: tuple[str, ...] = tuple(c for c in EPISODE_COLUMNS if c != "penalty")
 
 
 @dataclass
