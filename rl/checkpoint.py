@@ -67,12 +67,16 @@ def with_added_fields(
     """``stored`` (a checkpoint's identity) with the config fields it predates filled
     in from ``current`` where the current run leaves them at their dataclass default:
     a field added later, at a default that keeps the old behaviour, leaves older runs
-    resumable. ``parts`` maps an identity entry (``"algo"``) to its dataclass."""
+    resumable; and without the fields since removed, where they are at their off
+    value (``AlgoConfig.REMOVED_FIELDS``). ``parts`` maps an identity entry
+    (``"algo"``) to its dataclass."""
     out = dict(stored)
     for part, cls in parts.items():
         have, now = stored.get(part), current.get(part)
         if not isinstance(have, dict) or not isinstance(now, dict):
             continue
+        if hasattr(cls, "without_removed"):  # fields since removed, at their off value
+            have = cls.without_removed(have)
         defaults = {
             f.name: f.default
             for f in dataclasses.fields(cls)

@@ -24,7 +24,7 @@ presets' values.
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from uavopt.env.actions import FLIGHT_ENCODINGS, OFFSET_FLIGHTS
 
@@ -215,21 +215,6 @@ class AlgoConfig:
             the move and every UAV-MT distance and elevation there), computed from
             the global state and the action; waypoint, centroid and voronoi flight, and
             for HAN critics with ``han_skip`` (they need the global state).
-        critic_norm: layer normalisation (without affine parameters) before every
-            hidden ReLU of the critic head, against the critic's extrapolation
-            beyond the data that the actor exploits (RLPD, Ball et al. 2023).
-        decision_features: the critic head also reads the offloading the action's
-            scores decode to (:func:`rl.nets.decision_features`: each MT's soft
-            assignment to the UAVs, the expected gain of its serving link, each
-            UAV's expected load), computed from the global state and the action;
-            needs the global state (MLP critics, or HAN with ``han_skip``).
-        reward_head: the critic is ``Q(s, a) = r̂(s, a) + γ V(s, φ(s, a))``: a reward
-            head r̂ fitted to the slot's reward (regression, no bootstrap) and a
-            value head V that reads the state and the afterstate features φ only,
-            fitted to the TD target less r̂. The next state depends on the action
-            only through the flight (the MTs move by themselves; the batteries
-            barely), so offloading, migration and shares reach Q through r̂, which
-            is learnt from the reward itself. Needs ``afterstate``.
         local_score: the score an MT's local option has in the action decoding
             (:attr:`uavopt.env.ActionLayout.local_score`): an MT is computed locally
             when no covering UAV's score (in (-1, 1)) beats it. 0 (the sign of a
@@ -359,9 +344,6 @@ class AlgoConfig:
     straight_through: bool = False
     han_skip: bool = False
     afterstate: bool = False
-    critic_norm: bool = False
-    decision_features: bool = False
-    reward_head: bool = False
     local_score: float = 0.0
     flight_prior: float = 0.0
     prior_altitude: float | None = -1.0
@@ -375,6 +357,16 @@ class AlgoConfig:
     observe_all: bool = False
     offload_scale: float = 4.0
     preset: str = "paper"
+
+    #: Fields earlier versions had, each with the value that left it off: a saved
+    #: policy, record or checkpoint that has one at that value loads (the field is
+    #: dropped, :meth:`from_dict`); at any other value it is refused, naming it.
+    #: Set by no preset and by no reported result (docs/history.md).
+    REMOVED_FIELDS: ClassVar[dict[str, Any]] = {
+        "critic_norm": False,
+        "decision_features": False,
+        "reward_head": False,
+    }
 
     def __post_init__(self) -> None:
         choices = {
@@ -428,10 +420,6 @@ class AlgoConfig:
             raise ConfigError(
                 "afterstate needs flight='waypoint', 'centroid' or 'voronoi', not 'velocity'"
             )
-        if self.reward_head and not self.afterstate:
-            raise ConfigError("reward_head needs afterstate=True (V reads the flight's geometry)")
-        if self.decision_features and self.encoder == "han" and not self.han_skip:
-            raise ConfigError("decision_features with the HAN encoder needs han_skip=True")
         if self.afterstate and self.encoder == "han" and not self.han_skip:
             raise ConfigError("afterstate with the HAN encoder needs han_skip=True (the state)")
         if not -1.0 <= self.local_score < 1.0:
@@ -457,11 +445,6 @@ class AlgoConfig:
             raise ConfigError(
                 f"share_prior needs learned shares; allocation={self.allocation!r} sets them "
                 "(set share_prior to 0)"
-            )
-        if self.link_prior and self.decision_features:
-            raise ConfigError(
-                "decision_features reads the raw offloading scores; it cannot be combined "
-                "with link_prior (set one of them to 0)"
             )
         if self.flight_prior and self.flight not in ("voronoi", "kmeans"):
             raise ConfigError(
@@ -492,7 +475,25 @@ class AlgoConfig:
         return dataclasses.asdict(self)
 
     @classmethod
+    def without_removed(cls, d: dict[str, Any]) -> dict[str, Any]:
+        """``d`` (a saved config's fields) without the :attr:`REMOVED_FIELDS` at their
+        off value.
+
+        Raises:
+            ConfigError: a removed field at another value (what it made cannot be
+                rebuilt).
+        """
+        on = {k: d[k] for k, off in cls.REMOVED_FIELDS.items() if k in d and d[k] != off}
+        if on:
+            raise ConfigError(
+                f"{on}: removed from AlgoConfig (no preset or result used them; "
+                "docs/history.md); this was made by an earlier version"
+            )
+        return {k: v for k, v in d.items() if k not in cls.REMOVED_FIELDS}
+
+    @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "AlgoConfig":
+        d = cls.without_removed(d)
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
@@ -666,7 +667,7 @@ def get_config(name: str, preset: str = DEFAULT_PRESET, **overrides: Any) -> Alg
     if merged["allocation"] is not None:  # no learned shares: nothing to pull
         merged["share_prior"] = 0.0
     if merged["update"] in ON_POLICY_UPDATES:  # a value of the state reads no action
-        merged.update(afterstate=False, decision_features=False, reward_head=False)
+        merged.update(afterstate=False)
     changed = any(k != "preset" and merged.get(k) != v for k, v in overrides.items())
     merged.update(overrides)
     if changed and "preset" not in overrides:

@@ -136,16 +136,8 @@ class Learner:
                 y = b["reward"] + b["discount"] * q2
             else:
                 y = b["reward"] + cfg.gamma * (1.0 - b["terminated"]) * q2
-        if cfg.reward_head:
-            # r̂ fits the slot's reward; V the TD target less r̂ (r̂ held fixed there)
-            v, r_hat = critic.value_and_reward(critic.embed(ci), b["action"])
-            q = r_hat.detach() + cfg.gamma * v
-        else:
-            q = critic.value(critic.embed(ci), b["action"])
+        q = critic.value(critic.embed(ci), b["action"])
         critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
-        if cfg.reward_head:
-            r1 = b.get("reward1", b["reward"]).unsqueeze(-1)
-            critic_loss = critic_loss + (r_hat - r1).pow(2).mean(0).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()

@@ -110,13 +110,10 @@ class StackedMLP(nn.Module):
     (shared parameters). Hidden layers are ReLU.
     """
 
-    def __init__(
-        self, groups: int, d_in: int, hidden: int, layers: int, d_out: int, norm: bool = False
-    ) -> None:
+    def __init__(self, groups: int, d_in: int, hidden: int, layers: int, d_out: int) -> None:
         super().__init__()
         sizes = [d_in] + [hidden] * layers + [d_out]
         self.groups = groups
-        self.norm = norm  # layer normalisation (no affine) before every hidden ReLU
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for a, b in itertools.pairwise(sizes):
@@ -130,7 +127,7 @@ class StackedMLP(nn.Module):
             for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
                 x = torch.addmm(b[0], x.reshape(-1, x.shape[-1]), w[0]).reshape(*x.shape[:-1], -1)
                 if i < last:
-                    x = F.relu(self._norm(x))
+                    x = F.relu(x)
             return x
         # (G, B, features) through every layer: one bmm per layer, no weight copies
         batch = x.shape[:-2]
@@ -138,7 +135,7 @@ class StackedMLP(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = torch.baddbmm(b.unsqueeze(1), h, w)
             if i < last:
-                h = self._norm(h).relu_()  # in place: the product's backward does not read it
+                h = h.relu_()  # in place: the product's backward does not read it
         return h.transpose(0, 1).reshape(*batch, self.groups, -1)
 
     def forward_shared(
@@ -161,11 +158,8 @@ class StackedMLP(nn.Module):
         for x, w in zip(parts, ws[0].split(widths, dim=1), strict=True):
             h = torch.baddbmm(h, x.unsqueeze(0).expand(g, -1, -1), w)
         for w, b in zip(ws[1:], bs[1:], strict=True):
-            h = torch.baddbmm(b.unsqueeze(1), self._norm(h).relu_(), w)
+            h = torch.baddbmm(b.unsqueeze(1), h.relu_(), w)
         return h.transpose(0, 1)
-
-    def _norm(self, h: torch.Tensor) -> torch.Tensor:
-        return F.layer_norm(h, h.shape[-1:]) if self.norm else h
 
 
 def _flat(x: torch.Tensor, keep: int) -> tuple[torch.Tensor, tuple[int, ...]]:
@@ -286,18 +280,8 @@ class Critic(nn.Module):
             if dims.geometry is None:
                 raise ValueError("afterstate features need Dims.geometry (rl.train.dims_of)")
             feat += afterstate_dim(dims)
-        d_value = feat  # what the afterstate value head of reward_head reads
-        if cfg.decision_features:
-            feat += decision_dim(dims)
         d_in = feat + dims.n_uav * dims.act_dim
-        mlp = (cfg.hidden, cfg.layers, 1)
-        if cfg.reward_head:
-            # Q(s, a) = r̂(s, a) + γ V(s, afterstate): the action reaches V only
-            # through the flight's geometry
-            self.reward = StackedMLP(self.ensemble, d_in, *mlp, norm=cfg.critic_norm)
-            self.head = StackedMLP(self.ensemble, d_value, *mlp, norm=cfg.critic_norm)
-        else:
-            self.head = StackedMLP(self.ensemble, d_in, *mlp, norm=cfg.critic_norm)
+        self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1)
 
     def prepare(self, inputs: dict[str, torch.Tensor]) -> Any:
         """What :meth:`embed` reads, from the inputs alone (data, no parameters; batch
@@ -331,73 +315,20 @@ class Critic(nn.Module):
         """``(B, E)`` values of features ``x (B, feat)`` (:meth:`embed`) and actions
         ``(B, N, act_dim)``; with ``members = k`` only the first ``k`` ensemble heads
         (``(B, k)``, e.g. TD3's actor loss reads Q1 alone)."""
-        q, r = self.value_and_reward(x, action, members)
-        return q if r is None else r + self.cfg.gamma * q
-
-    def value_and_reward(
-        self, x: torch.Tensor, action: torch.Tensor, members: int | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """``(Q, None)`` of :meth:`value`, or with ``reward_head`` ``(V, r̂)``: the
-        afterstate value ``V (B, E)`` and the slot's reward model ``r̂ (B, E)``, Q =
-        r̂ + γ V (the learner fits r̂ to the reward and V to the TD target - r̂)."""
         state = x[:, -self.dims.state_dim :]  # with these features x ends with the state
         if self.dims.padded:  # the padding's MTs have no action: x ends with the MT
             # validity (pad_state's last block, or the graph's mt_mask without a state)
             action = action * action_mask(self.dims, x[:, -self.dims.n_mt :])
-        value = [x]
+        parts = [x]
         if self.cfg.afterstate:
-            value.append(afterstate_features(self.dims, state, action))
-        parts = list(value)
-        if self.cfg.decision_features:
-            parts.append(decision_features(self.cfg, self.dims, state, action))
+            parts.append(afterstate_features(self.dims, state, action))
         parts.append(action.reshape(action.shape[0], -1))
-        if not self.cfg.reward_head:
-            return self.head.forward_shared(parts, members).squeeze(-1), None
-        r = self.reward.forward_shared(parts, members).squeeze(-1)
-        return self.head.forward_shared(value, members).squeeze(-1), r
+        return self.head.forward_shared(parts, members).squeeze(-1)
 
     def forward(self, inputs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
         a, batch = _flat(action, 2)
         q = self.value(self.embed(self.prepare(inputs)), a)
         return q.reshape(*batch, self.ensemble)
-
-
-def decision_dim(dims: Dims) -> int:
-    """Width of :func:`decision_features`: N M + M + N."""
-    return dims.n_uav * dims.n_mt + dims.n_mt + dims.n_uav
-
-
-def decision_features(
-    cfg: AlgoConfig, dims: Dims, state: torch.Tensor, action: torch.Tensor
-) -> torch.Tensor:
-    """``(B, N M + M + N)`` the offloading the scores of ``action (B, N, A)`` decode
-    to, from the global state ``(B, state_dim)``: the assignment ``p (B, N, M)`` of
-    each MT to each UAV, the executed one-hot (the argmax over {local at
-    ``cfg.local_score``, the covering UAVs' scores}) with the gradient of its
-    relaxation (straight-through: the softmax of the scores times the decoding's
-    offload scale, as :func:`uavopt.env.actions.relaxed_actions` relaxes it), per MT
-    the expected normalised gain of its serving link ``Σ_n p_nm g_nm`` (the state's
-    gain feature), and per UAV its expected load ``Σ_m p_nm / M``.
-
-    The executed assignment is an argmax across agents of their scores (and the
-    link it gets decides the task's similarity), a function a critic reading raw
-    scores has to learn from data; measured in docs/history.md (the critic did not
-    tell the best-SINR UAV from the worst). Differentiable in the scores."""
-    n, m = dims.n_uav, dims.n_mt
-    b = state.shape[0]
-    base = 8 * n + 3 * m
-    cover = state[:, base : base + n * m].view(b, n, m) > 0.5
-    gain = state[:, base + n * m : base + 2 * n * m].view(b, n, m)
-    layout = layout_of(n, m, cfg)  # the decoding's offload scale and local score
-    scores = action[..., 3 : 3 + m].masked_fill(~cover, -torch.inf)
-    local = torch.full_like(scores[:, :1], layout.local_score)
-    soft = torch.softmax(layout.offload_scale * torch.cat([local, scores], dim=1), dim=1)
-    # the executed (argmax) assignment forward, the relaxed one's gradient backward
-    hard = F.one_hot(soft.argmax(1), n + 1).transpose(1, 2).to(soft.dtype)
-    p = (hard + (soft - soft.detach()))[:, 1:]  # (B, N, M)
-    served_gain = (p * gain).sum(1)
-    load = p.sum(-1) / m
-    return torch.cat([p.flatten(1), served_gain, load], dim=-1)
 
 
 def afterstate_dim(dims: Dims) -> int:

@@ -189,7 +189,7 @@ class CentralValue(Critic):
     def __init__(self, cfg: AlgoConfig, dims: Dims) -> None:
         super().__init__(cfg, dims)
         width = self.head.weights[0].shape[1] - dims.n_uav * dims.act_dim  # less the action
-        self.head = StackedMLP(1, width, cfg.hidden, cfg.layers, 1, norm=cfg.critic_norm)
+        self.head = StackedMLP(1, width, cfg.hidden, cfg.layers, 1)
 
     def forward(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:  # type: ignore[override]
         """The network's own forward (the learner runs :func:`rl.scale.critic_embed`)."""
@@ -473,7 +473,7 @@ class PPOTrainer(ScaleTrainer):
                 f"{cfg.update!r} (rl.scale.ScaleTrainer runs it)"
             )
         check_config(cfg)  # (ScaleTrainer checks it again)
-        bad = [k for k in ("afterstate", "decision_features", "known_cost") if getattr(cfg, k)]
+        bad = [k for k in ("afterstate", "known_cost") if getattr(cfg, k)]
         if bad:
             raise ConfigError(
                 f"{cfg.name}: {' and '.join(bad)} read the action, which a state value "

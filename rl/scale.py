@@ -101,7 +101,6 @@ def check_config(cfg: AlgoConfig) -> None:
         "demo": cfg.demo is not None,
         "n_step": cfg.n_step != 1,
         "shaping without known_cost": bool(cfg.shaping) and not cfg.known_cost,
-        "reward_head": cfg.reward_head,
     }
     bad = [k for k, v in unsupported.items() if v]
     if bad:

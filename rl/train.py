@@ -199,8 +199,6 @@ def buffer_fields(
     out["terminated"] = ((), f32)
     if cfg.n_step > 1:
         out["discount"] = ((), f32)  # γ^k (0 after a termination) of the bootstrap
-        if cfg.reward_head:
-            out["reward1"] = ((), f32)  # the first slot's reward, r̂'s target
     return out
 
 
@@ -214,12 +212,11 @@ class NStepWindow:
     then shorter, bootstrapping from the final observation). Each carries the
     first transition's observation and action, ``reward = Σ_k γ^k r_k`` (a
     termination stops the sum), the last one's ``next_*`` fields and ``discount =
-    γ^k`` of the bootstrap (0 after a termination); with ``reward1`` also the first
-    slot's reward as ``reward1`` (the target of a critic's reward head).
+    γ^k`` of the bootstrap (0 after a termination).
     """
 
-    def __init__(self, n: int, gamma: float, reward1: bool = False) -> None:
-        self.n, self.gamma, self.reward1 = int(n), float(gamma), reward1
+    def __init__(self, n: int, gamma: float) -> None:
+        self.n, self.gamma = int(n), float(gamma)
         self.held: list[dict[str, torch.Tensor]] = []
 
     def push(self, trans: dict[str, torch.Tensor], end: bool) -> list[dict[str, torch.Tensor]]:
@@ -240,8 +237,6 @@ class NStepWindow:
         out = {k: v for k, v in first.items() if not k.startswith("next_")}
         out.update({k: v for k, v in last.items() if k.startswith("next_")})
         out["reward"], out["discount"] = ret, disc
-        if self.reward1:
-            out["reward1"] = first["reward"]
         out["terminated"] = 1.0 - (disc > 0).to(disc.dtype)
         return out
 
@@ -352,7 +347,7 @@ class Trainer:
         self.total_iters = math.ceil(tcfg.steps / b)
         self.window = None
         if cfg.n_step > 1:
-            self.window = NStepWindow(cfg.n_step, cfg.gamma, cfg.reward_head)
+            self.window = NStepWindow(cfg.n_step, cfg.gamma)
         self.ckpt = self.out / "checkpoint.pt"
         # the run's state (all of it in a checkpoint)
         self.it, self.wall = 0, 0.0

@@ -244,8 +244,6 @@ def test_bad_config_values_name_the_key():
         ConfigError, match=r"link_prior must lie in \[0, 1 - local_score\) = \[0, 1\)"
     ):
         get_config("han-matd3", link_prior=1.0)
-    with pytest.raises(ConfigError, match="decision_features"):
-        get_config("matd3", link_prior=0.5, decision_features=True)
 
 
 def test_offload_prior_pulls_the_scores_to_the_best_link_rule():

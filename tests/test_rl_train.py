@@ -10,7 +10,9 @@ import pytest
 import torch
 
 import uavopt
+from rl.checkpoint import run_identity, with_added_fields
 from rl.config import (
+    AlgoConfig,
     ConfigError,
     get_config,
 )
@@ -22,7 +24,7 @@ from rl.nets import (
 )
 from rl.policy import LearnedPolicy, evaluate_policy, load_policy, shipped_policies
 from rl.train import dims_of, train
-from tests.rl_common import NAMES, SC, TC, inputs, tiny
+from tests.rl_common import NAMES, SC, TC, tiny
 from uavopt.channel import channel_state
 from uavopt.env.actions import decode_actions
 from uavopt.env.observe import global_state
@@ -414,55 +416,14 @@ def test_demo_altitude_is_in_a_runs_identity_only_with_demonstrations():
     assert run_identity(taught, SC, 0, TC) != run_identity(low, SC, 0, TC)
 
 
-@pytest.mark.parametrize("local_score", [0.0, -1.0])
-def test_decision_features_argmax_is_the_executed_offloading(local_score):
-    from rl.nets import decision_dim, decision_features
-
-    cfg = tiny("matd3", decision_features=True, local_score=local_score)
-    dims = dims_of(SC, cfg)
-    rng = np.random.default_rng(11)
-    st, ch, state = _hover_states(rng, 32)
-    raw = rng.uniform(-1, 1, (32, SC.n_uav, dims.act_dim))
-    a = torch.as_tensor(raw, dtype=torch.float32).requires_grad_(True)
-    feats = decision_features(cfg, dims, torch.as_tensor(state, dtype=torch.float32), a)
-    n, m = SC.n_uav, SC.n_mt
-    assert feats.shape == (32, decision_dim(dims))
-    p = feats[:, : n * m].reshape(32, n, m).detach().numpy()
-    dec = decode_actions(
-        SC, st, dims.to_env(torch.as_tensor(raw)).numpy(), ch, layout_of(n, m, cfg)
-    )
-    # the executed assignment itself: one-hot over the UAVs, none for a local MT
-    assert set(np.unique(p)) <= {0.0, 1.0}
-    want = np.where(p.sum(1) == 0, -1, p.argmax(1))
-    np.testing.assert_array_equal(want, dec.offload)
-    assert (p[~ch.cover] == 0).all()
-    feats[:, n * m :].sum().backward()  # served gains and loads reach the scores
-    assert (a.grad[..., 3 : 3 + m] != 0).any()
-    critic = Critic(cfg, dims)
-    q = critic({"state": torch.as_tensor(state, dtype=torch.float32)}, a.detach())
-    assert q.shape == (32, 2)
-    with pytest.raises(ConfigError, match="decision_features"):
-        tiny("han-matd3", decision_features=True, han_skip=False)
-
-
-@pytest.mark.parametrize("n_step", [1, 2])
-def test_reward_head_critic_fits_the_reward_and_is_q_of_its_parts(tmp_path, n_step):
-    cfg = tiny("hybrid-han-matd3", flight="waypoint", afterstate=True, han_skip=True,
-               reward_head=True, decision_features=True, n_step=n_step)  # fmt: skip
-    dims = dims_of(SC, cfg)
-    critic = Critic(cfg, dims)
-    x = inputs((6,))
-    a = torch.rand(6, SC.n_uav, dims.act_dim) * 2 - 1
-    emb = critic.embed(critic.prepare(x))
-    v, r_hat = critic.value_and_reward(emb, a)
-    torch.testing.assert_close(critic.value(emb, a), r_hat + cfg.gamma * v)
-    # V does not read the offloading scores; r̂ does
-    a2 = a.clone()
-    a2[..., 3 : 3 + SC.n_mt] = -a2[..., 3 : 3 + SC.n_mt]
-    v2, r2 = critic.value_and_reward(emb, a2)
-    torch.testing.assert_close(v2, v)
-    assert not torch.allclose(r2, r_hat)
-    res = train(cfg, SC, 0, TC, tmp_path / "run", progress=False)
-    assert np.isfinite(list(res.final_eval.values())).all()
-    with pytest.raises(ConfigError, match="reward_head needs afterstate"):
-        tiny("matd3", reward_head=True, afterstate=False)
+def test_removed_fields_load_at_their_off_value_and_are_refused_otherwise(tmp_path):
+    cfg = tiny("matd3")
+    old = {**cfg.to_dict(), "reward_head": False, "critic_norm": False,
+           "decision_features": False}  # fmt: skip
+    assert AlgoConfig.from_dict(old) == cfg  # a policy saved before they were removed
+    with pytest.raises(ConfigError, match="reward_head"):
+        AlgoConfig.from_dict({**old, "reward_head": True})
+    # a checkpoint's identity written with them still resumes (rl.checkpoint)
+    ident = run_identity(cfg, SC, 0, TC)
+    stored = {**ident, "algo": {**ident["algo"], "critic_norm": False}}
+    assert with_added_fields(stored, ident, {"algo": AlgoConfig}) == ident
