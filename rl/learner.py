@@ -1,7 +1,8 @@
 """One learner for every registered algorithm: TD3, DDPG and SAC updates.
 
-The update reads top to bottom in :meth:`Learner.update`; which parts run is set by
-the :class:`~rl.config.AlgoConfig`:
+Each rule's update is one function that reads top to bottom (:func:`td3_update`,
+:func:`ddpg_update`, :func:`sac_update`, dispatched by ``AlgoConfig.update``); the
+parts they share are :class:`Learner`'s methods:
 
 - critic target ``y = r + γ (1 - terminated) Q'(s', a')`` with ``a'`` from the target
   actor (TD3: plus clipped smoothing noise; DDPG: the relaxed sample), or for SAC from
@@ -34,7 +35,7 @@ from .nets import (
     squash,
 )
 
-__all__ = ["Learner"]
+__all__ = ["UPDATES", "Learner", "ddpg_update", "sac_update", "td3_update"]
 
 
 def _adam(params: Any, lr: float) -> torch.optim.Optimizer:
@@ -110,7 +111,9 @@ class Learner:
 
     # -- the update ---------------------------------------------------------
     def update(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """One gradient update on a batch of transitions (fields of the buffer).
+        """One gradient update on a batch of transitions (fields of the buffer): the
+        rule's own function, :data:`UPDATES` (:func:`td3_update`,
+        :func:`ddpg_update`, :func:`sac_update`).
 
         The batch is one-dimensional (``(B, ...)`` fields). The critic's inputs are
         laid out once (:meth:`rl.nets.Critic.prepare`) for its step and the actor's;
@@ -118,42 +121,32 @@ class Learner:
         not depend on the actor), only the heads the loss reads are evaluated (TD3
         and DDPG: Q1), and gradients are computed for the actor's parameters alone.
         """
-        cfg, dims, gen = self.cfg, self.dims, self.gen
-        critic, critic_t = self.critic, self.critic_t
-        ci = critic.prepare(self._critic_inputs(b, ""))
-        nci = critic_t.prepare(self._critic_inputs(b, "next_"))
-        alpha = self.log_alpha.detach().exp()
-        with torch.no_grad():
-            if cfg.update == "sac":
-                a2, logp2 = squash(cfg, dims, self.actor(b["next_obs"]), "train", gen)
-                q2 = critic_t.value(critic_t.embed(nci), a2).amin(-1) - alpha * logp2.sum(-1)
-            else:
-                mode = "target" if cfg.update == "td3" else "train"
-                a2, _ = squash(cfg, dims, self.actor_t(b["next_obs"]), mode, gen)
-                q2 = critic_t.value(critic_t.embed(nci), a2)
-                q2 = q2.amin(-1) if cfg.twin else q2[..., 0]
-            if "discount" in b:  # n-step transitions carry γ^k of their bootstrap
-                y = b["reward"] + b["discount"] * q2
-            else:
-                y = b["reward"] + cfg.gamma * (1.0 - b["terminated"]) * q2
-        q = critic.value(critic.embed(ci), b["action"])
+        return UPDATES[self.cfg.update](self, b)
+
+    def td_target(self, b: dict[str, torch.Tensor], q2: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` ``r + γ (1 - terminated) q2``, or with n-step transitions ``r +
+        discount q2`` (they carry γ^k of their bootstrap)."""
+        if "discount" in b:
+            return b["reward"] + b["discount"] * q2
+        return b["reward"] + self.cfg.gamma * (1.0 - b["terminated"]) * q2
+
+    def critic_step(self, b: dict[str, torch.Tensor], ci: Any, y: torch.Tensor) -> dict:
+        """Regress every critic head on the target ``y (B,)``; one optimiser step."""
+        q = self.critic.value(self.critic.embed(ci), b["action"])
         critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
         self.updates += 1
-        out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
-        if self.updates % cfg.policy_delay:
-            return out
+        return {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
 
-        pre = self.actor(b["obs"])
-        a, logp = squash(cfg, dims, pre, "train", gen)
-        with torch.no_grad():
-            x = critic.embed(ci)
-        if cfg.update == "sac":
-            objective = critic.value(x, a).amin(-1) - alpha * logp.sum(-1)
-        else:
-            objective = critic.value(x, a, members=1)[..., 0]
+    def actor_step(
+        self, b: dict[str, torch.Tensor], pre: torch.Tensor, objective: torch.Tensor, out: dict
+    ) -> None:
+        """Ascend ``objective (B,)`` (the critic's value of the actor's actions, from
+        pre-activations ``pre``), with TD3+BC's cloning term and the priors' pulls
+        where the config sets them; one optimiser step on the actor alone."""
+        cfg, dims = self.cfg, self.dims
         w_bc = self.bc_weight()
         if w_bc > 0:
             # TD3+BC: the Q term normalised by its own scale, plus cloning of the
@@ -174,16 +167,12 @@ class Learner:
         actor_loss.backward(inputs=self._actor_params)
         self.actor_opt.step()
         out["actor_loss"] = actor_loss.detach()
-        if cfg.update == "sac" and cfg.learn_alpha:
-            alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
-            self.alpha_opt.zero_grad(set_to_none=True)
-            alpha_loss.backward()
-            self.alpha_opt.step()
-            out["alpha"] = alpha.detach()
+
+    def polyak(self) -> None:
+        """Move the targets towards their networks (rate τ)."""
         with torch.no_grad():
             for tgt, src in self._polyak:
-                torch._foreach_lerp_(tgt, src, cfg.tau)
-        return out
+                torch._foreach_lerp_(tgt, src, self.cfg.tau)
 
     def clone_step(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
         """One actor update on the behaviour-cloning loss alone (the warm start of
@@ -232,3 +221,73 @@ class Learner:
         self.updates = int(s["updates"])
         self.cloned = int(s.get("cloned", 0))
         self.gen.set_state(s["gen"].cpu())  # a generator's state is a CPU tensor
+
+
+def _deterministic_update(lr: Learner, b: dict[str, torch.Tensor], target_mode: str) -> dict:
+    """TD3 and DDPG: the target actor's ``a'`` (``target_mode`` of
+    :func:`rl.nets.squash`), clipped double-Q where the critic is twin, the actor
+    on Q1 every ``policy_delay`` updates, then the targets."""
+    cfg, dims, gen = lr.cfg, lr.dims, lr.gen
+    critic, critic_t = lr.critic, lr.critic_t
+    ci = critic.prepare(lr._critic_inputs(b, ""))
+    nci = critic_t.prepare(lr._critic_inputs(b, "next_"))
+    with torch.no_grad():
+        a2, _ = squash(cfg, dims, lr.actor_t(b["next_obs"]), target_mode, gen)
+        q2 = critic_t.value(critic_t.embed(nci), a2)
+        y = lr.td_target(b, q2.amin(-1) if cfg.twin else q2[..., 0])
+    out = lr.critic_step(b, ci, y)
+    if lr.updates % cfg.policy_delay:
+        return out
+    pre = lr.actor(b["obs"])
+    a, _ = squash(cfg, dims, pre, "train", gen)
+    with torch.no_grad():
+        x = critic.embed(ci)
+    lr.actor_step(b, pre, critic.value(x, a, members=1)[..., 0], out)
+    lr.polyak()
+    return out
+
+
+def td3_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """TD3 (Fujimoto et al. 2018): target policy smoothing (clipped noise on ``a'``),
+    clipped double-Q, delayed actor and target updates."""
+    return _deterministic_update(lr, b, "target")
+
+
+def ddpg_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """DDPG (MADDPG's update): ``a'`` the target actor's relaxed sample, one critic."""
+    return _deterministic_update(lr, b, "train")
+
+
+def sac_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """SAC (Haarnoja et al. 2018): ``a'`` from the online actor with ``- α log
+    π(a'|s')``, twin critics' minimum, the actor on ``min Q - α log π``, the
+    temperature α towards the target entropy ``-act_dim`` per agent."""
+    cfg, dims, gen = lr.cfg, lr.dims, lr.gen
+    critic, critic_t = lr.critic, lr.critic_t
+    ci = critic.prepare(lr._critic_inputs(b, ""))
+    nci = critic_t.prepare(lr._critic_inputs(b, "next_"))
+    alpha = lr.log_alpha.detach().exp()
+    with torch.no_grad():
+        a2, logp2 = squash(cfg, dims, lr.actor(b["next_obs"]), "train", gen)
+        q2 = critic_t.value(critic_t.embed(nci), a2).amin(-1) - alpha * logp2.sum(-1)
+        y = lr.td_target(b, q2)
+    out = lr.critic_step(b, ci, y)
+    if lr.updates % cfg.policy_delay:
+        return out
+    pre = lr.actor(b["obs"])
+    a, logp = squash(cfg, dims, pre, "train", gen)
+    with torch.no_grad():
+        x = critic.embed(ci)
+    lr.actor_step(b, pre, critic.value(x, a).amin(-1) - alpha * logp.sum(-1), out)
+    if cfg.learn_alpha:
+        alpha_loss = -(lr.log_alpha * (logp.detach() + lr.target_entropy)).mean()
+        lr.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        lr.alpha_opt.step()
+        out["alpha"] = alpha.detach()
+    lr.polyak()
+    return out
+
+
+#: The update of each rule (``AlgoConfig.update``).
+UPDATES = {"td3": td3_update, "ddpg": ddpg_update, "sac": sac_update}
