@@ -34,6 +34,7 @@ VARIANTS = ("full", "no-het", "no-fusion")
 
 __all__ = [
     "ALGORITHMS",
+    "CONFIG_PARTS",
     "DEFAULT_PRESET",
     "ON_POLICY",
     "PRESETS",
@@ -474,6 +475,12 @@ class AlgoConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def parts(self) -> dict[str, dict[str, Any]]:
+        """The fields grouped by what they set (:data:`CONFIG_PARTS`): part name ->
+        {field: value}. The config stays one flat record (saved policies, run
+        identities and ``--algo-set`` use the field names); this is its reading order."""
+        return {part: {k: getattr(self, k) for k in keys} for part, keys in CONFIG_PARTS.items()}
+
     @classmethod
     def without_removed(cls, d: dict[str, Any]) -> dict[str, Any]:
         """``d`` (a saved config's fields) without the :attr:`REMOVED_FIELDS` at their
@@ -500,6 +507,29 @@ class AlgoConfig:
             raise ConfigError(f"unknown config keys {unknown}; known: {sorted(known)}")
         return cls(**d)
 
+
+#: The parts of :class:`AlgoConfig`, each field in exactly one (tested): what defines
+#: the algorithm, its networks, its update rule's settings, what the learner optimises
+#: beside the environment's reward, its exploration, the action encoding and
+#: observation, and the two kinds of help that make a policy not from scratch
+#: (heuristic priors, demonstrations; :func:`rl.scale_config.heuristic_prior`).
+CONFIG_PARTS: dict[str, tuple[str, ...]] = {
+    "algorithm": ("name", "update", "preset"),
+    "networks": ("encoder", "han_variant", "hidden", "layers", "han_dim", "han_heads",
+                 "share_params", "han_skip", "afterstate", "mt_head"),
+    "update": ("actor_lr", "critic_lr", "gamma", "tau", "batch_size", "buffer_size",
+               "policy_delay", "target_noise", "noise_clip", "n_step", "init_alpha",
+               "learn_alpha", "straight_through", "preact_penalty", "flight_smoothness"),
+    "objective": ("known_cost", "lookahead_cost", "known_penalty_width", "shaping"),
+    "exploration": ("explore_noise", "discrete_noise", "gumbel_tau", "warmup_shares"),
+    "action encoding": ("flight", "flight_reach", "flight_spread", "share_scale",
+                        "offload_scale", "local_score", "keep_bias", "allocation",
+                        "slot_completion", "observe_all"),
+    "heuristic priors": ("flight_prior", "prior_altitude", "link_prior", "offload_prior",
+                         "share_prior"),
+    "demonstrations": ("demo", "demo_altitude", "demo_steps", "demo_fraction", "bc_weight",
+                       "bc_decay", "bc_pretrain"),
+}  # fmt: skip
 
 #: What makes a variant solver-taught: k-means demonstrations (DAgger labels) on the
 #: first 40 000 transitions, a behaviour-cloning warm start and a TD3+BC term decaying

@@ -388,3 +388,14 @@ def test_the_taught_slot_hybrid_runs_under_the_prior_presets_where_the_taught_on
     assert (cfg.allocation, cfg.flight, cfg.demo, cfg.preset) == ("slot", "kmeans", "kmeans",
                                                                   "uavopt-v5")  # fmt: skip
     assert cfg.bc_weight > 0 and cfg.share_prior == 0.0
+
+
+def test_every_config_field_is_in_exactly_one_part():
+    from rl.config import CONFIG_PARTS, AlgoConfig
+
+    listed = [k for keys in CONFIG_PARTS.values() for k in keys]
+    assert len(listed) == len(set(listed))  # no field in two parts
+    assert set(listed) == {f.name for f in dataclasses.fields(AlgoConfig)}
+    cfg = get_config("matd3", "scratch-v1")
+    flat = {k: v for part in cfg.parts().values() for k, v in part.items()}
+    assert flat == cfg.to_dict()
