@@ -50,6 +50,11 @@ migration with equal shares, kmeans-high's share rule). Parts combine with ``+``
 (``flight+offload`` is the reference itself, a check of the swap). A swap column
 reports how much of the policy's gap to the reference, in Σ C and in return, it
 closes.
+
+``--complete greedy`` (or ``exact``) adds, for every policy, a column with its own
+flight and the slot solver's offloading, migration and shares at that flight
+(:func:`rl.policy.solve_slots`, MPC's slot completion): whether a policy's flight
+loses whatever decides the rest of the slot.
 """
 
 import argparse
@@ -151,6 +156,23 @@ class PartSwap:
         elif "shares" in self.parts:
             bw, bw_mig, cpu = equal_shares(sc, offload, migrate)
         return Decision(offload, migrate, bw, bw_mig, cpu, speed, heading, pitch)
+
+
+class Completed:
+    """A policy's flight with the slot solver's offloading, migration and shares
+    (:func:`rl.policy.solve_slots` with ``completion``)."""
+
+    def __init__(self, policy: Policy, completion: str) -> None:
+        self.policy, self.completion = policy, completion
+
+    def reset(self) -> None:
+        if hasattr(self.policy, "reset"):
+            self.policy.reset()
+
+    def __call__(self, sc: Scenario, state: State) -> Decision:
+        from rl.policy import solve_slots
+
+        return solve_slots(sc, state, self.policy(sc, state), self.completion)
 
 
 def _ratio(num: float, den: float) -> float:
@@ -491,6 +513,11 @@ def main() -> None:
         "learned policy's decision to replace by --reference's",
     )
     p.add_argument("--reference", default="kmeans-high", help="the swap's source policy")
+    p.add_argument(
+        "--complete",
+        choices=("greedy", "exact"),
+        help="also every policy's flight completed by the slot solver (that method)",
+    )
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--markdown", action="store_true", help="print a markdown table")
     p.add_argument("--out", help="also write the table (and per-seed rows) to this CSV")
@@ -536,6 +563,10 @@ def main() -> None:
                 swapped = PartSwap(policy, reference, parts)
                 columns.append((f"{tag}[{'+'.join(parts)}]", swapped, probe))
                 swap_base[columns[-1][0]] = tag
+
+    if args.complete:
+        for tag, policy, _probe in list(columns):
+            columns.append((f"{tag}[completed]", Completed(policy, args.complete), None))
 
     per_seed: dict[str, list[dict[str, float]]] = {}
     for tag, policy, probe in columns:

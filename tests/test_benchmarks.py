@@ -56,7 +56,7 @@ TINY: dict[str, list[str]] = {
     ],
     "policy_anatomy.py": (
         "--policies kmeans-high,kmeans,han-matd3-calibrated-v2 --horizon 3 --seeds 0 "
-        "--swap flight,offload"
+        "--swap flight,offload --complete greedy"
     ).split(),
 }
 #: run by the pipeline test below (they need a trained run)
