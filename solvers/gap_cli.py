@@ -144,6 +144,7 @@ def _plot(path, sc, name, horizon, episodes, refs) -> None:
 
 def _cmd(args: argparse.Namespace) -> None:
     from uavopt.clitools import (
+        bounded_name,
         cached_episodes,
         episodes_from_args,
         fail,
@@ -196,7 +197,7 @@ def _cmd(args: argparse.Namespace) -> None:
     learned = args.policy if is_learned(args.policy) else None
     key = result_key(sc, "gap", horizon, gap_options, policy=learned)
     tag = f"{sc.name}_{name}"
-    ep_dir = out / "episodes" / f"{tag}_gap_{key}"
+    ep_dir = out / "episodes" / bounded_name(f"{tag}_gap_{key}")
     stem = run_name(tag, *identity, seeds)
 
     def one(seed: int, progress: Any) -> dict[str, Any]:

@@ -121,3 +121,31 @@ def test_a_file_size_limit_in_a_real_process_is_one_line_and_exit_2(tmp_path):
     assert "cannot write" in err[0] and "_paths.png" in err[0]
     assert not list(tmp_path.glob("*.png")) and not list(tmp_path.glob(".*.tmp"))
     assert list(tmp_path.glob("*_scenario.toml"))  # the small files before it are whole
+
+
+def test_file_names_stay_under_the_file_systems_limit():
+    from uavopt.clitools import NAME_LIMIT, bounded_name, run_name
+
+    short = "calibrated-v1_kmeans-high"
+    assert bounded_name(short) == short  # names that fit are kept as they are
+    long_a, long_b = "x" * 300 + "_a", "x" * 300 + "_b"
+    a, b = bounded_name(long_a), bounded_name(long_b)
+    assert len(a.encode()) <= NAME_LIMIT and a != b  # still unique
+    assert a.startswith("x" * 100) and bounded_name(long_a) == a  # deterministic
+    assert len(run_name("é" * 200, {"seed": 0}).encode()) <= NAME_LIMIT  # bytes, not chars
+
+
+def test_a_policy_with_a_long_run_name_evaluates(tmp_path, capsys):
+    """A run folder named by many settings: its episode cache and table names fit."""
+    import shutil
+
+    from rl.policy import policy_path
+    from uavopt.cli import main
+
+    src = policy_path("han-matd3-calibrated-v2")
+    run = tmp_path / ("matd3_scale-scratch-v1+" + "+".join(f"k{i}=1" for i in range(40)))
+    run.mkdir()
+    shutil.copy(src, run / "best.pt")
+    main(["evaluate", "--scenario", "calibrated-v1", "--policy", str(run / "best.pt"),
+          "--seeds", "0", "--horizon", "2", "--out", str(tmp_path / "out"), "--quiet"])  # fmt: skip
+    assert "wrote" in capsys.readouterr().out

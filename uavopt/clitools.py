@@ -35,6 +35,7 @@ from .scenario import DEFAULT_SCENARIO, PRESETS, Scenario, ScenarioError, load_s
 
 __all__ = [
     "SCREEN_COLUMNS",
+    "bounded_name",
     "cached_episodes",
     "distinct",
     "episodes_from_args",
@@ -236,6 +237,22 @@ def plot_paths(
         plt.close(fig)
 
 
+#: The longest file or folder name the commands write [bytes]: room for a suffix
+#: (``_summary.csv``) under the 255 bytes most file systems allow.
+NAME_LIMIT = 230
+
+
+def bounded_name(name: str, limit: int = NAME_LIMIT) -> str:
+    """``name`` itself when it fits in ``limit`` bytes (UTF-8), else its head, ``~``
+    and 8 hex digits of a hash of the whole name: still unique, and a valid file
+    name however long a policy's run folder is named."""
+    raw = name.encode()
+    if len(raw) <= limit:
+        return name
+    head = raw[: limit - 9].decode(errors="ignore")
+    return f"{head}~{hashlib.sha256(raw).hexdigest()[:8]}"
+
+
 def run_name(tag: str, *identity: Any) -> str:
     """``tag`` and 8 hex digits of a hash of the run's identity (the scenario's
     content, policy or method, horizon, seeds, options): the stem of a run's summary
@@ -245,7 +262,7 @@ def run_name(tag: str, *identity: Any) -> str:
     from .cache import canonical
 
     blob = json.dumps(canonical(identity), sort_keys=True).encode()
-    return f"{tag}_{hashlib.sha256(blob).hexdigest()[:8]}"
+    return bounded_name(f"{tag}_{hashlib.sha256(blob).hexdigest()[:8]}")
 
 
 def report_episodes(
