@@ -195,8 +195,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     from uavopt.cache import result_key
     from uavopt.clitools import (
         SCREEN_COLUMNS,
-        bounded_name,
         cached_episodes,
+        episodes_dir,
         episodes_from_args,
         fail,
         output_dir,
@@ -247,7 +247,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     settings = {"slot_completion": args.slot_completion, "device": device,
                 "threads": args.threads}  # fmt: skip
     key = result_key(sc, args.policy, horizon, settings, policy=learned)
-    ep_dir = out / "episodes" / bounded_name(f"{sc.name}_evaluate_{tag}_{key}")
+    ep_dir = episodes_dir(out, f"{sc.name}_evaluate_{tag}_{key}")
 
     def one(seed: int, progress: Any) -> dict[str, Any]:
         (r,) = evaluate_policy(sc, policy, [seed], horizon, progress=progress)

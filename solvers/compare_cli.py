@@ -100,8 +100,8 @@ def _plot(path, sc, horizon, summary, bound) -> None:
 
 def _cmd(args: argparse.Namespace) -> None:
     from uavopt.clitools import (
-        bounded_name,
         cached_episodes,
+        episodes_dir,
         episodes_from_args,
         output_dir,
         run_name,
@@ -136,7 +136,7 @@ def _cmd(args: argparse.Namespace) -> None:
         key = episode_key(sc, method, horizon, options)
         # a policy path names its folder by its tag (no separators in a file name)
         tag = uavopt.policies.policy_tag(method)
-        ep_dir = out / "episodes" / bounded_name(f"{sc.name}_compare_{tag}_{key}")
+        ep_dir = episodes_dir(out, f"{sc.name}_compare_{tag}_{key}")
 
         def one(seed: int, progress: Any, method: str = method) -> dict[str, Any]:
             return episode_summary(sc, method, seed, horizon, options, progress)

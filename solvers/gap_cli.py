@@ -144,8 +144,8 @@ def _plot(path, sc, name, horizon, episodes, refs) -> None:
 
 def _cmd(args: argparse.Namespace) -> None:
     from uavopt.clitools import (
-        bounded_name,
         cached_episodes,
+        episodes_dir,
         episodes_from_args,
         fail,
         output_dir,
@@ -197,7 +197,7 @@ def _cmd(args: argparse.Namespace) -> None:
     learned = args.policy if is_learned(args.policy) else None
     key = result_key(sc, "gap", horizon, gap_options, policy=learned)
     tag = f"{sc.name}_{name}"
-    ep_dir = out / "episodes" / bounded_name(f"{tag}_gap_{key}")
+    ep_dir = episodes_dir(out, f"{tag}_gap_{key}")
     stem = run_name(tag, *identity, seeds)
 
     def one(seed: int, progress: Any) -> dict[str, Any]:

@@ -79,8 +79,8 @@ _FLAGS = {
 
 def _cmd(args: argparse.Namespace) -> None:
     from uavopt.clitools import (
-        bounded_name,
         cached_episodes,
+        episodes_dir,
         episodes_from_args,
         output_dir,
         plot_paths,
@@ -97,7 +97,7 @@ def _cmd(args: argparse.Namespace) -> None:
     key = episode_key(sc, args.method, horizon, options)
     out = output_dir(args.out)
     tag = f"{sc.name}_{args.method}"
-    ep_dir = out / "episodes" / bounded_name(f"{tag}_{key}")
+    ep_dir = episodes_dir(out, f"{tag}_{key}")
     # the summary files: what was asked (not the code, so a new version rewrites them)
     from .episodes import options_used
 

@@ -17,8 +17,8 @@ from typing import Any, NoReturn
 from . import methods
 from .clitools import (
     SCREEN_COLUMNS,
-    bounded_name,
     cached_episodes,
+    episodes_dir,
     episodes_from_args,
     fail,
     output_dir,
@@ -93,11 +93,7 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
 
     # a learned policy is keyed by its file's bytes
     learned = None if methods.is_registered(args.policy) else args.policy
-    ep_dir = (
-        out
-        / "episodes"
-        / bounded_name(f"{tag}_{result_key(sc, args.policy, horizon, policy=learned)}")
-    )
+    ep_dir = episodes_dir(out, f"{tag}_{result_key(sc, args.policy, horizon, policy=learned)}")
     name = run_name(tag, sc.to_dict(), args.policy, horizon, seeds)
     toml = out / f"{name}_scenario.toml"
     atomic_write_text(toml, dump_scenario(sc))

@@ -38,6 +38,7 @@ __all__ = [
     "bounded_name",
     "cached_episodes",
     "distinct",
+    "episodes_dir",
     "episodes_from_args",
     "fail",
     "nonnegative_int",
@@ -251,6 +252,12 @@ def bounded_name(name: str, limit: int = NAME_LIMIT) -> str:
         return name
     head = raw[: limit - 9].decode(errors="ignore")
     return f"{head}~{hashlib.sha256(raw).hexdigest()[:8]}"
+
+
+def episodes_dir(out: Path, name: str) -> Path:
+    """``out/episodes/<name>``, the folder of a command's per-seed episode records
+    (:func:`cached_episodes`), its name bounded (:func:`bounded_name`)."""
+    return Path(out) / "episodes" / bounded_name(name)
 
 
 def run_name(tag: str, *identity: Any) -> str:
