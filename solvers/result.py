@@ -16,7 +16,6 @@ and batches alike; :class:`CertificateError` is what a bound that does not hold
 raises.
 """
 
-import math
 from enum import StrEnum
 from typing import Any, Protocol, runtime_checkable
 
@@ -52,16 +51,6 @@ def checked_bound(value: Any, what: str) -> Any:
         count = int(np.isnan(value).sum())
         raise CertificateError(f"{what}: {count} NaN value(s), not a bound")
     return value
-
-
-def _gap_scalar(cost: float, bound: float) -> float:
-    if math.isnan(cost):
-        return math.nan
-    if cost == 0.0:  # no relative scale
-        return 0.0 if bound == 0.0 else math.copysign(math.inf, cost - bound)
-    if math.isinf(cost):
-        return math.inf if cost > 0 and bound < math.inf else math.nan
-    return (cost - bound) / abs(cost)
 
 
 def relative_gap(cost: Any, bound: Any, *, check: bool = True, what: str = "bound") -> Any:
@@ -100,13 +89,12 @@ def relative_gap(cost: Any, bound: Any, *, check: bool = True, what: str = "boun
             raise CertificateError(
                 f"{what} {b.flat[i]!r} above the cost {c.flat[i]!r} of a decision it bounds"
             )
-    if scalar:
-        return _gap_scalar(float(c), float(b))
     with np.errstate(invalid="ignore", divide="ignore"):
         gap = (c - b) / np.abs(c)
         zero = np.where(b == 0.0, 0.0, np.copysign(np.inf, c - b))
         inf = np.where((c > 0) & (b < np.inf), np.inf, np.nan)
-    return np.where(c == 0.0, zero, np.where(np.isinf(c), inf, gap))
+    out = np.where(c == 0.0, zero, np.where(np.isinf(c), inf, gap))
+    return float(out) if scalar else out
 
 
 class Status(StrEnum):
