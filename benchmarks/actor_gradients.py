@@ -57,8 +57,8 @@ def gradient_parts(run: Path, batch: int, seed: int) -> list[dict[str, Any]]:
         a, _ = squash(cfg, lr.dims, pre, "train", torch.Generator().manual_seed(seed + 1))
         (g,) = torch.autograd.grad(fn(a).sum(), pre)  # per sample: the sum's gradient
         grads[name] = g
-    if cfg.preact_penalty > 0:  # the ascent direction of -w Σ pre²
-        grads["preact penalty"] = -2.0 * cfg.preact_penalty * pre.detach()
+    if cfg.learning.preact_penalty > 0:  # the ascent direction of -w Σ pre²
+        grads["preact penalty"] = -2.0 * cfg.learning.preact_penalty * pre.detach()
     m = lr.dims.n_mt
     entries = {"flight x": slice(0, 1), "flight y": slice(1, 2), "altitude": slice(2, 3),
                "offloading scores": slice(3, 3 + m)}  # fmt: skip

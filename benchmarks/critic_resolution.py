@@ -62,7 +62,7 @@ def load_run(run: Path) -> tuple[Any, Any, Any, Any]:
     dims = dims_of(sc, cfg)
     lr = ScaleLearner(cfg, dims, "cpu", seed)
     lr.load_state_dict(s["learner"])
-    if cfg.known_cost:
+    if cfg.objective.known_cost:
         lr.known = KnownCost.of(cfg, sc, scfg, dims)
     return lr, sc, scfg, step_fields(cfg, dims)
 
@@ -76,7 +76,7 @@ def measure(run: Path, states: int, slots: list[int], perturb: int, lookahead: i
 
     lr, sc, scfg, fields = load_run(run)
     cfg, dims = lr.cfg, lr.dims
-    gamma, rs = cfg.gamma, scfg.reward_scale
+    gamma, rs = cfg.learning.gamma, scfg.reward_scale
     layout = layout_of(sc.n_uav, sc.n_mt, cfg)
     # the episodes the policy is judged on (the evaluations'), not the training ones
     horizon = sc.horizon if scfg.eval_horizon is None else scfg.eval_horizon
@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> None:
         fail(f"--slots: slots must be >= 0, got {min(slots)}")
     rows, cfg = measure(Path(a.run), a.states, slots, a.perturb, a.lookahead, a.seed)
     summary = summarize(rows)
-    print(f"{Path(a.run).name} (known_cost={cfg.known_cost}, γ={cfg.gamma})")
+    print(f"{Path(a.run).name} (known_cost={cfg.objective.known_cost}, γ={cfg.learning.gamma})")
     print(format_table(summary, markdown=a.markdown))
     if a.out:
         path = output_file(a.out, "--out")

@@ -133,10 +133,10 @@ def test_policy(
     torch.set_num_threads(1)
     pol = load_policy(folder / "best.pt")
     if completion is not None:
-        if pol.cfg.allocation != "slot":
+        if pol.cfg.encoding.allocation != "slot":
             sys.exit(
                 f"--completion: {folder.name} is not a slot hybrid "
-                f"(allocation={pol.cfg.allocation!r}, not 'slot')"
+                f"(allocation={pol.cfg.encoding.allocation!r}, not 'slot')"
             )
         pol.cfg = dataclasses.replace(pol.cfg, slot_completion=completion)
     rows = evaluate_policy(uavopt.load_scenario(SCENARIO), pol, seeds)
@@ -236,7 +236,7 @@ def exact(args: argparse.Namespace) -> None:
     algos = []
     for algo in args.algos.split(","):
         try:
-            slot = get_config(algo, args.preset).allocation == "slot"
+            slot = get_config(algo, args.preset).encoding.allocation == "slot"
         except ConfigError as exc:
             sys.exit(f"--algos: {algo}: {exc}")
         if slot:

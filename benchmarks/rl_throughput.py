@@ -13,7 +13,7 @@ calibrated-v1 (N = 3, M = 10). Two recipes of HAN-MATD3:
   torch environments, a :class:`rl.buffer.StepBuffer`, :func:`rl.scale.td3_update`,
   waypoint flight);
 - ``scale+known_cost`` (``--known-cost``): the scale recipe with
-  ``AlgoConfig.known_cost`` (the exact cost of the target action and the relaxed
+  ``ObjectiveConfig.known_cost`` (the exact cost of the target action and the relaxed
   cost of the actor's in every update);
 - ``scale-ppo`` (``--ppo``, default on): HAN-MAPPO, :class:`rl.ppo.PPOTrainer` under
   ``scratch-v1`` on the same environments (its defaults: rollouts of 16 slots, 5
@@ -183,14 +183,14 @@ def ppo(
     for _ in range(ro.t_len):
         collect()
     with torch.no_grad():
-        data = ro.batch(tr.learner.value_of(tr.cur), cfg.gamma, tr.pcfg.gae_lambda)
+        data = ro.batch(tr.learner.value_of(tr.cur), cfg.learning.gamma, tr.pcfg.gae_lambda)
     return tr, data, collect, loop
 
 
 def recipes(args: argparse.Namespace) -> None:
     batches = sorted({int(b) for b in args.batches.split(",")})
     with tempfile.TemporaryDirectory() as tmp:
-        own = get_config("han-matd3", "scratch-v1").batch_size
+        own = get_config("han-matd3", "scratch-v1").learning.batch_size
         loop_batch = own if args.own_batch else max(batches)  # the loop's updates
         fill = 2 * max([*batches, loop_batch])
         old, old_collect, old_loop = today(Path(tmp) / "old", args.device, max(fill, 512))
@@ -271,13 +271,13 @@ def recipes(args: argparse.Namespace) -> None:
                 }
             )
     spt = {
-        "old": old.tcfg.updates_per_iter * old.cfg.batch_size / old.b,
+        "old": old.tcfg.updates_per_iter * old.cfg.learning.batch_size / old.b,
         "new": new.scfg.updates_per_iter * loop_batch / new.b,
     }
-    batch_of = {"old": old.cfg.batch_size, "new": loop_batch}
+    batch_of = {"old": old.cfg.learning.batch_size, "new": loop_batch}
     if args.ppo:
         spt["ppo"] = float(pp.pcfg.epochs)  # every transition in each epoch
-        batch_of["ppo"] = min(pp.cfg.batch_size, pp.b * pp.pcfg.rollout_len)
+        batch_of["ppo"] = min(pp.cfg.learning.batch_size, pp.b * pp.pcfg.rollout_len)
     if args.known_cost:
         spt["kc"], batch_of["kc"] = spt["new"], loop_batch
     for what in ("collect", "loop"):
@@ -333,18 +333,18 @@ def bench(name: str, seconds: float, num_envs: int, device: str) -> dict[str, ob
         tr = {**cur, **{f"next_{k}": v for k, v in nxt.items()}, "action": a}
         tr["reward"] = torch.tensor(np.array(r)[:, 0], dtype=torch.float32, device=dev)
         tr["terminated"] = torch.tensor(np.array(term), dtype=torch.float32, device=dev)
-        if cfg.demo is not None:  # the taught variants' fields, unlabelled here
+        if cfg.demos.demo is not None:  # the taught variants' fields, unlabelled here
             tr["demo"] = torch.zeros(num_envs, device=dev)
             tr["expert"] = torch.zeros_like(a)
         buf.add(tr)
         state["cur"] = as_tensors(out, cfg, dev) if "final" in info else nxt
         return float(num_envs)
 
-    while len(buf) < 2 * cfg.batch_size:
+    while len(buf) < 2 * cfg.learning.batch_size:
         act_step()
 
     def update() -> float:
-        learner.update(buf.sample(cfg.batch_size, learner.gen))
+        learner.update(buf.sample(cfg.learning.batch_size, learner.gen))
         return 1.0
 
     def train_iter() -> float:
@@ -389,7 +389,7 @@ def main() -> None:
     p.add_argument(
         "--known-cost",
         action="store_true",
-        help="also the scale recipe with AlgoConfig.known_cost (the model's slot cost)",
+        help="also the scale recipe with ObjectiveConfig.known_cost (the model's slot cost)",
     )
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)

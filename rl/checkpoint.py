@@ -44,7 +44,7 @@ def run_identity(cfg: AlgoConfig, sc: Scenario, seed: int, tcfg: TrainConfig) ->
     }
     if tcfg.randomize is None:  # as before the field existed: older checkpoints resume
         del identity["train"]["randomize"]
-    if cfg.demo is None:
+    if cfg.demos.demo is None:
         # the demonstrator's altitude acts only with demonstrations: a v6 run started
         # before uavopt-v6 set it (to 1) resumes, and a run without demo does not
         # depend on it
@@ -77,11 +77,14 @@ def with_added_fields(
             continue
         if hasattr(cls, "without_removed"):  # fields since removed, at their off value
             have = cls.without_removed(have)
-        defaults = {
-            f.name: f.default
-            for f in dataclasses.fields(cls)
-            if f.default is not dataclasses.MISSING
-        }
+        if hasattr(cls, "field_defaults"):  # a config of parts: its flat fields
+            defaults = cls.field_defaults()
+        else:
+            defaults = {
+                f.name: f.default
+                for f in dataclasses.fields(cls)
+                if f.default is not dataclasses.MISSING
+            }
         added = {
             k: v
             for k, v in now.items()

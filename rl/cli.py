@@ -51,17 +51,16 @@ def _device(flag: str) -> str:
 
 def config_item(item: str) -> tuple[str, Any]:
     """``KEY=VALUE`` of ``--algo-set`` parsed with the type of the AlgoConfig field."""
-    import dataclasses
 
     from uavopt.clitools import fail
 
     from .config import AlgoConfig
 
-    fields = {f.name: f for f in dataclasses.fields(AlgoConfig) if f.name not in ("name",)}
+    fields = AlgoConfig.field_defaults()
     key, sep, raw = item.partition("=")
     if not sep or key not in fields:
         fail(f"--algo-set takes KEY=VALUE with KEY one of {sorted(fields)}, got {item!r}")
-    default = fields[key].default
+    default = fields[key]
     try:
         if isinstance(default, bool):
             if raw.lower() not in ("true", "false", "1", "0"):
@@ -235,9 +234,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
                  f"{methods.describe(policies_only=True)})")  # fmt: skip
         tag = policy_tag(args.policy)
         if args.slot_completion is not None:
-            if policy.cfg.allocation != "slot":
+            if policy.cfg.encoding.allocation != "slot":
                 fail(f"--slot-completion: {tag} is not a slot hybrid "
-                     f"(allocation={policy.cfg.allocation!r}, not 'slot')")  # fmt: skip
+                     f"(allocation={policy.cfg.encoding.allocation!r}, not 'slot')")  # fmt: skip
             policy.cfg = dataclasses.replace(policy.cfg, slot_completion=args.slot_completion)
             tag += f"+{args.slot_completion}"
     # finished episodes are kept and reused (uavopt.cache): the key covers the

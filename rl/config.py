@@ -36,10 +36,20 @@ __all__ = [
     "ALGORITHMS",
     "CONFIG_PARTS",
     "DEFAULT_PRESET",
+    "FLAT_FIELDS",
     "ON_POLICY",
+    "PART_OF",
+    "PART_TYPES",
     "PRESETS",
     "AlgoConfig",
     "ConfigError",
+    "DemoConfig",
+    "EncodingConfig",
+    "ExplorationConfig",
+    "LearningConfig",
+    "NetworkConfig",
+    "ObjectiveConfig",
+    "PriorConfig",
     "TrainConfig",
     "get_config",
     "train_overrides",
@@ -47,9 +57,9 @@ __all__ = [
 
 #: The on-policy update rules (:mod:`rl.ppo`; ``AlgoConfig.update``).
 ON_POLICY_UPDATES = ("mappo", "ippo")
-#: Demonstrators of the solver-taught variant (``AlgoConfig.demo``).
+#: Demonstrators of the solver-taught variant (``DemoConfig.demo``).
 DEMOS = (None, "kmeans")
-#: How the slot hybrid completes a flight (:attr:`AlgoConfig.slot_completion`).
+#: How the slot hybrid completes a flight (:attr:`EncodingConfig.slot_completion`).
 SLOT_COMPLETIONS = ("greedy", "exact")
 
 
@@ -57,36 +67,91 @@ class ConfigError(ValueError):
     """An unknown algorithm, an unknown key or an out-of-range value."""
 
 
+def _check(
+    part: Any,
+    choices: dict[str, tuple] | None = None,
+    positive: tuple[str, ...] = (),
+    non_negative: tuple[str, ...] = (),
+) -> None:
+    """Raise ConfigError naming the first field of ``part`` outside its choices, not
+    > 0 or < 0."""
+    for key, allowed in (choices or {}).items():
+        if getattr(part, key) not in allowed:
+            raise ConfigError(f"{key} must be one of {allowed}, got {getattr(part, key)!r}")
+    for key in positive:
+        if not getattr(part, key) > 0:
+            raise ConfigError(f"{key} must be > 0, got {getattr(part, key)!r}")
+    for key in non_negative:
+        if getattr(part, key) < 0:
+            raise ConfigError(f"{key} must be >= 0, got {getattr(part, key)!r}")
+
+
 @dataclass(frozen=True)
-class AlgoConfig:
-    """One algorithm, every hyper-parameter a field (defaults are the paper's).
+class NetworkConfig:
+    """The networks: encoder, widths, heads and what they read.
+    (:attr:`AlgoConfig.networks`)
 
     Attributes:
-        name: registry name.
-        update: ``"td3"`` (twin critics, target smoothing, clipped double-Q, delayed
-            actor), ``"ddpg"`` (one critic, no smoothing) or ``"sac"`` (twin critics,
-            squashed-Gaussian actor, learned temperature); on-policy (:mod:`rl.ppo`,
-            ``uavopt train-scale`` only): ``"mappo"`` (PPO, a centralised value of
-            the global state or slot graph) or ``"ippo"`` (PPO, each agent's value
-            of its own observation).
         encoder: ``"han"`` (actors on their ego graph, critics on the slot graph) or
             ``"mlp"`` (actors on the flat observation, critics on the global state).
         han_variant: ``"full"``, ``"no-het"`` or ``"no-fusion"`` (:mod:`rl.han`).
-        allocation: ``None`` (the actor emits the share logits too), ``"kkt"`` (the
-            hybrid: the actor decides flight, offloading and migration and
-            ``solvers.allocate(method="kkt")`` sets bandwidth and CPU exactly) or
-            ``"equal"`` (the same, with equal shares: a diagnostic of how much of a
-            learner's trouble are its shares) or ``"slot"`` (the slot hybrid: the
-            actor decides the flight only; offloading, migration and shares come
-            from ``solvers.solve_slot(method="greedy")`` at that flight, as in MPC's
-            slot completion, :func:`rl.policy.solve_slots`; the actor still emits
-            offloading and migration entries, which the environment ignores).
-        slot_completion: how ``allocation = "slot"`` completes a flight:
-            ``"greedy"`` (default: the rounded root relaxation and the exact
-            shares, one relaxation a slot) or ``"exact"`` (``solve_slot``'s branch
-            and bound to a relative gap of 1e-4: MPC's exact completion; about 25
-            ms a slot at M = 10). ``uavopt evaluate --slot-completion`` sets it
-            for an evaluation.
+        hidden: width of every hidden layer; layers: hidden layers per MLP head.
+        han_dim, han_heads: HAN embedding width and attention heads.
+        share_params: one actor head shared by all agents (with a one-hot agent id
+            appended to its input) instead of one head per agent.
+        han_skip: HAN learners only: the actor head reads its flat observation beside
+            the ego-graph embedding, the critic head the global state beside the UAV
+            embeddings. The attention pools MTs into one vector per UAV, which loses
+            which MT is which, while the head emits one offloading score (and share
+            logits) per MT index; measured in docs/history.md.
+        afterstate: the critic head also reads what the flight action does to the
+            geometry (:func:`rl.nets.afterstate_features`: the UAV positions after
+            the move and every UAV-MT distance and elevation there), computed from
+            the global state and the action; waypoint, centroid and voronoi flight, and
+            for HAN critics with ``han_skip`` (they need the global state).
+        mt_head: the width of a per-MT actor head (0: off, the default, a flat head
+            emits every entry): the flat head then emits the flight and a context
+            of this width, and one MLP, shared by the MTs, maps the context beside
+            MT m's observation block (mask, relative position, task, gain, P_LoS)
+            to MT m's entries (offloading score, migration logits, shares). The
+            same weights score every MT (M times the data per weight), so that a
+            score can follow the MT's own gain and position; an architecture, not
+            a heuristic's decision.
+    """
+
+    encoder: str = "han"
+    han_variant: str = "full"
+    hidden: int = 128
+    layers: int = 2
+    han_dim: int = 64
+    han_heads: int = 4
+    share_params: bool = False
+    han_skip: bool = False
+    afterstate: bool = False
+    mt_head: int = 0
+
+    def __post_init__(self) -> None:
+        _check(
+            self,
+            choices={"encoder": ("han", "mlp"), "han_variant": VARIANTS},
+            positive=("hidden", "han_dim", "han_heads"),
+        )
+        if self.layers < 1:
+            raise ConfigError(f"layers must be >= 1, got {self.layers}")
+        if self.mt_head < 0:
+            raise ConfigError(f"mt_head must be >= 0 (0: off), got {self.mt_head!r}")
+        if self.han_dim % self.han_heads:
+            raise ConfigError(f"han_dim={self.han_dim} must be a multiple of han_heads")
+        if self.afterstate and self.encoder == "han" and not self.han_skip:
+            raise ConfigError("afterstate with the HAN encoder needs han_skip=True (the state)")
+
+
+@dataclass(frozen=True)
+class LearningConfig:
+    """The update rule's settings: learning rates, discount, targets, batch, replay,
+    and the actor loss's regularisers (:attr:`AlgoConfig.learning`)
+
+    Attributes:
         actor_lr, critic_lr: Adam learning rates.
         gamma: discount factor γ per slot.
         tau: soft target update rate τ.
@@ -95,13 +160,6 @@ class AlgoConfig:
         policy_delay: critic updates per actor (and target) update.
         target_noise, noise_clip: TD3 target smoothing: N(0, target_noise) clipped to
             ±noise_clip on the continuous action entries.
-        explore_noise: std of the Gaussian exploration noise on continuous entries.
-        discrete_noise: scale of the behaviour policy's noise on the discrete entries
-            (TD3/DDPG ``"explore"`` mode): the logistic noise on each offloading score
-            and the gumbel noise on the migration logits are multiplied by it (1: the
-            full draw, the default; 0: the deterministic choice, exploration on the
-            continuous entries only). The relaxed ``"train"``/``"target"`` paths keep
-            the full noise.
         preact_penalty: weight of ``mean_batch Σ pre²`` in the TD3/DDPG actor loss of
             the scale trainer (:mod:`rl.scale`), ``pre`` the actor's pre-activations
             before tanh / the offloading sigmoid / the migration softmax: a pull away
@@ -113,6 +171,63 @@ class AlgoConfig:
             observation of the same scenario; a pull against flights that reverse
             every slot, which the critic's weak resolution of the flight lets
             through (0: off, the default).
+        init_alpha: SAC's initial temperature α; learn_alpha: learn it (target
+            entropy -action_dim per agent).
+        straight_through: in the actor's loss and the critic's target, migration is
+            the hard one-hot of the relaxed sample with the relaxed gradient
+            (straight-through gumbel-softmax), so the critic is evaluated on the
+            kind of action the buffer holds (the environment executes one-hots)
+            instead of soft vectors it never saw in training.
+        n_step: the critic's target sums ``n_step`` rewards before it bootstraps,
+            ``y = Σ_{k<n} γ^k r_{t+k} + γ^n Q'(s_{t+n}, π'(s_{t+n}))`` (shorter at the
+            episode's end, where it bootstraps from the final observation), so a
+            flight's effect on the next slots' rewards reaches its Q value directly
+            instead of through n bootstraps of a biased critic (Sutton 1988; the
+            uncorrected off-policy form of Rainbow and D4PG). 1 is the paper's
+            one-step target.
+    """
+
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    policy_delay: int = 2
+    target_noise: float = 0.2
+    noise_clip: float = 0.5
+    preact_penalty: float = 0.0
+    flight_smoothness: float = 0.0
+    init_alpha: float = 0.05
+    learn_alpha: bool = True
+    straight_through: bool = False
+    n_step: int = 1
+
+    def __post_init__(self) -> None:
+        _check(
+            self,
+            positive=(
+                "actor_lr",
+                "critic_lr",
+                "batch_size",
+                "buffer_size",
+                "policy_delay",
+                "n_step",
+                "init_alpha",
+            ),
+            non_negative=("target_noise", "noise_clip", "preact_penalty", "flight_smoothness"),
+        )
+        for key in ("gamma", "tau"):
+            if not 0 < getattr(self, key) <= 1:
+                raise ConfigError(f"{key} must lie in (0, 1], got {getattr(self, key)!r}")
+
+
+@dataclass(frozen=True)
+class ObjectiveConfig:
+    """What the learner optimises beside the environment's reward: the model's known
+    cost terms and the placement term (:attr:`AlgoConfig.objective`)
+
+    Attributes:
         known_cost: take the slot's cost out of what the critic learns (the scale
             trainer's TD3, DDPG and SAC, :mod:`rl.scale`): the critic learns
             ``G(s, a) = Q(s, a) + C(s, a)``, the value less the reward's cost part
@@ -138,13 +253,93 @@ class AlgoConfig:
             of (s, a) that the model computes; the network learns the rest. The
             flight then gets the model's gradient of the next slot's latency and
             similarity (distance, elevation, coverage) instead of only the critic's.
+        shaping: weight κ of potential-based reward shaping (Ng, Harada, Russell
+            1999): the learner trains on ``r + γ Φ(s') - Φ(s)`` with ``Φ(s) = κ ·
+            δ̄(s)``, where δ̄(s) is the similarity that offloading every MT to its
+            best covering UAV would reach at the slot's positions
+            (:func:`rl.train.placement_potential`). It rewards flight towards
+            better placements in the slot it is flown instead of one slot later
+            through the critic, and leaves the optimal policy unchanged; every
+            evaluation and reported return is the unshaped r. 0 turns it off.
+            The scale trainer (:mod:`rl.scale`) runs it with ``known_cost`` only,
+            as a term of the model's known part: ``F(s, a) = κ (γ Φ(s ⊕ a) - Φ(s))``
+            with ``s ⊕ a`` the UAVs where the action's flight takes them and the MTs
+            where they are (:meth:`rl.scale.KnownCost.shaping_term`), so the actor
+            gets the exact gradient of the next slot's reachable similarity in its
+            flight (altitude and distance) instead of the critic's estimate; with
+            the MTs held for one slot it is potential-based up to their motion.
+    """
+
+    known_cost: bool = False
+    lookahead_cost: bool = False
+    known_penalty_width: float = 0.0
+    shaping: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self, non_negative=("shaping",))
+        if self.known_penalty_width < 0:
+            raise ConfigError(f"known_penalty_width must be >= 0, got {self.known_penalty_width!r}")
+        if self.known_penalty_width and not self.known_cost:
+            raise ConfigError("known_penalty_width needs known_cost=True")
+        if self.lookahead_cost and not self.known_cost:
+            raise ConfigError("lookahead_cost needs known_cost=True (its term is the model's)")
+
+
+@dataclass(frozen=True)
+class ExplorationConfig:
+    """The behaviour policy's exploration and the relaxed discrete samples.
+    (:attr:`AlgoConfig.exploration`)
+
+    Attributes:
+        explore_noise: std of the Gaussian exploration noise on continuous entries.
+        discrete_noise: scale of the behaviour policy's noise on the discrete entries
+            (TD3/DDPG ``"explore"`` mode): the logistic noise on each offloading score
+            and the gumbel noise on the migration logits are multiplied by it (1: the
+            full draw, the default; 0: the deterministic choice, exploration on the
+            continuous entries only). The relaxed ``"train"``/``"target"`` paths keep
+            the full noise.
         gumbel_tau: gumbel-softmax temperature of offloading and migration.
-        init_alpha: SAC's initial temperature α; learn_alpha: learn it (target
-            entropy -action_dim per agent).
-        hidden: width of every hidden layer; layers: hidden layers per MLP head.
-        han_dim, han_heads: HAN embedding width and attention heads.
-        share_params: one actor head shared by all agents (with a one-hot agent id
-            appended to its input) instead of one head per agent.
+        warmup_shares: the share logits of the warm-up's random actions:
+            ``"uniform"`` (like every other entry) or ``"equal"`` (0, i.e. equal
+            shares), so that early data does not say "offloading is bad" because
+            random shares starve tasks.
+    """
+
+    explore_noise: float = 0.1
+    discrete_noise: float = 1.0
+    gumbel_tau: float = 1.0
+    warmup_shares: str = "uniform"
+
+    def __post_init__(self) -> None:
+        _check(
+            self,
+            choices={"warmup_shares": ("uniform", "equal")},
+            positive=("gumbel_tau",),
+            non_negative=("explore_noise", "discrete_noise"),
+        )
+
+
+@dataclass(frozen=True)
+class EncodingConfig:
+    """The action encoding (how the actor's outputs decode to a decision) and the
+    observation (:attr:`AlgoConfig.encoding`)
+
+    Attributes:
+        allocation: ``None`` (the actor emits the share logits too), ``"kkt"`` (the
+            hybrid: the actor decides flight, offloading and migration and
+            ``solvers.allocate(method="kkt")`` sets bandwidth and CPU exactly) or
+            ``"equal"`` (the same, with equal shares: a diagnostic of how much of a
+            learner's trouble are its shares) or ``"slot"`` (the slot hybrid: the
+            actor decides the flight only; offloading, migration and shares come
+            from ``solvers.solve_slot(method="greedy")`` at that flight, as in MPC's
+            slot completion, :func:`rl.policy.solve_slots`; the actor still emits
+            offloading and migration entries, which the environment ignores).
+        slot_completion: how ``allocation = "slot"`` completes a flight:
+            ``"greedy"`` (default: the rounded root relaxation and the exact
+            shares, one relaxation a slot) or ``"exact"`` (``solve_slot``'s branch
+            and bound to a relative gap of 1e-4: MPC's exact completion; about 25
+            ms a slot at M = 10). ``uavopt evaluate --slot-completion`` sets it
+            for an evaluation.
         flight: the environment's flight encoding, ``"velocity"`` (the paper's speed,
             heading, pitch), ``"waypoint"`` (a target point flown to, kept in the box),
             ``"centroid"`` (a target relative to the covered MTs' centroid),
@@ -153,10 +348,6 @@ class AlgoConfig:
             ``"kmeans"`` or ``"displacement"`` (relative to the UAV itself, one
             slot's reach: a = 0 hovers);
             :mod:`uavopt.env.actions`. The saved policy decodes with it.
-        warmup_shares: the share logits of the warm-up's random actions:
-            ``"uniform"`` (like every other entry) or ``"equal"`` (0, i.e. equal
-            shares), so that early data does not say "offloading is bad" because
-            random shares starve tasks.
         keep_bias: added to the "keep" logit of every migration choice (actor output
             and warm-up draws, every mode), so that an untrained actor migrates a
             task with probability (N-1) / (N-1 + e^keep_bias) instead of (N-1)/N.
@@ -164,6 +355,148 @@ class AlgoConfig:
             (:attr:`uavopt.env.ActionLayout.share_scale`): share ratios span up to
             e^(2 share_scale), so a large scale lets one noisy logit starve a task
             (latency ∝ 1 / share).
+        local_score: the score an MT's local option has in the action decoding
+            (:attr:`uavopt.env.ActionLayout.local_score`): an MT is computed locally
+            when no covering UAV's score (in (-1, 1)) beats it. 0 (the sign of a
+            score decides) in ``paper``; lower makes serving the default and local
+            computing a choice the actor has to make.
+        flight_reach: the offset encodings' horizontal range as a fraction of R_U2M
+            (:attr:`uavopt.env.ActionLayout.flight_reach`), in (0, 1]: the target is
+            the encoding's centroid + (a0, a1) · flight_reach · R_U2M. Below 1 the
+            flight becomes a local correction of the centroid: the same raw step of
+            the actor or the same exploration noise moves the UAV less, and
+            ``flight_prior`` holds it closer in metres. Needs ``"centroid"``,
+            ``"voronoi"`` or ``"kmeans"`` flight when not 1.
+        flight_spread: with ``flight="waypoint"``, the radius (a fraction of L/2,
+            in [0, 1)) of the circle on which each agent's zero-output waypoint
+            lies, agent ``i`` at the angle 2π i / N, at mid altitude: the actor adds
+            the inverse tanh of that point to its flight pre-activations
+            (:class:`rl.nets.Actor`), so that an untrained actor spreads the UAVs
+            over the area by their identity instead of sending every one to the
+            centre, where they collide. It depends on the agent's index alone (no
+            state, no heuristic). 0 turns it off.
+        offload_scale: the scores' scale in the relaxed offloading softmax
+            (:class:`uavopt.env.actions.ActionLayout`), which the training's relaxed
+            path (``known_cost``'s relaxed cost, the critic's decision features)
+            reads; the executed offloading is the scores' argmax whatever the scale.
+            Larger: the relaxed decision nearer the executed one. Default 4.
+        observe_all: the actors' observations carry every MT's block, also those
+            beyond R_U2M (the mask still says which the UAV covers), so that a UAV far
+            from the MTs sees where they are (``uavopt.env.observe.observe``'s
+            ``all_mts``); a feature of the state, not a heuristic's decision.
+            False (the default): the paper's local observation.
+    """
+
+    allocation: str | None = None
+    slot_completion: str = "greedy"
+    flight: str = "velocity"
+    keep_bias: float = 0.0
+    share_scale: float = 4.0
+    local_score: float = 0.0
+    flight_reach: float = 1.0
+    flight_spread: float = 0.0
+    observe_all: bool = False
+    offload_scale: float = 4.0
+
+    def __post_init__(self) -> None:
+        choices = {
+            "allocation": (None, "kkt", "equal", "slot"),
+            "slot_completion": SLOT_COMPLETIONS,
+            "flight": FLIGHT_ENCODINGS,
+        }
+        _check(
+            self,
+            choices=choices,
+            positive=("share_scale", "offload_scale"),
+            non_negative=("keep_bias",),
+        )
+        if not -1.0 <= self.local_score < 1.0:
+            raise ConfigError(f"local_score must lie in [-1, 1), got {self.local_score!r}")
+        if not 0.0 < self.flight_reach <= 1.0:
+            raise ConfigError(f"flight_reach must lie in (0, 1], got {self.flight_reach!r}")
+        if self.flight_reach != 1.0 and self.flight not in OFFSET_FLIGHTS:
+            raise ConfigError(
+                f"flight_reach needs flight='centroid', 'voronoi' or 'kmeans' (it scales "
+                f"their offset), not {self.flight!r}"
+            )
+        if not 0.0 <= self.flight_spread < 1.0:
+            raise ConfigError(f"flight_spread must lie in [0, 1), got {self.flight_spread!r}")
+        if self.flight_spread and self.flight != "waypoint":
+            raise ConfigError(
+                f"flight_spread needs flight='waypoint' (it places the zero-output "
+                f"waypoints), not {self.flight!r}"
+            )
+
+
+@dataclass(frozen=True)
+class PriorConfig:
+    """Heuristic priors: pulls towards a heuristic's decision in the actor's loss or
+    the decoding (a policy with any of them on is not from scratch,
+    :func:`rl.scale_config.heuristic_prior`) (:attr:`AlgoConfig.priors`)
+
+    Attributes:
+        flight_prior: weight λ of ``λ · Σ (a_flight - a0)²`` in the actor's loss
+            (the deterministic action, summed over the 3 flight entries, averaged
+            over agents; :func:`rl.nets.flight_prior_loss`), a0 = (0, 0, -1): no
+            offset, the lowest altitude. With ``flight="voronoi"`` a0 is the
+            k-means hover flight, so the actor leaves it only where the critic's
+            gradient outweighs the pull (residual learning around a prior). Needs
+            the ``"voronoi"`` encoding; 0 turns it off.
+        prior_altitude: the altitude entry of a0 in [-1, 1] (-1: z_min, 1: z_max,
+            the encodings' linear altitude map), or ``None``: ``flight_prior`` pulls
+            the two horizontal entries only and leaves the altitude to the critic.
+            -1 up to ``uavopt-v5``: there the pull holds tanh(u) at its saturated
+            end, where the critic's gradient through tanh vanishes, so those
+            learners fly at z_min, which is not the best altitude on calibrated-v1
+            (docs/history.md).
+        link_prior: β of the offloading scores' link bias in the action decoding
+            (:attr:`uavopt.env.ActionLayout.link_prior`, :func:`uavopt.env.
+            actions.link_bias`): a UAV's score is its action plus β times its
+            uplink's SINR shortfall below the MT's best covering link (in units of
+            10 dB, clipped at 1). A zero action then offloads every MT to its
+            best-SINR UAV, as k-means does, and the actor learns a residual around
+            it; in [0, 1 - local_score). 0 turns it off.
+        offload_prior: weight λ of ``λ · Σ_m a_offload,m²`` in the actor's loss (the
+            deterministic offloading scores, summed over the M MTs, averaged over
+            agents; :func:`rl.nets.offload_prior_loss`): pulls the residual around
+            the best link towards none, so that the actor leaves k-means'
+            offloading only where the critic's gradient outweighs the pull, as
+            ``flight_prior`` does for the flight. Needs ``link_prior`` > 0.
+        share_prior: weight λ of ``λ · Σ tanh(u_share)²`` in the actor's loss (the
+            deterministic share logits, summed over the 3 M share entries,
+            averaged over agents; :func:`rl.nets.share_prior_loss`): pulls the
+            shares towards equal ones (logit 0), so that the actor leaves them only
+            where the critic's gradient outweighs the pull. Learned shares lost
+            about 0.4 of return against equal ones at the same decisions under
+            ``uavopt-v3`` (docs/history.md). Not with ``allocation`` (no share
+            entries); 0 turns it off.
+    """
+
+    flight_prior: float = 0.0
+    prior_altitude: float | None = -1.0
+    link_prior: float = 0.0
+    offload_prior: float = 0.0
+    share_prior: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self, non_negative=("flight_prior", "offload_prior", "share_prior"))
+        if self.prior_altitude is not None and not -1.0 <= self.prior_altitude <= 1.0:
+            raise ConfigError(
+                f"prior_altitude must lie in [-1, 1] or be None, got {self.prior_altitude!r}"
+            )
+        if self.offload_prior and not self.link_prior:
+            raise ConfigError(
+                "offload_prior needs link_prior > 0 (without the link bias a zero score "
+                "is no offloading rule)"
+            )
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Demonstrations: the solver-taught variants' labelled transitions and
+    behaviour cloning (not from scratch) (:attr:`AlgoConfig.demos`)
+
+    Attributes:
         demo: ``None`` (pure reinforcement learning) or ``"kmeans"``: the solver-taught
             variant's demonstrations, from :func:`uavopt.policies.kmeans_hover`
             (flight and offloading; with ``allocation = "kkt"`` the shares of the
@@ -186,154 +519,8 @@ class AlgoConfig:
         bc_pretrain: behaviour-cloning actor updates on the demonstrations alone
             (the warm start), run once when the warm-up ends, before the first
             reinforcement-learning update.
-        shaping: weight κ of potential-based reward shaping (Ng, Harada, Russell
-            1999): the learner trains on ``r + γ Φ(s') - Φ(s)`` with ``Φ(s) = κ ·
-            δ̄(s)``, where δ̄(s) is the similarity that offloading every MT to its
-            best covering UAV would reach at the slot's positions
-            (:func:`rl.train.placement_potential`). It rewards flight towards
-            better placements in the slot it is flown instead of one slot later
-            through the critic, and leaves the optimal policy unchanged; every
-            evaluation and reported return is the unshaped r. 0 turns it off.
-            The scale trainer (:mod:`rl.scale`) runs it with ``known_cost`` only,
-            as a term of the model's known part: ``F(s, a) = κ (γ Φ(s ⊕ a) - Φ(s))``
-            with ``s ⊕ a`` the UAVs where the action's flight takes them and the MTs
-            where they are (:meth:`rl.scale.KnownCost.shaping_term`), so the actor
-            gets the exact gradient of the next slot's reachable similarity in its
-            flight (altitude and distance) instead of the critic's estimate; with
-            the MTs held for one slot it is potential-based up to their motion.
-        straight_through: in the actor's loss and the critic's target, migration is
-            the hard one-hot of the relaxed sample with the relaxed gradient
-            (straight-through gumbel-softmax), so the critic is evaluated on the
-            kind of action the buffer holds (the environment executes one-hots)
-            instead of soft vectors it never saw in training.
-        han_skip: HAN learners only: the actor head reads its flat observation beside
-            the ego-graph embedding, the critic head the global state beside the UAV
-            embeddings. The attention pools MTs into one vector per UAV, which loses
-            which MT is which, while the head emits one offloading score (and share
-            logits) per MT index; measured in docs/history.md.
-        afterstate: the critic head also reads what the flight action does to the
-            geometry (:func:`rl.nets.afterstate_features`: the UAV positions after
-            the move and every UAV-MT distance and elevation there), computed from
-            the global state and the action; waypoint, centroid and voronoi flight, and
-            for HAN critics with ``han_skip`` (they need the global state).
-        local_score: the score an MT's local option has in the action decoding
-            (:attr:`uavopt.env.ActionLayout.local_score`): an MT is computed locally
-            when no covering UAV's score (in (-1, 1)) beats it. 0 (the sign of a
-            score decides) in ``paper``; lower makes serving the default and local
-            computing a choice the actor has to make.
-        flight_prior: weight λ of ``λ · Σ (a_flight - a0)²`` in the actor's loss
-            (the deterministic action, summed over the 3 flight entries, averaged
-            over agents; :func:`rl.nets.flight_prior_loss`), a0 = (0, 0, -1): no
-            offset, the lowest altitude. With ``flight="voronoi"`` a0 is the
-            k-means hover flight, so the actor leaves it only where the critic's
-            gradient outweighs the pull (residual learning around a prior). Needs
-            the ``"voronoi"`` encoding; 0 turns it off.
-        prior_altitude: the altitude entry of a0 in [-1, 1] (-1: z_min, 1: z_max,
-            the encodings' linear altitude map), or ``None``: ``flight_prior`` pulls
-            the two horizontal entries only and leaves the altitude to the critic.
-            -1 up to ``uavopt-v5``: there the pull holds tanh(u) at its saturated
-            end, where the critic's gradient through tanh vanishes, so those
-            learners fly at z_min, which is not the best altitude on calibrated-v1
-            (docs/history.md).
-        link_prior: β of the offloading scores' link bias in the action decoding
-            (:attr:`uavopt.env.ActionLayout.link_prior`, :func:`uavopt.env.
-            actions.link_bias`): a UAV's score is its action plus β times its
-            uplink's SINR shortfall below the MT's best covering link (in units of
-            10 dB, clipped at 1). A zero action then offloads every MT to its
-            best-SINR UAV, as k-means does, and the actor learns a residual around
-            it; in [0, 1 - local_score). 0 turns it off.
-        flight_reach: the offset encodings' horizontal range as a fraction of R_U2M
-            (:attr:`uavopt.env.ActionLayout.flight_reach`), in (0, 1]: the target is
-            the encoding's centroid + (a0, a1) · flight_reach · R_U2M. Below 1 the
-            flight becomes a local correction of the centroid: the same raw step of
-            the actor or the same exploration noise moves the UAV less, and
-            ``flight_prior`` holds it closer in metres. Needs ``"centroid"``,
-            ``"voronoi"`` or ``"kmeans"`` flight when not 1.
-        offload_prior: weight λ of ``λ · Σ_m a_offload,m²`` in the actor's loss (the
-            deterministic offloading scores, summed over the M MTs, averaged over
-            agents; :func:`rl.nets.offload_prior_loss`): pulls the residual around
-            the best link towards none, so that the actor leaves k-means'
-            offloading only where the critic's gradient outweighs the pull, as
-            ``flight_prior`` does for the flight. Needs ``link_prior`` > 0.
-        share_prior: weight λ of ``λ · Σ tanh(u_share)²`` in the actor's loss (the
-            deterministic share logits, summed over the 3 M share entries,
-            averaged over agents; :func:`rl.nets.share_prior_loss`): pulls the
-            shares towards equal ones (logit 0), so that the actor leaves them only
-            where the critic's gradient outweighs the pull. Learned shares lost
-            about 0.4 of return against equal ones at the same decisions under
-            ``uavopt-v3`` (docs/history.md). Not with ``allocation`` (no share
-            entries); 0 turns it off.
-        n_step: the critic's target sums ``n_step`` rewards before it bootstraps,
-            ``y = Σ_{k<n} γ^k r_{t+k} + γ^n Q'(s_{t+n}, π'(s_{t+n}))`` (shorter at the
-            episode's end, where it bootstraps from the final observation), so a
-            flight's effect on the next slots' rewards reaches its Q value directly
-            instead of through n bootstraps of a biased critic (Sutton 1988; the
-            uncorrected off-policy form of Rainbow and D4PG). 1 is the paper's
-            one-step target.
-        flight_spread: with ``flight="waypoint"``, the radius (a fraction of L/2,
-            in [0, 1)) of the circle on which each agent's zero-output waypoint
-            lies, agent ``i`` at the angle 2π i / N, at mid altitude: the actor adds
-            the inverse tanh of that point to its flight pre-activations
-            (:class:`rl.nets.Actor`), so that an untrained actor spreads the UAVs
-            over the area by their identity instead of sending every one to the
-            centre, where they collide. It depends on the agent's index alone (no
-            state, no heuristic). 0 turns it off.
-        mt_head: the width of a per-MT actor head (0: off, the default, a flat head
-            emits every entry): the flat head then emits the flight and a context
-            of this width, and one MLP, shared by the MTs, maps the context beside
-            MT m's observation block (mask, relative position, task, gain, P_LoS)
-            to MT m's entries (offloading score, migration logits, shares). The
-            same weights score every MT (M times the data per weight), so that a
-            score can follow the MT's own gain and position; an architecture, not
-            a heuristic's decision.
-        offload_scale: the scores' scale in the relaxed offloading softmax
-            (:class:`uavopt.env.actions.ActionLayout`), which the training's relaxed
-            path (``known_cost``'s relaxed cost, the critic's decision features)
-            reads; the executed offloading is the scores' argmax whatever the scale.
-            Larger: the relaxed decision nearer the executed one. Default 4.
-        observe_all: the actors' observations carry every MT's block, also those
-            beyond R_U2M (the mask still says which the UAV covers), so that a UAV far
-            from the MTs sees where they are (``uavopt.env.observe.observe``'s
-            ``all_mts``); a feature of the state, not a heuristic's decision.
-            False (the default): the paper's local observation.
-        preset: the name of the preset the other fields came from (a record;
-            ``"custom"`` once a field is overridden).
     """
 
-    name: str
-    update: str = "td3"
-    encoder: str = "han"
-    han_variant: str = "full"
-    allocation: str | None = None
-    slot_completion: str = "greedy"
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-3
-    gamma: float = 0.99
-    tau: float = 0.005
-    batch_size: int = 256
-    buffer_size: int = 1_000_000
-    policy_delay: int = 2
-    target_noise: float = 0.2
-    noise_clip: float = 0.5
-    explore_noise: float = 0.1
-    discrete_noise: float = 1.0
-    preact_penalty: float = 0.0
-    flight_smoothness: float = 0.0
-    known_cost: bool = False
-    lookahead_cost: bool = False
-    known_penalty_width: float = 0.0
-    gumbel_tau: float = 1.0
-    init_alpha: float = 0.05
-    learn_alpha: bool = True
-    hidden: int = 128
-    layers: int = 2
-    han_dim: int = 64
-    han_heads: int = 4
-    share_params: bool = False
-    flight: str = "velocity"
-    warmup_shares: str = "uniform"
-    keep_bias: float = 0.0
-    share_scale: float = 4.0
     demo: str | None = None
     demo_altitude: float = -1.0
     demo_steps: int = 0
@@ -341,23 +528,96 @@ class AlgoConfig:
     bc_weight: float = 0.0
     bc_decay: int = 0
     bc_pretrain: int = 0
-    shaping: float = 0.0
-    straight_through: bool = False
-    han_skip: bool = False
-    afterstate: bool = False
-    local_score: float = 0.0
-    flight_prior: float = 0.0
-    prior_altitude: float | None = -1.0
-    link_prior: float = 0.0
-    offload_prior: float = 0.0
-    share_prior: float = 0.0
-    flight_reach: float = 1.0
-    n_step: int = 1
-    flight_spread: float = 0.0
-    mt_head: int = 0
-    observe_all: bool = False
-    offload_scale: float = 4.0
+
+    def __post_init__(self) -> None:
+        _check(
+            self,
+            choices={"demo": DEMOS},
+            non_negative=("demo_steps", "bc_weight", "bc_decay", "bc_pretrain"),
+        )
+        if not -1.0 <= self.demo_altitude <= 1.0:
+            raise ConfigError(f"demo_altitude must lie in [-1, 1], got {self.demo_altitude!r}")
+        if not 0 < self.demo_fraction <= 1:
+            raise ConfigError(f"demo_fraction must lie in (0, 1], got {self.demo_fraction!r}")
+        if self.demo is None and (self.demo_steps or self.bc_weight or self.bc_pretrain):
+            raise ConfigError(
+                "demo_steps, bc_weight and bc_pretrain need demonstrations: set demo='kmeans'"
+            )
+
+
+#: The parts of an :class:`AlgoConfig`: its attribute -> the part's class.
+PART_TYPES: dict[str, type] = {
+    "networks": NetworkConfig,
+    "learning": LearningConfig,
+    "objective": ObjectiveConfig,
+    "exploration": ExplorationConfig,
+    "encoding": EncodingConfig,
+    "priors": PriorConfig,
+    "demos": DemoConfig,
+}
+#: A flat field's part (:data:`PART_TYPES`' attribute).
+PART_OF: dict[str, str] = {
+    f.name: part for part, cls in PART_TYPES.items() for f in dataclasses.fields(cls)
+}
+#: The fields that define the algorithm, beside the parts.
+TOP_FIELDS = ("name", "update", "preset")
+#: Every field in the flat record's order (``to_dict``, saved policies, run
+#: identities): the order of the single flat class this config was before its parts.
+FLAT_FIELDS: tuple[str, ...] = (
+    "name", "update", "encoder", "han_variant", "allocation", "slot_completion",
+    "actor_lr", "critic_lr", "gamma", "tau", "batch_size", "buffer_size", "policy_delay",
+    "target_noise", "noise_clip", "explore_noise", "discrete_noise", "preact_penalty",
+    "flight_smoothness", "known_cost", "lookahead_cost", "known_penalty_width",
+    "gumbel_tau", "init_alpha", "learn_alpha", "hidden", "layers", "han_dim", "han_heads",
+    "share_params", "flight", "warmup_shares", "keep_bias", "share_scale", "demo",
+    "demo_altitude", "demo_steps", "demo_fraction", "bc_weight", "bc_decay", "bc_pretrain",
+    "shaping", "straight_through", "han_skip", "afterstate", "local_score", "flight_prior",
+    "prior_altitude", "link_prior", "offload_prior", "share_prior", "flight_reach", "n_step",
+    "flight_spread", "mt_head", "observe_all", "offload_scale", "preset",
+)  # fmt: skip
+
+
+@dataclass(frozen=True, init=False)
+class AlgoConfig:
+    """One algorithm: its name, update rule and preset, and its parts (defaults are
+    the paper's).
+
+    Built from flat field names, ``AlgoConfig("matd3", encoder="mlp", actor_lr=1e-3)``
+    (each name belongs to one part, :data:`PART_OF`), or from parts
+    (``networks=NetworkConfig(...)``); read by part, ``cfg.networks.hidden``. The
+    flat record (:meth:`to_dict`, :meth:`from_dict`) is what saved policies, run
+    identities and ``--algo-set`` use; ``dataclasses.replace(cfg, hidden=256)``
+    takes flat names too.
+
+    Attributes:
+        name: registry name.
+        update: ``"td3"`` (twin critics, target smoothing, clipped double-Q, delayed
+            actor), ``"ddpg"`` (one critic, no smoothing) or ``"sac"`` (twin critics,
+            squashed-Gaussian actor, learned temperature); on-policy (:mod:`rl.ppo`,
+            ``uavopt train-scale`` only): ``"mappo"`` (PPO, a centralised value of
+            the global state or slot graph) or ``"ippo"`` (PPO, each agent's value
+            of its own observation).
+        preset: the name of the preset the other fields came from (a record;
+            ``"custom"`` once a field is overridden).
+        networks: :class:`NetworkConfig`.
+        learning: :class:`LearningConfig` (the update rule's settings).
+        objective: :class:`ObjectiveConfig`.
+        exploration: :class:`ExplorationConfig`.
+        encoding: :class:`EncodingConfig` (action encoding and observation).
+        priors: :class:`PriorConfig` (heuristic priors).
+        demos: :class:`DemoConfig` (demonstrations).
+    """
+
+    name: str
+    update: str = "td3"
     preset: str = "paper"
+    networks: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    learning: LearningConfig = dataclasses.field(default_factory=LearningConfig)
+    objective: ObjectiveConfig = dataclasses.field(default_factory=ObjectiveConfig)
+    exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
+    encoding: EncodingConfig = dataclasses.field(default_factory=EncodingConfig)
+    priors: PriorConfig = dataclasses.field(default_factory=PriorConfig)
+    demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
 
     #: Fields earlier versions had, each with the value that left it off: a saved
     #: policy, record or checkpoint that has one at that value loads (the field is
@@ -369,117 +629,84 @@ class AlgoConfig:
         "reward_head": False,
     }
 
+    def __init__(
+        self, name: str, update: str = "td3", preset: str = "paper", **fields: Any
+    ) -> None:
+        parts = {k: fields.pop(k) for k in PART_TYPES if k in fields}
+        unknown = sorted(set(fields) - set(PART_OF))
+        if unknown:
+            raise ConfigError(f"unknown config keys {unknown}; known: {sorted(FLAT_FIELDS)}")
+        for part, cls in PART_TYPES.items():
+            given = {k: v for k, v in fields.items() if PART_OF[k] == part}
+            base = parts.get(part)
+            if base is None:
+                value = cls(**given)
+            elif not isinstance(base, cls):
+                raise ConfigError(f"{part} must be a {cls.__name__}, got {type(base).__name__}")
+            else:
+                value = dataclasses.replace(base, **given) if given else base
+            object.__setattr__(self, part, value)
+        object.__setattr__(self, "name", name)
+        object.__setattr__(self, "update", update)
+        object.__setattr__(self, "preset", preset)
+        self.__post_init__()
+
     def __post_init__(self) -> None:
-        choices = {
-            "update": ("td3", "ddpg", "sac", *ON_POLICY_UPDATES),
-            "encoder": ("han", "mlp"),
-            "han_variant": VARIANTS,
-            "allocation": (None, "kkt", "equal", "slot"),
-            "slot_completion": SLOT_COMPLETIONS,
-            "flight": FLIGHT_ENCODINGS,
-            "warmup_shares": ("uniform", "equal"),
-            "demo": DEMOS,
-        }
-        for key, allowed in choices.items():
-            if getattr(self, key) not in allowed:
-                raise ConfigError(f"{key} must be one of {allowed}, got {getattr(self, key)!r}")
-        positive = ("actor_lr", "critic_lr", "batch_size", "buffer_size", "policy_delay", "n_step")
-        positive += ("gumbel_tau", "hidden", "han_dim", "han_heads", "init_alpha", "share_scale",
-                     "offload_scale")  # fmt: skip
-        for key in positive:
-            if not getattr(self, key) > 0:
-                raise ConfigError(f"{key} must be > 0, got {getattr(self, key)!r}")
-        for key in ("gamma", "tau"):
-            if not 0 < getattr(self, key) <= 1:
-                raise ConfigError(f"{key} must lie in (0, 1], got {getattr(self, key)!r}")
-        non_negative = ("target_noise", "noise_clip", "explore_noise", "keep_bias")
-        non_negative += ("discrete_noise", "preact_penalty", "flight_smoothness")
-        non_negative += ("demo_steps", "bc_weight", "bc_decay", "bc_pretrain", "shaping")
-        non_negative += ("flight_prior", "offload_prior", "share_prior")
-        for key in non_negative:
-            if getattr(self, key) < 0:
-                raise ConfigError(f"{key} must be >= 0, got {getattr(self, key)!r}")
-        if self.known_penalty_width < 0:
-            raise ConfigError(f"known_penalty_width must be >= 0, got {self.known_penalty_width!r}")
-        if self.known_penalty_width and not self.known_cost:
-            raise ConfigError("known_penalty_width needs known_cost=True")
-        if self.lookahead_cost and not self.known_cost:
-            raise ConfigError("lookahead_cost needs known_cost=True (its term is the model's)")
-        if self.prior_altitude is not None and not -1.0 <= self.prior_altitude <= 1.0:
-            raise ConfigError(
-                f"prior_altitude must lie in [-1, 1] or be None, got {self.prior_altitude!r}"
-            )
-        if not -1.0 <= self.demo_altitude <= 1.0:
-            raise ConfigError(f"demo_altitude must lie in [-1, 1], got {self.demo_altitude!r}")
-        if not 0 < self.demo_fraction <= 1:
-            raise ConfigError(f"demo_fraction must lie in (0, 1], got {self.demo_fraction!r}")
-        if self.demo is None and (self.demo_steps or self.bc_weight or self.bc_pretrain):
-            raise ConfigError(
-                "demo_steps, bc_weight and bc_pretrain need demonstrations: set demo='kmeans'"
-            )
-        if self.afterstate and self.flight == "velocity":
+        """The checks that read two parts (each part checks its own fields)."""
+        allowed = ("td3", "ddpg", "sac", *ON_POLICY_UPDATES)
+        if self.update not in allowed:
+            raise ConfigError(f"update must be one of {allowed}, got {self.update!r}")
+        enc, pri = self.encoding, self.priors
+        if self.networks.afterstate and enc.flight == "velocity":
             raise ConfigError(
                 "afterstate needs flight='waypoint', 'centroid' or 'voronoi', not 'velocity'"
             )
-        if self.afterstate and self.encoder == "han" and not self.han_skip:
-            raise ConfigError("afterstate with the HAN encoder needs han_skip=True (the state)")
-        if not -1.0 <= self.local_score < 1.0:
-            raise ConfigError(f"local_score must lie in [-1, 1), got {self.local_score!r}")
-        if not 0.0 <= self.link_prior < 1.0 - self.local_score:
+        if not 0.0 <= pri.link_prior < 1.0 - enc.local_score:
             raise ConfigError(
-                f"link_prior must lie in [0, 1 - local_score) = [0, {1.0 - self.local_score:g}) "
-                f"(every decision stays representable), got {self.link_prior!r}"
+                f"link_prior must lie in [0, 1 - local_score) = [0, {1.0 - enc.local_score:g}) "
+                f"(every decision stays representable), got {pri.link_prior!r}"
             )
-        if not 0.0 < self.flight_reach <= 1.0:
-            raise ConfigError(f"flight_reach must lie in (0, 1], got {self.flight_reach!r}")
-        if self.flight_reach != 1.0 and self.flight not in OFFSET_FLIGHTS:
+        if pri.share_prior and enc.allocation is not None:
             raise ConfigError(
-                f"flight_reach needs flight='centroid', 'voronoi' or 'kmeans' (it scales "
-                f"their offset), not {self.flight!r}"
-            )
-        if self.offload_prior and not self.link_prior:
-            raise ConfigError(
-                "offload_prior needs link_prior > 0 (without the link bias a zero score "
-                "is no offloading rule)"
-            )
-        if self.share_prior and self.allocation is not None:
-            raise ConfigError(
-                f"share_prior needs learned shares; allocation={self.allocation!r} sets them "
+                f"share_prior needs learned shares; allocation={enc.allocation!r} sets them "
                 "(set share_prior to 0)"
             )
-        if self.flight_prior and self.flight not in ("voronoi", "kmeans"):
+        if pri.flight_prior and enc.flight not in ("voronoi", "kmeans"):
             raise ConfigError(
-                f"flight_prior needs flight='voronoi' or 'kmeans', not {self.flight!r} "
+                f"flight_prior needs flight='voronoi' or 'kmeans', not {enc.flight!r} "
                 "(their zero offset is the k-means flight; the centroid encoding's sends "
                 "UAVs that cover the same MTs to one point)"
             )
-        if not 0.0 <= self.flight_spread < 1.0:
-            raise ConfigError(f"flight_spread must lie in [0, 1), got {self.flight_spread!r}")
-        if self.flight_spread and self.flight != "waypoint":
-            raise ConfigError(
-                f"flight_spread needs flight='waypoint' (it places the zero-output "
-                f"waypoints), not {self.flight!r}"
-            )
-        if self.layers < 1:
-            raise ConfigError(f"layers must be >= 1, got {self.layers}")
-        if self.mt_head < 0:
-            raise ConfigError(f"mt_head must be >= 0 (0: off), got {self.mt_head!r}")
-        if self.han_dim % self.han_heads:
-            raise ConfigError(f"han_dim={self.han_dim} must be a multiple of han_heads")
 
     @property
     def twin(self) -> bool:
         """Two critics (clipped double-Q)."""
         return self.update in ("td3", "sac")
 
+    def get(self, key: str) -> Any:
+        """The value of the flat field ``key`` (a top field or one of a part's)."""
+        if key in TOP_FIELDS:
+            return getattr(self, key)
+        if key not in PART_OF:
+            raise ConfigError(f"unknown config key {key!r}; known: {sorted(FLAT_FIELDS)}")
+        return getattr(getattr(self, PART_OF[key]), key)
+
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The flat record: every field by name, in :data:`FLAT_FIELDS`' order."""
+        return {k: self.get(k) for k in FLAT_FIELDS}
 
     def parts(self) -> dict[str, dict[str, Any]]:
-        """The fields grouped by what they set (:data:`CONFIG_PARTS`): part name ->
-        {field: value}. The config stays one flat record (saved policies, run
-        identities and ``--algo-set`` use the field names); this is its reading order."""
-        return {part: {k: getattr(self, k) for k in keys} for part, keys in CONFIG_PARTS.items()}
+        """The fields by part (:data:`CONFIG_PARTS`): part name -> {field: value}."""
+        return {part: {k: self.get(k) for k in keys} for part, keys in CONFIG_PARTS.items()}
+
+    @classmethod
+    def field_defaults(cls) -> dict[str, Any]:
+        """Every flat field but ``name`` with its default (its type's witness)."""
+        out = {"update": "td3", "preset": "paper"}
+        for part in PART_TYPES.values():
+            for f in dataclasses.fields(part):
+                out[f.name] = f.default
+        return out
 
     @classmethod
     def without_removed(cls, d: dict[str, Any]) -> dict[str, Any]:
@@ -501,10 +728,9 @@ class AlgoConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "AlgoConfig":
         d = cls.without_removed(d)
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
+        unknown = sorted(set(d) - set(FLAT_FIELDS))
         if unknown:
-            raise ConfigError(f"unknown config keys {unknown}; known: {sorted(known)}")
+            raise ConfigError(f"unknown config keys {unknown}; known: {sorted(FLAT_FIELDS)}")
         return cls(**d)
 
 
@@ -514,22 +740,9 @@ class AlgoConfig:
 #: observation, and the two kinds of help that make a policy not from scratch
 #: (heuristic priors, demonstrations; :func:`rl.scale_config.heuristic_prior`).
 CONFIG_PARTS: dict[str, tuple[str, ...]] = {
-    "algorithm": ("name", "update", "preset"),
-    "networks": ("encoder", "han_variant", "hidden", "layers", "han_dim", "han_heads",
-                 "share_params", "han_skip", "afterstate", "mt_head"),
-    "update": ("actor_lr", "critic_lr", "gamma", "tau", "batch_size", "buffer_size",
-               "policy_delay", "target_noise", "noise_clip", "n_step", "init_alpha",
-               "learn_alpha", "straight_through", "preact_penalty", "flight_smoothness"),
-    "objective": ("known_cost", "lookahead_cost", "known_penalty_width", "shaping"),
-    "exploration": ("explore_noise", "discrete_noise", "gumbel_tau", "warmup_shares"),
-    "action encoding": ("flight", "flight_reach", "flight_spread", "share_scale",
-                        "offload_scale", "local_score", "keep_bias", "allocation",
-                        "slot_completion", "observe_all"),
-    "heuristic priors": ("flight_prior", "prior_altitude", "link_prior", "offload_prior",
-                         "share_prior"),
-    "demonstrations": ("demo", "demo_altitude", "demo_steps", "demo_fraction", "bc_weight",
-                       "bc_decay", "bc_pretrain"),
-}  # fmt: skip
+    "algorithm": TOP_FIELDS,
+    **{part: tuple(f.name for f in dataclasses.fields(cls)) for part, cls in PART_TYPES.items()},
+}
 
 #: What makes a variant solver-taught: k-means demonstrations (DAgger labels) on the
 #: first 40 000 transitions, a behaviour-cloning warm start and a TD3+BC term decaying

@@ -73,13 +73,13 @@ class Learner:
         self.critic = critic.to(self.device)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
-        self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
+        self.actor_opt = _adam(self.actor.parameters(), cfg.learning.actor_lr)
+        self.critic_opt = _adam(self.critic.parameters(), cfg.learning.critic_lr)
         self.log_alpha = torch.tensor(
-            float(torch.log(torch.tensor(cfg.init_alpha))), device=self.device
+            float(torch.log(torch.tensor(cfg.learning.init_alpha))), device=self.device
         )
-        self.log_alpha.requires_grad_(cfg.update == "sac" and cfg.learn_alpha)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.critic_lr)
+        self.log_alpha.requires_grad_(cfg.update == "sac" and cfg.learning.learn_alpha)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.learning.critic_lr)
         self.target_entropy = -float(dims.act_dim)
         self.updates = 0
         self.cloned = 0  # behaviour-cloning warm-start updates done
@@ -94,9 +94,9 @@ class Learner:
     @property
     def critic_fields(self) -> tuple[str, ...]:
         """What the critic reads from a transition (besides the action)."""
-        if self.cfg.encoder != "han":
+        if self.cfg.networks.encoder != "han":
             return ("state",)
-        return (*GRAPH_FIELDS, "state") if self.cfg.han_skip else GRAPH_FIELDS
+        return (*GRAPH_FIELDS, "state") if self.cfg.networks.han_skip else GRAPH_FIELDS
 
     def _critic_inputs(self, b: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
         return {k: b[prefix + k] for k in self.critic_fields}
@@ -128,7 +128,7 @@ class Learner:
         discount q2`` (they carry γ^k of their bootstrap)."""
         if "discount" in b:
             return b["reward"] + b["discount"] * q2
-        return b["reward"] + self.cfg.gamma * (1.0 - b["terminated"]) * q2
+        return b["reward"] + self.cfg.learning.gamma * (1.0 - b["terminated"]) * q2
 
     def critic_step(self, b: dict[str, torch.Tensor], ci: Any, y: torch.Tensor) -> dict:
         """Regress every critic head on the target ``y (B,)``; one optimiser step."""
@@ -157,12 +157,14 @@ class Learner:
             out["bc_loss"] = bc.detach()
         else:
             actor_loss = -objective.mean()
-        if cfg.flight_prior:
-            actor_loss = actor_loss + cfg.flight_prior * flight_prior_loss(cfg, pre).mean()
-        if cfg.offload_prior:
-            actor_loss = actor_loss + cfg.offload_prior * offload_prior_loss(dims, pre).mean()
-        if cfg.share_prior:
-            actor_loss = actor_loss + cfg.share_prior * share_prior_loss(dims, pre).mean()
+        if cfg.priors.flight_prior:
+            actor_loss = actor_loss + cfg.priors.flight_prior * flight_prior_loss(cfg, pre).mean()
+        if cfg.priors.offload_prior:
+            actor_loss = (
+                actor_loss + cfg.priors.offload_prior * offload_prior_loss(dims, pre).mean()
+            )
+        if cfg.priors.share_prior:
+            actor_loss = actor_loss + cfg.priors.share_prior * share_prior_loss(dims, pre).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward(inputs=self._actor_params)
         self.actor_opt.step()
@@ -172,7 +174,7 @@ class Learner:
         """Move the targets towards their networks (rate τ)."""
         with torch.no_grad():
             for tgt, src in self._polyak:
-                torch._foreach_lerp_(tgt, src, self.cfg.tau)
+                torch._foreach_lerp_(tgt, src, self.cfg.learning.tau)
 
     def clone_step(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
         """One actor update on the behaviour-cloning loss alone (the warm start of
@@ -188,12 +190,12 @@ class Learner:
         """The behaviour-cloning weight of the next actor update: ``bc_weight``
         falling linearly to 0 over ``bc_decay`` actor updates (constant if 0)."""
         cfg = self.cfg
-        if cfg.bc_weight <= 0:
+        if cfg.demos.bc_weight <= 0:
             return 0.0
-        if cfg.bc_decay <= 0:
-            return cfg.bc_weight
-        done = self.updates // cfg.policy_delay
-        return cfg.bc_weight * max(0.0, 1.0 - done / cfg.bc_decay)
+        if cfg.demos.bc_decay <= 0:
+            return cfg.demos.bc_weight
+        done = self.updates // cfg.learning.policy_delay
+        return cfg.demos.bc_weight * max(0.0, 1.0 - done / cfg.demos.bc_decay)
 
     # -- checkpoints --------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -236,7 +238,7 @@ def _deterministic_update(lr: Learner, b: dict[str, torch.Tensor], target_mode: 
         q2 = critic_t.value(critic_t.embed(nci), a2)
         y = lr.td_target(b, q2.amin(-1) if cfg.twin else q2[..., 0])
     out = lr.critic_step(b, ci, y)
-    if lr.updates % cfg.policy_delay:
+    if lr.updates % cfg.learning.policy_delay:
         return out
     pre = lr.actor(b["obs"])
     a, _ = squash(cfg, dims, pre, "train", gen)
@@ -272,14 +274,14 @@ def sac_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torch.Tenso
         q2 = critic_t.value(critic_t.embed(nci), a2).amin(-1) - alpha * logp2.sum(-1)
         y = lr.td_target(b, q2)
     out = lr.critic_step(b, ci, y)
-    if lr.updates % cfg.policy_delay:
+    if lr.updates % cfg.learning.policy_delay:
         return out
     pre = lr.actor(b["obs"])
     a, logp = squash(cfg, dims, pre, "train", gen)
     with torch.no_grad():
         x = critic.embed(ci)
     lr.actor_step(b, pre, critic.value(x, a).amin(-1) - alpha * logp.sum(-1), out)
-    if cfg.learn_alpha:
+    if cfg.learning.learn_alpha:
         alpha_loss = -(lr.log_alpha * (logp.detach() + lr.target_entropy)).mean()
         lr.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()

@@ -181,21 +181,25 @@ class Actor(nn.Module):
         self.cfg, self.dims = cfg, dims
         self.enc: HANEncoder | None = None
         feat = dims.obs_dim
-        if cfg.encoder == "han":
-            self.enc = HANEncoder(*EGO_DIMS, cfg.han_dim, cfg.han_heads, cfg.han_variant)
-            feat = cfg.han_dim + (dims.obs_dim if cfg.han_skip else 0)
+        if cfg.networks.encoder == "han":
+            self.enc = HANEncoder(
+                *EGO_DIMS, cfg.networks.han_dim, cfg.networks.han_heads, cfg.networks.han_variant
+            )
+            feat = cfg.networks.han_dim + (dims.obs_dim if cfg.networks.han_skip else 0)
         out = dims.act_dim * (2 if cfg.update == "sac" else 1)
-        groups = 1 if cfg.share_params else dims.n_uav
-        feat += dims.n_uav if cfg.share_params else 0
+        groups = 1 if cfg.networks.share_params else dims.n_uav
+        feat += dims.n_uav if cfg.networks.share_params else 0
         self.mt_head: StackedMLP | None = None
-        if cfg.mt_head:  # the flat head: flight and a context; a head shared by the MTs
+        if cfg.networks.mt_head:  # the flat head: flight and a context; a head shared by the MTs
             halves = 2 if cfg.update == "sac" else 1  # SAC: means, then log-stds
-            out = 3 * halves + cfg.mt_head
+            out = 3 * halves + cfg.networks.mt_head
             width = halves * mt_entries(dims)
-            d_mt = cfg.mt_head + len(OBS_MT_FEATURES)
-            self.mt_head = StackedMLP(groups, d_mt, cfg.mt_head, cfg.layers, width)
-        self.head = StackedMLP(groups, feat, cfg.hidden, cfg.layers, out)
-        if cfg.flight_spread:  # derived from the config: not part of the weights
+            d_mt = cfg.networks.mt_head + len(OBS_MT_FEATURES)
+            self.mt_head = StackedMLP(
+                groups, d_mt, cfg.networks.mt_head, cfg.networks.layers, width
+            )
+        self.head = StackedMLP(groups, feat, cfg.networks.hidden, cfg.networks.layers, out)
+        if cfg.encoding.flight_spread:  # derived from the config: not part of the weights
             self.register_buffer("spread", spread_offset(cfg, dims), persistent=False)
         else:
             self.spread = None
@@ -206,8 +210,8 @@ class Actor(nn.Module):
         if self.enc is not None:
             h = self.enc(local_neighbourhood(x, self.dims.n_uav, self.dims.n_mt)).squeeze(-2)
             # han_skip: the head also reads the observation itself (MTs by index)
-            x = torch.cat([h, x], dim=-1) if self.cfg.han_skip else h
-        if self.cfg.share_params:
+            x = torch.cat([h, x], dim=-1) if self.cfg.networks.han_skip else h
+        if self.cfg.networks.share_params:
             eye = torch.eye(self.dims.n_uav, dtype=x.dtype, device=x.device)
             x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
         y = self.head(x)
@@ -243,14 +247,14 @@ def mt_entries(dims: Dims) -> int:
 
 
 def spread_offset(cfg: AlgoConfig, dims: Dims) -> torch.Tensor:
-    """``(N, out)`` the pre-activation offset of :attr:`AlgoConfig.flight_spread`:
+    """``(N, out)`` the pre-activation offset of :attr:`EncodingConfig.flight_spread`:
     ``atanh`` of agent ``i``'s waypoint ``ρ (cos 2π i / N, sin 2π i / N)`` in the
     waypoint encoding's [-1, 1] coordinates on the flight's (x, y) entries (the
     altitude entry 0: mid altitude), 0 on every other entry (SAC: on the means)."""
     n = dims.n_uav
     out = dims.act_dim * (2 if cfg.update == "sac" else 1)
     angle = 2 * math.pi * torch.arange(n, dtype=torch.float64) / n
-    point = cfg.flight_spread * torch.stack([angle.cos(), angle.sin()], -1)
+    point = cfg.encoding.flight_spread * torch.stack([angle.cos(), angle.sin()], -1)
     offset = torch.zeros(n, out, dtype=torch.float64)
     offset[:, :2] = torch.atanh(point)
     return offset.float()
@@ -270,18 +274,24 @@ class Critic(nn.Module):
         self.cfg, self.dims = cfg, dims
         self.enc: HANEncoder | None = None
         feat = dims.state_dim
-        if cfg.encoder == "han":
-            self.enc = HANEncoder(*GRAPH_DIMS, cfg.han_dim, cfg.han_heads, cfg.han_variant)
-            feat = dims.n_uav * cfg.han_dim + (dims.state_dim if cfg.han_skip else 0)
-            if dims.padded and not cfg.han_skip:  # the MT validity (the state ends with it)
+        if cfg.networks.encoder == "han":
+            self.enc = HANEncoder(
+                *GRAPH_DIMS, cfg.networks.han_dim, cfg.networks.han_heads, cfg.networks.han_variant
+            )
+            feat = dims.n_uav * cfg.networks.han_dim + (
+                dims.state_dim if cfg.networks.han_skip else 0
+            )
+            if (
+                dims.padded and not cfg.networks.han_skip
+            ):  # the MT validity (the state ends with it)
                 feat += dims.n_mt
         self.ensemble = 2 if cfg.twin else 1
-        if cfg.afterstate:
+        if cfg.networks.afterstate:
             if dims.geometry is None:
                 raise ValueError("afterstate features need Dims.geometry (rl.train.dims_of)")
             feat += afterstate_dim(dims)
         d_in = feat + dims.n_uav * dims.act_dim
-        self.head = StackedMLP(self.ensemble, d_in, cfg.hidden, cfg.layers, 1)
+        self.head = StackedMLP(self.ensemble, d_in, cfg.networks.hidden, cfg.networks.layers, 1)
 
     def prepare(self, inputs: dict[str, torch.Tensor]) -> Any:
         """What :meth:`embed` reads, from the inputs alone (data, no parameters; batch
@@ -294,7 +304,7 @@ class Critic(nn.Module):
         lead = ref.ndim - 2  # uav_x is (..., N, 8)
         g = HeteroGraph(*(inputs[k].reshape(-1, *inputs[k].shape[lead:]) for k in GRAPH_FIELDS))
         packed = self.enc.pack(global_neighbourhood(g))
-        if self.cfg.han_skip:
+        if self.cfg.networks.han_skip:
             return packed, inputs["state"].reshape(-1, self.dims.state_dim)
         if self.dims.padded:  # the padding's validity, which the head masks actions by
             return packed, g.mt_mask.to(g.uav_x.dtype)
@@ -304,7 +314,7 @@ class Critic(nn.Module):
         """The ``(B, feat)`` features the head reads besides the action."""
         if self.enc is None:
             return prepared
-        if self.cfg.han_skip or self.dims.padded:  # the global state (or the MT
+        if self.cfg.networks.han_skip or self.dims.padded:  # the global state (or the MT
             packed, tail = prepared  # validity) beside the UAV embeddings
             return torch.cat([self.enc(packed).flatten(-2), tail], dim=-1)
         return self.enc(prepared).flatten(-2)
@@ -320,7 +330,7 @@ class Critic(nn.Module):
             # validity (pad_state's last block, or the graph's mt_mask without a state)
             action = action * action_mask(self.dims, x[:, -self.dims.n_mt :])
         parts = [x]
-        if self.cfg.afterstate:
+        if self.cfg.networks.afterstate:
             parts.append(afterstate_features(self.dims, state, action))
         parts.append(action.reshape(action.shape[0], -1))
         return self.head.forward_shared(parts, members).squeeze(-1)
@@ -417,37 +427,37 @@ def layout_of(n_uav: int, n_mt: int, cfg: AlgoConfig) -> ActionLayout:
     return ActionLayout(
         n_uav,
         n_mt,
-        share_scale=cfg.share_scale,
-        flight=cfg.flight,
-        local_score=cfg.local_score,
-        link_prior=cfg.link_prior,
-        flight_reach=cfg.flight_reach,
-        offload_scale=cfg.offload_scale,
+        share_scale=cfg.encoding.share_scale,
+        flight=cfg.encoding.flight,
+        local_score=cfg.encoding.local_score,
+        link_prior=cfg.priors.link_prior,
+        flight_reach=cfg.encoding.flight_reach,
+        offload_scale=cfg.encoding.offload_scale,
     )
 
 
 def keep_bias(cfg: AlgoConfig, n_uav: int, like: torch.Tensor) -> torch.Tensor:
-    """``(N,)`` the offsets of the N migration options' logits: ``cfg.keep_bias`` on
+    """``(N,)`` the offsets of the N migration options' logits: ``cfg.encoding.keep_bias`` on
     option 0 (keep), 0 on the others."""
     b = torch.zeros(n_uav, dtype=like.dtype, device=like.device)
-    b[0] = cfg.keep_bias
+    b[0] = cfg.encoding.keep_bias
     return b
 
 
 #: the flight action ``flight_prior`` pulls towards by default: no offset from the
 #: encoding's centroid, the lowest altitude (for ``"voronoi"``: the k-means hover
-#: flight); ``AlgoConfig.prior_altitude`` sets or drops the altitude entry
+#: flight); ``PriorConfig.prior_altitude`` sets or drops the altitude entry
 FLIGHT_PRIOR = (0.0, 0.0, -1.0)
 
 
 def flight_prior_loss(cfg: AlgoConfig, pre: torch.Tensor) -> torch.Tensor:
     """``(B,)`` per transition, the mean over agents of ``Σ (tanh(u) - a0)²`` over the
     deterministic flight entries ``u = pre[..., :3]``, a0 = (0, 0,
-    ``cfg.prior_altitude``); with ``prior_altitude=None`` over the two horizontal
+    ``cfg.priors.prior_altitude``); with ``prior_altitude=None`` over the two horizontal
     entries only."""
-    if cfg.prior_altitude is None:
+    if cfg.priors.prior_altitude is None:
         return torch.tanh(pre[..., :2]).pow(2).sum(-1).mean(-1)
-    a0 = torch.tensor((0.0, 0.0, cfg.prior_altitude), dtype=pre.dtype, device=pre.device)
+    a0 = torch.tensor((0.0, 0.0, cfg.priors.prior_altitude), dtype=pre.dtype, device=pre.device)
     return (torch.tanh(pre[..., :3]) - a0).pow(2).sum(-1).mean(-1)
 
 
@@ -476,12 +486,12 @@ def warmup_actions(
     n, m = dims.n_uav, dims.n_mt
     device = gen.device if gen is not None else None
     a = torch.rand((batch, n, dims.act_dim), generator=gen, device=device) * 2 - 1
-    if cfg.keep_bias:
+    if cfg.encoding.keep_bias:
         u = torch.rand((batch, n, m, n), generator=gen, device=device).clamp_(1e-6, 1 - 1e-6)
         logits = keep_bias(cfg, n, u) - u.log().neg().log()
         p = F.one_hot(logits.argmax(-1), n).to(a.dtype)
         a[..., 3 + m : 3 + m + m * n] = (2 * p - 1).flatten(-2)
-    if cfg.warmup_shares == "equal" and dims.act_dim > 3 + m + m * n:
+    if cfg.exploration.warmup_shares == "equal" and dims.act_dim > 3 + m + m * n:
         a[..., 3 + m + m * n :] = 0.0
     return a
 
@@ -537,24 +547,24 @@ def squash(
         u = pre
         cont = torch.tanh(u)
         if mode in ("explore", "target"):
-            std = cfg.explore_noise if mode == "explore" else cfg.target_noise
+            std = cfg.exploration.explore_noise if mode == "explore" else cfg.learning.target_noise
             if std > 0:
                 noise = torch.randn(cont.shape, generator=gen, dtype=u.dtype, device=u.device)
                 noise = noise.mul_(std)
                 if mode == "target":
-                    noise = noise.clamp_(-cfg.noise_clip, cfg.noise_clip)
+                    noise = noise.clamp_(-cfg.learning.noise_clip, cfg.learning.noise_clip)
                 # in place where no gradient reads tanh's result (the same values)
                 cont = cont.add_(noise).clamp_(-1, 1) if inplace else (cont + noise).clamp(-1, 1)
         z = u[..., sl_off]
         if mode != "exec":
             # logistic noise log v - log(1 - v) = logit(v)
             noise = torch.logit(_uniform(z, gen))
-            if mode == "explore" and cfg.discrete_noise != 1.0:
-                noise = noise.mul_(cfg.discrete_noise)
-            z = _div(z + noise, cfg.gumbel_tau)
+            if mode == "explore" and cfg.exploration.discrete_noise != 1.0:
+                noise = noise.mul_(cfg.exploration.discrete_noise)
+            z = _div(z + noise, cfg.exploration.gumbel_tau)
         off = 2 * torch.sigmoid(z) - 1
     logits = u[..., sl_mig].unflatten(-1, (m, n))
-    if cfg.keep_bias:
+    if cfg.encoding.keep_bias:
         logits = logits + keep_bias(cfg, n, logits)
     if mode == "exec":
         p = F.one_hot(logits.argmax(-1), n).to(logits.dtype)
@@ -562,21 +572,21 @@ def squash(
         p = (
             F.one_hot(logits.argmax(-1), n).to(logits.dtype)
             if mode == "explore"
-            else _softmax_last(logits / cfg.gumbel_tau)
+            else _softmax_last(logits / cfg.exploration.gumbel_tau)
         )
     else:
         # gumbel noise -log(-log u)
         gumbel = _uniform(logits, gen).log_().neg_().log_().neg_()
-        if mode == "explore" and cfg.discrete_noise != 1.0:
-            gumbel = gumbel.mul_(cfg.discrete_noise)
+        if mode == "explore" and cfg.exploration.discrete_noise != 1.0:
+            gumbel = gumbel.mul_(cfg.exploration.discrete_noise)
         noisy = logits + gumbel
         if mode == "explore":
             p = F.one_hot(noisy.argmax(-1), n).to(logits.dtype)
         elif inplace:
-            p = _softmax_last_(_div(noisy, cfg.gumbel_tau))
+            p = _softmax_last_(_div(noisy, cfg.exploration.gumbel_tau))
         else:
-            p = _softmax_last(_div(noisy, cfg.gumbel_tau))
-    if cfg.straight_through and mode in ("train", "target"):
+            p = _softmax_last(_div(noisy, cfg.exploration.gumbel_tau))
+    if cfg.learning.straight_through and mode in ("train", "target"):
         # straight-through: the one-hot the environment executes forward (what the
         # buffer holds), the relaxed probabilities' gradient backward
         hard = F.one_hot(p.argmax(-1), n).to(p.dtype)
@@ -618,7 +628,7 @@ def bc_loss(
         rest = torch.tanh(u[..., sl_mig.stop :]) - target[..., sl_mig.stop :]
         err = err + rest.pow(2).sum(-1)
     logits = u[..., sl_mig].unflatten(-1, (m, n))
-    if cfg.keep_bias:
+    if cfg.encoding.keep_bias:
         logits = logits + keep_bias(cfg, n, logits)
     option = target[..., sl_mig].unflatten(-1, (m, n)).argmax(-1)
     ce = F.cross_entropy(logits.flatten(0, -2), option.flatten(), reduction="none")

@@ -77,7 +77,7 @@ def solve_slots(sc: Scenario, state: State, d: Decision, completion: str = "gree
 def set_shares(
     allocation: str | None, sc: Scenario, state: State, d: Decision, completion: str = "greedy"
 ) -> Decision:
-    """``d`` with the per-slot decisions of an ``AlgoConfig.allocation``: the exact
+    """``d`` with the per-slot decisions of an ``EncodingConfig.allocation``: the exact
     KKT shares (``"kkt"``), equal shares (``"equal"``), the slot solver's
     offloading, migration and shares at ``d``'s flight (``"slot"``,
     :func:`solve_slots` with ``completion``), or ``d`` itself (``None``)."""
@@ -197,7 +197,7 @@ class LearnedPolicy:
             vel = np.where(start[..., None, None], 0.0, (pos - self._prev) / sc.dt)
         self._prev = pos.copy()
         channel = channel_state(sc, state.uav_pos, state.mt_pos)
-        obs = observe(sc, state, channel, vel, self.cfg.observe_all)
+        obs = observe(sc, state, channel, vel, self.cfg.encoding.observe_all)
         if self.dims.padded:  # as the randomised training environments showed it
             obs = pad_obs(obs, sc.n_mt, self.dims.n_mt)
         return obs, channel
@@ -206,7 +206,9 @@ class LearnedPolicy:
         obs, channel = self.observation(sc, state)
         layout, raw = slice_actions(self.layout, self.raw_actions(obs), sc.n_mt)
         d = decode_actions(sc, state, raw, channel, layout)
-        return set_shares(self.cfg.allocation, sc, state, d, self.cfg.slot_completion)
+        return set_shares(
+            self.cfg.encoding.allocation, sc, state, d, self.cfg.encoding.slot_completion
+        )
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> None:

@@ -189,7 +189,7 @@ class CentralValue(Critic):
     def __init__(self, cfg: AlgoConfig, dims: Dims) -> None:
         super().__init__(cfg, dims)
         width = self.head.weights[0].shape[1] - dims.n_uav * dims.act_dim  # less the action
-        self.head = StackedMLP(1, width, cfg.hidden, cfg.layers, 1)
+        self.head = StackedMLP(1, width, cfg.networks.hidden, cfg.networks.layers, 1)
 
     def forward(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:  # type: ignore[override]
         """The network's own forward (the learner runs :func:`rl.scale.critic_embed`)."""
@@ -209,7 +209,7 @@ class LocalValue(Actor):
     def __init__(self, cfg: AlgoConfig, dims: Dims) -> None:
         super().__init__(cfg, dims)
         width = self.head.weights[0].shape[1]
-        self.head = StackedMLP(self.head.groups, width, cfg.hidden, cfg.layers, 1)
+        self.head = StackedMLP(self.head.groups, width, cfg.networks.hidden, cfg.networks.layers, 1)
         self.spread = None  # no waypoint offset on a value
 
     def fast(self, obs: torch.Tensor) -> torch.Tensor:
@@ -257,8 +257,8 @@ class PPOLearner:
         )
         self.actor_params = [*self.actor.parameters(), self.log_std]
         self.value_params = list(self.value.parameters())
-        self.actor_opt = _adam(self.actor_params, cfg.actor_lr)
-        self.value_opt = _adam(self.value_params, cfg.critic_lr)
+        self.actor_opt = _adam(self.actor_params, cfg.learning.actor_lr)
+        self.value_opt = _adam(self.value_params, cfg.learning.critic_lr)
         self.updates = 0  # minibatch gradient steps
         self.samples = 0  # learner samples (minibatch rows over all steps)
 
@@ -320,7 +320,7 @@ def ppo_update(
             Gaussian samples), ``logp`` ``(S, N)`` (their log-densities at
             collection), ``value``, ``adv`` and ``ret`` ``(S, K)``.
         frac: the learning rates' share of their configured values (annealing).
-        minibatch: rows per gradient step (default ``lr.cfg.batch_size``).
+        minibatch: rows per gradient step (default ``lr.cfg.learning.batch_size``).
 
     Returns:
         The last minibatch's detached ``pg_loss``, ``v_loss``, ``entropy``,
@@ -329,8 +329,11 @@ def ppo_update(
     """
     cfg = lr.cfg
     n = batch["u"].shape[0]
-    size = minibatch or cfg.batch_size
-    for opt, base in ((lr.actor_opt, cfg.actor_lr), (lr.value_opt, cfg.critic_lr)):
+    size = minibatch or cfg.learning.batch_size
+    for opt, base in (
+        (lr.actor_opt, cfg.learning.actor_lr),
+        (lr.value_opt, cfg.learning.critic_lr),
+    ):
         for group in opt.param_groups:
             group["lr"] = frac * base
     out: dict[str, torch.Tensor] = {}
@@ -473,14 +476,14 @@ class PPOTrainer(ScaleTrainer):
                 f"{cfg.update!r} (rl.scale.ScaleTrainer runs it)"
             )
         check_config(cfg)  # (ScaleTrainer checks it again)
-        bad = [k for k in ("afterstate", "known_cost") if getattr(cfg, k)]
+        bad = [k for k in ("afterstate", "known_cost") if cfg.get(k)]
         if bad:
             raise ConfigError(
                 f"{cfg.name}: {' and '.join(bad)} read the action, which a state value "
                 "does not; set them to False"
             )
         terms = ("flight_prior", "offload_prior", "share_prior", "preact_penalty")
-        pulls = [k for k in (*terms, "flight_smoothness") if getattr(cfg, k)]
+        pulls = [k for k in (*terms, "flight_smoothness") if cfg.get(k)]
         if pulls:
             raise ConfigError(
                 f"{cfg.name}: the on-policy update has no {' or '.join(pulls)} term; set "
@@ -559,7 +562,7 @@ class PPOTrainer(ScaleTrainer):
         if ro.t < ro.t_len and self.it < self.total_iters:
             return
         with torch.no_grad():
-            batch = ro.batch(lr.value_of(self.cur), self.cfg.gamma, pcfg.gae_lambda)
+            batch = ro.batch(lr.value_of(self.cur), self.cfg.learning.gamma, pcfg.gae_lambda)
             # the executed action's log-density (squashed_log_prob at collection)
             logp_a = batch["logp"] - tanh_log_det(batch["u"], self.dims)
         phase = (self.it - 1) // pcfg.rollout_len  # 0 for the first rollout

@@ -25,7 +25,7 @@ gradient updates on batches of thousands after each step of the ``B`` scenarios:
 - from scratch: :func:`heuristic_prior` says whether a config's action encoding
   or training holds a heuristic's decision (the ``scratch-v1`` preset does not:
   waypoint flight whose zero output spreads the UAVs by agent identity,
-  :attr:`rl.config.AlgoConfig.flight_spread`); every saved record carries it as
+  :attr:`rl.config.EncodingConfig.flight_spread`); every saved record carries it as
   ``heuristic_prior``;
 - selection: every evaluation runs the deterministic policy on
   ``eval_seeds`` (10 by default, not the test seeds) through
@@ -97,10 +97,10 @@ SCALE_FORMAT = "uavopt-rl-scale-checkpoint-v1"
 def check_config(cfg: AlgoConfig) -> None:
     """Refuse what the scale trainer does not run (with the field's name)."""
     unsupported = {
-        "allocation": cfg.allocation is not None,
-        "demo": cfg.demo is not None,
-        "n_step": cfg.n_step != 1,
-        "shaping without known_cost": bool(cfg.shaping) and not cfg.known_cost,
+        "allocation": cfg.encoding.allocation is not None,
+        "demo": cfg.demos.demo is not None,
+        "n_step": cfg.learning.n_step != 1,
+        "shaping without known_cost": bool(cfg.objective.shaping) and not cfg.objective.known_cost,
     }
     bad = [k for k, v in unsupported.items() if v]
     if bad:
@@ -186,8 +186,8 @@ def actor_forward(actor: Any, obs: torch.Tensor) -> torch.Tensor:
     if actor.enc is not None:
         nb = actor.enc.pack(local_neighbourhood(x, dims.n_uav, dims.n_mt))
         h = encode(actor.enc, nb).squeeze(-2)
-        x = torch.cat([h, x], dim=-1) if cfg.han_skip else h
-    if cfg.share_params:
+        x = torch.cat([h, x], dim=-1) if cfg.networks.han_skip else h
+    if cfg.networks.share_params:
         eye = torch.eye(dims.n_uav, dtype=x.dtype, device=x.device)
         x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
     y = actor.head(x)
@@ -202,7 +202,7 @@ def critic_embed(critic: Any, prepared: Any) -> torch.Tensor:
     """:meth:`rl.nets.Critic.embed` with :func:`encode` (the same up to round-off)."""
     if critic.enc is None:
         return prepared
-    if critic.cfg.han_skip or critic.dims.padded:
+    if critic.cfg.networks.han_skip or critic.dims.padded:
         packed, tail = prepared
         return torch.cat([encode(critic.enc, packed).flatten(-2), tail], dim=-1)
     return encode(critic.enc, prepared).flatten(-2)
@@ -266,7 +266,7 @@ class ScaleLearner(Learner):
         the actor except for SAC)."""
         with torch.no_grad():
             for tgt, src in self._polyak:
-                torch._foreach_lerp_(tgt, src, self.cfg.tau)
+                torch._foreach_lerp_(tgt, src, self.cfg.learning.tau)
 
 
 def _target(lr: ScaleLearner, b: dict[str, torch.Tensor], a2: torch.Tensor) -> torch.Tensor:
@@ -274,8 +274,8 @@ def _target(lr: ScaleLearner, b: dict[str, torch.Tensor], a2: torch.Tensor) -> t
     ``lookahead_cost`` plus the known term κ(s', a2))."""
     critic_t = lr.critic_t
     q = critic_t.value(critic_embed(critic_t, critic_t.prepare(lr.critic_in(b, "next_"))), a2)
-    if lr.known is not None and lr.cfg.lookahead_cost:
-        q = q + lr.known.lookahead(b, "next_", a2, lr.cfg.gamma)[:, None]
+    if lr.known is not None and lr.cfg.objective.lookahead_cost:
+        q = q + lr.known.lookahead(b, "next_", a2, lr.cfg.learning.gamma)[:, None]
     return q
 
 
@@ -287,15 +287,15 @@ def _bootstrap(
     ``r + C + γ (1 - d) (-C(s', a2) + q2)``: the slot's penalties (as the learner's
     reward charged them, curriculum included) and the next slot's exact cost of
     ``a2`` (all times ``reward_scale``)."""
-    discount = lr.cfg.gamma * (1.0 - b["terminated"])
+    discount = lr.cfg.learning.gamma * (1.0 - b["terminated"])
     if lr.known is None:
         return b["reward"] + discount * q2
     known_next = lr.known.reward(b, "next_", a2)
     if lr.known.shaping:  # the next slot's placement term, known as its cost is
         known_next = known_next + lr.known.shaping_term(b, "next_", a2)
     y = b["reward"] - b["cost_reward"] + discount * (known_next + q2)
-    if lr.cfg.lookahead_cost:  # the network learns G - κ(s, a)
-        y = y - lr.known.lookahead(b, "", b["action"], lr.cfg.gamma)
+    if lr.cfg.objective.lookahead_cost:  # the network learns G - κ(s, a)
+        y = y - lr.known.lookahead(b, "", b["action"], lr.cfg.learning.gamma)
     return y
 
 
@@ -307,8 +307,8 @@ def _slot_reward(lr: ScaleLearner, b: dict[str, torch.Tensor], a: torch.Tensor) 
     r = lr.known.relaxed_reward(b, a)
     if lr.known.shaping:
         r = r + lr.known.shaping_term(b, "", a)
-    if lr.cfg.lookahead_cost:
-        r = r + lr.known.lookahead(b, "", a, lr.cfg.gamma)
+    if lr.cfg.objective.lookahead_cost:
+        r = r + lr.known.lookahead(b, "", a, lr.cfg.learning.gamma)
     return r
 
 
@@ -330,8 +330,8 @@ def action_value(
     q = critic.value(x, seen, members=1)[..., 0]
     if lr.known is not None:
         q = q + lr.known.reward(b, "", a)
-        if lr.cfg.lookahead_cost:
-            q = q + lr.known.lookahead(b, "", a, lr.cfg.gamma)
+        if lr.cfg.objective.lookahead_cost:
+            q = q + lr.known.lookahead(b, "", a, lr.cfg.learning.gamma)
         if lr.known.shaping:  # Q = Q_shaped + κ Φ(s) (potential-based shaping)
             q = q + lr.known.placement_value(b, "", a)
     return q
@@ -356,7 +356,7 @@ def _with_allocation(lr: ScaleLearner, a: torch.Tensor, alloc: torch.Tensor) -> 
 @dataclass
 class KnownCost:
     """The cost part ``-reward_scale · C`` of a slot's reward, for
-    ``AlgoConfig.known_cost``: the exact (executed) one of the critic's target and
+    ``ObjectiveConfig.known_cost``: the exact (executed) one of the critic's target and
     the relaxed one of the actor's loss, both from the model state the buffer keeps
     (:data:`SIM_KEYS`); the penalties stay with the critic."""
 
@@ -364,11 +364,11 @@ class KnownCost:
     layout: Any
     reward_scale: float
     dims: Dims
-    #: ``AlgoConfig.known_penalty_width`` (0: the δ_th penalty stays with the critic)
+    #: ``ObjectiveConfig.known_penalty_width`` (0: the δ_th penalty stays with the critic)
     penalty_width: float = 0.0
-    #: ``AlgoConfig.shaping`` κ of the placement term :meth:`shaping_term` (0: none)
+    #: ``ObjectiveConfig.shaping`` κ of the placement term :meth:`shaping_term` (0: none)
     shaping: float = 0.0
-    #: ``AlgoConfig.gamma``, the discount of the placement term
+    #: ``LearningConfig.gamma``, the discount of the placement term
     gamma: float = 0.99
 
     @classmethod
@@ -377,7 +377,13 @@ class KnownCost:
         smooth-penalty width)."""
         layout = layout_of(sc.n_uav, sc.n_mt, cfg)
         return cls(
-            sc, layout, scfg.reward_scale, dims, cfg.known_penalty_width, cfg.shaping, cfg.gamma
+            sc,
+            layout,
+            scfg.reward_scale,
+            dims,
+            cfg.objective.known_penalty_width,
+            cfg.objective.shaping,
+            cfg.learning.gamma,
         )
 
     def known(self, cost: Any, similarity: Any) -> Any:
@@ -543,11 +549,11 @@ def _preact_penalty(
     """``preact_penalty`` × the batch mean of Σ pre² over agents and action entries
     (the deterministic actor's pre-activations ``pre (B, N, act_dim)``), logged as
     ``preact``; 0 when the weight is 0 (nothing computed)."""
-    if cfg.preact_penalty <= 0:
+    if cfg.learning.preact_penalty <= 0:
         return 0.0
     sq = pre.pow(2).flatten(1).sum(-1).mean()
     out["preact"] = sq.detach()
-    return cfg.preact_penalty * sq
+    return cfg.learning.preact_penalty * sq
 
 
 def _flight_smoothness(
@@ -557,13 +563,13 @@ def _flight_smoothness(
     the tanh of the actor's flight pre-activations (its deterministic flight; SAC:
     its mean's) at the slot's observation ``o`` (``pre``, from the actor's loss)
     and at the next slot's ``o'``, logged as ``smooth``; 0 when the weight is 0."""
-    if lr.cfg.flight_smoothness <= 0:
+    if lr.cfg.learning.flight_smoothness <= 0:
         return 0.0
     fl = slice(0, 3)  # the flight entries lead every agent's action (rl.nets.squash)
     nxt = actor_forward(lr.actor, b["next_obs"])
     d = (torch.tanh(nxt[..., fl]) - torch.tanh(pre[..., fl])).pow(2).flatten(1).sum(-1).mean()
     out["smooth"] = d.detach()
-    return lr.cfg.flight_smoothness * d
+    return lr.cfg.learning.flight_smoothness * d
 
 
 def _deterministic_actor_loss(
@@ -601,7 +607,7 @@ def td3_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.
     lr.updates += 1
     out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
     actor_loss = None
-    if lr.updates % cfg.policy_delay == 0:
+    if lr.updates % cfg.learning.policy_delay == 0:
         actor_loss = _deterministic_actor_loss(lr, b, x, out, members=1)
     lr._step(critic_loss, actor_loss)
     if actor_loss is not None:
@@ -622,7 +628,7 @@ def ddpg_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch
     lr.updates += 1
     out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
     actor_loss = None
-    if lr.updates % cfg.policy_delay == 0:
+    if lr.updates % cfg.learning.policy_delay == 0:
         actor_loss = _deterministic_actor_loss(lr, b, x, out, members=None)
     lr._step(critic_loss, actor_loss)
     if actor_loss is not None:
@@ -645,7 +651,7 @@ def sac_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.
     lr.updates += 1
     out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
     actor_loss = logp = None
-    if lr.updates % cfg.policy_delay == 0:
+    if lr.updates % cfg.learning.policy_delay == 0:
         pre = actor_forward(lr.actor, b["obs"])
         a, logp = squash(cfg, dims, pre, "train", gen)
         objective = critic.value(x.detach(), _critic_action(lr, a)).amin(-1) - alpha * logp.sum(-1)
@@ -654,7 +660,7 @@ def sac_update(lr: ScaleLearner, b: dict[str, torch.Tensor]) -> dict[str, torch.
         out["actor_loss"] = actor_loss.detach()
         actor_loss = actor_loss + _flight_smoothness(lr, b, pre, out)
     lr._step(critic_loss, actor_loss)
-    if logp is not None and cfg.learn_alpha:
+    if logp is not None and cfg.learning.learn_alpha:
         alpha_loss = -(lr.log_alpha * (logp.detach() + lr.target_entropy)).mean()
         lr.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()
@@ -675,13 +681,13 @@ def step_fields(cfg: AlgoConfig, dims: Dims) -> dict[str, tuple[tuple[int, ...],
 
     f32 = torch.float32
     out: dict[str, tuple[tuple[int, ...], torch.dtype]] = {"obs": ((dims.n_uav, dims.obs_dim), f32)}
-    if cfg.encoder == "han":
+    if cfg.networks.encoder == "han":
         kinds = {"float": f32, "bool": torch.bool}
         spec = graph_spec(dims.n_uav, dims.n_mt)
         out.update({k: (spec[k][0], kinds[spec[k][1]]) for k in GRAPH_FIELDS})
-    if cfg.encoder != "han" or cfg.han_skip:
+    if cfg.networks.encoder != "han" or cfg.networks.han_skip:
         out["state"] = ((dims.state_dim,), f32)
-    if cfg.known_cost:
+    if cfg.objective.known_cost:
         n, m = dims.n_uav, dims.n_mt
         shapes = {"uav_pos": (n, 3), "mt_pos": (m, 3), "task_bits": (m,), "battery": (n,)}
         out.update({"sim_" + k: (shapes[k], f32) for k in SIM_KEYS})
@@ -704,7 +710,7 @@ def extra_fields(
         "reward": ((), f32),
         "terminated": ((), f32),
     }
-    if cfg is not None and cfg.known_cost:
+    if cfg is not None and cfg.objective.known_cost:
         out["cost_reward"] = ((), f32)
     return out
 
@@ -831,7 +837,7 @@ class ScaleTrainer:
             device=self.device,
             horizon=self.horizon,
             layout=layout_of(sc.n_uav, sc.n_mt, cfg),
-            all_mts=cfg.observe_all,
+            all_mts=cfg.encoding.observe_all,
         )
         self.total_iters = math.ceil(scfg.steps / b)
         self._build()
@@ -859,10 +865,10 @@ class ScaleTrainer:
                 f"{cfg.name}: update={cfg.update!r} is on-policy; rl.ppo.PPOTrainer runs it"
             )
         self.learner = ScaleLearner(cfg, self.dims, self.device, self.seed)
-        if cfg.known_cost:
+        if cfg.objective.known_cost:
             self.learner.known = KnownCost.of(cfg, self.sc, scfg, self.dims)
         self.fields = step_fields(cfg, self.dims)
-        capacity = min(cfg.buffer_size, max(scfg.steps, b) + b)
+        capacity = min(cfg.learning.buffer_size, max(scfg.steps, b) + b)
         self.buffer = StepBuffer(
             capacity, b, self.fields, extra_fields(self.dims, cfg), self.horizon, self.device
         )
@@ -1000,7 +1006,7 @@ class ScaleTrainer:
 
     def samples(self) -> int:
         """Learner samples so far (batch size times updates)."""
-        return self.learner.updates * self.cfg.batch_size
+        return self.learner.updates * self.cfg.learning.batch_size
 
     def record(self, **extra: Any) -> dict[str, Any]:
         """The record saved with a policy and in ``record.json``."""
@@ -1068,7 +1074,7 @@ class ScaleTrainer:
         ended = "final" in info
         final = _fields_of(info["final"], self.fields, info["final_state"]) if ended else None
         extra = {"action": a, "reward": r, "terminated": terminated.float()}
-        if self.cfg.known_cost:
+        if self.cfg.objective.known_cost:
             extra["cost_reward"] = self.learner.known.known(m.cost, m.similarity).float()
         self.buffer.add(self.cur, extra, final)
         self._tally(reward, r, m)
@@ -1106,10 +1112,10 @@ class ScaleTrainer:
         """``updates_per_iter`` updates on batches of the buffer (after the warm-up);
         ``log``: keep the last one's losses for ``train.csv``."""
         lr, cfg = self.learner, self.cfg
-        if self.it * self.b < self.scfg.warmup or len(self.buffer) < cfg.batch_size:
+        if self.it * self.b < self.scfg.warmup or len(self.buffer) < cfg.learning.batch_size:
             return
         for _ in range(self.scfg.updates_per_iter):
-            losses = lr.update(self.buffer.sample(cfg.batch_size, lr.gen))
+            losses = lr.update(self.buffer.sample(cfg.learning.batch_size, lr.gen))
         if log:
             self.last_loss = {k: float(v) for k, v in losses.items()}
 

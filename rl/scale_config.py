@@ -200,10 +200,10 @@ def heuristic_prior(cfg: AlgoConfig) -> bool:
     (``allocation``). The waypoint flight, its agent spread, the paper's
     offloading decoding and the keep bias of migration are none."""
     return bool(
-        cfg.demo is not None
-        or cfg.flight in OFFSET_FLIGHTS
-        or cfg.link_prior
-        or cfg.flight_prior
-        or cfg.offload_prior
-        or cfg.allocation is not None
+        cfg.demos.demo is not None
+        or cfg.encoding.flight in OFFSET_FLIGHTS
+        or cfg.priors.link_prior
+        or cfg.priors.flight_prior
+        or cfg.priors.offload_prior
+        or cfg.encoding.allocation is not None
     )

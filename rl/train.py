@@ -85,11 +85,11 @@ def kmeans_demo(sc: Scenario, state: Any, altitude: float | None = None) -> tupl
 
 
 def demo_altitude(sc: Scenario, cfg: AlgoConfig) -> float:
-    """``AlgoConfig.demo_altitude`` in metres: -1 is z_min, 1 is z_max, linear between."""
-    return sc.z_min + (cfg.demo_altitude + 1.0) / 2.0 * (sc.z_max - sc.z_min)
+    """``DemoConfig.demo_altitude`` in metres: -1 is z_min, 1 is z_max, linear between."""
+    return sc.z_min + (cfg.demos.demo_altitude + 1.0) / 2.0 * (sc.z_max - sc.z_min)
 
 
-#: The demonstrators of ``AlgoConfig.demo``: ``demo(sc, state, altitude [m]) ->
+#: The demonstrators of ``DemoConfig.demo``: ``demo(sc, state, altitude [m]) ->
 #: (Decision, flight target (..., N, 3) [m] or None)``.
 DEMONSTRATORS = {"kmeans": kmeans_demo}
 
@@ -125,7 +125,7 @@ def placement_potential(sc: Scenario, state: Any) -> np.ndarray:
     """``(...,)`` δ̄(s): the mean over MTs of the similarity of each MT's best
     covering UAV (0 for an MT no UAV covers) at the state's positions — δ(t) of the
     slot if every task were offloaded there (SPEC §5). The shaping potential of
-    ``AlgoConfig.shaping``; numpy."""
+    ``ObjectiveConfig.shaping``; numpy."""
     from uavopt import abg_similarity, channel_state
 
     ch = channel_state(sc, state.uav_pos, state.mt_pos)
@@ -142,9 +142,9 @@ def dims_of(sc: Scenario, cfg: AlgoConfig, ranges: ScenarioRanges | None = None)
         float(sc.z_max),
         float(sc.v_max * sc.dt),
         float(sc.r_u2m),
-        float(FLIGHT_ENCODINGS.index(cfg.flight)),
+        float(FLIGHT_ENCODINGS.index(cfg.encoding.flight)),
     )
-    allocate = cfg.allocation is not None
+    allocate = cfg.encoding.allocation is not None
     if ranges is None:
         return Dims(sc.n_uav, sc.n_mt, obs_dim(sc), state_dim(sc), allocate, geometry)
     m, lo = ranges.m_max, int(ranges.ranges.get("n_mt", (sc.n_mt,))[0])
@@ -163,13 +163,13 @@ def make_env(
 ) -> BatchedEnv:
     """The (numpy) training environments of an algorithm (``ranges``: each episode
     draws its scenario, see :class:`uavopt.env.BatchedEnv`)."""
-    cls = HybridEnv if cfg.allocation is not None else BatchedEnv
+    cls = HybridEnv if cfg.encoding.allocation is not None else BatchedEnv
     m = sc.n_mt if ranges is None else ranges.m_max
     layout = layout_of(sc.n_uav, m, cfg)
     env = cls(sc, num_envs=num_envs, seed=seed, horizon=horizon, layout=layout, ranges=ranges,
-              all_mts=cfg.observe_all)  # fmt: skip
-    if cfg.allocation is not None:
-        env.allocation, env.slot_completion = cfg.allocation, cfg.slot_completion
+              all_mts=cfg.encoding.observe_all)  # fmt: skip
+    if cfg.encoding.allocation is not None:
+        env.allocation, env.slot_completion = cfg.encoding.allocation, cfg.encoding.slot_completion
     return env
 
 
@@ -181,30 +181,30 @@ def buffer_fields(
     n, m = dims.n_uav, dims.n_mt
     f32 = torch.float32
     per: dict[str, tuple[tuple[int, ...], Any]] = {"obs": ((n, dims.obs_dim), f32)}
-    if cfg.encoder == "han":
+    if cfg.networks.encoder == "han":
         kinds = {"float": f32, "bool": torch.bool}
         spec = graph_spec(n, m)
         per.update({k: (spec[k][0], kinds[spec[k][1]]) for k in GRAPH_FIELDS})
-        if cfg.han_skip:
+        if cfg.networks.han_skip:
             per["state"] = ((dims.state_dim,), f32)
     else:
         per["state"] = ((dims.state_dim,), f32)
     out = dict(per)
     out.update({f"next_{k}": v for k, v in per.items()})
     out["action"] = ((n, dims.act_dim), f32)
-    if cfg.demo is not None:
+    if cfg.demos.demo is not None:
         out["demo"] = ((), f32)  # 1 where "expert" holds the demonstrator's label
         out["expert"] = ((n, dims.act_dim), f32)  # the demonstrator's action (rl.nets.bc_loss)
     out["reward"] = ((), f32)
     out["terminated"] = ((), f32)
-    if cfg.n_step > 1:
+    if cfg.learning.n_step > 1:
         out["discount"] = ((), f32)  # γ^k (0 after a termination) of the bootstrap
     return out
 
 
 class NStepWindow:
     """The last ``n`` one-step transitions of ``B`` synchronous environments, turned
-    into ``n``-step ones (:attr:`rl.config.AlgoConfig.n_step`).
+    into ``n``-step ones (:attr:`rl.config.LearningConfig.n_step`).
 
     :meth:`push` takes one batched transition (the buffer's fields without
     ``discount``) and returns the ``n``-step transitions that are complete: the
@@ -249,9 +249,9 @@ def as_tensors(o: Any, cfg: AlgoConfig, device: torch.device) -> dict[str, torch
         return x.to(device, torch.float32 if x.is_floating_point() else x.dtype)
 
     d = {"obs": t(o.obs)}
-    if cfg.encoder == "han":
+    if cfg.networks.encoder == "han":
         d.update({k: t(getattr(o.graph, k)) for k in GRAPH_FIELDS})
-        if cfg.han_skip:
+        if cfg.networks.han_skip:
             d["state"] = t(o.state)
     else:
         d["state"] = t(o.state)
@@ -303,7 +303,7 @@ class Trainer:
 
     :meth:`run` is the loop, one iteration per step of the ``num_envs``
     environments: :meth:`act` (uniform warm-up actions, then the actor's with
-    exploration noise; demonstrations where ``AlgoConfig.demo`` asks), :meth:`step`
+    exploration noise; demonstrations where ``DemoConfig.demo`` asks), :meth:`step`
     (the environments' step, the transition into the buffer), :meth:`learn`
     (``updates_per_iter`` updates once ``warmup`` transitions are in), then at their
     times :meth:`end_episode` (a ``train.csv`` row), :meth:`evaluate` (an
@@ -337,17 +337,17 @@ class Trainer:
         self.env = make_env(sc, cfg, tcfg.num_envs, seed, tcfg.horizon, self.ranges)
         self.learner = Learner(cfg, self.dims, self.device, seed)
         self.buffer = ReplayBuffer(
-            min(cfg.buffer_size, max(tcfg.steps, tcfg.num_envs)),
+            min(cfg.learning.buffer_size, max(tcfg.steps, tcfg.num_envs)),
             buffer_fields(cfg, self.dims, sc),
             self.device,
         )
         self.identity = run_identity(cfg, sc, seed, tcfg)
         self.b = b = tcfg.num_envs
-        self.demo_rows = max(1, round(cfg.demo_fraction * b))
+        self.demo_rows = max(1, round(cfg.demos.demo_fraction * b))
         self.total_iters = math.ceil(tcfg.steps / b)
         self.window = None
-        if cfg.n_step > 1:
-            self.window = NStepWindow(cfg.n_step, cfg.gamma)
+        if cfg.learning.n_step > 1:
+            self.window = NStepWindow(cfg.learning.n_step, cfg.learning.gamma)
         self.ckpt = self.out / "checkpoint.pt"
         # the run's state (all of it in a checkpoint)
         self.it, self.wall = 0, 0.0
@@ -423,13 +423,15 @@ class Trainer:
             action = warmup_actions(cfg, self.dims, b, self.learner.gen)
         else:
             action = self.learner.act(self.cur["obs"], "explore")
-        labelled = cfg.demo is not None and self.it * b < cfg.demo_steps
+        labelled = cfg.demos.demo is not None and self.it * b < cfg.demos.demo_steps
         expert = None
         if labelled:
             # the demonstrator's action at every environment's state (DAgger labels:
             # the learner's own states too); the first demo_rows environments execute it
             sc = self.env.scenario_of()
-            decision, target = DEMONSTRATORS[cfg.demo](sc, self.env.state, demo_altitude(sc, cfg))
+            decision, target = DEMONSTRATORS[cfg.demos.demo](
+                sc, self.env.state, demo_altitude(sc, cfg)
+            )
             expert = self.env.encode(decision, target)[..., : self.dims.act_dim]
             expert = torch.as_tensor(expert, dtype=action.dtype, device=self.device)
             action[: self.demo_rows] = expert[: self.demo_rows]
@@ -442,15 +444,17 @@ class Trainer:
         raw = self.dims.to_env(action).double().cpu().numpy()
         nxt_out, reward, terminated, _truncated, info = env.step(raw)
         learn_reward = np.asarray(reward)[:, 0]
-        if cfg.shaping:
+        if cfg.objective.shaping:
             # potential-based shaping of what the learner sees (not of what is reported)
-            phi_next = cfg.shaping * placement_potential(sc, info.get("final_state", env.state))
-            learn_reward = learn_reward + cfg.gamma * phi_next - self.phi
+            phi_next = cfg.objective.shaping * placement_potential(
+                sc, info.get("final_state", env.state)
+            )
+            learn_reward = learn_reward + cfg.learning.gamma * phi_next - self.phi
             self.phi = phi_next
         nxt = as_tensors(info.get("final", nxt_out), cfg, device)
         trans = {**self.cur, **{f"next_{k}": v for k, v in nxt.items()}}
         trans["action"] = action
-        if cfg.demo is not None:
+        if cfg.demos.demo is not None:
             trans["demo"] = torch.full((self.b,), float(labelled), device=device)
             trans["expert"] = expert if labelled else torch.zeros_like(action)
         trans["reward"] = torch.tensor(learn_reward, dtype=torch.float32, device=device)
@@ -468,21 +472,21 @@ class Trainer:
         ep_sim += np.asarray(m.similarity)
         ep_lat += np.asarray(m.latency).mean(-1)
         self.cur = as_tensors(nxt_out, cfg, device) if "final" in info else nxt
-        if cfg.shaping and "final" in info:  # the next episode's state and scenario
-            self.phi = cfg.shaping * placement_potential(env.scenario_of(), env.state)
+        if cfg.objective.shaping and "final" in info:  # the next episode's state and scenario
+            self.phi = cfg.objective.shaping * placement_potential(env.scenario_of(), env.state)
         return info
 
     def learn(self, log: bool) -> None:
         """The behaviour-cloning warm start once, then ``updates_per_iter`` updates
         (after the warm-up); ``log``: keep this iteration's losses for train.csv."""
         cfg, learner = self.cfg, self.learner
-        if self.it * self.b < self.tcfg.warmup or len(self.buffer) < cfg.batch_size:
+        if self.it * self.b < self.tcfg.warmup or len(self.buffer) < cfg.learning.batch_size:
             return
-        while learner.cloned < cfg.bc_pretrain:
-            batch = self.buffer.sample(cfg.batch_size, learner.gen)
+        while learner.cloned < cfg.demos.bc_pretrain:
+            batch = self.buffer.sample(cfg.learning.batch_size, learner.gen)
             self.last_loss["bc_loss"] = float(learner.clone_step(batch))
         for _ in range(self.tcfg.updates_per_iter):
-            losses = learner.update(self.buffer.sample(cfg.batch_size, learner.gen))
+            losses = learner.update(self.buffer.sample(cfg.learning.batch_size, learner.gen))
         if log:
             self.last_loss = {k: float(v) for k, v in losses.items()}
 
@@ -550,8 +554,10 @@ class Trainer:
             stop_it = min(stop_it, math.ceil(stop_after / b))
         self.cur = as_tensors(self.env_out, cfg, self.device)
         self.phi = 0.0  # the shaping potential of the current state
-        if cfg.shaping:
-            self.phi = cfg.shaping * placement_potential(self.env.scenario_of(), self.env.state)
+        if cfg.objective.shaping:
+            self.phi = cfg.objective.shaping * placement_potential(
+                self.env.scenario_of(), self.env.state
+            )
         while self.it < stop_it:
             action, expert, labelled = self.act()
             info = self.step(action, expert, labelled)

@@ -56,13 +56,13 @@ TC = TrainConfig(
 def random_batch(cfg: AlgoConfig, n: int, seed: int) -> dict[str, torch.Tensor]:
     dims = dims_of(SC, cfg)
     cur, nxt = inputs((n,), seed), inputs((n,), seed + 100)
-    fields = ("obs", *(GRAPH_FIELDS if cfg.encoder == "han" else ()), "state")
+    fields = ("obs", *(GRAPH_FIELDS if cfg.networks.encoder == "han" else ()), "state")
     g = torch.Generator().manual_seed(seed)
     b = {k: cur[k] for k in fields} | {f"next_{k}": nxt[k] for k in fields}
     b["action"] = torch.rand((n, SC.n_uav, dims.act_dim), generator=g) * 2 - 1
     b["reward"] = torch.randn((n,), generator=g)
     b["terminated"] = (torch.rand((n,), generator=g) < 0.2).float()
-    if cfg.demo is not None:
+    if cfg.demos.demo is not None:
         b["demo"] = (torch.rand((n,), generator=g) < 0.5).float()
         b["expert"] = torch.rand((n, SC.n_uav, dims.act_dim), generator=g) * 2 - 1
     return b

@@ -49,8 +49,17 @@ def test_registry_holds_every_algorithm_and_the_paper_defaults():
         "taught-slot-han-matd3",
     }
     c = ALGORITHMS["han-matd3"]
-    assert (c.actor_lr, c.critic_lr, c.gamma, c.tau) == (1e-4, 1e-3, 0.99, 0.005)
-    assert (c.batch_size, c.buffer_size, c.policy_delay) == (256, 1_000_000, 2)
+    assert (c.learning.actor_lr, c.learning.critic_lr, c.learning.gamma, c.learning.tau) == (
+        1e-4,
+        1e-3,
+        0.99,
+        0.005,
+    )
+    assert (c.learning.batch_size, c.learning.buffer_size, c.learning.policy_delay) == (
+        256,
+        1_000_000,
+        2,
+    )
 
 
 @pytest.mark.parametrize(
@@ -74,10 +83,10 @@ def test_presets_apply_to_every_algorithm_alike_and_are_recorded():
         }
         assert diff == (set(PRESETS["uavopt-v1"]["algo"]) - own) | {"preset"}
         for k in own:  # the registry's own choices survive the preset
-            assert getattr(ours, k) == getattr(ALGORITHMS[name], k)
+            assert ours.get(k) == ALGORITHMS[name].get(k)
         # the registry's own choices survive the preset
         assert ours.update == ALGORITHMS[name].update
-        assert ours.allocation == ALGORITHMS[name].allocation
+        assert ours.encoding.allocation == ALGORITHMS[name].encoding.allocation
     assert get_config("matd3", "paper") == dataclasses.replace(ALGORITHMS["matd3"], preset="paper")
     assert get_config("matd3", gamma=0.9).preset == "custom"
     assert get_config("matd3", gamma=PRESETS["uavopt-v1"]["algo"]["gamma"]).preset == "uavopt-v1"
@@ -92,7 +101,11 @@ def test_a_legacy_policy_record_decodes_with_the_papers_flight():
     for key in ("flight", "share_scale", "keep_bias", "warmup_shares", "preset"):
         legacy.pop(key)
     cfg = AlgoConfig.from_dict(legacy)
-    assert (cfg.flight, cfg.share_scale, cfg.keep_bias) == ("velocity", 4.0, 0.0)
+    assert (cfg.encoding.flight, cfg.encoding.share_scale, cfg.encoding.keep_bias) == (
+        "velocity",
+        4.0,
+        0.0,
+    )
 
 
 @pytest.mark.parametrize("name", ["matd3", "hybrid-han-matd3"])
@@ -105,7 +118,7 @@ def test_warmup_actions_favour_keep_and_equal_shares(name):
     mig = a[..., 3 + m : 3 + m + m * n].unflatten(-1, (m, n))
     assert set(mig.unique().tolist()) == {-1.0, 1.0} and (mig.sum(-1) == 2 - n).all()
     keep = (mig.argmax(-1) == 0).float().mean().item()
-    want = math.exp(cfg.keep_bias) / (math.exp(cfg.keep_bias) + n - 1)
+    want = math.exp(cfg.encoding.keep_bias) / (math.exp(cfg.encoding.keep_bias) + n - 1)
     assert keep == pytest.approx(want, abs=0.01)
     if dims.act_dim > 3 + m + m * n:  # shares zero (equal)
         assert (a[..., 3 + m + m * n :] == 0).all()
@@ -172,7 +185,7 @@ def test_taught_learner_stores_flagged_demonstrations_and_decays_bc(tmp_path):
     )
     lr = Learner(cfg, dims_of(SC, cfg))
     assert lr.bc_weight() == 1.0
-    lr.updates = 2 * cfg.policy_delay
+    lr.updates = 2 * cfg.learning.policy_delay
     assert lr.bc_weight() == pytest.approx(0.5)
     lr.updates = 100
     assert lr.bc_weight() == 0.0
@@ -187,7 +200,7 @@ def test_taught_learner_stores_flagged_demonstrations_and_decays_bc(tmp_path):
         executed, label = data["action"][rows], data["expert"][rows]
         assert torch.equal(executed[:2], label[:2]) and not torch.equal(executed[2:], label[2:])
     assert (data["expert"][16:] == 0).all()
-    assert blob["learner"]["cloned"] == cfg.bc_pretrain
+    assert blob["learner"]["cloned"] == cfg.demos.bc_pretrain
     assert np.isfinite(list(res.final_eval.values())).all()
     with pytest.raises(ConfigError, match="demonstrations"):
         get_config("matd3", bc_weight=1.0)
@@ -200,7 +213,7 @@ def test_demo_altitude_moves_the_demonstration_to_z_max_under_v6(tmp_path):
 
     v5 = get_config("taught-slot-han-matd3", "uavopt-v5")
     v6 = get_config("taught-slot-han-matd3", "uavopt-v6")
-    assert (v5.demo_altitude, v6.demo_altitude) == (-1.0, 1.0)
+    assert (v5.demos.demo_altitude, v6.demos.demo_altitude) == (-1.0, 1.0)
     assert (demo_altitude(SC, v5), demo_altitude(SC, v6)) == (SC.z_min, SC.z_max)
     assert demo_altitude(SC, dataclasses.replace(v6, demo_altitude=0.0)) == pytest.approx(
         (SC.z_min + SC.z_max) / 2
@@ -279,8 +292,8 @@ def test_share_prior_pulls_the_shares_to_equal_ones():
 
     with pytest.raises(ConfigError, match="share_prior needs learned shares"):
         get_config("hybrid-han-matd3", share_prior=1.0)
-    assert get_config("hybrid-han-matd3", preset="uavopt-v4").share_prior == 0.0
-    assert get_config("han-matd3", preset="uavopt-v4").share_prior == 1.0
+    assert get_config("hybrid-han-matd3", preset="uavopt-v4").priors.share_prior == 0.0
+    assert get_config("han-matd3", preset="uavopt-v4").priors.share_prior == 1.0
     cfg = tiny("han-matd3", share_prior=2.0)
     dims = dims_of(SC, cfg)
     start = 3 + SC.n_mt + SC.n_mt * SC.n_uav
@@ -364,7 +377,7 @@ def test_prior_altitude_sets_or_drops_the_priors_altitude_entry():
 
     v5 = get_config("han-matd3", "uavopt-v5")
     v6 = get_config("han-matd3", "uavopt-v6")
-    assert v5.prior_altitude == -1.0 and v6.prior_altitude is None
+    assert v5.priors.prior_altitude == -1.0 and v6.priors.prior_altitude is None
     back = dataclasses.replace(v6, prior_altitude=-1.0, demo_altitude=-1.0, preset="uavopt-v5")
     assert back == v5
     pre = torch.randn(4, SC.n_uav, 3)
@@ -385,9 +398,11 @@ def test_the_taught_slot_hybrid_runs_under_the_prior_presets_where_the_taught_on
     with pytest.raises(ConfigError, match="flight_prior"):
         get_config("taught-han-matd3", "uavopt-v5")
     cfg = get_config("taught-slot-han-matd3", "uavopt-v5")
-    assert (cfg.allocation, cfg.flight, cfg.demo, cfg.preset) == ("slot", "kmeans", "kmeans",
-                                                                  "uavopt-v5")  # fmt: skip
-    assert cfg.bc_weight > 0 and cfg.share_prior == 0.0
+    enc = cfg.encoding
+    assert (enc.allocation, enc.flight, cfg.demos.demo, cfg.preset) == (
+        "slot", "kmeans", "kmeans", "uavopt-v5"
+    )  # fmt: skip
+    assert cfg.demos.bc_weight > 0 and cfg.priors.share_prior == 0.0
 
 
 def test_every_config_field_is_in_exactly_one_part():
@@ -395,7 +410,47 @@ def test_every_config_field_is_in_exactly_one_part():
 
     listed = [k for keys in CONFIG_PARTS.values() for k in keys]
     assert len(listed) == len(set(listed))  # no field in two parts
-    assert set(listed) == {f.name for f in dataclasses.fields(AlgoConfig)}
+    assert set(listed) == set(AlgoConfig("x").to_dict())
     cfg = get_config("matd3", "scratch-v1")
     flat = {k: v for part in cfg.parts().values() for k, v in part.items()}
     assert flat == cfg.to_dict()
+
+
+def test_a_config_is_its_parts_built_and_replaced_by_flat_names():
+    from rl.config import CONFIG_PARTS, FLAT_FIELDS, PART_OF, PART_TYPES, AlgoConfig, NetworkConfig
+
+    cfg = get_config("matd3", "scratch-v1", actor_lr=1e-3, hidden=64)
+    assert isinstance(cfg.networks, NetworkConfig)
+    assert (cfg.learning.actor_lr, cfg.networks.hidden, cfg.get("hidden")) == (1e-3, 64, 64)
+    wide = dataclasses.replace(cfg, hidden=256, gamma=0.9)
+    assert (wide.networks.hidden, wide.learning.gamma, wide.learning.actor_lr) == (256, 0.9, 1e-3)
+    assert wide.encoding == cfg.encoding and cfg.networks.hidden == 64  # frozen parts
+    # the flat record: every field once, in FLAT_FIELDS' order, and back
+    assert list(cfg.to_dict()) == list(FLAT_FIELDS)
+    assert AlgoConfig.from_dict(cfg.to_dict()) == cfg
+    assert set(PART_OF) | {"name", "update", "preset"} == set(FLAT_FIELDS)
+    assert set(PART_TYPES) == set(CONFIG_PARTS) - {"algorithm"}
+    # parts given whole, then flat names on top of them
+    built = AlgoConfig("matd3", networks=NetworkConfig(encoder="mlp", hidden=32), layers=3)
+    assert (built.networks.encoder, built.networks.hidden, built.networks.layers) == (
+        "mlp",
+        32,
+        3,
+    )
+
+
+def test_each_part_checks_its_own_fields_and_the_config_those_across_parts():
+    from rl.config import AlgoConfig, LearningConfig
+
+    with pytest.raises(ConfigError, match="gamma must lie in"):
+        LearningConfig(gamma=0.0)
+    with pytest.raises(ConfigError, match="unknown config keys \\['widht'\\]"):
+        AlgoConfig("x", widht=3)
+    with pytest.raises(ConfigError, match="learning must be a LearningConfig"):
+        AlgoConfig("x", learning={"gamma": 0.9})
+    with pytest.raises(ConfigError, match="afterstate needs flight"):  # networks x encoding
+        AlgoConfig("x", afterstate=True, encoder="mlp")
+    with pytest.raises(ConfigError, match="update must be one of"):
+        AlgoConfig("x", update="ppo")
+    with pytest.raises(ConfigError, match="unknown config key 'widht'"):
+        AlgoConfig("x").get("widht")

@@ -111,7 +111,7 @@ def test_per_mt_head_puts_each_mts_entries_in_the_action_layout(name, share, all
         from rl.han import local_neighbourhood
 
         x = actor.enc(local_neighbourhood(obs, n, m)).squeeze(-2)
-        x = torch.cat([x, obs], -1) if cfg.han_skip else x
+        x = torch.cat([x, obs], -1) if cfg.networks.han_skip else x
     if share:
         x = torch.cat([x, torch.eye(n).expand(3, -1, -1)], -1)
     flat = actor.head(x)
@@ -375,7 +375,7 @@ def _reference_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torc
             a2, _ = squash(cfg, dims, lr.actor_t(b["next_obs"]), mode, gen)
             q2 = lr.critic_t(nci, a2)
             q2 = q2.amin(-1) if cfg.twin else q2[..., 0]
-        y = b["reward"] + cfg.gamma * (1.0 - b["terminated"]) * q2
+        y = b["reward"] + cfg.learning.gamma * (1.0 - b["terminated"]) * q2
     q = lr.critic(ci, b["action"])
     critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
     lr.critic_opt.zero_grad(set_to_none=True)
@@ -383,7 +383,7 @@ def _reference_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torc
     lr.critic_opt.step()
     lr.updates += 1
     out = {"critic_loss": critic_loss.detach(), "q": q.detach().mean()}
-    if lr.updates % cfg.policy_delay:
+    if lr.updates % cfg.learning.policy_delay:
         return out
     pre = lr.actor(b["obs"])
     a, logp = squash(cfg, dims, pre, "train", gen)
@@ -394,10 +394,10 @@ def _reference_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torc
     else:
         actor_loss = -qa[..., 0].mean()
         objective = qa[..., 0]
-    if cfg.bc_weight > 0:  # TD3+BC, the BC term written out on the flagged rows
-        w = cfg.bc_weight
-        if cfg.bc_decay:
-            w *= max(0.0, 1 - (lr.updates // cfg.policy_delay) / cfg.bc_decay)
+    if cfg.demos.bc_weight > 0:  # TD3+BC, the BC term written out on the flagged rows
+        w = cfg.demos.bc_weight
+        if cfg.demos.bc_decay:
+            w *= max(0.0, 1 - (lr.updates // cfg.learning.policy_delay) / cfg.demos.bc_decay)
         bc = torch.stack(
             [
                 bc_loss(cfg, dims, pre[i : i + 1], b["expert"][i : i + 1], b["demo"][i : i + 1])
@@ -411,7 +411,7 @@ def _reference_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torc
     actor_loss.backward()
     lr.actor_opt.step()
     out["actor_loss"] = actor_loss.detach()
-    if cfg.update == "sac" and cfg.learn_alpha:
+    if cfg.update == "sac" and cfg.learning.learn_alpha:
         alpha_loss = -(lr.log_alpha * (logp.detach() + lr.target_entropy)).mean()
         lr.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()
@@ -422,7 +422,7 @@ def _reference_update(lr: Learner, b: dict[str, torch.Tensor]) -> dict[str, torc
         if cfg.update != "sac":
             pairs.append((lr.actor_t, lr.actor))
         for tgt, src in pairs:
-            torch._foreach_lerp_(list(tgt.parameters()), list(src.parameters()), cfg.tau)
+            torch._foreach_lerp_(list(tgt.parameters()), list(src.parameters()), cfg.learning.tau)
     return out
 
 
@@ -434,8 +434,8 @@ def test_update_equals_its_straightforward_form(name):
     cfg = tiny(name, batch_size=32)
     dims = dims_of(SC, cfg)
     fast, ref = Learner(cfg, dims, seed=7), Learner(cfg, dims, seed=7)
-    ref.actor_opt = torch.optim.Adam(ref.actor.parameters(), lr=cfg.actor_lr)
-    ref.critic_opt = torch.optim.Adam(ref.critic.parameters(), lr=cfg.critic_lr)
+    ref.actor_opt = torch.optim.Adam(ref.actor.parameters(), lr=cfg.learning.actor_lr)
+    ref.critic_opt = torch.optim.Adam(ref.critic.parameters(), lr=cfg.learning.critic_lr)
     # Adam's step on an entry whose gradient is ~0 is ±lr by the gradient's sign, so a
     # last-bit difference between the two forms (kernels differ by CPU) flips it; an
     # eps above such gradients makes the step continuous in them, and still lr-sized
@@ -481,7 +481,7 @@ def test_critic_head_in_parts_equals_the_concatenated_input(name):
     emb = critic.embed(critic.prepare(inputs((6,)))).detach().requires_grad_(True)
     a = (torch.rand((6, SC.n_uav, dims.act_dim)) * 2 - 1).requires_grad_(True)
     parts = [emb, a.flatten(-2)]
-    if cfg.afterstate:  # the geometry after the move, between embedding and action
+    if cfg.networks.afterstate:  # the geometry after the move, between embedding and action
         parts.insert(1, afterstate_features(dims, emb[:, -dims.state_dim :], a))
     x = torch.cat(parts, dim=-1)
     ref = critic.head(x.unsqueeze(-2).expand(-1, critic.ensemble, -1)).squeeze(-1)

@@ -259,7 +259,7 @@ def test_the_value_networks_read_what_their_algorithm_says():
     assert heuristic_prior(get_config("han-mappo", "scratch-v1")) is False
     # a state value reads no action: the preset's afterstate is dropped, an explicit
     # one refused
-    assert get_config("han-mappo", "scratch-v1").afterstate is False
+    assert get_config("han-mappo", "scratch-v1").networks.afterstate is False
     with pytest.raises(ConfigError, match="afterstate"):
         PPOTrainer(tiny(afterstate=True), SC, 0, SMALL, PPO, "/nonexistent/never")
     # actor-loss pulls of the off-policy presets have no on-policy term: refused

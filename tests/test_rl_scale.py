@@ -272,11 +272,11 @@ def _plain_td3(ref: Learner, b: dict, update: int) -> None:
     with torch.no_grad():
         a2, _ = squash(cfg, dims, ref.actor_t(b["next_obs"]), "target", gen)
         q2 = ref.critic_t(nin, a2).min(-1).values
-        y = b["reward"] + cfg.gamma * (1 - b["terminated"]) * q2
+        y = b["reward"] + cfg.learning.gamma * (1 - b["terminated"]) * q2
     q = ref.critic(cin, b["action"])
     critic_loss = ((q - y[:, None]) ** 2).mean(0).sum()
     actor_grads = None
-    if update % cfg.policy_delay == 0:
+    if update % cfg.learning.policy_delay == 0:
         a, _ = squash(cfg, dims, ref.actor(b["obs"]), "train", gen)
         actor_loss = -ref.critic(cin, a)[:, 0].mean()  # the critic before its step
         actor_grads = torch.autograd.grad(actor_loss, list(ref.actor.parameters()))
@@ -291,7 +291,7 @@ def _plain_td3(ref: Learner, b: dict, update: int) -> None:
         with torch.no_grad():
             for net, tgt in ((ref.critic, ref.critic_t), (ref.actor, ref.actor_t)):
                 for p, t in zip(net.parameters(), tgt.parameters(), strict=True):
-                    t.mul_(1 - cfg.tau).add_(cfg.tau * p)
+                    t.mul_(1 - cfg.learning.tau).add_(cfg.learning.tau * p)
 
 
 @pytest.mark.parametrize("name", ["han-matd3", "matd3"])
@@ -307,8 +307,8 @@ def test_the_td3_update_equals_a_plain_td3_and_delays_actor_and_targets(name, tm
     # plain SGD in both: Adam's first steps turn round-off in a near-zero gradient
     # into a whole step of either sign
     for lr in (new, ref):
-        lr.actor_opt = torch.optim.SGD(lr.actor.parameters(), lr=cfg.actor_lr)
-        lr.critic_opt = torch.optim.SGD(lr.critic.parameters(), lr=cfg.critic_lr)
+        lr.actor_opt = torch.optim.SGD(lr.actor.parameters(), lr=cfg.learning.actor_lr)
+        lr.critic_opt = torch.optim.SGD(lr.critic.parameters(), lr=cfg.learning.critic_lr)
     actor0 = copy.deepcopy(new.actor.state_dict())
     targets0 = copy.deepcopy(new.critic_t.state_dict())
     for update in (1, 2, 3, 4):
@@ -322,7 +322,9 @@ def test_the_td3_update_equals_a_plain_td3_and_delays_actor_and_targets(name, tm
         if update == 2:  # the delayed actor step and the targets' Polyak move
             assert any(not torch.equal(v, actor0[k]) for k, v in new.actor.state_dict().items())
             for k, v in new.critic_t.state_dict().items():
-                want = (1 - cfg.tau) * targets0[k] + cfg.tau * new.critic.state_dict()[k]
+                want = (1 - cfg.learning.tau) * targets0[
+                    k
+                ] + cfg.learning.tau * new.critic.state_dict()[k]
                 torch.testing.assert_close(v, want, rtol=1e-5, atol=1e-6)
         for net in ("actor", "critic", "actor_t", "critic_t"):
             for (k, v), w in zip(
@@ -688,11 +690,13 @@ def test_the_lookahead_term_reaches_the_flight_and_needs_known_cost(tmp_path):
     lo = torch.tensor([0.0, 0.0, SC.z_min], dtype=torch.float64)
     hi = torch.tensor([SC.area_side, SC.area_side, SC.z_max], dtype=torch.float64)
     a[..., :3] = ((pos - lo) / (hi - lo) * 2 - 1).float()
-    kappa = known.lookahead(b, "", a, cfg.gamma)
+    kappa = known.lookahead(b, "", a, cfg.learning.gamma)
     own = known.relaxed_reward(b, a)  # -C̃ at the same positions
-    np.testing.assert_allclose(kappa.numpy(), (cfg.gamma * own).numpy(), rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(
+        kappa.numpy(), (cfg.learning.gamma * own).numpy(), rtol=1e-3, atol=1e-3
+    )
     g = b["action"].clone().requires_grad_()
-    known.lookahead(b, "", g, cfg.gamma).sum().backward()
+    known.lookahead(b, "", g, cfg.learning.gamma).sum().backward()
     assert g.grad[..., :3].abs().sum() > 0
     assert g.grad[..., 3:].abs().sum() == 0  # the allocation is held fixed
     assert torch.isfinite(tr.learner.update(b)["critic_loss"])
@@ -737,7 +741,7 @@ def test_the_placement_term_is_the_models_potential_where_the_flight_leads(tmp_p
                    battery=b["sim_battery"].double().numpy(), t=0)  # fmt: skip
         return placement_potential(SC, st)
 
-    want = 2.0 * (tr.cfg.gamma * potential("next_sim_uav_pos") - potential("sim_uav_pos"))
+    want = 2.0 * (tr.cfg.learning.gamma * potential("next_sim_uav_pos") - potential("sim_uav_pos"))
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
     a = torch.zeros_like(b["action"]).requires_grad_()
     known.shaping_term(b, "", a).sum().backward()

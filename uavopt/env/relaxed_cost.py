@@ -8,7 +8,7 @@ relaxation's expected shares. On a one-hot relaxation (every probability 0 or 1)
 it is :func:`uavopt.slot.evaluate_slot`'s cost exactly (tested on random
 decisions); in between it is a smooth surrogate whose gradient reaches every
 action entry. The learners use it to take the known slot cost out of what their
-critic must learn (:attr:`rl.config.AlgoConfig.known_cost`).
+critic must learn (:attr:`rl.config.ObjectiveConfig.known_cost`).
 
 The penalties (SPEC §9: collision, boundary, battery, δ_th) are counts, with no
 gradient, and are not part of it.
