@@ -18,8 +18,10 @@ A preset also sets training fields (:class:`TrainConfig`, re-exported by
 :mod:`rl.train`: environments,
 updates per iteration, warm-up); :func:`train_overrides` returns them.
 
-Most of this module's 520 lines are the documented fields and the reasons of the
-presets' values.
+An :class:`AlgoConfig` is its name, update rule and preset and seven parts
+(:data:`PART_TYPES`), each a frozen dataclass with its documented fields and their
+checks; the checks that read two parts are the config's own. Most of this module's
+lines are those fields' documentation and the reasons of the presets' values.
 """
 
 import dataclasses
