@@ -15,6 +15,9 @@ calibrated-v1 (N = 3, M = 10). Two recipes of HAN-MATD3:
 - ``scale+known_cost`` (``--known-cost``): the scale recipe with
   ``ObjectiveConfig.known_cost`` (the exact cost of the target action and the relaxed
   cost of the actor's in every update);
+- ``scale bfloat16`` (``--bf16``): the scale recipe with its update in mixed
+  precision (``ScaleConfig.precision``); on a CPU it needs the CPU's own kernels
+  (``UAVOPT_NATIVE_KERNELS=1``, which every row then runs) and AVX512-BF16 or AMX;
 - ``scale-ppo`` (``--ppo``, default on): HAN-MAPPO, :class:`rl.ppo.PPOTrainer` under
   ``scratch-v1`` on the same environments (its defaults: rollouts of 16 slots, 5
   epochs); its ``update`` rows are one minibatch step of :func:`rl.ppo.ppo_update`,
@@ -129,14 +132,25 @@ def today(
 
 
 def scale(
-    out: Path, num_envs: int, device: str, fill: int, batch: int, known_cost: bool = False
+    out: Path,
+    num_envs: int,
+    device: str,
+    fill: int,
+    batch: int,
+    known_cost: bool = False,
+    precision: str = "float32",
 ) -> tuple[ScaleTrainer, Callable[[], float], Callable[[], float]]:
     """The scale recipe's trainer (scratch-v1, its loop at ``batch``, with or without
-    ``known_cost``) with a filled buffer and its (collection, training loop)
-    iterations."""
+    ``known_cost``, its update in ``precision``) with a filled buffer and its
+    (collection, training loop) iterations."""
     cfg = get_config("han-matd3", "scratch-v1", batch_size=batch, known_cost=known_cost)
     scfg = ScaleConfig(
-        num_envs=num_envs, warmup=0, eval_every=10**9, checkpoint_every=10**5, device=device
+        num_envs=num_envs,
+        warmup=0,
+        eval_every=10**9,
+        checkpoint_every=10**5,
+        device=device,
+        precision=precision,
     )
     tr = ScaleTrainer(cfg, SC, 0, scfg, out)
     tr.start(resume=False)
@@ -210,11 +224,17 @@ def recipes(args: argparse.Namespace) -> None:
             kc, kc_collect, kc_loop = scale(
                 Path(tmp) / "kc", args.num_envs, args.device, fill, loop_batch, True
             )
+        if args.bf16:
+            bf, bf_collect, bf_loop = scale(
+                Path(tmp) / "bf", args.num_envs, args.device, fill, loop_batch, False, "bfloat16"
+            )
         for n in batches:
             fns[f"old {n}"] = updater(old.learner, old.buffer, n)
             fns[f"new {n}"] = updater(new.learner, new.buffer, n)
             if args.known_cost:
                 fns[f"kc {n}"] = updater(kc.learner, kc.buffer, n)
+            if args.bf16:
+                fns[f"bf {n}"] = updater(bf.learner, bf.buffer, n)
         if args.own_batch and own not in batches:
             fns[f"new {own}"] = updater(new.learner, new.buffer, own)
         if args.ppo:
@@ -244,12 +264,16 @@ def recipes(args: argparse.Namespace) -> None:
             fns.update({"ppo collect": pp_collect, "ppo loop": pp_loop})
         if args.known_cost:
             fns.update({"kc collect": kc_collect, "kc loop": kc_loop})
+        if args.bf16:
+            fns.update({"bf collect": bf_collect, "bf loop": bf_loop})
         for fn in fns.values():  # one untimed call each (lazy allocations)
             fn()
         rate, wall = alternate(fns, args.seconds)
     rows = []
     names = {"old": "uavopt-v6", "new": "scale", "ppo": "scale-ppo", "kc": "scale+known_cost"}
+    names["bf"] = "scale bfloat16"
     whos = ("old", "new", *(("ppo",) if args.ppo else ()), *(("kc",) if args.known_cost else ()))
+    whos += ("bf",) if args.bf16 else ()
     for n in [*batches, *([] if own in batches or not args.own_batch else [own])]:
         for who in whos:
             key = f"{who} {n}"
@@ -280,6 +304,8 @@ def recipes(args: argparse.Namespace) -> None:
         batch_of["ppo"] = min(pp.cfg.learning.batch_size, pp.b * pp.pcfg.rollout_len)
     if args.known_cost:
         spt["kc"], batch_of["kc"] = spt["new"], loop_batch
+    if args.bf16:
+        spt["bf"], batch_of["bf"] = spt["new"], loop_batch
     for what in ("collect", "loop"):
         for who in whos:
             r = rate[f"{who} {what}"]
@@ -391,6 +417,12 @@ def main() -> None:
         action="store_true",
         help="also the scale recipe with ObjectiveConfig.known_cost (the model's slot cost)",
     )
+    p.add_argument(
+        "--bf16",
+        action="store_true",
+        help="also the scale recipe's update in bfloat16 (ScaleConfig.precision; on a CPU "
+        "run with UAVOPT_NATIVE_KERNELS=1, so that every row runs the CPU's own kernels)",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--algos", help="also the per-algorithm table of these (comma list)")
@@ -400,6 +432,14 @@ def main() -> None:
         raise SystemExit("--seconds must be > 0, --threads and --num-envs >= 1")
     if args.device != "cpu" and not torch.cuda.is_available():
         raise SystemExit(f"--device {args.device}: no CUDA device here (use cpu)")
+    if args.bf16:
+        from rl.config import ConfigError
+        from rl.scale import check_precision
+
+        try:
+            check_precision("bfloat16", torch.device(args.device))
+        except ConfigError as exc:
+            raise SystemExit(f"--bf16: {exc}") from None
     torch.set_num_threads(args.threads)
     recipes(args)
     if args.algos:

@@ -103,6 +103,14 @@ class Dims:
         return F.pad(action, (0, pad)) if pad else action
 
 
+def full_precision(like: torch.Tensor) -> Any:
+    """A context that turns :func:`torch.autocast` off on ``like``'s device: the
+    output layers compute in float32 under a mixed-precision update
+    (:attr:`rl.scale_config.ScaleConfig.precision`), so that a value or an action
+    keeps float32 resolution; without autocast it changes nothing."""
+    return torch.autocast(like.device.type, enabled=False)
+
+
 class StackedMLP(nn.Module):
     """``G`` independent MLPs evaluated as one: ``(..., G, in) -> (..., G, out)``.
 
@@ -125,17 +133,23 @@ class StackedMLP(nn.Module):
         last = len(self.weights) - 1
         if self.groups == 1:
             for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-                x = torch.addmm(b[0], x.reshape(-1, x.shape[-1]), w[0]).reshape(*x.shape[:-1], -1)
+                flat = x.reshape(-1, x.shape[-1])
                 if i < last:
-                    x = F.relu(x)
+                    x = F.relu(torch.addmm(b[0], flat, w[0]).reshape(*x.shape[:-1], -1))
+                else:
+                    with full_precision(flat):
+                        x = torch.addmm(b[0], flat.float(), w[0]).reshape(*x.shape[:-1], -1)
             return x
         # (G, B, features) through every layer: one bmm per layer, no weight copies
         batch = x.shape[:-2]
         h = x.reshape(-1, self.groups, x.shape[-1]).transpose(0, 1)
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = torch.baddbmm(b.unsqueeze(1), h, w)
             if i < last:
-                h = h.relu_()  # in place: the product's backward does not read it
+                h = torch.baddbmm(b.unsqueeze(1), h, w).relu_()  # in place: the product's
+                # backward does not read it
+            else:
+                with full_precision(h):
+                    h = torch.baddbmm(b.unsqueeze(1), h.float(), w)
         return h.transpose(0, 1).reshape(*batch, self.groups, -1)
 
     def forward_shared(
@@ -157,8 +171,12 @@ class StackedMLP(nn.Module):
         h = bs[0].unsqueeze(1)
         for x, w in zip(parts, ws[0].split(widths, dim=1), strict=True):
             h = torch.baddbmm(h, x.unsqueeze(0).expand(g, -1, -1), w)
-        for w, b in zip(ws[1:], bs[1:], strict=True):
-            h = torch.baddbmm(b.unsqueeze(1), h.relu_(), w)
+        for j, (w, b) in enumerate(zip(ws[1:], bs[1:], strict=True), start=2):
+            if j < len(ws):
+                h = torch.baddbmm(b.unsqueeze(1), h.relu_(), w)
+            else:
+                with full_precision(h):
+                    h = torch.baddbmm(b.unsqueeze(1), h.relu_().float(), w)
         return h.transpose(0, 1)
 
 

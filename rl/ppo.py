@@ -489,6 +489,11 @@ class PPOTrainer(ScaleTrainer):
                 f"{cfg.name}: the on-policy update has no {' or '.join(pulls)} term; set "
                 f"{' and '.join(pulls)} to 0 (or use a preset without them, e.g. scratch-v1)"
             )
+        if scfg.precision != "float32":
+            raise ConfigError(
+                f"{cfg.name}: the on-policy update runs in float32, not precision="
+                f"{scfg.precision} (the off-policy learners take bfloat16)"
+            )
         self.pcfg = pcfg
         super().__init__(cfg, sc, seed, scfg, out, meta)
 

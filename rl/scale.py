@@ -46,6 +46,7 @@ the numbers of an uninterrupted run.
 import dataclasses
 import json
 import math
+import os
 import signal
 import threading
 import time
@@ -108,6 +109,36 @@ def check_config(cfg: AlgoConfig) -> None:
             f"{cfg.name}: the scale trainer runs the end-to-end learners without "
             f"{', '.join(bad)} (set {' and '.join(bad)} to their defaults, or use "
             "uavopt train)"
+        )
+
+
+def check_precision(precision: str, device: torch.device) -> None:
+    """Refuse a bfloat16 update on a CPU that would emulate it: there it runs
+    several times slower than float32 (measured: 6 x), with nothing gained.
+
+    oneDNN runs bfloat16 matmuls natively on CPUs with AVX512-BF16 or AMX, unless its
+    instruction sets are capped; :mod:`uavopt.kernels` caps them at AVX2 for numbers
+    that reproduce across machines (``ONEDNN_MAX_CPU_ISA=AVX2``), which
+    ``UAVOPT_NATIVE_KERNELS=1`` leaves off.
+
+    Raises:
+        ConfigError: ``"bfloat16"`` on such a CPU, naming the remedy.
+    """
+    if precision != "bfloat16" or device.type != "cpu":
+        return
+    capped = os.environ.get("ONEDNN_MAX_CPU_ISA", "").upper()
+    if capped in ("SSE41", "AVX", "AVX2", "AVX2_VNNI", "AVX2_VNNI_2"):
+        raise ConfigError(
+            f"precision=bfloat16 on the CPU with oneDNN capped at {capped} (uavopt pins "
+            "the kernels for reproducible numbers): bfloat16 would be emulated, several "
+            "times slower than float32; run with UAVOPT_NATIVE_KERNELS=1 (the CPU's own "
+            "kernels, numbers that may differ across machines) or precision=float32"
+        )
+    if not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        raise ConfigError(
+            "precision=bfloat16: this CPU has no native bfloat16 matmul (AVX512-BF16 or "
+            "AMX); it would be emulated, several times slower than float32; use "
+            "precision=float32"
         )
 
 
@@ -212,8 +243,17 @@ class ScaleLearner(Learner):
     """:class:`rl.learner.Learner`'s networks, targets, fused Adam optimisers and
     generator, updated by the rule of :data:`UPDATES` (``cfg.update``)."""
 
-    def __init__(self, cfg: AlgoConfig, dims: Dims, device: Any = "cpu", seed: int = 0) -> None:
+    def __init__(
+        self,
+        cfg: AlgoConfig,
+        dims: Dims,
+        device: Any = "cpu",
+        seed: int = 0,
+        precision: str = "float32",
+    ) -> None:
         super().__init__(cfg, dims, device, seed)
+        #: the update's arithmetic (:attr:`rl.scale_config.ScaleConfig.precision`)
+        self.precision = precision
         self._critic_params = list(self.critic.parameters())
         self._quiet = dataclasses.replace(cfg, explore_noise=0.0)
         self._cont = _continuous(dims, torch.zeros((), device=self.device))
@@ -222,8 +262,13 @@ class ScaleLearner(Learner):
 
     def update(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """One gradient update of the config's rule on a batch of a
-        :class:`rl.buffer.StepBuffer`; detached losses."""
-        return UPDATES[self.cfg.update](self, b)
+        :class:`rl.buffer.StepBuffer`; detached losses. With ``precision``
+        ``"bfloat16"`` the losses are computed under :func:`torch.autocast` (the
+        output layers in float32, :func:`rl.nets.full_precision`)."""
+        if self.precision == "float32":
+            return UPDATES[self.cfg.update](self, b)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16):
+            return UPDATES[self.cfg.update](self, b)
 
     def critic_in(self, b: dict[str, torch.Tensor], prefix: str = "") -> dict[str, torch.Tensor]:
         """What the critic reads of a batch (the stored fields, as collected)."""
@@ -251,7 +296,14 @@ class ScaleLearner(Learner):
     def _step(self, critic_loss: torch.Tensor, actor_loss: torch.Tensor | None) -> None:
         """Gradients of both losses from their own graphs, then both steps: the
         actor's gradient is taken before the critic moves (it reads the critic
-        the target was computed against) and never reaches the critic."""
+        the target was computed against) and never reaches the critic (autocast
+        off: the backward runs each op in its forward's precision anyway)."""
+        with torch.autocast(self.device.type, enabled=False):
+            self._backward_and_step(critic_loss, actor_loss)
+
+    def _backward_and_step(
+        self, critic_loss: torch.Tensor, actor_loss: torch.Tensor | None
+    ) -> None:
         if actor_loss is not None:
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward(inputs=self._actor_params)
@@ -827,6 +879,7 @@ class ScaleTrainer:
         if scfg.threads:
             torch.set_num_threads(scfg.threads)
         self.device = torch.device(scfg.device)
+        check_precision(scfg.precision, self.device)
         self.dims = dims_of(sc, cfg)
         self.b = b = scfg.num_envs
         self.horizon = sc.horizon if scfg.horizon is None else scfg.horizon
@@ -864,7 +917,7 @@ class ScaleTrainer:
             raise ConfigError(
                 f"{cfg.name}: update={cfg.update!r} is on-policy; rl.ppo.PPOTrainer runs it"
             )
-        self.learner = ScaleLearner(cfg, self.dims, self.device, self.seed)
+        self.learner = ScaleLearner(cfg, self.dims, self.device, self.seed, scfg.precision)
         if cfg.objective.known_cost:
             self.learner.known = KnownCost.of(cfg, self.sc, scfg, self.dims)
         self.fields = step_fields(cfg, self.dims)

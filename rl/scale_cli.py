@@ -95,6 +95,7 @@ def _cmd(args: argparse.Namespace) -> None:
         "checkpoint_every": args.checkpoint_every,
         "device": device,
         "threads": args.threads,
+        "precision": args.precision,
     }
     given = {k: v for k, v in given.items() if v is not None}
     try:
@@ -126,6 +127,7 @@ def _cmd(args: argparse.Namespace) -> None:
         "curriculum_start",
         "curriculum_steps",
         "horizon",
+        "precision",
     )
     changed = {k: getattr(scfg, k) for k in named if getattr(scfg, k) != getattr(default, k)}
     if scfg.curriculum == "none":
@@ -179,7 +181,7 @@ def register(sub: Any) -> None:
     from uavopt.io import format_seeds
 
     from .config import PRESETS
-    from .scale_config import CURRICULA, PPOConfig, ScaleConfig
+    from .scale_config import CURRICULA, PRECISIONS, PPOConfig, ScaleConfig
 
     d = dataclasses.asdict(ScaleConfig())
     dp = dataclasses.asdict(PPOConfig())
@@ -249,6 +251,12 @@ def register(sub: Any) -> None:
         help="cpu (default), cuda or cuda:N: environments, replay and learner",
     )
     flag(t, "--threads", int, "torch CPU threads")
+    t.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        help="the off-policy update's arithmetic: float32 (default) or bfloat16 (mixed "
+        "precision; on a CPU it needs UAVOPT_NATIVE_KERNELS=1 and AVX512-BF16 or AMX)",
+    )
     t.add_argument(
         "--algo-set",
         action="append",

@@ -11,6 +11,7 @@ __all__ = [
     "CURRICULA",
     "FREE_FIELDS",
     "OFF_POLICY_FIELDS",
+    "PRECISIONS",
     "PPOConfig",
     "ScaleConfig",
     "heuristic_prior",
@@ -20,6 +21,8 @@ __all__ = [
 CURRICULA = ("none", "delta_th", "penalty")
 #: ScaleConfig fields a resumed run may change (they do not change its numbers)
 FREE_FIELDS = ("steps", "device", "threads", "checkpoint_every")
+#: The learner's update arithmetic (:attr:`ScaleConfig.precision`).
+PRECISIONS = ("float32", "bfloat16")
 #: ScaleConfig fields of the off-policy collection, which an on-policy run
 #: (:mod:`rl.ppo`) does not read: it samples its own Gaussian policy from the first
 #: slot and updates once per rollout
@@ -72,6 +75,15 @@ class ScaleConfig:
         device: torch device of the environments, the replay buffer and the
             learner (``"cpu"``, ``"cuda"``).
         threads: torch CPU threads (0 leaves torch's default).
+        precision: the learner's update arithmetic: ``"float32"`` (the default) or
+            ``"bfloat16"`` (mixed precision, as FastTD3's AMP: the networks' hidden
+            layers compute in bfloat16 under :func:`torch.autocast`, with float32
+            weights, optimiser state, gradients' accumulation, and float32 output
+            layers, so that the critic's value and the actor's action keep float32
+            resolution; the model's physics stays float64). bfloat16 matmuls run on
+            CPUs with AVX512-BF16 or AMX and on GPUs several times faster than
+            float32 (``benchmarks/rl_throughput.py --bf16``); acting stays float32.
+            Part of a run's identity: it changes the numbers.
     """
 
     steps: int = 1_000_000
@@ -93,10 +105,13 @@ class ScaleConfig:
     checkpoint_every: int = 100_000
     device: str = "cpu"
     threads: int = 1
+    precision: str = "float32"
 
     def __post_init__(self) -> None:
         from uavopt.policies import POLICIES
 
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         positive = ("steps", "num_envs", "updates_per_iter", "eval_every", "checkpoint_every")
         for key in (*positive, "curriculum_steps"):
             if getattr(self, key) < 1:

@@ -804,3 +804,81 @@ def test_the_on_policy_trainer_refuses_the_actor_loss_terms(tmp_path):
     for field in ("flight_smoothness", "preact_penalty"):
         with pytest.raises(ConfigError, match=field):
             PPOTrainer(tiny("mappo", **{field: 0.1}), SC, 0, SMALL, PPOConfig(), tmp_path)
+
+
+# -- mixed precision -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["han-matd3", "matd3", "masac"])
+def test_a_bfloat16_update_tracks_the_float32_one(name, tmp_path):
+    from rl.nets import full_precision
+
+    cfg = tiny(name, batch_size=32, known_cost=True, mt_head=8, policy_delay=1)
+    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
+    tr.start(resume=False)
+    for _ in range(4):
+        tr.collect()
+    batch = tr.buffer.sample(32, torch.Generator().manual_seed(1))
+    lrs = {p: ScaleLearner(cfg, tr.dims, "cpu", 5, precision=p) for p in ("float32", "bfloat16")}
+    outs = {p: [lr.update(batch) for _ in range(3)] for p, lr in lrs.items()}
+    for a, b in zip(outs["float32"], outs["bfloat16"], strict=True):
+        for k in a:  # bfloat16 keeps 8 bits of mantissa: agreement to a few percent
+            torch.testing.assert_close(b[k], a[k], rtol=0.05, atol=0.02)
+    assert any(not torch.equal(outs["float32"][-1][k], v) for k, v in outs["bfloat16"][-1].items())
+    # float32 weights and optimiser state, float32 outputs under autocast
+    lr = lrs["bfloat16"]
+    assert all(p.dtype == torch.float32 for p in lr.actor.parameters())
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        pre = actor_forward(lr.actor, batch["obs"])
+        hidden = torch.addmm(torch.zeros(2), torch.ones(4, 3), torch.ones(3, 2))
+        with full_precision(hidden):
+            kept = torch.addmm(torch.zeros(2), torch.ones(4, 3), torch.ones(3, 2))
+    assert pre.dtype == torch.float32 and kept.dtype == torch.float32
+    assert hidden.dtype == torch.bfloat16  # (what autocast does to the hidden layers)
+
+
+def test_bfloat16_is_refused_where_it_would_be_emulated_and_by_the_on_policy_trainer(
+    tmp_path, monkeypatch
+):
+    from rl.ppo import PPOConfig, PPOTrainer
+    from rl.scale import check_precision
+
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    with pytest.raises(ConfigError, match="UAVOPT_NATIVE_KERNELS=1"):
+        check_precision("bfloat16", torch.device("cpu"))
+    check_precision("float32", torch.device("cpu"))  # float32: nothing to refuse
+    check_precision("bfloat16", torch.device("cuda"))  # (a GPU runs it natively)
+    with pytest.raises(ConfigError, match="UAVOPT_NATIVE_KERNELS"):
+        ScaleTrainer(
+            tiny("matd3"), SC, 0, dataclasses.replace(SMALL, precision="bfloat16"), tmp_path
+        )
+    with pytest.raises(ConfigError, match="precision must be one of"):
+        dataclasses.replace(SMALL, precision="float16")
+    with pytest.raises(ConfigError, match="on-policy update runs in float32"):
+        PPOTrainer(
+            tiny("mappo"),
+            SC,
+            0,
+            dataclasses.replace(SMALL, precision="bfloat16"),
+            PPOConfig(),
+            tmp_path,
+        )
+
+
+def test_the_throughput_benchmark_times_bfloat16_where_the_cpu_runs_it(tmp_path):
+    import os
+
+    cmd = [sys.executable, "benchmarks/rl_throughput.py", "--seconds", "0.3", "--batches", "32"]
+    cmd += ["--num-envs", "16", "--no-own-batch", "--no-ppo", "--bf16"]
+    env = {k: v for k, v in os.environ.items() if k not in ("UAVOPT_NATIVE_KERNELS",)}
+    env.pop("ONEDNN_MAX_CPU_ISA", None)
+    pinned = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=120, env=env)
+    assert pinned.returncode != 0 and "UAVOPT_NATIVE_KERNELS=1" in pinned.stderr
+    native = {**env, "UAVOPT_NATIVE_KERNELS": "1"}
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=180, env=native)
+    flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    if "avx512_bf16" in flags or "amx_bf16" in flags:
+        assert r.returncode == 0, r.stderr
+        assert "scale bfloat16" in r.stdout
+    else:  # a CPU without AVX512-BF16 or AMX: refused, by name
+        assert r.returncode != 0 and "no native bfloat16" in r.stderr
