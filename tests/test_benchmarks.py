@@ -61,7 +61,8 @@ TINY: dict[str, list[str]] = {
 }
 #: run by the pipeline test below (they need a trained run)
 PIPELINE = {"rl_table.sh", "rl_curves.py", "ship_policy.py", "critic_resolution.py",
-            "scale_table.py", "torchrl_mappo.py", "actor_gradients.py"}  # fmt: skip
+            "scale_table.py", "torchrl_mappo.py", "actor_gradients.py",
+            "precision_resolution.py"}  # fmt: skip
 HELPERS = {"__init__.py", "_timing.py"}
 
 
@@ -136,6 +137,10 @@ def test_the_critic_resolution_runs_on_a_tiny_scale_run(tmp_path):
                  "--batch", "16", "--out", str(tmp_path / "g.csv")])  # fmt: skip
     for term in ("critic", "known cost", "placement F", "preact penalty"):
         assert term in parts.stdout, term
+    # benchmarks/precision_resolution.py: its critic and actor in float32 and bfloat16
+    prec = run([sys.executable, str(BENCH / "precision_resolution.py"), "--run", str(folder),
+                "--batch", "16"])  # fmt: skip
+    assert "16 replay samples" in prec.stdout and "ΔQ" in prec.stdout
 
 
 def test_the_scale_table_trains_tests_and_tabulates_on_a_tiny_budget(tmp_path):
