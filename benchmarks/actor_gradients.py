@@ -28,19 +28,13 @@ from uavopt.io import format_table, write_csv  # noqa: E402
 def gradient_parts(run: Path, batch: int, seed: int) -> list[dict[str, Any]]:
     import torch
 
+    from benchmarks._runs import replay_batch
     from rl.nets import squash
-    from rl.scale import ScaleTrainer, _critic_action, actor_forward, critic_embed, read_run
+    from rl.scale import _critic_action, actor_forward, critic_embed
 
-    try:
-        cfg, sc, scfg, seed0, _s = read_run(run)
-    except FileNotFoundError as exc:
-        fail(f"--run: {exc}")
-    if cfg.update not in ("td3", "ddpg"):
-        fail(f"--run: {cfg.name} is a {cfg.update} run; the split is for TD3 and DDPG actors")
-    tr = ScaleTrainer(cfg, sc, seed0, scfg, run)
-    tr._load()
+    why = "the split is for TD3 and DDPG actors"
+    cfg, tr, b = replay_batch(run, batch, seed, ("td3", "ddpg"), why)
     lr = tr.learner
-    b = tr.buffer.sample(min(batch, len(tr.buffer)), torch.Generator().manual_seed(seed))
     n = b["obs"].shape[0]
     x = critic_embed(lr.critic, lr.critic.prepare(lr.critic_in(b))).detach()
     pre = actor_forward(lr.actor, b["obs"]).detach().requires_grad_(True)

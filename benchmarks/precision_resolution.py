@@ -35,19 +35,13 @@ def resolution(run: Path, batch: int, seed: int) -> tuple[list[dict[str, Any]], 
     """The rows of the table, the batch's size and the run's algorithm."""
     import torch
 
+    from benchmarks._runs import replay_batch
     from rl.nets import squash
-    from rl.scale import ScaleTrainer, actor_forward, critic_embed, read_run
+    from rl.scale import actor_forward, critic_embed
 
-    try:
-        cfg, sc, scfg, seed0, _s = read_run(run)
-    except FileNotFoundError as exc:
-        fail(f"--run: {exc}")
-    if cfg.update not in ("td3", "ddpg", "sac"):
-        fail(f"--run: {cfg.name} is an on-policy run ({cfg.update}); its critic is a state value")
-    tr = ScaleTrainer(cfg, sc, seed0, scfg, run)
-    tr._load()
+    why = "an on-policy run's critic is a state value"
+    cfg, tr, b = replay_batch(run, batch, seed, ("td3", "ddpg", "sac"), why)
     lr = tr.learner
-    b = tr.buffer.sample(min(batch, len(tr.buffer)), torch.Generator().manual_seed(seed))
     n = b["obs"].shape[0]
 
     def forward(bf16: bool) -> dict[str, torch.Tensor]:

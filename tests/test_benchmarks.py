@@ -63,7 +63,7 @@ TINY: dict[str, list[str]] = {
 PIPELINE = {"rl_table.sh", "rl_curves.py", "ship_policy.py", "critic_resolution.py",
             "scale_table.py", "torchrl_mappo.py", "actor_gradients.py",
             "precision_resolution.py"}  # fmt: skip
-HELPERS = {"__init__.py", "_timing.py"}
+HELPERS = {"__init__.py", "_timing.py", "_runs.py"}
 
 
 def run(cmd: list[str], env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
