@@ -138,7 +138,7 @@ class StackedMLP(nn.Module):
                     x = F.relu(torch.addmm(b[0], flat, w[0]).reshape(*x.shape[:-1], -1))
                 else:
                     with full_precision(flat):
-                        x = torch.addmm(b[0], flat.float(), w[0]).reshape(*x.shape[:-1], -1)
+                        x = torch.addmm(b[0], flat.to(w.dtype), w[0]).reshape(*x.shape[:-1], -1)
             return x
         # (G, B, features) through every layer: one bmm per layer, no weight copies
         batch = x.shape[:-2]
@@ -149,7 +149,7 @@ class StackedMLP(nn.Module):
                 # backward does not read it
             else:
                 with full_precision(h):
-                    h = torch.baddbmm(b.unsqueeze(1), h.float(), w)
+                    h = torch.baddbmm(b.unsqueeze(1), h.to(w.dtype), w)
         return h.transpose(0, 1).reshape(*batch, self.groups, -1)
 
     def forward_shared(
@@ -176,7 +176,7 @@ class StackedMLP(nn.Module):
                 h = torch.baddbmm(b.unsqueeze(1), h.relu_(), w)
             else:
                 with full_precision(h):
-                    h = torch.baddbmm(b.unsqueeze(1), h.relu_().float(), w)
+                    h = torch.baddbmm(b.unsqueeze(1), h.relu_().to(w.dtype), w)
         return h.transpose(0, 1)
 
 
