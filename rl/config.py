@@ -704,7 +704,7 @@ class AlgoConfig:
     @classmethod
     def field_defaults(cls) -> dict[str, Any]:
         """Every flat field but ``name`` with its default (its type's witness)."""
-        out = {"update": "td3", "preset": "paper"}
+        out = {f.name: f.default for f in dataclasses.fields(cls) if f.name in TOP_FIELDS[1:]}
         for part in PART_TYPES.values():
             for f in dataclasses.fields(part):
                 out[f.name] = f.default

@@ -120,6 +120,8 @@ class StackedMLP(nn.Module):
 
     def __init__(self, groups: int, d_in: int, hidden: int, layers: int, d_out: int) -> None:
         super().__init__()
+        if layers < 1:  # an input layer and an output layer at least
+            raise ValueError(f"layers must be >= 1 (hidden layers), got {layers}")
         sizes = [d_in] + [hidden] * layers + [d_out]
         self.groups = groups
         self.weights = nn.ParameterList()
@@ -130,26 +132,23 @@ class StackedMLP(nn.Module):
             self.biases.append(nn.Parameter(torch.empty(groups, b).uniform_(-bound, bound)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        last = len(self.weights) - 1
+        layers = list(zip(self.weights, self.biases, strict=True))
+        w_out, b_out = layers[-1]
         if self.groups == 1:
-            for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-                flat = x.reshape(-1, x.shape[-1])
-                if i < last:
-                    x = F.relu(torch.addmm(b[0], flat, w[0]).reshape(*x.shape[:-1], -1))
-                else:
-                    with full_precision(flat):
-                        x = torch.addmm(b[0], flat.to(w.dtype), w[0]).reshape(*x.shape[:-1], -1)
-            return x
+            lead, flat = x.shape[:-1], x.reshape(-1, x.shape[-1])
+            for w, b in layers[:-1]:
+                flat = F.relu(torch.addmm(b[0], flat, w[0]))
+            with full_precision(flat):
+                flat = torch.addmm(b_out[0], flat.to(w_out.dtype), w_out[0])
+            return flat.reshape(*lead, -1)
         # (G, B, features) through every layer: one bmm per layer, no weight copies
         batch = x.shape[:-2]
         h = x.reshape(-1, self.groups, x.shape[-1]).transpose(0, 1)
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            if i < last:
-                h = torch.baddbmm(b.unsqueeze(1), h, w).relu_()  # in place: the product's
-                # backward does not read it
-            else:
-                with full_precision(h):
-                    h = torch.baddbmm(b.unsqueeze(1), h.to(w.dtype), w)
+        for w, b in layers[:-1]:
+            # ReLU in place: the product's backward does not read it
+            h = torch.baddbmm(b.unsqueeze(1), h, w).relu_()
+        with full_precision(h):
+            h = torch.baddbmm(b_out.unsqueeze(1), h.to(w_out.dtype), w_out)
         return h.transpose(0, 1).reshape(*batch, self.groups, -1)
 
     def forward_shared(
@@ -171,12 +170,10 @@ class StackedMLP(nn.Module):
         h = bs[0].unsqueeze(1)
         for x, w in zip(parts, ws[0].split(widths, dim=1), strict=True):
             h = torch.baddbmm(h, x.unsqueeze(0).expand(g, -1, -1), w)
-        for j, (w, b) in enumerate(zip(ws[1:], bs[1:], strict=True), start=2):
-            if j < len(ws):
-                h = torch.baddbmm(b.unsqueeze(1), h.relu_(), w)
-            else:
-                with full_precision(h):
-                    h = torch.baddbmm(b.unsqueeze(1), h.relu_().to(w.dtype), w)
+        for w, b in zip(ws[1:-1], bs[1:-1], strict=True):
+            h = torch.baddbmm(b.unsqueeze(1), h.relu_(), w)
+        with full_precision(h):
+            h = torch.baddbmm(bs[-1].unsqueeze(1), h.relu_().to(ws[-1].dtype), ws[-1])
         return h.transpose(0, 1)
 
 

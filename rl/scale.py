@@ -299,19 +299,14 @@ class ScaleLearner(Learner):
         the target was computed against) and never reaches the critic (autocast
         off: the backward runs each op in its forward's precision anyway)."""
         with torch.autocast(self.device.type, enabled=False):
-            self._backward_and_step(critic_loss, actor_loss)
-
-    def _backward_and_step(
-        self, critic_loss: torch.Tensor, actor_loss: torch.Tensor | None
-    ) -> None:
-        if actor_loss is not None:
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward(inputs=self._actor_params)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward(inputs=self._critic_params)
-        self.critic_opt.step()
-        if actor_loss is not None:
-            self.actor_opt.step()
+            if actor_loss is not None:
+                self.actor_opt.zero_grad(set_to_none=True)
+                actor_loss.backward(inputs=self._actor_params)
+            self.critic_opt.zero_grad(set_to_none=True)
+            critic_loss.backward(inputs=self._critic_params)
+            self.critic_opt.step()
+            if actor_loss is not None:
+                self.actor_opt.step()
 
     def polyak(self) -> None:
         """Move the targets towards the online networks by ``tau`` (critic, and

@@ -528,3 +528,10 @@ def test_offload_scale_reaches_the_relaxed_decoding_only():
     ta = relaxed_actions(SC, st, torch.as_tensor(raw), ch, tau=1.0, layout=la)
     tb = relaxed_actions(SC, st, torch.as_tensor(raw), ch, tau=1.0, layout=lb)
     assert not torch.allclose(ta.execute, tb.execute)
+
+
+def test_a_stacked_mlp_needs_a_hidden_layer():
+    from rl.nets import StackedMLP
+
+    with pytest.raises(ValueError, match="layers must be >= 1"):
+        StackedMLP(2, 4, 8, 0, 1)
