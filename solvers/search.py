@@ -4,7 +4,7 @@
 (:meth:`Search.consider`), polishes the first incumbent by local search, prunes with
 certified reduced costs (:meth:`Search.fixed`) and branches on the serving first
 (the rules are in :mod:`solvers.slot`'s docstring), listing every execution choice
-of a serving-fixed node as a leaf. :func:`solvers.solve_slot` formulates the slot,
+of a serving-fixed node as a leaf (:func:`solvers.leaf.leaf_best`). :func:`solvers.solve_slot` formulates the slot,
 solves the root and reads the result (:meth:`Search.lower`, the incumbent).
 """
 
@@ -19,7 +19,7 @@ import numpy as np
 from uavopt import Decision, Flight, Scenario, State
 
 from .allocation import checked_bound
-from .enumeration import enumerate_best
+from .leaf import LeafTables, leaf_best
 from .relaxation import solve_relaxation
 from .rounding import complete_pattern, local_search, round_relaxed
 from .slot_problem import SlotOptions
@@ -88,6 +88,7 @@ class Search:
         self.floor = np.inf
         self.heap: list[tuple[float, int, np.ndarray, Any, Any]] = []
         n = p.sc.n_uav
+        self.tables = LeafTables(p.sc, p.state, p.flight)  # shared by the leaves
         self.col_serv = np.concatenate([[0], 1 + np.repeat(np.arange(n), n)])  # 0: local
 
     # -- incumbents --------------------------------------------------------------------
@@ -195,8 +196,7 @@ class Search:
     def _leaf(self, region: np.ndarray) -> None:
         """Every execution choice of a serving-fixed ``region``, exactly."""
         p = self.p
-        best, dec, _count, lb = enumerate_best(p.sc, p.state, p.flight, opts=p.opts,
-                                               allowed=region)  # fmt: skip
+        best, dec, _count, lb = leaf_best(p.sc, p.state, p.flight, p.opts, region, self.tables)
         self.leaves += 1
         self.offer(best, dec)
         self.floor = min(self.floor, lb)

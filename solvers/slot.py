@@ -30,8 +30,11 @@ on the MT whose serving (local, or which UAV receives its task: Σ_k y_{m,n,k}) 
 most fractional, "served by its top choice" against "not". A node whose relaxation
 serves every MT integrally (its tasks' executions may still be split, the load
 balance that migration makes) is partitioned into that serving, solved exactly by
-listing every execution choice (:func:`solvers.enumeration.enumerate_best`, at most
-``leaf_patterns`` of them, each with its exact shares and weak-duality bound), and
+listing every execution choice (:func:`solvers.leaf.leaf_best`, at most
+``leaf_patterns`` of them: the execution changes only the A2A and CPU pools, each
+tabulated once over its tasks' subsets, so a choice costs a few table reads and
+only the least is completed by :func:`solvers.allocate`; its bound is the least
+weak-duality bound of the choices), and
 the rest (MT i served otherwise, the MTs before it as in the serving; one child per
 MT). The relaxation is tight on the serving and loose on the executions, so this
 closes most slots at M = 10 in a few relaxations (docs/history.md), where branching on
@@ -80,8 +83,9 @@ METHODS = ("exact", "relaxed", "greedy")
 #: The branching rules of ``solve_slot(method="exact")`` (module docstring).
 BRANCHINGS = ("serving", "option")
 #: A serving-fixed node lists its execution choices when it has at most this many
-#: (about 80 ms at 2e-5 s a pattern); larger ones are branched on their options.
-LEAF_PATTERNS = 4096
+#: (by its pools, :mod:`solvers.leaf`: 3^10 = 59 049 of them in about 10 ms at
+#: M = 10); larger ones are branched on their options.
+LEAF_PATTERNS = 200_000
 #: What :func:`solve_slot` returns where δ_th is out of reach (see there).
 UNREACHABLE = ("cheapest", "most_similar")
 #: ``solve_slot(method="exact")`` enumerates every pattern (each completed by the

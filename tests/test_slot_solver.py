@@ -152,7 +152,7 @@ def test_no_decision_found_is_a_limit_not_a_proof(monkeypatch):
         monkeypatch.setattr(module, "complete_pattern", failing)
     monkeypatch.setattr(B, "local_search", lambda *a, **k: (np.inf, None))
     # the serving branching's leaves enumerate their patterns: none found, nothing proven
-    monkeypatch.setattr(B, "enumerate_best", lambda *a, **k: (np.inf, None, 0, -np.inf))
+    monkeypatch.setattr(B, "leaf_best", lambda *a, **k: (np.inf, None, 0, -np.inf))
     for kw in ({"method": "greedy"}, {"node_limit": 1}, {"node_limit": 5}, {},
                {"branching": "option", "node_limit": 50}):  # fmt: skip
         sol = S.solve_slot(sc, state, enumerate_below=0, **kw)
