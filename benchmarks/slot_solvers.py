@@ -191,7 +191,7 @@ def exact_table(args) -> None:
     head = (
         f"{'M':>3} {'states':>6} {'links':>5} {'n':>3} {'feas':>4} {'exact median':>13} "
         f"{'p90':>8} {'worst':>8} {'max gap':>8} {'nodes med':>9} {'SCIP median':>12} "
-        f"{'x SCIP':>7} {'max |diff|':>10}"
+        f"{'x SCIP':>7} {'diff min':>10} {'diff max':>10}"
     )
     print(head)
     for m in [int(v) for v in args.sizes.split(",") if v]:  # "" skips the exact table
@@ -208,8 +208,9 @@ def exact_table(args) -> None:
                 _exact_row(args, sc, *row, scip, enumerate_slot, solve_slot)
     print(
         "links: whether any UAV-UAV link exists (migration possible). Times and nodes over\n"
-        "the instances where δ_th is reachable (feas); max |diff|: relative cost\n"
-        "difference to SCIP (M > 6) or to enumeration (M = 6)"
+        "the instances where δ_th is reachable (feas); diff: (exact - reference) / |reference|\n"
+        "of the cost, the reference SCIP (M > 6) or enumeration (M = 6); below 0 where SCIP\n"
+        "stopped at its limit with a dearer decision, never above 0 by more than the gap"
     )
 
 
@@ -230,8 +231,8 @@ def _exact_row(args, sc, m, kind, links, states, scip, enumerate_slot, solve_slo
             ref = r.cost
         if m <= 6:
             ref, _dec, _count = enumerate_slot(sc, state)
-        if ref is not None:
-            diffs.append(abs(sol.cost - ref) / abs(ref))
+        if ref is not None:  # > 0: the exact solver's cost above the reference's
+            diffs.append((sol.cost - ref) / abs(ref))
     if not times:
         print(f"{label} {0:>4}  (no instance reaches δ_th)")
         return
@@ -245,7 +246,7 @@ def _exact_row(args, sc, m, kind, links, states, scip, enumerate_slot, solve_slo
             if s_times
             else f"{'-':>12} {'-':>7} "
         )
-        + (f"{max(diffs):10.1e}" if diffs else f"{'-':>10}")
+        + (f"{min(diffs):10.1e} {max(diffs):10.1e}" if diffs else f"{'-':>10} {'-':>10}")
     )
 
 

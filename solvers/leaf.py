@@ -36,7 +36,14 @@ from .enumeration import enumerate_best
 from .rounding import meets
 from .slot_problem import SlotOptions
 
-__all__ = ["FULL_TABLE_MTS", "LEAF_MARGIN", "LeafTables", "leaf_best", "serving_of"]
+__all__ = [
+    "FULL_TABLE_MTS",
+    "LEAF_MARGIN",
+    "LEAF_TABLE_BITS",
+    "LeafTables",
+    "leaf_best",
+    "serving_of",
+]
 
 #: Relative margin (of the terms' sizes) within which a pattern's value by the pools
 #: is taken as tied with the least and completed exactly, and by which the bound is
@@ -45,7 +52,10 @@ __all__ = ["FULL_TABLE_MTS", "LEAF_MARGIN", "LeafTables", "leaf_best", "serving_
 LEAF_MARGIN = 1e-11
 #: Slots of at most this many MTs tabulate every UAV's CPU pool over every subset of
 #: the MTs once per search (2^M entries a UAV); larger ones tabulate per leaf.
-FULL_TABLE_MTS = 12
+FULL_TABLE_MTS = 14
+#: The search lists a leaf only where at most this many tasks may execute at any one
+#: UAV (its CPU table has 2^this entries).
+LEAF_TABLE_BITS = 16
 
 
 def serving_of(region: np.ndarray, n: int) -> np.ndarray | None:
@@ -171,12 +181,13 @@ def leaf_best(
     tasks_at = [np.array([i for i in range(m) if off[i] and k in choices[i]], np.int64)
                 for k in range(n)]  # fmt: skip
     cpu, bits = tables.pools(tasks_at)
-    value = bound = scale = np.zeros([1] * m)
+    value = bound = np.zeros([1] * m)
+    scale = 0.0  # the largest size of any pattern's terms (the rounding margin's)
     for k, (tv, tb) in enumerate(cpu):
-        code = sum((along(i, (choices[i] == k).astype(np.int64) << bits[k][i])
-                    for i in tasks_at[k]), np.zeros([1] * m, np.int64))  # fmt: skip
+        code = sum((along(i, (choices[i] == k).astype(np.int32) << bits[k][i])
+                    for i in tasks_at[k]), np.zeros([1] * m, np.int32))  # fmt: skip
         value, bound = value + tv[code], bound + tb[code]
-        scale = scale + np.abs(tv[code]) + np.abs(tb[code])
+        scale += float(np.max(np.abs(tv)) + np.max(np.abs(tb)))
     # the A2A pools: (Σ √b of the tasks migrated from s)² / W^A, in closed form
     mig_to = np.where(off[None, :] & (np.arange(n)[:, None] != serv[None, :]),
                       np.arange(n)[:, None], -1)  # fmt: skip
@@ -188,8 +199,9 @@ def leaf_best(
         if group:
             total = sum(along(i, root_b[choices[i], i]) for i in group)
             a2a = total**2 / sc.bw_a2a
-            value, bound, scale = value + a2a, bound + a2a, scale + 2 * a2a
-    value, bound, scale = (np.broadcast_to(x, shape).reshape(-1) for x in (value, bound, scale))
+            value, bound = value + a2a, bound + a2a
+            scale += 2 * float(np.max(a2a))
+    value, bound = (np.broadcast_to(x, shape).reshape(-1) for x in (value, bound))
     # the patterns tied with the least (within rounding), completed exactly; the
     # constant F of C(t) and of its bound is read off them (δ(t) is the serving's)
     tied = np.flatnonzero(value <= np.min(value) + 2 * LEAF_MARGIN * (scale + 1.0))

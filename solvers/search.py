@@ -4,8 +4,9 @@
 (:meth:`Search.consider`), polishes the first incumbent by local search, prunes with
 certified reduced costs (:meth:`Search.fixed`) and branches on the serving first
 (the rules are in :mod:`solvers.slot`'s docstring), listing every execution choice
-of a serving-fixed node as a leaf (:func:`solvers.leaf.leaf_best`). :func:`solvers.solve_slot` formulates the slot,
-solves the root and reads the result (:meth:`Search.lower`, the incumbent).
+of a serving-fixed node as a leaf (:func:`solvers.leaf.leaf_best`).
+:func:`solvers.solve_slot` formulates the slot, solves the root and reads the result
+(:meth:`Search.lower`, the incumbent).
 """
 
 import heapq
@@ -19,7 +20,7 @@ import numpy as np
 from uavopt import Decision, Flight, Scenario, State
 
 from .allocation import checked_bound
-from .leaf import LeafTables, leaf_best
+from .leaf import LEAF_TABLE_BITS, LeafTables, leaf_best
 from .relaxation import solve_relaxation
 from .rounding import complete_pattern, local_search, round_relaxed
 from .slot_problem import SlotOptions
@@ -187,7 +188,13 @@ class Search:
             return None
         # checked: max() would drop a NaN and keep the parent's bound unnoticed
         lb = max(lb, checked_bound(rel.value + p.const, "node relaxation"))
-        self.consider(np.where(allowed, rel.y, 0.0))
+        y = np.where(allowed, rel.y, 0.0)
+        integral = not (np.where(allowed, rel.y, -np.inf).max(axis=1) < 1.0 - INTEGRAL_TOL).any()
+        # a node the serving branching lists as a leaf needs no rounding: the leaf's
+        # optimum is at most its rounded pattern's (the same serving); an integral
+        # node is not branched, so its pattern is completed here
+        if integral or self.leaf_region(allowed, y) is None:
+            self.consider(y)
         if self.closed(lb):
             self.floor = min(self.floor, lb)
             return None
@@ -201,14 +208,41 @@ class Search:
         self.offer(best, dec)
         self.floor = min(self.floor, lb)
 
-    def branch_serving(self, lb: float, allowed: np.ndarray, y: np.ndarray, dual: Any) -> bool:
-        """Branch a node on its serving; False where the serving is fixed and has too
-        many execution choices to list (the node is then branched on its options)."""
+    def _serving(self, allowed: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each MT's largest serving weight ``(M,)`` in a relaxed ``y`` and the
+        options of that serving ``(M, 1 + N²)``."""
         m, n = self.p.sc.n_mt, self.p.sc.n_uav
         w = np.where(allowed, y, 0.0)
         serve_w = np.concatenate([w[:, :1], w[:, 1:].reshape(m, n, n).sum(2)], 1)
         s_top, s_arg = serve_w.max(axis=1), serve_w.argmax(axis=1)
-        same = self.col_serv[None, :] == s_arg[:, None]  # (M, 1 + N²): the top serving's
+        return s_top, self.col_serv[None, :] == s_arg[:, None]
+
+    def leaf_region(self, allowed: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+        """The serving-fixed region the serving branching lists as a leaf at this
+        relaxed ``y`` (every serving integral, few enough execution choices), or None."""
+        if self.branching != "serving":
+            return None
+        s_top, same = self._serving(allowed, y)
+        if not (s_top >= 1.0 - INTEGRAL_TOL).all():
+            return None
+        region = allowed & same
+        return region if self.listable(region) else None
+
+    def listable(self, region: np.ndarray) -> bool:
+        """Whether a serving-fixed ``region`` is listed as a leaf: at most
+        ``leaf_patterns`` execution choices, and at most :data:`solvers.leaf.
+        LEAF_TABLE_BITS` tasks that may execute at any one UAV (its CPU table)."""
+        if math.prod(int(k) for k in region.sum(axis=1)) > self.leaf_patterns:
+            return False
+        m, n = self.p.sc.n_mt, self.p.sc.n_uav
+        eligible = region[:, 1:].reshape(m, n, n).any(axis=1).sum(axis=0)
+        return bool(eligible.max(initial=0) <= LEAF_TABLE_BITS)
+
+    def branch_serving(self, lb: float, allowed: np.ndarray, y: np.ndarray, dual: Any) -> bool:
+        """Branch a node on its serving; False where the serving is fixed and has too
+        many execution choices to list (the node is then branched on its options)."""
+        m = self.p.sc.n_mt
+        s_top, same = self._serving(allowed, y)  # (M, 1 + N²): the top serving's options
         if not (s_top >= 1.0 - INTEGRAL_TOL).all():
             # the most fractional serving: MT i served by its top choice, or not
             i = int(np.argmin(np.where(s_top < 1.0 - INTEGRAL_TOL, s_top, np.inf)))
@@ -218,7 +252,7 @@ class Search:
                 self._push(lb, child, None, dual)
             return True
         region = allowed & same
-        small = math.prod(int(k) for k in region.sum(axis=1)) <= self.leaf_patterns
+        small = self.listable(region)
         if not small and not (region != allowed).any():
             return False
         if small:  # every execution choice of this serving, exactly (a leaf) ...

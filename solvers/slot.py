@@ -84,8 +84,9 @@ METHODS = ("exact", "relaxed", "greedy")
 BRANCHINGS = ("serving", "option")
 #: A serving-fixed node lists its execution choices when it has at most this many
 #: (by its pools, :mod:`solvers.leaf`: 3^10 = 59 049 of them in about 10 ms at
-#: M = 10); larger ones are branched on their options.
-LEAF_PATTERNS = 200_000
+#: M = 10, 3^14 in about 0.3 s at M = 14, some 100 bytes each); larger ones are
+#: branched on their options.
+LEAF_PATTERNS = 5_000_000
 #: What :func:`solve_slot` returns where δ_th is out of reach (see there).
 UNREACHABLE = ("cheapest", "most_similar")
 #: ``solve_slot(method="exact")`` enumerates every pattern (each completed by the
