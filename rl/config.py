@@ -387,6 +387,11 @@ class EncodingConfig:
             from the MTs sees where they are (``uavopt.env.observe.observe``'s
             ``all_mts``); a feature of the state, not a heuristic's decision.
             False (the default): the paper's local observation.
+        attend_all: with the HAN encoder and ``observe_all``, the actor's attention
+            over its MT neighbours takes every observed MT, not only those it covers
+            (:func:`rl.han.local_neighbourhood`), so that the encoder sees the MTs
+            no UAV covers yet (the MLP head reads every block either way). False
+            (the default): the attention's MTs are the covered ones, as in the paper.
     """
 
     allocation: str | None = None
@@ -399,6 +404,7 @@ class EncodingConfig:
     flight_spread: float = 0.0
     observe_all: bool = False
     offload_scale: float = 4.0
+    attend_all: bool = False
 
     def __post_init__(self) -> None:
         choices = {
@@ -575,7 +581,7 @@ FLAT_FIELDS: tuple[str, ...] = (
     "demo_altitude", "demo_steps", "demo_fraction", "bc_weight", "bc_decay", "bc_pretrain",
     "shaping", "straight_through", "han_skip", "afterstate", "local_score", "flight_prior",
     "prior_altitude", "link_prior", "offload_prior", "share_prior", "flight_reach", "n_step",
-    "flight_spread", "mt_head", "observe_all", "offload_scale", "preset",
+    "flight_spread", "mt_head", "observe_all", "offload_scale", "preset", "attend_all",
 )  # fmt: skip
 
 
@@ -672,6 +678,12 @@ class AlgoConfig:
             raise ConfigError(
                 f"share_prior needs learned shares; allocation={enc.allocation!r} sets them "
                 "(set share_prior to 0)"
+            )
+        if enc.attend_all and not (self.networks.encoder == "han" and enc.observe_all):
+            raise ConfigError(
+                "attend_all needs encoder='han' and observe_all=True (the attention then "
+                f"takes every observed MT); got encoder={self.networks.encoder!r}, "
+                f"observe_all={enc.observe_all!r}"
             )
         if pri.flight_prior and enc.flight not in ("voronoi", "kmeans"):
             raise ConfigError(

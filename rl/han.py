@@ -109,6 +109,7 @@ _NB_NODE = _at(OBS_NEIGHBOUR_FEATURES, "mask")  # a neighbour's node feature: it
 _NB_EDGE = _at(OBS_NEIGHBOUR_FEATURES, "dx", "dy", "dz")
 _MT_MASK = OBS_MT_FEATURES.index("mask")
 _MT_NODE = _at(OBS_MT_FEATURES, "task")
+_MT_TASK = OBS_MT_FEATURES.index("task")
 _MT_EDGE = _at(OBS_MT_FEATURES, "dx", "dy", "dz", "gain", "p_los")
 #: (self, UAV node, MT node, UAV edge, MT edge) feature sizes of the ego graph: the
 #: actor's :class:`HANEncoder` sizes
@@ -119,11 +120,15 @@ GRAPH_DIMS = (len(UAV_FEATURES), len(UAV_FEATURES), len(MT_FEATURES),
               len(EDGE_FEATURES), len(EDGE_FEATURES))  # fmt: skip
 
 
-def local_neighbourhood(obs: torch.Tensor, n_uav: int, n_mt: int) -> Neighbourhood:
+def local_neighbourhood(
+    obs: torch.Tensor, n_uav: int, n_mt: int, attend_all: bool = False
+) -> Neighbourhood:
     """The ego graph of each agent built from its own observation only.
 
     Args:
         obs: ``(..., N, obs_dim)`` observations (:func:`uavopt.env.observe.observe`).
+        attend_all: the MT edges are every MT whose block is filled (task > 0:
+            with ``observe_all``, every MT), not only the covered ones (the mask).
 
     Returns:
         A :class:`Neighbourhood` with ``T = 1`` per agent (batch ``(..., N)``): the
@@ -144,7 +149,7 @@ def local_neighbourhood(obs: torch.Tensor, n_uav: int, n_mt: int) -> Neighbourho
         uav_mask=(nb[..., _NB_MASK] > 0.5).unsqueeze(-2),
         mt_x=mt[..., _MT_NODE],
         mt_e=mt[..., _MT_EDGE].unsqueeze(-3),
-        mt_mask=(mt[..., _MT_MASK] > 0.5).unsqueeze(-2),
+        mt_mask=((mt[..., _MT_MASK] > 0.5) | (attend_all & (mt[..., _MT_TASK] > 0))).unsqueeze(-2),
     )
 
 

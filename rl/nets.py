@@ -223,7 +223,9 @@ class Actor(nn.Module):
         x, batch = _flat(obs, 2)
         raw = x
         if self.enc is not None:
-            h = self.enc(local_neighbourhood(x, self.dims.n_uav, self.dims.n_mt)).squeeze(-2)
+            nb = local_neighbourhood(x, self.dims.n_uav, self.dims.n_mt,
+                                     self.cfg.encoding.attend_all)  # fmt: skip
+            h = self.enc(nb).squeeze(-2)
             # han_skip: the head also reads the observation itself (MTs by index)
             x = torch.cat([h, x], dim=-1) if self.cfg.networks.han_skip else h
         if self.cfg.networks.share_params:

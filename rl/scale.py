@@ -215,7 +215,7 @@ def actor_forward(actor: Any, obs: torch.Tensor) -> torch.Tensor:
     x, batch = obs.reshape(-1, *obs.shape[-2:]), obs.shape[:-2]
     raw = x
     if actor.enc is not None:
-        nb = actor.enc.pack(local_neighbourhood(x, dims.n_uav, dims.n_mt))
+        nb = actor.enc.pack(local_neighbourhood(x, dims.n_uav, dims.n_mt, cfg.encoding.attend_all))
         h = encode(actor.enc, nb).squeeze(-2)
         x = torch.cat([h, x], dim=-1) if cfg.networks.han_skip else h
     if cfg.networks.share_params:

@@ -39,7 +39,7 @@ from .slot_problem import SlotOptions
 __all__ = [
     "FULL_TABLE_MTS",
     "LEAF_MARGIN",
-    "LEAF_TABLE_BITS",
+    "LEAF_TABLE_CELLS",
     "LeafTables",
     "leaf_best",
     "serving_of",
@@ -53,9 +53,10 @@ LEAF_MARGIN = 1e-11
 #: Slots of at most this many MTs tabulate every UAV's CPU pool over every subset of
 #: the MTs once per search (2^M entries a UAV); larger ones tabulate per leaf.
 FULL_TABLE_MTS = 14
-#: The search lists a leaf only where at most this many tasks may execute at any one
-#: UAV (its CPU table has 2^this entries).
-LEAF_TABLE_BITS = 16
+#: Beyond :data:`FULL_TABLE_MTS`, the search lists a leaf only where its CPU tables
+#: (2^(tasks that may execute at k) rows of M entries for every UAV k) hold at most
+#: this many entries (about 16 MB an array).
+LEAF_TABLE_CELLS = 2**21
 
 
 def serving_of(region: np.ndarray, n: int) -> np.ndarray | None:

@@ -20,7 +20,7 @@ import numpy as np
 from uavopt import Decision, Flight, Scenario, State
 
 from .allocation import checked_bound
-from .leaf import LEAF_TABLE_BITS, LeafTables, leaf_best
+from .leaf import FULL_TABLE_MTS, LEAF_TABLE_CELLS, LeafTables, leaf_best
 from .relaxation import solve_relaxation
 from .rounding import complete_pattern, local_search, round_relaxed
 from .slot_problem import SlotOptions
@@ -230,13 +230,17 @@ class Search:
 
     def listable(self, region: np.ndarray) -> bool:
         """Whether a serving-fixed ``region`` is listed as a leaf: at most
-        ``leaf_patterns`` execution choices, and at most :data:`solvers.leaf.
-        LEAF_TABLE_BITS` tasks that may execute at any one UAV (its CPU table)."""
+        ``leaf_patterns`` execution choices and, where the slot has no whole CPU
+        tables (:data:`solvers.leaf.FULL_TABLE_MTS`), per-leaf CPU tables of at most
+        :data:`solvers.leaf.LEAF_TABLE_CELLS` entries (2^(tasks that may execute
+        there) · M for each UAV)."""
         if math.prod(int(k) for k in region.sum(axis=1)) > self.leaf_patterns:
             return False
         m, n = self.p.sc.n_mt, self.p.sc.n_uav
+        if m <= FULL_TABLE_MTS:
+            return True
         eligible = region[:, 1:].reshape(m, n, n).any(axis=1).sum(axis=0)
-        return bool(eligible.max(initial=0) <= LEAF_TABLE_BITS)
+        return sum(2 ** int(e) for e in eligible) * m <= LEAF_TABLE_CELLS
 
     def branch_serving(self, lb: float, allowed: np.ndarray, y: np.ndarray, dual: Any) -> bool:
         """Branch a node on its serving; False where the serving is fixed and has too

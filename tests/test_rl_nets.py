@@ -2,6 +2,8 @@
 relaxed gradients, the HAN against its textbook equations, ablations, the update
 against its straightforward form. Everything is tiny."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -535,3 +537,34 @@ def test_a_stacked_mlp_needs_a_hidden_layer():
 
     with pytest.raises(ValueError, match="layers must be >= 1"):
         StackedMLP(2, 4, 8, 0, 1)
+
+
+def test_attend_all_attends_to_every_observed_mt_and_needs_han_with_observe_all():
+    """``attend_all``: the HAN actor's MT edges are every MT of an ``observe_all``
+    observation, not only the covered ones; the covered ones stay as they were, and
+    the actor's output changes only where some MT is uncovered."""
+    from rl.config import ConfigError
+
+    rng = np.random.default_rng(4)
+    st = uavopt.reset(SC, rng, (3,))
+    ch = channel_state(SC, st.uav_pos, st.mt_pos)
+    vel = np.zeros(st.uav_pos.shape)
+    obs = torch.as_tensor(np.asarray(observe(SC, st, ch, vel, True))).float()
+    covered = local_neighbourhood(obs, SC.n_uav, SC.n_mt).mt_mask
+    every = local_neighbourhood(obs, SC.n_uav, SC.n_mt, attend_all=True).mt_mask
+    assert bool(every.all()) and bool((every >= covered).all())
+    assert not bool(covered.all())  # some MT is out of some UAV's reach here
+    # the local observation (uncovered blocks empty): attend_all adds no edge
+    local = torch.as_tensor(np.asarray(observe(SC, st, ch, vel))).float()
+    assert torch.equal(local_neighbourhood(local, SC.n_uav, SC.n_mt, True).mt_mask,
+                       local_neighbourhood(local, SC.n_uav, SC.n_mt).mt_mask)  # fmt: skip
+    base = tiny("han-matd3", observe_all=True)
+    dims = dims_of(SC, base)
+    torch.manual_seed(0)
+    plain = Actor(base, dims)
+    wide = Actor(dataclasses.replace(base, attend_all=True), dims)
+    wide.load_state_dict(plain.state_dict())  # the same weights
+    assert not torch.allclose(plain(obs), wide(obs))
+    for bad in ({"encoder": "mlp", "observe_all": True}, {"observe_all": False}):
+        with pytest.raises(ConfigError, match="attend_all"):
+            tiny("han-matd3", **{**bad, "attend_all": True})
