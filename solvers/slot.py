@@ -114,7 +114,8 @@ class SlotSolution:
         bound: certified lower bound on C(t) over every feasible decision.
         gap: (cost - bound) / |cost| (nan if no decision).
         nodes: relaxations solved (the serving-fixed leaves listed by the search are
-            not counted: each is at most ``leaf_patterns`` exact completions).
+            not counted: each lists at most ``leaf_patterns`` execution choices by
+            its pools, :mod:`solvers.leaf`).
         time: wall time [s] of the solve, everything included (the relaxations
             are built per node; cvxpy's form, built once per (N, M), is used only
             as a fallback).
