@@ -142,6 +142,9 @@ def local_neighbourhood(
     own = obs[..., :u]
     nb = obs[..., u : u + b * k1].reshape(*obs.shape[:-1], k1, b)
     mt = obs[..., u + b * k1 :].reshape(*obs.shape[:-1], n_mt, c)
+    mt_mask = mt[..., _MT_MASK] > 0.5
+    if attend_all:
+        mt_mask = mt_mask | (mt[..., _MT_TASK] > 0)
     return Neighbourhood(
         self_x=own.unsqueeze(-2),
         uav_x=nb[..., _NB_NODE],
@@ -149,7 +152,7 @@ def local_neighbourhood(
         uav_mask=(nb[..., _NB_MASK] > 0.5).unsqueeze(-2),
         mt_x=mt[..., _MT_NODE],
         mt_e=mt[..., _MT_EDGE].unsqueeze(-3),
-        mt_mask=((mt[..., _MT_MASK] > 0.5) | (attend_all & (mt[..., _MT_TASK] > 0))).unsqueeze(-2),
+        mt_mask=mt_mask.unsqueeze(-2),
     )
 
 

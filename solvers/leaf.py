@@ -94,8 +94,8 @@ def _cpu_tables(sc: Scenario, coef: dict, budget: np.ndarray, tasks_at: list) ->
             exe[at : at + sizes[k], t] = np.where((codes >> bit) & 1 == 1, k, -1)
         at += sizes[k]
     member = exe >= 0
-    c_n = np.broadcast_to(coef["c"] / sc.f_uav, (rows, m))
-    e_n = np.broadcast_to(coef["e"] * sc.f_uav**2, (rows, m))
+    c, e = (np.broadcast_to(coef[key], (rows, m)) for key in ("c", "e"))
+    c_n, e_n = c / sc.f_uav, e * sc.f_uav**2  # per unit share of a UAV's CPU
     e_j = np.broadcast_to(coef["e_j"], (rows, m))
     bud = np.broadcast_to(budget, (rows, n))
     phi, mu, nu = cpu_kkt_battery(c_n, e_n, e_j, exe, n, bud)
@@ -104,7 +104,7 @@ def _cpu_tables(sc: Scenario, coef: dict, budget: np.ndarray, tasks_at: list) ->
     none = np.full((rows, m), -1)
     zero = np.zeros((rows, m))
     part = {"a": zero, "b": zero, "serv": none, "src": none, "exe": exe,
-            "c": c_n * sc.f_uav, "e": e_n / sc.f_uav**2, "e_j": e_j}  # fmt: skip
+            "c": c, "e": e, "e_j": e_j}  # fmt: skip
     bound = checked_bound(allocation_lower_bound(sc, part, phi, mu, nu, bud),
                           "leaf: CPU pool bounds")  # fmt: skip
     edges = np.cumsum([0, *sizes])
@@ -120,10 +120,19 @@ class LeafTables:
     def __init__(self, sc: Scenario, state: State, flight: Flight) -> None:
         self.sc, self.state, self.flight = sc, state, flight
         self.budget = compute_budget(sc, state, flight)
-        m = sc.n_mt
-        c = allocation_coefficients(sc, state, np.zeros(m, np.int64), np.full(m, -1, np.int64))
-        self.coef = {key: c[key] for key in ("c", "e", "e_j")}  # the task's own, any UAV
+        self._coef: dict | None = None
         self.full: list | None = None
+
+    @property
+    def coef(self) -> dict:
+        """The tasks' CPU coefficients ``c``, ``e``, ``e_j`` ``(M,)`` (a task's own,
+        the same on any UAV), computed at the first leaf."""
+        if self._coef is None:
+            m = self.sc.n_mt
+            zero, none = np.zeros(m, np.int64), np.full(m, -1, np.int64)
+            c = allocation_coefficients(self.sc, self.state, zero, none)
+            self._coef = {key: c[key] for key in ("c", "e", "e_j")}
+        return self._coef
 
     def pools(self, tasks_at: list) -> tuple[list, list]:
         """Per UAV k: (values, bounds) of its CPU pool indexed by a subset code and
@@ -165,8 +174,10 @@ def leaf_best(
     """
     n, m = sc.n_uav, sc.n_mt
     serv = serving_of(region, n)
+    if serv is None:
+        return enumerate_best(sc, state, flight, opts=opts, allowed=region)
     tables = LeafTables(sc, state, flight) if tables is None else tables
-    if serv is None or (tables.budget <= 0).any():
+    if (tables.budget <= 0).any():
         return enumerate_best(sc, state, flight, opts=opts, allowed=region)
     off = serv >= 0
     choices = [np.array([-1]) if not off[i] else (np.flatnonzero(region[i]) - 1) % n

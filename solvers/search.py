@@ -31,6 +31,11 @@ __all__ = ["INTEGRAL_TOL", "Search", "SlotProblem"]
 INTEGRAL_TOL = 1e-6
 
 
+def _integral(allowed: np.ndarray, y: np.ndarray) -> bool:
+    """Whether every MT's largest allowed relaxed option is 1 (within INTEGRAL_TOL)."""
+    return not (np.where(allowed, y, -np.inf).max(axis=1) < 1.0 - INTEGRAL_TOL).any()
+
+
 @dataclass(frozen=True)
 class SlotProblem:
     """One slot as the search reads it.
@@ -90,6 +95,7 @@ class Search:
         self.heap: list[tuple[float, int, np.ndarray, Any, Any]] = []
         n = p.sc.n_uav
         self.tables = LeafTables(p.sc, p.state, p.flight)  # shared by the leaves
+        self._listed: tuple | None = None  # the latest leaf_region's (allowed, y, region, small)
         self.col_serv = np.concatenate([[0], 1 + np.repeat(np.arange(n), n)])  # 0: local
 
     # -- incumbents --------------------------------------------------------------------
@@ -189,11 +195,10 @@ class Search:
         # checked: max() would drop a NaN and keep the parent's bound unnoticed
         lb = max(lb, checked_bound(rel.value + p.const, "node relaxation"))
         y = np.where(allowed, rel.y, 0.0)
-        integral = not (np.where(allowed, rel.y, -np.inf).max(axis=1) < 1.0 - INTEGRAL_TOL).any()
         # a node the serving branching lists as a leaf needs no rounding: the leaf's
         # optimum is at most its rounded pattern's (the same serving); an integral
         # node is not branched, so its pattern is completed here
-        if integral or self.leaf_region(allowed, y) is None:
+        if _integral(allowed, rel.y) or self.leaf_region(allowed, rel.y) is None:
             self.consider(y)
         if self.closed(lb):
             self.floor = min(self.floor, lb)
@@ -226,7 +231,9 @@ class Search:
         if not (s_top >= 1.0 - INTEGRAL_TOL).all():
             return None
         region = allowed & same
-        return region if self.listable(region) else None
+        small = self.listable(region)
+        self._listed = (allowed, y, region, small)  # read again when it is branched
+        return region if small else None
 
     def listable(self, region: np.ndarray) -> bool:
         """Whether a serving-fixed ``region`` is listed as a leaf: at most
@@ -255,8 +262,12 @@ class Search:
                 child[i] &= keep
                 self._push(lb, child, None, dual)
             return True
-        region = allowed & same
-        small = self.listable(region)
+        seen = self._listed
+        if seen is not None and seen[0] is allowed and seen[1] is y:
+            region, small = seen[2], seen[3]  # computed when the node was solved
+        else:
+            region = allowed & same
+            small = self.listable(region)
         if not small and not (region != allowed).any():
             return False
         if small:  # every execution choice of this serving, exactly (a leaf) ...
@@ -320,15 +331,14 @@ class Search:
             if narrowed is not allowed:  # fewer options: its own relaxation bounds it better
                 self._push(lb, narrowed, None, dual)
                 continue
-            weight = np.where(allowed, y_node, -np.inf)
-            if not (weight.max(axis=1) < 1.0 - INTEGRAL_TOL).any():
+            if _integral(allowed, y_node):
                 # integral: its pattern was completed when the node was solved; its
                 # bound stays in the reported one (the completion may be dearer)
                 self.floor = min(self.floor, lb)
                 continue
             if self.branching == "serving" and self.branch_serving(lb, allowed, y_node, dual):
                 continue
-            self.branch_option(lb, allowed, weight, dual)
+            self.branch_option(lb, allowed, np.where(allowed, y_node, -np.inf), dual)
 
     def lower(self) -> float:
         """The certified lower bound on the slot's optimum the search proved

@@ -101,3 +101,53 @@ def test_a_region_that_leaves_the_serving_open_is_listed():
     got = L.leaf_best(sc, state, flight, opts, region)
     want = enumerate_best(sc, state, flight, opts=opts, allowed=region)
     assert got[0] == want[0] and got[2] == want[2] and got[3] == want[3]
+
+
+def _search(sc, state):
+    from solvers.search import Search, SlotProblem
+
+    opts = slot_options(sc, state)
+    flight = uavopt.policies.hover(sc, state)
+    p = SlotProblem(sc, state, opts, flight, L.compute_budget(sc, state, flight), 0.0, False)
+    return Search(p, 0.0, "serving", 5_000_000, None, None), opts
+
+
+def test_a_leaf_beyond_the_whole_tables_is_listed_only_while_its_tables_are_small(
+    monkeypatch,
+):
+    """Beyond FULL_TABLE_MTS a serving-fixed region is listed only where its per-leaf
+    CPU tables (Σ_k 2^(tasks that may execute on k) · M entries) stay within
+    LEAF_TABLE_CELLS, whatever its pattern count."""
+    import solvers.search as S
+
+    m = L.FULL_TABLE_MTS + 6
+    sc, state = _crowded(3, m)
+    search, opts = _search(sc, state)
+    n = sc.n_uav
+    col = np.zeros((m, 1 + n * n), bool)
+
+    def served_at_home(of):  # MT i served and executed by UAV of(i): one pattern
+        region = col.copy()
+        for i in range(m):
+            region[i, 1 + of(i) * n + of(i)] = True
+        return region
+
+    spread = served_at_home(lambda i: i % n)
+    cells_spread = sum(2 ** int(np.sum(np.arange(m) % n == k)) for k in range(n)) * m
+    assert cells_spread <= S.LEAF_TABLE_CELLS and search.listable(spread)
+    heap = served_at_home(lambda i: 0)  # one pattern, but 2^M · M entries on UAV 0
+    cells_heap = (2**m + (n - 1)) * m
+    assert cells_heap > S.LEAF_TABLE_CELLS and not search.listable(heap)
+    monkeypatch.setattr(S, "LEAF_TABLE_CELLS", cells_heap)  # the limit itself: listed
+    assert search.listable(heap)
+    monkeypatch.setattr(S, "LEAF_TABLE_CELLS", cells_spread - 1)
+    assert not search.listable(spread)
+    # the pattern count still applies: every MT free between two executors
+    wide = spread.copy()
+    for i in range(m):
+        s = i % n
+        wide[i, 1 + s * n + (s + 1) % n] = True
+    monkeypatch.setattr(S, "LEAF_TABLE_CELLS", 2**40)
+    assert 2**m > search.leaf_patterns or search.listable(wide)
+    search.leaf_patterns = 2**m - 1
+    assert not search.listable(wide)
