@@ -122,7 +122,7 @@ def test_a_leaf_beyond_the_whole_tables_is_listed_only_while_its_tables_are_smal
 
     m = L.FULL_TABLE_MTS + 6
     sc, state = _crowded(3, m)
-    search, opts = _search(sc, state)
+    search, _opts = _search(sc, state)
     n = sc.n_uav
     col = np.zeros((m, 1 + n * n), bool)
 
