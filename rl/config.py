@@ -33,6 +33,8 @@ from uavopt.env.actions import FLIGHT_ENCODINGS, OFFSET_FLIGHTS
 #: The HAN encoder's variants (:class:`rl.han.HANEncoder`): the full encoder and the
 #: two ablations of the paper.
 VARIANTS = ("full", "no-het", "no-fusion")
+#: What the actor's flight entries read (:attr:`NetworkConfig.flight_inputs`).
+FLIGHT_INPUTS = ("all", "positions")
 
 __all__ = [
     "ALGORITHMS",
@@ -119,6 +121,13 @@ class NetworkConfig:
             same weights score every MT (M times the data per weight), so that a
             score can follow the MT's own gain and position; an architecture, not
             a heuristic's decision.
+        flight_inputs: what the actor's flight entries read: ``"all"`` (the
+            default: the head that emits every entry, on the whole observation) or
+            ``"positions"`` (a head of their own, per agent, on the geometry alone:
+            its position and battery, the other UAVs' offsets and every observed
+            MT's mask and offset; no task sizes, gains, P_LoS or velocities). The
+            waypoint is then a function of where things are, not of the slot's
+            random tasks and fading; an architecture, not a heuristic's decision.
     """
 
     encoder: str = "han"
@@ -131,11 +140,16 @@ class NetworkConfig:
     han_skip: bool = False
     afterstate: bool = False
     mt_head: int = 0
+    flight_inputs: str = "all"
 
     def __post_init__(self) -> None:
         _check(
             self,
-            choices={"encoder": ("han", "mlp"), "han_variant": VARIANTS},
+            choices={
+                "encoder": ("han", "mlp"),
+                "han_variant": VARIANTS,
+                "flight_inputs": FLIGHT_INPUTS,
+            },
             positive=("hidden", "han_dim", "han_heads"),
         )
         if self.layers < 1:
@@ -582,6 +596,7 @@ FLAT_FIELDS: tuple[str, ...] = (
     "shaping", "straight_through", "han_skip", "afterstate", "local_score", "flight_prior",
     "prior_altitude", "link_prior", "offload_prior", "share_prior", "flight_reach", "n_step",
     "flight_spread", "mt_head", "observe_all", "offload_scale", "preset", "attend_all",
+    "flight_inputs",
 )  # fmt: skip
 
 

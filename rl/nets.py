@@ -27,7 +27,12 @@ from torch import nn
 from torch.nn import functional as F
 
 from uavopt.env.actions import FLIGHT_ENCODINGS, ActionLayout, flight_target
-from uavopt.env.observe import OBS_MT_FEATURES, HeteroGraph
+from uavopt.env.observe import (
+    OBS_MT_FEATURES,
+    OBS_NEIGHBOUR_FEATURES,
+    UAV_FEATURES,
+    HeteroGraph,
+)
 
 from .config import AlgoConfig
 from .han import EGO_DIMS, GRAPH_DIMS, HANEncoder, global_neighbourhood, local_neighbourhood
@@ -214,6 +219,15 @@ class Actor(nn.Module):
                 groups, d_mt, cfg.networks.mt_head, cfg.networks.layers, width
             )
         self.head = StackedMLP(groups, feat, cfg.networks.hidden, cfg.networks.layers, out)
+        self.flight_head: StackedMLP | None = None
+        if cfg.networks.flight_inputs == "positions":  # the flight on the geometry alone
+            cols = position_columns(dims)
+            self.register_buffer("flight_cols", cols, persistent=False)
+            d_in = len(cols) + (dims.n_uav if cfg.networks.share_params else 0)
+            halves = 2 if cfg.update == "sac" else 1
+            self.flight_head = StackedMLP(
+                groups, d_in, cfg.networks.hidden, cfg.networks.layers, 3 * halves
+            )
         if cfg.encoding.flight_spread:  # derived from the config: not part of the weights
             self.register_buffer("spread", spread_offset(cfg, dims), persistent=False)
         else:
@@ -232,11 +246,31 @@ class Actor(nn.Module):
             eye = torch.eye(self.dims.n_uav, dtype=x.dtype, device=x.device)
             x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
         y = self.head(x)
+        if self.flight_head is not None:
+            y = self.own_flight(y, raw)
         if self.mt_head is not None:
             y = self.per_mt(y, raw)
         if self.spread is not None:
             y = y + self.spread
         return y.reshape(*batch, *y.shape[1:])
+
+    def own_flight(self, y: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """The head's output ``y (B, N, out)`` with its flight entries (x, y, z of the
+        action; SAC: of the means and of the log-stds) taken from the flight head
+        on the observations' geometry ``obs (B, N, obs_dim)``
+        (:attr:`rl.config.NetworkConfig.flight_inputs`)."""
+        x = obs.index_select(-1, self.flight_cols)
+        if self.cfg.networks.share_params:
+            eye = torch.eye(self.dims.n_uav, dtype=x.dtype, device=x.device)
+            x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
+        f = self.flight_head(x).to(y.dtype)  # (B, N, 3 h)
+        halves = 2 if self.cfg.update == "sac" else 1
+        if self.mt_head is not None:  # y: the flight (3 h), then the MTs' context
+            return torch.cat([f, y[..., 3 * halves :]], dim=-1)
+        parts = []
+        for part, fp in zip(y.chunk(halves, -1), f.chunk(halves, -1), strict=True):
+            parts += [fp, part[..., 3:]]
+        return torch.cat(parts, dim=-1)
 
     def per_mt(self, y: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """The flat head's flight and context ``y (B, N, 3 h + C)`` and the
@@ -255,6 +289,23 @@ class Actor(nn.Module):
             out += [h, p[..., 0], p[..., 1 : 1 + n].flatten(-2)]
             out += [p[..., k] for k in range(1 + n, p.shape[-1])]  # bw, bw_mig, cpu
         return torch.cat(out, dim=-1)
+
+
+def position_columns(dims: Dims) -> torch.Tensor:
+    """The observation's geometry entries ``(K,)`` int64, read by the flight head of
+    ``flight_inputs="positions"``: the agent's x, y, z and battery, every other UAV's
+    block (mask, offset) and every MT's mask and offset (dx, dy, dz); not its task,
+    gain or P_LoS, nor the velocities."""
+    u, b, c = len(UAV_FEATURES), len(OBS_NEIGHBOUR_FEATURES), len(OBS_MT_FEATURES)
+    own = [UAV_FEATURES.index(k) for k in ("x", "y", "z", "battery")]
+    nb = list(range(u, u + b * (dims.n_uav - 1)))
+    start = u + b * (dims.n_uav - 1)
+    keep = [OBS_MT_FEATURES.index(k) for k in ("mask", "dx", "dy", "dz")]
+    mts = [start + m * c + k for m in range(dims.n_mt) for k in keep]
+    cols = torch.tensor(own + nb + mts, dtype=torch.int64)
+    if int(cols.max()) >= dims.obs_dim:
+        raise ValueError(f"observation of width {dims.obs_dim} has no entry {int(cols.max())}")
+    return cols
 
 
 def mt_entries(dims: Dims) -> int:

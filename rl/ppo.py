@@ -246,7 +246,7 @@ class PPOLearner:
             actor = Actor(cfg, dims)
             value = CentralValue(cfg, dims) if self.central else LocalValue(cfg, dims)
         with torch.no_grad():  # the untrained mean is the zero action (CleanRL's 0.01)
-            for head in (actor.head, actor.mt_head):
+            for head in (actor.head, actor.mt_head, actor.flight_head):
                 if head is not None:
                     head.weights[-1].mul_(0.01)
                     head.biases[-1].mul_(0.01)

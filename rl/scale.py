@@ -222,6 +222,8 @@ def actor_forward(actor: Any, obs: torch.Tensor) -> torch.Tensor:
         eye = torch.eye(dims.n_uav, dtype=x.dtype, device=x.device)
         x = torch.cat([x, eye.expand(x.shape[0], -1, -1)], dim=-1)
     y = actor.head(x)
+    if actor.flight_head is not None:
+        y = actor.own_flight(y, raw)
     if actor.mt_head is not None:
         y = actor.per_mt(y, raw)
     if actor.spread is not None:

@@ -568,3 +568,56 @@ def test_attend_all_attends_to_every_observed_mt_and_needs_han_with_observe_all(
     for bad in ({"encoder": "mlp", "observe_all": True}, {"observe_all": False}):
         with pytest.raises(ConfigError, match="attend_all"):
             tiny("han-matd3", **{**bad, "attend_all": True})
+
+
+@pytest.mark.parametrize("name", ["matd3", "masac", "han-matd3", "mappo"])
+@pytest.mark.parametrize("mt_head", [0, 8])
+@pytest.mark.parametrize("share", [False, True])
+def test_flight_on_positions_reads_only_the_geometry(name, mt_head, share):
+    """With ``flight_inputs="positions"`` the flight entries (SAC: of the means and of
+    the log-stds) are the flight head's on the geometry columns, whatever the tasks,
+    gains, P_LoS and velocities; every other entry is the ordinary actor's."""
+    from rl.nets import position_columns
+    from uavopt.env.observe import OBS_MT_FEATURES, UAV_FEATURES
+
+    cfg = tiny(name, flight_inputs="positions", mt_head=mt_head, share_params=share)
+    base = tiny(name, mt_head=mt_head, share_params=share)
+    dims = dims_of(SC, cfg)
+    torch.manual_seed(0)
+    actor = Actor(cfg, dims)
+    plain = Actor(base, dims)
+    plain.load_state_dict(actor.state_dict(), strict=False)  # the shared heads
+    obs = inputs((4,))["obs"]
+    pre, ref = actor(obs), plain(obs)
+    act = dims.act_dim
+    flight = [0, 1, 2] + ([act, act + 1, act + 2] if cfg.update == "sac" else [])
+    rest = [j for j in range(pre.shape[-1]) if j not in flight]
+    torch.testing.assert_close(pre[..., rest], ref[..., rest])
+    assert not torch.allclose(pre[..., flight], ref[..., flight])
+    # the flight ignores every non-geometry entry ...
+    cols = set(position_columns(dims).tolist())
+    other = torch.tensor([j for j in range(dims.obs_dim) if j not in cols])
+    noisy = obs.clone()
+    noisy[..., other] += torch.randn(noisy[..., other].shape)
+    torch.testing.assert_close(actor(noisy)[..., flight], pre[..., flight])
+    # ... and reads the geometry: the columns are the ones named
+    u = len(UAV_FEATURES)
+    assert not {UAV_FEATURES.index(f) for f in ("vx", "vy", "vz")} & cols
+    k = len(OBS_MT_FEATURES)
+    start = dims.obs_dim - k * SC.n_mt
+    for m in range(SC.n_mt):
+        for f in ("task", "gain", "p_los"):
+            assert start + m * k + OBS_MT_FEATURES.index(f) not in cols
+        for f in ("mask", "dx", "dy", "dz"):
+            assert start + m * k + OBS_MT_FEATURES.index(f) in cols
+    assert {0, 1, 2, UAV_FEATURES.index("battery")} <= cols and u - 1 not in cols
+    moved = obs.clone()
+    moved[..., start + OBS_MT_FEATURES.index("dx")] += 0.5
+    assert not torch.allclose(actor(moved)[..., flight], pre[..., flight])
+
+
+def test_flight_inputs_are_checked():
+    from rl.config import ConfigError
+
+    with pytest.raises(ConfigError, match="flight_inputs"):
+        tiny("matd3", flight_inputs="tasks")

@@ -337,9 +337,11 @@ def test_the_td3_update_equals_a_plain_td3_and_delays_actor_and_targets(name, tm
 
 
 def test_the_fast_forwards_equal_the_networks_own(tmp_path):
-    for variant, mt_head in (("full", 0), ("no-het", 0), ("no-fusion", 0), ("full", 8)):
-        cfg = tiny(han_variant=variant, mt_head=mt_head)
-        tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path / f"{variant}{mt_head}")
+    cases = (("full", 0, "all"), ("no-het", 0, "all"), ("no-fusion", 0, "all"),
+             ("full", 8, "all"), ("full", 8, "positions"))  # fmt: skip
+    for variant, mt_head, flight_inputs in cases:
+        cfg = tiny(han_variant=variant, mt_head=mt_head, flight_inputs=flight_inputs)
+        tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path / f"{variant}{mt_head}{flight_inputs}")
         tr.start(resume=False)
         tr.collect()
         lr, b = tr.learner, tr.buffer.data
