@@ -25,6 +25,7 @@ ahead / behind, sign test and paired t-test p).
 
 import argparse
 import csv
+import hashlib
 import shutil
 import subprocess
 import sys
@@ -73,11 +74,16 @@ def cmd_run(a: argparse.Namespace) -> None:
         write_csv(ref, [{"policy": REFERENCE, **r} for r in rows])
     for algo in a.algos.split(","):
         for seed in parse_seeds(a.seeds):
-            lock = out / f".lock_{algo}_seed{seed}"
+            # one lock per run: the algorithm, the seed and every setting
+            settings = [a.scenario, str(a.steps), a.train_flags, *(a.algo_set or []),
+                        *(a.off_policy_set or [])]  # fmt: skip
+            digest = hashlib.sha1("\0".join(settings).encode()).hexdigest()[:10]
+            lock = out / f".lock_{algo}_seed{seed}_{digest}"
             try:
                 lock.mkdir()
-            except FileExistsError:
-                continue  # another worker has it (or a stopped one left it: remove it)
+            except FileExistsError:  # another worker has it, or a stopped one left it
+                print(f"skipped {algo} seed {seed}: {lock} is held (remove it if no worker runs)")
+                continue
             try:
                 _one(a, sc, algo, seed, tests, load_policy)
             finally:
