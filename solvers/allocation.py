@@ -54,6 +54,7 @@ __all__ = [
     "compute_budget",
     "cpu_kkt",
     "cpu_kkt_battery",
+    "cpu_lower_bound",
     "inverse_share_kkt",
 ]
 
@@ -386,15 +387,34 @@ def allocation_lower_bound(
         root = _per_pool(g, np.sqrt(np.where(coef[owner] >= 0, coef[key], 0.0)))
         lam = (root / pool) ** 2
         total = total + np.sum(2.0 * np.sqrt(lam) * root - lam * pool, axis=-1)
-    g = _groups(coef["exe"], n)
-    used = coef["exe"] >= 0
-    c = np.where(used, coef["c"] / sc.f_uav, 0.0)
-    e_eff = np.where(used, coef["e"] * sc.f_uav**2 + _per_task(g, nu) * coef["e_j"], 0.0)
+    c_n, e_n = coef["c"] / sc.f_uav, coef["e"] * sc.f_uav**2
+    return total + cpu_lower_bound(c_n, e_n, coef["e_j"], coef["exe"], n, phi, mu, nu, budget)
+
+
+def cpu_lower_bound(
+    c: np.ndarray,
+    e: np.ndarray,
+    e_j: np.ndarray,
+    owner: np.ndarray,
+    n: int,
+    phi: np.ndarray,
+    mu: np.ndarray,
+    nu: np.ndarray,
+    budget: np.ndarray,
+) -> np.ndarray:
+    """The CPU pools' part of :func:`allocation_lower_bound` ``(...)``, in the units
+    of :func:`cpu_kkt` (``c``, ``e`` ``(..., M)`` per unit share, ``e_j`` [J] at the
+    whole CPU; ``owner (..., M)`` each task's pool in ``range(n)`` or -1; ``mu``,
+    ``nu``, ``budget`` ``(..., n)``): weak duality, valid for any multipliers ≥ 0."""
+    g = _groups(owner, n)
+    used = owner >= 0
+    c = np.where(used, c, 0.0)
+    e_eff = np.where(used, e + _per_task(g, nu) * e_j, 0.0)
     mu_t = _per_task(g, mu)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.clip(np.where(c > 0, mu_t * phi * phi / np.where(c > 0, c, 1.0), 0.0), 0.0, 1.0)
     inner = 2.0 * np.sqrt(t * c * mu_t) + 3.0 * np.cbrt(0.5 * (1.0 - t) * c) ** 2 * np.cbrt(e_eff)
-    total = total + np.sum(np.where(used, inner, 0.0), axis=-1)
+    total = np.sum(np.where(used, inner, 0.0), axis=-1)
     total = total - np.sum(mu, axis=-1) - np.sum(nu * np.maximum(budget, 0.0), axis=-1)
     busy = _per_pool(g, used.astype(float)) > 0
     broken = np.any(budget < 0, axis=-1) | np.any((budget <= 0) & busy, axis=-1)

@@ -68,9 +68,11 @@ def _check_leaf(sc, state, opts, region, tables):
     return True
 
 
+@pytest.mark.parametrize("block", [1 << 16, 5])
 @pytest.mark.parametrize("full_table", [True, False])
 @pytest.mark.parametrize("seed", range(3))
-def test_leaf_by_pools_equals_listing_every_pattern(seed, full_table, monkeypatch):
+def test_leaf_by_pools_equals_listing_every_pattern(seed, full_table, block, monkeypatch):
+    monkeypatch.setattr(L, "GRID_BLOCK", block)  # 5: the grid in blocks of one row
     if not full_table:  # the per-leaf tables of larger slots
         monkeypatch.setattr(L, "FULL_TABLE_MTS", 0)
     sc, state = _crowded(seed, 7)
