@@ -190,7 +190,8 @@ def exact_table(args) -> None:
             print("(PySCIPOpt not installed: pip install -e '.[scip]'; SCIP columns skipped)")
     head = (
         f"{'M':>3} {'states':>6} {'links':>5} {'n':>3} {'feas':>4} {'exact median':>13} "
-        f"{'p90':>8} {'worst':>8} {'max gap':>8} {'nodes med':>9} {'SCIP median':>12} "
+        f"{'p90':>8} {'worst':>8} {'CPU median':>10} {'p90':>7} {'max gap':>8} "
+        f"{'nodes med':>9} {'SCIP median':>12} "
         f"{'x SCIP':>7} {'diff min':>10} {'diff max':>10}"
     )
     print(head)
@@ -207,7 +208,8 @@ def exact_table(args) -> None:
                 row = (m, kind, links, groups[links])
                 _exact_row(args, sc, *row, scip, enumerate_slot, solve_slot)
     print(
-        "links: whether any UAV-UAV link exists (migration possible). Times and nodes over\n"
+        "links: whether any UAV-UAV link exists (migration possible). Times (wall, and the\n"
+        "process's CPU time, which other jobs on the machine do not inflate) and nodes over\n"
         "the instances where δ_th is reachable (feas); diff: (exact - reference) / |reference|\n"
         "of the cost, the reference SCIP (M > 6) or enumeration (M = 6); below 0 where SCIP\n"
         "stopped at its limit with a dearer decision, never above 0 by more than the gap"
@@ -216,12 +218,15 @@ def exact_table(args) -> None:
 
 def _exact_row(args, sc, m, kind, links, states, scip, enumerate_slot, solve_slot) -> None:
     label = f"{m:>3} {kind:>6} {'yes' if links else 'no':>5} {len(states):>3}"
-    times, gaps, nodes, s_times, diffs = [], [], [], [], []
+    times, cpu, gaps, nodes, s_times, diffs = [], [], [], [], [], []
     for state in states:
+        start = time.process_time()
         sol = solve_slot(sc, state, gap=args.gap)
+        spent = time.process_time() - start
         if sol.status == "infeasible":
             continue
         times.append(sol.time)
+        cpu.append(spent)
         gaps.append(sol.gap)
         nodes.append(sol.nodes)
         ref = None
@@ -239,7 +244,8 @@ def _exact_row(args, sc, m, kind, links, states, scip, enumerate_slot, solve_slo
     ratio = np.median(s_times) / np.median(times) if s_times else np.nan
     print(
         f"{label} {len(times):>4} {np.median(times) * 1e3:10.1f} ms "
-        f"{np.percentile(times, 90):7.2f}s {max(times):7.2f}s {max(gaps):8.1e} "
+        f"{np.percentile(times, 90):7.2f}s {max(times):7.2f}s "
+        f"{np.median(cpu) * 1e3:7.1f} ms {np.percentile(cpu, 90):6.2f}s {max(gaps):8.1e} "
         f"{np.median(nodes):9.0f} "
         + (
             f"{np.median(s_times) * 1e3:9.1f} ms {ratio:7.1f} "
