@@ -98,7 +98,8 @@ SCALE_FORMAT = "uavopt-rl-scale-checkpoint-v1"
 def check_config(cfg: AlgoConfig) -> None:
     """Refuse what the scale trainer does not run (with the field's name)."""
     unsupported = {
-        "allocation": cfg.encoding.allocation is not None,
+        "known_cost with allocation": cfg.objective.known_cost
+        and cfg.encoding.allocation is not None,
         "demo": cfg.demos.demo is not None,
         "n_step": cfg.learning.n_step != 1,
         "shaping without known_cost": bool(cfg.objective.shaping) and not cfg.objective.known_cost,
@@ -866,7 +867,7 @@ class ScaleTrainer:
         out: str | Path,
         meta: dict[str, Any] | None = None,
     ) -> None:
-        from .train import dims_of
+        from .train import HybridEnv, dims_of
 
         check_config(cfg)
         self.cfg, self.sc, self.seed, self.scfg = cfg, sc, int(seed), scfg
@@ -880,7 +881,8 @@ class ScaleTrainer:
         self.dims = dims_of(sc, cfg)
         self.b = b = scfg.num_envs
         self.horizon = sc.horizon if scfg.horizon is None else scfg.horizon
-        self.env = BatchedEnv(
+        hybrid = cfg.encoding.allocation is not None  # the shares (or more) from a solver
+        self.env = (HybridEnv if hybrid else BatchedEnv)(
             sc,
             num_envs=b,
             seed=self.seed,
@@ -889,6 +891,9 @@ class ScaleTrainer:
             layout=layout_of(sc.n_uav, sc.n_mt, cfg),
             all_mts=cfg.encoding.observe_all,
         )
+        if hybrid:
+            self.env.allocation = cfg.encoding.allocation
+            self.env.slot_completion = cfg.encoding.slot_completion
         self.total_iters = math.ceil(scfg.steps / b)
         self._build()
         self.ckpt = self.out / "checkpoint.pt"

@@ -118,7 +118,12 @@ class HybridEnv(BatchedEnv):
     def decode(self, actions: Any, es: Any = None) -> Any:
         es = self.env_state if es is None else es
         d = super().decode(actions, es)
-        return set_shares(self.allocation, self.scenario_of(es), es.sim, d, self.slot_completion)
+        sc = self.scenario_of(es)
+        if self.device is None:
+            return set_shares(self.allocation, sc, es.sim, d, self.slot_completion)
+        # on a torch device: the solvers run on numpy, the decision comes back
+        out = set_shares(self.allocation, sc, es.sim.to(None), d.to(None), self.slot_completion)
+        return out.to(self.device)
 
 
 def placement_potential(sc: Scenario, state: Any) -> np.ndarray:

@@ -429,8 +429,9 @@ def test_bad_settings_name_their_field(kw, fragment):
 
 
 def test_the_trainer_refuses_what_it_does_not_run(tmp_path):
-    with pytest.raises(ConfigError, match="allocation"):
-        ScaleTrainer(get_config("hybrid-han-matd3", **TINY), SC, 0, SMALL, tmp_path)
+    with pytest.raises(ConfigError, match="known_cost with allocation"):
+        cfg = get_config("hybrid-han-matd3", **{**TINY, "known_cost": True})
+        ScaleTrainer(cfg, SC, 0, SMALL, tmp_path)
     with pytest.raises(ConfigError, match="flight_spread needs flight='waypoint'"):
         get_config("han-matd3", "uavopt-v6", flight_spread=0.5)
 
@@ -884,3 +885,41 @@ def test_the_throughput_benchmark_times_bfloat16_where_the_cpu_runs_it(tmp_path)
         assert "scale bfloat16" in r.stdout
     else:  # a CPU without AVX512-BF16 or AMX: refused, by name
         assert r.returncode != 0 and "no native bfloat16" in r.stderr
+
+
+@pytest.mark.parametrize("name", ["slot-han-matd3", "hybrid-han-matd3"])
+def test_a_hybrid_steps_the_solvers_decision_at_the_actors_flight(name, tmp_path):
+    """With ``allocation`` the scale trainer's environments execute what
+    ``rl.policy.set_shares`` makes of the actor's decision (``"slot"``: the slot
+    solver's offloading, migration and shares at the actor's flight; ``"kkt"``: the
+    exact shares), on the torch device; the run ends with a policy that evaluates the
+    same way and is recorded as leaning on a model (``heuristic_prior``)."""
+    from rl.policy import set_shares
+    from uavopt.env import BatchedEnv
+
+    cfg = tiny(name, mt_head=0)
+    tr = ScaleTrainer(cfg, SC, 0, SMALL, tmp_path / "run")
+    tr.start(resume=False)
+    a = (
+        torch.rand(
+            SMALL.num_envs, SC.n_uav, tr.dims.act_dim, generator=torch.Generator().manual_seed(1)
+        )
+        * 2
+        - 1
+    )
+    raw = tr.dims.to_env(a)
+    got = tr.env.decode(raw)
+    plain = BatchedEnv.decode(tr.env, raw)  # the actor's own decision
+    want = set_shares(cfg.encoding.allocation, SC, tr.env.env_state.sim.to(None), plain.to(None),
+                      cfg.encoding.slot_completion)  # fmt: skip
+    for f in ("offload", "migrate", "bw", "bw_mig", "cpu", "speed", "heading", "pitch"):
+        np.testing.assert_allclose(np.asarray(getattr(got, f)), np.asarray(getattr(want, f)))
+    np.testing.assert_allclose(np.asarray(got.speed), np.asarray(plain.speed))  # its flight
+    if cfg.encoding.allocation == "slot":  # the solver's offloading, not the actor's
+        assert not np.array_equal(np.asarray(got.offload), np.asarray(plain.offload))
+    short = dataclasses.replace(SMALL, steps=48, eval_every=48)
+    res = train_scale(cfg, SC, 0, short, tmp_path / "r", progress=False)
+    rec = json.loads((res.out / "record.json").read_text())
+    assert rec["heuristic_prior"] is True
+    pol = load_policy(str(res.policy))
+    assert pol.cfg.encoding.allocation == cfg.encoding.allocation
