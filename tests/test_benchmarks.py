@@ -54,6 +54,7 @@ TINY: dict[str, list[str]] = {
         "--num-envs",
         "64",
     ],
+    "flight_jitter.py": ["--policy", "han-matd3-calibrated-v2", "--seeds", "0", "--horizon", "3"],
     "policy_anatomy.py": (
         "--policies kmeans-high,kmeans,han-matd3-calibrated-v2 --horizon 3 --seeds 0 "
         "--swap flight,offload --complete greedy"
