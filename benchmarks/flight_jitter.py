@@ -9,8 +9,8 @@ batteries and velocities), and with the velocities it observes set to zero. The
 change between consecutive slots is then set beside the change each of the slot's
 own inputs makes at a fixed slot. The channel is a function of the positions (no
 fading draw), so what is left of the slot-to-slot change is the positions: the
-UAVs' own moves and the MTs'. Metres: the x, y entries times L / 2 (the waypoint
-encoding maps [-1, 1] to the area).
+UAVs' own moves and the MTs'. Metres: the x, y entries times L / 2, for the waypoint
+flight encoding (it maps [-1, 1] to the area); other encodings read the raw units.
 """
 
 import argparse
@@ -36,10 +36,19 @@ def parse_seeds(text: str) -> list[int]:
 def jitter(sc, pol, seed: int, horizon: int) -> dict[str, float]:
     """Mean |Δ| of the flight action between slots, and at fixed slots with the
     tasks redrawn and with the velocities zeroed, over one episode."""
+    from rl.policy import set_shares
     from uavopt.env.actions import decode_actions, slice_actions
+    from uavopt.env.observe import pad_obs
 
     rng, draws = np.random.default_rng(seed), np.random.default_rng(seed + 10**6)
-    state = uavopt.reset(sc, np.random.default_rng(seed))
+    state = uavopt.reset(sc, rng)  # one generator for the episode, as run_episode
+    if callable(getattr(pol, "reset", None)):
+        pol.reset()
+
+    def seen(st, ch, vel):  # the observation as the policy reads it
+        obs = observe(sc, st, ch, vel, pol.cfg.encoding.observe_all)
+        return pad_obs(obs, sc.n_mt, pol.dims.n_mt) if pol.dims.padded else obs
+
     flights, tasks, vels = [], [], []
     prev = None
     for _ in range(horizon):
@@ -50,14 +59,16 @@ def jitter(sc, pol, seed: int, horizon: int) -> dict[str, float]:
         a = raw[..., :3]
         other = uavopt.reset(sc, draws)  # a fresh draw of every MT's task size
         redrawn = state.replace(task_bits=other.task_bits)
-        every = pol.cfg.encoding.observe_all
-        a_task = pol.raw_actions(observe(sc, redrawn, ch, vel, every))
-        a_vel = pol.raw_actions(observe(sc, state, ch, np.zeros_like(vel), every))
+        a_task = pol.raw_actions(seen(redrawn, ch, vel))
+        a_vel = pol.raw_actions(seen(state, ch, np.zeros_like(vel)))
         flights.append(a)
         tasks.append(np.abs(a_task[..., :3] - a).mean())
         vels.append(np.abs(a_vel[..., :3] - a).mean())
         layout, r = slice_actions(pol.layout, raw, sc.n_mt)
-        state, _m = uavopt.step(sc, state, decode_actions(sc, state, r, ch, layout), rng)
+        d = decode_actions(sc, state, r, ch, layout)  # what the policy executes
+        enc = pol.cfg.encoding
+        d = set_shares(enc.allocation, sc, state, d, enc.slot_completion)
+        state, _m = uavopt.step(sc, state, d, rng)
     f = np.array(flights)
     return {
         "between slots": float(np.abs(np.diff(f, axis=0)).mean()),

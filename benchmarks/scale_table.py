@@ -25,7 +25,6 @@ ahead / behind, sign test and paired t-test p).
 
 import argparse
 import csv
-import hashlib
 import shutil
 import subprocess
 import sys
@@ -74,11 +73,8 @@ def cmd_run(a: argparse.Namespace) -> None:
         write_csv(ref, [{"policy": REFERENCE, **r} for r in rows])
     for algo in a.algos.split(","):
         for seed in parse_seeds(a.seeds):
-            # one lock per run: the algorithm, the seed and every setting
-            settings = [a.scenario, str(a.steps), a.train_flags, *(a.algo_set or []),
-                        *(a.off_policy_set or [])]  # fmt: skip
-            digest = hashlib.sha1("\0".join(settings).encode()).hexdigest()[:10]
-            lock = out / f".lock_{algo}_seed{seed}_{digest}"
+            # one lock per run folder, named as train-scale names it
+            lock = out / f".lock_{_run_name(a, algo, seed)}"
             try:
                 lock.mkdir()
             except FileExistsError:  # another worker has it, or a stopped one left it
@@ -90,7 +86,9 @@ def cmd_run(a: argparse.Namespace) -> None:
                 lock.rmdir()
 
 
-def _one(a: argparse.Namespace, sc: Any, algo: str, seed: int, tests: list[int], load: Any):
+def _train_cmd(a: argparse.Namespace, algo: str, seed: int) -> list[str]:
+    """The ``uavopt train-scale`` command of one run (an on-policy learner without
+    the off-policy settings and flags, which it refuses)."""
     on_policy = algo in ("mappo", "ippo", "han-mappo", "han-ippo")
     sets = [*(a.algo_set or []), *([] if on_policy else (a.off_policy_set or []))]
     flags = a.train_flags.split()
@@ -117,6 +115,20 @@ def _one(a: argparse.Namespace, sc: Any, algo: str, seed: int, tests: list[int],
         *flags,
         *[x for s in sets for x in ("--algo-set", s)],
     ]
+    return cmd
+
+
+def _run_name(a: argparse.Namespace, algo: str, seed: int) -> str:
+    """The run folder's name that train-scale gives these settings (``--print-run``)."""
+    res = subprocess.run([*_train_cmd(a, algo, seed), "--print-run"], cwd=ROOT,
+                         capture_output=True, text=True)  # fmt: skip
+    if res.returncode != 0:
+        fail(f"train-scale --algo {algo} --seed {seed}:\n{res.stderr[-2000:]}")
+    return Path(res.stdout.strip().splitlines()[-1]).name
+
+
+def _one(a: argparse.Namespace, sc: Any, algo: str, seed: int, tests: list[int], load: Any):
+    cmd = _train_cmd(a, algo, seed)
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     if res.returncode != 0:
         fail(f"train-scale --algo {algo} --seed {seed} failed:\n{res.stderr[-2000:]}")

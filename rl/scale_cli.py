@@ -143,7 +143,11 @@ def _cmd(args: argparse.Namespace) -> None:
             (k.strip(), parse_value(v)) for k, _, v in (s.partition("=") for s in args.set)
         )
         scen = sc.name.removesuffix("+custom") + "".join(f"+{k}={v}" for k, v in pairs)
-    run = output_dir(Path(args.out) / f"{cfg.name}_{tag}_{scen}_seed{args.seed}")
+    name = f"{cfg.name}_{tag}_{scen}_seed{args.seed}"
+    if args.print_run:  # the run folder these flags name, nothing trained or written
+        print(Path(args.out) / name)
+        return
+    run = output_dir(Path(args.out) / name)
     command = "uavopt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     meta = {"command": command, "git_commit": _git_commit()}
     from .scale import train_scale
@@ -286,4 +290,9 @@ def register(sub: Any) -> None:
     t.add_argument("--out", default="runs", help="parent folder of the run folder (default runs/)")
     t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument(
+        "--print-run",
+        action="store_true",
+        help="print the run folder these flags name and exit (nothing is trained)",
+    )
     t.set_defaults(func=_cmd)

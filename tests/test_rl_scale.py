@@ -923,3 +923,17 @@ def test_a_hybrid_steps_the_solvers_decision_at_the_actors_flight(name, tmp_path
     assert rec["heuristic_prior"] is True
     pol = load_policy(str(res.policy))
     assert pol.cfg.encoding.allocation == cfg.encoding.allocation
+
+
+def test_print_run_names_the_folder_a_run_writes_and_trains_nothing(tmp_path):
+    """``--print-run``: the run folder these flags name (the overrides sorted, the
+    free fields such as ``--steps`` left out), nothing created; what
+    ``benchmarks/scale_table.py`` locks by."""
+    base = ["train-scale", "--out", str(tmp_path / "runs"), "--print-run", "--algo", "matd3"]
+    one = _cli(*base, "--steps", "10", "--algo-set", "mt_head=8", "--algo-set", "shaping=1.0")
+    two = _cli(*base, "--steps", "99", "--algo-set", "shaping=1.0", "--algo-set", "mt_head=8")
+    assert one.returncode == 0 and two.returncode == 0, one.stderr + two.stderr
+    assert one.stdout == two.stdout
+    name = Path(one.stdout.strip()).name
+    assert name == "matd3_scale-scratch-v1+mt_head=8+shaping=1.0_calibrated-v1_seed0"
+    assert not (tmp_path / "runs").exists()
