@@ -572,12 +572,16 @@ def scale_table() -> str:
         levers = [t for t in tokens if t not in common]
         if r["policy"] == "-":
             recipe = "-"
-        elif "known_cost=True" not in tokens:
-            recipe = "defaults"
+        elif "known_cost=True" not in tokens:  # the listed settings, without known_cost
+            rest = [t for t in tokens if t not in ("horizon=50",)]
+            recipe = ", ".join(rest) if rest else "defaults"
         else:
             recipe = "known_cost" + "".join(f", {t}" for t in levers)
         if r["policy"] != "-" and "horizon=50" not in tokens:
             recipe += " (200-slot episodes)"
+        for t in tokens:  # a model-based allocation: not pure RL
+            if t.startswith("allocation="):
+                algo += f" ({t.split('=')[1]} hybrid, not pure RL)"
         out.append({"learner": algo, "recipe": recipe, **r})
     out.sort(key=lambda r: (r["learner"] == "kmeans-high", r["learner"], r["recipe"]))
     return format_table(out, floatfmt=".3g", markdown=True)
