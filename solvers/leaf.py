@@ -276,7 +276,7 @@ class _Grid:
         zero_i, zero_f = np.zeros(shp, np.int64), np.zeros(shp)
         codes = []
         for k, tasks in enumerate(self.tasks_at):
-            code = zero_i.copy()
+            code = zero_i
             for j, i in enumerate(mts):
                 if i in tasks:
                     code = code + along(
@@ -285,7 +285,7 @@ class _Grid:
             codes.append(code.reshape(-1))
         roots = []
         for group in self.groups:
-            r = zero_f.copy()
+            r = zero_f
             for j, i in enumerate(mts):
                 if i in group:
                     r = r + along(j, self.root_b[self.choices[i], i])

@@ -95,7 +95,6 @@ class Search:
         self.heap: list[tuple[float, int, np.ndarray, Any, Any]] = []
         n = p.sc.n_uav
         self.tables = LeafTables(p.sc, p.state, p.flight)  # shared by the leaves
-        self._listed: tuple | None = None  # the latest leaf_region's (allowed, y, region, small)
         self.col_serv = np.concatenate([[0], 1 + np.repeat(np.arange(n), n)])  # 0: local
 
     # -- incumbents --------------------------------------------------------------------
@@ -231,9 +230,7 @@ class Search:
         if not (s_top >= 1.0 - INTEGRAL_TOL).all():
             return None
         region = allowed & same
-        small = self.listable(region)
-        self._listed = (allowed, y, region, small)  # read again when it is branched
-        return region if small else None
+        return region if self.listable(region) else None
 
     def listable(self, region: np.ndarray) -> bool:
         """Whether a serving-fixed ``region`` is listed as a leaf: at most
@@ -262,12 +259,8 @@ class Search:
                 child[i] &= keep
                 self._push(lb, child, None, dual)
             return True
-        seen = self._listed
-        if seen is not None and seen[0] is allowed and seen[1] is y:
-            region, small = seen[2], seen[3]  # computed when the node was solved
-        else:
-            region = allowed & same
-            small = self.listable(region)
+        region = allowed & same
+        small = self.listable(region)
         if not small and not (region != allowed).any():
             return False
         if small:  # every execution choice of this serving, exactly (a leaf) ...
